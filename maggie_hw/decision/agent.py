@@ -1,0 +1,106 @@
+"""The decision loop's brain: perceive -> dominant motivation -> select -> learn.
+
+The agent is given observations (object states and drives), never the world itself; it
+owns the policy's tables, the phase and the update count that drives the alpha schedule.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from maggie_hw.decision.layout import ActionLayout
+from maggie_hw.decision.motivation import MotivationModel
+from maggie_hw.decision.observation import Observation
+from maggie_hw.decision.policies import Policy, make_policy
+from maggie_hw.decision.schedule import PHASES, PhaseRule, phase_rules
+from maggie_hw.decision.selection import boltzmann_choice, temperature
+from maggie_hw.decision.wellbeing import Wellbeing
+from maggie_hw.errors import ConfigError, InfeasibleActionError
+from maggie_hw.scenario.model import Scenario
+
+
+@dataclass(frozen=True)
+class Decision:
+    inner: int
+    action: int
+    feasible: tuple[int, ...]
+    values: tuple[float, ...]
+    temperature: float
+
+
+@dataclass(frozen=True)
+class LearningUpdate:
+    """One completed update: enough to replay it exactly."""
+
+    index: int
+    phase: str
+    action: int
+    inner: int
+    states: tuple[int, ...]
+    reward: float
+    inner_next: int
+    states_next: tuple[int, ...]
+    alpha: float
+    q_before: float
+    q_after: float
+
+
+class Agent:
+    def __init__(self, scenario: Scenario, policy: str | Policy, rng: np.random.Generator,
+                 phase: str = "explore") -> None:
+        self.scenario = scenario
+        self.layout = ActionLayout(scenario)
+        self.motivation = MotivationModel(scenario)
+        self.wellbeing = Wellbeing.of(scenario)
+        self.personality = scenario.personality
+        self.policy = (make_policy(policy, self.layout, self.personality.initial_q)
+                       if isinstance(policy, str) else policy)
+        self.rng = rng
+        self.rules = phase_rules(self.personality)
+        self.rule: PhaseRule = self.rules["explore"]
+        self.set_phase(phase)
+        self.updates = 0            # completed learning updates, all phases
+
+    @property
+    def phase(self) -> str:
+        return self.rule.name
+
+    def set_phase(self, phase: str) -> None:
+        if phase not in PHASES:
+            raise ConfigError(f"unknown phase {phase!r} (expected one of {', '.join(PHASES)})")
+        self.rule = self.rules[phase]
+
+    def inner_state(self, obs: Observation) -> int:
+        return self.motivation.dominant(obs.drives, obs.states)
+
+    def decide(self, obs: Observation) -> Decision:
+        """Select an action for ``obs`` by Boltzmann over the feasible actions (eqs 15-16)."""
+        inner = self.inner_state(obs)
+        feasible = self.layout.feasible(obs.states)
+        if not feasible:
+            raise InfeasibleActionError(
+                f"no action is feasible in {self.scenario.state_names(obs.states)}")
+        values = self.policy.values(inner, obs.states, feasible)
+        rule = self.rule
+        if rule.fixed_temperature is not None:
+            t = rule.fixed_temperature
+        else:
+            t = temperature(values, rule.delta, self.personality.temperature_floor)
+        choice = boltzmann_choice(values, t, self.rng.random())
+        return Decision(inner, feasible[choice], feasible, tuple(values), t)
+
+    def learn(self, before: Observation, action: int, reward: float,
+              after: Observation) -> LearningUpdate:
+        """Make the update for an action that ran (succeeded or failed)."""
+        inner = self.inner_state(before)
+        inner_next = self.inner_state(after)
+        explore_updates = self.updates if self.rule.fixed_alpha is None else 0
+        alpha = self.rule.alpha(explore_updates, self.personality)
+        q_before, q_after = self.policy.learn(action, inner, before.states, reward, inner_next,
+                                              after.states, alpha, self.personality.gamma)
+        update = LearningUpdate(self.updates, self.phase, action, inner, before.states, reward,
+                                inner_next, after.states, alpha, q_before, q_after)
+        self.updates += 1
+        return update

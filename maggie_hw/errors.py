@@ -1,0 +1,36 @@
+"""The one exception family of maggie-hw.
+
+Every error the package raises on purpose derives from :class:`MaggieError`, so that an
+entry point can catch it, print one clear line and exit non-zero, the way python-can's
+``CanError`` family lets its users catch everything the library means to say.
+"""
+
+from __future__ import annotations
+
+
+class MaggieError(Exception):
+    """Base class of every error maggie-hw raises on purpose."""
+
+
+class ScenarioError(MaggieError):
+    """A scenario file is malformed: names the file, the key and what was expected."""
+
+    def __init__(self, source: str, key: str, message: str, line: int | None = None) -> None:
+        self.source = source
+        self.key = key
+        self.line = line
+        self.detail = message
+        where = f"{source}:{line}" if line else source
+        super().__init__(f"{where}: {key}: {message}" if key else f"{where}: {message}")
+
+
+class StateFileError(MaggieError):
+    """A saved learning state is corrupt, truncated or belongs to another scenario."""
+
+
+class InfeasibleActionError(MaggieError):
+    """An action was asked for in a state where the scenario does not allow it."""
+
+
+class ConfigError(MaggieError):
+    """A command-line option or configuration value is not acceptable."""

@@ -1,0 +1,511 @@
+"""Load a scenario TOML file, validate every key, and build the index-based model.
+
+Validation is strict: an unknown key, a state no object has, an action on a missing
+object or a negative rate is an error naming the file, the key (and its line when it can
+be found) and what was expected. Nothing is silently defaulted except documented
+optional keys.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+import tomllib
+from dataclasses import fields
+from importlib import resources
+from pathlib import Path
+from typing import Any, Callable
+
+from maggie_hw.errors import ScenarioError
+from maggie_hw.scenario.model import (
+    ActionSpec,
+    Condition,
+    DepletionSpec,
+    DriveSpec,
+    EventSpec,
+    ExploitPersonality,
+    ExplorePersonality,
+    LevelRate,
+    LevelSpec,
+    LevelTarget,
+    ObjectSpec,
+    Outcome,
+    Personality,
+    Scenario,
+    SensedSpec,
+    StimulusSpec,
+    Transition,
+)
+
+DEFAULT_SCENARIO = "lab"
+_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
+
+
+def bundled_scenarios() -> list[str]:
+    """Names of the scenarios shipped inside the package."""
+    root = resources.files("maggie_hw") / "scenarios"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(spec: str | Path | None = None) -> Scenario:
+    """Load a scenario by bundled name (``"lab"``) or by path to a TOML file."""
+    if spec is None:
+        spec = DEFAULT_SCENARIO
+    path = Path(spec)
+    if path.suffix != ".toml" and str(spec) in bundled_scenarios():
+        res = resources.files("maggie_hw") / "scenarios" / f"{spec}.toml"
+        return parse_scenario(res.read_text(encoding="utf-8"), source=f"<bundled {spec}.toml>")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(str(spec), "", "no such scenario file (bundled: "
+                            + ", ".join(bundled_scenarios()) + ")") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(str(spec), "", f"cannot read: {exc}") from None
+    return parse_scenario(text, source=str(path))
+
+
+def parse_scenario(text: str, source: str = "<string>") -> Scenario:
+    """Parse and validate scenario TOML ``text``; ``source`` names it in errors."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        m = re.search(r"line (\d+)", str(exc))
+        raise ScenarioError(source, "", f"not valid TOML: {exc}",
+                            line=int(m.group(1)) if m else None) from None
+    return _Builder(raw, text, source).build()
+
+
+class _Builder:
+    """Walks the raw TOML tree once, checking each key as it is read."""
+
+    def __init__(self, raw: dict[str, Any], text: str, source: str) -> None:
+        self.raw = raw
+        self.lines = text.splitlines()
+        self.source = source
+        self.object_names: list[str] = []
+        self.object_states: list[tuple[str, ...]] = []
+        self.drive_names: list[str] = []
+        self.level_names: list[str] = []
+
+    # -- error reporting -------------------------------------------------------------
+    def fail(self, key: str, message: str) -> ScenarioError:
+        return ScenarioError(self.source, key, message, line=self._line_of(key))
+
+    def _line_of(self, key: str) -> int | None:
+        """Best-effort line of a dotted key: its table header, then the key under it."""
+        parts = [p for p in re.split(r"\.|\[\d+\]", key) if p]
+        best: int | None = None
+        for cut in range(len(parts), 0, -1):
+            header = ".".join(parts[:cut])
+            pat = re.compile(r"^\s*\[\[?\s*" + re.escape(header) + r"\s*\]\]?\s*$")
+            for i, line in enumerate(self.lines):
+                if pat.match(line):
+                    best = i + 1
+                    rest = parts[cut:]
+                    if rest:
+                        kpat = re.compile(r"^\s*" + re.escape(rest[0]) + r"\s*=")
+                        for j in range(i + 1, len(self.lines)):
+                            if self.lines[j].lstrip().startswith("["):
+                                break
+                            if kpat.match(self.lines[j]):
+                                return j + 1
+                    return best
+        if parts:
+            kpat = re.compile(r"^\s*" + re.escape(parts[-1]) + r"\s*=")
+            for i, line in enumerate(self.lines):
+                if kpat.match(line):
+                    return i + 1
+        return best
+
+    # -- typed getters ---------------------------------------------------------------
+    def table(self, parent: dict[str, Any], name: str, key: str, required: bool = True) -> dict[str, Any]:
+        value = parent.get(name)
+        if value is None:
+            if required:
+                raise self.fail(key, "missing table (expected a [" + key + "] table)")
+            return {}
+        if not isinstance(value, dict):
+            raise self.fail(key, f"expected a table, got {type(value).__name__}")
+        return value
+
+    def only(self, table: dict[str, Any], key: str, allowed: set[str]) -> None:
+        for k in table:
+            if k not in allowed:
+                raise self.fail(f"{key}.{k}" if key else k,
+                                "unknown key (expected one of " + ", ".join(sorted(allowed)) + ")")
+
+    def number(self, table: dict[str, Any], name: str, key: str, default: float | None = None,
+               minimum: float | None = None, positive: bool = False) -> float:
+        full = f"{key}.{name}" if key else name
+        value = table.get(name, default)
+        if value is None:
+            raise self.fail(full, "missing (expected a number)")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise self.fail(full, f"expected a finite number, got {value!r}")
+        if positive and value <= 0:
+            raise self.fail(full, f"expected a number > 0, got {value!r}")
+        if minimum is not None and value < minimum:
+            raise self.fail(full, f"expected a number >= {minimum:g}, got {value!r}")
+        return float(value)
+
+    def integer(self, table: dict[str, Any], name: str, key: str, default: int, minimum: int = 0) -> int:
+        full = f"{key}.{name}"
+        value = table.get(name, default)
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+            raise self.fail(full, f"expected a whole number >= {minimum}, got {value!r}")
+        return value
+
+    def string(self, table: dict[str, Any], name: str, key: str, default: str | None = None) -> str:
+        full = f"{key}.{name}" if key else name
+        value = table.get(name, default)
+        if not isinstance(value, str):
+            raise self.fail(full, f"expected a string, got {value!r}")
+        return value
+
+    def ident(self, value: Any, key: str) -> str:
+        if not isinstance(value, str) or not _NAME.match(value):
+            raise self.fail(key, f"expected a lower-case name (a-z, 0-9, _), got {value!r}")
+        return value
+
+    def one_of(self, value: Any, choices: list[str], key: str, what: str) -> int:
+        if not isinstance(value, str) or value not in choices:
+            raise self.fail(key, f"unknown {what} {value!r} (expected one of {', '.join(choices)})")
+        return choices.index(value)
+
+    def object_ref(self, name: Any, key: str) -> int:
+        return self.one_of(name, self.object_names, key, "object")
+
+    def state_ref(self, obj: int, name: Any, key: str) -> int:
+        return self.one_of(name, list(self.object_states[obj]),
+                           key, f"state of object '{self.object_names[obj]}'")
+
+    def state_list(self, obj: int, value: Any, key: str) -> frozenset[int]:
+        items = [value] if isinstance(value, str) else value
+        if not isinstance(items, list) or not items:
+            raise self.fail(key, f"expected a state name or a non-empty list of them, got {value!r}")
+        return frozenset(self.state_ref(obj, v, key) for v in items)
+
+    def condition(self, value: Any, key: str) -> Condition:
+        if value is None:
+            return Condition()
+        if not isinstance(value, dict):
+            raise self.fail(key, "expected a table of object = state(s), e.g. { music = \"listening\" }")
+        terms = []
+        for name, states in value.items():
+            obj = self.object_ref(name, f"{key}.{name}")
+            terms.append((obj, self.state_list(obj, states, f"{key}.{name}")))
+        return Condition(tuple(terms))
+
+    def transitions(self, value: Any, key: str) -> tuple[Transition, ...]:
+        if value is None:
+            return ()
+        if not isinstance(value, dict):
+            raise self.fail(key, "expected a table of object = state, or object = { from = [...], to = state }")
+        out = []
+        for name, target in value.items():
+            k = f"{key}.{name}"
+            obj = self.object_ref(name, k)
+            if isinstance(target, dict):
+                self.only(target, k, {"from", "to"})
+                if "to" not in target:
+                    raise self.fail(k, "missing 'to' (the state to set)")
+                out.append(Transition(obj, self.state_ref(obj, target["to"], k + ".to"),
+                                      self.state_list(obj, target.get("from"), k + ".from")
+                                      if "from" in target else None))
+            else:
+                out.append(Transition(obj, self.state_ref(obj, target, k)))
+        return tuple(out)
+
+    def level_ref(self, name: Any, key: str) -> int:
+        return self.one_of(name, self.level_names, key, "level")
+
+    # -- the sections ----------------------------------------------------------------
+    def build(self) -> Scenario:
+        raw = self.raw
+        self.only(raw, "", {"scenario", "wellbeing", "motivations", "drives", "stimuli",
+                            "levels", "events", "objects", "personality"})
+        head = self.table(raw, "scenario", "scenario")
+        self.only(head, "scenario", {"name", "description"})
+        name = self.ident(head.get("name"), "scenario.name")
+        description = self.string(head, "description", "scenario", default="")
+
+        wb = self.table(raw, "wellbeing", "wellbeing")
+        self.only(wb, "wellbeing", {"ideal", "secure"})
+        ideal = self.number(wb, "ideal", "wellbeing")
+        secure = self.number(wb, "secure", "wellbeing")
+
+        mot = self.table(raw, "motivations", "motivations")
+        self.only(mot, "motivations", {"activation", "order"})
+        activation = self.number(mot, "activation", "motivations", minimum=0.0)
+        order = mot.get("order")
+        if not isinstance(order, list) or not order:
+            raise self.fail("motivations.order", "expected a non-empty list of motivation names")
+        motivations = [self.ident(m, "motivations.order") for m in order]
+        if len(set(motivations)) != len(motivations) or "none" in motivations:
+            raise self.fail("motivations.order", "names must be distinct and not 'none'")
+
+        objects_raw = self.table(raw, "objects", "objects")
+        if not objects_raw:
+            raise self.fail("objects", "expected at least one object")
+        for oname, otable in objects_raw.items():
+            key = f"objects.{oname}"
+            self.ident(oname, key)
+            if not isinstance(otable, dict):
+                raise self.fail(key, "expected a table")
+            states = otable.get("states")
+            if not isinstance(states, list) or not states:
+                raise self.fail(key + ".states", "expected a non-empty list of state names")
+            states = [self.ident(s, key + ".states") for s in states]
+            if len(set(states)) != len(states):
+                raise self.fail(key + ".states", "state names must be distinct")
+            self.object_names.append(oname)
+            self.object_states.append(tuple(states))
+
+        levels_raw = self.table(raw, "levels", "levels", required=False)
+        self.level_names = [self.ident(n, f"levels.{n}") for n in levels_raw]
+        self.drive_names = list(self.table(raw, "drives", "drives"))
+        drives = self.drives(self.table(raw, "drives", "drives"), motivations)
+        actions, objects = self.objects(objects_raw)
+        stimuli = self.stimuli(raw.get("stimuli", []), motivations)
+        levels = self.levels(levels_raw)
+        events = self.events(raw.get("events", []))
+        personality = self.personality(self.table(raw, "personality", "personality", required=False))
+
+        linked = [d.motivation for d in drives]
+        for i, m in enumerate(motivations):
+            if linked.count(i) != 1:
+                raise self.fail("motivations.order", f"motivation {m!r} must be linked to exactly one "
+                                f"drive (eq 12), found {linked.count(i)}")
+        digest = hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()
+        return Scenario(name=name, description=description, source=self.source, digest=digest,
+                        objects=tuple(objects), actions=tuple(actions), drives=tuple(drives),
+                        motivations=tuple(motivations), activation=activation,
+                        stimuli=tuple(stimuli), levels=tuple(levels), events=tuple(events),
+                        wellbeing_ideal=ideal, secure=secure, personality=personality)
+
+    def drives(self, table: dict[str, Any], motivations: list[str]) -> list[DriveSpec]:
+        if not table:
+            raise self.fail("drives", "expected at least one drive")
+        out = []
+        for dname, d in table.items():
+            key = f"drives.{dname}"
+            self.ident(dname, key)
+            if not isinstance(d, dict):
+                raise self.fail(key, "expected a table")
+            self.only(d, key, {"motivation", "weight", "saturation", "growth_per_minute",
+                               "satisfaction_s", "sensed", "initial"})
+            motivation = self.one_of(d.get("motivation"), motivations, key + ".motivation",
+                                     "motivation (from motivations.order)")
+            saturation = self.number(d, "saturation", key, positive=True)
+            sensed = None
+            if "sensed" in d:
+                s = d["sensed"]
+                if not isinstance(s, dict):
+                    raise self.fail(key + ".sensed", "expected { level = ..., gain = ..., reference = ... }")
+                self.only(s, key + ".sensed", {"level", "gain", "reference"})
+                sensed = SensedSpec(self.level_ref(s.get("level"), key + ".sensed.level"),
+                                    self.number(s, "gain", key + ".sensed", positive=True),
+                                    self.number(s, "reference", key + ".sensed"))
+                if "growth_per_minute" in d:
+                    raise self.fail(key + ".growth_per_minute", "a sensed drive does not grow by itself")
+                growth = 0.0
+            else:
+                growth = self.number(d, "growth_per_minute", key, minimum=0.0) / 60.0
+            out.append(DriveSpec(
+                name=dname, motivation=motivation,
+                weight=self.number(d, "weight", key, minimum=0.0),
+                saturation=saturation, growth_per_s=growth,
+                satisfaction_s=self.number(d, "satisfaction_s", key, default=0.0, minimum=0.0),
+                sensed=sensed,
+                initial=self.number(d, "initial", key, default=0.0, minimum=0.0)))
+        return out
+
+    def objects(self, table: dict[str, Any]) -> tuple[list[ActionSpec], list[ObjectSpec]]:
+        actions: list[ActionSpec] = []
+        objects: list[ObjectSpec] = []
+        seen: dict[str, str] = {}
+        for oi, (oname, otable) in enumerate(table.items()):
+            key = f"objects.{oname}"
+            self.only(otable, key, {"states", "initial", "actions"})
+            states = list(self.object_states[oi])
+            initial = self.state_ref(oi, otable.get("initial", states[0]), key + ".initial")
+            local: list[int] = []
+            for aname, a in self.table(otable, "actions", key + ".actions", required=False).items():
+                akey = f"{key}.actions.{aname}"
+                self.ident(aname, akey)
+                if aname in seen:
+                    raise self.fail(akey, f"action name already used by object {seen[aname]!r}; "
+                                          "action names must be unique in a scenario")
+                seen[aname] = oname
+                actions.append(self.action(a, akey, aname, len(actions), oi, len(local)))
+                local.append(len(actions) - 1)
+            objects.append(ObjectSpec(oname, tuple(states), initial, tuple(local)))
+        if not actions:
+            raise self.fail("objects", "expected at least one action on some object")
+        return actions, objects
+
+    def action(self, a: Any, key: str, name: str, index: int, obj: int, local: int) -> ActionSpec:
+        if not isinstance(a, dict):
+            raise self.fail(key, "expected a table")
+        self.only(a, key, {"from", "duration_s", "to", "collateral", "level_rates",
+                           "succeeds_if", "satisfies", "until"})
+        if "from" not in a:
+            raise self.fail(key + ".from", "missing: the states of its object in which it is feasible")
+        from_states = self.state_list(obj, a["from"], key + ".from")
+        outcomes: list[Outcome] = []
+        to = a.get("to")
+        if isinstance(to, str):
+            outcomes.append(Outcome(Condition(), self.state_ref(obj, to, key + ".to")))
+        elif isinstance(to, list):
+            for i, branch in enumerate(to):
+                bkey = f"{key}.to[{i}]"
+                if not isinstance(branch, dict) or "state" not in branch:
+                    raise self.fail(bkey, "expected { when = {...}, state = ... } (when optional)")
+                self.only(branch, bkey, {"when", "state"})
+                outcomes.append(Outcome(self.condition(branch.get("when"), bkey + ".when"),
+                                        self.state_ref(obj, branch["state"], bkey + ".state")))
+            if not outcomes or outcomes[-1].when.terms:
+                raise self.fail(key + ".to", "the last branch must have no 'when' (the default result)")
+        elif to is not None:
+            raise self.fail(key + ".to", "expected a state name or a list of { when, state } branches")
+        rates_raw = a.get("level_rates", {})
+        if not isinstance(rates_raw, dict):
+            raise self.fail(key + ".level_rates", "expected a table of level = rate per minute")
+        rates = tuple((self.level_ref(ln, f"{key}.level_rates.{ln}"),
+                       self.number(rates_raw, ln, key + ".level_rates") / 60.0) for ln in rates_raw)
+        satisfies_raw = a.get("satisfies", [])
+        if not isinstance(satisfies_raw, list):
+            raise self.fail(key + ".satisfies", "expected a list of drive names")
+        satisfies = tuple(self.one_of(d, self.drive_names, key + ".satisfies", "drive")
+                          for d in satisfies_raw)
+        until = None
+        if "until" in a:
+            u = a["until"]
+            if not isinstance(u, dict):
+                raise self.fail(key + ".until", "expected { level = ..., at_least = ... }")
+            self.only(u, key + ".until", {"level", "at_least"})
+            until = LevelTarget(self.level_ref(u.get("level"), key + ".until.level"),
+                                self.number(u, "at_least", key + ".until"))
+        return ActionSpec(
+            name=name, index=index, obj=obj, local=local, from_states=from_states,
+            duration_s=self.number(a, "duration_s", key, minimum=0.0),
+            outcomes=tuple(outcomes),
+            collateral=self.transitions(a.get("collateral"), key + ".collateral"),
+            level_rates=rates,
+            succeeds_if=self.condition(a.get("succeeds_if"), key + ".succeeds_if"),
+            satisfies=satisfies, until=until)
+
+    def stimuli(self, items: Any, motivations: list[str]) -> list[StimulusSpec]:
+        if not isinstance(items, list):
+            raise self.fail("stimuli", "expected an array of [[stimuli]] tables")
+        out = []
+        for i, s in enumerate(items):
+            key = f"stimuli[{i}]"
+            if not isinstance(s, dict):
+                raise self.fail(key, "expected a table")
+            self.only(s, key, {"motivation", "when", "value"})
+            out.append(StimulusSpec(
+                self.one_of(s.get("motivation"), motivations, key + ".motivation", "motivation"),
+                self.condition(s.get("when"), key + ".when"),
+                self.number(s, "value", key)))
+        return out
+
+    def levels(self, table: dict[str, Any]) -> list[LevelSpec]:
+        out = []
+        for lname, lv in table.items():
+            key = f"levels.{lname}"
+            if not isinstance(lv, dict):
+                raise self.fail(key, "expected a table")
+            self.only(lv, key, {"initial", "min", "max", "rate_per_minute", "rates", "depletion"})
+            lo = self.number(lv, "min", key)
+            hi = self.number(lv, "max", key)
+            if hi <= lo:
+                raise self.fail(key + ".max", f"expected max > min ({lo:g}), got {hi:g}")
+            initial = self.number(lv, "initial", key)
+            if not lo <= initial <= hi:
+                raise self.fail(key + ".initial", f"expected a value in [{lo:g}, {hi:g}], got {initial:g}")
+            rates = []
+            rates_raw = lv.get("rates", [])
+            if not isinstance(rates_raw, list):
+                raise self.fail(key + ".rates", "expected a list of { when = {...}, rate_per_minute = ... }")
+            for i, r in enumerate(rates_raw):
+                rkey = f"{key}.rates[{i}]"
+                if not isinstance(r, dict):
+                    raise self.fail(rkey, "expected a table")
+                self.only(r, rkey, {"when", "rate_per_minute"})
+                rates.append(LevelRate(self.condition(r.get("when"), rkey + ".when"),
+                                       self.number(r, "rate_per_minute", rkey) / 60.0))
+            depletion = None
+            if "depletion" in lv:
+                d = lv["depletion"]
+                dkey = key + ".depletion"
+                if not isinstance(d, dict):
+                    raise self.fail(dkey, "expected a table")
+                self.only(d, dkey, {"unless", "set", "inactive_s"})
+                depletion = DepletionSpec(self.condition(d.get("unless"), dkey + ".unless"),
+                                          self.transitions(d.get("set"), dkey + ".set"),
+                                          self.number(d, "inactive_s", dkey, default=0.0, minimum=0.0))
+            out.append(LevelSpec(lname, initial, lo, hi,
+                                 self.number(lv, "rate_per_minute", key, default=0.0) / 60.0,
+                                 tuple(rates), depletion))
+        return out
+
+    def events(self, items: Any) -> list[EventSpec]:
+        if not isinstance(items, list):
+            raise self.fail("events", "expected an array of [[events]] tables")
+        out = []
+        for i, e in enumerate(items):
+            key = f"events[{i}]"
+            if not isinstance(e, dict):
+                raise self.fail(key, "expected a table")
+            self.only(e, key, {"name", "while", "mean_s", "set"})
+            out.append(EventSpec(self.ident(e.get("name"), key + ".name"),
+                                 self.condition(e.get("while"), key + ".while"),
+                                 self.number(e, "mean_s", key, positive=True),
+                                 self.transitions(e.get("set"), key + ".set")))
+        return out
+
+    def personality(self, p: dict[str, Any]) -> Personality:
+        self.only(p, "personality", {"gamma", "initial_q", "temperature_floor", "explore", "exploit"})
+        gamma = self.number(p, "gamma", "personality", default=Personality.gamma, minimum=0.0)
+        if gamma >= 1.0:
+            raise self.fail("personality.gamma", f"expected 0 <= gamma < 1, got {gamma:g}")
+
+        def section(name: str, cls: type, check: Callable[[str, dict[str, Any]], dict[str, Any]]) -> Any:
+            t = self.table(p, name, f"personality.{name}", required=False)
+            self.only(t, f"personality.{name}", {f.name for f in fields(cls)})
+            return cls(**check(f"personality.{name}", t))
+
+        def explore(key: str, t: dict[str, Any]) -> dict[str, Any]:
+            d = ExplorePersonality()
+            out = dict(hours=self.number(t, "hours", key, default=d.hours, minimum=0.0),
+                       delta=self.number(t, "delta", key, default=d.delta, positive=True),
+                       alpha=self.number(t, "alpha", key, default=d.alpha, positive=True),
+                       alpha_hold_updates=self.integer(t, "alpha_hold_updates", key, d.alpha_hold_updates),
+                       alpha_final=self.number(t, "alpha_final", key, default=d.alpha_final, positive=True),
+                       alpha_final_update=self.integer(t, "alpha_final_update", key, d.alpha_final_update))
+            if out["alpha"] > 1 or out["alpha_final"] > 1:
+                raise self.fail(key + ".alpha", "learning rates must be in (0, 1]")
+            if out["alpha_final_update"] < out["alpha_hold_updates"]:
+                raise self.fail(key + ".alpha_final_update", "must be >= alpha_hold_updates")
+            return out
+
+        def exploit(key: str, t: dict[str, Any]) -> dict[str, Any]:
+            d = ExploitPersonality()
+            out = dict(hours=self.number(t, "hours", key, default=d.hours, minimum=0.0),
+                       alpha=self.number(t, "alpha", key, default=d.alpha, minimum=0.0),
+                       temperature=self.number(t, "temperature", key, default=d.temperature, positive=True))
+            if out["alpha"] > 1:
+                raise self.fail(key + ".alpha", "learning rates must be in [0, 1]")
+            return out
+
+        return Personality(
+            gamma=gamma,
+            initial_q=self.number(p, "initial_q", "personality", default=Personality.initial_q),
+            temperature_floor=self.number(p, "temperature_floor", "personality",
+                                          default=Personality.temperature_floor, positive=True),
+            explore=section("explore", ExplorePersonality, explore),
+            exploit=section("exploit", ExploitPersonality, exploit))

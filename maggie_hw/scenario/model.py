@@ -1,0 +1,222 @@
+"""The scenario as validated, index-based data.
+
+A scenario is the robot's whole world as data: objects and their states, the actions on
+each object with their own and collateral transitions, drives, motivations, external
+stimuli, continuous levels (the battery), spontaneous events (a CD that ends) and the
+learning personality. The loader turns a TOML file into these frozen records; everything
+downstream works with integer indices so the hot loops never look names up.
+
+A *state vector* is a tuple of one state index per object, in ``Scenario.objects`` order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+StateVector = tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Condition:
+    """All of ``terms`` hold: each is (object index, allowed state indices)."""
+
+    terms: tuple[tuple[int, frozenset[int]], ...] = ()
+
+    def holds(self, states: Sequence[int]) -> bool:
+        for obj, allowed in self.terms:
+            if states[obj] not in allowed:
+                return False
+        return True
+
+
+@dataclass(frozen=True)
+class Transition:
+    """Set object ``obj`` to ``to``, if it is in one of ``from_states`` (any state when None)."""
+
+    obj: int
+    to: int
+    from_states: frozenset[int] | None = None
+
+    def apply(self, states: list[int]) -> None:
+        if self.from_states is None or states[self.obj] in self.from_states:
+            states[self.obj] = self.to
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One branch of an action's own result: the first branch whose condition holds wins."""
+
+    when: Condition
+    state: int
+
+
+@dataclass(frozen=True)
+class LevelTarget:
+    """An action keeps running until level ``level`` is at least ``at_least``."""
+
+    level: int
+    at_least: float
+
+
+@dataclass(frozen=True)
+class ActionSpec:
+    """One action (skill) of one object."""
+
+    name: str
+    index: int                      # global index over all actions of the scenario
+    obj: int                        # index of the object this action belongs to
+    local: int                      # index within its object's actions
+    from_states: frozenset[int]     # states of its object in which it is feasible
+    duration_s: float
+    outcomes: tuple[Outcome, ...]   # own result; empty = the object's state is unchanged
+    collateral: tuple[Transition, ...]
+    level_rates: tuple[tuple[int, float], ...]   # (level, per-second rate) while it runs
+    succeeds_if: Condition
+    satisfies: tuple[int, ...]      # drive indices satisfied when it succeeds
+    until: LevelTarget | None
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    name: str
+    states: tuple[str, ...]
+    initial: int
+    actions: tuple[int, ...]        # global action indices, in local order
+
+
+@dataclass(frozen=True)
+class SensedSpec:
+    """A drive read off a level: clip(gain * (reference - level), 0, saturation)."""
+
+    level: int
+    gain: float
+    reference: float
+
+
+@dataclass(frozen=True)
+class DriveSpec:
+    name: str
+    motivation: int
+    weight: float                   # its weight in the wellbeing (eq 13)
+    saturation: float
+    growth_per_s: float
+    satisfaction_s: float
+    sensed: SensedSpec | None
+    initial: float = 0.0
+
+
+@dataclass(frozen=True)
+class StimulusSpec:
+    motivation: int
+    when: Condition
+    value: float
+
+
+@dataclass(frozen=True)
+class LevelRate:
+    when: Condition
+    rate_per_s: float
+
+
+@dataclass(frozen=True)
+class DepletionSpec:
+    unless: Condition
+    transitions: tuple[Transition, ...]
+    inactive_s: float
+
+
+@dataclass(frozen=True)
+class LevelSpec:
+    name: str
+    initial: float
+    minimum: float
+    maximum: float
+    default_rate_per_s: float
+    rates: tuple[LevelRate, ...]
+    depletion: DepletionSpec | None
+
+
+@dataclass(frozen=True)
+class EventSpec:
+    """A spontaneous change of the world, memoryless with mean ``mean_s`` while ``while_`` holds."""
+
+    name: str
+    while_: Condition
+    mean_s: float
+    transitions: tuple[Transition, ...]
+
+
+@dataclass(frozen=True)
+class ExplorePersonality:
+    hours: float = 6.0
+    delta: float = 10.0
+    alpha: float = 0.3
+    alpha_hold_updates: int = 200
+    alpha_final: float = 0.13
+    alpha_final_update: int = 300
+
+
+@dataclass(frozen=True)
+class ExploitPersonality:
+    hours: float = 6.0
+    alpha: float = 0.0001
+    temperature: float = 2.0
+
+
+@dataclass(frozen=True)
+class Personality:
+    gamma: float = 0.8
+    initial_q: float = 1.0
+    temperature_floor: float = 0.01
+    explore: ExplorePersonality = field(default_factory=ExplorePersonality)
+    exploit: ExploitPersonality = field(default_factory=ExploitPersonality)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    source: str
+    digest: str                     # sha256 of the normalised content, for saved tables
+    objects: tuple[ObjectSpec, ...]
+    actions: tuple[ActionSpec, ...]
+    drives: tuple[DriveSpec, ...]
+    motivations: tuple[str, ...]    # in tie-break order
+    activation: float
+    stimuli: tuple[StimulusSpec, ...]
+    levels: tuple[LevelSpec, ...]
+    events: tuple[EventSpec, ...]
+    wellbeing_ideal: float
+    secure: float
+    personality: Personality
+
+    @property
+    def inner_states(self) -> tuple[str, ...]:
+        """The inner states: ``none`` (no motivation active) then each motivation."""
+        return ("none",) + self.motivations
+
+    def initial_states(self) -> StateVector:
+        return tuple(o.initial for o in self.objects)
+
+    def object_index(self, name: str) -> int:
+        for i, o in enumerate(self.objects):
+            if o.name == name:
+                return i
+        raise KeyError(name)
+
+    def action_index(self, name: str) -> int:
+        for a in self.actions:
+            if a.name == name:
+                return a.index
+        raise KeyError(name)
+
+    def state_index(self, obj: str, state: str) -> int:
+        return self.objects[self.object_index(obj)].states.index(state)
+
+    def state_names(self, states: Sequence[int]) -> dict[str, str]:
+        return {o.name: o.states[s] for o, s in zip(self.objects, states)}
+
+    def feasible_actions(self, states: Sequence[int]) -> list[int]:
+        """Global indices of every action feasible in ``states``, in scenario order."""
+        return [a.index for a in self.actions if states[a.obj] in a.from_states]

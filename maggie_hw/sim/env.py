@@ -1,0 +1,50 @@
+"""The fast adapter: the world as a Gymnasium-style environment for the decision loop.
+
+``reset(seed)`` starts the scenario's initial world; ``step(action)`` runs the action as a
+jump in simulated time and returns (observation, reward, terminated, truncated, info)
+with reward = Wb after - Wb before (eq 14). The robot never terminates: it lives on.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from maggie_hw.decision.observation import Observation
+from maggie_hw.errors import InfeasibleActionError
+from maggie_hw.scenario.model import Scenario
+from maggie_hw.sim.world import World
+
+REJECTED = "rejected"
+
+
+class SimEnv:
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.world = World(scenario)
+
+    def reset(self, seed: int | np.random.SeedSequence | None = None) -> tuple[Observation, dict[str, Any]]:
+        self.world.reset(np.random.default_rng(seed))
+        return self.world.observation(), {}
+
+    @property
+    def time_s(self) -> float:
+        return self.world.t
+
+    def step(self, action: int) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
+        world = self.world
+        before = world.drive_values()
+        try:
+            result = world.run(action)
+        except InfeasibleActionError as exc:
+            return world.observation(), 0.0, False, False, {"status": REJECTED, "reason": str(exc)}
+        obs = world.observation()
+        reward = world.wellbeing.reward(before, obs.drives)
+        return obs, reward, False, False, {"status": result.status, "reason": result.reason,
+                                           "started_s": result.started_s,
+                                           "ended_s": result.ended_s, "events": result.events}
+
+    def take_metrics(self):
+        """The exact metrics since the last call (see ``World.take_metrics``)."""
+        return self.world.take_metrics()

@@ -1,0 +1,51 @@
+"""Table-3 metrics integrated exactly over time.
+
+Between two breakpoints of the world (a saturation, a rate change, an event) every drive,
+and so the wellbeing, is linear in time; the integral of a linear piece is exact by the
+trapezoid, and the time it spends at or above the secure line is exact by its crossing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+def secure_time(w0: float, w1: float, h: float, secure: float) -> float:
+    """Time within a linear piece from w0 to w1 of length h spent with Wb >= secure."""
+    above0, above1 = w0 >= secure, w1 >= secure
+    if above0 and above1:
+        return h
+    if not above0 and not above1:
+        return 0.0
+    if above0:
+        return h * (w0 - secure) / (w0 - w1)
+    return h * (w1 - secure) / (w1 - w0)
+
+
+@dataclass
+class PhaseMetrics:
+    """Integrals of one phase; the means are derived, never stored."""
+
+    duration_s: float = 0.0
+    wellbeing_integral: float = 0.0
+    secure_s: float = 0.0
+    depletions: int = 0
+    decisions: int = 0
+
+    def add_piece(self, w0: float, w1: float, h: float, secure: float) -> None:
+        self.duration_s += h
+        self.wellbeing_integral += 0.5 * (w0 + w1) * h
+        self.secure_s += secure_time(w0, w1, h, secure)
+
+    @property
+    def wellbeing_mean(self) -> float:
+        return self.wellbeing_integral / self.duration_s if self.duration_s else float("nan")
+
+    @property
+    def secure_fraction(self) -> float:
+        return self.secure_s / self.duration_s if self.duration_s else float("nan")
+
+    def as_dict(self) -> dict[str, float]:
+        return {"wellbeing_mean": self.wellbeing_mean, "secure_fraction": self.secure_fraction,
+                "depletions": float(self.depletions), "decisions": float(self.decisions),
+                "duration_s": self.duration_s}
