@@ -274,6 +274,12 @@ class _Builder:
         events = self.events(raw.get("events", []))
         personality = self.personality(self.table(raw, "personality", "personality", required=False))
 
+        for a in actions:
+            for d in a.satisfies:
+                if drives[d].sensed is not None:
+                    raise self.fail(f"objects.{self.object_names[a.obj]}.actions.{a.name}.satisfies",
+                                    f"drive {drives[d].name!r} is sensed from a level; it is satisfied "
+                                    "by changing that level, not directly")
         linked = [d.motivation for d in drives]
         for i, m in enumerate(motivations):
             if linked.count(i) != 1:

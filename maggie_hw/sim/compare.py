@@ -1,0 +1,55 @@
+"""Many runs of the protocol over seeds and policies, summarised as Table 3 with CIs."""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Sequence
+
+from maggie_hw.decision.schedule import PHASES
+from maggie_hw.scenario.model import Scenario
+from maggie_hw.sim.experiment import RunResult, run_protocol
+from maggie_hw.sim.stats import mean_ci95
+
+Progress = Callable[[str, int], None]
+
+
+def run_many(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
+             hours: dict[str, float] | None = None,
+             progress: Progress | None = None) -> dict[str, list[RunResult]]:
+    """Every policy on the same seeds; ``progress(policy, seed)`` after each run."""
+    out: dict[str, list[RunResult]] = {}
+    for policy in policies:
+        runs = out[policy] = []
+        for seed in seeds:
+            runs.append(run_protocol(scenario, policy, seed, hours=hours))
+            if progress is not None:
+                progress(policy, seed)
+    return out
+
+
+def summarise(runs: Sequence[RunResult]) -> dict[str, dict[str, float]]:
+    """Per phase: mean over runs, with 95 % CI half-widths for Wb and secure time."""
+    phases: dict[str, dict[str, float]] = {}
+    for phase in PHASES:
+        metrics = [r.phases[phase] for r in runs]
+        wb, wb_ci = mean_ci95([m.wellbeing_mean for m in metrics])
+        sec, sec_ci = mean_ci95([m.secure_fraction for m in metrics])
+        phases[phase] = {
+            "wellbeing_mean": wb, "wellbeing_ci95": _clean(wb_ci),
+            "secure_fraction": sec, "secure_fraction_ci95": _clean(sec_ci),
+            "depletions": sum(m.depletions for m in metrics) / len(metrics),
+            "decisions": sum(m.decisions for m in metrics) / len(metrics),
+            "hours": sum(m.duration_s for m in metrics) / len(metrics) / 3600.0,
+        }
+    return phases
+
+
+def _clean(x: float) -> float | None:
+    return None if math.isnan(x) else x
+
+
+def report(scenario: Scenario, results: dict[str, list[RunResult]]) -> dict:
+    """The JSON shape of ``maggie simulate --json``."""
+    seeds = len(next(iter(results.values())))
+    return {"scenario": scenario.name, "seeds": seeds,
+            "results": [{"policy": p, "phases": summarise(runs)} for p, runs in results.items()]}

@@ -1,0 +1,1 @@
+"""Terminal presentation: progress and tables (rich)."""

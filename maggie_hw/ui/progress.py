@@ -1,0 +1,47 @@
+"""Progress of long runs on stderr: a live bar on a terminal, sparse lines otherwise."""
+
+from __future__ import annotations
+
+import sys
+import time
+from types import TracebackType
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+
+class RunProgress:
+    def __init__(self, total: int, enabled: bool = True, label: str = "runs") -> None:
+        self.total = total
+        self.enabled = enabled
+        self.label = label
+        self.done = 0
+        self._live = enabled and sys.stderr.isatty()
+        self._next_line = 0.0
+        self._progress: Progress | None = None
+
+    def __enter__(self) -> "RunProgress":
+        if self._live:
+            self._progress = Progress(TextColumn("{task.description}"), BarColumn(),
+                                      MofNCompleteColumn(), TimeRemainingColumn(),
+                                      console=Console(stderr=True), transient=True)
+            self._progress.start()
+            self._task = self._progress.add_task(self.label, total=self.total)
+        return self
+
+    def advance(self, what: str) -> None:
+        self.done += 1
+        if not self.enabled:
+            return
+        if self._progress is not None:
+            self._progress.update(self._task, advance=1, description=what)
+            return
+        now = time.monotonic()
+        if now >= self._next_line or self.done == self.total:
+            print(f"[{self.done}/{self.total} {self.label}] {what}", file=sys.stderr, flush=True)
+            self._next_line = now + 2.0
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if self._progress is not None:
+            self._progress.stop()

@@ -1,0 +1,31 @@
+"""The Table-3 summary as a Markdown-compatible table (pasteable into the README)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rich import box
+from rich.console import Console
+from rich.table import Table
+
+
+def _pm(value: float, ci: float | None, scale: float = 1.0, digits: int = 3) -> str:
+    text = f"{value * scale:.{digits}f}"
+    return text if ci is None else f"{text} ± {ci * scale:.{digits}f}"
+
+
+def phase_table(report: dict[str, Any], title: str | None = None) -> Table:
+    table = Table(title=title, box=box.MARKDOWN, title_justify="left")
+    for col in ("policy", "phase", "mean Wb", "secure area %", "depletions / run",
+                "decisions / run", "hours"):
+        table.add_column(col, justify="left" if col in ("policy", "phase") else "right")
+    for result in report["results"]:
+        for phase, m in result["phases"].items():
+            table.add_row(result["policy"], phase, _pm(m["wellbeing_mean"], m["wellbeing_ci95"]),
+                          _pm(m["secure_fraction"], m["secure_fraction_ci95"], 100.0, 1),
+                          f"{m['depletions']:.2f}", f"{m['decisions']:.1f}", f"{m['hours']:.2f}")
+    return table
+
+
+def print_phase_table(report: dict[str, Any], title: str | None = None) -> None:
+    Console(width=160, highlight=False).print(phase_table(report, title))
