@@ -62,6 +62,7 @@ class Agent:
         self.rule: PhaseRule = self.rules["explore"]
         self.set_phase(phase)
         self.updates = 0            # completed learning updates, all phases
+        self._last: tuple[Observation | None, int] = (None, 0)
 
     @property
     def phase(self) -> str:
@@ -73,7 +74,13 @@ class Agent:
         self.rule = self.rules[phase]
 
     def inner_state(self, obs: Observation) -> int:
-        return self.motivation.dominant(obs.drives, obs.states)
+        """The dominant motivation for ``obs``; the loop asks twice per observation, so the
+        last answer is kept."""
+        last, inner = self._last
+        if obs is not last:
+            inner = self.motivation.dominant(obs.drives, obs.states)
+            self._last = (obs, inner)
+        return inner
 
     def decide(self, obs: Observation) -> Decision:
         """Select an action for ``obs`` by Boltzmann over the feasible actions (eqs 15-16)."""

@@ -14,8 +14,8 @@ def _pm(value: float, ci: float | None, scale: float = 1.0, digits: int = 3) -> 
     return text if ci is None else f"{text} ± {ci * scale:.{digits}f}"
 
 
-def phase_table(report: dict[str, Any], title: str | None = None) -> Table:
-    table = Table(title=title, box=box.MARKDOWN, title_justify="left")
+def phase_table(report: dict[str, Any]) -> Table:
+    table = Table(box=box.MARKDOWN)
     for col in ("policy", "phase", "mean Wb", "secure area %", "depletions / run",
                 "decisions / run", "hours"):
         table.add_column(col, justify="left" if col in ("policy", "phase") else "right")
@@ -28,4 +28,7 @@ def phase_table(report: dict[str, Any], title: str | None = None) -> Table:
 
 
 def print_phase_table(report: dict[str, Any], title: str | None = None) -> None:
-    Console(width=160, highlight=False).print(phase_table(report, title))
+    console = Console(width=160, highlight=False)
+    if title:
+        console.print(title)
+    console.print(phase_table(report))
