@@ -70,7 +70,7 @@ def test_dance_satisfies_boredom_for_its_satisfaction_time(lab_no_cd_end):
     s = lab_no_cd_end
     w = world(s)
     w.states[s.object_index("music")] = s.state_index("music", "listening")
-    w.grown[BOREDOM] = 20.0
+    w.drives.grown[BOREDOM] = 20.0
     r = w.run(s.action_index("dance"))
     assert r.status == SUCCEEDED and w.t == 60.0
     assert w.drive_values()[BOREDOM] == 0.0
@@ -88,7 +88,7 @@ def test_dance_fails_when_the_music_stops_and_gives_no_effect(lab):
     w = world(s, seed=1)
     w.states[s.object_index("music")] = s.state_index("music", "listening")
     w._schedule_events()
-    w.grown[BOREDOM] = 20.0
+    w.drives.grown[BOREDOM] = 20.0
     r = w.run(s.action_index("dance"))
     assert r.status == FAILED and "success condition" in r.reason
     assert [e.name for e in r.events] == ["cd_ends"]
@@ -105,7 +105,7 @@ def test_stop_satisfies_calm_and_silences_the_music(lab_no_cd_end):
     w = world(s)
     w.states[:] = [s.state_index("player", "near_on"), s.state_index("music", "listening"),
                    s.state_index("dock", "unplugged")]
-    w.grown[CALM] = 15.0
+    w.drives.grown[CALM] = 15.0
     assert w.run(s.action_index("stop")).status == SUCCEEDED
     assert names(w) == {"player": "near_off", "music": "not_listening", "dock": "unplugged"}
     assert w.drive_values()[CALM] == 0.0

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from maggie_hw.decision.drives import Drives
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.errors import InfeasibleActionError
@@ -77,7 +78,7 @@ class World:
         self.scenario = scenario
         self.wellbeing = Wellbeing.of(scenario)
         self._weights = self.wellbeing.weights
-        self._drives = scenario.drives
+        self.drives = Drives(scenario)
         self._levels = scenario.levels
         self._events = scenario.events
         self.reset(rng or np.random.default_rng())
@@ -89,8 +90,8 @@ class World:
         self.t = 0.0
         self.states: list[int] = [o.initial for o in s.objects]
         self.levels: list[float] = [lv.initial for lv in s.levels]
-        self.grown: list[float] = [d.initial for d in s.drives]   # values of growing drives
-        self.frozen_until: list[float] = [0.0] * len(s.drives)
+        self.drives.reset()
+        self.level_rate_fault: dict[int, float] = {}   # injected: level -> forced rate
         self.event_due: list[float] = [INF] * len(s.events)
         self.activity: Activity | None = None
         self.metrics = PhaseMetrics()
@@ -98,14 +99,7 @@ class World:
         self._schedule_events()
 
     def drive_values(self) -> tuple[float, ...]:
-        out = []
-        for i, d in enumerate(self._drives):
-            if d.sensed is None:
-                out.append(self.grown[i])
-            else:
-                raw = d.sensed.gain * (d.sensed.reference - self.levels[d.sensed.level])
-                out.append(min(max(raw, 0.0), d.saturation))
-        return tuple(out)
+        return self.drives.values(self.levels)
 
     def wellbeing_now(self) -> float:
         return self.wellbeing.value(self.drive_values())
@@ -183,6 +177,8 @@ class World:
             for li, r in override:
                 if li == i:
                     rate = r
+            if i in self.level_rate_fault and rate > 0:
+                rate = self.level_rate_fault[i]
             rates.append(rate)
         return rates
 
@@ -211,25 +207,20 @@ class World:
             elif h == INF:
                 self._finish(FAILED, f"{self._levels[tgt.level].name} cannot reach {tgt.at_least:g}")
                 return
-        growth = []
-        for i, d in enumerate(self._drives):
-            g = 0.0
-            if d.sensed is None and d.growth_per_s > 0:
-                if t < self.frozen_until[i] - EPS:
-                    h = min(h, self.frozen_until[i] - t)
-                elif self.grown[i] < d.saturation:
-                    g = d.growth_per_s
-                    h = min(h, (d.saturation - self.grown[i]) / g)
-            growth.append(g)
+        for i, kinks in self.drives.kinks.items():
+            r = rates[i]
+            for k in kinks:
+                if (r < 0 and levels[i] > k + EPS) or (r > 0 and levels[i] < k - EPS):
+                    h = min(h, (k - levels[i]) / r)
+        growth = self.drives.growth_rates(t)
+        h = min(h, self.drives.next_change(t, growth))
         if h == INF:
             raise InfeasibleActionError("the world cannot advance: nothing will ever happen")
         h = max(h, 0.0)
         w0 = self.wellbeing_now()
         for i, lv in enumerate(self._levels):
             levels[i] = min(max(levels[i] + rates[i] * h, lv.minimum), lv.maximum)
-        for i, g in enumerate(growth):
-            if g:
-                self.grown[i] = min(self.grown[i] + g * h, self._drives[i].saturation)
+        self.drives.grow(growth, h)
         self.t = t + h
         self.metrics.add_piece(w0, self.wellbeing_now(), h, self.wellbeing.secure)
         self._breakpoint()
@@ -287,8 +278,7 @@ class World:
         act = self.activity
         if act.success_pending:
             for d in act.action.satisfies:
-                self.grown[d] = 0.0
-                self.frozen_until[d] = self.t + self._drives[d].satisfaction_s
+                self.drives.satisfy(d, self.t)
             self._finish(SUCCEEDED, "")
         else:
             self._finish(FAILED, "success condition did not hold at the end")
