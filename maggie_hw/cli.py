@@ -1,7 +1,8 @@
 """``maggie``: the command line of maggie-hw.
 
-Sub-commands: ``simulate`` (the paper's experiment on the fast simulated lab) and
-``scenario`` (check and describe a scenario file). Errors of maggie-hw are printed as one
+Sub-commands: ``simulate`` (the paper's experiment on the fast simulated lab), ``run``
+(the same experiment through the whole robot stack on a CAN bus), ``hardware-sim`` (the
+lab's emulated boards, as their own process) and ``scenario`` (check a scenario file). Errors of maggie-hw are printed as one
 line on stderr with exit status 2; progress goes to stderr, results to stdout.
 """
 
@@ -14,7 +15,7 @@ import time
 from typing import Sequence
 
 from maggie_hw import __version__
-from maggie_hw.errors import MaggieError
+from maggie_hw.errors import ConfigError, MaggieError
 from maggie_hw.decision.policies import POLICIES
 
 
@@ -45,6 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--compare", action="store_true", help="run all four policies on the same seeds")
     sim.add_argument("--seeds", type=_positive_int, default=10, help="number of runs (seeds) per policy")
     sim.add_argument("--first-seed", type=int, default=0, help="seed of the first run")
+    sim.add_argument("--hours", type=_non_negative, default=None,
+                     help="robot hours of each phase (sets both of the next two)")
     sim.add_argument("--explore-hours", type=_non_negative, default=None,
                      help="robot hours of the explore phase (default: the scenario's personality)")
     sim.add_argument("--exploit-hours", type=_non_negative, default=None,
@@ -52,6 +55,57 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     sim.add_argument("--quiet", action="store_true", help="no progress on stderr")
     sim.set_defaults(func=cmd_simulate)
+
+    run = sub.add_parser(
+        "run", help="run the experiment through drivers, machines and skills on a CAN bus",
+        description="The full robot stack — CAN drivers, object state machines, skills — runs the "
+                    "explore/exploit protocol. With --bus virtual (the default) the lab's boards are "
+                    "emulated in this process on a virtual bus; otherwise the bus comes from "
+                    "python-can's configuration (can.Bus(config_context='maggie'): can.conf, "
+                    "CAN_INTERFACE/CAN_CHANNEL), overridden by -i/-c/-b, e.g. "
+                    "'-i slcan -c /dev/pts/3' against 'maggie hardware-sim --slcan'. "
+                    "Prints the same table as simulate (--json: the same JSON, one policy).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    _add_scenario(run)
+    run.add_argument("--bus", choices=("virtual", "config"), default=None,
+                     help="virtual: emulated boards in this process; config: python-can's "
+                          "configuration (implied by -i/-c) [default: virtual]")
+    run.add_argument("-i", "--interface", help="python-can interface (slcan, socketcan, virtual, ...)")
+    run.add_argument("-c", "--channel", help="python-can channel (/dev/maggie-can, can0, ...)")
+    run.add_argument("-b", "--bitrate", type=int, help="bit rate, for interfaces that set it")
+    run.add_argument("--bus-option", action="append", default=[], metavar="KEY=VALUE",
+                     help="extra keyword for can.Bus, e.g. sleep_after_open=0 (repeatable)")
+    run.add_argument("--policy", choices=POLICIES, default="oql")
+    run.add_argument("--hours", type=_non_negative, default=None,
+                     help="robot hours of each phase (default: the scenario's personality)")
+    run.add_argument("--explore-hours", type=_non_negative, default=None)
+    run.add_argument("--exploit-hours", type=_non_negative, default=None)
+    run.add_argument("--time-scale", type=_positive_float, default=None,
+                     help="robot seconds per wall second (default: 1000 on the virtual lab, 1 on "
+                          "a configured bus; give the same value to hardware-sim)")
+    run.add_argument("--seed", type=int, default=0, help="seed of the agent (and of the virtual lab)")
+    run.add_argument("--can-log", metavar="FILE",
+                     help="record every frame with can.Logger (.log, .asc, .blf, .csv, ...)")
+    run.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    run.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    run.set_defaults(func=cmd_run)
+
+    hw = sub.add_parser(
+        "hardware-sim", help="serve the lab's emulated boards (slcan on a pty, or any bus)",
+        description="Play the robot's hardware — base, battery board, IR board around the simulated "
+                    "lab — until stopped (Ctrl-C or SIGTERM). With --slcan an slcan USB-CAN adapter "
+                    "is emulated on a pseudo-terminal whose path is printed on stdout; the robot "
+                    "opens it with python-can's slcan interface. Otherwise the boards sit on the "
+                    "configured python-can bus.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    _add_scenario(hw)
+    hw.add_argument("--slcan", action="store_true", help="emulate an slcan adapter on a pty")
+    hw.add_argument("-i", "--interface", help="python-can interface, without --slcan")
+    hw.add_argument("-c", "--channel", help="python-can channel, without --slcan")
+    hw.add_argument("--time-scale", type=_positive_float, default=1.0,
+                    help="robot seconds per wall second (the same as the robot's)")
+    hw.add_argument("--seed", type=int, default=0, help="seed of the lab (the CD's random ends)")
+    hw.set_defaults(func=cmd_hardware_sim)
 
     sc = sub.add_parser("scenario", help="validate a scenario file and describe it",
                         description="Load and validate a scenario; print its objects, states and "
@@ -66,6 +120,24 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text}")
     return value
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text}")
+    return value
+
+
+def _phase_hours(args: argparse.Namespace) -> dict[str, float] | None:
+    hours = {}
+    for phase in ("explore", "exploit"):
+        value = getattr(args, f"{phase}_hours")
+        if value is None:
+            value = args.hours
+        if value is not None:
+            hours[phase] = value
+    return hours or None
 
 
 def _non_negative(text: str) -> float:
@@ -84,11 +156,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     policies = list(POLICIES) if args.compare else [args.policy]
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    hours = {k: v for k, v in (("explore", args.explore_hours), ("exploit", args.exploit_hours))
-             if v is not None}
+    hours = _phase_hours(args)
     start = time.perf_counter()
     with RunProgress(len(policies) * len(seeds), enabled=not args.quiet) as progress:
-        results = run_many(scenario, policies, seeds, hours=hours or None,
+        results = run_many(scenario, policies, seeds, hours=hours,
                            progress=lambda policy, seed: progress.advance(f"{policy} seed {seed}"))
     wall = time.perf_counter() - start
     out = report(scenario, results)
@@ -99,6 +170,129 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         robot_h = sum(ph["hours"] for r in out["results"] for ph in r["phases"].values()) * len(seeds)
         print_phase_table(out, title=f"scenario {scenario.name}: {len(seeds)} seeds per policy, "
                                      f"{robot_h:,.0f} robot-hours in {wall:.1f} s")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    import contextlib
+
+    import can
+
+    from maggie_hw.buses import open_configured_bus, parse_bus_options
+    from maggie_hw.clock import ScaledClock, make_clock
+    from maggie_hw.robot.session import open_virtual_lab, robot_on_bus
+    from maggie_hw.scenario import load_scenario
+    from maggie_hw.sim.compare import report
+    from maggie_hw.sim.experiment import run_protocol
+    from maggie_hw.ui.progress import RunProgress
+    from maggie_hw.ui.tables import print_phase_table
+
+    scenario = load_scenario(args.scenario)
+    configured = args.bus == "config" or args.interface or args.channel
+    if args.bus == "virtual" and (args.interface or args.channel):
+        raise ConfigError("--bus virtual emulates its own boards; -i/-c name a configured bus")
+    scale = args.time_scale or (1.0 if configured else 1000.0)
+    clock = make_clock(scale) if configured else ScaledClock(scale)
+    hours = _phase_hours(args)
+    rules = scenario.personality
+    total_s = 3600.0 * sum((hours or {}).get(p, getattr(rules, p).hours) for p in ("explore", "exploit"))
+    options = parse_bus_options(args.bus_option)
+    start = time.perf_counter()
+    with contextlib.ExitStack() as stack:
+        if configured:
+            bus = open_configured_bus(args.interface, args.channel, args.bitrate, **options)
+        else:
+            lab = stack.enter_context(open_virtual_lab(scenario, clock, args.seed))
+            bus = can.Bus(interface="virtual", channel=lab.channel, receive_own_messages=True)
+        stack.callback(bus.shutdown)
+        listeners: list[can.Listener] = []
+        if args.can_log:
+            logger = can.Logger(args.can_log)
+            listeners.append(logger)
+            stack.callback(logger.stop)
+        env = stack.enter_context(robot_on_bus(scenario, bus, clock, listeners))
+        progress = stack.enter_context(RunProgress(total_s, enabled=not args.quiet, label="robot-s"))
+        last = [0.0]
+
+        def on_step(step):
+            progress.advance(f"{step.phase} {scenario.actions[step.decision.action].name} "
+                             f"{step.status}", step.after.time_s - last[0])
+            last[0] = step.after.time_s
+
+        result = run_protocol(scenario, args.policy, args.seed, env=env, hours=hours, on_step=on_step)
+        drops = env.drivers.drops.snapshot()
+    wall = time.perf_counter() - start
+    out = report(scenario, {args.policy: [result]})
+    out["bus"] = "virtual" if not configured else (args.interface or "configured")
+    out["time_scale"] = scale
+    out["dropped_frames"] = drops
+    if args.json:
+        json.dump(out, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        robot_h = sum(ph["hours"] for ph in out["results"][0]["phases"].values())
+        print_phase_table(out, title=f"scenario {scenario.name} on the {out['bus']} bus: "
+                                     f"{robot_h:.1f} robot-hours in {wall:.1f} s (time scale {scale:g}); "
+                                     f"dropped frames: {drops or 'none'}")
+    return 0
+
+
+def cmd_hardware_sim(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+    import uuid
+
+    import can
+    import numpy as np
+
+    from maggie_hw.buses import open_configured_bus
+    from maggie_hw.clock import make_clock
+    from maggie_hw.protocol import Codec
+    from maggie_hw.scenario import load_scenario
+    from maggie_hw.sim.experiment import seeds_for
+    from maggie_hw.sim.hardware import LabHardware
+    from maggie_hw.sim.slcan_pty import SlcanPtyAdapter
+    from maggie_hw.sim.world import World
+
+    scenario = load_scenario(args.scenario)
+    clock = make_clock(args.time_scale)
+    world_seed, _ = seeds_for(args.seed)
+    world = World(scenario, np.random.default_rng(world_seed))
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    buses: list[can.BusABC] = []
+    notifiers: list[can.Notifier] = []
+    adapter = None
+    try:
+        if args.slcan:
+            channel = f"maggie-hw-{uuid.uuid4().hex[:8]}"
+            board_bus = can.Bus(interface="virtual", channel=channel)
+            adapter_bus = can.Bus(interface="virtual", channel=channel)
+            buses += [board_bus, adapter_bus]
+            adapter = SlcanPtyAdapter(adapter_bus)
+            notifiers.append(can.Notifier(adapter_bus, [adapter]))
+            adapter.start_bridge()
+        else:
+            board_bus = open_configured_bus(args.interface, args.channel)
+            buses.append(board_bus)
+        hardware = LabHardware(board_bus, Codec(), clock, world)
+        notifiers.append(can.Notifier(board_bus, [hardware.listener]))
+        hardware.start_hardware()
+        where = adapter.path if adapter else f"{board_bus.channel_info}"
+        print(where, flush=True)
+        print(f"maggie hardware-sim: lab boards on {where} (time scale {args.time_scale:g}); "
+              "Ctrl-C to stop", file=sys.stderr, flush=True)
+        while not stop.wait(0.2):
+            pass
+        hardware.stop_hardware()
+    finally:
+        for n in notifiers:
+            n.stop()
+        if adapter is not None:
+            adapter.stop_bridge()
+        for b in buses:
+            b.shutdown()
     return 0
 
 

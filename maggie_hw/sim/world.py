@@ -164,7 +164,7 @@ class World:
                 return
             self._piece(until_s)
 
-    def _level_rates(self) -> list[float]:
+    def level_rates(self) -> list[float]:
         act = self.activity
         override = act.action.level_rates if act is not None and act.stage == "timed" else ()
         rates = []
@@ -191,7 +191,7 @@ class World:
             h = min(h, act.stage_end_s - t)
         for due in self.event_due:
             h = min(h, due - t)
-        rates = self._level_rates()
+        rates = self.level_rates()
         levels = self.levels
         for i, lv in enumerate(self._levels):
             r = rates[i]

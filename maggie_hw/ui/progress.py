@@ -11,7 +11,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 
 class RunProgress:
-    def __init__(self, total: int, enabled: bool = True, label: str = "runs") -> None:
+    def __init__(self, total: float, enabled: bool = True, label: str = "runs") -> None:
         self.total = total
         self.enabled = enabled
         self.label = label
@@ -29,16 +29,16 @@ class RunProgress:
             self._task = self._progress.add_task(self.label, total=self.total)
         return self
 
-    def advance(self, what: str) -> None:
-        self.done += 1
+    def advance(self, what: str, amount: float = 1) -> None:
+        self.done += amount
         if not self.enabled:
             return
         if self._progress is not None:
-            self._progress.update(self._task, advance=1, description=what)
+            self._progress.update(self._task, advance=amount, description=what)
             return
         now = time.monotonic()
-        if now >= self._next_line or self.done == self.total:
-            print(f"[{self.done}/{self.total} {self.label}] {what}", file=sys.stderr, flush=True)
+        if now >= self._next_line or self.done >= self.total:
+            print(f"[{self.done:g}/{self.total:g} {self.label}] {what}", file=sys.stderr, flush=True)
             self._next_line = now + 2.0
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,

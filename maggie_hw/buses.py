@@ -1,0 +1,52 @@
+"""Opening buses — for entry points only; library code is always handed a bus.
+
+The bus comes from python-can's own configuration (``can.Bus(config_context="maggie")``:
+the ``[maggie]`` section of ``can.conf``, or ``CAN_INTERFACE`` / ``CAN_CHANNEL`` /
+``CAN_BITRATE``), overridden by whatever the command line names. ``virtual``, ``slcan``
+and ``socketcan`` are all one configuration away.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import can
+
+from maggie_hw.errors import ConfigError
+
+
+def parse_bus_options(options: Sequence[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs; values that read as numbers or booleans become them."""
+    out: dict[str, Any] = {}
+    for item in options:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"bus option {item!r}: expected KEY=VALUE")
+        low = value.lower()
+        if low in ("true", "false"):
+            out[key] = low == "true"
+        else:
+            try:
+                out[key] = int(value)
+            except ValueError:
+                try:
+                    out[key] = float(value)
+                except ValueError:
+                    out[key] = value
+    return out
+
+
+def open_configured_bus(interface: str | None = None, channel: str | None = None,
+                        bitrate: int | None = None, **options: Any) -> can.BusABC:
+    kwargs = dict(options)
+    if interface:
+        kwargs["interface"] = interface
+    if channel:
+        kwargs["channel"] = channel
+    if bitrate:
+        kwargs["bitrate"] = bitrate
+    try:
+        return can.Bus(config_context="maggie", **kwargs)
+    except (can.CanError, ValueError, OSError, ImportError) as exc:
+        where = ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
+        raise ConfigError(f"cannot open the CAN bus ({where}): {exc}") from None

@@ -1,0 +1,25 @@
+"""Driver of the battery acquisition board: level, voltage, current, charger contact."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from maggie_hw.drivers.board import BoardDriver
+from maggie_hw.drivers.events import BatteryStatus
+
+
+class BatteryDriver(BoardDriver):
+    board = "BATTERY"
+    messages = ("BATTERY_Status",)
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.status: BatteryStatus | None = None
+
+    def _on_status(self, values: dict[str, Any], t: float) -> None:
+        status = BatteryStatus(values["Level"], values["Voltage"], values["Current"],
+                               values["Charger"] == "plugged", t)
+        last = self.status
+        self.status = status
+        if last is None or (status.level, status.plugged) != (last.level, last.plugged):
+            self.sink(status)

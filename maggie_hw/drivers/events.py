@@ -1,0 +1,66 @@
+"""What the drivers tell the control loop: decoded, typed events.
+
+Listener callbacks run on the Notifier's thread; they only decode a frame and put one of
+these records on the loop's queue. Everything else happens on the loop's own thread.
+Every event carries the bus time it was received at.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+# Board health, as heartbeat supervision sees it.
+ABSENT = "absent"      # no heartbeat seen yet
+READY = "ready"        # operational heartbeats arriving
+LOST = "lost"          # heartbeat missing for 3 periods
+FAULT = "fault"        # heartbeat says stopped or faulty
+RESET = "reset"        # a boot-up heartbeat after the board had been seen: it restarted
+
+
+@dataclass(frozen=True)
+class BoardHealth:
+    board: str
+    state: str
+    detail: str
+    t: float
+
+
+@dataclass(frozen=True)
+class BaseStatus:
+    nav: str               # idle, moving, arrived, failed, dancing, halted
+    location: str          # elsewhere, near_player, at_dock
+    seq: int
+    ack: str               # none, accepted, refused
+    t: float
+
+
+@dataclass(frozen=True)
+class BatteryStatus:
+    level: float           # %
+    voltage: float
+    current: float
+    plugged: bool
+    t: float
+
+
+@dataclass(frozen=True)
+class IrAck:
+    seq: int
+    ok: bool
+    t: float
+
+
+@dataclass(frozen=True)
+class SoundLevel:
+    db: float
+    t: float
+
+
+@dataclass(frozen=True)
+class BusFault:
+    kind: str              # error_frame, send_failed, listener_error
+    detail: str
+    t: float
+
+
+Event = BoardHealth | BaseStatus | BatteryStatus | IrAck | SoundLevel | BusFault

@@ -1,0 +1,45 @@
+"""The robot's drivers on one bus, sharing one event queue and one drop counter.
+
+Library code: it is handed a bus (any ``can.BusABC``) and gives back its listeners for the
+caller's Notifier; it never opens a bus or starts a Notifier itself.
+"""
+
+from __future__ import annotations
+
+import queue
+
+import can
+
+from maggie_hw.clock import Clock
+from maggie_hw.drivers import BatteryDriver, BusMonitor, IrDriver, MobileBaseDriver, PcHeartbeat
+from maggie_hw.drivers.board import BoardDriver
+from maggie_hw.drivers.events import Event
+from maggie_hw.protocol import Codec, DropCounter
+
+
+class RobotDrivers:
+    def __init__(self, bus: can.BusABC, clock: Clock, codec: Codec | None = None) -> None:
+        self.bus = bus
+        self.clock = clock
+        self.codec = codec or Codec()
+        self.events: "queue.SimpleQueue[Event]" = queue.SimpleQueue()
+        self.drops = DropCounter()
+        sink = self.events.put
+        self.base = MobileBaseDriver(bus, self.codec, clock, sink, self.drops)
+        self.battery = BatteryDriver(bus, self.codec, clock, sink, self.drops)
+        self.ir = IrDriver(bus, self.codec, clock, sink, self.drops)
+        self.monitor = BusMonitor(self.codec, clock, sink, self.drops)
+        self.pc = PcHeartbeat(bus, self.codec)
+
+    @property
+    def boards(self) -> dict[str, BoardDriver]:
+        return {"BASE": self.base, "BATTERY": self.battery, "IR": self.ir}
+
+    @property
+    def listeners(self) -> list[can.Listener]:
+        return [self.base, self.battery, self.ir, self.monitor]
+
+    def poll(self) -> None:
+        """Heartbeat supervision of every board."""
+        for board in self.boards.values():
+            board.poll()
