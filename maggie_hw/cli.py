@@ -107,6 +107,13 @@ def build_parser() -> argparse.ArgumentParser:
     hw.add_argument("--seed", type=int, default=0, help="seed of the lab (the CD's random ends)")
     hw.set_defaults(func=cmd_hardware_sim)
 
+    dg = sub.add_parser("diagrams", help="write Mermaid diagrams of the state machines",
+                        description="Draw the skill lifecycle and one machine per scenario object, "
+                                    "from the machines the robot runs, as a Markdown page.")
+    _add_scenario(dg)
+    dg.add_argument("-o", "--output", help="file to write (default: stdout)")
+    dg.set_defaults(func=cmd_diagrams)
+
     sc = sub.add_parser("scenario", help="validate a scenario file and describe it",
                         description="Load and validate a scenario; print its objects, states and "
                                     "actions. Exit status 2 with the file, key and line on error.")
@@ -293,6 +300,20 @@ def cmd_hardware_sim(args: argparse.Namespace) -> int:
             adapter.stop_bridge()
         for b in buses:
             b.shutdown()
+    return 0
+
+
+def cmd_diagrams(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from maggie_hw.fsm.diagrams import machines_page
+    from maggie_hw.scenario import load_scenario
+
+    page = machines_page(load_scenario(args.scenario))
+    if args.output:
+        Path(args.output).write_text(page, encoding="utf-8")
+    else:
+        sys.stdout.write(page)
     return 0
 
 

@@ -40,3 +40,35 @@ def lab_no_cd_end() -> Scenario:
 @pytest.fixture(scope="session")
 def glass() -> Scenario:
     return load_scenario(GLASS)
+
+
+# -- hardware in the loop ------------------------------------------------------------------
+import contextlib  # noqa: E402
+
+import can  # noqa: E402
+
+from maggie_hw.clock import ScaledClock  # noqa: E402
+from maggie_hw.robot.session import open_virtual_lab, robot_on_bus  # noqa: E402
+
+
+@contextlib.contextmanager
+def hil(scenario, scale: float, seed: int = 0, sniff: list | None = None):
+    """The robot stack on a virtual bus against the emulated lab; yields (env, hardware).
+
+    With ``sniff`` a list, a third bus on the channel records every frame on the wire."""
+    clock = ScaledClock(scale)
+    with open_virtual_lab(scenario, clock, seed) as lab:
+        bus = can.Bus(interface="virtual", channel=lab.channel)
+        sniffer = notifier = None
+        if sniff is not None:
+            sniffer = can.Bus(interface="virtual", channel=lab.channel)
+            notifier = can.Notifier(sniffer, [sniff.append])
+        try:
+            with robot_on_bus(scenario, bus, clock) as env:
+                env.reset()
+                yield env, lab.hardware
+        finally:
+            if notifier is not None:
+                notifier.stop()
+                sniffer.shutdown()
+            bus.shutdown()

@@ -9,6 +9,8 @@ control loop — owns them.
 
 from __future__ import annotations
 
+from typing import Any
+
 from transitions import Machine
 
 from maggie_hw.scenario.model import Scenario, StateVector
@@ -28,14 +30,16 @@ def perceive_trigger(state: str) -> str:
 
 
 class ObjectMachines:
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, machine_cls: type[Machine] = Machine,
+                 **machine_kwargs: Any) -> None:
+        """``machine_cls`` / ``machine_kwargs``: e.g. GraphMachine to draw the same machines."""
         self.scenario = scenario
         self.models: list[ObjectState] = []
         self.machines: list[Machine] = []
         for obj in scenario.objects:
             model = ObjectState(obj.name)
-            machine = Machine(model=model, states=list(obj.states), initial=obj.states[obj.initial],
-                              auto_transitions=False, ignore_invalid_triggers=False)
+            machine = machine_cls(model=model, states=list(obj.states), initial=obj.states[obj.initial],
+                                  auto_transitions=False, ignore_invalid_triggers=False, **machine_kwargs)
             for target in obj.states:
                 others = [s for s in obj.states if s != target]
                 if others:

@@ -12,7 +12,7 @@ can never apply them.
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable
 
 from transitions import EventData, Machine
 
@@ -33,14 +33,15 @@ TRANSITIONS = [
 class SkillRun:
     state: str
 
-    def __init__(self, action: str, on_success: Callable[[], None] | None = None) -> None:
+    def __init__(self, action: str, on_success: Callable[[], None] | None = None,
+                 machine_cls: type[Machine] = Machine, **machine_kwargs: Any) -> None:
         self.action = action
         self.reason = ""
         self._on_success = on_success
         self.effects_applied = 0
-        self.machine = Machine(model=self, states=STATES, transitions=TRANSITIONS, initial=PENDING,
-                               auto_transitions=False, send_event=True,
-                               after_state_change="_keep_reason")
+        self.machine = machine_cls(model=self, states=STATES, transitions=TRANSITIONS,
+                                   initial=PENDING, auto_transitions=False, send_event=True,
+                                   after_state_change="_keep_reason", **machine_kwargs)
         self.machine.on_enter_succeeded("_apply_effects")
 
     def _keep_reason(self, event: EventData) -> None:

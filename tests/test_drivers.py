@@ -1,0 +1,142 @@
+"""Drivers on their own: decoding into events, counting drops, heartbeat supervision.
+
+Frames are handed to the listeners directly and time is stepped by a manual clock, so
+every period boundary is exact."""
+
+import can
+import pytest
+
+from maggie_hw.clock import ManualClock
+from maggie_hw.drivers.events import (ABSENT, FAULT, LOST, READY, RESET, BaseStatus, BatteryStatus,
+                                      BoardHealth, IrAck, SoundLevel)
+from maggie_hw.protocol import Codec
+from maggie_hw.robot.stack import RobotDrivers
+
+codec = Codec()
+
+
+class Recorder(can.BusABC):
+    """A bus that keeps what is sent to it (stands in for the wire)."""
+
+    def __init__(self):
+        super().__init__(channel="rec")
+        self.sent = []
+
+    def send(self, msg, timeout=None):
+        self.sent.append(msg)
+
+    def _recv_internal(self, timeout):
+        return None, False
+
+
+@pytest.fixture
+def rig():
+    clock = ManualClock()
+    bus = Recorder()
+    drivers = RobotDrivers(bus, clock, codec)
+    yield clock, bus, drivers
+    drivers.pc.stop_beating()
+
+
+def feed(drivers, name, **signals):
+    msg = codec.encode(name, **signals)
+    for listener in drivers.listeners:
+        listener.on_message_received(msg)
+
+
+def drain(drivers):
+    out = []
+    while not drivers.events.empty():
+        out.append(drivers.events.get_nowait())
+    return out
+
+
+def hb(drivers, board, state="operational", fault="ok"):
+    feed(drivers, f"{board}_Heartbeat", NodeState=state, Fault=fault)
+
+
+def test_status_frames_become_events_only_on_change(rig):
+    clock, bus, d = rig
+    feed(d, "BASE_Status", NavState="moving", Location="elsewhere", Seq=1, Ack="accepted")
+    feed(d, "BASE_Status", NavState="moving", Location="elsewhere", Seq=1, Ack="accepted")
+    feed(d, "BATTERY_Status", Level=80.0, Voltage=26.0, Current=-1.5, Charger="unplugged")
+    feed(d, "IR_Sound", Level=68.0)
+    feed(d, "IR_Sound", Level=68.0)
+    feed(d, "IR_Ack", Seq=4, Result="ok")
+    ev = drain(d)
+    assert [type(e) for e in ev] == [BaseStatus, BatteryStatus, SoundLevel, IrAck]
+    assert ev[0].nav == "moving" and ev[1].level == 80.0 and not ev[1].plugged
+    assert ev[2].db == 68.0 and ev[3].ok
+
+
+def test_commands_are_encoded_with_the_dbc(rig):
+    clock, bus, d = rig
+    seq = d.base.go_to("player")
+    seq2 = d.ir.send_code("stop")
+    name, values = codec.decode(bus.sent[0])
+    assert name == "BASE_Command" and values["Command"] == "go_to" and values["Target"] == "player"
+    assert values["Seq"] == seq
+    assert codec.decode(bus.sent[1]) == ("IR_Send", {"Code": "stop", "Seq": seq2})
+
+
+def test_bad_frames_are_counted_and_dropped(rig):
+    clock, bus, d = rig
+    frames = [can.Message(arbitration_id=0x55, data=b"\x01", is_extended_id=False),
+              can.Message(arbitration_id=387, data=b"\x00", is_extended_id=False),
+              can.Message(arbitration_id=387, data=b"\xff\xff" + bytes(5), is_extended_id=False),
+              can.Message(arbitration_id=386, data=bytes([77, 0, 0, 0]), is_extended_id=False)]
+    for msg in frames:
+        for listener in d.listeners:
+            listener.on_message_received(msg)
+    assert drain(d) == []
+    assert d.drops.snapshot() == {"unknown_id": 1, "wrong_length": 1, "out_of_range": 2}
+
+
+def test_heartbeat_supervision(rig):
+    clock, bus, d = rig
+    base = d.base
+    assert base.health == ABSENT
+    clock.advance(10.0)                    # nothing seen yet: absent is not lost
+    base.poll()
+    assert base.health == ABSENT and drain(d) == []
+    hb(d, "BASE", "boot_up")               # first boot-up: not a reset
+    hb(d, "BASE")
+    assert base.health == READY
+    assert [(e.board, e.state) for e in drain(d)] == [("BASE", READY)]
+    clock.advance(0.29)                    # under 3 periods (0.3 s): not yet lost
+    base.poll()
+    assert base.health == READY
+    clock.advance(0.02)
+    base.poll()
+    ev = drain(d)
+    assert base.health == LOST and [e.state for e in ev] == [LOST]
+    hb(d, "BASE", "boot_up")               # it comes back by rebooting: a reset, reported
+    assert base.health == RESET
+    hb(d, "BASE")
+    assert base.health == READY
+    assert [e.state for e in drain(d)] == [RESET, READY]
+    hb(d, "BASE", fault="fault")
+    assert base.health == FAULT
+    assert isinstance(drain(d)[0], BoardHealth)
+
+
+def test_pc_heartbeat_uses_send_periodic():
+    bus = can.Bus(interface="virtual", channel="pc-hb-test", receive_own_messages=False)
+    listener_bus = can.Bus(interface="virtual", channel="pc-hb-test")
+    try:
+        drivers = RobotDrivers(bus, ManualClock(), codec)
+        drivers.pc.start_beating()
+        frames = []
+        import time
+        deadline = time.monotonic() + 2.0
+        while len(frames) < 4 and time.monotonic() < deadline:
+            msg = listener_bus.recv(timeout=0.5)
+            if msg is not None:
+                frames.append(codec.decode(msg))
+        drivers.pc.stop_beating()
+        assert frames[0] == ("PC_Heartbeat", {"NodeState": "boot_up", "Fault": "ok"})
+        assert all(f == ("PC_Heartbeat", {"NodeState": "operational", "Fault": "ok"}) for f in frames[1:])
+        assert len(frames) == 4
+    finally:
+        bus.shutdown()
+        listener_bus.shutdown()

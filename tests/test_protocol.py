@@ -1,0 +1,71 @@
+"""The shipped DBC: complete, strict, documented; decoding checks length, enums and ranges."""
+
+import subprocess
+import sys
+
+import can
+import pytest
+
+from maggie_hw.protocol import OUT_OF_RANGE, UNKNOWN_ID, WRONG_LENGTH, Codec, FrameRejected, load_database
+
+
+def test_dbc_has_every_node_and_message():
+    db = load_database()
+    assert sorted(n.name for n in db.nodes) == ["BASE", "BATTERY", "IR", "PC"]
+    names = {m.name for m in db.messages}
+    assert names == {"PC_Heartbeat", "BASE_Heartbeat", "BATTERY_Heartbeat", "IR_Heartbeat",
+                     "BASE_Command", "BASE_Status", "BATTERY_Status", "IR_Send", "IR_Ack", "IR_Sound"}
+    for m in db.messages:
+        assert m.comment, f"{m.name} has no comment"
+        assert m.senders, f"{m.name} has no sender"
+    for name in ("PC_Heartbeat", "BASE_Heartbeat", "BATTERY_Heartbeat", "IR_Heartbeat",
+                 "BASE_Status", "BATTERY_Status", "IR_Sound"):
+        assert db.get_message_by_name(name).cycle_time == 100
+    nav = db.get_message_by_name("BASE_Status").get_signal_by_name("NavState")
+    assert {str(v) for v in nav.choices.values()} == {"idle", "moving", "arrived", "failed",
+                                                      "dancing", "halted"}
+
+
+def test_cantools_dump_shows_it_cleanly():
+    from importlib import resources
+    path = resources.files("maggie_hw") / "maggie.dbc"
+    out = subprocess.run([sys.executable, "-m", "cantools", "dump", str(path)],
+                         capture_output=True, text=True, check=True)
+    assert "BASE_Status" in out.stdout and "Cycle time:     100 ms" in out.stdout
+    assert out.stderr == ""
+
+
+def test_round_trip_every_message():
+    c = Codec()
+    samples = {
+        "PC_Heartbeat": dict(NodeState="operational", Fault="ok"),
+        "BASE_Command": dict(Command="dance", Target="none", Duration=60.0, Seq=7),
+        "BASE_Status": dict(NavState="arrived", Location="near_player", Seq=7, Ack="accepted"),
+        "BATTERY_Status": dict(Level=87.25, Voltage=26.3, Current=-1.5, Charger="unplugged"),
+        "IR_Send": dict(Code="play", Seq=3),
+        "IR_Ack": dict(Seq=3, Result="error"),
+        "IR_Sound": dict(Level=68.0),
+    }
+    for name, signals in samples.items():
+        decoded_name, values = c.decode(c.encode(name, **signals))
+        assert decoded_name == name
+        assert values == pytest.approx(signals) if name == "BATTERY_Status" else values == signals
+
+
+def test_encoding_is_strict():
+    with pytest.raises(Exception):
+        Codec().encode("BATTERY_Status", Level=120.0, Voltage=1.0, Current=0.0, Charger="plugged")
+
+
+@pytest.mark.parametrize("arb, data, reason", [
+    (0x123, b"\x00", UNKNOWN_ID),
+    (387, b"\x00\x00\x00", WRONG_LENGTH),
+    (387, bytes(9)[:8], WRONG_LENGTH),
+    (387, b"\xff\xff" + bytes(5), OUT_OF_RANGE),          # 655.35 %
+    (386, bytes([200, 0, 0, 0]), OUT_OF_RANGE),           # undefined navigation state
+    (516, bytes([0, 1]), OUT_OF_RANGE),                   # IR code 0 is not defined
+])
+def test_rejected_frames_say_why(arb, data, reason):
+    with pytest.raises(FrameRejected) as err:
+        Codec().decode(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+    assert err.value.reason == reason
