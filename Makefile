@@ -15,12 +15,15 @@ $(STAMP): pyproject.toml
 
 run: $(STAMP)
 	$(BIN)/maggie simulate --compare
+	$(BIN)/maggie run --hours 1 --time-scale 1000
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
 	$(BIN)/python bench/sim_speed.py
+	$(BIN)/python bench/can_stack.py
+	$(BIN)/python bench/agreement.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

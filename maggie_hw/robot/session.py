@@ -67,6 +67,16 @@ def robot_on_bus(scenario: Scenario, bus: can.BusABC, clock: Clock,
         notifier.stop()
 
 
-def run_robot_session(scenario: Scenario, env: RobotEnv, policy: str, seed: int,
-                      hours: dict[str, float] | None, on_step: StepHook | None = None) -> RunResult:
-    return run_protocol(scenario, policy, seed, env=env, hours=hours, on_step=on_step)
+def run_on_virtual_lab(scenario: Scenario, policy: str, seed: int, hours: dict[str, float] | None,
+                       time_scale: float, on_step: StepHook | None = None) -> RunResult:
+    """One protocol run through the whole stack against the emulated lab, time-scaled."""
+    from maggie_hw.clock import ScaledClock
+
+    clock = ScaledClock(time_scale)
+    with open_virtual_lab(scenario, clock, seed) as lab:
+        bus = can.Bus(interface="virtual", channel=lab.channel)
+        try:
+            with robot_on_bus(scenario, bus, clock) as env:
+                return run_protocol(scenario, policy, seed, env=env, hours=hours, on_step=on_step)
+        finally:
+            bus.shutdown()

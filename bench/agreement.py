@@ -1,0 +1,65 @@
+"""Do the robot stack over CAN and the fast simulator agree? Secure-area time, same seeds.
+
+    python bench/agreement.py [--seeds N] [--hours H] [--time-scale S] [--policy P]
+
+Runs ``maggie run`` (drivers, machines, skills, emulated boards on a virtual bus, time-scaled)
+and ``maggie simulate`` on the same scenario, policy and seeds, and compares the secure-area
+fraction per phase: means with 95 % CIs over seeds, the difference and Welch's t. The runs
+are not expected to be step-for-step identical (the CAN path has real latency, so decision
+points shift by milliseconds of wall time); they should agree within sampling error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+from maggie_hw.robot.session import run_on_virtual_lab
+from maggie_hw.scenario import load_scenario
+from maggie_hw.sim.experiment import run_protocol
+from maggie_hw.sim.stats import mean_ci95
+
+
+def welch(a: list[float], b: list[float]) -> float:
+    ma, mb = sum(a) / len(a), sum(b) / len(b)
+    va = sum((x - ma) ** 2 for x in a) / (len(a) - 1)
+    vb = sum((x - mb) ** 2 for x in b) / (len(b) - 1)
+    return (ma - mb) / math.sqrt(va / len(a) + vb / len(b))
+
+
+def compare(seeds: int, hours: float, scale: float, policy: str = "oql") -> dict:
+    scenario = load_scenario("lab")
+    h = {"explore": hours, "exploit": hours}
+    sim = [run_protocol(scenario, policy, s, hours=h) for s in range(seeds)]
+    t0 = time.perf_counter()
+    hil = [run_on_virtual_lab(scenario, policy, s, h, scale) for s in range(seeds)]
+    wall = time.perf_counter() - t0
+    out = {"wall_s": wall}
+    for phase in ("explore", "exploit"):
+        a = [r.phases[phase].secure_fraction for r in hil]
+        b = [r.phases[phase].secure_fraction for r in sim]
+        out[phase] = {"can": mean_ci95(a), "sim": mean_ci95(b), "t": welch(a, b)}
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", type=int, default=8)
+    p.add_argument("--hours", type=float, default=2.0, help="robot hours of each phase")
+    p.add_argument("--time-scale", type=float, default=1000.0)
+    p.add_argument("--policy", default="oql")
+    a = p.parse_args()
+    out = compare(a.seeds, a.hours, a.time_scale, a.policy)
+    print(f"agreement: {a.policy}, {a.seeds} seeds, {a.hours:g} h + {a.hours:g} h, CAN stack at "
+          f"time scale {a.time_scale:g} ({out['wall_s']:.0f} s wall)")
+    for phase in ("explore", "exploit"):
+        r = out[phase]
+        (mc, cc), (ms, cs) = r["can"], r["sim"]
+        print(f"  {phase}: secure area {100 * mc:.1f} ± {100 * cc:.1f} % over CAN, "
+              f"{100 * ms:.1f} ± {100 * cs:.1f} % simulated; difference {100 * (mc - ms):+.1f} points, "
+              f"Welch t = {r['t']:+.2f}")
+
+
+if __name__ == "__main__":
+    main()
