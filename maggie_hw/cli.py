@@ -107,6 +107,37 @@ def build_parser() -> argparse.ArgumentParser:
     hw.add_argument("--seed", type=int, default=0, help="seed of the lab (the CD's random ends)")
     hw.set_defaults(func=cmd_hardware_sim)
 
+    rp = sub.add_parser("report", help="Table 3 from a decision log",
+                        description="Sum a maggied decision log's exact per-step integrals per phase "
+                                    "and print the Table-3 summary (mean Wb, secure-area time, "
+                                    "depletions, decisions).")
+    rp.add_argument("log", help="decisions.sqlite of a maggied state directory")
+    rp.add_argument("--json", action="store_true", help="print exactly one JSON object")
+    rp.set_defaults(func=cmd_report)
+
+    pl = sub.add_parser("plot", help="figures from a decision log (PNG, matplotlib)",
+                        description="Write the paper's Fig 4/5 (Q-values per object state for each "
+                                    "dominant motivation), wellbeing over time with the secure area "
+                                    "shaded, and drives over time.")
+    pl.add_argument("log", help="decisions.sqlite of a maggied state directory")
+    _add_scenario(pl)
+    pl.add_argument("-o", "--out-dir", default="plots", help="directory for the PNG files")
+    pl.set_defaults(func=cmd_plot)
+
+    co = sub.add_parser("console", help="operate a running maggied through its control socket",
+                        description="Client of maggied's control socket. 'watch' is a live view of "
+                                    "drives, motivations, object states, the current skill, Wb and "
+                                    "the boards.")
+    co.add_argument("action", choices=("status", "watch", "phase", "estop", "release", "pause",
+                                       "resume", "qtable", "save"))
+    co.add_argument("value", nargs="?", help="for 'phase': explore or exploit")
+    co.add_argument("--socket", default=None,
+                    help="control socket (default: $MAGGIE_SOCKET or /run/maggie/control.sock)")
+    co.add_argument("--json", action="store_true", help="print the raw JSON reply")
+    co.add_argument("--count", type=int, default=0, help="watch: stop after this many frames")
+    co.add_argument("--interval", type=float, default=0.5, help="watch: seconds between frames")
+    co.set_defaults(func=cmd_console)
+
     dg = sub.add_parser("diagrams", help="write Mermaid diagrams of the state machines",
                         description="Draw the skill lifecycle and one machine per scenario object, "
                                     "from the machines the robot runs, as a Markdown page.")
@@ -301,6 +332,51 @@ def cmd_hardware_sim(args: argparse.Namespace) -> int:
         for b in buses:
             b.shutdown()
     return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.service.report import report_from_log
+    from maggie_hw.ui.tables import print_phase_table
+
+    log = DecisionLog(args.log, create=False)
+    try:
+        out = report_from_log(log)
+    finally:
+        log.close()
+    if args.json:
+        json.dump(out, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print_phase_table(out, title=f"{args.log}: scenario {out['scenario']}")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from maggie_hw.scenario import load_scenario
+    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.service.plots import plot_all
+
+    log = DecisionLog(args.log, create=False)
+    try:
+        scenario = load_scenario(args.scenario if args.scenario != "lab" else (log.scenario or "lab"))
+        for path in plot_all(log, scenario, Path(args.out_dir)):
+            print(path)
+    finally:
+        log.close()
+    return 0
+
+
+def cmd_console(args: argparse.Namespace) -> int:
+    import os
+
+    from maggie_hw.ui.console import run_console
+
+    path = args.socket or os.environ.get("MAGGIE_SOCKET", "/run/maggie/control.sock")
+    return run_console(path, args.action, args.value, as_json=args.json, count=args.count,
+                       interval=args.interval)
 
 
 def cmd_diagrams(args: argparse.Namespace) -> int:

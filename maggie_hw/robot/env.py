@@ -13,7 +13,8 @@ the wellbeing metrics are integrated along the way.
 from __future__ import annotations
 
 import queue
-from typing import Any
+import threading
+from typing import Any, Callable
 
 from maggie_hw.clock import Clock
 from maggie_hw.decision.drives import Drives
@@ -58,6 +59,10 @@ class RobotEnv:
         level = scenario.levels[0] if scenario.levels else None
         self._inactive_s = level.depletion.inactive_s if level and level.depletion else 0.0
         self.current: SkillRun | None = None
+        self.current_skill: Skill | None = None
+        self.estop = threading.Event()          # latched until released
+        self._cancel_reason: str | None = None
+        self.on_pump: Callable[[], None] | None = None   # e.g. the systemd watchdog ping
 
     # -- the environment interface --------------------------------------------------------
     @property
@@ -101,10 +106,16 @@ class RobotEnv:
         run = SkillRun(spec.name, on_success=lambda: self._satisfy(spec.satisfies))
         self.current = run
         started = self.time_s
+        mark = self._integrals()
         if before.states[spec.obj] not in spec.from_states:
             run.refuse(reason=f"{spec.name} is not feasible in {self.machines.state_names()}")
-            return before, 0.0, False, False, self._info(run, started)
+            return before, 0.0, False, False, self._info(run, started, mark)
+        if self.estop.is_set():
+            run.cancel(reason="e-stop engaged")
+            return before, 0.0, False, False, self._info(run, started, mark)
         skill = self.skills[spec.name](spec, self.drivers, self.perception)
+        self.current_skill = skill
+        self._cancel_reason = None
         run.launch()
         self.perception.depleted = False
         failure = skill.begin(self.clock.now())
@@ -113,7 +124,10 @@ class RobotEnv:
         depleted = False
         while not run.done:
             now = self.clock.now()
-            if self.perception.depleted:
+            if self._cancel_reason is not None:
+                run.cancel(reason=self._cancel_reason)
+                self.drivers.base.halt()
+            elif self.perception.depleted:
                 depleted = True
                 run.fail(reason="battery depleted")
             elif lost := self._lost.intersection(skill.boards):
@@ -137,22 +151,38 @@ class RobotEnv:
         after = self.observation()
         reward = self.wellbeing.reward(before.drives, after.drives)
         self.current = None
-        return after, reward, False, False, self._info(run, started)
+        self.current_skill = None
+        info = self._info(run, started, mark)
+        info["depleted"] = depleted
+        return after, reward, False, False, info
 
-    def cancel_current(self, reason: str) -> None:
-        """Cancel the running skill (operator, e-stop): no effects; the base is halted."""
-        run = self.current
-        if run is not None and run.state == "running":
-            run.cancel(reason=reason)
-            self.drivers.base.halt()
+    def request_cancel(self, reason: str) -> None:
+        """Ask the running skill to cancel (any thread): no effects, the base halted."""
+        self._cancel_reason = reason
+
+    def engage_estop(self) -> None:
+        """E-stop (any thread): halt the base at once, cancel the skill, latch until released."""
+        self.estop.set()
+        self.drivers.base.halt()
+        self.request_cancel("e-stop")
+
+    def release_estop(self) -> None:
+        self.estop.clear()
 
     def close(self) -> None:
         self.drivers.pc.stop_beating()
 
     # -- internals ------------------------------------------------------------------------
-    def _info(self, run: SkillRun, started: float) -> dict[str, Any]:
+    def _integrals(self) -> tuple[float, float, float]:
+        self._advance_drives()
+        m = self.metrics
+        return m.wellbeing_integral, m.secure_s, m.duration_s
+
+    def _info(self, run: SkillRun, started: float, mark: tuple[float, float, float]) -> dict[str, Any]:
+        wb, sec, dur = (b - a for a, b in zip(mark, self._integrals()))
         return {"status": run.state, "reason": run.reason, "started_s": started,
-                "ended_s": self.time_s, "effects_applied": run.effects_applied}
+                "ended_s": self.time_s, "effects_applied": run.effects_applied,
+                "wb_integral": wb, "secure_s": sec, "duration_s": dur}
 
     def _satisfy(self, drives: tuple[int, ...]) -> None:
         self._advance_drives()
@@ -172,6 +202,8 @@ class RobotEnv:
         """Wait for one event (at most ``robot_timeout``), then handle everything queued."""
         ev = self.clock.get(self.drivers.events, robot_timeout)
         self.drivers.poll()
+        if self.on_pump is not None:
+            self.on_pump()
         while ev is not None:
             self._handle(ev, skill)
             try:

@@ -49,14 +49,19 @@ def bundled_scenarios() -> list[str]:
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
 
 
-def load_scenario(spec: str | Path | None = None) -> Scenario:
-    """Load a scenario by bundled name (``"lab"``) or by path to a TOML file."""
+def load_scenario(spec: str | Path | None = None, personality: dict[str, Any] | None = None,
+                  personality_source: str = "") -> Scenario:
+    """Load a scenario by bundled name (``"lab"``) or by path to a TOML file.
+
+    ``personality`` overrides keys of the scenario's ``[personality]`` table (a service
+    configuration does this); the result is validated like the file itself."""
     if spec is None:
         spec = DEFAULT_SCENARIO
     path = Path(spec)
     if path.suffix != ".toml" and str(spec) in bundled_scenarios():
         res = resources.files("maggie_hw") / "scenarios" / f"{spec}.toml"
-        return parse_scenario(res.read_text(encoding="utf-8"), source=f"<bundled {spec}.toml>")
+        return parse_scenario(res.read_text(encoding="utf-8"), source=f"<bundled {spec}.toml>",
+                              personality=personality, personality_source=personality_source)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -64,10 +69,19 @@ def load_scenario(spec: str | Path | None = None) -> Scenario:
                             + ", ".join(bundled_scenarios()) + ")") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(str(spec), "", f"cannot read: {exc}") from None
-    return parse_scenario(text, source=str(path))
+    return parse_scenario(text, source=str(path), personality=personality,
+                          personality_source=personality_source)
 
 
-def parse_scenario(text: str, source: str = "<string>") -> Scenario:
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def parse_scenario(text: str, source: str = "<string>", personality: dict[str, Any] | None = None,
+                   personality_source: str = "") -> Scenario:
     """Parse and validate scenario TOML ``text``; ``source`` names it in errors."""
     try:
         raw = tomllib.loads(text)
@@ -75,6 +89,9 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         m = re.search(r"line (\d+)", str(exc))
         raise ScenarioError(source, "", f"not valid TOML: {exc}",
                             line=int(m.group(1)) if m else None) from None
+    if personality:
+        raw["personality"] = _merge(raw.get("personality", {}), personality)
+        source = f"{source} with the [personality] of {personality_source or 'the configuration'}"
     return _Builder(raw, text, source).build()
 
 

@@ -1,0 +1,1 @@
+"""The robot service ``maggied``: durable learning, decision log, control socket, systemd."""

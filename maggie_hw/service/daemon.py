@@ -1,0 +1,350 @@
+"""``maggied``: the robot's decision loop as a systemd service.
+
+perceive -> dominant motivation -> select -> run skill -> effects -> reward -> update, forever.
+Every completed update is on disk before the next skill starts; every step is a row of the
+decision log; the control socket lets an operator watch and steer; systemd hears READY once
+the boards answer, WATCHDOG from the loop itself, and STATUS with what the robot is doing.
+SIGTERM cancels the running skill, halts the base, writes a snapshot and exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import can
+import numpy as np
+
+from maggie_hw import __version__
+from maggie_hw.buses import open_configured_bus
+from maggie_hw.clock import make_clock
+from maggie_hw.decision.agent import Agent
+from maggie_hw.decision.observation import Observation
+from maggie_hw.decision.qtables import ObjectQTables
+from maggie_hw.errors import ConfigError, MaggieError, StateFileError
+from maggie_hw.robot.env import RobotEnv
+from maggie_hw.robot.session import open_virtual_lab, robot_on_bus
+from maggie_hw.scenario import load_scenario
+from maggie_hw.service.config import ServiceConfig, load_config
+from maggie_hw.service.control import ControlServer
+from maggie_hw.service.decision_log import DecisionLog
+from maggie_hw.service.journal import LearningStore
+from maggie_hw.service.notify import SystemdNotifier
+
+DECISION_LOG = "decisions.sqlite"
+STATUS_EVERY_S = 0.25
+
+
+class Service:
+    def __init__(self, cfg: ServiceConfig, fresh: bool = False, hours: float | None = None,
+                 print_updates: bool = False) -> None:
+        self.cfg = cfg
+        self.fresh = fresh
+        self.stop_after_s = None if hours is None else hours * 3600.0
+        self.print_updates = print_updates
+        self.scenario = load_scenario(cfg.scenario, cfg.personality, cfg.source)
+        self.stop = threading.Event()
+        self.paused = threading.Event()
+        self.notifier = SystemdNotifier()
+        self._lock = threading.Lock()
+        self._status: dict[str, Any] = {"state": "starting"}
+        self._requests: list[tuple[str, Any, threading.Event, dict[str, Any]]] = []
+        self._last_status = 0.0
+        self.env: RobotEnv | None = None
+
+    # -- state ----------------------------------------------------------------------------
+    def _open_state(self) -> tuple[Agent, LearningStore]:
+        state_dir = Path(self.cfg.state_dir)
+        state_dir.mkdir(parents=True, exist_ok=True)
+        probe = Agent(self.scenario, self.cfg.policy, np.random.default_rng(0))
+        store = LearningStore(state_dir, probe, self.cfg.snapshot_every)
+        if self.fresh and store.exists():
+            moved = store.set_aside(time.strftime("%Y%m%dT%H%M%S"))
+            print("maggied: --fresh: previous state kept as " + ", ".join(map(str, moved)),
+                  file=sys.stderr)
+        progress = store.open()
+        # A fresh random stream per life of the service, reproducible from seed and progress.
+        probe.rng = np.random.default_rng([self.cfg.seed, progress.updates])
+        return probe, store
+
+    # -- the loop ---------------------------------------------------------------------------
+    def run(self) -> int:
+        agent, store = self._open_state()
+        self.agent, self.store = agent, store
+        print(f"maggied {__version__}: scenario {self.scenario.name}, policy {agent.policy.name}, "
+              f"resumed at update {store.progress.updates} ({store.replayed} replayed from the journal), "
+              f"phase {agent.phase}", flush=True)
+        log = DecisionLog(Path(self.cfg.state_dir) / DECISION_LOG, self.scenario.name)
+        control = ControlServer(self.cfg.socket, self._handle_request)
+        try:
+            with contextlib.ExitStack() as stack:
+                stack.callback(store.close)
+                stack.callback(log.close)
+                env = self.env = stack.enter_context(self._robot(stack))
+                env.on_pump = self._on_pump
+                control.start_serving()
+                stack.callback(control.stop_serving)
+                obs, _ = env.reset(timeout_s=10.0)
+                self._publish(obs)
+                self.notifier.ready(self._status_line())
+                print("maggied: ready", flush=True)
+                self._loop(env, agent, store, log, obs)
+                store.snapshot()
+                self.notifier.stopping()
+        finally:
+            self.notifier.close()
+        print(f"maggied: stopped at update {store.progress.updates}", flush=True)
+        return 0
+
+    def _robot(self, stack: contextlib.ExitStack):
+        cfg = self.cfg
+        clock = make_clock(cfg.time_scale)
+        if cfg.hardware == "sim":
+            lab = stack.enter_context(open_virtual_lab(self.scenario, clock, cfg.seed))
+            bus = can.Bus(interface="virtual", channel=lab.channel)
+        else:
+            bus = open_configured_bus(**cfg.bus)
+        stack.callback(bus.shutdown)
+        return robot_on_bus(self.scenario, bus, clock)
+
+    def _loop(self, env: RobotEnv, agent: Agent, store: LearningStore, log: DecisionLog,
+              obs: Observation) -> None:
+        explore_h = self.scenario.personality.explore.hours
+        start_robot = store.progress.robot_s - env.time_s
+        while not self.stop.is_set():
+            robot_s = start_robot + env.time_s
+            if self.stop_after_s is not None and robot_s >= self.stop_after_s:
+                break
+            if self.paused.is_set() or env.estop.is_set():
+                env._pump(env.clock.scale * 0.05)
+                obs = env.observation()
+                continue
+            phase = agent.phase
+            decision = agent.decide(obs)
+            after, reward, _, _, info = env.step(decision.action)
+            update = None
+            explore_s = store.progress.explore_s + (info["duration_s"] if phase == "explore" else 0.0)
+            robot_s = start_robot + env.time_s
+            if self.cfg.auto_exploit and phase == "explore" and explore_s >= explore_h * 3600.0:
+                agent.set_phase("exploit")
+            if info["status"] in ("succeeded", "failed"):
+                update = agent.learn(obs, decision.action, reward, after)
+                store.append(update, agent.phase, explore_s, robot_s)
+                if self.print_updates:
+                    print(f"durable {update.index}", flush=True)
+            else:
+                store.progress.explore_s, store.progress.robot_s = explore_s, robot_s
+                if agent.phase != phase:
+                    store.snapshot(phase=agent.phase)
+            log.record(self._row(obs, decision, info, reward, after, phase, update))
+            obs = after
+            self._publish(obs)
+
+    def _row(self, obs, decision, info, reward, after, phase, update) -> dict[str, Any]:
+        s = self.scenario
+        agent = self.agent
+        wb = agent.wellbeing
+        mots = agent.motivation.motivations(obs.drives, obs.states)
+        row = {
+            "time_s": obs.time_s, "duration_s": info["duration_s"], "phase": phase,
+            "drives": {d.name: v for d, v in zip(s.drives, obs.drives)},
+            "drives_after": {d.name: v for d, v in zip(s.drives, after.drives)},
+            "motivations": dict(zip(s.motivations, mots)),
+            "dominant": s.inner_states[decision.inner],
+            "states": s.state_names(obs.states), "states_after": s.state_names(after.states),
+            "action": s.actions[decision.action].name, "status": info["status"],
+            "reason": info.get("reason", ""), "reward": reward,
+            "wellbeing": wb.value(obs.drives), "wellbeing_after": wb.value(after.drives),
+            "wb_integral": info["wb_integral"], "secure_s": info["secure_s"],
+            "depleted": int(bool(info.get("depleted"))),
+            "update_index": None, "q_object": None, "q_inner": None, "q_state": None, "q_after": None,
+        }
+        if update is not None:
+            spec = s.actions[update.action]
+            obj = s.objects[spec.obj]
+            row.update(update_index=update.index, q_object=obj.name,
+                       q_inner=s.inner_states[update.inner],
+                       q_state=obj.states[update.states[spec.obj]], q_after=update.q_after)
+        return row
+
+    # -- status, requests (loop thread) -----------------------------------------------------
+    def _on_pump(self) -> None:
+        self.notifier.watchdog()
+        with self._lock:
+            requests, self._requests = self._requests, []
+        for name, arg, done, reply in requests:
+            try:
+                if name == "phase":
+                    self.agent.set_phase(arg)
+                    self.store.snapshot(phase=arg)
+                    reply["phase"] = arg
+                elif name == "save":
+                    self.store.snapshot()
+                    reply["saved"] = str(self.store.snapshot_path)
+                    reply["updates"] = self.store.progress.updates
+            except MaggieError as exc:
+                reply["error"] = str(exc)
+        if requests and self.env is not None:
+            self._publish(self.env.observation())   # the status shows the change at once
+        for _, _, done, _ in requests:
+            done.set()
+        now = time.monotonic()
+        if now - self._last_status >= STATUS_EVERY_S and self.env is not None:
+            self._publish(self.env.observation())
+
+    def _publish(self, obs: Observation) -> None:
+        env, agent, s = self.env, self.agent, self.scenario
+        self._last_status = time.monotonic()
+        mots = agent.motivation.motivations(obs.drives, obs.states)
+        run, skill = env.current, env.current_skill
+        skill_info = None
+        if run is not None and skill is not None:
+            d = skill.spec.duration_s
+            progress = min(1.0, (env.clock.now() - skill.started) / d) if d > 0 else None
+            skill_info = {"action": run.action, "state": run.state, "progress": progress}
+        wb = agent.wellbeing.value(obs.drives)
+        status = {
+            "state": "paused" if self.paused.is_set() else ("estop" if env.estop.is_set() else "running"),
+            "phase": agent.phase, "updates": agent.updates, "robot_s": obs.time_s,
+            "drives": {d.name: v for d, v in zip(s.drives, obs.drives)},
+            "motivations": dict(zip(s.motivations, mots)),
+            "drive_motivation": {d.name: s.motivations[d.motivation] for d in s.drives},
+            "dominant": s.inner_states[agent.inner_state(obs)],
+            "states": s.state_names(obs.states), "skill": skill_info,
+            "wellbeing": wb, "secure": s.secure, "estop": env.estop.is_set(),
+            "paused": self.paused.is_set(), "boards": dict(env.health),
+            "dropped_frames": env.drivers.drops.snapshot(),
+        }
+        with self._lock:
+            self._status = status
+        self.notifier.status(self._status_line())
+
+    def _status_line(self) -> str:
+        st = self._status
+        skill = (st.get("skill") or {}).get("action", "-")
+        return (f"{st.get('phase', '?')}: dominant {st.get('dominant', '?')}, skill {skill}, "
+                f"Wb {st.get('wellbeing', float('nan')):.2f}, {st.get('updates', 0)} updates")
+
+    # -- control socket (its own threads) ---------------------------------------------------
+    def _handle_request(self, req: dict[str, Any]) -> dict[str, Any]:
+        cmd = req["cmd"]
+        env = self.env
+        if cmd == "status":
+            with self._lock:
+                return {"status": dict(self._status)}
+        if cmd == "pause":
+            self.paused.set()
+            return {"paused": True}
+        if cmd == "resume":
+            self.paused.clear()
+            return {"paused": False}
+        if cmd == "estop":
+            env.engage_estop()
+            return {"estop": True}
+        if cmd == "release":
+            env.release_estop()
+            return {"estop": False}
+        if cmd == "qtable":
+            return {"qtable": qtable_dump(self.agent)}
+        if cmd == "phase":
+            phase = req.get("phase")
+            if phase not in ("explore", "exploit"):
+                raise ConfigError(f'"phase" must be "explore" or "exploit", got {phase!r}')
+            return self._ask_loop("phase", phase)
+        if cmd == "save":
+            return self._ask_loop("save", None)
+        raise ConfigError(f"unknown command {cmd!r}")
+
+    def _ask_loop(self, name: str, arg: Any) -> dict[str, Any]:
+        done, reply = threading.Event(), {}
+        with self._lock:
+            self._requests.append((name, arg, done, reply))
+        if not done.wait(10.0):
+            raise MaggieError(f"the decision loop did not take the {name} request in time")
+        if "error" in reply:
+            raise MaggieError(reply["error"])
+        return reply
+
+
+def qtable_dump(agent: Agent) -> dict[str, Any]:
+    """Q-values of every feasible (inner, object state, action), by name."""
+    tables = agent.policy.tables
+    s = agent.scenario
+    if not isinstance(tables, ObjectQTables):
+        return {"kind": getattr(tables, "kind", None), "note": "only object tables are dumped by name"}
+    out: dict[str, Any] = {}
+    for oi, obj in enumerate(s.objects):
+        per_inner = {}
+        for ii, inner in enumerate(s.inner_states):
+            per_state = {}
+            for si, state in enumerate(obj.states):
+                per_state[state] = {s.actions[obj.actions[a]].name: float(tables.tables[oi][ii, si, a])
+                                    for a in agent.layout.local_feasible[oi][si]}
+            per_inner[inner] = per_state
+        out[obj.name] = per_inner
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="maggied",
+        description="Maggie's decision service: runs perceive -> select -> skill -> learn forever, "
+                    "keeping every completed learning update on disk. Under systemd it notifies "
+                    "READY, WATCHDOG and STATUS. SIGTERM stops it cleanly.")
+    p.add_argument("--config", help="TOML configuration (see maggie_hw/service/config.py; "
+                                    "default /etc/maggie/maggied.toml if it exists)")
+    p.add_argument("--hardware", choices=("can", "sim"),
+                   help="sim: emulated boards in this process; can: the configured bus")
+    p.add_argument("--state-dir", help="journal, snapshot and decision log directory")
+    p.add_argument("--socket", help="control socket path")
+    p.add_argument("--time-scale", type=float, help="robot seconds per wall second (sim only)")
+    p.add_argument("--fresh", action="store_true",
+                   help="start learning from scratch: the existing state files are renamed aside")
+    p.add_argument("--hours", type=float, help="stop after this many robot hours (default: never)")
+    p.add_argument("--print-updates", action="store_true",
+                   help="print 'durable N' on stdout once update N is on disk")
+    p.add_argument("--version", action="version", version=f"maggied {__version__}")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        path = args.config
+        if path is None and Path("/etc/maggie/maggied.toml").exists():
+            path = "/etc/maggie/maggied.toml"
+        cfg = load_config(path)
+        for key in ("hardware", "state_dir", "socket", "time_scale"):
+            value = getattr(args, key)
+            if value is not None:
+                setattr(cfg, key, Path(value) if key in ("state_dir", "socket") else value)
+        if cfg.time_scale != 1.0 and cfg.hardware != "sim":
+            raise ConfigError(f"{cfg.source}: time_scale {cfg.time_scale:g} needs the simulated "
+                              "hardware; the real robot runs in real time")
+        service = Service(cfg, fresh=args.fresh, hours=args.hours, print_updates=args.print_updates)
+
+        def on_term(signum, frame):
+            service.stop.set()
+            if service.env is not None:
+                service.env.request_cancel("service stopping")
+
+        signal.signal(signal.SIGTERM, on_term)
+        signal.signal(signal.SIGINT, on_term)
+        return service.run()
+    except StateFileError as exc:
+        print(f"maggied: error: {exc}\nmaggied: nothing was overwritten; to start learning from "
+              "scratch run with --fresh (the old files are kept aside)", file=sys.stderr)
+        return 2
+    except MaggieError as exc:
+        print(f"maggied: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

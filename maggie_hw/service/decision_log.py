@@ -1,0 +1,90 @@
+"""The decision log: one SQLite row per step, from which reports and plots are computed.
+
+Each row holds what the robot perceived, what it chose, what came of it and the exact
+wellbeing integrals of the step, so ``maggie report`` reproduces Table 3 without any
+other file, and ``maggie plot`` redraws the Q-values from the updates the rows carry.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+from typing import Any, Iterator
+
+from maggie_hw.errors import StateFileError
+
+SCHEMA_VERSION = 1
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS steps (
+    id INTEGER PRIMARY KEY,
+    time_s REAL NOT NULL,            -- robot time when the step started
+    duration_s REAL NOT NULL,
+    phase TEXT NOT NULL,
+    drives TEXT NOT NULL,            -- JSON {drive: value} before the step
+    drives_after TEXT NOT NULL,
+    motivations TEXT NOT NULL,       -- JSON {motivation: value} before the step
+    dominant TEXT NOT NULL,
+    states TEXT NOT NULL,            -- JSON {object: state} before the step
+    states_after TEXT NOT NULL,
+    action TEXT NOT NULL,
+    status TEXT NOT NULL,
+    reason TEXT NOT NULL,
+    reward REAL NOT NULL,
+    wellbeing REAL NOT NULL,
+    wellbeing_after REAL NOT NULL,
+    wb_integral REAL NOT NULL,       -- integral of Wb over the step (exact)
+    secure_s REAL NOT NULL,          -- time of the step with Wb >= secure
+    depleted INTEGER NOT NULL,
+    update_index INTEGER,            -- the learning update it caused, if any
+    q_object TEXT, q_inner TEXT, q_state TEXT, q_after REAL
+);
+"""
+
+
+class DecisionLog:
+    def __init__(self, path: str | Path, scenario_name: str = "", create: bool = True) -> None:
+        self.path = Path(path)
+        if not create and not self.path.exists():
+            raise StateFileError(f"{self.path}: no such decision log")
+        try:
+            self.db = sqlite3.connect(self.path)
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=NORMAL")
+            self.db.executescript(SCHEMA)
+            row = self.db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
+        except sqlite3.DatabaseError as exc:
+            raise StateFileError(f"{self.path}: not a decision log ({exc})") from None
+        if row is None:
+            if not create:
+                raise StateFileError(f"{self.path}: not a maggie-hw decision log")
+            self.db.execute("INSERT INTO meta VALUES ('schema', ?), ('scenario', ?)",
+                            (str(SCHEMA_VERSION), scenario_name))
+            self.db.commit()
+        elif row[0] != str(SCHEMA_VERSION):
+            raise StateFileError(f"{self.path}: decision log schema {row[0]}, expected {SCHEMA_VERSION}")
+
+    @property
+    def scenario(self) -> str:
+        row = self.db.execute("SELECT value FROM meta WHERE key='scenario'").fetchone()
+        return row[0] if row else ""
+
+    def record(self, row: dict[str, Any]) -> None:
+        values = {k: (json.dumps(v) if isinstance(v, (dict, list)) else v) for k, v in row.items()}
+        cols = ", ".join(values)
+        marks = ", ".join("?" for _ in values)
+        self.db.execute(f"INSERT INTO steps ({cols}) VALUES ({marks})", tuple(values.values()))
+        self.db.commit()
+
+    def rows(self) -> Iterator[dict[str, Any]]:
+        cur = self.db.execute("SELECT * FROM steps ORDER BY id")
+        names = [d[0] for d in cur.description]
+        for r in cur:
+            row = dict(zip(names, r))
+            for k in ("drives", "drives_after", "motivations", "states", "states_after"):
+                row[k] = json.loads(row[k])
+            yield row
+
+    def close(self) -> None:
+        self.db.close()

@@ -1,0 +1,179 @@
+"""Operating the service: the control socket, e-stop latching, systemd notifications,
+the decision log's report and plots, and a torn journal tail."""
+
+import json
+import os
+import socket
+import stat
+import time
+
+import pytest
+
+from maggie_hw.cli import main
+from maggie_hw.service.control import request
+from service_helpers import Daemon, run_to_end, write_config
+
+
+def ask(path, payload):
+    return request(path, payload, timeout=10)
+
+
+def updates(path):
+    return ask(path, {"cmd": "status"})["status"]["updates"]
+
+
+def wait_until(predicate, timeout=10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.fixture
+def daemon(tmp_path):
+    config = write_config(tmp_path, time_scale="500")
+    d = Daemon(config)
+    d.wait_for("maggied: ready")
+    yield d, tmp_path / "ctl.sock", tmp_path / "state"
+    if d.proc.poll() is None:
+        assert d.terminate() == 0
+
+
+def test_every_command_and_bad_requests(daemon):
+    d, sock, state = daemon
+    assert stat.S_IMODE(os.stat(sock).st_mode) == 0o660
+    st = ask(sock, {"cmd": "status"})
+    assert st["ok"] and st["status"]["boards"] == {"BASE": "ready", "BATTERY": "ready", "IR": "ready"}
+    assert set(st["status"]["states"]) == {"player", "music", "dock"}
+    assert ask(sock, {"cmd": "pause"}) == {"ok": True, "paused": True}
+    time.sleep(0.3)
+    n = updates(sock)
+    time.sleep(0.5)
+    assert updates(sock) <= n + 1                     # at most the skill that was running
+    assert ask(sock, {"cmd": "resume"}) == {"ok": True, "paused": False}
+    assert wait_until(lambda: updates(sock) > n + 1)
+    assert ask(sock, {"cmd": "phase", "phase": "exploit"}) == {"ok": True, "phase": "exploit"}
+    assert ask(sock, {"cmd": "status"})["status"]["phase"] == "exploit"
+    q = ask(sock, {"cmd": "qtable"})["qtable"]
+    assert set(q) == {"player", "music", "dock"} and "go_to_player" in q["player"]["fun"]["far"]
+    saved = ask(sock, {"cmd": "save"})
+    assert saved["ok"] and saved["saved"].endswith("qtables.npz")
+    # bad requests get an error reply; the service goes on
+    bad = ask(sock, {"cmd": "phase", "phase": "dream"})
+    assert not bad["ok"] and "explore" in bad["error"]
+    assert ask(sock, {"cmd": "fly"})["error"].startswith("unknown command 'fly'")
+    assert not ask(sock, ["status"])["ok"]
+    with socket.socket(socket.AF_UNIX) as s:
+        s.connect(str(sock))
+        s.sendall(b"{not json\n")
+        reply = json.loads(s.makefile().readline())
+    assert not reply["ok"] and "malformed JSON" in reply["error"]
+    with socket.socket(socket.AF_UNIX) as s:           # a client that vanishes mid-request
+        s.connect(str(sock))
+        s.sendall(b'{"cmd": "sta')
+    with socket.socket(socket.AF_UNIX) as s:           # several requests on one connection
+        s.connect(str(sock))
+        s.sendall(b'{"cmd": "status"}\n{"cmd": "resume"}\n')
+        f = s.makefile()
+        assert json.loads(f.readline())["ok"] and json.loads(f.readline())["paused"] is False
+    assert ask(sock, {"cmd": "status"})["ok"] and d.proc.poll() is None
+
+
+def test_estop_latches_until_released(daemon):
+    d, sock, state = daemon
+    assert wait_until(lambda: updates(sock) > 2)
+    assert ask(sock, {"cmd": "estop"}) == {"ok": True, "estop": True}
+    time.sleep(0.3)
+    st = ask(sock, {"cmd": "status"})["status"]
+    assert st["estop"] and st["state"] == "estop"
+    n = st["updates"]
+    time.sleep(1.0)                                    # 500 robot-s: no skill may start
+    st = ask(sock, {"cmd": "status"})["status"]
+    assert st["updates"] == n and st["skill"] is None
+    assert ask(sock, {"cmd": "release"}) == {"ok": True, "estop": False}
+    assert wait_until(lambda: updates(sock) > n)
+
+
+def test_console_client(daemon, capsys):
+    d, sock, state = daemon
+    assert main(["console", "--socket", str(sock), "status", "--json"]) == 0
+    st = json.loads(capsys.readouterr().out)["status"]
+    assert st["phase"] == "explore"
+    assert main(["console", "--socket", str(sock), "watch", "--count", "2", "--interval", "0.1"]) == 0
+    screen = capsys.readouterr().out
+    assert "dominant motivation" in screen and "Wb" in screen and "boards" in screen
+    assert main(["console", "--socket", str(sock), "phase", "exploit"]) == 0
+    assert "exploit" in capsys.readouterr().out
+    assert main(["console", "--socket", str(sock), "phase", "sleep"]) == 2
+    assert main(["console", "--socket", str(sock) + ".missing", "status"]) == 2
+    assert "cannot reach maggied" in capsys.readouterr().err
+
+
+def test_sigterm_stops_cleanly_and_notifies_systemd(tmp_path):
+    notify = tmp_path / "notify.sock"
+    sink = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sink.bind(str(notify))
+    sink.settimeout(10)
+    config = write_config(tmp_path, time_scale="500")
+    d = Daemon(config, env={"NOTIFY_SOCKET": str(notify), "WATCHDOG_USEC": "200000"})
+    messages = []
+    while not any("READY=1" in m for m in messages):
+        messages.append(sink.recv(4096).decode())
+    ready = next(m for m in messages if "READY=1" in m)
+    assert "STATUS=explore: dominant" in ready
+    end = time.monotonic() + 3
+    while time.monotonic() < end and sum("WATCHDOG=1" in m for m in messages) < 3:
+        messages.append(sink.recv(4096).decode())
+    assert sum("WATCHDOG=1" in m for m in messages) >= 3
+    assert any(m.startswith("STATUS=") and "skill" in m for m in messages)
+    assert d.terminate() == 0
+    sink.settimeout(0.5)
+    try:
+        while True:
+            messages.append(sink.recv(4096).decode())
+    except socket.timeout:
+        pass
+    assert "STOPPING=1" in messages
+    out = d.drain()
+    assert any(line.startswith("maggied: stopped at update") for line in out)
+    sink.close()
+
+
+def test_report_and_plots_from_a_short_log(tmp_path, capsys):
+    config = write_config(tmp_path)
+    done = run_to_end(config, "--hours", "1.0")
+    assert done.returncode == 0, done.stderr
+    log = tmp_path / "state" / "decisions.sqlite"
+    assert main(["report", str(log), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    phase = out["results"][0]["phases"]["explore"]
+    assert out["scenario"] == "lab" and phase["decisions"] > 20
+    assert 0.0 <= phase["secure_fraction"] <= 1.0 and -11.5 <= phase["wellbeing_mean"] <= 20.0
+    assert phase["hours"] == pytest.approx(1.0, abs=0.2)
+    assert main(["report", str(log)]) == 0
+    assert "| log" in capsys.readouterr().out
+    plots = tmp_path / "plots"
+    assert main(["plot", str(log), "-o", str(plots)]) == 0
+    names = sorted(p.name for p in plots.iterdir())
+    assert names == ["drives.png", "qvalues_fun.png", "qvalues_relax.png", "qvalues_survival.png",
+                     "wellbeing.png"]
+    for p in plots.iterdir():
+        data = p.read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    assert main(["report", str(tmp_path / "none.sqlite")]) == 2
+
+
+def test_torn_journal_tail_is_dropped_with_notice(tmp_path):
+    config = write_config(tmp_path)
+    assert run_to_end(config, "--hours", "0.2").returncode == 0
+    journal = tmp_path / "state" / "journal.jsonl"
+    (tmp_path / "state" / "qtables.npz").unlink()
+    data = journal.read_bytes()
+    complete = data.count(b"\n") - 1
+    journal.write_bytes(data + b'0badc0de {"index": ')     # a write cut short by a crash
+    done = run_to_end(config, "--hours", "0.3")
+    assert done.returncode == 0, done.stderr
+    assert "cut short by a crash" in done.stderr
+    assert f"resumed at update {complete} ({complete} replayed" in done.stdout
