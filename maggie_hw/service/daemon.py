@@ -142,17 +142,19 @@ class Service:
                 store.progress.explore_s, store.progress.robot_s = explore_s, robot_s
                 if agent.phase != phase:
                     store.snapshot(phase=agent.phase)
-            log.record(self._row(obs, decision, info, reward, after, phase, update))
+            log.record(self._row(obs, decision, info, reward, after, phase, update,
+                                 start_robot + obs.time_s))
             obs = after
             self._publish(obs)
 
-    def _row(self, obs, decision, info, reward, after, phase, update) -> dict[str, Any]:
+    def _row(self, obs, decision, info, reward, after, phase, update, robot_s) -> dict[str, Any]:
+        """One decision-log row; ``robot_s`` is the step's start over all the service's lives."""
         s = self.scenario
         agent = self.agent
         wb = agent.wellbeing
         mots = agent.motivation.motivations(obs.drives, obs.states)
         row = {
-            "time_s": obs.time_s, "duration_s": info["duration_s"], "phase": phase,
+            "time_s": robot_s, "duration_s": info["duration_s"], "phase": phase,
             "drives": {d.name: v for d, v in zip(s.drives, obs.drives)},
             "drives_after": {d.name: v for d, v in zip(s.drives, after.drives)},
             "motivations": dict(zip(s.motivations, mots)),

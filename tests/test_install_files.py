@@ -1,0 +1,108 @@
+"""The files a lab installs on the robot PC: the systemd unit, the udev rules, the
+systemd-networkd file and the example configuration."""
+
+import configparser
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from maggie_hw.service.config import load_config
+
+ROOT = Path(__file__).parent.parent
+UNIT = ROOT / "systemd" / "maggied.service"
+RULES = ROOT / "udev" / "99-maggie-can.rules"
+NETWORK = ROOT / "systemd" / "80-maggiecan.network"
+
+
+def unit_sections(path):
+    parser = configparser.ConfigParser(strict=False, interpolation=None, delimiters=("=",))
+    parser.optionxform = str
+    parser.read_string(path.read_text())
+    return parser
+
+
+def test_unit_has_what_the_service_needs():
+    u = unit_sections(UNIT)["Service"]
+    assert u["Type"] == "notify" and u["WatchdogSec"] and u["Restart"] == "on-failure"
+    for key in ("StateDirectory", "RuntimeDirectory", "ConfigurationDirectory"):
+        assert u[key] == "maggie"
+    assert u["User"] == "maggie" and "dialout" in u["SupplementaryGroups"]
+    text = UNIT.read_text()
+    assert not re.search(r"^PrivateDevices=", text, re.M)
+    allows = re.findall(r"^DeviceAllow=(\S+)", text, re.M)
+    assert allows == ["/dev/maggie-can"] and not any(c in "".join(allows) for c in "*?[")
+    assert "AF_CAN" in u["RestrictAddressFamilies"]        # socketcan stays a configuration away
+    assert u["ExecStart"].split()[0].endswith("/maggied")
+
+
+def test_systemd_analyze_verify(tmp_path):
+    tool = shutil.which("systemd-analyze")
+    if tool is None:
+        pytest.skip("systemd-analyze is not installed on this machine")
+    maggied = shutil.which("maggied") or str(Path(sys.executable).with_name("maggied"))
+    if not Path(maggied).exists():
+        pytest.skip("the maggied entry point is not installed (run through `make test`)")
+    unit = tmp_path / "maggied.service"
+    unit.write_text(UNIT.read_text().replace("/opt/maggie-hw/venv/bin/maggied", maggied))
+    done = subprocess.run([tool, "verify", str(unit)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "maggied.service" not in done.stderr, done.stderr     # no warning about the unit
+
+
+TOKEN = re.compile(r'\s*([A-Za-z_]+(?:\{[^}]+\})?)\s*(==|!=|\+=|-=|:=|=)\s*"([^"]*)"\s*(,|$)')
+MATCH_KEYS = {"ACTION", "SUBSYSTEM", "SUBSYSTEMS", "KERNEL", "KERNELS", "DRIVERS", "ATTR", "ATTRS",
+              "ENV", "TAG"}
+ASSIGN_KEYS = {"SYMLINK", "GROUP", "MODE", "OWNER", "TAG", "NAME", "ENV", "RUN"}
+
+
+def parse_rules(text):
+    rules = []
+    for number, line in enumerate(text.splitlines(), 1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        pos, tokens = 0, []
+        while pos < len(line):
+            m = TOKEN.match(line, pos)
+            assert m, f"{RULES}:{number}: cannot parse at column {pos + 1}: {line[pos:]!r}"
+            key, op, value, _ = m.groups()
+            base = key.split("{")[0]
+            if op in ("==", "!="):
+                assert base in MATCH_KEYS, f"{RULES}:{number}: {key} is not a match key"
+            else:
+                assert base in ASSIGN_KEYS, f"{RULES}:{number}: {key} cannot be assigned"
+            tokens.append((key, op, value))
+            pos = m.end()
+        rules.append(tokens)
+    return rules
+
+
+def test_udev_rules():
+    rules = parse_rules(RULES.read_text())
+    assert len(rules) == 2
+    slcan, gs_usb = (dict(((k, op), v) for k, op, v in r) for r in rules)
+    assert slcan[("SUBSYSTEM", "==")] == "tty"
+    assert slcan[("ATTRS{idVendor}", "==")] == "16d0" and slcan[("ATTRS{idProduct}", "==")] == "117e"
+    assert slcan[("SYMLINK", "+=")] == "maggie-can"
+    assert slcan[("GROUP", "=")] == "dialout" and slcan[("MODE", "=")] == "0660"
+    assert slcan[("TAG", "+=")] == "systemd"
+    assert gs_usb[("SUBSYSTEM", "==")] == "net"
+    assert gs_usb[("ATTRS{idVendor}", "==")] == "1d50" and gs_usb[("ATTRS{idProduct}", "==")] == "606f"
+    assert gs_usb[("NAME", "=")] == "maggiecan0"
+    # the unit waits for the very device the slcan rule creates
+    assert r"dev-maggie\x2dcan.device" in UNIT.read_text()
+
+
+def test_networkd_file():
+    n = unit_sections(NETWORK)
+    assert n["Match"]["Name"] == "maggiecan0"
+    assert n["CAN"]["BitRate"] == "1M" and n["CAN"]["RestartSec"].endswith("ms")
+
+
+def test_example_configuration_loads():
+    cfg = load_config(ROOT / "systemd" / "maggied.toml")
+    assert cfg.hardware == "can" and cfg.bus["channel"] == "/dev/maggie-can"
+    assert cfg.bus["interface"] == "slcan"
