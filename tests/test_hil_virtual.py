@@ -156,3 +156,31 @@ def test_maggie_run_logs_frames(tmp_path, capsys):
 def test_maggie_run_rejects_a_bad_bus(capsys):
     assert main(["run", "-i", "nosuchinterface", "-c", "x", "--quiet"]) == 2
     assert "cannot open the CAN bus" in capsys.readouterr().err
+
+
+def test_failed_navigation_fails_go_to_player(lab):
+    with hil(lab, scale=100, seed=1) as (env, hw):
+        hw.faults.fail_next_navigation = True
+        obs, info = act(env, lab, "go_to_player")
+        world_player = hw.world.states[lab.object_index("player")]
+        again, info2 = act(env, lab, "go_to_player")         # the fault was for one navigation
+    assert info["status"] == "failed" and info["reason"] == "navigation failed"
+    assert world_player == lab.state_index("player", "far")
+    assert env.machines.state_names()["player"] == "near_off" and info2["status"] == "succeeded"
+
+
+def test_stalled_charging_fails_charge_by_its_deadline(lab):
+    with hil(lab, scale=200, seed=1) as (env, hw):
+        act(env, lab, "go_to_player")
+        hw.stall_charging()
+        obs, info = act(env, lab, "charge")                    # at the dock, but no current
+        plugged = env.machines.state_names()["dock"]
+        stalled_level = env.perception.battery
+        hw.stall_charging(False)
+        obs, info2 = act(env, lab, "remain")
+        charging_again = env.perception.battery
+        obs, info3 = act(env, lab, "go_to_player")             # the base takes new commands
+    assert info["status"] == "failed" and info["reason"] == "deadline passed"
+    assert info["effects_applied"] == 0 and plugged == "plugged"
+    assert stalled_level < 100.0 and charging_again > stalled_level
+    assert info2["status"] == "succeeded" and info3["status"] == "succeeded"

@@ -119,6 +119,7 @@ class ChargeSkill(BaseSkill):
 
     def begin(self, now: float) -> str | None:
         super().begin(now)
+        self.level_at_start = self.perception.battery
         return self._expect_ack(self.drivers.base.go_to("dock"))
 
     def outcome(self, now: float) -> Outcome | None:
@@ -133,7 +134,15 @@ class ChargeSkill(BaseSkill):
         return math.inf
 
     def deadline(self) -> float:
-        return self.started + 3.0 * self.spec.duration_s + 2 * 3600.0
+        """The drive, then 1.5 times the charging time the scenario's charge rate predicts:
+        a charger that stalls fails the skill instead of holding the robot forever."""
+        until = self.spec.until
+        if until is None:
+            return self.started + 3.0 * self.spec.duration_s + 60.0
+        level = self.perception.scenario.levels[until.level]
+        rate = max([r.rate_per_s for r in level.rates] + [level.default_rate_per_s])
+        expected = (until.at_least - self.level_at_start) / rate if rate > 0 else 0.0
+        return self.started + 3.0 * self.spec.duration_s + 1.5 * expected + 60.0
 
 
 class DanceSkill(BaseSkill):

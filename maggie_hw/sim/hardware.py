@@ -220,6 +220,11 @@ class LabHardware:
     def _begin(self, action: str) -> bool:
         self.world.advance(self.clock.now())
         self._collect()
+        act = self.world.activity
+        if act is not None and act.stage == "until":
+            # parked at the dock waiting for a full battery: a new command moves on
+            self.world.cancel("superseded by a new command")
+            self.world.take_finished()
         try:
             self.world.begin(self.scenario.action_index(action))
             return True
