@@ -24,6 +24,18 @@ def _add_scenario(p: argparse.ArgumentParser) -> None:
                    help="bundled scenario name or path to a scenario TOML file (default: lab)")
 
 
+def _add_phases_and_output(p: argparse.ArgumentParser) -> None:
+    """The options ``simulate`` and ``run`` share: phase lengths, JSON, progress."""
+    p.add_argument("--hours", type=_non_negative, default=None,
+                   help="robot hours of each phase (sets both of the next two)")
+    p.add_argument("--explore-hours", type=_non_negative, default=None,
+                   help="robot hours of the explore phase (default: the scenario's personality)")
+    p.add_argument("--exploit-hours", type=_non_negative, default=None,
+                   help="robot hours of the exploit phase (default: the scenario's personality)")
+    p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="maggie",
@@ -36,24 +48,18 @@ def build_parser() -> argparse.ArgumentParser:
         "simulate", help="run the explore/exploit experiment on the fast simulated lab",
         description="Run the paper's protocol (explore, then exploit; Q-tables carry over) on the "
                     "simulated lab for several seeds and print a Table-3-style summary per phase: "
-                    "time-weighted mean wellbeing and time in the secure area (mean ± 95 %% CI over "
-                    "seeds), depletions and decisions per run.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "time-weighted mean wellbeing and time in the secure area (mean ± 95 % CI over "
+                    "seeds), depletions and decisions per run.")
     _add_scenario(sim)
     sim.add_argument("--policy", choices=POLICIES, default="oql",
                      help="oql: Object Q-Learning; flat: Q-learning over the full product state; "
-                          "no-collateral: OQL without eq 11's sum; random: uniform over feasible actions")
+                          "no-collateral: OQL without eq 11's sum; random: uniform over feasible actions "
+                          "(default: oql)")
     sim.add_argument("--compare", action="store_true", help="run all four policies on the same seeds")
-    sim.add_argument("--seeds", type=_positive_int, default=10, help="number of runs (seeds) per policy")
-    sim.add_argument("--first-seed", type=int, default=0, help="seed of the first run")
-    sim.add_argument("--hours", type=_non_negative, default=None,
-                     help="robot hours of each phase (sets both of the next two)")
-    sim.add_argument("--explore-hours", type=_non_negative, default=None,
-                     help="robot hours of the explore phase (default: the scenario's personality)")
-    sim.add_argument("--exploit-hours", type=_non_negative, default=None,
-                     help="robot hours of the exploit phase (default: the scenario's personality)")
-    sim.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
-    sim.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    sim.add_argument("--seeds", type=_positive_int, default=10,
+                     help="number of runs (seeds) per policy (default: 10)")
+    sim.add_argument("--first-seed", type=int, default=0, help="seed of the first run (default: 0)")
+    _add_phases_and_output(sim)
     sim.set_defaults(func=cmd_simulate)
 
     run = sub.add_parser(
@@ -64,8 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "python-can's configuration (can.Bus(config_context='maggie'): can.conf, "
                     "CAN_INTERFACE/CAN_CHANNEL), overridden by -i/-c/-b, e.g. "
                     "'-i slcan -c /dev/pts/3' against 'maggie hardware-sim --slcan'. "
-                    "Prints the same table as simulate (--json: the same JSON, one policy).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "Prints the same table as simulate (--json: the same JSON, one policy).")
     _add_scenario(run)
     run.add_argument("--bus", choices=("virtual", "config"), default=None,
                      help="virtual: emulated boards in this process; config: python-can's "
@@ -75,19 +80,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("-b", "--bitrate", type=int, help="bit rate, for interfaces that set it")
     run.add_argument("--bus-option", action="append", default=[], metavar="KEY=VALUE",
                      help="extra keyword for can.Bus, e.g. sleep_after_open=0 (repeatable)")
-    run.add_argument("--policy", choices=POLICIES, default="oql")
-    run.add_argument("--hours", type=_non_negative, default=None,
-                     help="robot hours of each phase (default: the scenario's personality)")
-    run.add_argument("--explore-hours", type=_non_negative, default=None)
-    run.add_argument("--exploit-hours", type=_non_negative, default=None)
+    run.add_argument("--policy", choices=POLICIES, default="oql", help="(default: oql)")
+    _add_phases_and_output(run)
     run.add_argument("--time-scale", type=_positive_float, default=None,
                      help="robot seconds per wall second (default: 1000 on the virtual lab, 1 on "
                           "a configured bus; give the same value to hardware-sim)")
-    run.add_argument("--seed", type=int, default=0, help="seed of the agent (and of the virtual lab)")
+    run.add_argument("--seed", type=int, default=0,
+                     help="seed of the agent (and of the virtual lab) (default: 0)")
     run.add_argument("--can-log", metavar="FILE",
                      help="record every frame with can.Logger (.log, .asc, .blf, .csv, ...)")
-    run.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
-    run.add_argument("--quiet", action="store_true", help="no progress on stderr")
     run.set_defaults(func=cmd_run)
 
     hw = sub.add_parser(
@@ -96,15 +97,15 @@ def build_parser() -> argparse.ArgumentParser:
                     "lab — until stopped (Ctrl-C or SIGTERM). With --slcan an slcan USB-CAN adapter "
                     "is emulated on a pseudo-terminal whose path is printed on stdout; the robot "
                     "opens it with python-can's slcan interface. Otherwise the boards sit on the "
-                    "configured python-can bus.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "configured python-can bus.")
     _add_scenario(hw)
     hw.add_argument("--slcan", action="store_true", help="emulate an slcan adapter on a pty")
     hw.add_argument("-i", "--interface", help="python-can interface, without --slcan")
     hw.add_argument("-c", "--channel", help="python-can channel, without --slcan")
     hw.add_argument("--time-scale", type=_positive_float, default=1.0,
-                    help="robot seconds per wall second (the same as the robot's)")
-    hw.add_argument("--seed", type=int, default=0, help="seed of the lab (the CD's random ends)")
+                    help="robot seconds per wall second, the same as the robot's (default: 1)")
+    hw.add_argument("--seed", type=int, default=0,
+                    help="seed of the lab, for the CD's random ends (default: 0)")
     hw.set_defaults(func=cmd_hardware_sim)
 
     rp = sub.add_parser("report", help="Table 3 from a decision log",

@@ -67,6 +67,16 @@ def _series(log: DecisionLog, key_before, key_after):
     return np.array(t) / 60.0, v
 
 
+def _save_timeline(fig, ax, ylabel: str, legend: str, path: Path) -> Path:
+    ax.set_xlabel("robot time (min)")
+    ax.set_ylabel(ylabel)
+    ax.legend(loc=legend)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def plot_wellbeing(log: DecisionLog, scenario: Scenario, path: Path) -> Path:
     t, wb = _series(log, lambda r: r["wellbeing"], lambda r: r["wellbeing_after"])
     fig, ax = plt.subplots(figsize=(10, 3.5))
@@ -77,13 +87,7 @@ def plot_wellbeing(log: DecisionLog, scenario: Scenario, path: Path) -> Path:
         if row["phase"] == "exploit":
             ax.axvline(row["time_s"] / 60.0, color="gray", linestyle="--", label="exploit starts")
             break
-    ax.set_xlabel("robot time (min)")
-    ax.set_ylabel("Wb")
-    ax.legend(loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save_timeline(fig, ax, "Wb", "lower right", path)
 
 
 def plot_drives(log: DecisionLog, scenario: Scenario, path: Path) -> Path:
@@ -92,13 +96,7 @@ def plot_drives(log: DecisionLog, scenario: Scenario, path: Path) -> Path:
         t, v = _series(log, lambda r, n=d.name: r["drives"][n], lambda r, n=d.name: r["drives_after"][n])
         ax.plot(t, v, linewidth=0.9, label=d.name)
     ax.axhline(scenario.activation, color="gray", linestyle=":", label="activation level")
-    ax.set_xlabel("robot time (min)")
-    ax.set_ylabel("drive")
-    ax.legend(loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save_timeline(fig, ax, "drive", "upper right", path)
 
 
 def plot_all(log: DecisionLog, scenario: Scenario, out_dir: Path) -> list[Path]:

@@ -16,6 +16,7 @@ from maggie_hw.decision.agent import Agent, Decision, LearningUpdate
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.schedule import PHASES
 from maggie_hw.scenario.model import Scenario
+from maggie_hw.sim.env import SimEnv
 from maggie_hw.sim.metrics import PhaseMetrics
 from maggie_hw.sim.world import FAILED, SUCCEEDED
 
@@ -90,8 +91,6 @@ def run_phase(env: Environment, agent: Agent, phase: str, hours: float, obs: Obs
 def run_protocol(scenario: Scenario, policy: str, seed: int, env: Environment | None = None,
                  hours: dict[str, float] | None = None, on_step: StepHook | None = None) -> RunResult:
     """Explore then exploit (hours from the personality unless given) on one seed."""
-    from maggie_hw.sim.env import SimEnv
-
     env = env or SimEnv(scenario)
     world_seed, agent_rng = seeds_for(seed)
     agent = Agent(scenario, policy, agent_rng)
