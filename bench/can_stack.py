@@ -136,7 +136,7 @@ def latency(samples: int, load_rate: float | None) -> list[float]:
         tx.send(msg)
         while env.perception.location != loc or env.drivers.base.status is None \
                 or env.drivers.base.status.seq != i % 256:
-            env._pump(0.002)
+            env.pump(0.002)
         agent.decide(env.observation())
         out.append(time.perf_counter() - t0)
         time.sleep(0.002)

@@ -100,7 +100,7 @@ def test_garbage_frames_are_counted_never_raised(lab):
         hw.send_garbage(10_000)
         deadline = time.monotonic() + 20
         while env.drivers.drops.total < 10_000 and time.monotonic() < deadline:
-            env._pump(1.0)
+            env.pump(1.0)
         drops = env.drivers.drops.snapshot()
         obs, info = act(env, lab, "remain")                    # the loop goes on
         faults = list(env.faults)

@@ -82,7 +82,7 @@ class RobotEnv:
             if self.clock.bus_now() > deadline:
                 raise BoardsNotReady("boards not ready after %.1f s: %s" % (
                     timeout_s, ", ".join(f"{b} {h}" for b, h in self.health.items())))
-            self._pump(self.clock.scale * POLL_WALL_S)
+            self.pump(self.clock.scale * POLL_WALL_S)
         self._t0 = self.clock.now()
         self._t_drives = 0.0
         self.drives.reset()
@@ -110,12 +110,12 @@ class RobotEnv:
         if before.states[spec.obj] not in spec.from_states:
             run.refuse(reason=f"{spec.name} is not feasible in {self.machines.state_names()}")
             return before, 0.0, False, False, self._info(run, started, mark)
+        self._cancel_reason = None
         if self.estop.is_set():
             run.cancel(reason="e-stop engaged")
             return before, 0.0, False, False, self._info(run, started, mark)
         skill = self.skills[spec.name](spec, self.drivers, self.perception)
         self.current_skill = skill
-        self._cancel_reason = None
         run.launch()
         self.perception.depleted = False
         failure = skill.begin(self.clock.now())
@@ -124,8 +124,8 @@ class RobotEnv:
         depleted = False
         while not run.done:
             now = self.clock.now()
-            if self._cancel_reason is not None:
-                run.cancel(reason=self._cancel_reason)
+            if self._cancel_reason is not None or self.estop.is_set():
+                run.cancel(reason=self._cancel_reason or "e-stop")
                 self.drivers.base.halt()
             elif self.perception.depleted:
                 depleted = True
@@ -141,13 +141,13 @@ class RobotEnv:
                 run.fail(reason="deadline passed")
             else:
                 wake = min(skill.next_due(), skill.deadline()) - now
-                self._pump(min(max(wake, 0.0), self.clock.scale * POLL_WALL_S), skill)
+                self.pump(min(max(wake, 0.0), self.clock.scale * POLL_WALL_S), skill)
         if depleted or self.perception.depleted:
             self.metrics.depletions += 1
             self.perception.depleted = False
             end = self.clock.now() + self._inactive_s
             while self.clock.now() < end:          # carried to the dock; inactive
-                self._pump(min(end - self.clock.now(), self.clock.scale * POLL_WALL_S))
+                self.pump(min(end - self.clock.now(), self.clock.scale * POLL_WALL_S))
         after = self.observation()
         reward = self.wellbeing.reward(before.drives, after.drives)
         self.current = None
@@ -198,7 +198,7 @@ class RobotEnv:
                                 lambda d0, d1, h: self.metrics.add_piece(value(d0), value(d1), h, secure))
             self._t_drives = t
 
-    def _pump(self, robot_timeout: float, skill: Skill | None = None) -> None:
+    def pump(self, robot_timeout: float, skill: Skill | None = None) -> None:
         """Wait for one event (at most ``robot_timeout``), then handle everything queued."""
         ev = self.clock.get(self.drivers.events, robot_timeout)
         self.drivers.poll()

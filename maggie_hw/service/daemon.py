@@ -122,7 +122,7 @@ class Service:
             if self.stop_after_s is not None and robot_s >= self.stop_after_s:
                 break
             if self.paused.is_set() or env.estop.is_set():
-                env._pump(env.clock.scale * 0.05)
+                env.pump(env.clock.scale * 0.05)
                 obs = env.observation()
                 continue
             phase = agent.phase
@@ -131,10 +131,11 @@ class Service:
             update = None
             explore_s = store.progress.explore_s + (info["duration_s"] if phase == "explore" else 0.0)
             robot_s = start_robot + env.time_s
+            if info["status"] in ("succeeded", "failed"):
+                update = agent.learn(obs, decision.action, reward, after)    # in the step's phase
             if self.cfg.auto_exploit and phase == "explore" and explore_s >= explore_h * 3600.0:
                 agent.set_phase("exploit")
-            if info["status"] in ("succeeded", "failed"):
-                update = agent.learn(obs, decision.action, reward, after)
+            if update is not None:
                 store.append(update, agent.phase, explore_s, robot_s)
                 if self.print_updates:
                     print(f"durable {update.index}", flush=True)

@@ -116,7 +116,9 @@ class World:
     def begin(self, action: int) -> Activity:
         """Start ``action``: check it is feasible, apply its collateral transitions."""
         if self.activity is not None:
-            raise InfeasibleActionError(f"{self.activity.action.name!r} is still running")
+            busy = self.activity.action
+            raise InfeasibleActionError(f"{busy.name!r} is still running" if busy is not None
+                                        else "the robot is inactive after a depletion")
         spec = self.scenario.actions[action]
         if self.states[spec.obj] not in spec.from_states:
             obj = self.scenario.objects[spec.obj]
