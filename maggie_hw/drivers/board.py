@@ -10,6 +10,7 @@ silently. ``poll`` (called by the loop) is what notices a heartbeat that stopped
 
 from __future__ import annotations
 
+import random
 import threading
 from typing import Any, Callable, Iterable
 
@@ -43,7 +44,9 @@ class BoardDriver(can.Listener):
         self._lock = threading.Lock()
         self.health = ABSENT
         self.last_heartbeat: float | None = None
-        self._seq = 0
+        # Start the command sequence anywhere, so that the first command of a restarted
+        # service cannot be mistaken for the last one the board answered before.
+        self._seq = random.randrange(256)
 
     @property
     def frame_ids(self) -> Iterable[int]:

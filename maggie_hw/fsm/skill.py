@@ -31,18 +31,27 @@ TRANSITIONS = [
 
 
 class SkillRun:
+    """One run of one skill. The plain machine is built once and shared: each run is
+    added to it as a model (transitions keeps one state per model), which costs a fraction
+    of building a machine per run. ``machine_cls`` builds a machine of its own instead
+    (e.g. GraphMachine, to draw it)."""
+
     state: str
+    _shared: Machine | None = None
 
     def __init__(self, action: str, on_success: Callable[[], None] | None = None,
-                 machine_cls: type[Machine] = Machine, **machine_kwargs: Any) -> None:
+                 machine_cls: type[Machine] | None = None, **machine_kwargs: Any) -> None:
         self.action = action
         self.reason = ""
         self._on_success = on_success
         self.effects_applied = 0
-        self.machine = machine_cls(model=self, states=STATES, transitions=TRANSITIONS,
-                                   initial=PENDING, auto_transitions=False, send_event=True,
-                                   after_state_change="_keep_reason", **machine_kwargs)
-        self.machine.on_enter_succeeded("_apply_effects")
+        if machine_cls is None:
+            if SkillRun._shared is None:
+                SkillRun._shared = _build(Machine, None)
+            self.machine = SkillRun._shared
+            self.machine.add_model(self)
+        else:
+            self.machine = _build(machine_cls, self, **machine_kwargs)
 
     def _keep_reason(self, event: EventData) -> None:
         self.reason = event.kwargs.get("reason", self.reason)
@@ -52,6 +61,18 @@ class SkillRun:
         if self._on_success is not None:
             self._on_success()
 
+    def _finished(self, event: EventData) -> None:
+        if self.done and self.machine is SkillRun._shared:
+            self.machine.remove_model(self)      # the run keeps its final state
+
     @property
     def done(self) -> bool:
         return self.state in FINAL
+
+
+def _build(machine_cls: type[Machine], model: Any, **kwargs: Any) -> Machine:
+    machine = machine_cls(model=model, states=STATES, transitions=TRANSITIONS, initial=PENDING,
+                          auto_transitions=False, send_event=True,
+                          after_state_change=["_keep_reason", "_finished"], **kwargs)
+    machine.on_enter_succeeded("_apply_effects")
+    return machine

@@ -245,7 +245,13 @@ class LabHardware:
         while not self._stop.is_set():
             with self.lock:
                 self.step()
-            self._stop.wait(TICK_S)
+                wait = TICK_S
+                act = self.world.activity
+                if act is not None and act.stage in ("timed", "inactive"):
+                    # wake right at the end of the timed part, not up to a tick later
+                    ahead = self.clock.to_bus(act.stage_end_s - self.clock.now())
+                    wait = min(TICK_S, max(ahead, 0.0))
+            self._stop.wait(wait)
 
     def step(self) -> None:
         """Advance the world to the clock's time and publish what changed."""
