@@ -32,10 +32,18 @@ def compare(seeds: int, hours: float, scale: float, policy: str = "oql") -> dict
     scenario = load_scenario("lab")
     h = {"explore": hours, "exploit": hours}
     sim = [run_protocol(scenario, policy, s, hours=h) for s in range(seeds)]
+    lag: list[float] = []
+
+    def on_step(step) -> None:
+        if step.status == "succeeded":
+            spec = scenario.actions[step.decision.action]
+            if spec.until is None:                     # fixed-duration skills only
+                lag.append(step.after.time_s - step.before.time_s - spec.duration_s)
+
     t0 = time.perf_counter()
-    hil = [run_on_virtual_lab(scenario, policy, s, h, scale) for s in range(seeds)]
+    hil = [run_on_virtual_lab(scenario, policy, s, h, scale, on_step=on_step) for s in range(seeds)]
     wall = time.perf_counter() - t0
-    out = {"wall_s": wall}
+    out = {"wall_s": wall, "lag_s": sum(lag) / len(lag), "lag_n": len(lag)}
     for phase in ("explore", "exploit"):
         a = [r.phases[phase].secure_fraction for r in hil]
         b = [r.phases[phase].secure_fraction for r in sim]
@@ -59,6 +67,9 @@ def main() -> None:
         print(f"  {phase}: secure area {100 * mc:.1f} ± {100 * cc:.1f} % over CAN, "
               f"{100 * ms:.1f} ± {100 * cs:.1f} % simulated; difference {100 * (mc - ms):+.1f} points, "
               f"Welch t = {r['t']:+.2f}")
+    print(f"  over CAN a fixed-duration skill ends {out['lag_s']:.2f} robot-s after its nominal "
+          f"duration on average ({out['lag_n']} skills): {1e3 * out['lag_s'] / a.time_scale:.2f} ms "
+          f"of wall time for the decision, the update and the frames' round trip")
 
 
 if __name__ == "__main__":

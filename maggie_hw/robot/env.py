@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import queue
 import threading
+from collections import deque
 from typing import Any, Callable
 
 from maggie_hw.clock import Clock
@@ -51,7 +52,7 @@ class RobotEnv:
         self.wellbeing = Wellbeing.of(scenario)
         self.metrics = PhaseMetrics()
         self.health = {name: board.health for name, board in drivers.boards.items()}
-        self.faults: list[BusFault] = []
+        self.faults: deque[BusFault] = deque(maxlen=100)      # the latest bus faults
         self.events_seen = 0
         self._t0 = clock.now()
         self._t_drives = 0.0

@@ -77,7 +77,6 @@ class LabHardware:
         self.base_seq, self.base_ack = 0, "none"
         self.last_pc_heartbeat: float | None = None
         self.watchdog_trips = 0
-        self.commands: list[tuple[str, dict[str, Any]]] = []
         self._sent: dict[str, tuple[Any, float]] = {}
         self._heartbeats: dict[str, Any] = {}
         self._stop = threading.Event()
@@ -176,7 +175,6 @@ class LabHardware:
     # -- commands (Notifier thread) -----------------------------------------------------
     def on_command(self, name: str, values: dict[str, Any]) -> None:
         with self.lock:
-            self.commands.append((name, values))
             if name == "PC_Heartbeat":
                 if values["NodeState"] == "operational":
                     self.last_pc_heartbeat = self.clock.bus_now()

@@ -95,7 +95,7 @@ class World:
         self.event_due: list[float] = [INF] * len(s.events)
         self.activity: Activity | None = None
         self.metrics = PhaseMetrics()
-        self.log: list[WorldEvent] = []
+        self.log: list[WorldEvent] = []      # what happened since the current action began
         self._schedule_events()
 
     def drive_values(self) -> tuple[float, ...]:
@@ -125,6 +125,7 @@ class World:
             raise InfeasibleActionError(
                 f"action {spec.name!r} is not feasible with {obj.name} {obj.states[self.states[spec.obj]]!r}")
         self.activity = Activity(spec, self.t, "timed", self.t + spec.duration_s)
+        self.log = []
         self._apply(spec.collateral)
         return self.activity
 
@@ -137,12 +138,11 @@ class World:
     def run(self, action: int) -> ActionResult:
         """Fast adapter: run ``action`` to its end in one jump of simulated time."""
         self.begin(action)
-        mark = len(self.log)
         self.advance(INF)
         act = self.take_finished()
         assert act is not None and act.status is not None
         return ActionResult(action, act.status, act.reason, act.started_s, act.ended_s,
-                            self.log[mark:])
+                            list(self.log))
 
     @property
     def finished(self) -> bool:
