@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 
 from maggie_hw.cli import main
-from maggie_hw.decision.agent import Agent
 from maggie_hw.sim.env import REJECTED, SimEnv
-from maggie_hw.sim.experiment import run_phase, run_protocol
+from maggie_hw.sim.experiment import run_protocol
 
 FUN = 2
 
@@ -55,10 +54,9 @@ def test_every_step_that_ran_is_learned_from(lab):
     assert exploit and all(s.update.alpha == 0.0001 for s in exploit)
 
 
-def test_rejected_action_is_not_learned_from(lab):
+def test_rejected_action_takes_no_time_and_gives_no_reward(lab):
     env = SimEnv(lab)
     obs, _ = env.reset(seed=0)
-    agent = Agent(lab, "oql", np.random.default_rng(0))
     _, reward, _, _, info = env.step(lab.action_index("play"))     # far from the player
     assert info["status"] == REJECTED and reward == 0.0 and env.time_s == 0.0
 

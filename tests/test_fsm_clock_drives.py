@@ -11,7 +11,6 @@ from maggie_hw.decision.drives import Drives
 from maggie_hw.fsm.diagrams import machines_page
 from maggie_hw.fsm.objects import ObjectMachines
 from maggie_hw.fsm.skill import SkillRun
-from maggie_hw.scenario import load_scenario
 
 
 def test_object_machines_come_from_the_scenario(lab, glass):

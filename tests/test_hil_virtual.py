@@ -6,7 +6,6 @@ import threading
 import time
 
 import numpy as np
-import pytest
 
 from conftest import hil
 from maggie_hw.cli import main
@@ -122,7 +121,6 @@ def test_base_watchdog_stops_the_base_when_the_pc_heartbeat_stops(lab):
             time.sleep(0.01)
         halted_after = time.monotonic() - stopped
         nav, trips, activity = hw.nav, hw.watchdog_trips, hw.world.activity
-        refused = []
         base.go_to("player")                                   # no heartbeat: it will not move
         time.sleep(0.1)
         refused = hw.base_ack

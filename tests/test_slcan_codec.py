@@ -1,6 +1,5 @@
 """The slcan line format of the emulated adapter, checked against python-can's own parser."""
 
-import os
 
 import can
 import pytest
