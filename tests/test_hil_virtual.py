@@ -182,3 +182,13 @@ def test_stalled_charging_fails_charge_by_its_deadline(lab):
     assert info["effects_applied"] == 0 and plugged == "plugged"
     assert stalled_level < 100.0 and charging_again > stalled_level
     assert info2["status"] == "succeeded" and info3["status"] == "succeeded"
+
+
+def test_refused_base_command_fails_the_skill_with_that_reason(lab):
+    with hil(lab, scale=100, seed=1) as (env, hw):
+        hw.faults.refuse.add("BASE")
+        obs, info = act(env, lab, "go_to_player")
+        hw.faults.refuse.discard("BASE")
+        again, info2 = act(env, lab, "go_to_player")
+    assert info["status"] == "failed" and info["reason"] == "base refused the command"
+    assert info2["status"] == "succeeded"

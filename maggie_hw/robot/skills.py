@@ -84,16 +84,16 @@ class BaseSkill(Skill):
 
     def on_event(self, ev: Event) -> None:
         if isinstance(ev, BaseStatus) and self.seq is not None and ev.seq == self.seq:
-            if ev.ack == "refused" and not self.acked:
-                self.failure = "base refused the command"
-            if ev.ack in ("accepted", "refused"):
+            if ev.ack == "refused":
                 self.acked = True
-            if self.acked:
+                self.failure = self.failure or "base refused the command"
+            elif ev.ack == "accepted":
+                self.acked = True
                 self.nav = ev.nav
                 if ev.nav == "failed":
-                    self.failure = "navigation failed"
+                    self.failure = self.failure or "navigation failed"
                 elif ev.nav == "halted":
-                    self.failure = "base halted"
+                    self.failure = self.failure or "base halted"
 
 
 class GoToPlayerSkill(BaseSkill):
