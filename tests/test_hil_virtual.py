@@ -192,3 +192,19 @@ def test_refused_base_command_fails_the_skill_with_that_reason(lab):
         again, info2 = act(env, lab, "go_to_player")
     assert info["status"] == "failed" and info["reason"] == "base refused the command"
     assert info2["status"] == "succeeded"
+
+
+def test_depletion_over_can_fails_the_skill_and_holds_the_robot_inactive(lab):
+    with hil(lab, scale=500, seed=1) as (env, hw):
+        act(env, lab, "go_to_player")                            # unplugged, near the player
+        with hw.lock:
+            hw.world.levels[0] = 0.2                              # 8 s of standing still
+        env.pump(2.0)
+        obs, info = act(env, lab, "idle")
+        metrics = env.take_metrics()
+        states = env.machines.state_names()
+    assert info["status"] == "failed" and info["reason"] == "battery depleted"
+    assert info["depleted"] and metrics.depletions == 1
+    # carried to the dock and inactive for the scenario's 10 minutes
+    assert states["dock"] == "plugged" and states["player"] == "far"
+    assert 600.0 <= info["duration_s"] < 600.0 + 30.0
