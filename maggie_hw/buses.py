@@ -8,11 +8,14 @@ and ``socketcan`` are all one configuration away.
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any, Sequence
 
 import can
 
+from maggie_hw.clock import Clock
 from maggie_hw.errors import ConfigError
+from maggie_hw.scenario.model import Scenario
 
 
 def parse_bus_options(options: Sequence[str]) -> dict[str, Any]:
@@ -50,3 +53,20 @@ def open_configured_bus(interface: str | None = None, channel: str | None = None
     except (can.CanError, ValueError, OSError, ImportError) as exc:
         where = ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
         raise ConfigError(f"cannot open the CAN bus ({where}): {exc}") from None
+
+
+def open_robot_bus(stack: contextlib.ExitStack, scenario: Scenario, clock: Clock, seed: int,
+                   configured: dict[str, Any] | None, receive_own_messages: bool = False) -> can.BusABC:
+    """The robot's bus, shut down when ``stack`` closes: the configured bus (``configured``
+    holds its keyword arguments), or with None the robot's end of a fresh virtual lab whose
+    emulated boards ``stack`` also stops."""
+    if configured is not None:
+        bus = open_configured_bus(**configured)
+    else:
+        from maggie_hw.robot.session import open_virtual_lab
+
+        lab = stack.enter_context(open_virtual_lab(scenario, clock, seed))
+        bus = can.Bus(interface="virtual", channel=lab.channel,
+                      receive_own_messages=receive_own_messages)
+    stack.callback(bus.shutdown)
+    return bus

@@ -217,9 +217,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     import can
 
-    from maggie_hw.buses import open_configured_bus, parse_bus_options
+    from maggie_hw.buses import open_robot_bus, parse_bus_options
     from maggie_hw.clock import ScaledClock, make_clock
-    from maggie_hw.robot.session import open_virtual_lab, robot_on_bus
+    from maggie_hw.robot.session import robot_on_bus
     from maggie_hw.scenario import load_scenario
     from maggie_hw.sim.compare import report
     from maggie_hw.sim.experiment import run_protocol
@@ -238,12 +238,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     options = parse_bus_options(args.bus_option)
     start = time.perf_counter()
     with contextlib.ExitStack() as stack:
-        if configured:
-            bus = open_configured_bus(args.interface, args.channel, args.bitrate, **options)
-        else:
-            lab = stack.enter_context(open_virtual_lab(scenario, clock, args.seed))
-            bus = can.Bus(interface="virtual", channel=lab.channel, receive_own_messages=True)
-        stack.callback(bus.shutdown)
+        named = {"interface": args.interface, "channel": args.channel, "bitrate": args.bitrate}
+        bus_options = {**options, **{k: v for k, v in named.items() if v}} if configured else None
+        bus = open_robot_bus(stack, scenario, clock, args.seed, bus_options,
+                             receive_own_messages=True)
         listeners: list[can.Listener] = []
         if args.can_log:
             logger = can.Logger(args.can_log)

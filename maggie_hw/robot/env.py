@@ -107,7 +107,7 @@ class RobotEnv:
         run = SkillRun(spec.name, on_success=lambda: self._satisfy(spec.satisfies))
         self.current = run
         started = self.time_s
-        mark = self._integrals()
+        mark = self._metrics_mark()
         if before.states[spec.obj] not in spec.from_states:
             run.refuse(reason=f"{spec.name} is not feasible in {self.machines.state_names()}")
             return before, 0.0, False, False, self._info(run, started, mark)
@@ -122,14 +122,12 @@ class RobotEnv:
         failure = skill.begin(self.clock.now())
         if failure:
             run.fail(reason=failure)
-        depleted = False
         while not run.done:
             now = self.clock.now()
             if self._cancel_reason is not None or self.estop.is_set():
                 run.cancel(reason=self._cancel_reason or "e-stop")
                 self.drivers.base.halt()
             elif self.perception.depleted:
-                depleted = True
                 run.fail(reason="battery depleted")
             elif lost := self._lost.intersection(skill.boards):
                 run.fail(reason=f"board {', '.join(sorted(lost))} lost")
@@ -143,7 +141,7 @@ class RobotEnv:
             else:
                 wake = min(skill.next_due(), skill.deadline()) - now
                 self.pump(min(max(wake, 0.0), self.clock.scale * POLL_WALL_S), skill)
-        if depleted or self.perception.depleted:
+        if self.perception.depleted:                # seen during the skill, or as it ended
             self.metrics.depletions += 1
             self.perception.depleted = False
             end = self.clock.now() + self._inactive_s
@@ -153,9 +151,7 @@ class RobotEnv:
         reward = self.wellbeing.reward(before.drives, after.drives)
         self.current = None
         self.current_skill = None
-        info = self._info(run, started, mark)
-        info["depleted"] = depleted
-        return after, reward, False, False, info
+        return after, reward, False, False, self._info(run, started, mark)
 
     def request_cancel(self, reason: str) -> None:
         """Ask the running skill to cancel (any thread): no effects, the base halted."""
@@ -174,16 +170,15 @@ class RobotEnv:
         self.drivers.pc.stop_beating()
 
     # -- internals ------------------------------------------------------------------------
-    def _integrals(self) -> tuple[float, float, float]:
+    def _metrics_mark(self) -> PhaseMetrics:
         self._advance_drives()
-        m = self.metrics
-        return m.wellbeing_integral, m.secure_s, m.duration_s
+        return self.metrics.mark()
 
-    def _info(self, run: SkillRun, started: float, mark: tuple[float, float, float]) -> dict[str, Any]:
-        wb, sec, dur = (b - a for a, b in zip(mark, self._integrals()))
+    def _info(self, run: SkillRun, started: float, mark: PhaseMetrics) -> dict[str, Any]:
+        self._advance_drives()
         return {"status": run.state, "reason": run.reason, "started_s": started,
                 "ended_s": self.time_s, "effects_applied": run.effects_applied,
-                "wb_integral": wb, "secure_s": sec, "duration_s": dur}
+                **self.metrics.since(mark)}
 
     def _satisfy(self, drives: tuple[int, ...]) -> None:
         self._advance_drives()

@@ -72,11 +72,10 @@ def run_on_virtual_lab(scenario: Scenario, policy: str, seed: int, hours: dict[s
     """One protocol run through the whole stack against the emulated lab, time-scaled."""
     from maggie_hw.clock import ScaledClock
 
+    from maggie_hw.buses import open_robot_bus
+
     clock = ScaledClock(time_scale)
-    with open_virtual_lab(scenario, clock, seed) as lab:
-        bus = can.Bus(interface="virtual", channel=lab.channel)
-        try:
-            with robot_on_bus(scenario, bus, clock) as env:
-                return run_protocol(scenario, policy, seed, env=env, hours=hours, on_step=on_step)
-        finally:
-            bus.shutdown()
+    with contextlib.ExitStack() as stack:
+        bus = open_robot_bus(stack, scenario, clock, seed, None)
+        env = stack.enter_context(robot_on_bus(scenario, bus, clock))
+        return run_protocol(scenario, policy, seed, env=env, hours=hours, on_step=on_step)

@@ -18,18 +18,17 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-import can
 import numpy as np
 
 from maggie_hw import __version__
-from maggie_hw.buses import open_configured_bus
+from maggie_hw.buses import open_robot_bus
 from maggie_hw.clock import make_clock
 from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.qtables import ObjectQTables
 from maggie_hw.errors import ConfigError, MaggieError, StateFileError
 from maggie_hw.robot.env import RobotEnv
-from maggie_hw.robot.session import open_virtual_lab, robot_on_bus
+from maggie_hw.robot.session import robot_on_bus
 from maggie_hw.scenario import load_scenario
 from maggie_hw.service.config import ServiceConfig, load_config
 from maggie_hw.service.control import ControlServer
@@ -105,12 +104,8 @@ class Service:
     def _robot(self, stack: contextlib.ExitStack):
         cfg = self.cfg
         clock = make_clock(cfg.time_scale)
-        if cfg.hardware == "sim":
-            lab = stack.enter_context(open_virtual_lab(self.scenario, clock, cfg.seed))
-            bus = can.Bus(interface="virtual", channel=lab.channel)
-        else:
-            bus = open_configured_bus(**cfg.bus)
-        stack.callback(bus.shutdown)
+        bus = open_robot_bus(stack, self.scenario, clock, cfg.seed,
+                             None if cfg.hardware == "sim" else cfg.bus)
         return robot_on_bus(self.scenario, bus, clock)
 
     def _loop(self, env: RobotEnv, agent: Agent, store: LearningStore, log: DecisionLog,

@@ -35,22 +35,17 @@ class SimEnv:
     def step(self, action: int) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         world = self.world
         before = world.drive_values()
-        m = world.metrics
-        mark = (m.wellbeing_integral, m.secure_s, m.duration_s, m.depletions)
+        mark = world.metrics.mark()
         try:
             result = world.run(action)
         except InfeasibleActionError as exc:
             return world.observation(), 0.0, False, False, {
-                "status": REJECTED, "reason": str(exc), "wb_integral": 0.0, "secure_s": 0.0,
-                "duration_s": 0.0, "depleted": False}
+                "status": REJECTED, "reason": str(exc), **world.metrics.since(mark)}
         obs = world.observation()
         reward = world.wellbeing.reward(before, obs.drives)
-        m = world.metrics
         return obs, reward, False, False, {
             "status": result.status, "reason": result.reason, "started_s": result.started_s,
-            "ended_s": result.ended_s, "events": result.events,
-            "wb_integral": m.wellbeing_integral - mark[0], "secure_s": m.secure_s - mark[1],
-            "duration_s": m.duration_s - mark[2], "depleted": m.depletions > mark[3]}
+            "ended_s": result.ended_s, "events": result.events, **world.metrics.since(mark)}
 
     def take_metrics(self):
         """The exact metrics since the last call (see ``World.take_metrics``)."""

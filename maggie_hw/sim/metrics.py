@@ -7,7 +7,7 @@ trapezoid, and the time it spends at or above the secure line is exact by its cr
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 
 def secure_time(w0: float, w1: float, h: float, secure: float) -> float:
@@ -44,6 +44,17 @@ class PhaseMetrics:
     @property
     def secure_fraction(self) -> float:
         return self.secure_s / self.duration_s if self.duration_s else float("nan")
+
+    def mark(self) -> "PhaseMetrics":
+        """A copy of the integrals now, to measure one step against with ``since``."""
+        return replace(self)
+
+    def since(self, mark: "PhaseMetrics") -> dict[str, float | bool]:
+        """What one step added since ``mark``: the entries every environment's ``info`` carries."""
+        return {"wb_integral": self.wellbeing_integral - mark.wellbeing_integral,
+                "secure_s": self.secure_s - mark.secure_s,
+                "duration_s": self.duration_s - mark.duration_s,
+                "depleted": self.depletions > mark.depletions}
 
     def as_dict(self) -> dict[str, float]:
         return {"wellbeing_mean": self.wellbeing_mean, "secure_fraction": self.secure_fraction,

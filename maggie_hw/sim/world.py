@@ -77,7 +77,6 @@ class World:
     def __init__(self, scenario: Scenario, rng: np.random.Generator | None = None) -> None:
         self.scenario = scenario
         self.wellbeing = Wellbeing.of(scenario)
-        self._weights = self.wellbeing.weights
         self.drives = Drives(scenario)
         self._levels = scenario.levels
         self._events = scenario.events
