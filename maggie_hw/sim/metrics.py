@@ -7,7 +7,7 @@ trapezoid, and the time it spends at or above the secure line is exact by its cr
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 
 def secure_time(w0: float, w1: float, h: float, secure: float) -> float:
@@ -46,8 +46,10 @@ class PhaseMetrics:
         return self.secure_s / self.duration_s if self.duration_s else float("nan")
 
     def mark(self) -> "PhaseMetrics":
-        """A copy of the integrals now, to measure one step against with ``since``."""
-        return replace(self)
+        """A copy of the integrals now, to measure one step against with ``since`` (built
+        field by field: this is on the fast simulator's path, once per step)."""
+        return PhaseMetrics(self.duration_s, self.wellbeing_integral, self.secure_s,
+                            self.depletions, self.decisions)
 
     def since(self, mark: "PhaseMetrics") -> dict[str, float | bool]:
         """What one step added since ``mark``: the entries every environment's ``info`` carries."""
