@@ -9,6 +9,7 @@ STAMP  := $(VENV)/.installed
 .PHONY: run test bench clean
 
 $(STAMP): pyproject.toml
+	@echo "maggie-hw: installing into $(VENV) (once; about a minute)..."
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	@touch $(STAMP)
@@ -17,7 +18,11 @@ run: $(STAMP)
 	$(BIN)/maggie simulate --compare
 	$(BIN)/maggie run --hours 1 --time-scale 1000
 
+# The layering contract, lint and types first (seconds), then the suite.
 test: $(STAMP)
+	$(BIN)/lint-imports --no-cache
+	$(BIN)/ruff check .
+	$(BIN)/mypy
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)

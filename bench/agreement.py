@@ -1,12 +1,17 @@
 """Do the robot stack over CAN and the fast simulator agree? Secure-area time, same seeds.
 
     python bench/agreement.py [--seeds N] [--hours H] [--time-scale S] [--policy P]
+    python bench/agreement.py --manual [--seeds N] [--hours H] [--policy P]
 
 Runs ``maggie run`` (drivers, machines, skills, emulated boards on a virtual bus, time-scaled)
 and ``maggie simulate`` on the same scenario, policy and seeds, and compares the secure-area
 fraction per phase: means with 95 % CIs over seeds, the difference and Welch's t. The runs
 are not expected to be step-for-step identical (the CAN path has real latency, so decision
 points shift by milliseconds of wall time); they should agree within sampling error.
+
+With ``--manual`` the CAN stack runs on the manual clock (one discrete-event schedule, no
+threads): then the two runs of a seed should be the same robot, step for step; it prints
+how far apart they are.
 """
 
 from __future__ import annotations
@@ -15,10 +20,11 @@ import argparse
 import math
 import time
 
-from maggie_hw.robot.session import run_on_virtual_lab
+from maggie_hw.clock import ManualClock
+from maggie_hw.lab.session import run_on_virtual_lab
+from maggie_hw.loop.stats import mean_ci95
 from maggie_hw.scenario import load_scenario
-from maggie_hw.sim.experiment import run_protocol
-from maggie_hw.sim.stats import mean_ci95
+from maggie_hw.sim.env import simulate
 
 
 def welch(a: list[float], b: list[float]) -> float:
@@ -31,7 +37,7 @@ def welch(a: list[float], b: list[float]) -> float:
 def compare(seeds: int, hours: float, scale: float, policy: str = "oql") -> dict:
     scenario = load_scenario("lab")
     h = {"explore": hours, "exploit": hours}
-    sim = [run_protocol(scenario, policy, s, hours=h) for s in range(seeds)]
+    sim = [simulate(scenario, policy, s, hours=h) for s in range(seeds)]
     lag: list[float] = []
 
     def on_step(step) -> None:
@@ -51,13 +57,44 @@ def compare(seeds: int, hours: float, scale: float, policy: str = "oql") -> dict
     return out
 
 
+def manual(seeds: int, hours: float, policy: str) -> None:
+    scenario = load_scenario("lab")
+    h = {"explore": hours, "exploit": hours}
+    print(f"agreement on the manual clock: {policy}, {seeds} seeds, {hours:g} h + {hours:g} h")
+    for seed in range(seeds):
+        a, b = [], []
+        sim = simulate(scenario, policy, seed, hours=h, on_step=a.append)
+        t0 = time.perf_counter()
+        can = run_on_virtual_lab(scenario, policy, seed, h, ManualClock(scale=100.0), on_step=b.append)
+        wall = time.perf_counter() - t0
+        same = len(a) == len(b) and all(
+            (x.decision.action, x.status, x.after.states) == (y.decision.action, y.status, y.after.states)
+            for x, y in zip(a, b))
+        dt = max(abs(x.after.time_s - y.after.time_s) for x, y in zip(a, b))
+        parts = []
+        for phase in h:
+            p, q = sim.phases[phase], can.phases[phase]
+            parts.append(f"{phase} dWb {q.wellbeing_mean - p.wellbeing_mean:+.1e} "
+                         f"dsecure {q.secure_fraction - p.secure_fraction:+.1e}")
+        print(f"  seed {seed}: {len(b)} steps over CAN, {len(a)} simulated, "
+              f"{'the same actions, outcomes and states' if same else 'DIFFERENT'}; "
+              f"step ends within {dt:.0e} s; " + "; ".join(parts) + f" ({wall:.1f} s wall)")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=int, default=8)
     p.add_argument("--hours", type=float, default=2.0, help="robot hours of each phase")
     p.add_argument("--time-scale", type=float, default=1000.0)
     p.add_argument("--policy", default="oql")
+    p.add_argument("--manual", action="store_true",
+                   help="the CAN stack on the manual clock: a step-for-step comparison")
     a = p.parse_args()
+    if a.manual:
+        manual(a.seeds, a.hours, a.policy)
+        return
+    print(f"agreement: {a.policy}, {a.seeds} seeds, {a.hours:g} h + {a.hours:g} h, time scale "
+          f"{a.time_scale:g}: running...", flush=True)
     out = compare(a.seeds, a.hours, a.time_scale, a.policy)
     print(f"agreement: {a.policy}, {a.seeds} seeds, {a.hours:g} h + {a.hours:g} h, CAN stack at "
           f"time scale {a.time_scale:g} ({out['wall_s']:.0f} s wall)")

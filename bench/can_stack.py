@@ -26,6 +26,7 @@ from maggie_hw.protocol import Codec
 from maggie_hw.robot.env import RobotEnv
 from maggie_hw.robot.stack import RobotDrivers
 from maggie_hw.scenario import load_scenario
+from maggie_hw.wiring import LAB_WIRING
 
 codec = Codec()
 
@@ -119,13 +120,14 @@ def latency(samples: int, load_rate: float | None) -> list[float]:
     rx = can.Bus(interface="virtual", channel="bench-lat")
     drivers = RobotDrivers(rx, clock, codec)
     notifier = can.Notifier(rx, drivers.listeners)
-    env = RobotEnv(scenario, drivers, clock)
+    env = RobotEnv(scenario, drivers, clock, LAB_WIRING)
     agent = Agent(scenario, "oql", np.random.default_rng(0))
     stop = threading.Event()
     loader = None
     if load_rate:
         load_bus = can.Bus(interface="virtual", channel="bench-lat")
-        loader = threading.Thread(target=paced_sender, args=(load_bus, load_rate, 1e9, stop, False), daemon=True)
+        loader = threading.Thread(target=paced_sender, args=(load_bus, load_rate, 1e9, stop, False),
+                                  daemon=True)
         loader.start()
     out = []
     locations = ["near_player", "elsewhere"]

@@ -16,8 +16,9 @@ import time
 
 import numpy as np
 
+from maggie_hw.loop.protocol import seeds_for
 from maggie_hw.scenario import load_scenario
-from maggie_hw.sim.experiment import run_protocol, seeds_for
+from maggie_hw.sim.env import simulate
 from maggie_hw.sim.world import World
 
 
@@ -27,7 +28,7 @@ def timed_protocols(scenario, policy: str, seeds: list[int]) -> tuple[float, flo
     decisions = 0
     for seed in seeds:
         t0 = time.perf_counter()
-        r = run_protocol(scenario, policy, seed)
+        r = simulate(scenario, policy, seed)
         wall += time.perf_counter() - t0
         robot += sum(m.duration_s for m in r.phases.values())
         decisions += sum(m.decisions for m in r.phases.values())
@@ -38,8 +39,9 @@ def world_alone(scenario, policy: str, seeds: list[int]) -> tuple[float, float]:
     """(wall s of the world replaying each run's actions, wall s of the same runs in full)."""
     replay_wall = 0.0
     for seed in seeds:
-        actions: list[int] = []
-        run_protocol(scenario, policy, seed, on_step=lambda st: actions.append(st.decision.action))
+        steps: list = []
+        simulate(scenario, policy, seed, on_step=steps.append)
+        actions = [st.decision.action for st in steps]
         world_seed, _ = seeds_for(seed)
         world = World(scenario, np.random.default_rng(world_seed))
         t0 = time.perf_counter()
@@ -57,7 +59,7 @@ def main() -> None:
     args = parser.parse_args()
     scenario = load_scenario(args.scenario)
     seeds = list(range(args.seeds))
-    run_protocol(scenario, "oql", 10_000)            # warm caches and imports
+    simulate(scenario, "oql", 10_000)            # warm caches and imports
     print(f"sim_speed: scenario {scenario.name}, {len(seeds)} seeds per policy, "
           f"protocol {scenario.personality.explore.hours:g} h explore + "
           f"{scenario.personality.exploit.hours:g} h exploit, one core")

@@ -2,8 +2,9 @@
 
 Sub-commands: ``simulate`` (the paper's experiment on the fast simulated lab), ``run``
 (the same experiment through the whole robot stack on a CAN bus), ``hardware-sim`` (the
-lab's emulated boards, as their own process) and ``scenario`` (check a scenario file). Errors of maggie-hw are printed as one
-line on stderr with exit status 2; progress goes to stderr, results to stdout.
+lab's emulated boards, as their own process), ``report``, ``plot`` and ``console`` (for
+maggied), ``diagrams`` and ``scenario`` (check a scenario file). Errors of maggie-hw are
+printed as one line on stderr with exit status 2; progress goes to stderr, results to stdout.
 """
 
 from __future__ import annotations
@@ -12,11 +13,11 @@ import argparse
 import json
 import sys
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 from maggie_hw import __version__
-from maggie_hw.errors import ConfigError, MaggieError
 from maggie_hw.decision.policies import POLICIES
+from maggie_hw.errors import ConfigError, MaggieError
 
 
 def _add_scenario(p: argparse.ArgumentParser) -> None:
@@ -187,8 +188,9 @@ def _non_negative(text: str) -> float:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from maggie_hw.loop.compare import report, run_many
     from maggie_hw.scenario import load_scenario
-    from maggie_hw.sim.compare import report, run_many
+    from maggie_hw.sim.env import SimEnv
     from maggie_hw.ui.progress import RunProgress
     from maggie_hw.ui.tables import print_phase_table
 
@@ -198,7 +200,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     hours = _phase_hours(args)
     start = time.perf_counter()
     with RunProgress(len(policies) * len(seeds), enabled=not args.quiet) as progress:
-        results = run_many(scenario, policies, seeds, hours=hours,
+        results = run_many(scenario, SimEnv, policies, seeds, hours=hours,
                            progress=lambda policy, seed: progress.advance(f"{policy} seed {seed}"))
     wall = time.perf_counter() - start
     out = report(scenario, results)
@@ -217,12 +219,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     import can
 
-    from maggie_hw.buses import open_robot_bus, parse_bus_options
     from maggie_hw.clock import ScaledClock, make_clock
-    from maggie_hw.robot.session import robot_on_bus
+    from maggie_hw.lab.buses import open_robot_bus, parse_bus_options
+    from maggie_hw.lab.session import robot_on_bus
+    from maggie_hw.loop.compare import report
+    from maggie_hw.loop.protocol import run_protocol
     from maggie_hw.scenario import load_scenario
-    from maggie_hw.sim.compare import report
-    from maggie_hw.sim.experiment import run_protocol
     from maggie_hw.ui.progress import RunProgress
     from maggie_hw.ui.tables import print_phase_table
 
@@ -247,7 +249,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             logger = can.Logger(args.can_log)
             listeners.append(logger)
             stack.callback(logger.stop)
-        env = stack.enter_context(robot_on_bus(scenario, bus, clock, listeners))
+        env = stack.enter_context(robot_on_bus(scenario, bus, clock, extra_listeners=listeners))
         progress = stack.enter_context(RunProgress(total_s, enabled=not args.quiet, label="robot-s"))
         last = [0.0]
 
@@ -256,7 +258,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                              f"{step.status}", step.after.time_s - last[0])
             last[0] = step.after.time_s
 
-        result = run_protocol(scenario, args.policy, args.seed, env=env, hours=hours, on_step=on_step)
+        result = run_protocol(scenario, args.policy, args.seed, env, hours=hours, on_step=on_step)
         drops = env.drivers.drops.snapshot()
     wall = time.perf_counter() - start
     out = report(scenario, {args.policy: [result]})
@@ -282,14 +284,15 @@ def cmd_hardware_sim(args: argparse.Namespace) -> int:
     import can
     import numpy as np
 
-    from maggie_hw.buses import open_configured_bus
-    from maggie_hw.clock import make_clock
+    from maggie_hw.clock import Dispatcher, make_clock
+    from maggie_hw.lab.buses import open_configured_bus
+    from maggie_hw.loop.protocol import seeds_for
     from maggie_hw.protocol import Codec
     from maggie_hw.scenario import load_scenario
-    from maggie_hw.sim.experiment import seeds_for
     from maggie_hw.sim.hardware import LabHardware
     from maggie_hw.sim.slcan_pty import SlcanPtyAdapter
     from maggie_hw.sim.world import World
+    from maggie_hw.wiring import LAB_WIRING
 
     scenario = load_scenario(args.scenario)
     clock = make_clock(args.time_scale)
@@ -299,7 +302,7 @@ def cmd_hardware_sim(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     buses: list[can.BusABC] = []
-    notifiers: list[can.Notifier] = []
+    notifiers: list[Dispatcher] = []
     adapter = None
     try:
         if args.slcan:
@@ -308,13 +311,13 @@ def cmd_hardware_sim(args: argparse.Namespace) -> int:
             adapter_bus = can.Bus(interface="virtual", channel=channel)
             buses += [board_bus, adapter_bus]
             adapter = SlcanPtyAdapter(adapter_bus)
-            notifiers.append(can.Notifier(adapter_bus, [adapter]))
+            notifiers.append(clock.notifier(adapter_bus, [adapter]))
             adapter.start_bridge()
         else:
             board_bus = open_configured_bus(args.interface, args.channel)
             buses.append(board_bus)
-        hardware = LabHardware(board_bus, Codec(), clock, world)
-        notifiers.append(can.Notifier(board_bus, [hardware.listener]))
+        hardware = LabHardware(board_bus, Codec(), clock, world, LAB_WIRING)
+        notifiers.append(clock.notifier(board_bus, [hardware.listener]))
         hardware.start_hardware()
         where = adapter.path if adapter else f"{board_bus.channel_info}"
         print(where, flush=True)

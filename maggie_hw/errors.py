@@ -12,8 +12,8 @@ class MaggieError(Exception):
     """Base class of every error maggie-hw raises on purpose."""
 
 
-class ScenarioError(MaggieError):
-    """A scenario file is malformed: names the file, the key and what was expected."""
+class FileError(MaggieError):
+    """Something in a file is wrong: names the file, its line, the key and what was expected."""
 
     def __init__(self, source: str, key: str, message: str, line: int | None = None) -> None:
         self.source = source
@@ -22,6 +22,10 @@ class ScenarioError(MaggieError):
         self.detail = message
         where = f"{source}:{line}" if line else source
         super().__init__(f"{where}: {key}: {message}" if key else f"{where}: {message}")
+
+
+class ScenarioError(FileError):
+    """A scenario file is malformed."""
 
 
 class StateFileError(MaggieError):
@@ -34,3 +38,7 @@ class InfeasibleActionError(MaggieError):
 
 class ConfigError(MaggieError):
     """A command-line option or configuration value is not acceptable."""
+
+
+class ConfigFileError(FileError, ConfigError):
+    """A configuration file is malformed."""

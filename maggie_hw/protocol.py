@@ -21,8 +21,6 @@ from cantools.database.can import Database, Message
 
 from maggie_hw.errors import MaggieError
 
-NODE_IDS = {"PC": 1, "BASE": 2, "BATTERY": 3, "IR": 4}
-
 # Drop reasons, as counted.
 UNKNOWN_ID = "unknown_id"
 WRONG_LENGTH = "wrong_length"
@@ -40,7 +38,9 @@ class FrameRejected(MaggieError):
 def load_database() -> Database:
     """The shipped DBC, parsed strictly (overlapping signals or bad ranges fail here)."""
     text = (resources.files("maggie_hw") / "maggie.dbc").read_text(encoding="utf-8")
-    return cantools.database.load_string(text, database_format="dbc", strict=True)
+    db = cantools.database.load_string(text, database_format="dbc", strict=True)
+    assert isinstance(db, Database)
+    return db
 
 
 class Codec:
@@ -73,17 +73,22 @@ class Codec:
             raise FrameRejected(UNKNOWN_ID, f"id 0x{msg.arbitration_id:X}")
         if len(msg.data) != m.length:
             raise FrameRejected(WRONG_LENGTH, f"{m.name}: {len(msg.data)} bytes, expected {m.length}")
-        values = m.decode(bytes(msg.data), decode_choices=True)
+        decoded = m.decode(bytes(msg.data), decode_choices=True)
+        assert isinstance(decoded, dict)                 # a plain message, not a container
+        values: dict[str, Any] = {}
         for sig in m.signals:
-            v = values[sig.name]
+            v = decoded[sig.name]
             if sig.choices:
                 if isinstance(v, (int, float)):
                     raise FrameRejected(OUT_OF_RANGE, f"{m.name}.{sig.name}: undefined value {v}")
                 values[sig.name] = str(v)
-            elif (sig.minimum is not None and v < sig.minimum - 1e-9) or \
+                continue
+            assert isinstance(v, (int, float))
+            if (sig.minimum is not None and v < sig.minimum - 1e-9) or \
                     (sig.maximum is not None and v > sig.maximum + 1e-9):
                 raise FrameRejected(OUT_OF_RANGE, f"{m.name}.{sig.name}: {v} outside "
                                                   f"[{sig.minimum}, {sig.maximum}]")
+            values[sig.name] = v
         return m.name, values
 
 

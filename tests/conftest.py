@@ -47,22 +47,22 @@ import contextlib  # noqa: E402
 
 import can  # noqa: E402
 
-from maggie_hw.clock import ScaledClock  # noqa: E402
-from maggie_hw.robot.session import open_virtual_lab, robot_on_bus  # noqa: E402
+from maggie_hw.clock import Clock, ManualClock, ScaledClock  # noqa: E402
+from maggie_hw.lab.session import robot_on_bus  # noqa: E402
+from maggie_hw.lab.virtual import open_virtual_lab  # noqa: E402
 
 
 @contextlib.contextmanager
-def hil(scenario, scale: float, seed: int = 0, sniff: list | None = None):
+def lab_on_clock(scenario, clock: Clock, seed: int = 0, sniff: list | None = None):
     """The robot stack on a virtual bus against the emulated lab; yields (env, hardware).
 
     With ``sniff`` a list, a third bus on the channel records every frame on the wire."""
-    clock = ScaledClock(scale)
     with open_virtual_lab(scenario, clock, seed) as lab:
-        bus = can.Bus(interface="virtual", channel=lab.channel)
+        bus = lab.robot_bus
         sniffer = notifier = None
         if sniff is not None:
             sniffer = can.Bus(interface="virtual", channel=lab.channel)
-            notifier = can.Notifier(sniffer, [sniff.append])
+            notifier = clock.notifier(sniffer, [_Recorder(sniff)])
         try:
             with robot_on_bus(scenario, bus, clock) as env:
                 env.reset()
@@ -71,4 +71,21 @@ def hil(scenario, scale: float, seed: int = 0, sniff: list | None = None):
             if notifier is not None:
                 notifier.stop()
                 sniffer.shutdown()
-            bus.shutdown()
+
+
+def manual_lab(scenario, seed: int = 0, scale: float = 1.0, sniff: list | None = None):
+    """The stack on a manual clock: one discrete-event schedule, exact and machine-independent."""
+    return lab_on_clock(scenario, ManualClock(scale=scale), seed, sniff)
+
+
+def hil(scenario, scale: float, seed: int = 0, sniff: list | None = None):
+    """The stack time-scaled on real threads (smoke tests: outcomes, never timings)."""
+    return lab_on_clock(scenario, ScaledClock(scale), seed, sniff)
+
+
+class _Recorder(can.Listener):
+    def __init__(self, out: list) -> None:
+        self.out = out
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.out.append(msg)

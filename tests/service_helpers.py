@@ -28,7 +28,7 @@ class Daemon:
             [sys.executable, "-m", "maggie_hw.service.daemon", "--config", str(config), *extra],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
             env={**os.environ, **(env or {})})
-        self.lines: "queue.SimpleQueue[str]" = queue.SimpleQueue()
+        self.lines: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.seen: list[str] = []
         threading.Thread(target=self._read, daemon=True).start()
 
@@ -36,7 +36,7 @@ class Daemon:
         for line in self.proc.stdout:
             self.lines.put(line.rstrip("\n"))
 
-    def wait_for(self, prefix: str, timeout: float = 20.0) -> str:
+    def wait_for(self, prefix: str, timeout: float = 120.0) -> str:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             try:
@@ -67,7 +67,7 @@ class Daemon:
                             self.seen.append(self.lines.get_nowait())
                     except queue.Empty:
                         return self.seen
-                    
+
     def kill(self) -> None:
         self.proc.send_signal(signal.SIGKILL)
         self.proc.wait(timeout=10)
@@ -77,7 +77,7 @@ class Daemon:
         return self.proc.wait(timeout=20)
 
 
-def run_to_end(config: Path, *extra: str, timeout: float = 60) -> subprocess.CompletedProcess:
+def run_to_end(config: Path, *extra: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "maggie_hw.service.daemon", "--config",
                            str(config), *extra], capture_output=True, text=True, timeout=timeout)
 

@@ -7,8 +7,18 @@ import can
 import pytest
 
 from maggie_hw.clock import ManualClock
-from maggie_hw.drivers.events import (ABSENT, FAULT, LOST, READY, RESET, BaseStatus, BatteryStatus,
-                                      BoardHealth, IrAck, SoundLevel)
+from maggie_hw.drivers.events import (
+    ABSENT,
+    FAULT,
+    LOST,
+    READY,
+    RESET,
+    BaseStatus,
+    BatteryStatus,
+    BoardHealth,
+    IrAck,
+    SoundLevel,
+)
 from maggie_hw.protocol import Codec
 from maggie_hw.robot.stack import RobotDrivers
 
@@ -120,23 +130,33 @@ def test_heartbeat_supervision(rig):
     assert isinstance(drain(d)[0], BoardHealth)
 
 
-def test_pc_heartbeat_uses_send_periodic():
-    bus = can.Bus(interface="virtual", channel="pc-hb-test", receive_own_messages=False)
-    listener_bus = can.Bus(interface="virtual", channel="pc-hb-test")
-    try:
-        drivers = RobotDrivers(bus, ManualClock(), codec)
-        drivers.pc.start_beating()
-        frames = []
-        import time
-        deadline = time.monotonic() + 2.0
-        while len(frames) < 4 and time.monotonic() < deadline:
-            msg = listener_bus.recv(timeout=0.5)
-            if msg is not None:
-                frames.append(codec.decode(msg))
-        drivers.pc.stop_beating()
-        assert frames[0] == ("PC_Heartbeat", {"NodeState": "boot_up", "Fault": "ok"})
-        assert all(f == ("PC_Heartbeat", {"NodeState": "operational", "Fault": "ok"}) for f in frames[1:])
-        assert len(frames) == 4
-    finally:
-        bus.shutdown()
-        listener_bus.shutdown()
+def test_pc_heartbeat_is_periodic_in_bus_time():
+    """Boot-up, then an operational heartbeat at once and every period (100 ms of bus time);
+    on a manual clock the frames are sent exactly as time passes."""
+    clock = ManualClock(scale=10.0)                # 1 s of bus time = 10 robot-s
+    bus = Recorder()
+    drivers = RobotDrivers(bus, clock, codec)
+    drivers.pc.start_beating()
+    clock.advance(10.0 * 0.35)                     # 0.35 s of bus time
+    drivers.pc.stop_beating()
+    clock.advance(10.0)
+    frames = [codec.decode(m) for m in bus.sent]
+    assert frames[0] == ("PC_Heartbeat", {"NodeState": "boot_up", "Fault": "ok"})
+    assert frames[1:] == [("PC_Heartbeat", {"NodeState": "operational", "Fault": "ok"})] * 4
+    bus.shutdown()
+
+
+def test_pc_heartbeat_uses_python_cans_send_periodic_on_a_real_clock():
+    from maggie_hw.clock import RealClock
+
+    class Periodic(Recorder):
+        def send_periodic(self, msg, period, duration=None, store_task=True, **kwargs):
+            self.periodic = (codec.decode(msg), period, store_task)
+            return type("Task", (), {"stop": lambda self: None})()
+
+    bus = Periodic()
+    drivers = RobotDrivers(bus, RealClock(), codec)
+    drivers.pc.start_beating()
+    assert bus.periodic == (("PC_Heartbeat", {"NodeState": "operational", "Fault": "ok"}), 0.1, False)
+    drivers.pc.stop_beating()
+    bus.shutdown()

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from maggie_hw.cli import main
-from maggie_hw.sim.env import REJECTED, SimEnv
-from maggie_hw.sim.experiment import run_protocol
+from maggie_hw.loop.outcomes import REJECTED
+from maggie_hw.sim.env import SimEnv, simulate
 
 FUN = 2
 
@@ -23,9 +23,9 @@ def metrics(result):
 
 
 def test_same_seed_same_numbers(lab):
-    a = run_protocol(lab, "oql", 11, hours={"explore": 1, "exploit": 1})
-    b = run_protocol(lab, "oql", 11, hours={"explore": 1, "exploit": 1})
-    c = run_protocol(lab, "oql", 12, hours={"explore": 1, "exploit": 1})
+    a = simulate(lab, "oql", 11, hours={"explore": 1, "exploit": 1})
+    b = simulate(lab, "oql", 11, hours={"explore": 1, "exploit": 1})
+    c = simulate(lab, "oql", 12, hours={"explore": 1, "exploit": 1})
     assert metrics(a) == metrics(b)
     assert all(np.array_equal(x, y) for x, y in zip(a.agent.policy.tables.tables,
                                                      b.agent.policy.tables.tables))
@@ -34,7 +34,7 @@ def test_same_seed_same_numbers(lab):
 
 def test_phase_ends_at_first_decision_after_its_end(lab):
     steps = []
-    r = run_protocol(lab, "random", 3, hours={"explore": 0.5, "exploit": 0.25}, on_step=steps.append)
+    r = simulate(lab, "random", 3, hours={"explore": 0.5, "exploit": 0.25}, on_step=steps.append)
     explore = [s for s in steps if s.phase == "explore"]
     assert explore[-1].before.time_s < 1800 <= explore[-1].after.time_s
     assert r.phases["explore"].duration_s == pytest.approx(explore[-1].after.time_s)
@@ -45,7 +45,7 @@ def test_phase_ends_at_first_decision_after_its_end(lab):
 
 def test_every_step_that_ran_is_learned_from(lab):
     steps = []
-    r = run_protocol(lab, "oql", 5, hours={"explore": 1, "exploit": 0.5}, on_step=steps.append)
+    r = simulate(lab, "oql", 5, hours={"explore": 1, "exploit": 0.5}, on_step=steps.append)
     ran = [s for s in steps if s.status in ("succeeded", "failed")]
     assert ran == [s for s in steps if s.update is not None]
     assert [s.update.index for s in ran] == list(range(len(ran)))
@@ -63,7 +63,7 @@ def test_rejected_action_takes_no_time_and_gives_no_reward(lab):
 
 def test_oql_learns_the_papers_chain(lab):
     """§9: with fun dominant, far from the player and no music: go to player, play, dance."""
-    agent = run_protocol(lab, "oql", 0).agent
+    agent = simulate(lab, "oql", 0).agent
     assert greedy(agent, FUN, (0, 1, 1)) == "go_to_player"       # far, not_listening, plugged
     assert greedy(agent, FUN, (1, 1, 0)) == "play"               # near_off, not_listening, unplugged
     assert greedy(agent, FUN, (2, 0, 0)) == "dance"              # near_on, listening, unplugged
@@ -71,8 +71,8 @@ def test_oql_learns_the_papers_chain(lab):
 
 def test_exploit_beats_explore_and_random(lab):
     seeds = range(4)
-    oql = [run_protocol(lab, "oql", s) for s in seeds]
-    rnd = [run_protocol(lab, "random", s) for s in seeds]
+    oql = [simulate(lab, "oql", s) for s in seeds]
+    rnd = [simulate(lab, "random", s) for s in seeds]
     explore = np.mean([r.phases["explore"].wellbeing_mean for r in oql])
     exploit = np.mean([r.phases["exploit"].wellbeing_mean for r in oql])
     random_exploit = np.mean([r.phases["exploit"].wellbeing_mean for r in rnd])
@@ -81,7 +81,7 @@ def test_exploit_beats_explore_and_random(lab):
 
 def test_a_scenario_that_is_not_the_lab_learns_its_chain(glass):
     """Thirst dominant: grasp the glass, fill it, drink from it, whatever the sofa's state."""
-    agent = run_protocol(glass, "oql", 1).agent
+    agent = simulate(glass, "oql", 1).agent
     drink = 1 + glass.motivations.index("drink")
     for sofa in (0, 1):
         assert greedy(agent, drink, (0, sofa)) == "grasp"

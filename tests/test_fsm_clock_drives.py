@@ -1,6 +1,5 @@
 """Object machines and the skill lifecycle (transitions), the clocks, the drives model."""
 
-import threading
 import time
 
 import pytest
@@ -70,8 +69,8 @@ def test_manual_clock_steps_exactly():
     assert c.get(q, 7.0) is None and c.now() == 57.0
     q.put(1)
     assert c.get(q, 7.0) == 1 and c.now() == 57.0
-    ev = threading.Event()
-    assert not c.wait_event(ev, 3.0) and c.now() == 60.0
+    c.sleep(3.0)
+    assert c.now() == 60.0
 
 
 def test_scaled_clock_runs_faster_than_the_wall():

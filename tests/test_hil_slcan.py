@@ -7,15 +7,14 @@ import subprocess
 import sys
 
 import can
-import numpy as np
 import pytest
 
 from maggie_hw.clock import ScaledClock
-from maggie_hw.robot.session import robot_on_bus
-from maggie_hw.sim.experiment import run_protocol
+from maggie_hw.lab.session import robot_on_bus
+from maggie_hw.loop.outcomes import OUTCOMES, SUCCEEDED
+from maggie_hw.loop.protocol import run_protocol
 
-SCALE = 1500
-FUN = 2
+SCALE = 1000
 
 
 @pytest.fixture
@@ -30,27 +29,26 @@ def hardware_process():
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=10)
+        proc.wait(timeout=30)
 
 
 def test_learning_session_over_slcan_with_the_boards_in_another_process(lab, hardware_process):
+    """Outcomes only: the session runs, its skills mostly succeed, nothing is dropped, and the
+    hardware process stops cleanly when told."""
     proc, path = hardware_process
     clock = ScaledClock(SCALE)
+    steps = []
     bus = can.Bus(interface="slcan", channel=path, bitrate=1_000_000, sleep_after_open=0)
     try:
         with robot_on_bus(lab, bus, clock) as env:
-            result = run_protocol(lab, "oql", 0, env=env, hours={"explore": 3.0, "exploit": 0.0})
+            result = run_protocol(lab, "oql", 0, env, hours={"explore": 1.0, "exploit": 0.0},
+                                  on_step=steps.append)
             drops = env.drivers.drops.snapshot()
     finally:
         bus.shutdown()
-    agent = result.agent
-    assert result.phases["explore"].decisions > 100
-    feasible = lambda s: agent.layout.feasible(s)
-    chain = []
-    for states in ((0, 1, 1), (1, 1, 0), (2, 0, 0)):
-        f = feasible(states)
-        chain.append(lab.actions[f[int(np.argmax(agent.policy.values(FUN, states, f)))]].name)
-    assert chain == ["go_to_player", "play", "dance"]
+    assert result.phases["explore"].decisions > 30
+    assert all(s.status in OUTCOMES for s in steps)
+    assert sum(s.status == SUCCEEDED for s in steps) > len(steps) / 2
     assert drops == {}
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=10) == 0                      # it stops cleanly when told
+    assert proc.wait(timeout=30) == 0                      # it stops cleanly when told

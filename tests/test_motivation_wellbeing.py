@@ -45,6 +45,6 @@ def test_eq13_wellbeing_and_eq14_reward(lab):
     assert wb.value((10.0, 20.0, 5.0)) == 8.5
     # after: 20 - (0 + 6 + 1.8) = 12.2; reward = 12.2 - 8.5
     assert abs(wb.reward((10.0, 20.0, 5.0), (0.0, 20.0, 6.0)) - 3.7) < 1e-12
-    assert wb.secure_at((0.0, 20.0, 6.0)) and not wb.secure_at((10.0, 20.0, 5.0))
+    assert wb.value((0.0, 20.0, 6.0)) >= wb.secure > wb.value((10.0, 20.0, 5.0))
     # every drive saturated: 20 - (12 + 7.5 + 12)
     assert abs(wb.value((30.0, 25.0, 40.0)) + 11.5) < 1e-12

@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import can
+import cantools
 import pytest
 
 from maggie_hw.protocol import OUT_OF_RANGE, UNKNOWN_ID, WRONG_LENGTH, Codec, FrameRejected, load_database
@@ -53,7 +54,7 @@ def test_round_trip_every_message():
 
 
 def test_encoding_is_strict():
-    with pytest.raises(Exception):
+    with pytest.raises(cantools.database.EncodeError):
         Codec().encode("BATTERY_Status", Level=120.0, Voltage=1.0, Current=0.0, Charger="plugged")
 
 

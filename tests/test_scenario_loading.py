@@ -1,8 +1,8 @@
 """Scenario files: the bundled lab as DESIGN.md states it, and clear validation errors."""
 
 import pytest
-
 from conftest import GLASS, lab_text
+
 from maggie_hw.errors import ScenarioError
 from maggie_hw.scenario import bundled_scenarios, load_scenario, parse_scenario
 

@@ -27,17 +27,17 @@ def test_eq15_probabilities_by_hand():
     assert boltzmann_probabilities([1000.0, 0.0], 0.01) == [1.0, 0.0]
 
 
-def test_boltzmann_choice_matches_eq15_statistically():
+def test_boltzmann_choice_draws_by_eq15():
+    """u in [0, 1) picks the first action whose cumulative eq-15 probability exceeds it."""
     q, t = [1.0, 2.0, 2.5, 0.0], 0.7
-    expected = np.array([math.exp(v / t) for v in q])
-    expected /= expected.sum()
-    rng = np.random.default_rng(12345)
-    n = 40_000
-    counts = np.zeros(len(q))
-    for _ in range(n):
-        counts[boltzmann_choice(q, t, rng.random())] += 1
-    sigma = np.sqrt(expected * (1 - expected) / n)
-    assert np.all(np.abs(counts / n - expected) < 4 * sigma), (counts / n, expected)
+    p = np.array([math.exp(v / t) for v in q])
+    cum = np.cumsum(p / p.sum())
+    lower = np.concatenate(([0.0], cum[:-1]))
+    for i in range(len(q)):
+        assert boltzmann_choice(q, t, lower[i] + 1e-9) == i                # its bracket opens
+        assert boltzmann_choice(q, t, (lower[i] + cum[i]) / 2) == i
+        assert boltzmann_choice(q, t, cum[i] - 1e-9) == i                  # ... and closes
+    assert boltzmann_choice(q, t, 0.999999999) == len(q) - 1
 
 
 def test_boltzmann_choice_edges():

@@ -3,15 +3,16 @@ exactly; bad state files are clear errors that overwrite nothing."""
 
 import json
 import random
+import time
 import zlib
 
 import numpy as np
 import pytest
+from service_helpers import Daemon, durable_indices, run_to_end, write_config
 
 from maggie_hw.decision.layout import ActionLayout
 from maggie_hw.decision.learning import oql_update
 from maggie_hw.decision.qtables import ObjectQTables, load_tables
-from service_helpers import Daemon, durable_indices, run_to_end, write_config
 
 KILLS = 22
 
@@ -33,6 +34,7 @@ def test_sigkill_at_random_moments_loses_no_completed_update(lab, tmp_path):
     rng = random.Random(20261213)
     last_durable = -1
     resumed = []
+    waited = 0
     for life in range(KILLS):
         d = Daemon(config, "--print-updates")
         first = d.wait_for("maggied ")
@@ -43,8 +45,13 @@ def test_sigkill_at_random_moments_loses_no_completed_update(lab, tmp_path):
             assert at == len(journal_entries(journal))
         resumed.append(at)
         d.wait_for("maggied: ready")
-        import time
-        time.sleep(rng.uniform(0.05, 0.6))
+        # a random moment: after a random number of durable updates, then a random delay
+        # (so the kill lands anywhere in a step: skill, update, journal write, snapshot)
+        k = rng.randint(1, 4)
+        waited += k
+        for _ in range(k):
+            d.wait_for("durable ")
+        time.sleep(rng.uniform(0.0, 0.05))
         d.kill()
         seen = durable_indices(d.drain())
         if seen:
@@ -55,12 +62,11 @@ def test_sigkill_at_random_moments_loses_no_completed_update(lab, tmp_path):
     first = d.wait_for("maggied ")
     assert int(first.split("resumed at update ")[1].split()[0]) >= last_durable + 1
     d.wait_for("maggied: ready")
-    import time
-    time.sleep(0.5)
+    d.wait_for("durable ")
     assert d.terminate() == 0
     entries = journal_entries(journal)
     assert [e["index"] for e in entries] == list(range(len(entries)))
-    assert len(entries) > 2 * KILLS and resumed == sorted(resumed) and resumed[-1] > resumed[1]
+    assert len(entries) >= waited + 1 and resumed == sorted(resumed) and resumed[-1] > resumed[1]
     # replay every completed update from the initial tables: the same numbers, bit for bit
     replay = ObjectQTables(ActionLayout(lab), lab.personality.initial_q)
     for e in entries:

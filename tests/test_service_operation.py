@@ -8,27 +8,39 @@ import stat
 import time
 
 import pytest
+from service_helpers import Daemon, run_to_end, write_config
 
 from maggie_hw.cli import main
 from maggie_hw.service.control import request
-from service_helpers import Daemon, run_to_end, write_config
 
 
 def ask(path, payload):
     return request(path, payload, timeout=10)
 
 
+def status(path):
+    return ask(path, {"cmd": "status"})["status"]
+
+
 def updates(path):
-    return ask(path, {"cmd": "status"})["status"]["updates"]
+    return status(path)["updates"]
 
 
-def wait_until(predicate, timeout=10.0):
+def wait_until(predicate, timeout=60.0):
+    """Poll ``predicate`` until it holds; the timeout is a ceiling for a stuck service, far
+    above what any machine needs, never a window the test depends on."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if predicate():
             return True
         time.sleep(0.05)
     return False
+
+
+def idle_for(sock, robot_s):
+    """Wait until ``robot_s`` of robot time has passed on the service's clock."""
+    start = status(sock)["robot_s"]
+    assert wait_until(lambda: status(sock)["robot_s"] >= start + robot_s)
 
 
 @pytest.fixture
@@ -48,12 +60,12 @@ def test_every_command_and_bad_requests(daemon):
     assert st["ok"] and st["status"]["boards"] == {"BASE": "ready", "BATTERY": "ready", "IR": "ready"}
     assert set(st["status"]["states"]) == {"player", "music", "dock"}
     assert ask(sock, {"cmd": "pause"}) == {"ok": True, "paused": True}
-    time.sleep(0.3)
+    assert wait_until(lambda: status(sock)["state"] == "paused")  # the running skill has ended
     n = updates(sock)
-    time.sleep(0.5)
-    assert updates(sock) <= n + 1                     # at most the skill that was running
+    idle_for(sock, 300.0)
+    assert updates(sock) == n                         # and no other starts
     assert ask(sock, {"cmd": "resume"}) == {"ok": True, "paused": False}
-    assert wait_until(lambda: updates(sock) > n + 1)
+    assert wait_until(lambda: updates(sock) > n)
     assert ask(sock, {"cmd": "phase", "phase": "exploit"}) == {"ok": True, "phase": "exploit"}
     assert ask(sock, {"cmd": "status"})["status"]["phase"] == "exploit"
     q = ask(sock, {"cmd": "qtable"})["qtable"]
@@ -85,12 +97,12 @@ def test_estop_latches_until_released(daemon):
     d, sock, state = daemon
     assert wait_until(lambda: updates(sock) > 2)
     assert ask(sock, {"cmd": "estop"}) == {"ok": True, "estop": True}
-    time.sleep(0.3)
-    st = ask(sock, {"cmd": "status"})["status"]
+    assert wait_until(lambda: status(sock)["skill"] is None)     # the running skill is canceled
+    st = status(sock)
     assert st["estop"] and st["state"] == "estop"
     n = st["updates"]
-    time.sleep(1.0)                                    # 500 robot-s: no skill may start
-    st = ask(sock, {"cmd": "status"})["status"]
+    idle_for(sock, 500.0)                              # no skill may start
+    st = status(sock)
     assert st["updates"] == n and st["skill"] is None
     assert ask(sock, {"cmd": "release"}) == {"ok": True, "estop": False}
     assert wait_until(lambda: updates(sock) > n)
@@ -115,7 +127,7 @@ def test_sigterm_stops_cleanly_and_notifies_systemd(tmp_path):
     notify = tmp_path / "notify.sock"
     sink = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sink.bind(str(notify))
-    sink.settimeout(10)
+    sink.settimeout(60)
     config = write_config(tmp_path, time_scale="500")
     d = Daemon(config, env={"NOTIFY_SOCKET": str(notify), "WATCHDOG_USEC": "200000"})
     messages = []
@@ -123,8 +135,7 @@ def test_sigterm_stops_cleanly_and_notifies_systemd(tmp_path):
         messages.append(sink.recv(4096).decode())
     ready = next(m for m in messages if "READY=1" in m)
     assert "STATUS=explore: dominant" in ready
-    end = time.monotonic() + 3
-    while time.monotonic() < end and sum("WATCHDOG=1" in m for m in messages) < 3:
+    while sum("WATCHDOG=1" in m for m in messages) < 3:     # the socket's timeout is the ceiling
         messages.append(sink.recv(4096).decode())
     assert sum("WATCHDOG=1" in m for m in messages) >= 3
     assert any(m.startswith("STATUS=") and "skill" in m for m in messages)
@@ -133,7 +144,7 @@ def test_sigterm_stops_cleanly_and_notifies_systemd(tmp_path):
     try:
         while True:
             messages.append(sink.recv(4096).decode())
-    except socket.timeout:
+    except TimeoutError:
         pass
     assert "STOPPING=1" in messages
     out = d.drain()

@@ -8,7 +8,8 @@ from maggie_hw.sim.slcan_pty import SlcanPtyAdapter, decode_frame, encode_frame
 
 
 @pytest.mark.parametrize("msg, line", [
-    (can.Message(arbitration_id=0x182, data=b"\x01\x02\x03\x04", is_extended_id=False), b"t18240102030\x34\r"),
+    (can.Message(arbitration_id=0x182, data=b"\x01\x02\x03\x04", is_extended_id=False),
+     b"t18240102030\x34\r"),
     (can.Message(arbitration_id=0x701, data=b"\x05\x00", is_extended_id=False), b"t70120500\r"),
     (can.Message(arbitration_id=0x1ABCDEF0, data=b"\xff", is_extended_id=True), b"T1ABCDEF01FF\r"),
 ])

@@ -15,7 +15,7 @@ from maggie_hw.decision.motivation import MotivationModel
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.policies import Policy, make_policy
 from maggie_hw.decision.schedule import PHASES, PhaseRule, phase_rules
-from maggie_hw.decision.selection import boltzmann_choice, temperature
+from maggie_hw.decision.selection import boltzmann_choice
 from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.errors import ConfigError, InfeasibleActionError
 from maggie_hw.scenario.model import Scenario
@@ -90,11 +90,7 @@ class Agent:
             raise InfeasibleActionError(
                 f"no action is feasible in {self.scenario.state_names(obs.states)}")
         values = self.policy.values(inner, obs.states, feasible)
-        rule = self.rule
-        if rule.fixed_temperature is not None:
-            t = rule.fixed_temperature
-        else:
-            t = temperature(values, rule.delta, self.personality.temperature_floor)
+        t = self.rule.temperature(values, self.personality.temperature_floor)
         choice = boltzmann_choice(values, t, self.rng.random())
         return Decision(inner, feasible[choice], feasible, tuple(values), t)
 

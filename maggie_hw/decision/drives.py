@@ -13,11 +13,14 @@ robot (advanced by the clock, with the battery level its driver last reported).
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from maggie_hw.scenario.model import Scenario
 
 EPS = 1e-9
+
+# called with (drive values at a piece's start, at its end, its length)
+PieceHook = Callable[[tuple[float, ...], tuple[float, ...], float], None]
 
 
 class Drives:
@@ -76,7 +79,7 @@ class Drives:
         self.frozen_until[drive] = t + self.specs[drive].satisfaction_s
 
     def advance(self, t0: float, t1: float, levels: Sequence[float],
-                on_piece: Callable[[tuple[float, ...], tuple[float, ...], float], None] | None = None) -> None:
+                on_piece: PieceHook | None = None) -> None:
         """Grow from ``t0`` to ``t1`` with ``levels`` held constant, piece by piece;
         ``on_piece(values_before, values_after, h)`` is called for each linear piece."""
         t = t0

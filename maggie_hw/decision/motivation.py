@@ -8,7 +8,7 @@ Inner state indices: 0 = none, 1 + i = motivation i.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 from maggie_hw.scenario.model import Scenario
 

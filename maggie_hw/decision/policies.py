@@ -9,7 +9,7 @@ gives every feasible action the same value and never learns.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Sequence
+from collections.abc import Sequence
 
 from maggie_hw.decision.layout import ActionLayout
 from maggie_hw.decision.learning import flat_update, oql_update
@@ -34,6 +34,8 @@ class Policy(ABC):
 
 
 class ObjectQPolicy(Policy):
+    tables: ObjectQTables
+
     def __init__(self, layout: ActionLayout, initial_q: float, collateral: bool = True) -> None:
         self.name = "oql" if collateral else "no-collateral"
         self.collateral = collateral
@@ -52,6 +54,7 @@ class ObjectQPolicy(Policy):
 
 class FlatQPolicy(Policy):
     name = "flat"
+    tables: FlatQTable
 
     def __init__(self, layout: ActionLayout, initial_q: float) -> None:
         self.tables = FlatQTable(layout, initial_q)
@@ -79,6 +82,7 @@ class RandomPolicy(Policy):
 
 
 POLICIES = ("oql", "flat", "no-collateral", "random")
+LEARNING_POLICIES = tuple(p for p in POLICIES if p != "random")    # those a service can run
 
 
 def make_policy(name: str, layout: ActionLayout, initial_q: float) -> Policy:

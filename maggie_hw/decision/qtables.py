@@ -91,8 +91,8 @@ def save_tables(tables: QTables, path: str | Path, extra: dict[str, Any] | None 
     header = {"format": "maggie-hw-qtables", "version": FORMAT_VERSION, "kind": tables.kind,
               "scenario": scenario.name, "scenario_digest": scenario.digest, **(extra or {})}
     buf = io.BytesIO()
-    np.savez(buf, header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
-             **tables.arrays())
+    arrays = {"header": np.frombuffer(json.dumps(header).encode(), dtype=np.uint8), **tables.arrays()}
+    np.savez(buf, allow_pickle=False, **arrays)
     atomic_write_bytes(Path(path), buf.getvalue())
 
 

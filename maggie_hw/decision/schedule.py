@@ -7,8 +7,10 @@ Exploit: a tiny fixed alpha and a fixed temperature.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
+from maggie_hw.decision.selection import temperature
 from maggie_hw.scenario.model import ExplorePersonality, Personality
 
 PHASES = ("explore", "exploit")
@@ -33,6 +35,13 @@ class PhaseRule:
     delta: float | None         # temperature factor, when T = delta * |mean Q|
     fixed_temperature: float | None
     fixed_alpha: float | None   # None: the explore schedule
+
+    def temperature(self, q_values: Sequence[float], floor: float) -> float:
+        """The phase's temperature for these Q-values: fixed, or eq 16."""
+        if self.fixed_temperature is not None:
+            return self.fixed_temperature
+        assert self.delta is not None                    # a phase has one or the other
+        return temperature(q_values, self.delta, floor)
 
     def alpha(self, update: int, personality: Personality) -> float:
         if self.fixed_alpha is not None:

@@ -8,7 +8,7 @@ Computed with the maximum subtracted, which leaves eq 15 unchanged but never ove
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 
 def temperature(q_values: Sequence[float], delta: float, floor: float) -> float:
@@ -17,18 +17,23 @@ def temperature(q_values: Sequence[float], delta: float, floor: float) -> float:
     return max(delta * abs(mean), floor)
 
 
+def _weights(q_values: Sequence[float], t: float) -> list[float]:
+    """The numerators of eq 15, each divided by that of the largest Q (so none overflows)."""
+    top = max(q_values)
+    return [math.exp((q - top) / t) for q in q_values]
+
+
 def boltzmann_probabilities(q_values: Sequence[float], t: float) -> list[float]:
     """Eq 15 for every entry of ``q_values`` at temperature ``t``."""
-    top = max(q_values)
-    weights = [math.exp((q - top) / t) for q in q_values]
+    weights = _weights(q_values, t)
     total = sum(weights)
     return [w / total for w in weights]
 
 
 def boltzmann_choice(q_values: Sequence[float], t: float, u: float) -> int:
-    """Index drawn by eq 15, given one uniform number ``u`` in [0, 1)."""
-    top = max(q_values)
-    weights = [math.exp((q - top) / t) for q in q_values]
+    """Index drawn by eq 15, given one uniform number ``u`` in [0, 1): the first whose
+    cumulative probability exceeds ``u``."""
+    weights = _weights(q_values, t)
     threshold = u * sum(weights)
     acc = 0.0
     for i, w in enumerate(weights):

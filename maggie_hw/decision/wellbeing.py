@@ -6,7 +6,7 @@ before it, so an action is good exactly when the drives are lower after it.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 from maggie_hw.scenario.model import Scenario
 
@@ -18,7 +18,7 @@ class Wellbeing:
         self.secure = secure
 
     @classmethod
-    def of(cls, scenario: Scenario) -> "Wellbeing":
+    def of(cls, scenario: Scenario) -> Wellbeing:
         return cls(scenario.wellbeing_ideal, [d.weight for d in scenario.drives], scenario.secure)
 
     def value(self, drives: Sequence[float]) -> float:
@@ -31,6 +31,3 @@ class Wellbeing:
     def reward(self, before: Sequence[float], after: Sequence[float]) -> float:
         """Eq 14: the change of wellbeing over an action."""
         return self.value(after) - self.value(before)
-
-    def secure_at(self, drives: Sequence[float]) -> bool:
-        return self.value(drives) >= self.secure

@@ -10,9 +10,11 @@ silently. ``poll`` (called by the loop) is what notices a heartbeat that stopped
 
 from __future__ import annotations
 
+import math
 import random
 import threading
-from typing import Any, Callable, Iterable
+from collections.abc import Callable
+from typing import Any
 
 import can
 
@@ -47,10 +49,6 @@ class BoardDriver(can.Listener):
         # Start the command sequence anywhere, so that the first command of a restarted
         # service cannot be mistaken for the last one the board answered before.
         self._seq = random.randrange(256)
-
-    @property
-    def frame_ids(self) -> Iterable[int]:
-        return self._handlers.keys()
 
     # -- can.Listener -----------------------------------------------------------------
     def on_message_received(self, msg: can.Message) -> None:
@@ -99,6 +97,14 @@ class BoardDriver(can.Listener):
                 return
             self.health = LOST
         self.sink(BoardHealth(self.board, LOST, f"no heartbeat for {now - self.last_heartbeat:.2f} s", now))
+
+    def lost_due(self) -> float:
+        """Bus time after which ``poll`` will find the heartbeat missing (inf while it
+        cannot be: not seen yet, or already lost)."""
+        with self._lock:
+            if self.health in (ABSENT, LOST) or self.last_heartbeat is None:
+                return math.inf
+            return self.last_heartbeat + MISSING_PERIODS * self.period_s
 
     @property
     def ready(self) -> bool:

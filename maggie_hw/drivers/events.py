@@ -63,4 +63,11 @@ class BusFault:
     t: float
 
 
-Event = BoardHealth | BaseStatus | BatteryStatus | IrAck | SoundLevel | BusFault
+@dataclass(frozen=True)
+class Wakeup:
+    """Not from a board: put on the queue by another thread so the loop looks at once."""
+
+    reason: str
+
+
+Event = BoardHealth | BaseStatus | BatteryStatus | IrAck | SoundLevel | BusFault | Wakeup

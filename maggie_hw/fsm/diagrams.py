@@ -3,13 +3,16 @@ robot runs (``maggie diagrams`` writes them; a test checks the shipped page is c
 
 from __future__ import annotations
 
+from typing import Any
+
 from transitions.extensions import GraphMachine
 
 from maggie_hw.fsm.objects import ObjectMachines
 from maggie_hw.fsm.skill import SkillRun
 from maggie_hw.scenario.model import Scenario
 
-_DRAW = {"graph_engine": "mermaid", "show_conditions": False, "show_state_attributes": False}
+_DRAW: dict[str, Any] = {"graph_engine": "mermaid", "show_conditions": False,
+                         "show_state_attributes": False}
 
 
 def _mermaid(model) -> str:

@@ -9,9 +9,11 @@ control loop — owns them.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from enum import Enum
 from typing import Any
 
-from transitions import Machine
+from transitions import Machine, State
 
 from maggie_hw.scenario.model import Scenario, StateVector
 
@@ -20,6 +22,7 @@ class ObjectState:
     """The model a machine drives; ``state`` is set by the machine."""
 
     state: str
+    trigger: Callable[..., bool]       # bound by transitions: fire a trigger by its name
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -41,7 +44,7 @@ class ObjectMachines:
             machine = machine_cls(model=model, states=list(obj.states), initial=obj.states[obj.initial],
                                   auto_transitions=False, ignore_invalid_triggers=False, **machine_kwargs)
             for target in obj.states:
-                others = [s for s in obj.states if s != target]
+                others: list[str | Enum | State] = [s for s in obj.states if s != target]
                 if others:
                     machine.add_transition(perceive_trigger(target), others, target)
             self.models.append(model)
@@ -56,6 +59,10 @@ class ObjectMachines:
         model.trigger(perceive_trigger(state))
         self.changes += 1
         return True
+
+    def perceive_index(self, obj: int, state: int) -> bool:
+        """``perceive`` by state index."""
+        return self.perceive(obj, self.scenario.objects[obj].states[state])
 
     def state_vector(self) -> StateVector:
         return tuple(o.states.index(m.state) for o, m in zip(self.scenario.objects, self.models))

@@ -12,16 +12,21 @@ can never apply them.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 from transitions import EventData, Machine
 
-PENDING, RUNNING, SUCCEEDED, FAILED, CANCELED, REJECTED = (
-    "pending", "running", "succeeded", "failed", "canceled", "rejected")
-STATES = [PENDING, RUNNING, SUCCEEDED, FAILED, CANCELED, REJECTED]
-FINAL = {SUCCEEDED, FAILED, CANCELED, REJECTED}
+from maggie_hw.loop.outcomes import CANCELED, FAILED, OUTCOMES, REJECTED, SUCCEEDED
 
-TRANSITIONS = [
+PENDING, RUNNING = "pending", "running"
+STATES = [PENDING, RUNNING, *OUTCOMES]
+FINAL = frozenset(OUTCOMES)
+
+if TYPE_CHECKING:
+    from transitions.core import TransitionConfigDict
+
+TRANSITIONS: list[TransitionConfigDict] = [
     {"trigger": "launch", "source": PENDING, "dest": RUNNING},
     {"trigger": "refuse", "source": PENDING, "dest": REJECTED},
     {"trigger": "reach_goal", "source": RUNNING, "dest": SUCCEEDED},
@@ -38,9 +43,16 @@ class SkillRun:
 
     state: str
     _shared: Machine | None = None
+    # the triggers transitions binds to each model (annotations only: no attribute is made,
+    # so transitions still binds them; each returns True once the transition has happened)
+    launch: Callable[..., bool]
+    refuse: Callable[..., bool]
+    reach_goal: Callable[..., bool]
+    fail: Callable[..., bool]
+    cancel: Callable[..., bool]
 
     def __init__(self, action: str, on_success: Callable[[], None] | None = None,
-                 machine_cls: type[Machine] | None = None, **machine_kwargs: Any) -> None:
+                 machine_cls: type[Machine] | None = None, **machine_kwargs: object) -> None:
         self.action = action
         self.reason = ""
         self._on_success = on_success

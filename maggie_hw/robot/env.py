@@ -1,37 +1,52 @@
 """The robot adapter: the decision loop's environment, made of drivers, machines and skills.
 
-It offers the fast simulator's interface (``reset``, ``step``, ``time_s``, ``take_metrics``),
-so the same protocol runner drives the real robot or emulated boards unchanged. One thread
-— the caller's — owns the object machines and the skill lifecycle; the drivers' listener
-callbacks only enqueue events, which ``step`` consumes while the skill runs.
+It fits ``loop.Environment`` (``reset``, ``step``, ``time_s``, ``take_metrics``), so the same
+protocol runner and the same service loop drive the real robot or emulated boards. One
+thread — the caller's — owns the object machines and the skill lifecycle; the drivers'
+listener callbacks only enqueue events, which ``pump`` consumes.
 
 The robot's drives live here (they are the robot's, not the world's): growing drives move
-with the clock, the energy drive follows the battery level the battery board reports, and
-the wellbeing metrics are integrated along the way.
+with the clock, a sensed drive follows the level its board reports, and the wellbeing
+metrics are integrated along the way.
+
+A battery depletion is handled whenever it is seen — during a skill (the skill fails),
+between skills, while paused or e-stopped: it is counted at once, reported by the next
+step's ``info["depleted"]``, and no skill starts until the scenario's inactive time has
+passed (a step asked for earlier waits it out and is rejected). The inactive time runs
+from the rescue — the moment the robot perceives the depletion's ``set`` transitions, in
+the lab being carried to the dock — or, if no rescue is seen, from the depletion itself.
+The battery board's reading reaches its minimum up to one resolution step before the
+battery is really empty; the rescue is what marks the real moment.
 """
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
 from collections import deque
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from maggie_hw.clock import Clock
 from maggie_hw.decision.drives import Drives
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.wellbeing import Wellbeing
-from maggie_hw.drivers.events import READY, BoardHealth, BusFault, Event
+from maggie_hw.drivers.events import READY, RESET, BoardHealth, BusFault, Event, Wakeup
 from maggie_hw.errors import MaggieError
 from maggie_hw.fsm.objects import ObjectMachines
 from maggie_hw.fsm.skill import SkillRun
-from maggie_hw.robot.perception import LabPerception
-from maggie_hw.robot.skills import LAB_SKILLS, Skill, SkillFactory, check_skills
+from maggie_hw.loop.metrics import PhaseMetrics
+from maggie_hw.loop.outcomes import FAILED, REJECTED, SUCCEEDED
+from maggie_hw.robot.perception import BoardPerception
+from maggie_hw.robot.skills import Skill, make_skill
 from maggie_hw.robot.stack import RobotDrivers
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.sim.metrics import PhaseMetrics
+from maggie_hw.wiring import Wiring
 
 POLL_WALL_S = 0.02           # longest wall time between two looks at the queue
+SUPERVISION_SLACK_S = 1e-6   # bus time past a deadline at which to look again
+INACTIVE = "inactive after a battery depletion"
 
 
 class BoardsNotReady(MaggieError):
@@ -39,31 +54,34 @@ class BoardsNotReady(MaggieError):
 
 
 class RobotEnv:
-    def __init__(self, scenario: Scenario, drivers: RobotDrivers, clock: Clock,
-                 skills: dict[str, SkillFactory] | None = None) -> None:
+    def __init__(self, scenario: Scenario, drivers: RobotDrivers, clock: Clock, wiring: Wiring) -> None:
         self.scenario = scenario
         self.drivers = drivers
         self.clock = clock
-        self.skills = skills or LAB_SKILLS
-        check_skills([a.name for a in scenario.actions], self.skills)
+        self.wiring = wiring.bind(scenario)
         self.machines = ObjectMachines(scenario)
-        self.perception = LabPerception(scenario, self.machines)
+        self.perception = BoardPerception(self.wiring, self.machines)
         self.drives = Drives(scenario)
         self.wellbeing = Wellbeing.of(scenario)
         self.metrics = PhaseMetrics()
         self.health = {name: board.health for name, board in drivers.boards.items()}
         self.faults: deque[BusFault] = deque(maxlen=100)      # the latest bus faults
-        self.events_seen = 0
         self._t0 = clock.now()
         self._t_drives = 0.0
         self._lost: set[str] = set()
-        level = scenario.levels[0] if scenario.levels else None
-        self._inactive_s = level.depletion.inactive_s if level and level.depletion else 0.0
+        self._depletion = scenario.levels[self.wiring.battery].depletion
+        self._inactive_s = self._depletion.inactive_s if self._depletion else 0.0
+        self.inactive_until = -math.inf          # robot time (of this env) before which no skill starts
+        self._rescue_pending = False
+        self._depleted_unreported = False        # seen since the last step's info said so
+        self._depleted_in_skill = False
         self.current: SkillRun | None = None
         self.current_skill: Skill | None = None
         self.estop = threading.Event()          # latched until released
         self._cancel_reason: str | None = None
         self.on_pump: Callable[[], None] | None = None   # e.g. the systemd watchdog ping
+        self._longest = clock.longest_wait(POLL_WALL_S)
+        self._reset_seen: set[str] = set()     # boards that restarted during the running skill
 
     # -- the environment interface --------------------------------------------------------
     @property
@@ -81,14 +99,15 @@ class RobotEnv:
                    and self.drivers.battery.status is not None and self.drivers.base.status is not None
                    and self.drivers.ir.sound_db is not None):
             if self.clock.bus_now() > deadline:
-                raise BoardsNotReady("boards not ready after %.1f s: %s" % (
-                    timeout_s, ", ".join(f"{b} {h}" for b, h in self.health.items())))
+                boards = ", ".join(f"{b} {h}" for b, h in self.health.items())
+                raise BoardsNotReady(f"boards not ready after {timeout_s:.1f} s: {boards}")
             self.pump(self.clock.scale * POLL_WALL_S)
         self._t0 = self.clock.now()
         self._t_drives = 0.0
         self.drives.reset()
         self.metrics = PhaseMetrics()
-        self.perception.depleted = False
+        self.inactive_until = -math.inf
+        self._depleted_unreported = self._rescue_pending = False
         return self.observation(), {}
 
     def observation(self) -> Observation:
@@ -108,17 +127,22 @@ class RobotEnv:
         self.current = run
         started = self.time_s
         mark = self._metrics_mark()
+        if self.time_s < self.inactive_until:
+            self._sit_out()                             # carried to the dock: inactive
+            run.refuse(reason=INACTIVE)
+            return self._end(run, before, started, mark)
         if before.states[spec.obj] not in spec.from_states:
             run.refuse(reason=f"{spec.name} is not feasible in {self.machines.state_names()}")
-            return before, 0.0, False, False, self._info(run, started, mark)
+            return self._end(run, before, started, mark)
         self._cancel_reason = None
         if self.estop.is_set():
             run.cancel(reason="e-stop engaged")
-            return before, 0.0, False, False, self._info(run, started, mark)
-        skill = self.skills[spec.name](spec, self.drivers, self.perception)
+            return self._end(run, before, started, mark)
+        skill = make_skill(self.wiring.skills[action], spec, self.drivers, self.perception)
         self.current_skill = skill
+        self._depleted_in_skill = False
+        self._reset_seen.clear()
         run.launch()
-        self.perception.depleted = False
         failure = skill.begin(self.clock.now())
         if failure:
             run.fail(reason=failure)
@@ -127,35 +151,36 @@ class RobotEnv:
             if self._cancel_reason is not None or self.estop.is_set():
                 run.cancel(reason=self._cancel_reason or "e-stop")
                 self.drivers.base.halt()
-            elif self.perception.depleted:
+            elif self._depleted_in_skill:
                 run.fail(reason="battery depleted")
             elif lost := self._lost.intersection(skill.boards):
-                run.fail(reason=f"board {', '.join(sorted(lost))} lost")
+                run.fail(reason="board " + ", ".join(f"{b} {self.health[b]}" for b in sorted(lost)))
+            elif reset := self._reset_seen.intersection(skill.boards):
+                run.fail(reason="board " + ", ".join(f"{b} {RESET}" for b in sorted(reset)))
             elif skill.ack_overdue():
                 run.fail(reason="no acknowledgement")
             elif (out := skill.outcome(now)) is not None:
                 status, reason = out
-                run.reach_goal() if status == "succeeded" else run.fail(reason=reason)
+                if status == SUCCEEDED:
+                    run.reach_goal()
+                else:
+                    run.fail(reason=reason)
             elif now > skill.deadline():
                 run.fail(reason="deadline passed")
             else:
-                wake = min(skill.next_due(), skill.deadline()) - now
-                self.pump(min(max(wake, 0.0), self.clock.scale * POLL_WALL_S), skill)
-        if self.perception.depleted:                # seen during the skill, or as it ended
-            self.metrics.depletions += 1
-            self.perception.depleted = False
-            end = self.clock.now() + self._inactive_s
-            while self.clock.now() < end:          # carried to the dock; inactive
-                self.pump(min(end - self.clock.now(), self.clock.scale * POLL_WALL_S))
-        after = self.observation()
-        reward = self.wellbeing.reward(before.drives, after.drives)
-        self.current = None
+                wake = min(skill.next_due(), skill.deadline() + 1e-9,
+                           self._robot_at(skill.ack_due()), self._robot_at(self._supervision_due()))
+                self.pump(min(max(wake - now, 0.0), self._longest), skill)
         self.current_skill = None
-        return after, reward, False, False, self._info(run, started, mark)
+        if run.state == FAILED and "BASE" in skill.boards:
+            self.drivers.base.halt()                    # a failed skill leaves the base still
+        self._sit_out()                                 # depleted during the skill: inactive
+        return self._end(run, before, started, mark)
 
     def request_cancel(self, reason: str) -> None:
         """Ask the running skill to cancel (any thread): no effects, the base halted."""
         self._cancel_reason = reason
+        self.drivers.events.put(Wakeup(reason))          # the loop looks at once
 
     def engage_estop(self) -> None:
         """E-stop (any thread): halt the base at once, cancel the skill, latch until released."""
@@ -170,15 +195,44 @@ class RobotEnv:
         self.drivers.pc.stop_beating()
 
     # -- internals ------------------------------------------------------------------------
+    def _end(self, run: SkillRun, before: Observation, started: float,
+             mark: PhaseMetrics) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
+        after = self.observation()
+        # a rejected skill did nothing: no reward, as in the simulator
+        reward = 0.0 if run.state == REJECTED else self.wellbeing.reward(before.drives, after.drives)
+        self.current = None
+        info = {"status": run.state, "reason": run.reason, "started_s": started,
+                "ended_s": self.time_s, "effects_applied": run.effects_applied,
+                **self.metrics.since(mark)}
+        if self._depleted_unreported:
+            info["depleted"] = True
+            self._depleted_unreported = False
+        return after, reward, False, False, info
+
+    def wait(self, robot_s: float) -> None:
+        """Let ``robot_s`` of robot time pass, handling every event on the way (no skill)."""
+        end = self.time_s + robot_s
+        while self.time_s < end:
+            self.pump(min(end - self.time_s, self._longest))
+
+    def _sit_out(self) -> None:
+        """Wait until the inactive time after a depletion has passed (a rescue seen while
+        waiting moves its end)."""
+        while self.time_s < self.inactive_until:
+            self.pump(min(self.inactive_until - self.time_s, self._longest))
+
+    def _robot_at(self, bus_t: float) -> float:
+        """The robot time at which bus time reaches ``bus_t`` (inf for inf)."""
+        if bus_t == math.inf:
+            return math.inf
+        return self.clock.now() + (bus_t - self.clock.bus_now() + SUPERVISION_SLACK_S) * self.clock.scale
+
+    def _supervision_due(self) -> float:
+        return min((b.lost_due() for b in self.drivers.boards.values()), default=math.inf)
+
     def _metrics_mark(self) -> PhaseMetrics:
         self._advance_drives()
         return self.metrics.mark()
-
-    def _info(self, run: SkillRun, started: float, mark: PhaseMetrics) -> dict[str, Any]:
-        self._advance_drives()
-        return {"status": run.state, "reason": run.reason, "started_s": started,
-                "ended_s": self.time_s, "effects_applied": run.effects_applied,
-                **self.metrics.since(mark)}
 
     def _satisfy(self, drives: tuple[int, ...]) -> None:
         self._advance_drives()
@@ -208,11 +262,12 @@ class RobotEnv:
                 ev = None
 
     def _handle(self, ev: Event, skill: Skill | None) -> None:
-        self.events_seen += 1
         # Drives grow up to the moment the world changed, then with the new battery level.
         self._advance_drives()
         if isinstance(ev, BoardHealth):
             self.health[ev.board] = ev.state
+            if ev.state == RESET:
+                self._reset_seen.add(ev.board)       # what it was doing is gone, even once ready
             if ev.state == READY:
                 self._lost.discard(ev.board)
             else:
@@ -221,6 +276,26 @@ class RobotEnv:
         if isinstance(ev, BusFault):
             self.faults.append(ev)
             return
-        self.perception.on_event(ev)
+        if isinstance(ev, Wakeup):
+            return
+        if self.perception.on_event(ev):
+            self._on_depletion()
+        if self._rescue_pending and self._rescued():
+            self._rescue_pending = False
+            self.inactive_until = self.time_s + self._inactive_s
         if skill is not None:
             skill.on_event(ev)
+
+    def _on_depletion(self) -> None:
+        """Seen once, counted once; the robot is carried to the dock and sits out its time."""
+        self.metrics.depletions += 1
+        self._depleted_unreported = True
+        self.inactive_until = self.time_s + self._inactive_s      # unless a rescue is seen later
+        self._rescue_pending = self._depletion is not None and bool(self._depletion.transitions)
+        if self.current_skill is not None:
+            self._depleted_in_skill = True
+
+    def _rescued(self) -> bool:
+        states = self.machines.state_vector()
+        return self._depletion is not None and all(
+            states[t.obj] == t.to for t in self._depletion.transitions)

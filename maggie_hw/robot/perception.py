@@ -1,62 +1,66 @@
-"""Perception of the lab: driver events -> object states (moving the object machines).
+"""Perception: driver events -> object states, through the wiring (moving the object machines).
 
-player: near_on / near_off when the base is near the player (on if music is heard), else far;
-music: listening when the sound level is above the threshold; dock: plugged on charger
-contact. A depletion is seen when the battery reaches its minimum while the robot was not
-plugged. Everything here is observed on the bus; nothing is assumed from the action run.
+The player object is near (playing or quiet, by the music heard) when the base reports the
+location near the player, else far; the music object is on when the sound level is above
+the wiring's threshold; the dock object is plugged on charger contact. A depletion is seen
+when the battery level reaches its minimum while the depletion's ``unless`` does not hold.
+Everything here is observed on the bus; nothing is assumed from the action run.
 """
 
 from __future__ import annotations
 
 from maggie_hw.drivers.events import BaseStatus, BatteryStatus, Event, SoundLevel
 from maggie_hw.fsm.objects import ObjectMachines
-from maggie_hw.scenario.model import Scenario
-
-SOUND_THRESHOLD_DB = 50.0
+from maggie_hw.wiring import BoundWiring
 
 
-class LabPerception:
-    def __init__(self, scenario: Scenario, machines: ObjectMachines,
-                 sound_threshold_db: float = SOUND_THRESHOLD_DB) -> None:
-        self.scenario = scenario
+class BoardPerception:
+    def __init__(self, wiring: BoundWiring, machines: ObjectMachines) -> None:
+        self.wiring = wiring
+        self.scenario = wiring.scenario
         self.machines = machines
-        self.threshold = sound_threshold_db
+        self.threshold = wiring.wiring.sound_threshold_db
         self.location = "elsewhere"
         self.playing = False
-        self.plugged = True
-        self.battery = scenario.levels[0].initial
-        self._player = scenario.object_index("player")
-        self._music = scenario.object_index("music")
-        self._dock = scenario.object_index("dock")
-        level = scenario.levels[0]
+        self._levels = [lv.initial for lv in self.scenario.levels]
+        self._battery = wiring.battery
+        level = self.scenario.levels[wiring.battery]
         self._minimum = level.minimum
         self._depletion = level.depletion
-        self.depleted = False           # set when seen; the loop clears it
+        self.plugged = machines.state_vector()[wiring.dock] == wiring.plugged
+
+    @property
+    def battery(self) -> float:
+        return self._levels[self._battery]
 
     def levels(self) -> list[float]:
-        return [self.battery]
+        """Every level of the scenario in its order: the battery as last reported, any other
+        at its initial value (no board reports it)."""
+        return list(self._levels)
 
-    def on_event(self, ev: Event) -> None:
+    def on_event(self, ev: Event) -> bool:
+        """Move the object machines to what ``ev`` shows; True when it shows a depletion."""
+        depleted = False
         if isinstance(ev, BaseStatus):
             self.location = ev.location
         elif isinstance(ev, SoundLevel):
             self.playing = ev.db > self.threshold
         elif isinstance(ev, BatteryStatus):
             was_low = self.battery <= self._minimum + 1e-9
-            self.battery = ev.level
-            if (self._depletion is not None and ev.level <= self._minimum + 1e-9 and not was_low
-                    and not self._depletion.unless.holds(self.machines.state_vector())):
-                self.depleted = True
+            self._levels[self._battery] = ev.level
+            depleted = (self._depletion is not None and ev.level <= self._minimum + 1e-9
+                        and not was_low and not self._depletion.unless.holds(self.machines.state_vector()))
             self.plugged = ev.plugged
         else:
-            return
+            return False
         self._update()
+        return depleted
 
     def _update(self) -> None:
-        m = self.machines
-        if self.location == "near_player":
-            m.perceive(self._player, "near_on" if self.playing else "near_off")
+        m, w = self.machines, self.wiring
+        if self.location == w.wiring.near_player:
+            m.perceive_index(w.player, w.player_near_playing if self.playing else w.player_near_quiet)
         else:
-            m.perceive(self._player, "far")
-        m.perceive(self._music, "listening" if self.playing else "not_listening")
-        m.perceive(self._dock, "plugged" if self.plugged else "unplugged")
+            m.perceive_index(w.player, w.player_far)
+        m.perceive_index(w.music, w.music_on if self.playing else w.music_off)
+        m.perceive_index(w.dock, w.plugged if self.plugged else w.unplugged)

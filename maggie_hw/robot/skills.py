@@ -1,21 +1,22 @@
-"""The lab's skills: each action of the scenario driven through the boards.
+"""Skills: each action of the scenario carried out through the boards, as the wiring says.
 
 A skill sends its commands, watches driver events, and says when it has reached its goal
 or failed; the robot adapter owns the lifecycle machine, deadlines and board health.
-Timed skills last at least their scenario duration, as on the real robot.
+Timed skills last at least their scenario duration, as on the real robot. Which skill an
+action is comes from the wiring (``maggie_hw.wiring``): a go-to, a charge, a dance, an IR
+code or a wait.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Callable
 
 from maggie_hw.drivers.events import BaseStatus, Event, IrAck
-from maggie_hw.errors import ConfigError
-from maggie_hw.robot.perception import LabPerception
+from maggie_hw.loop.outcomes import FAILED, SUCCEEDED
+from maggie_hw.robot.perception import BoardPerception
 from maggie_hw.robot.stack import RobotDrivers
 from maggie_hw.scenario.model import ActionSpec
-from maggie_hw.sim.world import FAILED, SUCCEEDED
+from maggie_hw.wiring import Charge, Dance, GoTo, IrCode, SkillKind, Wait
 
 ACK_TIMEOUT_PERIODS = 3           # heartbeat periods (bus time) to wait for an acknowledgement
 
@@ -23,9 +24,9 @@ Outcome = tuple[str, str]
 
 
 class Skill:
-    boards: tuple[str, ...] = ()
+    boards: tuple[str, ...] = ()           # the boards it needs: it fails if one is lost
 
-    def __init__(self, spec: ActionSpec, drivers: RobotDrivers, perception: LabPerception) -> None:
+    def __init__(self, spec: ActionSpec, drivers: RobotDrivers, perception: BoardPerception) -> None:
         self.spec = spec
         self.drivers = drivers
         self.perception = perception
@@ -52,6 +53,10 @@ class Skill:
     def deadline(self) -> float:
         return self.started + 2.0 * self.spec.duration_s + 30.0
 
+    def ack_due(self) -> float:
+        """Bus time by which the acknowledgement must have come (inf once it has)."""
+        return math.inf if self.acked else self.ack_deadline
+
     def _expect_ack(self, seq: int | None) -> str | None:
         if seq is None:
             return "command could not be sent"
@@ -75,10 +80,10 @@ class WaitSkill(Skill):
 class BaseSkill(Skill):
     """Common to the skills that move the base: acknowledgement and navigation failures."""
 
-    boards = ("BASE",)
+    boards: tuple[str, ...] = ("BASE",)
 
-    def __init__(self, *args) -> None:
-        super().__init__(*args)
+    def __init__(self, spec: ActionSpec, drivers: RobotDrivers, perception: BoardPerception) -> None:
+        super().__init__(spec, drivers, perception)
         self.nav: str | None = None
         self.failure: str | None = None
 
@@ -96,15 +101,22 @@ class BaseSkill(Skill):
                     self.failure = self.failure or "base halted"
 
 
-class GoToPlayerSkill(BaseSkill):
+class GoToSkill(BaseSkill):
+    """Go to a target until the base has arrived at the target's location."""
+
+    def __init__(self, spec: ActionSpec, drivers: RobotDrivers, perception: BoardPerception,
+                 kind: GoTo) -> None:
+        super().__init__(spec, drivers, perception)
+        self.kind = kind
+
     def begin(self, now: float) -> str | None:
         super().begin(now)
-        return self._expect_ack(self.drivers.base.go_to("player"))
+        return self._expect_ack(self.drivers.base.go_to(self.kind.target))
 
     def outcome(self, now: float) -> Outcome | None:
         if self.failure:
             return FAILED, self.failure
-        if self.nav == "arrived" and self.perception.location == "near_player":
+        if self.nav == "arrived" and self.perception.location == self.kind.location:
             return SUCCEEDED, ""
         return None
 
@@ -113,20 +125,31 @@ class GoToPlayerSkill(BaseSkill):
 
 
 class ChargeSkill(BaseSkill):
-    """Drive to the dock, wait for the charger contact, stay until the battery is full."""
+    """Drive to the dock, wait for the charger contact, stay until the action's level target
+    (the battery full) is reached."""
 
     boards = ("BASE", "BATTERY")
 
+    def __init__(self, spec: ActionSpec, drivers: RobotDrivers, perception: BoardPerception,
+                 kind: Charge) -> None:
+        super().__init__(spec, drivers, perception)
+        self.kind = kind
+        self.level_at_start = 0.0
+
+    def _level(self) -> float:
+        until = self.spec.until
+        return self.perception.levels()[until.level] if until else self.perception.battery
+
     def begin(self, now: float) -> str | None:
         super().begin(now)
-        self.level_at_start = self.perception.battery
-        return self._expect_ack(self.drivers.base.go_to("dock"))
+        self.level_at_start = self._level()
+        return self._expect_ack(self.drivers.base.go_to(self.kind.target))
 
     def outcome(self, now: float) -> Outcome | None:
         if self.failure:
             return FAILED, self.failure
-        target = self.spec.until.at_least if self.spec.until else 100.0
-        if self.nav == "arrived" and self.perception.plugged and self.perception.battery >= target:
+        reached = self.spec.until is None or self._level() >= self.spec.until.at_least
+        if self.nav == "arrived" and self.perception.plugged and reached:
             return SUCCEEDED, ""
         return None
 
@@ -170,11 +193,11 @@ class IrSkill(Skill):
 
     boards = ("IR",)
 
-    def __init__(self, spec: ActionSpec, drivers: RobotDrivers, perception: LabPerception,
-                 code: str, playing_after: bool) -> None:
+    def __init__(self, spec: ActionSpec, drivers: RobotDrivers, perception: BoardPerception,
+                 kind: IrCode) -> None:
         super().__init__(spec, drivers, perception)
-        self.code = code
-        self.playing_after = playing_after
+        self.code = kind.code
+        self.playing_after = kind.music_after
         self.failure: str | None = None
 
     def begin(self, now: float) -> str | None:
@@ -199,21 +222,17 @@ class IrSkill(Skill):
         return self.started + self.spec.duration_s + 10.0
 
 
-SkillFactory = Callable[[ActionSpec, RobotDrivers, LabPerception], Skill]
-
-LAB_SKILLS: dict[str, SkillFactory] = {
-    "go_to_player": GoToPlayerSkill,
-    "play": lambda s, d, p: IrSkill(s, d, p, "play", True),
-    "stop": lambda s, d, p: IrSkill(s, d, p, "stop", False),
-    "idle": WaitSkill,
-    "dance": DanceSkill,
-    "charge": ChargeSkill,
-    "remain": WaitSkill,
-}
-
-
-def check_skills(actions: list[str], skills: dict[str, SkillFactory]) -> None:
-    missing = [a for a in actions if a not in skills]
-    if missing:
-        raise ConfigError("the robot has no skill for action(s) " + ", ".join(missing)
-                          + " (skills: " + ", ".join(sorted(skills)) + ")")
+def make_skill(kind: SkillKind, spec: ActionSpec, drivers: RobotDrivers,
+               perception: BoardPerception) -> Skill:
+    """The skill that carries out ``spec``, of the kind the wiring gives it."""
+    if isinstance(kind, GoTo):
+        return GoToSkill(spec, drivers, perception, kind)
+    if isinstance(kind, Charge):
+        return ChargeSkill(spec, drivers, perception, kind)
+    if isinstance(kind, IrCode):
+        return IrSkill(spec, drivers, perception, kind)
+    if isinstance(kind, Dance):
+        return DanceSkill(spec, drivers, perception)
+    if isinstance(kind, Wait):
+        return WaitSkill(spec, drivers, perception)
+    raise TypeError(f"unknown skill kind {kind!r}")

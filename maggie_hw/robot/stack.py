@@ -22,14 +22,14 @@ class RobotDrivers:
         self.bus = bus
         self.clock = clock
         self.codec = codec or Codec()
-        self.events: "queue.SimpleQueue[Event]" = queue.SimpleQueue()
+        self.events: queue.SimpleQueue[Event] = queue.SimpleQueue()
         self.drops = DropCounter()
         sink = self.events.put
         self.base = MobileBaseDriver(bus, self.codec, clock, sink, self.drops)
         self.battery = BatteryDriver(bus, self.codec, clock, sink, self.drops)
         self.ir = IrDriver(bus, self.codec, clock, sink, self.drops)
         self.monitor = BusMonitor(self.codec, clock, sink, self.drops)
-        self.pc = PcHeartbeat(bus, self.codec)
+        self.pc = PcHeartbeat(bus, self.codec, clock)
 
     @property
     def boards(self) -> dict[str, BoardDriver]:

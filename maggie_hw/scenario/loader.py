@@ -10,15 +10,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
-import re
-import tomllib
+from collections.abc import Callable
 from dataclasses import fields
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
-from maggie_hw.errors import ScenarioError
+from maggie_hw.errors import ConfigFileError, FileError, ScenarioError
 from maggie_hw.scenario.model import (
     ActionSpec,
     Condition,
@@ -38,9 +36,9 @@ from maggie_hw.scenario.model import (
     StimulusSpec,
     Transition,
 )
+from maggie_hw.tomlfile import TomlChecker, key_parts, parse_toml, read_toml
 
 DEFAULT_SCENARIO = "lab"
-_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 
 
 def bundled_scenarios() -> list[str]:
@@ -50,11 +48,12 @@ def bundled_scenarios() -> list[str]:
 
 
 def load_scenario(spec: str | Path | None = None, personality: dict[str, Any] | None = None,
-                  personality_source: str = "") -> Scenario:
+                  personality_source: tuple[str, str] | None = None) -> Scenario:
     """Load a scenario by bundled name (``"lab"``) or by path to a TOML file.
 
     ``personality`` overrides keys of the scenario's ``[personality]`` table (a service
-    configuration does this); the result is validated like the file itself."""
+    configuration does this); the result is validated like the file itself, and a mistake
+    in an override is reported at its line of ``personality_source`` (path, text)."""
     if spec is None:
         spec = DEFAULT_SCENARIO
     path = Path(spec)
@@ -62,15 +61,9 @@ def load_scenario(spec: str | Path | None = None, personality: dict[str, Any] | 
         res = resources.files("maggie_hw") / "scenarios" / f"{spec}.toml"
         return parse_scenario(res.read_text(encoding="utf-8"), source=f"<bundled {spec}.toml>",
                               personality=personality, personality_source=personality_source)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError(str(spec), "", "no such scenario file (bundled: "
-                            + ", ".join(bundled_scenarios()) + ")") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(str(spec), "", f"cannot read: {exc}") from None
-    return parse_scenario(text, source=str(path), personality=personality,
-                          personality_source=personality_source)
+    raw, text = read_toml(path, ScenarioError, "scenario file (bundled: "
+                          + ", ".join(bundled_scenarios()) + ")")
+    return _build(raw, text, str(path), personality, personality_source)
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -81,116 +74,45 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def parse_scenario(text: str, source: str = "<string>", personality: dict[str, Any] | None = None,
-                   personality_source: str = "") -> Scenario:
+                   personality_source: tuple[str, str] | None = None) -> Scenario:
     """Parse and validate scenario TOML ``text``; ``source`` names it in errors."""
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        m = re.search(r"line (\d+)", str(exc))
-        raise ScenarioError(source, "", f"not valid TOML: {exc}",
-                            line=int(m.group(1)) if m else None) from None
+    return _build(parse_toml(text, source, ScenarioError), text, source, personality,
+                  personality_source)
+
+
+def _build(raw: dict[str, Any], text: str, source: str, personality: dict[str, Any] | None,
+           personality_source: tuple[str, str] | None) -> Scenario:
+    overrides = None
     if personality:
         raw["personality"] = _merge(raw.get("personality", {}), personality)
-        source = f"{source} with the [personality] of {personality_source or 'the configuration'}"
-    return _Builder(raw, text, source).build()
+        path, over_text = personality_source or ("the configuration", "")
+        overrides = (personality, TomlChecker(over_text, path, ConfigFileError))
+    return _Builder(raw, text, source, overrides).build()
 
 
-class _Builder:
+class _Builder(TomlChecker):
     """Walks the raw TOML tree once, checking each key as it is read."""
 
-    def __init__(self, raw: dict[str, Any], text: str, source: str) -> None:
+    def __init__(self, raw: dict[str, Any], text: str, source: str,
+                 overrides: tuple[dict[str, Any], TomlChecker] | None = None) -> None:
+        super().__init__(text, source, ScenarioError)
         self.raw = raw
-        self.lines = text.splitlines()
-        self.source = source
+        self.overrides = overrides
         self.object_names: list[str] = []
         self.object_states: list[tuple[str, ...]] = []
         self.drive_names: list[str] = []
         self.level_names: list[str] = []
 
-    # -- error reporting -------------------------------------------------------------
-    def fail(self, key: str, message: str) -> ScenarioError:
-        return ScenarioError(self.source, key, message, line=self._line_of(key))
-
-    def _line_of(self, key: str) -> int | None:
-        """Best-effort line of a dotted key: its table header, then the key under it."""
-        parts = [p for p in re.split(r"\.|\[\d+\]", key) if p]
-        best: int | None = None
-        for cut in range(len(parts), 0, -1):
-            header = ".".join(parts[:cut])
-            pat = re.compile(r"^\s*\[\[?\s*" + re.escape(header) + r"\s*\]\]?\s*$")
-            for i, line in enumerate(self.lines):
-                if pat.match(line):
-                    best = i + 1
-                    rest = parts[cut:]
-                    if rest:
-                        kpat = re.compile(r"^\s*" + re.escape(rest[0]) + r"\s*=")
-                        for j in range(i + 1, len(self.lines)):
-                            if self.lines[j].lstrip().startswith("["):
-                                break
-                            if kpat.match(self.lines[j]):
-                                return j + 1
-                    return best
-        if parts:
-            kpat = re.compile(r"^\s*" + re.escape(parts[-1]) + r"\s*=")
-            for i, line in enumerate(self.lines):
-                if kpat.match(line):
-                    return i + 1
-        return best
-
-    # -- typed getters ---------------------------------------------------------------
-    def table(self, parent: dict[str, Any], name: str, key: str, required: bool = True) -> dict[str, Any]:
-        value = parent.get(name)
-        if value is None:
-            if required:
-                raise self.fail(key, "missing table (expected a [" + key + "] table)")
-            return {}
-        if not isinstance(value, dict):
-            raise self.fail(key, f"expected a table, got {type(value).__name__}")
-        return value
-
-    def only(self, table: dict[str, Any], key: str, allowed: set[str]) -> None:
-        for k in table:
-            if k not in allowed:
-                raise self.fail(f"{key}.{k}" if key else k,
-                                "unknown key (expected one of " + ", ".join(sorted(allowed)) + ")")
-
-    def number(self, table: dict[str, Any], name: str, key: str, default: float | None = None,
-               minimum: float | None = None, positive: bool = False) -> float:
-        full = f"{key}.{name}" if key else name
-        value = table.get(name, default)
-        if value is None:
-            raise self.fail(full, "missing (expected a number)")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise self.fail(full, f"expected a finite number, got {value!r}")
-        if positive and value <= 0:
-            raise self.fail(full, f"expected a number > 0, got {value!r}")
-        if minimum is not None and value < minimum:
-            raise self.fail(full, f"expected a number >= {minimum:g}, got {value!r}")
-        return float(value)
-
-    def integer(self, table: dict[str, Any], name: str, key: str, default: int, minimum: int = 0) -> int:
-        full = f"{key}.{name}"
-        value = table.get(name, default)
-        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-            raise self.fail(full, f"expected a whole number >= {minimum}, got {value!r}")
-        return value
-
-    def string(self, table: dict[str, Any], name: str, key: str, default: str | None = None) -> str:
-        full = f"{key}.{name}" if key else name
-        value = table.get(name, default)
-        if not isinstance(value, str):
-            raise self.fail(full, f"expected a string, got {value!r}")
-        return value
-
-    def ident(self, value: Any, key: str) -> str:
-        if not isinstance(value, str) or not _NAME.match(value):
-            raise self.fail(key, f"expected a lower-case name (a-z, 0-9, _), got {value!r}")
-        return value
-
-    def one_of(self, value: Any, choices: list[str], key: str, what: str) -> int:
-        if not isinstance(value, str) or value not in choices:
-            raise self.fail(key, f"unknown {what} {value!r} (expected one of {', '.join(choices)})")
-        return choices.index(value)
+    def fail(self, key: str, message: str) -> FileError:
+        """An error in a ``[personality]`` key that an override set is the override's."""
+        if self.overrides is not None and key.startswith("personality."):
+            table, checker = self.overrides
+            node: Any = {"personality": table}
+            for part in key_parts(key):
+                node = node.get(part) if isinstance(node, dict) and isinstance(part, str) else None
+            if node is not None:
+                return checker.fail(key, message)
+        return super().fail(key, message)
 
     def object_ref(self, name: Any, key: str) -> int:
         return self.one_of(name, self.object_names, key, "object")
@@ -220,7 +142,8 @@ class _Builder:
         if value is None:
             return ()
         if not isinstance(value, dict):
-            raise self.fail(key, "expected a table of object = state, or object = { from = [...], to = state }")
+            raise self.fail(key, "expected a table of object = state, "
+                                 "or object = { from = [...], to = state }")
         out = []
         for name, target in value.items():
             k = f"{key}.{name}"

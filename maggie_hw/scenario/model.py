@@ -11,8 +11,8 @@ A *state vector* is a tuple of one state index per object, in ``Scenario.objects
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 StateVector = tuple[int, ...]
 
@@ -24,10 +24,7 @@ class Condition:
     terms: tuple[tuple[int, frozenset[int]], ...] = ()
 
     def holds(self, states: Sequence[int]) -> bool:
-        for obj, allowed in self.terms:
-            if states[obj] not in allowed:
-                return False
-        return True
+        return all(states[obj] in allowed for obj, allowed in self.terms)
 
 
 @dataclass(frozen=True)
@@ -196,9 +193,6 @@ class Scenario:
         """The inner states: ``none`` (no motivation active) then each motivation."""
         return ("none",) + self.motivations
 
-    def initial_states(self) -> StateVector:
-        return tuple(o.initial for o in self.objects)
-
     def object_index(self, name: str) -> int:
         for i, o in enumerate(self.objects):
             if o.name == name:
@@ -216,7 +210,3 @@ class Scenario:
 
     def state_names(self, states: Sequence[int]) -> dict[str, str]:
         return {o.name: o.states[s] for o, s in zip(self.objects, states)}
-
-    def feasible_actions(self, states: Sequence[int]) -> list[int]:
-        """Global indices of every action feasible in ``states``, in scenario order."""
-        return [a.index for a in self.actions if states[a.obj] in a.from_states]

@@ -9,13 +9,15 @@ socket file is created with mode 0660 in the runtime directory.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
 import socketserver
 import threading
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from maggie_hw.errors import MaggieError
 
@@ -33,7 +35,7 @@ class _RequestHandler(socketserver.StreamRequestHandler):
         while True:
             try:
                 line = self.rfile.readline(MAX_REQUEST + 1)
-            except (OSError, socket.timeout):
+            except (TimeoutError, OSError):
                 return
             if not line:
                 return                                      # client went away
@@ -81,10 +83,8 @@ class ControlServer:
             self._server.shutdown()
             self._server.server_close()
             self._server = None
-        try:
+        with contextlib.suppress(FileNotFoundError):
             self.path.unlink()
-        except FileNotFoundError:
-            pass
 
     def dispatch(self, line: bytes) -> dict[str, Any]:
         self.requests += 1

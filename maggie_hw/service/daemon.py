@@ -15,20 +15,22 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
 from maggie_hw import __version__
-from maggie_hw.buses import open_robot_bus
 from maggie_hw.clock import make_clock
 from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.qtables import ObjectQTables
 from maggie_hw.errors import ConfigError, MaggieError, StateFileError
+from maggie_hw.lab.buses import open_robot_bus
+from maggie_hw.lab.session import robot_on_bus
+from maggie_hw.loop.step import Step, take_step
 from maggie_hw.robot.env import RobotEnv
-from maggie_hw.robot.session import robot_on_bus
 from maggie_hw.scenario import load_scenario
 from maggie_hw.service.config import ServiceConfig, load_config
 from maggie_hw.service.control import ControlServer
@@ -47,7 +49,7 @@ class Service:
         self.fresh = fresh
         self.stop_after_s = None if hours is None else hours * 3600.0
         self.print_updates = print_updates
-        self.scenario = load_scenario(cfg.scenario, cfg.personality, cfg.source)
+        self.scenario = load_scenario(cfg.scenario, cfg.personality, (cfg.source, cfg.text))
         self.stop = threading.Event()
         self.paused = threading.Event()
         self.notifier = SystemdNotifier()
@@ -56,6 +58,7 @@ class Service:
         self._requests: list[tuple[str, Any, threading.Event, dict[str, Any]]] = []
         self._last_status = 0.0
         self.env: RobotEnv | None = None
+        self._holding = False          # the loop is holding (paused or e-stopped), no skill runs
 
     # -- state ----------------------------------------------------------------------------
     def _open_state(self) -> tuple[Agent, LearningStore]:
@@ -85,7 +88,7 @@ class Service:
             with contextlib.ExitStack() as stack:
                 stack.callback(store.close)
                 stack.callback(log.close)
-                env = self.env = stack.enter_context(self._robot(stack))
+                env = self.env = stack.enter_context(self._open_robot(stack))
                 env.on_pump = self._on_pump
                 control.start_serving()
                 stack.callback(control.stop_serving)
@@ -101,7 +104,7 @@ class Service:
         print(f"maggied: stopped at update {store.progress.updates}", flush=True)
         return 0
 
-    def _robot(self, stack: contextlib.ExitStack):
+    def _open_robot(self, stack: contextlib.ExitStack) -> contextlib.AbstractContextManager[RobotEnv]:
         cfg = self.cfg
         clock = make_clock(cfg.time_scale)
         bus = open_robot_bus(stack, self.scenario, clock, cfg.seed,
@@ -117,17 +120,15 @@ class Service:
             if self.stop_after_s is not None and robot_s >= self.stop_after_s:
                 break
             if self.paused.is_set() or env.estop.is_set():
+                self._holding = True
                 env.pump(env.clock.scale * 0.05)
                 obs = env.observation()
                 continue
-            phase = agent.phase
-            decision = agent.decide(obs)
-            after, reward, _, _, info = env.step(decision.action)
-            update = None
-            explore_s = store.progress.explore_s + (info["duration_s"] if phase == "explore" else 0.0)
+            self._holding = False
+            step = take_step(env, agent, obs)
+            phase, update = step.phase, step.update
+            explore_s = store.progress.explore_s + (step.info["duration_s"] if phase == "explore" else 0.0)
             robot_s = start_robot + env.time_s
-            if info["status"] in ("succeeded", "failed"):
-                update = agent.learn(obs, decision.action, reward, after)    # in the step's phase
             if self.cfg.auto_exploit and phase == "explore" and explore_s >= explore_h * 3600.0:
                 agent.set_phase("exploit")
             if update is not None:
@@ -138,26 +139,26 @@ class Service:
                 store.progress.explore_s, store.progress.robot_s = explore_s, robot_s
                 if agent.phase != phase:
                     store.snapshot(phase=agent.phase)
-            log.record(self._row(obs, decision, info, reward, after, phase, update,
-                                 start_robot + obs.time_s))
-            obs = after
+            log.record(self._row(step, start_robot + obs.time_s))
+            obs = step.after
             self._publish(obs)
 
-    def _row(self, obs, decision, info, reward, after, phase, update, robot_s) -> dict[str, Any]:
+    def _row(self, step: Step, robot_s: float) -> dict[str, Any]:
         """One decision-log row; ``robot_s`` is the step's start over all the service's lives."""
         s = self.scenario
         agent = self.agent
+        obs, after, info, decision, update = step.before, step.after, step.info, step.decision, step.update
         wb = agent.wellbeing
         mots = agent.motivation.motivations(obs.drives, obs.states)
         row = {
-            "time_s": robot_s, "duration_s": info["duration_s"], "phase": phase,
+            "time_s": robot_s, "duration_s": info["duration_s"], "phase": step.phase,
             "drives": {d.name: v for d, v in zip(s.drives, obs.drives)},
             "drives_after": {d.name: v for d, v in zip(s.drives, after.drives)},
             "motivations": dict(zip(s.motivations, mots)),
             "dominant": s.inner_states[decision.inner],
             "states": s.state_names(obs.states), "states_after": s.state_names(after.states),
-            "action": s.actions[decision.action].name, "status": info["status"],
-            "reason": info.get("reason", ""), "reward": reward,
+            "action": s.actions[decision.action].name, "status": step.status,
+            "reason": step.reason, "reward": step.reward,
             "wellbeing": wb.value(obs.drives), "wellbeing_after": wb.value(after.drives),
             "wb_integral": info["wb_integral"], "secure_s": info["secure_s"],
             "depleted": int(bool(info.get("depleted"))),
@@ -176,7 +177,7 @@ class Service:
         self.notifier.watchdog()
         with self._lock:
             requests, self._requests = self._requests, []
-        for name, arg, done, reply in requests:
+        for name, arg, _, reply in requests:
             try:
                 if name == "phase":
                     self.agent.set_phase(arg)
@@ -196,8 +197,13 @@ class Service:
         if now - self._last_status >= STATUS_EVERY_S and self.env is not None:
             self._publish(self.env.observation())
 
+    def _robot(self) -> RobotEnv:
+        if self.env is None:
+            raise MaggieError("the robot is still starting")
+        return self.env
+
     def _publish(self, obs: Observation) -> None:
-        env, agent, s = self.env, self.agent, self.scenario
+        env, agent, s = self._robot(), self.agent, self.scenario
         self._last_status = time.monotonic()
         mots = agent.motivation.motivations(obs.drives, obs.states)
         run, skill = env.current, env.current_skill
@@ -208,7 +214,7 @@ class Service:
             skill_info = {"action": run.action, "state": run.state, "progress": progress}
         wb = agent.wellbeing.value(obs.drives)
         status = {
-            "state": "paused" if self.paused.is_set() else ("estop" if env.estop.is_set() else "running"),
+            "state": self._state(),
             "phase": agent.phase, "updates": agent.updates, "robot_s": obs.time_s,
             "drives": {d.name: v for d, v in zip(s.drives, obs.drives)},
             "motivations": dict(zip(s.motivations, mots)),
@@ -223,6 +229,14 @@ class Service:
             self._status = status
         self.notifier.status(self._status_line())
 
+    def _state(self) -> str:
+        """running; pausing until the running skill has ended, then paused; estop."""
+        if self.env is not None and self.env.estop.is_set():
+            return "estop"
+        if self.paused.is_set():
+            return "paused" if self._holding else "pausing"
+        return "running"
+
     def _status_line(self) -> str:
         st = self._status
         skill = (st.get("skill") or {}).get("action", "-")
@@ -232,7 +246,6 @@ class Service:
     # -- control socket (its own threads) ---------------------------------------------------
     def _handle_request(self, req: dict[str, Any]) -> dict[str, Any]:
         cmd = req["cmd"]
-        env = self.env
         if cmd == "status":
             with self._lock:
                 return {"status": dict(self._status)}
@@ -243,10 +256,10 @@ class Service:
             self.paused.clear()
             return {"paused": False}
         if cmd == "estop":
-            env.engage_estop()
+            self._robot().engage_estop()
             return {"estop": True}
         if cmd == "release":
-            env.release_estop()
+            self._robot().release_estop()
             return {"estop": False}
         if cmd == "qtable":
             return {"qtable": qtable_dump(self.agent)}
@@ -260,7 +273,7 @@ class Service:
         raise ConfigError(f"unknown command {cmd!r}")
 
     def _ask_loop(self, name: str, arg: Any) -> dict[str, Any]:
-        done, reply = threading.Event(), {}
+        done, reply = threading.Event(), dict[str, Any]()
         with self._lock:
             self._requests.append((name, arg, done, reply))
         if not done.wait(10.0):

@@ -21,7 +21,7 @@ import sys
 import zlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from maggie_hw.decision.agent import Agent, LearningUpdate
 from maggie_hw.decision.qtables import load_tables, save_tables
@@ -67,9 +67,8 @@ class LearningStore:
         self.snapshot_every = snapshot_every
         self.journal_path = self.dir / JOURNAL
         self.snapshot_path = self.dir / SNAPSHOT
-        self._file = None
+        self._file: BinaryIO | None = None
         self.progress = Progress()
-        self.torn_tail = False
         self.replayed = 0
 
     # -- opening ------------------------------------------------------------------------
@@ -120,7 +119,7 @@ class LearningStore:
         agent.updates = self.progress.updates
         agent.set_phase(self.progress.phase)
         new = not self.journal_path.exists()
-        self._file = open(self.journal_path, "ab")
+        self._file = open(self.journal_path, "ab")   # noqa: SIM115 -- held open until close()
         if new:
             self._file.write(_line(self.header()))
             self._sync()
@@ -141,7 +140,6 @@ class LearningStore:
                 f.flush()
                 os.fsync(f.fileno())
             data = data[:cut]
-            self.torn_tail = True
         lines = data.split(b"\n")[:-1] if data else []
         if not lines:
             raise StateFileError(f"{path}: empty journal (no header)")
@@ -159,7 +157,7 @@ class LearningStore:
         if header.get("policy") != expected["policy"]:
             raise StateFileError(f"{path}:1: journal of policy {header.get('policy')!r}, "
                                  f"the service runs {expected['policy']!r}")
-        entries = []
+        entries: list[dict[str, Any]] = []
         for n, raw in enumerate(lines[1:], start=2):
             entry = _parse(raw, path, n)
             if entry.get("index") != len(entries):
@@ -184,7 +182,7 @@ class LearningStore:
         """Make ``update`` durable; returns once it is on disk."""
         entry = asdict(update)
         entry.update(phase_after=phase_after, explore_s=explore_s, robot_s=robot_s)
-        self._file.write(_line(entry))
+        self._open_file().write(_line(entry))
         self._sync()
         self.progress = Progress(update.index + 1, phase_after, explore_s, robot_s)
         if self.snapshot_every and self.progress.updates % self.snapshot_every == 0:
@@ -195,13 +193,22 @@ class LearningStore:
         for key, value in changes.items():
             setattr(self.progress, key, value)
         p = self.progress
-        save_tables(self.agent.policy.tables, self.snapshot_path,
+        tables = self.agent.policy.tables
+        if tables is None:
+            raise StateFileError(f"policy {self.agent.policy.name!r} keeps no tables to save")
+        save_tables(tables, self.snapshot_path,
                     extra={"policy": self.agent.policy.name, "updates": p.updates, "phase": p.phase,
                            "explore_s": p.explore_s, "robot_s": p.robot_s})
 
+    def _open_file(self) -> BinaryIO:
+        if self._file is None:
+            raise StateFileError(f"{self.journal_path}: the journal is not open")
+        return self._file
+
     def _sync(self) -> None:
-        self._file.flush()
-        os.fsync(self._file.fileno())
+        f = self._open_file()
+        f.flush()
+        os.fsync(f.fileno())
 
     def close(self) -> None:
         if self._file is not None:

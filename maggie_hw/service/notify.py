@@ -7,6 +7,7 @@ is ``KEY=VALUE`` lines. Outside systemd the variable is unset and every call is 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import time
@@ -29,13 +30,11 @@ class SystemdNotifier:
         return self._sock is not None
 
     def notify(self, **fields: str) -> None:
-        if self._sock is None:
+        if self._sock is None or self.address is None:
             return
         text = "\n".join(f"{k}={v}" for k, v in fields.items())
-        try:
+        with contextlib.suppress(OSError):     # systemd gone: nothing to tell
             self._sock.sendto(text.encode(), self.address)
-        except OSError:
-            pass                               # systemd gone: nothing to tell
 
     def ready(self, status: str) -> None:
         self.notify(READY="1", STATUS=status)

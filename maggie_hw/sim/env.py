@@ -1,4 +1,4 @@
-"""The fast adapter: the world as a Gymnasium-style environment for the decision loop.
+"""The fast adapter: the world as the decision loop's environment (``loop.Environment``).
 
 ``reset(seed)`` starts the scenario's initial world; ``step(action)`` runs the action as a
 jump in simulated time and returns (observation, reward, terminated, truncated, info)
@@ -13,10 +13,12 @@ import numpy as np
 
 from maggie_hw.decision.observation import Observation
 from maggie_hw.errors import InfeasibleActionError
+from maggie_hw.loop.metrics import PhaseMetrics
+from maggie_hw.loop.outcomes import REJECTED
+from maggie_hw.loop.protocol import RunResult, run_protocol
+from maggie_hw.loop.step import StepHook
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.sim.world import World
-
-REJECTED = "rejected"
 
 
 class SimEnv:
@@ -47,6 +49,12 @@ class SimEnv:
             "status": result.status, "reason": result.reason, "started_s": result.started_s,
             "ended_s": result.ended_s, "events": result.events, **world.metrics.since(mark)}
 
-    def take_metrics(self):
+    def take_metrics(self) -> PhaseMetrics:
         """The exact metrics since the last call (see ``World.take_metrics``)."""
         return self.world.take_metrics()
+
+
+def simulate(scenario: Scenario, policy: str, seed: int, hours: dict[str, float] | None = None,
+             on_step: StepHook | None = None) -> RunResult:
+    """One run of the protocol on a fresh simulated lab (``loop.run_protocol`` on a SimEnv)."""
+    return run_protocol(scenario, policy, seed, SimEnv(scenario), hours=hours, on_step=on_step)

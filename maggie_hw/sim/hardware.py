@@ -1,18 +1,25 @@
 """The lab's boards, emulated on a CAN bus around the very same ``World`` as the fast simulator.
 
 ``LabHardware`` plays the base, the battery acquisition board and the IR board: it answers
-the robot PC's commands by starting the world's actions (go-to player = ``go_to_player``,
-go-to dock = ``charge``, dance = ``dance``, IR play/stop = ``play``/``stop``), advances the
-world with the clock, and reports what the world is in as status frames, exactly as the
-real boards would. Same bytes as the robot, same DBC.
+the robot PC's commands by starting the world's actions (which action a go-to target, the
+dance or an IR code starts comes from the wiring, the same record the robot's skills are
+built from), advances the world with the clock, and reports what the world is in as status
+frames, exactly as the real boards would. Same bytes as the robot, same DBC.
+
+Status frames go out every 100 ms of bus time and at once on a change (the battery's on
+every change of its 0.01 % reading). The physics runs as a ticker of the clock: on a real
+or scaled clock a thread waking at least every millisecond, on a manual clock an event at
+the exact moment of the next change (the world's next breakpoint, the next reading, the
+next periodic frame, the watchdog's deadline), so a manual-clock run is exact.
 
 The base stops its motors when the PC's heartbeat is missing for 0.5 s (bus time) and
 refuses to move without one. Faults can be injected while it runs: silence a board,
-refuse commands, fail the next navigation, stall charging, send garbage frames.
+refuse or ignore commands, fail the next navigation, stall charging, send garbage frames.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 from dataclasses import dataclass, field
@@ -21,22 +28,27 @@ from typing import Any
 import can
 import numpy as np
 
-from maggie_hw.clock import Clock
+from maggie_hw.clock import Clock, PeriodicTask, Ticker
 from maggie_hw.errors import InfeasibleActionError
 from maggie_hw.protocol import Codec, FrameRejected
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.sim.world import World
+from maggie_hw.sim.world import Activity, World
+from maggie_hw.wiring import Wiring
 
 WATCHDOG_S = 0.5
 STATUS_PERIOD_S = 0.1
-TICK_S = 0.001                    # wall time between physics steps
+TICK_S = 0.001                    # longest wall time between physics steps (real, scaled clocks)
+MIN_TICK_S = 1e-9                 # robot time: the shortest step to a next change
+READING = 0.01                    # resolution of BATTERY_Status.Level, %
+READING_SLACK = 1e-11             # %: a level this close under a reading's step reads as the step
 MUSIC_DB, QUIET_DB = 68.0, 38.0
 BOARDS = ("BASE", "BATTERY", "IR")
+AT_DOCK, ELSEWHERE = "at_dock", "elsewhere"     # BASE_Status.Location besides the player's
 
-# Which world action each board command starts (the lab's wiring).
-GO_TO_ACTION = {"player": "go_to_player", "dock": "charge"}
-DANCE_ACTION = "dance"
-IR_ACTION = {"play": "play", "stop": "stop"}
+
+def battery_reading(level: float) -> float:
+    """What the battery board reports for ``level``: floored to its 0.01 % resolution."""
+    return math.floor((level + READING_SLACK) * 100.0) / 100.0
 
 
 @dataclass
@@ -45,42 +57,41 @@ class Faults:
 
     silent: set[str] = field(default_factory=set)         # boards that send nothing at all
     refuse: set[str] = field(default_factory=set)         # boards that refuse every command
+    deaf: set[str] = field(default_factory=set)           # boards that ignore commands, still beating
     fail_next_navigation: bool = False
     stall_charging: bool = False
     faulty: set[str] = field(default_factory=set)         # boards whose heartbeat reports a fault
 
 
 class LabHardware:
-    """The three boards of the lab on ``bus``, around ``world``. Attach to a Notifier, then
-    ``start_hardware()``; ``stop_hardware()`` ends the physics thread and the heartbeats."""
+    """The three boards of the lab on ``bus``, around ``world``. Attach ``listener`` to the
+    bus's notifier, then ``start_hardware()``; ``stop_hardware()`` ends the physics ticker
+    and the heartbeats."""
 
-    def __init__(self, bus: can.BusABC, codec: Codec, clock: Clock, world: World,
+    def __init__(self, bus: can.BusABC, codec: Codec, clock: Clock, world: World, wiring: Wiring,
                  rng: np.random.Generator | None = None) -> None:
         self.bus = bus
         self.codec = codec
         self.clock = clock
         self.world = world
         self.scenario: Scenario = world.scenario
+        self.wiring = w = wiring.bind(world.scenario)
         self.faults = Faults()
         self.rng = rng or np.random.default_rng()
-        s = self.scenario
-        self._player = s.object_index("player")
-        self._music = s.object_index("music")
-        self._dock = s.object_index("dock")
-        self._near = {s.state_index("player", "near_off"), s.state_index("player", "near_on")}
-        self._listening = s.state_index("music", "listening")
-        self._plugged = s.state_index("dock", "plugged")
-        self._battery = 0
-        self._base_actions = {s.action_index(a) for a in (*GO_TO_ACTION.values(), DANCE_ACTION)}
+        self._near = {w.player_near_quiet, w.player_near_playing}
+        self._battery = w.battery
+        self._go_to = w.base_targets()
+        self._dance = w.dance_action()
+        self._ir = w.ir_codes()
+        self._base_actions = set(self._go_to.values()) | ({self._dance} if self._dance is not None else set())
         self.lock = threading.RLock()
         self.nav = "idle"
         self.base_seq, self.base_ack = 0, "none"
         self.last_pc_heartbeat: float | None = None
         self.watchdog_trips = 0
         self._sent: dict[str, tuple[Any, float]] = {}
-        self._heartbeats: dict[str, Any] = {}
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._heartbeats: dict[str, PeriodicTask] = {}
+        self._ticker: Ticker | None = None
         self._navigation_fails_at: float | None = None
         self._listener = _CommandListener(self)
 
@@ -92,15 +103,12 @@ class LabHardware:
     def start_hardware(self) -> None:
         for board in BOARDS:
             self._start_heartbeat(board, boot=True)
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._physics, name="lab-hardware", daemon=True)
-        self._thread.start()
+        self._ticker = self.clock.start_ticker("lab-hardware", self._tick, TICK_S)
 
     def stop_hardware(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5)
-            self._thread = None
+        if self._ticker is not None:
+            self._ticker.stop()
+            self._ticker = None
         for board in list(self._heartbeats):
             self._stop_heartbeat(board)
 
@@ -109,7 +117,7 @@ class LabHardware:
         if boot:
             self._send(self.codec.encode(name, NodeState="boot_up", Fault="ok"))
         msg = self._heartbeat_msg(board)
-        self._heartbeats[board] = self.bus.send_periodic(msg, self.codec.cycle_s(name), store_task=False)
+        self._heartbeats[board] = self.clock.send_periodic(self.bus, msg, self.codec.cycle_s(name))
 
     def _heartbeat_msg(self, board: str) -> can.Message:
         fault = "fault" if board in self.faults.faulty else "ok"
@@ -133,10 +141,15 @@ class LabHardware:
                     self._start_heartbeat(board)
 
     def reboot(self, board: str) -> None:
-        """The board restarts: a boot-up heartbeat, then operational again."""
+        """The board restarts: what it was doing stops (the base's motors), a boot-up
+        heartbeat, then operational again."""
         with self.lock:
+            if board == "BASE":
+                self._halt("the base restarted")
+                self.nav = "idle"
             self._stop_heartbeat(board)
             self._start_heartbeat(board, boot=True)
+        self.wake()
 
     def set_faulty(self, board: str, faulty: bool = True) -> None:
         with self.lock:
@@ -144,6 +157,7 @@ class LabHardware:
             task = self._heartbeats.get(board)
             if task is not None:
                 task.modify_data(self._heartbeat_msg(board))
+        self.wake()
 
     def stall_charging(self, stalled: bool = True) -> None:
         with self.lock:
@@ -152,6 +166,7 @@ class LabHardware:
                 self.world.level_rate_fault[self._battery] = 0.0
             else:
                 self.world.level_rate_fault.pop(self._battery, None)
+        self.wake()
 
     def send_garbage(self, n: int) -> None:
         """``n`` frames the robot must count and drop: unknown ids, wrong lengths, bad values."""
@@ -172,16 +187,24 @@ class LabHardware:
                                   data=bytes([200, 0, 0, 0]), is_extended_id=False)
             self._send(msg)
 
-    # -- commands (Notifier thread) -----------------------------------------------------
+    # -- commands (the notifier's thread) ------------------------------------------------
     def on_command(self, name: str, values: dict[str, Any]) -> None:
         with self.lock:
             if name == "PC_Heartbeat":
                 if values["NodeState"] == "operational":
                     self.last_pc_heartbeat = self.clock.bus_now()
-            elif name == "BASE_Command" and "BASE" not in self.faults.silent:
+            elif name == "BASE_Command" and not {"BASE"} & (self.faults.silent | self.faults.deaf):
                 self._base_command(values)
-            elif name == "IR_Send" and "IR" not in self.faults.silent:
+                self.wake()
+            elif name == "IR_Send" and not {"IR"} & (self.faults.silent | self.faults.deaf):
                 self._ir_command(values)
+                self.wake()
+
+    def wake(self) -> None:
+        """The world may have changed (a command, an injected fault, a test's hand): step
+        the physics at once rather than at the next planned change."""
+        if self._ticker is not None:
+            self._ticker.wake()
 
     def _pc_alive(self) -> bool:
         return (self.last_pc_heartbeat is not None
@@ -196,79 +219,101 @@ class LabHardware:
         elif "BASE" in self.faults.refuse or not self._pc_alive():
             self.base_ack = "refused"
         else:
-            action = GO_TO_ACTION.get(values["Target"]) if command == "go_to" else DANCE_ACTION
+            action = self._go_to.get(values["Target"]) if command == "go_to" else self._dance
             if action is None or not self._begin(action):
                 self.base_ack = "refused"
             else:
                 self.base_ack = "accepted"
                 self.nav = "dancing" if command == "dance" else "moving"
-                if command == "go_to" and self.faults.fail_next_navigation:
+                activity = self.world.activity
+                if command == "go_to" and self.faults.fail_next_navigation and isinstance(activity, Activity):
                     self.faults.fail_next_navigation = False
-                    spec = self.world.activity.action
-                    self._navigation_fails_at = self.clock.now() + spec.duration_s / 2
+                    self._navigation_fails_at = self.clock.now() + activity.action.duration_s / 2
         self._publish_base(force=True)
 
     def _ir_command(self, values: dict[str, Any]) -> None:
         ok = "IR" not in self.faults.refuse
         self._send(self.codec.encode("IR_Ack", Seq=values["Seq"], Result="ok" if ok else "error"))
-        if ok:
+        action = self._ir.get(values["Code"])
+        if ok and action is not None:
             # The code is emitted; whether the player reacts is the world's business.
-            self._begin(IR_ACTION[values["Code"]])
+            self._begin(action)
 
-    def _begin(self, action: str) -> bool:
-        self.world.advance(self.clock.now())
-        self._collect()
+    def _begin(self, action: int) -> bool:
+        self._catch_up(self.clock.now())
         act = self.world.activity
         if act is not None and act.stage == "until":
             # parked at the dock waiting for a full battery: a new command moves on
             self.world.cancel("superseded by a new command")
             self.world.take_finished()
         try:
-            self.world.begin(self.scenario.action_index(action))
+            self.world.begin(action)
             return True
         except InfeasibleActionError:
             return False
 
     def _halt(self, reason: str) -> None:
         act = self.world.activity
-        if act is not None and act.action is not None and act.action.index in self._base_actions \
-                and act.stage == "timed":
+        if isinstance(act, Activity) and act.action.index in self._base_actions and act.stage == "timed":
             self.world.cancel(reason)
             self.world.take_finished()
             self.nav = "halted"
         self._navigation_fails_at = None
 
-    # -- physics (own thread) -----------------------------------------------------------
-    def _physics(self) -> None:
-        while not self._stop.is_set():
-            with self.lock:
-                self.step()
-                wait = TICK_S
-                act = self.world.activity
-                if act is not None and act.stage in ("timed", "inactive"):
-                    # wake right at the end of the timed part, not up to a tick later
-                    ahead = self.clock.to_bus(act.stage_end_s - self.clock.now())
-                    wait = min(TICK_S, max(ahead, 0.0))
-            self._stop.wait(wait)
+    # -- physics (the clock's ticker) -----------------------------------------------------
+    def _tick(self) -> float:
+        with self.lock:
+            self.step()
+            return self.next_change()
 
     def step(self) -> None:
         """Advance the world to the clock's time and publish what changed."""
         now = self.clock.now()
         if self._navigation_fails_at is not None and now >= self._navigation_fails_at:
-            self.world.advance(self._navigation_fails_at)
+            self._catch_up(self._navigation_fails_at)
             self._navigation_fails_at = None
             if self.world.activity is not None and self.world.activity.stage == "timed":
                 self.world.cancel("navigation failed")
                 self.world.take_finished()
                 self.nav = "failed"
-        self.world.advance(now)
-        self._collect()
+        self._catch_up(now)
         if self.nav in ("moving", "dancing") and not self._pc_alive():
             self.watchdog_trips += 1
             self._halt("PC heartbeat missing")
         self._publish_base()
         self._publish_battery()
         self._publish_sound()
+
+    def next_change(self) -> float:
+        """Robot seconds until something the boards report may change: the world's next
+        breakpoint, the battery's next reading, the next periodic status frame, the
+        watchdog's deadline or an injected navigation failure."""
+        world, clock = self.world, self.clock
+        now, bus_now, scale = clock.now(), clock.bus_now(), clock.scale
+        due = world.horizon()
+        level = world.levels[self._battery]
+        rate = world.level_rates()[self._battery]
+        reading = battery_reading(level)
+        if rate < 0:                   # the reading steps down once the level is below it
+            due = min(due, (level - reading + 2 * READING_SLACK) / -rate)
+        elif rate > 0:                 # ... and up once it is (nearly) at the next step
+            due = min(due, (reading + READING - READING_SLACK - level) / rate)
+        for name, (_, sent) in self._sent.items():
+            if name.split("_", 1)[0] not in self.faults.silent:      # BASE_Status: the base's
+                due = min(due, (sent + STATUS_PERIOD_S - bus_now) * scale)
+        if self.nav in ("moving", "dancing") and self.last_pc_heartbeat is not None:
+            due = min(due, (self.last_pc_heartbeat + WATCHDOG_S - bus_now) * scale + MIN_TICK_S)
+        if self._navigation_fails_at is not None:
+            due = min(due, self._navigation_fails_at - now)
+        return max(due, MIN_TICK_S)
+
+    def _catch_up(self, now: float) -> None:
+        """Advance the world to ``now``, through every action that ends on the way."""
+        while True:
+            self.world.advance(now)
+            self._collect()
+            if self.world.t >= now - 1e-9:
+                return
 
     def _collect(self) -> None:
         """Turn the world's activity progress into navigation states."""
@@ -281,23 +326,23 @@ class LabHardware:
         elif act.stage == "until" and self.nav == "moving":
             self.nav = "arrived"                 # at the dock, charging
         if act.stage == "done":
-            if act.action is not None and act.action.index in self._base_actions \
+            if isinstance(act, Activity) and act.action.index in self._base_actions \
                     and self.nav in ("moving", "dancing"):
                 self.nav = "arrived" if self.nav == "moving" else "idle"
             self.world.take_finished()
 
     def location(self) -> str:
-        s = self.world.states
-        if s[self._player] in self._near:
-            return "near_player"
-        return "at_dock" if s[self._dock] == self._plugged else "elsewhere"
+        s, w = self.world.states, self.wiring
+        if s[w.player] in self._near:
+            return w.wiring.near_player
+        return AT_DOCK if s[w.dock] == w.plugged else ELSEWHERE
 
     def _publish(self, board: str, name: str, content: Any, force: bool, **signals: Any) -> None:
         if board in self.faults.silent:
             return
         now = self.clock.bus_now()
         last = self._sent.get(name)
-        if force or last is None or last[0] != content or now - last[1] >= STATUS_PERIOD_S:
+        if force or last is None or last[0] != content or now - last[1] >= STATUS_PERIOD_S - 1e-9:
             self._sent[name] = (content, now)
             self._send(self.codec.encode(name, **signals))
 
@@ -307,8 +352,8 @@ class LabHardware:
                       NavState=self.nav, Location=loc, Seq=self.base_seq, Ack=self.base_ack)
 
     def _publish_battery(self) -> None:
-        level = math.floor(self.world.levels[self._battery] * 100.0 + 1e-6) / 100.0
-        plugged = self.world.states[self._dock] == self._plugged
+        level = battery_reading(self.world.levels[self._battery])
+        plugged = self.world.states[self.wiring.dock] == self.wiring.plugged
         rate = self.world.level_rates()[self._battery] * 60.0          # %/min
         current = max(min(rate, 30.0), -30.0)
         self._publish("BATTERY", "BATTERY_Status", (level, plugged), False, Level=level,
@@ -316,14 +361,12 @@ class LabHardware:
                       Charger="plugged" if plugged else "unplugged")
 
     def _publish_sound(self) -> None:
-        db = MUSIC_DB if self.world.states[self._music] == self._listening else QUIET_DB
+        db = MUSIC_DB if self.world.states[self.wiring.music] == self.wiring.music_on else QUIET_DB
         self._publish("IR", "IR_Sound", db, False, Level=db)
 
     def _send(self, msg: can.Message) -> None:
-        try:
+        with contextlib.suppress(can.CanError):  # a real board would retry; the robot notices
             self.bus.send(msg)
-        except can.CanError:
-            pass                                  # a real board would retry; the robot notices
 
 
 class _CommandListener(can.Listener):

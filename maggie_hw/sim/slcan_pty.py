@@ -10,6 +10,7 @@ close, ``S<n>``/``s..`` bitrate, ``V``/``v`` version, ``N`` serial number, ``F``
 
 from __future__ import annotations
 
+import contextlib
 import os
 import select
 import threading
@@ -74,10 +75,8 @@ class SlcanPtyAdapter(can.Listener):
         if self._thread is not None:
             self._thread.join(timeout=2)
         for fd in (self.master, self._slave):
-            try:
+            with contextlib.suppress(OSError):
                 os.close(fd)
-            except OSError:
-                pass
 
     # CAN side -> USB side
     def on_message_received(self, msg: can.Message) -> None:

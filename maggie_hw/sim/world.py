@@ -27,32 +27,41 @@ from maggie_hw.decision.drives import Drives
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.errors import InfeasibleActionError
+from maggie_hw.loop.metrics import PhaseMetrics
+from maggie_hw.loop.outcomes import CANCELED, FAILED, SUCCEEDED
 from maggie_hw.scenario.model import ActionSpec, Scenario, Transition
-from maggie_hw.sim.metrics import PhaseMetrics
 
 EPS = 1e-9
 INF = math.inf
 
-SUCCEEDED = "succeeded"
-FAILED = "failed"
-CANCELED = "canceled"
-
 
 @dataclass
 class Activity:
-    """What the world is doing for the robot, and where it is in its timeline.
+    """An action the world is running for the robot, and where it is in its timeline.
 
-    ``action`` is None for the inactivity that follows a depletion between actions.
     ``stage`` runs "timed" -> ("until") -> "done", or to "inactive" -> "done" on depletion.
     """
 
-    action: ActionSpec | None
+    action: ActionSpec
     started_s: float
     stage: str
     stage_end_s: float              # end of the "timed" or "inactive" stage
     status: str | None = None       # succeeded / failed / canceled, once known
     reason: str = ""
     success_pending: bool = True    # succeeds_if held at the end of the timed part
+    ended_s: float = INF
+
+
+@dataclass
+class Inactivity:
+    """The robot carried to the dock after a depletion between actions: nothing can start
+    before ``stage_end_s``. ``stage`` runs "inactive" -> "done"."""
+
+    started_s: float
+    stage_end_s: float
+    reason: str
+    stage: str = "inactive"
+    status: str = FAILED
     ended_s: float = INF
 
 
@@ -92,7 +101,7 @@ class World:
         self.drives.reset()
         self.level_rate_fault: dict[int, float] = {}   # injected: level -> forced rate
         self.event_due: list[float] = [INF] * len(s.events)
-        self.activity: Activity | None = None
+        self.activity: Activity | Inactivity | None = None
         self.metrics = PhaseMetrics()
         self.log: list[WorldEvent] = []      # what happened since the current action began
         self._schedule_events()
@@ -114,10 +123,11 @@ class World:
     # -- actions -------------------------------------------------------------------------
     def begin(self, action: int) -> Activity:
         """Start ``action``: check it is feasible, apply its collateral transitions."""
-        if self.activity is not None:
-            busy = self.activity.action
-            raise InfeasibleActionError(f"{busy.name!r} is still running" if busy is not None
-                                        else "the robot is inactive after a depletion")
+        busy = self.activity
+        if isinstance(busy, Activity):
+            raise InfeasibleActionError(f"{busy.action.name!r} is still running")
+        if busy is not None:
+            raise InfeasibleActionError("the robot is inactive after a depletion")
         spec = self.scenario.actions[action]
         if self.states[spec.obj] not in spec.from_states:
             obj = self.scenario.objects[spec.obj]
@@ -131,8 +141,8 @@ class World:
     def cancel(self, reason: str) -> None:
         """Stop the running action now (operator cancel, e-stop): no result, no effects."""
         act = self.activity
-        if act is not None and act.stage in ("timed", "until"):
-            self._finish(CANCELED, reason)
+        if isinstance(act, Activity) and act.stage in ("timed", "until"):
+            self._finish(act, CANCELED, reason)
 
     def run(self, action: int) -> ActionResult:
         """Fast adapter: run ``action`` to its end in one jump of simulated time."""
@@ -147,7 +157,7 @@ class World:
     def finished(self) -> bool:
         return self.activity is not None and self.activity.stage == "done"
 
-    def take_finished(self) -> Activity | None:
+    def take_finished(self) -> Activity | Inactivity | None:
         """The finished activity, if any, clearing the slot for the next action."""
         if self.finished:
             act, self.activity = self.activity, None
@@ -167,7 +177,7 @@ class World:
 
     def level_rates(self) -> list[float]:
         act = self.activity
-        override = act.action.level_rates if act is not None and act.stage == "timed" else ()
+        override = act.action.level_rates if isinstance(act, Activity) and act.stage == "timed" else ()
         rates = []
         for i, lv in enumerate(self._levels):
             rate = lv.default_rate_per_s
@@ -183,8 +193,17 @@ class World:
             rates.append(rate)
         return rates
 
-    def _piece(self, until_s: float) -> None:
-        """One linear piece: find the next breakpoint, integrate up to it, handle it."""
+    def horizon(self, until_s: float = INF) -> float:
+        """Time from now to the next breakpoint (at most ``until_s - t``): the end of a
+        timed or inactive stage, an event, a level reaching a bound, a target or a kink of a
+        sensed drive, a growing drive saturating or its satisfaction time ending. ``inf``
+        when nothing will ever happen."""
+        return self._horizon(until_s)[0]
+
+    def _horizon(self, until_s: float) -> tuple[float, bool, list[float], list[float]]:
+        """(horizon, stuck, level rates, drive growth rates) of the piece starting now;
+        ``stuck`` when the running action waits for a level target that no rate moves
+        towards and nothing else is due either (then it can only fail)."""
         t = self.t
         h = until_s - t
         act = self.activity
@@ -200,24 +219,34 @@ class World:
                 h = min(h, (levels[i] - lv.minimum) / -r)
             elif r > 0 and levels[i] < lv.maximum:
                 h = min(h, (lv.maximum - levels[i]) / r)
-        if act is not None and act.stage == "until":
+        if isinstance(act, Activity) and act.stage == "until" and act.action.until is not None:
             tgt = act.action.until
             r = rates[tgt.level]
             if r > 0:
                 h = min(h, (tgt.at_least - levels[tgt.level]) / r)
             elif h == INF:
-                self._finish(FAILED, f"{self._levels[tgt.level].name} cannot reach {tgt.at_least:g}")
-                return
+                return h, True, rates, []
         for i, kinks in self.drives.kinks.items():
             r = rates[i]
             for k in kinks:
                 if (r < 0 and levels[i] > k + EPS) or (r > 0 and levels[i] < k - EPS):
                     h = min(h, (k - levels[i]) / r)
         growth = self.drives.growth_rates(t)
-        h = min(h, self.drives.next_change(t, growth))
+        return min(h, self.drives.next_change(t, growth)), False, rates, growth
+
+    def _piece(self, until_s: float) -> None:
+        """One linear piece: find the next breakpoint, integrate up to it, handle it."""
+        h, stuck, rates, growth = self._horizon(until_s)
+        act = self.activity
+        if stuck and isinstance(act, Activity) and act.action.until is not None:
+            tgt = act.action.until
+            self._finish(act, FAILED, f"{self._levels[tgt.level].name} cannot reach {tgt.at_least:g}")
+            return
         if h == INF:
             raise InfeasibleActionError("the world cannot advance: nothing will ever happen")
         h = max(h, 0.0)
+        t = self.t
+        levels = self.levels
         w0 = self.wellbeing_now()
         for i, lv in enumerate(self._levels):
             levels[i] = min(max(levels[i] + rates[i] * h, lv.minimum), lv.maximum)
@@ -249,6 +278,7 @@ class World:
             if t >= act.stage_end_s - EPS:
                 act.stage, act.ended_s = "done", t
             return
+        assert isinstance(act, Activity)                # an Inactivity is only ever inactive
         spec = act.action
         if act.stage == "timed" and t >= act.stage_end_s - EPS:
             act.success_pending = spec.succeeds_if.holds(self.states)
@@ -258,11 +288,12 @@ class World:
                     break
             self._schedule_events()
             if spec.until is None:
-                self._complete()
+                self._complete(act)
                 return
             act.stage = "until"
-        if act.stage == "until" and self.levels[spec.until.level] >= spec.until.at_least - EPS:
-            self._complete()
+        until = spec.until
+        if act.stage == "until" and until is not None and self.levels[until.level] >= until.at_least - EPS:
+            self._complete(act)
 
     def _deplete(self, level: str, inactive_s: float) -> None:
         """A level ran out: the running action fails and the robot is inactive for a while."""
@@ -271,21 +302,20 @@ class World:
         self.log.append(WorldEvent(t, "depletion", level))
         act = self.activity
         if act is None:
-            act = self.activity = Activity(None, t, "inactive", t)
+            self.activity = Inactivity(t, t + inactive_s, f"{level} depleted")
+            return
         act.status, act.reason = FAILED, f"{level} depleted"
         act.stage, act.stage_end_s = "inactive", t + inactive_s
 
-    def _complete(self) -> None:
-        act = self.activity
+    def _complete(self, act: Activity) -> None:
         if act.success_pending:
             for d in act.action.satisfies:
                 self.drives.satisfy(d, self.t)
-            self._finish(SUCCEEDED, "")
+            self._finish(act, SUCCEEDED, "")
         else:
-            self._finish(FAILED, "success condition did not hold at the end")
+            self._finish(act, FAILED, "success condition did not hold at the end")
 
-    def _finish(self, status: str, reason: str) -> None:
-        act = self.activity
+    def _finish(self, act: Activity, status: str, reason: str) -> None:
         act.status, act.reason, act.ended_s, act.stage = status, reason, self.t, "done"
 
     def _apply(self, transitions: tuple[Transition, ...]) -> None:

@@ -53,6 +53,7 @@ def status_view(st: dict[str, Any]) -> Group:
                                                   "green" if wb >= secure else "red"),
                             f" (secure line {secure:g})")
     skill = st.get("skill")
+    skill_row: Group | Text
     if skill:
         progress = skill.get("progress")
         skill_row = Group(Text(f"skill {skill['action']} ({skill['state']})"),

@@ -15,12 +15,12 @@ class RunProgress:
         self.total = total
         self.enabled = enabled
         self.label = label
-        self.done = 0
+        self.done: float = 0
         self._live = enabled and sys.stderr.isatty()
         self._next_line = 0.0
         self._progress: Progress | None = None
 
-    def __enter__(self) -> "RunProgress":
+    def __enter__(self) -> RunProgress:
         if self._live:
             self._progress = Progress(TextColumn("{task.description}"), BarColumn(),
                                       MofNCompleteColumn(), TimeRemainingColumn(),
@@ -30,7 +30,7 @@ class RunProgress:
         return self
 
     def advance(self, what: str, amount: float = 1) -> None:
-        self.done += amount
+        self.done = self.done + amount
         if not self.enabled:
             return
         if self._progress is not None:

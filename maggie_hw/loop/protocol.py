@@ -1,51 +1,23 @@
 """The paper's protocol: explore, then exploit, measured per phase (Table 3).
 
 A phase ends at the first decision at or after its end time (the skill running then
-finishes inside it); the Q-tables carry over. An update follows every action that ran,
-succeeded or failed, but not one that was rejected or canceled.
+finishes inside it); the Q-tables carry over from one phase to the next. Which steps are
+learned from is :func:`maggie_hw.loop.step.take_step`'s rule.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from maggie_hw.decision.agent import Agent, Decision, LearningUpdate
+from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.schedule import PHASES
+from maggie_hw.loop.environment import Environment
+from maggie_hw.loop.metrics import PhaseMetrics
+from maggie_hw.loop.step import StepHook, take_step
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.sim.env import SimEnv
-from maggie_hw.sim.metrics import PhaseMetrics
-from maggie_hw.sim.world import FAILED, SUCCEEDED
-
-
-class Environment(Protocol):
-    """What the loop needs of a world: the fast simulator and the robot stack both fit."""
-
-    @property
-    def time_s(self) -> float: ...
-
-    def reset(self, seed: Any = None) -> tuple[Observation, dict[str, Any]]: ...
-
-    def step(self, action: int) -> tuple[Observation, float, bool, bool, dict[str, Any]]: ...
-
-    def take_metrics(self) -> PhaseMetrics: ...
-
-
-@dataclass
-class Step:
-    """One decision and what came of it, for logs and plots."""
-
-    phase: str
-    before: Observation
-    decision: Decision
-    status: str
-    reason: str
-    reward: float
-    after: Observation
-    update: LearningUpdate | None
 
 
 @dataclass
@@ -54,9 +26,6 @@ class RunResult:
     policy: str
     phases: dict[str, PhaseMetrics] = field(default_factory=dict)
     agent: Agent | None = None
-
-
-StepHook = Callable[[Step], None]
 
 
 def seeds_for(seed: int) -> tuple[np.random.SeedSequence, np.random.Generator]:
@@ -73,25 +42,19 @@ def run_phase(env: Environment, agent: Agent, phase: str, hours: float, obs: Obs
     end = env.time_s + hours * 3600.0
     decisions = 0
     while env.time_s < end:
-        decision = agent.decide(obs)
-        after, reward, _, _, info = env.step(decision.action)
-        status = info["status"]
-        update = None
-        if status in (SUCCEEDED, FAILED):
-            update = agent.learn(obs, decision.action, reward, after)
+        step = take_step(env, agent, obs)
         decisions += 1
         if on_step is not None:
-            on_step(Step(phase, obs, decision, status, info.get("reason", ""), reward, after, update))
-        obs = after
+            on_step(step)
+        obs = step.after
     metrics = env.take_metrics()
     metrics.decisions = decisions
     return obs, metrics
 
 
-def run_protocol(scenario: Scenario, policy: str, seed: int, env: Environment | None = None,
+def run_protocol(scenario: Scenario, policy: str, seed: int, env: Environment,
                  hours: dict[str, float] | None = None, on_step: StepHook | None = None) -> RunResult:
-    """Explore then exploit (hours from the personality unless given) on one seed."""
-    env = env or SimEnv(scenario)
+    """Explore then exploit (hours from the personality unless given) on one seed of ``env``."""
     world_seed, agent_rng = seeds_for(seed)
     agent = Agent(scenario, policy, agent_rng)
     obs, _ = env.reset(seed=world_seed)

@@ -3,33 +3,37 @@
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 from maggie_hw.decision.schedule import PHASES
+from maggie_hw.loop.environment import Environment
+from maggie_hw.loop.protocol import RunResult, run_protocol
+from maggie_hw.loop.stats import mean_ci95
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.sim.experiment import RunResult, run_protocol
-from maggie_hw.sim.stats import mean_ci95
 
 Progress = Callable[[str, int], None]
+EnvFactory = Callable[[Scenario], Environment]
 
 
-def run_many(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
+def run_many(scenario: Scenario, make_env: EnvFactory, policies: Sequence[str], seeds: Sequence[int],
              hours: dict[str, float] | None = None,
              progress: Progress | None = None) -> dict[str, list[RunResult]]:
-    """Every policy on the same seeds; ``progress(policy, seed)`` after each run."""
+    """Every policy on the same seeds, each run in a fresh ``make_env(scenario)``;
+    ``progress(policy, seed)`` after each run."""
     out: dict[str, list[RunResult]] = {}
     for policy in policies:
         runs = out[policy] = []
         for seed in seeds:
-            runs.append(run_protocol(scenario, policy, seed, hours=hours))
+            runs.append(run_protocol(scenario, policy, seed, make_env(scenario), hours=hours))
             if progress is not None:
                 progress(policy, seed)
     return out
 
 
-def summarise(runs: Sequence[RunResult]) -> dict[str, dict[str, float]]:
+def summarise(runs: Sequence[RunResult]) -> dict[str, dict[str, Any]]:
     """Per phase: mean over runs, with 95 % CI half-widths for Wb and secure time."""
-    phases: dict[str, dict[str, float]] = {}
+    phases: dict[str, dict[str, Any]] = {}
     for phase in PHASES:
         metrics = [r.phases[phase] for r in runs]
         wb, wb_ci = mean_ci95([m.wellbeing_mean for m in metrics])
@@ -48,7 +52,7 @@ def _clean(x: float) -> float | None:
     return None if math.isnan(x) else x
 
 
-def report(scenario: Scenario, results: dict[str, list[RunResult]]) -> dict:
+def report(scenario: Scenario, results: dict[str, list[RunResult]]) -> dict[str, Any]:
     """The JSON shape of ``maggie simulate --json``."""
     seeds = len(next(iter(results.values())))
     return {"scenario": scenario.name, "seeds": seeds,

@@ -1,4 +1,4 @@
-"""Table-3 metrics integrated exactly over time.
+"""Table-3 metrics integrated exactly over time, the same for every world.
 
 Between two breakpoints of the world (a saturation, a rate change, an event) every drive,
 and so the wellbeing, is linear in time; the integral of a linear piece is exact by the
@@ -45,13 +45,13 @@ class PhaseMetrics:
     def secure_fraction(self) -> float:
         return self.secure_s / self.duration_s if self.duration_s else float("nan")
 
-    def mark(self) -> "PhaseMetrics":
+    def mark(self) -> PhaseMetrics:
         """A copy of the integrals now, to measure one step against with ``since`` (built
         field by field: this is on the fast simulator's path, once per step)."""
         return PhaseMetrics(self.duration_s, self.wellbeing_integral, self.secure_s,
                             self.depletions, self.decisions)
 
-    def since(self, mark: "PhaseMetrics") -> dict[str, float | bool]:
+    def since(self, mark: PhaseMetrics) -> dict[str, float | bool]:
         """What one step added since ``mark``: the entries every environment's ``info`` carries."""
         return {"wb_integral": self.wellbeing_integral - mark.wellbeing_integral,
                 "secure_s": self.secure_s - mark.secure_s,

@@ -9,12 +9,14 @@ and ``socketcan`` are all one configuration away.
 from __future__ import annotations
 
 import contextlib
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import can
 
 from maggie_hw.clock import Clock
 from maggie_hw.errors import ConfigError
+from maggie_hw.lab.virtual import open_virtual_lab
 from maggie_hw.scenario.model import Scenario
 
 
@@ -60,13 +62,10 @@ def open_robot_bus(stack: contextlib.ExitStack, scenario: Scenario, clock: Clock
     """The robot's bus, shut down when ``stack`` closes: the configured bus (``configured``
     holds its keyword arguments), or with None the robot's end of a fresh virtual lab whose
     emulated boards ``stack`` also stops."""
-    if configured is not None:
-        bus = open_configured_bus(**configured)
-    else:
-        from maggie_hw.robot.session import open_virtual_lab
-
-        lab = stack.enter_context(open_virtual_lab(scenario, clock, seed))
-        bus = can.Bus(interface="virtual", channel=lab.channel,
-                      receive_own_messages=receive_own_messages)
+    if configured is None:
+        lab = stack.enter_context(open_virtual_lab(scenario, clock, seed,
+                                                   receive_own_messages=receive_own_messages))
+        return lab.robot_bus
+    bus = open_configured_bus(**configured)
     stack.callback(bus.shutdown)
     return bus

@@ -1,0 +1,54 @@
+"""The lab's emulated boards on a fresh in-process virtual bus channel.
+
+The world inside is seeded as ``maggie simulate`` seeds it, so the same seed gives the
+same CD lengths on both paths. The boards' notifier comes from the clock: a ``can.Notifier``
+on a real or scaled clock, the manual clock's own dispatch on a manual one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import can
+import numpy as np
+
+from maggie_hw.clock import Clock
+from maggie_hw.loop.protocol import seeds_for
+from maggie_hw.protocol import Codec
+from maggie_hw.scenario.model import Scenario
+from maggie_hw.sim.hardware import LabHardware
+from maggie_hw.sim.world import World
+from maggie_hw.wiring import LAB_WIRING, Wiring
+
+
+@dataclass
+class VirtualLab:
+    channel: str
+    bus: can.BusABC                # the boards' end
+    robot_bus: can.BusABC          # the robot's end, for its drivers
+    hardware: LabHardware
+
+
+@contextlib.contextmanager
+def open_virtual_lab(scenario: Scenario, clock: Clock, seed: int, wiring: Wiring = LAB_WIRING,
+                     receive_own_messages: bool = False) -> Iterator[VirtualLab]:
+    """Open both ends of a fresh channel, then start the boards (so the robot's end hears
+    their boot-up); on the way out stop them and shut both ends."""
+    channel = f"maggie-{uuid.uuid4().hex[:8]}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    robot_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=receive_own_messages)
+    world_seed, _ = seeds_for(seed)
+    world = World(scenario, np.random.default_rng(world_seed))
+    hardware = LabHardware(bus, Codec(), clock, world, wiring)
+    notifier = clock.notifier(bus, [hardware.listener])
+    hardware.start_hardware()
+    try:
+        yield VirtualLab(channel, bus, robot_bus, hardware)
+    finally:
+        hardware.stop_hardware()
+        notifier.stop()
+        robot_bus.shutdown()
+        bus.shutdown()
