@@ -4,7 +4,9 @@ Runs full protocols (6 h explore + 6 h exploit of robot time by default) on one 
 prints simulated robot-seconds per wall-second (the ratio to real time) and microseconds
 per decision for each policy. The baseline, measured in the same run, is the world alone
 replaying the very same actions without any decision system: the ratio of the full loop
-to it says how much of the time the decision system takes.
+to it says how much of the time the decision system takes. For ``model-based`` the wall
+time per robot-hour is split into acting (choosing from the plan, keeping the experience)
+and planning (estimating and planning in the simulator: on the robot that is separate work).
 
     python bench/sim_speed.py [--seeds N] [--scenario NAME|FILE] [--policies oql,random]
 """
@@ -17,14 +19,14 @@ import time
 import numpy as np
 
 from maggie_hw.loop.protocol import seeds_for
+from maggie_hw.planning.policies import simulate
 from maggie_hw.scenario import load_scenario
-from maggie_hw.sim.env import simulate
 from maggie_hw.sim.world import World
 
 
-def timed_protocols(scenario, policy: str, seeds: list[int]) -> tuple[float, float, int]:
-    """(wall s, robot s, decisions) of full protocol runs."""
-    wall = robot = 0.0
+def timed_protocols(scenario, policy: str, seeds: list[int]) -> tuple[float, float, int, float]:
+    """(wall s, robot s, decisions, of the wall s planning) of full protocol runs."""
+    wall = robot = planning = 0.0
     decisions = 0
     for seed in seeds:
         t0 = time.perf_counter()
@@ -32,7 +34,9 @@ def timed_protocols(scenario, policy: str, seeds: list[int]) -> tuple[float, flo
         wall += time.perf_counter() - t0
         robot += sum(m.duration_s for m in r.phases.values())
         decisions += sum(m.decisions for m in r.phases.values())
-    return wall, robot, decisions
+        planner = getattr(r.agent.policy, "planner", None) if r.agent is not None else None
+        planning += getattr(planner, "seconds", 0.0)
+    return wall, robot, decisions, planning
 
 
 def world_alone(scenario, policy: str, seeds: list[int]) -> tuple[float, float]:
@@ -55,7 +59,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--scenario", default="lab")
-    parser.add_argument("--policies", default="oql,flat,no-collateral,random")
+    parser.add_argument("--policies", default="oql,flat,no-collateral,random,model-based")
     args = parser.parse_args()
     scenario = load_scenario(args.scenario)
     seeds = list(range(args.seeds))
@@ -63,11 +67,21 @@ def main() -> None:
     print(f"sim_speed: scenario {scenario.name}, {len(seeds)} seeds per policy, "
           f"protocol {scenario.personality.explore.hours:g} h explore + "
           f"{scenario.personality.exploit.hours:g} h exploit, one core")
-    print(f"{'policy':<14} {'x real time':>14} {'us/decision':>12} {'decisions/run':>14}")
+    print(f"{'policy':<14} {'x real time':>14} {'us/decision':>12} {'decisions/run':>14} "
+          f"{'wall ms / robot-h':>18}")
+    split = []
     for policy in args.policies.split(","):
-        wall, robot, decisions = timed_protocols(scenario, policy, seeds)
+        wall, robot, decisions, planning = timed_protocols(scenario, policy, seeds)
         print(f"{policy:<14} {robot / wall:>14,.0f} {wall / decisions * 1e6:>12.1f} "
-              f"{decisions / len(seeds):>14.0f}")
+              f"{decisions / len(seeds):>14.0f} {wall / (robot / 3600) * 1e3:>18.1f}")
+        if planning:
+            acting = wall - planning
+            split.append(f"{policy}: acting {acting / decisions * 1e6:.1f} us/decision "
+                         f"({acting / (robot / 3600) * 1e3:.1f} ms per robot-hour), planning "
+                         f"{planning / (robot / 3600) * 1e3:.0f} ms per robot-hour "
+                         f"({planning / len(seeds):.1f} s per 12 h run)")
+    for line in split:
+        print(line)
     replay, full = world_alone(scenario, "oql", seeds)
     print(f"baseline (same run): the world alone replaying oql's actions takes "
           f"{replay / full:.2f} of the full loop's time; the decision system (perceive, "

@@ -16,7 +16,7 @@ import time
 from collections.abc import Sequence
 
 from maggie_hw import __version__
-from maggie_hw.decision.policies import POLICIES
+from maggie_hw.decision.policies import ALL_POLICIES, POLICIES
 from maggie_hw.errors import ConfigError, MaggieError
 
 
@@ -47,19 +47,32 @@ def build_parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser(
         "simulate", help="run the explore/exploit experiment on the fast simulated lab",
-        description="Run the paper's protocol (explore, then exploit; Q-tables carry over) on the "
-                    "simulated lab for several seeds and print a Table-3-style summary per phase: "
-                    "time-weighted mean wellbeing and time in the secure area (mean ± 95 % CI over "
-                    "seeds), depletions and decisions per run.")
+        description="Run the paper's protocol (explore, then exploit; what was learned carries "
+                    "over) on the simulated lab for several seeds and print a Table-3-style summary "
+                    "per phase: time-weighted mean wellbeing and time in the secure area (mean ± "
+                    "95 %% CI over seeds), depletions and decisions per run. With --curve, the "
+                    "exploit phase's secure time after each of several lengths of exploring.")
     _add_scenario(sim)
-    sim.add_argument("--policy", choices=POLICIES, default="oql",
-                     help="oql: Object Q-Learning; flat: Q-learning over the full product state; "
-                          "no-collateral: OQL without eq 11's sum; random: uniform over feasible actions "
-                          "(default: oql)")
-    sim.add_argument("--compare", action="store_true", help="run all four policies on the same seeds")
+    sim.add_argument("--policy", type=_policy_list, default=["oql"], metavar="POLICY[,POLICY...]",
+                     help="oql: Object Q-Learning (the paper's); flat: Q-learning over the full product "
+                          "state; no-collateral: OQL without eq 11's sum; random: uniform over feasible "
+                          "actions; model-based: learn the world's numbers, plan in the simulator "
+                          "(not the paper's; see the README); several, comma-separated (default: oql)")
+    sim.add_argument("--compare", action="store_true", help="run every policy on the same seeds")
+    sim.add_argument("--prior", metavar="NAME|FILE",
+                     help="what the learner is told of the world: a scenario with the world's "
+                          "structure and other numbers (default: the world itself)")
     sim.add_argument("--seeds", type=_positive_int, default=10,
                      help="number of runs (seeds) per policy (default: 10)")
     sim.add_argument("--first-seed", type=int, default=0, help="seed of the first run (default: 0)")
+    sim.add_argument("--jobs", type=_positive_int, default=1,
+                     help="processes to run the seeds in (default: 1; the results do not depend on it)")
+    sim.add_argument("--curve", action="store_true",
+                     help="learning curves: the exploit phase's secure time after exploring each of "
+                          "--curve-hours")
+    sim.add_argument("--curve-hours", type=_hours_list, default=[0.5, 1, 2, 3, 6, 24, 96],
+                     metavar="H,H,...", help="explore lengths of --curve (default: 0.5,1,2,3,6,24,96)")
+    sim.add_argument("--plot", metavar="FILE.png", help="with --curve: draw the curves to this PNG")
     _add_phases_and_output(sim)
     sim.set_defaults(func=cmd_simulate)
 
@@ -188,30 +201,87 @@ def _non_negative(text: str) -> float:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from maggie_hw.loop.compare import report, run_many
+    from maggie_hw.loop.compare import report
+    from maggie_hw.planning.runs import run_all
     from maggie_hw.scenario import load_scenario
-    from maggie_hw.sim.env import SimEnv
     from maggie_hw.ui.progress import RunProgress
     from maggie_hw.ui.tables import print_phase_table
 
     scenario = load_scenario(args.scenario)
-    policies = list(POLICIES) if args.compare else [args.policy]
+    prior = load_scenario(args.prior) if args.prior else None
+    policies = list(ALL_POLICIES) if args.compare else args.policy
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     hours = _phase_hours(args)
+    if args.plot and not args.curve:
+        raise ConfigError("--plot draws learning curves: give --curve too")
     start = time.perf_counter()
+    if args.curve:
+        return _simulate_curve(args, scenario, prior, policies, seeds, hours, start)
     with RunProgress(len(policies) * len(seeds), enabled=not args.quiet) as progress:
-        results = run_many(scenario, SimEnv, policies, seeds, hours=hours,
-                           progress=lambda policy, seed: progress.advance(f"{policy} seed {seed}"))
+        results = run_all(scenario, policies, seeds, hours=hours, prior=prior, jobs=args.jobs,
+                          progress=lambda policy, seed: progress.advance(f"{policy} seed {seed}"))
     wall = time.perf_counter() - start
     out = report(scenario, results)
+    if prior is not None:
+        out["prior"] = prior.name
     if args.json:
         json.dump(out, sys.stdout)
         sys.stdout.write("\n")
     else:
         robot_h = sum(ph["hours"] for r in out["results"] for ph in r["phases"].values()) * len(seeds)
-        print_phase_table(out, title=f"scenario {scenario.name}: {len(seeds)} seeds per policy, "
+        told = "" if prior is None else f" (the learner told {prior.name})"
+        print_phase_table(out, title=f"scenario {scenario.name}{told}: {len(seeds)} seeds per policy, "
                                      f"{robot_h:,.0f} robot-hours in {wall:.1f} s")
     return 0
+
+
+def _simulate_curve(args: argparse.Namespace, scenario, prior, policies, seeds, hours, start) -> int:
+    from pathlib import Path
+
+    from maggie_hw.planning.runs import learning_curve
+    from maggie_hw.ui.curves import plot_curves, print_curve_table
+    from maggie_hw.ui.progress import RunProgress
+
+    if hours and "explore" in hours and args.explore_hours is not None:
+        raise ConfigError("--curve sets the explore hours itself (--curve-hours); give --exploit-hours only")
+    exploit = (hours or {}).get("exploit")
+    n = len(policies) * len(args.curve_hours) * len(seeds)
+    with RunProgress(n, enabled=not args.quiet) as progress:
+        out = learning_curve(scenario, policies, seeds, args.curve_hours, exploit, prior, args.jobs,
+                             progress=lambda policy, seed: progress.advance(f"{policy} seed {seed}"))
+    wall = time.perf_counter() - start
+    if args.plot:
+        out["plot"] = str(plot_curves(out, Path(args.plot)))
+    if args.json:
+        json.dump(out, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        told = "" if prior is None else f" (the learner told {prior.name})"
+        print_curve_table(out, f"scenario {scenario.name}{told}: secure area % in the "
+                               f"{out['exploit_hours']:g} h exploit phase after exploring H hours, "
+                               f"{len(seeds)} seeds ({wall:.0f} s)")
+        if args.plot:
+            print(f"plot: {out['plot']}")
+    return 0
+
+
+def _policy_list(text: str) -> list[str]:
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    unknown = [n for n in names if n not in ALL_POLICIES]
+    if not names or unknown:
+        raise argparse.ArgumentTypeError(f"unknown policy {', '.join(unknown) or text!r} "
+                                         f"(choose from {', '.join(ALL_POLICIES)})")
+    return names
+
+
+def _hours_list(text: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected hours like 0.5,1,6, got {text!r}") from None
+    if not values or any(not v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected positive hours like 0.5,1,6, got {text!r}")
+    return values
 
 
 def cmd_run(args: argparse.Namespace) -> int:

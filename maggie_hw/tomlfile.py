@@ -137,6 +137,15 @@ class TomlChecker:
             raise self.fail(full, f"expected a number <= {maximum:g}, got {value!r}")
         return float(value)
 
+    def numbers(self, table: dict[str, Any], name: str, key: str, default: tuple[float, ...],
+                positive: bool = False) -> tuple[float, ...]:
+        """A non-empty list of finite numbers."""
+        full = f"{key}.{name}" if key else name
+        value = table.get(name, list(default))
+        if not isinstance(value, list) or not value:
+            raise self.fail(full, f"expected a non-empty list of numbers, got {value!r}")
+        return tuple(self.number({name: v}, name, key, positive=positive) for v in value)
+
     def integer(self, table: dict[str, Any], name: str, key: str, default: int, minimum: int = 0) -> int:
         full = f"{key}.{name}" if key else name
         value = table.get(name, default)

@@ -7,7 +7,8 @@ import pytest
 
 from maggie_hw.cli import main
 from maggie_hw.loop.outcomes import REJECTED
-from maggie_hw.sim.env import SimEnv, simulate
+from maggie_hw.planning.policies import simulate
+from maggie_hw.sim.env import SimEnv
 
 FUN = 2
 
@@ -95,7 +96,7 @@ def test_simulate_json_shape(capsys):
     assert code == 0
     out = json.loads(capsys.readouterr().out)
     assert out["scenario"] == "lab" and out["seeds"] == 2
-    assert [r["policy"] for r in out["results"]] == ["oql", "flat", "no-collateral", "random"]
+    assert [r["policy"] for r in out["results"]] == ["oql", "flat", "no-collateral", "random", "model-based"]
     for r in out["results"]:
         assert set(r["phases"]) == {"explore", "exploit"}
         for m in r["phases"].values():

@@ -11,9 +11,9 @@ import pytest
 from conftest import lab_variant, manual_lab
 
 from maggie_hw.loop.protocol import run_protocol
+from maggie_hw.planning.policies import simulate
 from maggie_hw.protocol import load_database
 from maggie_hw.robot.env import INACTIVE, SUPERVISION_SLACK_S
-from maggie_hw.sim.env import simulate
 
 BOREDOM, CALM, ENERGY = 0, 1, 2
 INACTIVE_S = 600.0

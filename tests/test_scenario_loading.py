@@ -8,7 +8,7 @@ from maggie_hw.scenario import bundled_scenarios, load_scenario, parse_scenario
 
 
 def test_bundled_lab_matches_the_design(lab):
-    assert bundled_scenarios() == ["lab"]
+    assert bundled_scenarios() == ["lab", "lab_elsewhere", "lab_wrong"]
     assert [o.name for o in lab.objects] == ["player", "music", "dock"]
     assert lab.inner_states == ("none", "relax", "fun", "survival")
     feasible = {}
@@ -29,6 +29,15 @@ def test_bundled_lab_matches_the_design(lab):
     assert d["calm"].growth_per_s * 60 == pytest.approx(2.0) and d["calm"].satisfaction_s == 600
     assert d["energy"].sensed.gain == 0.4 and d["energy"].saturation == 40
     assert lab.personality.gamma == 0.8 and lab.personality.explore.delta == 10
+
+
+def test_the_other_bundled_labs_share_the_labs_structure(lab):
+    from maggie_hw.scenario.structure import check_same_structure
+
+    for name in ("lab_elsewhere", "lab_wrong"):
+        other = load_scenario(name)
+        check_same_structure(lab, other)
+        assert other.personality == lab.personality       # the robot's own, not the world's
 
 
 def test_glass_scenario_loads():

@@ -7,12 +7,13 @@ owns the policy's tables, the phase and the update count that drives the alpha s
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from maggie_hw.decision.layout import ActionLayout
 from maggie_hw.decision.motivation import MotivationModel
-from maggie_hw.decision.observation import Observation
+from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.decision.policies import Policy, make_policy
 from maggie_hw.decision.schedule import PHASES, PhaseRule, phase_rules
 from maggie_hw.decision.selection import boltzmann_choice
@@ -89,14 +90,22 @@ class Agent:
         if not feasible:
             raise InfeasibleActionError(
                 f"no action is feasible in {self.scenario.state_names(obs.states)}")
+        chosen = self.policy.choose(obs, feasible, exploring=self.phase == "explore")
+        if chosen is not None:                   # a policy that chooses by itself
+            choice, values = chosen
+            return Decision(inner, feasible[choice], feasible, tuple(values), 0.0)
         values = self.policy.values(inner, obs.states, feasible)
         t = self.rule.temperature(values, self.personality.temperature_floor)
         choice = boltzmann_choice(values, t, self.rng.random())
         return Decision(inner, feasible[choice], feasible, tuple(values), t)
 
     def learn(self, before: Observation, action: int, reward: float,
-              after: Observation) -> LearningUpdate:
-        """Make the update for an action that ran (succeeded or failed)."""
+              after: Observation, info: dict[str, Any] | None = None) -> LearningUpdate:
+        """Make the update for an action that ran (succeeded or failed); ``info`` is the
+        environment's account of the step (its outcome, whether a depletion happened)."""
+        info = info or {}
+        self.policy.observe(Experience(action, before, after, str(info.get("status", "")),
+                                       bool(info.get("depleted", False))))
         inner = self.inner_state(before)
         inner_next = self.inner_state(after)
         explore_updates = self.updates if self.rule.fixed_alpha is None else 0

@@ -1,9 +1,11 @@
-"""The four ways of choosing and learning that the experiments compare.
+"""The paper's four ways of choosing and learning that the experiments compare.
 
 Every policy values the feasible actions (selection is Boltzmann over those values, done
 by the agent) and learns from one transition. ``oql`` is the paper's algorithm;
 ``no-collateral`` drops eq 11's sum; ``flat`` learns over the full product state; ``random``
-gives every feasible action the same value and never learns.
+gives every feasible action the same value and never learns. ``model-based``, our own, is
+in ``decision.model_based``: it chooses by itself (``choose``) and learns from whole
+experience records (``observe``).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from collections.abc import Sequence
 
 from maggie_hw.decision.layout import ActionLayout
 from maggie_hw.decision.learning import flat_update, oql_update
+from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.decision.qtables import FlatQTable, ObjectQTables, QTables
 from maggie_hw.errors import ConfigError
 from maggie_hw.scenario.model import StateVector
@@ -25,6 +28,16 @@ class Policy(ABC):
     @abstractmethod
     def values(self, inner: int, states: StateVector, feasible: Sequence[int]) -> list[float]:
         """The Q-value of every action of ``feasible``, each valued by its own table."""
+
+    def choose(self, obs: Observation, feasible: Sequence[int],
+               exploring: bool) -> tuple[int, list[float]] | None:
+        """A policy that chooses by itself returns (index into ``feasible``, values); the
+        paper's policies return None and the agent draws by Boltzmann (eqs 15-16)."""
+        return None
+
+    def observe(self, record: Experience) -> None:
+        """Every skill that ran, whole (the paper's policies learn from ``learn`` alone)."""
+        return None
 
     @abstractmethod
     def learn(self, action: int, inner: int, states: StateVector, reward: float,
@@ -81,7 +94,9 @@ class RandomPolicy(Policy):
         return 0.0, 0.0
 
 
-POLICIES = ("oql", "flat", "no-collateral", "random")
+POLICIES = ("oql", "flat", "no-collateral", "random")                  # the paper's, and its baselines
+MODEL_BASED = "model-based"                                             # ours: see decision.model_based
+ALL_POLICIES = (*POLICIES, MODEL_BASED)
 LEARNING_POLICIES = tuple(p for p in POLICIES if p != "random")    # those a service can run
 
 
@@ -94,4 +109,7 @@ def make_policy(name: str, layout: ActionLayout, initial_q: float) -> Policy:
         return FlatQPolicy(layout, initial_q)
     if name == "random":
         return RandomPolicy()
-    raise ConfigError(f"unknown policy {name!r} (expected one of {', '.join(POLICIES)})")
+    if name == MODEL_BASED:
+        raise ConfigError(f"{MODEL_BASED!r} plans in the simulator: build it with "
+                          "maggie_hw.planning.policies.policy_factory")
+    raise ConfigError(f"unknown policy {name!r} (expected one of {', '.join(ALL_POLICIES)})")

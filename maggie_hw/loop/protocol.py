@@ -7,17 +7,22 @@ learned from is :func:`maggie_hw.loop.step.take_step`'s rule.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.observation import Observation
+from maggie_hw.decision.policies import Policy
 from maggie_hw.decision.schedule import PHASES
 from maggie_hw.loop.environment import Environment
 from maggie_hw.loop.metrics import PhaseMetrics
 from maggie_hw.loop.step import StepHook, take_step
 from maggie_hw.scenario.model import Scenario
+
+# A fresh policy for one run: (the scenario the learner is told, a seed of its own) -> policy.
+PolicyFactory = Callable[[Scenario, np.random.SeedSequence], Policy]
 
 
 @dataclass
@@ -32,6 +37,11 @@ def seeds_for(seed: int) -> tuple[np.random.SeedSequence, np.random.Generator]:
     """Independent streams for the world and the agent from one run seed."""
     world_seq, agent_seq = np.random.SeedSequence(seed).spawn(2)
     return world_seq, np.random.default_rng(agent_seq)
+
+
+def policy_seed(seed: int) -> np.random.SeedSequence:
+    """A third stream, the policy's own (a planner's samples), independent of the other two."""
+    return np.random.SeedSequence(seed).spawn(3)[2]
 
 
 def run_phase(env: Environment, agent: Agent, phase: str, hours: float, obs: Observation,
@@ -52,11 +62,16 @@ def run_phase(env: Environment, agent: Agent, phase: str, hours: float, obs: Obs
     return obs, metrics
 
 
-def run_protocol(scenario: Scenario, policy: str, seed: int, env: Environment,
-                 hours: dict[str, float] | None = None, on_step: StepHook | None = None) -> RunResult:
-    """Explore then exploit (hours from the personality unless given) on one seed of ``env``."""
+def run_protocol(scenario: Scenario, policy: str | PolicyFactory, seed: int, env: Environment,
+                 hours: dict[str, float] | None = None, on_step: StepHook | None = None,
+                 prior: Scenario | None = None) -> RunResult:
+    """Explore then exploit (hours from the personality unless given) on one seed of ``env``.
+
+    ``policy`` is one of the paper's by name, or a factory (``planning.policies``);
+    ``prior`` is what the learner is told of the world (default: ``scenario`` itself)."""
+    told = prior or scenario
     world_seed, agent_rng = seeds_for(seed)
-    agent = Agent(scenario, policy, agent_rng)
+    agent = Agent(told, policy if isinstance(policy, str) else policy(told, policy_seed(seed)), agent_rng)
     obs, _ = env.reset(seed=world_seed)
     rules = agent.rules
     result = RunResult(seed, agent.policy.name, agent=agent)

@@ -42,5 +42,5 @@ def take_step(env: Environment, agent: Agent, obs: Observation) -> Step:
     decision = agent.decide(obs)
     after, reward, _, _, info = env.step(decision.action)
     status = info["status"]
-    update = agent.learn(obs, decision.action, reward, after) if status in LEARNED_FROM else None
+    update = agent.learn(obs, decision.action, reward, after, info) if status in LEARNED_FROM else None
     return Step(phase, obs, decision, status, info.get("reason", ""), reward, after, update, info)

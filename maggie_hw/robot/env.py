@@ -112,8 +112,9 @@ class RobotEnv:
 
     def observation(self) -> Observation:
         self._advance_drives()
-        return Observation(self.machines.state_vector(),
-                           self.drives.values(self.perception.levels()), self.time_s)
+        levels = self.perception.levels()
+        return Observation(self.machines.state_vector(), self.drives.values(levels), self.time_s,
+                           tuple(levels))
 
     def take_metrics(self) -> PhaseMetrics:
         self._advance_drives()

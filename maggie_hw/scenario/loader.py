@@ -28,6 +28,7 @@ from maggie_hw.scenario.model import (
     LevelRate,
     LevelSpec,
     LevelTarget,
+    ModelBasedPersonality,
     ObjectSpec,
     Outcome,
     Personality,
@@ -415,7 +416,8 @@ class _Builder(TomlChecker):
         return out
 
     def personality(self, p: dict[str, Any]) -> Personality:
-        self.only(p, "personality", {"gamma", "initial_q", "temperature_floor", "explore", "exploit"})
+        self.only(p, "personality", {"gamma", "initial_q", "temperature_floor", "explore", "exploit",
+                                     "model_based"})
         gamma = self.number(p, "gamma", "personality", default=Personality.gamma, minimum=0.0)
         if gamma >= 1.0:
             raise self.fail("personality.gamma", f"expected 0 <= gamma < 1, got {gamma:g}")
@@ -448,10 +450,33 @@ class _Builder(TomlChecker):
                 raise self.fail(key + ".alpha", "learning rates must be in [0, 1]")
             return out
 
+        def model_based(key: str, t: dict[str, Any]) -> dict[str, Any]:
+            d = ModelBasedPersonality()
+            out = dict(
+                replan_every=self.integer(t, "replan_every", key, d.replan_every, minimum=1),
+                replan_tolerance=self.number(t, "replan_tolerance", key, default=d.replan_tolerance,
+                                             minimum=0.0),
+                prior_strength=self.number(t, "prior_strength", key, default=d.prior_strength,
+                                           positive=True),
+                explore_tries=self.integer(t, "explore_tries", key, d.explore_tries),
+                plan_rounds=self.integer(t, "plan_rounds", key, d.plan_rounds, minimum=1),
+                plan_decisions=self.integer(t, "plan_decisions", key, d.plan_decisions, minimum=100),
+                plan_epsilon=self.number(t, "plan_epsilon", key, default=d.plan_epsilon, minimum=0.0,
+                                         maximum=1.0),
+                plan_check_hours=self.number(t, "plan_check_hours", key, default=d.plan_check_hours,
+                                             minimum=0.0),
+                plan_check_runs=self.integer(t, "plan_check_runs", key, d.plan_check_runs),
+                half_lives_h=self.numbers(t, "half_lives_h", key, d.half_lives_h, positive=True),
+                wellbeing_weight=self.number(t, "wellbeing_weight", key, default=d.wellbeing_weight,
+                                             minimum=0.0),
+                level_bins=self.integer(t, "level_bins", key, d.level_bins, minimum=1))
+            return out
+
         return Personality(
             gamma=gamma,
             initial_q=self.number(p, "initial_q", "personality", default=Personality.initial_q),
             temperature_floor=self.number(p, "temperature_floor", "personality",
                                           default=Personality.temperature_floor, positive=True),
             explore=section("explore", ExplorePersonality, explore),
-            exploit=section("exploit", ExploitPersonality, exploit))
+            exploit=section("exploit", ExploitPersonality, exploit),
+            model_based=section("model_based", ModelBasedPersonality, model_based))

@@ -162,12 +162,32 @@ class ExploitPersonality:
 
 
 @dataclass(frozen=True)
+class ModelBasedPersonality:
+    """The settings of the ``model-based`` learner (not part of the paper)."""
+
+    replan_every: int = 20              # decisions between two re-estimations of the numbers
+    replan_tolerance: float = 0.1       # replan when an estimate moved by more than this (relative)
+    prior_strength: float = 2.0         # how many observations the prior's numbers count for
+    explore_tries: int = 2              # exploring, an action tried fewer times is taken first
+    plan_rounds: int = 4                # sampling rounds of a plan: at random, then on the plan
+    plan_decisions: int = 2500          # simulated decisions per round
+    plan_epsilon: float = 0.1           # random choices in the rounds on the plan
+    plan_check_hours: float = 6.0       # each round's plan is tried this long in the simulator,
+    plan_check_runs: int = 2            # ... this many times; the best one is kept
+    half_lives_h: tuple[float, ...] = (0.075, 0.15, 0.3)   # how far ahead a plan looks: the secure
+                                        # time this far ahead counts half; each is tried
+    wellbeing_weight: float = 0.001     # secure seconds first; then this x integral of Wb
+    level_bins: int = 10                # bins of each watched level in the planning state
+
+
+@dataclass(frozen=True)
 class Personality:
     gamma: float = 0.8
     initial_q: float = 1.0
     temperature_floor: float = 0.01
     explore: ExplorePersonality = field(default_factory=ExplorePersonality)
     exploit: ExploitPersonality = field(default_factory=ExploitPersonality)
+    model_based: ModelBasedPersonality = field(default_factory=ModelBasedPersonality)
 
 
 @dataclass(frozen=True)

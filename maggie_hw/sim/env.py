@@ -15,8 +15,6 @@ from maggie_hw.decision.observation import Observation
 from maggie_hw.errors import InfeasibleActionError
 from maggie_hw.loop.metrics import PhaseMetrics
 from maggie_hw.loop.outcomes import REJECTED
-from maggie_hw.loop.protocol import RunResult, run_protocol
-from maggie_hw.loop.step import StepHook
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.sim.world import World
 
@@ -53,8 +51,3 @@ class SimEnv:
         """The exact metrics since the last call (see ``World.take_metrics``)."""
         return self.world.take_metrics()
 
-
-def simulate(scenario: Scenario, policy: str, seed: int, hours: dict[str, float] | None = None,
-             on_step: StepHook | None = None) -> RunResult:
-    """One run of the protocol on a fresh simulated lab (``loop.run_protocol`` on a SimEnv)."""
-    return run_protocol(scenario, policy, seed, SimEnv(scenario), hours=hours, on_step=on_step)

@@ -113,7 +113,7 @@ class World:
         return self.wellbeing.value(self.drive_values())
 
     def observation(self) -> Observation:
-        return Observation(tuple(self.states), self.drive_values(), self.t)
+        return Observation(tuple(self.states), self.drive_values(), self.t, tuple(self.levels))
 
     def take_metrics(self) -> PhaseMetrics:
         """The metrics since the last call, and a fresh accumulator from now on."""

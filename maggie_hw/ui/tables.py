@@ -27,8 +27,17 @@ def phase_table(report: dict[str, Any]) -> Table:
     return table
 
 
-def print_phase_table(report: dict[str, Any], title: str | None = None) -> None:
-    console = Console(width=160, highlight=False)
+def print_markdown(table: Table, title: str | None = None) -> None:
+    """Print ``table`` as plain Markdown lines (rich pads a Markdown box with blank lines)."""
+    console = Console(width=200, highlight=False)
+    with console.capture() as captured:
+        console.print(table)
     if title:
-        console.print(title)
-    console.print(phase_table(report))
+        print(title)
+    for line in captured.get().splitlines():
+        if line.strip():
+            print(line.rstrip())
+
+
+def print_phase_table(report: dict[str, Any], title: str | None = None) -> None:
+    print_markdown(phase_table(report), title)

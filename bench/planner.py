@@ -1,0 +1,66 @@
+"""How good are the plans of the model-based learner's planner, and why it is built as it is.
+
+    python bench/planner.py [--plans N] [--runs R] [--scenarios lab,lab_elsewhere]
+
+Plans each scenario from its own (true) numbers with several designs of the planner, N plans
+per design (different seeds), and tries each plan greedily for R runs of 6 h from the start
+(the same runs for every plan): the mean and the worst plan's time in the secure area, and
+the wall time of a plan. The designs, from the first one tried to the one shipped:
+
+  one round, 3 h       random samples only, one half-life of 3 h
+  4 rounds, 3 h        policy iteration on samples (rounds following the latest plan)
+  4 rounds, 9 min      ... looking 9 minutes ahead (half-life 0.15 h)
+  shipped              4 rounds, half-lives 4.5, 9 and 18 min each tried, the best kept
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from maggie_hw.planning.planner import SimPlanner, try_plan
+from maggie_hw.scenario import load_scenario
+from maggie_hw.scenario.model import Scenario
+
+DESIGNS = {
+    "one round, 3 h": dict(plan_rounds=1, half_lives_h=(3.0,)),
+    "4 rounds, 3 h": dict(plan_rounds=4, half_lives_h=(3.0,)),
+    "4 rounds, 9 min": dict(plan_rounds=4, half_lives_h=(0.15,)),
+    "shipped": dict(),
+}
+
+
+def with_settings(s: Scenario, **changes: object) -> Scenario:
+    mb = replace(s.personality.model_based, **changes)
+    return replace(s, personality=replace(s.personality, model_based=mb))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--plans", type=int, default=4)
+    p.add_argument("--runs", type=int, default=12)
+    p.add_argument("--scenarios", default="lab,lab_elsewhere")
+    a = p.parse_args()
+    runs = [np.random.SeedSequence([5, k]) for k in range(a.runs)]
+    print(f"planner: {a.plans} plans per design, each tried {a.runs} x 6 h from the start")
+    print(f"{'scenario':<15} {'design':<17} {'secure mean':>11} {'worst plan':>10} {'s / plan':>9}")
+    for name in a.scenarios.split(","):
+        world = load_scenario(name)
+        for design, changes in DESIGNS.items():
+            scenario = with_settings(world, **changes)
+            secure, wall = [], 0.0
+            for k in range(a.plans):
+                planner = SimPlanner(scenario, np.random.SeedSequence([11, k]))
+                t0 = time.perf_counter()
+                q, _ = planner.values_for(scenario)
+                wall += time.perf_counter() - t0
+                secure.append(try_plan(world, planner.abstraction, q, 6.0, runs))
+            print(f"{name:<15} {design:<17} {np.mean(secure):>11.3f} {np.min(secure):>10.3f} "
+                  f"{wall / a.plans:>9.2f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,221 @@
+"""Plan in the simulator: the value of each action in each planning state, by dynamic
+programming on transitions sampled from the world as estimated.
+
+The objective is Table 3's: time in the secure area first, then mean wellbeing. A skill's
+reward is the seconds it spends with Wb >= secure plus ``wellbeing_weight`` x its integral
+of Wb; rewards are discounted per robot-second, by half-lives of minutes — a depletion half
+an hour away still weighs on a decision now, where the paper's discount per decision sees
+about five decisions ahead.
+
+    1. estimate the numbers (planning.estimate) and build the estimated scenario
+    2. ``plan_rounds`` rounds of: sample ``plan_decisions`` skills in a World of it — at
+       random in the first round, then following the round before's plan (random with
+       probability ``plan_epsilon``); on the empirical model of the last two rounds'
+       samples, semi-Markov policy iteration over the planning states they reached
+           Q(s, a) = mean r + sum_s' P(s' | s, a) E[exp(-rho tau) | s, a, s'] V(s')
+       once for each of ``half_lives_h``; try each plan greedily for ``plan_check_runs`` x
+       ``plan_check_hours`` in the estimated world (the same runs for every plan: common
+       random numbers)
+    3. keep the plan that held the most secure time — the previous plan competes too
+
+Why so: the planning state is coarse, so what follows an action depends on the policy that
+led there; sampling under the plan being made corrects the model where it matters, and
+trying each plan in the simulator guards against a model that misleads. The same aliasing
+makes a long horizon harmful: the errors compound around the robot's daily cycle, and
+looking minutes ahead plans better than hours. ``bench/planner.py`` measures each design.
+Everything is seeded: the same experience gives the same plan. Nothing is planned again
+while no estimate has moved by more than ``replan_tolerance``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from maggie_hw.decision.abstraction import StateAbstraction
+from maggie_hw.decision.layout import ActionLayout
+from maggie_hw.decision.model_based import Plan
+from maggie_hw.decision.observation import Experience
+from maggie_hw.planning.estimate import Estimates, Estimator
+from maggie_hw.scenario.model import Scenario
+from maggie_hw.sim.world import World
+
+Samples = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]   # s, a, r, tau, s'
+
+
+def sample(scenario: Scenario, abstraction: StateAbstraction, rng: np.random.Generator,
+           decisions: int, q: np.ndarray | None, epsilon: float, wellbeing_weight: float) -> Samples:
+    """Run ``decisions`` skills in a fresh World of ``scenario``: at random, or greedily in
+    ``q`` with random choices at rate ``epsilon``."""
+    layout = ActionLayout(scenario)
+    world = World(scenario, rng)
+    key = abstraction.key
+    s_, a_, r_, t_, n_ = (np.empty(decisions, dtype=np.int64), np.empty(decisions, dtype=np.int64),
+                          np.empty(decisions), np.empty(decisions), np.empty(decisions, dtype=np.int64))
+    obs = world.observation()
+    s = key(obs)
+    metrics = world.metrics
+    for i in range(decisions):
+        feasible = layout.feasible(obs.states)
+        a = -1
+        if q is not None and rng.random() >= epsilon:
+            values = q[s, list(feasible)]
+            if np.isfinite(values).any():
+                a = feasible[int(np.argmax(values))]
+        if a < 0:
+            a = feasible[int(rng.integers(len(feasible)))]
+        secure, wb, t0 = metrics.secure_s, metrics.wellbeing_integral, world.t
+        world.run(a)
+        obs = world.observation()
+        s2 = key(obs)
+        s_[i], a_[i], n_[i] = s, a, s2
+        r_[i] = (metrics.secure_s - secure) + wellbeing_weight * (metrics.wellbeing_integral - wb)
+        t_[i] = world.t - t0
+        s = s2
+    return s_, a_, r_, t_, n_
+
+
+def solve(samples: Samples, n_states: int, n_actions: int, half_life_s: float,
+          max_iterations: int = 100) -> np.ndarray:
+    """Semi-Markov policy iteration on the samples' empirical model; -inf where unsampled.
+
+    Only the planning states the samples reached take part (a few hundred of the thousands
+    the abstraction has), so each policy is evaluated exactly by one dense linear solve —
+    value iteration would need thousands of sweeps at a discount this close to 1. A state
+    reached but never left in the samples is worth 0 (so is avoided when in doubt)."""
+    s, a, r, tau, s2 = samples
+    rho = math.log(2.0) / half_life_s
+    states, compact = np.unique(np.concatenate([s, s2]), return_inverse=True)
+    cs, cs2 = compact[:len(s)], compact[len(s):]
+    m = len(states)
+    pairs, inverse, counts = np.unique(cs * n_actions + a, return_inverse=True, return_counts=True)
+    pair_state, pair_action = pairs // n_actions, pairs % n_actions
+    reward = np.bincount(inverse, weights=r) / counts
+    trans = np.zeros((len(pairs), m))                   # E[exp(-rho tau); next state] per pair
+    np.add.at(trans, (inverse, cs2), np.exp(-rho * tau))
+    trans /= counts[:, None]
+    # start from the pair with the best immediate reward in each state
+    choice = np.full(m, -1)
+    best_r = np.full(m, -np.inf)
+    for k in np.argsort(reward, kind="stable"):
+        if reward[k] >= best_r[pair_state[k]]:
+            best_r[pair_state[k]], choice[pair_state[k]] = reward[k], k
+    left = choice >= 0
+    v = np.zeros(m)
+    q_pairs = reward
+    for _ in range(max_iterations):
+        idx = np.flatnonzero(left)
+        a_mat = np.eye(len(idx)) - trans[choice[idx]][:, idx]
+        v = np.zeros(m)
+        v[idx] = np.linalg.solve(a_mat, reward[choice[idx]])
+        q_pairs = reward + trans @ v
+        better = choice.copy()
+        top = np.full(m, -np.inf)
+        np.maximum.at(top, pair_state, q_pairs)
+        for k in np.flatnonzero(q_pairs >= top[pair_state] - 1e-9):
+            st = pair_state[k]
+            if q_pairs[k] > q_pairs[choice[st]] + 1e-9 * max(1.0, abs(q_pairs[choice[st]])):
+                better[st] = k
+        if np.array_equal(better, choice):
+            break
+        choice = better
+    q = np.full((n_states, n_actions), -np.inf)
+    q[states[pair_state], pair_action] = q_pairs
+    return q
+
+
+class SimPlanner:
+    """``decision.model_based.Planner`` by sampling the estimated world (see the module)."""
+
+    def __init__(self, prior: Scenario, seed: np.random.SeedSequence) -> None:
+        self.prior = prior
+        self.settings = prior.personality.model_based
+        self.abstraction = StateAbstraction(prior, self.settings.level_bins)
+        self.estimator = Estimator(prior)
+        self.seed = seed
+        self.estimates: Estimates | None = None
+        self._planned_on: dict[str, float] | None = None
+        self.plans = 0
+        self.seconds = 0.0                      # wall time spent planning, for the benchmark
+
+    def plan(self, experience: Sequence[Experience], previous: Plan | None) -> Plan:
+        for record in experience[self.estimator.records:]:      # only what is new since last time
+            self.estimator.add(record)
+        estimates = self.estimator.estimates()
+        self.estimates = estimates
+        values = estimates.values()
+        if previous is not None and self._planned_on is not None \
+                and not moved(values, self._planned_on, self.settings.replan_tolerance):
+            return previous
+        start = time.perf_counter()
+        q, secure = self.values_for(estimates.scenario, None if previous is None else previous.q)
+        self.seconds += time.perf_counter() - start
+        self._planned_on = values
+        self.plans += 1
+        return Plan(q, version=self.plans, made_at=len(experience), notes={"checked_secure": secure})
+
+    def values_for(self, scenario: Scenario, previous: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+        """The best plan found for ``scenario``, and the secure fraction it held when tried
+        (seeded by this planner's seed and its plan count). ``previous`` competes too."""
+        st = self.settings
+        state = self.seed.generate_state(2)
+        rng = np.random.default_rng([*state, self.plans])
+        checks = [np.random.SeedSequence([*state, 7, k]) for k in range(st.plan_check_runs)]
+        n, na = self.abstraction.size, len(scenario.actions)
+        best: np.ndarray | None = None
+        best_secure = -1.0
+        if previous is not None:
+            best, best_secure = previous, try_plan(scenario, self.abstraction, previous,
+                                                   st.plan_check_hours, checks)
+        recent: list[Samples] = []
+        behaviour: np.ndarray | None = None
+        for _ in range(st.plan_rounds):
+            recent = [*recent[-1:], sample(scenario, self.abstraction, rng, st.plan_decisions, behaviour,
+                                           1.0 if behaviour is None else st.plan_epsilon,
+                                           st.wellbeing_weight)]
+            pooled: Samples = tuple(np.concatenate(parts) for parts in zip(*recent))  # type: ignore[assignment]
+            round_best, round_secure = None, -1.0
+            for half_life in st.half_lives_h:
+                q = solve(pooled, n, na, half_life * 3600.0)
+                secure = try_plan(scenario, self.abstraction, q, st.plan_check_hours, checks)
+                if secure > round_secure:
+                    round_best, round_secure = q, secure
+            behaviour = round_best
+            if round_secure > best_secure:
+                best, best_secure = round_best, round_secure
+        assert best is not None
+        return best, best_secure
+
+
+def try_plan(scenario: Scenario, abstraction: StateAbstraction, q: np.ndarray, hours: float,
+             seeds: Sequence[np.random.SeedSequence]) -> float:
+    """Mean fraction of time secure of the plan, greedy, over runs of ``hours`` from the start."""
+    if not seeds or hours <= 0:
+        return 0.0
+    layout = ActionLayout(scenario)
+    total = 0.0
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        world = World(scenario, rng)
+        obs = world.observation()
+        while world.t < hours * 3600.0:
+            feasible = layout.feasible(obs.states)
+            values = q[abstraction.key(obs), list(feasible)]
+            a = feasible[int(np.argmax(values))] if np.isfinite(values).any() \
+                else feasible[int(rng.integers(len(feasible)))]
+            world.run(a)
+            obs = world.observation()
+        total += world.metrics.secure_fraction
+    return total / len(seeds)
+
+
+def moved(new: dict[str, float], old: dict[str, float], tolerance: float) -> bool:
+    """Whether any estimate moved by more than ``tolerance``, relative to its size."""
+    for key, value in new.items():
+        before = old.get(key)
+        if before is None or abs(value - before) > tolerance * max(abs(before), 1e-6):
+            return True
+    return False

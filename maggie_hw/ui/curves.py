@@ -1,0 +1,64 @@
+"""Learning curves: the exploit phase's secure time against the hours explored before it,
+as a Markdown-compatible table (rich) and a PNG (matplotlib)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from rich import box
+from rich.table import Table
+
+from maggie_hw.ui.tables import print_markdown
+
+
+def curve_table(curves: dict[str, Any]) -> Table:
+    hours = [p["explore_hours"] for p in curves["curves"][0]["points"]]
+    table = Table(box=box.MARKDOWN)
+    table.add_column("policy")
+    for h in hours:
+        table.add_column(f"{h:g} h", justify="right")
+    for c in curves["curves"]:
+        cells = []
+        for p in c["points"]:
+            ci = p["secure_fraction_ci95"]
+            text = f"{100 * p['secure_fraction']:.1f}" + ("" if ci is None else f" ± {100 * ci:.1f}")
+            if p["depletions"]:
+                text += f" ({p['depletions']:.2f} dep.)"
+            cells.append(text)
+        table.add_row(c["policy"], *cells)
+    return table
+
+
+def print_curve_table(curves: dict[str, Any], title: str) -> None:
+    print_markdown(curve_table(curves), title)
+
+
+def plot_curves(curves: dict[str, Any], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for c in curves["curves"]:
+        xs = [p["explore_hours"] for p in c["points"]]
+        ys = [100 * p["secure_fraction"] for p in c["points"]]
+        cis = [100 * (p["secure_fraction_ci95"] or 0.0) for p in c["points"]]
+        line, = ax.plot(xs, ys, marker="o", label=c["policy"])
+        ax.fill_between(xs, [y - e for y, e in zip(ys, cis)], [y + e for y, e in zip(ys, cis)],
+                        color=line.get_color(), alpha=0.15)
+    ax.set_xscale("log")
+    ax.set_xlabel("robot hours explored before exploiting")
+    ax.set_ylabel(f"secure area in the {curves['exploit_hours']:g} h exploit phase (%)")
+    told = "" if curves["prior"] == curves["scenario"] else f", told {curves['prior']}"
+    ax.set_title(f"Learning curves: world {curves['scenario']}{told}, {curves['seeds']} seeds "
+                 "(95 % CI shaded)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
