@@ -8,4 +8,4 @@ loop against a fast simulated lab or against the robot's boards over CAN.
 from maggie_hw.errors import MaggieError
 
 __all__ = ["MaggieError", "__version__"]
-__version__ = "0.1.0"
+__version__ = "0.2.0"

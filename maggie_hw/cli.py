@@ -11,9 +11,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from collections.abc import Sequence
+
+import shtab
 
 from maggie_hw import __version__
 from maggie_hw.decision.policies import ALL_POLICIES, POLICIES
@@ -43,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Maggie's motivated decision system: learn, by Object Q-Learning, which skill "
                     "keeps the robot's wellbeing high.")
     parser.add_argument("--version", action="version", version=f"maggie-hw {__version__}")
+    # e.g. source <(maggie --print-completion bash)
+    shtab.add_argument_to(parser, ["--print-completion"],
+                          help="print a shell completion script (bash, zsh or tcsh) and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     sim = sub.add_parser(
@@ -265,6 +271,15 @@ def _simulate_curve(args: argparse.Namespace, scenario, prior, policies, seeds, 
     return 0
 
 
+def _can_logger(path: str):
+    import can
+
+    try:
+        return can.Logger(path)
+    except (ValueError, OSError, ImportError, NotImplementedError) as exc:
+        raise ConfigError(f"--can-log {path}: {exc}") from None
+
+
 def _policy_list(text: str) -> list[str]:
     names = [x.strip() for x in text.split(",") if x.strip()]
     unknown = [n for n in names if n not in ALL_POLICIES]
@@ -290,7 +305,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     import can
 
     from maggie_hw.clock import ScaledClock, make_clock
-    from maggie_hw.lab.buses import open_robot_bus, parse_bus_options
+    from maggie_hw.lab.buses import describe_bus, open_robot_bus, parse_bus_options, python_can_configuration
     from maggie_hw.lab.session import robot_on_bus
     from maggie_hw.loop.compare import report
     from maggie_hw.loop.protocol import run_protocol
@@ -299,10 +314,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     from maggie_hw.ui.tables import print_phase_table
 
     scenario = load_scenario(args.scenario)
-    configured = args.bus == "config" or args.interface or args.channel
-    if args.bus == "virtual" and (args.interface or args.channel):
-        raise ConfigError("--bus virtual emulates its own boards; -i/-c name a configured bus")
+    named = {k: v for k, v in {"interface": args.interface, "channel": args.channel,
+                               "bitrate": args.bitrate}.items() if v}
+    if args.bus == "virtual" and named:
+        raise ConfigError("--bus virtual emulates its own boards; -i/-c/-b name a configured bus")
+    found, source = ({}, "") if args.bus == "virtual" or named else python_can_configuration()
+    configured = bool(named or found or args.bus == "config")
     scale = args.time_scale or (1.0 if configured else 1000.0)
+    # the bus first, always: nobody should believe they drive the robot while in the simulator
+    if configured:
+        which = describe_bus({**found, **named}) or "python-can's configuration"
+        origin = "the command line" if named else (source or "python-can's configuration")
+        print(f"maggie run: the robot's bus, {which} (from {origin}), time scale {scale:g}",
+              file=sys.stderr, flush=True)
+    else:
+        print(f"maggie run: the emulated lab on an in-process virtual bus, time scale {scale:g} "
+              "(no CAN interface is configured; -i/-c, CAN_INTERFACE/CAN_CHANNEL or can.conf name "
+              "a real one)", file=sys.stderr, flush=True)
     clock = make_clock(scale) if configured else ScaledClock(scale)
     hours = _phase_hours(args)
     rules = scenario.personality
@@ -311,14 +339,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     with contextlib.ExitStack() as stack:
         named = {"interface": args.interface, "channel": args.channel, "bitrate": args.bitrate}
-        bus_options = {**options, **{k: v for k, v in named.items() if v}} if configured else None
+        bus_options = {**options, **named} if configured else None
         bus = open_robot_bus(stack, scenario, clock, args.seed, bus_options,
                              receive_own_messages=True)
         listeners: list[can.Listener] = []
         if args.can_log:
-            logger = can.Logger(args.can_log)
-            listeners.append(logger)
-            stack.callback(logger.stop)
+            # the notifier stops its listeners, the logger among them: no stop of our own
+            listeners.append(_can_logger(args.can_log))
         env = stack.enter_context(robot_on_bus(scenario, bus, clock, extra_listeners=listeners))
         progress = stack.enter_context(RunProgress(total_s, enabled=not args.quiet, label="robot-s"))
         last = [0.0]
@@ -330,11 +357,19 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         result = run_protocol(scenario, args.policy, args.seed, env, hours=hours, on_step=on_step)
         drops = env.drivers.drops.snapshot()
+        lag = env.lag.report(scale)
     wall = time.perf_counter() - start
     out = report(scenario, {args.policy: [result]})
-    out["bus"] = "virtual" if not configured else (args.interface or "configured")
+    out["bus"] = "virtual" if not configured else describe_bus({**found, **named}) or "configured"
     out["time_scale"] = scale
     out["dropped_frames"] = drops
+    out["lag"] = lag
+    if lag["distorting"]:
+        print(f"maggie run: warning: each skill ended {lag['robot_s']:.2f} robot-s late on average "
+              f"({100 * lag['fraction']:.1f} % of a skill; {lag['wall_ms']:.2f} ms of wall time for the "
+              f"decision, the update and the frames' round trip): at time scale {scale:g} the results "
+              f"are distorted; about {faithful_scale(scale, lag['fraction']):g} or less is faithful",
+              file=sys.stderr)
     if args.json:
         json.dump(out, sys.stdout)
         sys.stdout.write("\n")
@@ -342,8 +377,19 @@ def cmd_run(args: argparse.Namespace) -> int:
         robot_h = sum(ph["hours"] for ph in out["results"][0]["phases"].values())
         print_phase_table(out, title=f"scenario {scenario.name} on the {out['bus']} bus: "
                                      f"{robot_h:.1f} robot-hours in {wall:.1f} s (time scale {scale:g}); "
+                                     f"skills end {lag['robot_s']:.2f} robot-s late "
+                                     f"({100 * lag['fraction']:.2f} % of a skill); "
                                      f"dropped frames: {drops or 'none'}")
     return 0
+
+
+def faithful_scale(scale: float, fraction: float) -> float:
+    """The time scale at which the same wall-time lag would be 1 % of a skill, rounded down."""
+    if fraction <= 0:
+        return scale
+    target = scale * 0.01 / fraction
+    magnitude = 10 ** math.floor(math.log10(target))
+    return math.floor(target / magnitude) * magnitude
 
 
 def cmd_hardware_sim(args: argparse.Namespace) -> int:

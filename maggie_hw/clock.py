@@ -27,7 +27,7 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable
-from typing import Any, Protocol, TypeVar, cast
+from typing import Any, Protocol, TypeVar
 
 import can
 
@@ -41,8 +41,6 @@ class PeriodicTask(Protocol):
     """What :meth:`Clock.send_periodic` returns (python-can's cyclic task, or the manual one)."""
 
     def stop(self) -> None: ...
-
-    def modify_data(self, msg: can.Message) -> None: ...
 
 
 class Dispatcher(Protocol):
@@ -93,8 +91,7 @@ class Clock(ABC):
     # -- what happens by itself ------------------------------------------------------------
     def send_periodic(self, bus: can.BusABC, msg: can.Message, period_s: float) -> PeriodicTask:
         """Send ``msg`` now and every ``period_s`` of bus time (python-can's broadcast manager)."""
-        # python-can's cyclic tasks are modifiable on every interface (ModifiableCyclicTaskABC)
-        return cast(PeriodicTask, bus.send_periodic(msg, period_s, store_task=False))
+        return bus.send_periodic(msg, period_s, store_task=False)
 
     def notifier(self, bus: can.BusABC, listeners: Iterable[can.Listener]) -> Dispatcher:
         """Dispatch what ``bus`` receives to ``listeners`` (a ``can.Notifier``)."""
@@ -267,9 +264,6 @@ class _ManualPeriodic:
         with contextlib.suppress(can.CanError):   # as python-can's cyclic task: again next period
             self._bus.send(self._msg)
         self._timer = self._clock.call_at(self._clock.now() + self._period, self._send)
-
-    def modify_data(self, msg: can.Message) -> None:
-        self._msg = msg
 
     def stop(self) -> None:
         if self._timer is not None:

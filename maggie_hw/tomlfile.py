@@ -41,7 +41,49 @@ def parse_toml(text: str, source: str, error: ErrorType) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         m = re.search(r"line (\d+)", str(exc))
-        raise error(source, "", f"not valid TOML: {exc}", int(m.group(1)) if m else None) from None
+        seen = int(m.group(1)) if m else len(text.splitlines())
+        opened = unclosed_bracket(text, seen)
+        if opened is not None and opened != seen:
+            # tomllib notices an unclosed [ or { only on a later line: name the line it opened on
+            raise error(source, "", f"not valid TOML: a bracket opened here is not closed ({exc})",
+                        opened) from None
+        raise error(source, "", f"not valid TOML: {exc}", seen if m else None) from None
+
+
+def unclosed_bracket(text: str, before_line: int) -> int | None:
+    """The line of the innermost value bracket ([ or {) still open at ``before_line``
+    (strings and comments skipped, table headers ignored), or None."""
+    stack: list[int] = []
+    quote = ""
+    for n, line in enumerate(text.splitlines()[:before_line], start=1):
+        i = 0
+        if not stack and not quote and re.match(r"^\s*\[", line):
+            continue                                  # a table header, not a value
+        while i < len(line):
+            c = line[i]
+            if quote:
+                if line.startswith(quote, i):
+                    i += len(quote)
+                    quote = ""
+                    continue
+                if c == "\\" and quote in ('"', '"""'):
+                    i += 1
+            elif c == "#":
+                break
+            elif line.startswith('"""', i) or line.startswith("'''", i):
+                quote = line[i:i + 3]
+                i += 3
+                continue
+            elif c in "\"'":
+                quote = c
+            elif c in "[{":
+                stack.append(n)
+            elif c in "]}" and stack:
+                stack.pop()
+            i += 1
+        if quote in ('"', "'"):
+            quote = ""                                # a one-line string cannot span lines
+    return stack[-1] if stack else None
 
 
 def key_parts(key: str) -> list[str | int]:

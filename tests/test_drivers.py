@@ -61,8 +61,12 @@ def drain(drivers):
     return out
 
 
-def hb(drivers, board, state="operational", fault="ok"):
-    feed(drivers, f"{board}_Heartbeat", NodeState=state, Fault=fault)
+def hb(drivers, board, state="operational"):
+    feed(drivers, f"{board}_Heartbeat", NodeState=state)
+
+
+def emcy(drivers, board, code, register=0):
+    feed(drivers, f"{board}_Emergency", ErrorCode=code, ErrorRegister=register, Manufacturer=0)
 
 
 def test_status_frames_become_events_only_on_change(rig):
@@ -125,9 +129,16 @@ def test_heartbeat_supervision(rig):
     hb(d, "BASE")
     assert base.health == READY
     assert [e.state for e in drain(d)] == [RESET, READY]
-    hb(d, "BASE", fault="fault")
+    emcy(d, "BASE", 0x1000, register=1)            # a CiA 301 emergency: a fault
     assert base.health == FAULT
-    assert isinstance(drain(d)[0], BoardHealth)
+    hb(d, "BASE")                                  # operational heartbeats do not clear it
+    assert base.health == FAULT
+    emcy(d, "BASE", 0)                             # the error reset does
+    assert base.health == READY
+    ev = drain(d)
+    assert [(e.state, e.detail) for e in ev] == [(FAULT, "emergency 0x1000, error register 0x01"),
+                                                 (READY, "the fault is over")]
+    assert all(isinstance(e, BoardHealth) for e in ev)
 
 
 def test_pc_heartbeat_is_periodic_in_bus_time():
@@ -141,8 +152,9 @@ def test_pc_heartbeat_is_periodic_in_bus_time():
     drivers.pc.stop_beating()
     clock.advance(10.0)
     frames = [codec.decode(m) for m in bus.sent]
-    assert frames[0] == ("PC_Heartbeat", {"NodeState": "boot_up", "Fault": "ok"})
-    assert frames[1:] == [("PC_Heartbeat", {"NodeState": "operational", "Fault": "ok"})] * 4
+    assert frames[0] == ("PC_Heartbeat", {"NodeState": "boot_up"})
+    assert frames[1:] == [("PC_Heartbeat", {"NodeState": "operational"})] * 4
+    assert all(len(m.data) == 1 for m in bus.sent)          # CiA 301: one byte, the NMT state
     bus.shutdown()
 
 
@@ -157,6 +169,6 @@ def test_pc_heartbeat_uses_python_cans_send_periodic_on_a_real_clock():
     bus = Periodic()
     drivers = RobotDrivers(bus, RealClock(), codec)
     drivers.pc.start_beating()
-    assert bus.periodic == (("PC_Heartbeat", {"NodeState": "operational", "Fault": "ok"}), 0.1, False)
+    assert bus.periodic == (("PC_Heartbeat", {"NodeState": "operational"}), 0.1, False)
     drivers.pc.stop_beating()
     bus.shutdown()

@@ -5,11 +5,12 @@ only, never timings: the exact behaviour is checked on the manual clock (test_ro
 import json
 
 import can
-from conftest import hil
 
 from maggie_hw.cli import main
 from maggie_hw.loop.outcomes import OUTCOMES, SUCCEEDED
 from maggie_hw.loop.protocol import run_protocol
+
+from conftest import hil
 
 
 def test_time_scaled_learning_session(lab):

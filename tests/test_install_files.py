@@ -37,6 +37,10 @@ def test_unit_has_what_the_service_needs():
     assert allows == ["/dev/maggie-can"] and not any(c in "".join(allows) for c in "*?[")
     assert "AF_CAN" in u["RestrictAddressFamilies"]        # socketcan stays a configuration away
     assert u["ExecStart"].split()[0].endswith("/maggied")
+    # the documentation it names is this project's README, installed where the README says
+    doc = unit_sections(UNIT)["Unit"]["Documentation"]
+    assert doc == "file:///usr/share/doc/maggie-hw/README.md"
+    assert "README.md /usr/share/doc/maggie-hw/README.md" in (ROOT / "README.md").read_text()
 
 
 def test_systemd_analyze_verify(tmp_path):

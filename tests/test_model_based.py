@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-from conftest import GLASS, lab_text, lab_variant
 
 from maggie_hw.cli import main
 from maggie_hw.decision.abstraction import StateAbstraction
@@ -17,6 +16,8 @@ from maggie_hw.planning.planner import SimPlanner, moved, try_plan
 from maggie_hw.planning.policies import simulate
 from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.scenario.structure import check_same_structure
+
+from conftest import GLASS, lab_text, lab_variant
 
 BOREDOM, CALM, ENERGY = 0, 1, 2
 FAR_OFF_PLUGGED = (0, 1, 1)

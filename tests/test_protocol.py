@@ -15,6 +15,7 @@ def test_dbc_has_every_node_and_message():
     assert sorted(n.name for n in db.nodes) == ["BASE", "BATTERY", "IR", "PC"]
     names = {m.name for m in db.messages}
     assert names == {"PC_Heartbeat", "BASE_Heartbeat", "BATTERY_Heartbeat", "IR_Heartbeat",
+                     "BASE_Emergency", "BATTERY_Emergency", "IR_Emergency",
                      "BASE_Command", "BASE_Status", "BATTERY_Status", "IR_Send", "IR_Ack", "IR_Sound"}
     for m in db.messages:
         assert m.comment, f"{m.name} has no comment"
@@ -22,6 +23,8 @@ def test_dbc_has_every_node_and_message():
     for name in ("PC_Heartbeat", "BASE_Heartbeat", "BATTERY_Heartbeat", "IR_Heartbeat",
                  "BASE_Status", "BATTERY_Status", "IR_Sound"):
         assert db.get_message_by_name(name).cycle_time == 100
+    for m in db.messages:                       # every frame says when it is sent
+        assert m.send_type in ("Cyclic", "CyclicAndChange", "Event"), m.name
     nav = db.get_message_by_name("BASE_Status").get_signal_by_name("NavState")
     assert {str(v) for v in nav.choices.values()} == {"idle", "moving", "arrived", "failed",
                                                       "dancing", "halted"}
@@ -39,7 +42,8 @@ def test_cantools_dump_shows_it_cleanly():
 def test_round_trip_every_message():
     c = Codec()
     samples = {
-        "PC_Heartbeat": dict(NodeState="operational", Fault="ok"),
+        "PC_Heartbeat": dict(NodeState="operational"),
+        "BASE_Emergency": dict(ErrorCode=0x1000, ErrorRegister=1, Manufacturer=0),
         "BASE_Command": dict(Command="dance", Target="none", Duration=60.0, Seq=7),
         "BASE_Status": dict(NavState="arrived", Location="near_player", Seq=7, Ack="accepted"),
         "BATTERY_Status": dict(Level=87.25, Voltage=26.3, Current=-1.5, Charger="unplugged"),

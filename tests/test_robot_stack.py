@@ -8,12 +8,13 @@ an event, or at the latest 1 µs of bus time after it, when it looks again by it
 """
 
 import pytest
-from conftest import lab_variant, manual_lab
 
 from maggie_hw.loop.protocol import run_protocol
 from maggie_hw.planning.policies import simulate
 from maggie_hw.protocol import load_database
 from maggie_hw.robot.env import INACTIVE, SUPERVISION_SLACK_S
+
+from conftest import lab_variant, manual_lab
 
 BOREDOM, CALM, ENERGY = 0, 1, 2
 INACTIVE_S = 600.0

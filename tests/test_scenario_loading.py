@@ -1,10 +1,11 @@
 """Scenario files: the bundled lab as DESIGN.md states it, and clear validation errors."""
 
 import pytest
-from conftest import GLASS, lab_text
 
 from maggie_hw.errors import ScenarioError
 from maggie_hw.scenario import bundled_scenarios, load_scenario, parse_scenario
+
+from conftest import GLASS, lab_text
 
 
 def test_bundled_lab_matches_the_design(lab):

@@ -8,11 +8,12 @@ import zlib
 
 import numpy as np
 import pytest
-from service_helpers import Daemon, durable_indices, run_to_end, write_config
 
 from maggie_hw.decision.layout import ActionLayout
 from maggie_hw.decision.learning import oql_update
 from maggie_hw.decision.qtables import ObjectQTables, load_tables
+
+from service_helpers import Daemon, durable_indices, run_to_end, write_config
 
 KILLS = 22
 

@@ -8,10 +8,11 @@ import stat
 import time
 
 import pytest
-from service_helpers import Daemon, run_to_end, write_config
 
 from maggie_hw.cli import main
 from maggie_hw.service.control import request
+
+from service_helpers import Daemon, run_to_end, write_config
 
 
 def ask(path, payload):
@@ -113,11 +114,28 @@ def test_console_client(daemon, capsys):
     assert main(["console", "--socket", str(sock), "status", "--json"]) == 0
     st = json.loads(capsys.readouterr().out)["status"]
     assert st["phase"] == "explore"
+    # not a terminal: one plain line per update
     assert main(["console", "--socket", str(sock), "watch", "--count", "2", "--interval", "0.1"]) == 0
-    screen = capsys.readouterr().out
-    assert "dominant motivation" in screen and "Wb" in screen and "boards" in screen
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 2 and all(" explore: dominant " in ln and " Wb " in ln and "boards BASE" in ln
+                                   for ln in lines)
+    assert main(["console", "--socket", str(sock), "watch", "--count", "1", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["phase"] == "explore"
+    # one-shot commands answer in words; --json gives the reply
     assert main(["console", "--socket", str(sock), "phase", "exploit"]) == 0
-    assert "exploit" in capsys.readouterr().out
+    assert capsys.readouterr().out == "phase exploit\n"
+    assert main(["console", "--socket", str(sock), "pause", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == {"ok": True, "paused": True}
+    assert main(["console", "--socket", str(sock), "resume"]) == 0
+    assert capsys.readouterr().out == "resumed\n"
+    from rich.console import Console
+
+    from maggie_hw.ui.console import status_view
+    console = Console(width=100, record=True)
+    console.print(status_view({**st, "skill": {"action": "dance", "state": "running", "progress": 0.5}}))
+    text = console.export_text()
+    bar_line = next(ln for ln in text.splitlines() if "skill dance" in ln)
+    assert bar_line.rstrip().endswith("50 %") and "Wb" not in bar_line     # the bar ends its line
     assert main(["console", "--socket", str(sock), "phase", "sleep"]) == 2
     assert main(["console", "--socket", str(sock) + ".missing", "status"]) == 2
     assert "cannot reach maggied" in capsys.readouterr().err
@@ -164,7 +182,7 @@ def test_report_and_plots_from_a_short_log(tmp_path, capsys):
     assert 0.0 <= phase["secure_fraction"] <= 1.0 and -11.5 <= phase["wellbeing_mean"] <= 20.0
     assert phase["hours"] == pytest.approx(1.0, abs=0.2)
     assert main(["report", str(log)]) == 0
-    assert "| log" in capsys.readouterr().out
+    assert "| oql " in capsys.readouterr().out             # the policy the service ran
     plots = tmp_path / "plots"
     assert main(["plot", str(log), "-o", str(plots)]) == 0
     names = sorted(p.name for p in plots.iterdir())

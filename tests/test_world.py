@@ -98,7 +98,7 @@ def test_dance_fails_when_the_music_stops_and_gives_no_effect(lab):
 
 def lab_variant_fast_cd_end():
     from conftest import lab_variant
-    return lab_variant(("mean_s = 1200", "mean_s = 0.001"))
+    return lab_variant(("mean_s = 1200", "mean_s = 1"))        # ends within the dance: e^-60
 
 
 def test_stop_satisfies_calm_and_silences_the_music(lab_no_cd_end):

@@ -20,10 +20,11 @@ from typing import Any
 import numpy as np
 
 from maggie_hw.decision.layout import ActionLayout
-from maggie_hw.errors import StateFileError
+from maggie_hw.errors import ConfigError, StateFileError
 from maggie_hw.storage import atomic_write_bytes
 
 FORMAT_VERSION = 1
+MAX_TABLE_ENTRIES = 50_000_000      # 400 MB of float64
 
 
 class ObjectQTables:
@@ -63,6 +64,11 @@ class FlatQTable:
 
     def __init__(self, layout: ActionLayout, initial_q: float) -> None:
         self.layout = layout
+        entries = layout.n_inner * layout.n_joint * layout.n_actions
+        if entries > MAX_TABLE_ENTRIES:
+            raise ConfigError(f"flat Q-learning needs a table of {entries:.3g} entries "
+                              f"({entries * 8 / 1e9:.3g} GB) for this scenario's {layout.n_joint:.3g} "
+                              "joint object states: too large (oql and model-based learn per object)")
         self.table = np.full((layout.n_inner, layout.n_joint, layout.n_actions), initial_q)
 
     def arrays(self) -> dict[str, np.ndarray]:

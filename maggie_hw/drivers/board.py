@@ -2,10 +2,12 @@
 
 A driver is given the bus, the codec, the clock, a sink for its events and the bus's drop
 counter; it never opens a bus or starts a Notifier. ``on_message_received`` only decodes
-and enqueues. Supervision: absent until the first heartbeat; ready while operational
-heartbeats arrive; lost after 3 missing periods; fault when the board reports one; a
-boot-up heartbeat after the board had been seen is a reset, reported, never resumed
-silently. ``poll`` (called by the loop) is what notices a heartbeat that stopped.
+and enqueues. Supervision, on CiA 301 heartbeats and emergencies: absent until the first
+heartbeat; ready while operational heartbeats arrive; lost after 3 missing periods; fault
+while the board's last emergency holds an error code (until one with code 0) or its NMT
+state is stopped; a boot-up heartbeat after the board had been seen is a reset, reported,
+never resumed silently. ``poll`` (called by the loop) is what notices a heartbeat that
+stopped.
 """
 
 from __future__ import annotations
@@ -40,12 +42,15 @@ class BoardDriver(can.Listener):
         self.heartbeat_name = f"{self.board}_Heartbeat"
         self.period_s = codec.cycle_s(self.heartbeat_name)
         self._handlers: dict[int, Callable[[dict[str, Any], float], None]] = {
-            codec.frame_id(self.heartbeat_name): self._on_heartbeat}
+            codec.frame_id(self.heartbeat_name): self._on_heartbeat,
+            codec.frame_id(f"{self.board}_Emergency"): self._on_emergency}
         for name in self.messages:
             self._handlers[codec.frame_id(name)] = getattr(self, "_on_" + name.split("_", 1)[1].lower())
         self._lock = threading.Lock()
         self.health = ABSENT
         self.last_heartbeat: float | None = None
+        self.node_state = ""                # the NMT state of its last heartbeat
+        self.error_code = 0                 # of its last emergency (0: none, or over)
         # Start the command sequence anywhere, so that the first command of a restarted
         # service cannot be mistaken for the last one the board answered before.
         self._seq = random.randrange(256)
@@ -67,24 +72,41 @@ class BoardDriver(can.Listener):
 
     # -- supervision ------------------------------------------------------------------
     def _on_heartbeat(self, values: dict[str, Any], t: float) -> None:
-        state, fault = values["NodeState"], values["Fault"]
+        state = values["NodeState"]
         with self._lock:
             seen_before = self.last_heartbeat is not None
             self.last_heartbeat = t
+            self.node_state = state
             if state == "boot_up":
+                self.error_code = 0              # a restarted board's faults went with it
                 new, detail = (RESET, "boot-up heartbeat: the board restarted") if seen_before \
                     else (self.health, "")
-            elif fault == "fault" or state == "stopped":
-                new, detail = FAULT, f"node state {state}, {fault}"
+            elif self.error_code:
+                new, detail = FAULT, f"emergency 0x{self.error_code:04X}"
+            elif state == "stopped":
+                new, detail = FAULT, "node state stopped"
             elif state == "operational":
                 new, detail = READY, ""
             else:
                 new, detail = self.health if self.health != READY else FAULT, f"node state {state}"
             if self.health == RESET and new == READY:
                 detail = "operational again after a reset"
-            changed = new != self.health
+            self._become(new, detail, t)
+
+    def _on_emergency(self, values: dict[str, Any], t: float) -> None:
+        """A CiA 301 emergency: a fault (error code not 0), or its end (error code 0)."""
+        code, register = values["ErrorCode"], values["ErrorRegister"]
+        with self._lock:
+            self.error_code = code
+            if code:
+                self._become(FAULT, f"emergency 0x{code:04X}, error register 0x{register:02X}", t)
+            elif self.health == FAULT and self.node_state == "operational":
+                self._become(READY, "the fault is over", t)
+
+    def _become(self, new: str, detail: str, t: float) -> None:
+        """(with the lock held) Move to health ``new``, telling the loop if it changed."""
+        if new != self.health:
             self.health = new
-        if changed:
             self.sink(BoardHealth(self.board, new, detail, t))
 
     def poll(self) -> None:

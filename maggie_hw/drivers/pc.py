@@ -23,8 +23,8 @@ class PcHeartbeat:
 
     def start_beating(self) -> None:
         if self._task is None:
-            self.bus.send(self.codec.encode("PC_Heartbeat", NodeState="boot_up", Fault="ok"))
-            msg = self.codec.encode("PC_Heartbeat", NodeState="operational", Fault="ok")
+            self.bus.send(self.codec.encode("PC_Heartbeat", NodeState="boot_up"))
+            msg = self.codec.encode("PC_Heartbeat", NodeState="operational")
             self._task = self.clock.send_periodic(self.bus, msg, self.period_s)
 
     def stop_beating(self) -> None:

@@ -8,8 +8,11 @@ and ``socketcan`` are all one configuration away.
 
 from __future__ import annotations
 
+import configparser
 import contextlib
+import os
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import can
@@ -41,6 +44,36 @@ def parse_bus_options(options: Sequence[str]) -> dict[str, Any]:
     return out
 
 
+CONTEXT = "maggie"
+
+
+def python_can_configuration() -> tuple[dict[str, Any], str]:
+    """(the bus python-can's configuration names, where it was found), or ({}, "") when
+    no source names an interface — as ``can.Bus(config_context="maggie")`` would read it:
+    ``can.rc``, ``CAN_INTERFACE_MAGGIE``/``CAN_INTERFACE`` (and ``CAN_CHANNEL``...), then the
+    ``[maggie]`` or ``[default]`` section of ``can.conf``."""
+    sources: list[tuple[str, dict[str, Any]]] = [("can.rc", dict(can.rc))]
+    for suffix in (f"_{CONTEXT.upper()}", f"_{CONTEXT}", ""):
+        env = {k: os.environ[f"CAN_{k.upper()}{suffix}"] for k in ("interface", "channel", "bitrate")
+               if os.environ.get(f"CAN_{k.upper()}{suffix}")}
+        sources.append((", ".join(f"CAN_{k.upper()}{suffix}" for k in env) or "environment", env))
+    files = [str(Path(p).expanduser()) for p in can.util.CONFIG_FILES]
+    for section in (CONTEXT, "default"):
+        parser = configparser.ConfigParser()
+        read = parser.read(files)
+        if parser.has_section(section):
+            sources.append((f"[{section}] of {', '.join(read)}", dict(parser.items(section))))
+    for where, cfg in sources:
+        if cfg.get("interface") or cfg.get("bustype"):
+            resolved = can.util.load_config(context=CONTEXT)
+            return {k: v for k, v in resolved.items() if v is not None}, where
+    return {}, ""
+
+
+def describe_bus(config: dict[str, Any]) -> str:
+    return " ".join(f"{k}={config[k]}" for k in ("interface", "channel", "bitrate") if config.get(k))
+
+
 def open_configured_bus(interface: str | None = None, channel: str | None = None,
                         bitrate: int | None = None, **options: Any) -> can.BusABC:
     kwargs = dict(options)
@@ -51,7 +84,7 @@ def open_configured_bus(interface: str | None = None, channel: str | None = None
     if bitrate:
         kwargs["bitrate"] = bitrate
     try:
-        return can.Bus(config_context="maggie", **kwargs)
+        return can.Bus(config_context=CONTEXT, **kwargs)
     except (can.CanError, ValueError, OSError, ImportError) as exc:
         where = ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
         raise ConfigError(f"cannot open the CAN bus ({where}): {exc}") from None

@@ -16,10 +16,13 @@ from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.policies import Policy
 from maggie_hw.decision.schedule import PHASES
+from maggie_hw.errors import MaggieError
 from maggie_hw.loop.environment import Environment
 from maggie_hw.loop.metrics import PhaseMetrics
 from maggie_hw.loop.step import StepHook, take_step
 from maggie_hw.scenario.model import Scenario
+
+STILL_DECISIONS = 10_000       # decisions in a row without robot time passing: a broken world
 
 # A fresh policy for one run: (the scenario the learner is told, a seed of its own) -> policy.
 PolicyFactory = Callable[[Scenario, np.random.SeedSequence], Policy]
@@ -50,10 +53,15 @@ def run_phase(env: Environment, agent: Agent, phase: str, hours: float, obs: Obs
     agent.set_phase(phase)
     env.take_metrics()
     end = env.time_s + hours * 3600.0
-    decisions = 0
+    decisions = still = 0
     while env.time_s < end:
+        before = env.time_s
         step = take_step(env, agent, obs)
         decisions += 1
+        still = still + 1 if env.time_s <= before else 0
+        if still >= STILL_DECISIONS:
+            raise MaggieError(f"robot time stands still: {STILL_DECISIONS:,} decisions in a row took "
+                              "no time (the scenario's actions chosen last take 0 s?)")
         if on_step is not None:
             on_step(step)
         obs = step.after

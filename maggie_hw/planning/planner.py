@@ -39,10 +39,12 @@ from maggie_hw.decision.abstraction import StateAbstraction
 from maggie_hw.decision.layout import ActionLayout
 from maggie_hw.decision.model_based import Plan
 from maggie_hw.decision.observation import Experience
+from maggie_hw.errors import ConfigError
 from maggie_hw.planning.estimate import Estimates, Estimator
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.sim.world import World
 
+MAX_PLAN_ENTRIES = 50_000_000
 Samples = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]   # s, a, r, tau, s'
 
 
@@ -134,6 +136,9 @@ class SimPlanner:
         self.prior = prior
         self.settings = prior.personality.model_based
         self.abstraction = StateAbstraction(prior, self.settings.level_bins)
+        if self.abstraction.size * len(prior.actions) > MAX_PLAN_ENTRIES:
+            raise ConfigError(f"model-based would plan over {self.abstraction.size:.3g} planning states "
+                              f"x {len(prior.actions)} actions: too many for this scenario")
         self.estimator = Estimator(prior)
         self.seed = seed
         self.estimates: Estimates | None = None

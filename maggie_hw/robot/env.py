@@ -41,7 +41,7 @@ from maggie_hw.loop.outcomes import FAILED, REJECTED, SUCCEEDED
 from maggie_hw.robot.perception import BoardPerception
 from maggie_hw.robot.skills import Skill, make_skill
 from maggie_hw.robot.stack import RobotDrivers
-from maggie_hw.scenario.model import Scenario
+from maggie_hw.scenario.model import ActionSpec, Scenario
 from maggie_hw.wiring import Wiring
 
 POLL_WALL_S = 0.02           # longest wall time between two looks at the queue
@@ -51,6 +51,36 @@ INACTIVE = "inactive after a battery depletion"
 
 class BoardsNotReady(MaggieError):
     """The boards did not all send operational heartbeats in time."""
+
+
+class Lag:
+    """How late fixed-length skills end, on average: the decision, the update and the frames'
+    round trip take wall time, which a time-scaled clock multiplies into robot time."""
+
+    DISTORTING = 0.01           # late by more than this share of a skill: results are distorted
+
+    def __init__(self) -> None:
+        self.skills = 0
+        self.late_s = 0.0           # robot seconds, summed
+        self.nominal_s = 0.0        # the skills' own durations, summed
+
+    def add(self, late_s: float, nominal_s: float) -> None:
+        self.skills += 1
+        self.late_s += late_s
+        self.nominal_s += nominal_s
+
+    @property
+    def mean_s(self) -> float:
+        return self.late_s / self.skills if self.skills else 0.0
+
+    @property
+    def fraction(self) -> float:
+        """Late time per skill time."""
+        return self.late_s / self.nominal_s if self.nominal_s else 0.0
+
+    def report(self, scale: float) -> dict[str, float | int | bool]:
+        return {"skills": self.skills, "robot_s": self.mean_s, "wall_ms": 1e3 * self.mean_s / scale,
+                "fraction": self.fraction, "distorting": self.fraction > self.DISTORTING}
 
 
 class RobotEnv:
@@ -81,6 +111,7 @@ class RobotEnv:
         self._cancel_reason: str | None = None
         self.on_pump: Callable[[], None] | None = None   # e.g. the systemd watchdog ping
         self._longest = clock.longest_wait(POLL_WALL_S)
+        self.lag = Lag()
         self._reset_seen: set[str] = set()     # boards that restarted during the running skill
 
     # -- the environment interface --------------------------------------------------------
@@ -131,14 +162,14 @@ class RobotEnv:
         if self.time_s < self.inactive_until:
             self._sit_out()                             # carried to the dock: inactive
             run.refuse(reason=INACTIVE)
-            return self._end(run, before, started, mark)
+            return self._end(run, spec, before, started, mark)
         if before.states[spec.obj] not in spec.from_states:
             run.refuse(reason=f"{spec.name} is not feasible in {self.machines.state_names()}")
-            return self._end(run, before, started, mark)
+            return self._end(run, spec, before, started, mark)
         self._cancel_reason = None
         if self.estop.is_set():
             run.cancel(reason="e-stop engaged")
-            return self._end(run, before, started, mark)
+            return self._end(run, spec, before, started, mark)
         skill = make_skill(self.wiring.skills[action], spec, self.drivers, self.perception)
         self.current_skill = skill
         self._depleted_in_skill = False
@@ -176,7 +207,7 @@ class RobotEnv:
         if run.state == FAILED and "BASE" in skill.boards:
             self.drivers.base.halt()                    # a failed skill leaves the base still
         self._sit_out()                                 # depleted during the skill: inactive
-        return self._end(run, before, started, mark)
+        return self._end(run, spec, before, started, mark)
 
     def request_cancel(self, reason: str) -> None:
         """Ask the running skill to cancel (any thread): no effects, the base halted."""
@@ -196,9 +227,11 @@ class RobotEnv:
         self.drivers.pc.stop_beating()
 
     # -- internals ------------------------------------------------------------------------
-    def _end(self, run: SkillRun, before: Observation, started: float,
+    def _end(self, run: SkillRun, spec: ActionSpec, before: Observation, started: float,
              mark: PhaseMetrics) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         after = self.observation()
+        if run.state == SUCCEEDED and spec.until is None and spec.duration_s > 0:
+            self.lag.add(after.time_s - started - spec.duration_s, spec.duration_s)
         # a rejected skill did nothing: no reward, as in the simulator
         reward = 0.0 if run.state == REJECTED else self.wellbeing.reward(before.drives, after.drives)
         self.current = None

@@ -40,6 +40,8 @@ from maggie_hw.scenario.model import (
 from maggie_hw.tomlfile import TomlChecker, key_parts, parse_toml, read_toml
 
 DEFAULT_SCENARIO = "lab"
+# s: faster spontaneous events are not a robot's world, and would make the simulator crawl
+MIN_EVENT_MEAN_S = 1.0
 
 
 def bundled_scenarios() -> list[str]:
@@ -292,6 +294,9 @@ class _Builder(TomlChecker):
             objects.append(ObjectSpec(oname, tuple(states), initial, tuple(local)))
         if not actions:
             raise self.fail("objects", "expected at least one action on some object")
+        if all(a.duration_s == 0 and a.until is None for a in actions):
+            raise self.fail("objects", "every action takes 0 s: robot time would stand still "
+                                       "(give some action a duration_s > 0)")
         return actions, objects
 
     def action(self, a: Any, key: str, name: str, index: int, obj: int, local: int) -> ActionSpec:
@@ -411,7 +416,7 @@ class _Builder(TomlChecker):
             self.only(e, key, {"name", "while", "mean_s", "set"})
             out.append(EventSpec(self.ident(e.get("name"), key + ".name"),
                                  self.condition(e.get("while"), key + ".while"),
-                                 self.number(e, "mean_s", key, positive=True),
+                                 self.number(e, "mean_s", key, minimum=MIN_EVENT_MEAN_S),
                                  self.transitions(e.get("set"), key + ".set")))
         return out
 

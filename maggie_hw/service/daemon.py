@@ -82,7 +82,8 @@ class Service:
         print(f"maggied {__version__}: scenario {self.scenario.name}, policy {agent.policy.name}, "
               f"resumed at update {store.progress.updates} ({store.replayed} replayed from the journal), "
               f"phase {agent.phase}", flush=True)
-        log = DecisionLog(Path(self.cfg.state_dir) / DECISION_LOG, self.scenario.name)
+        log = DecisionLog(Path(self.cfg.state_dir) / DECISION_LOG, self.scenario.name,
+                          policy=agent.policy.name)
         control = ControlServer(self.cfg.socket, self._handle_request)
         try:
             with contextlib.ExitStack() as stack:
@@ -224,6 +225,7 @@ class Service:
             "wellbeing": wb, "secure": s.secure, "estop": env.estop.is_set(),
             "paused": self.paused.is_set(), "boards": dict(env.health),
             "dropped_frames": env.drivers.drops.snapshot(),
+            "lag": env.lag.report(env.clock.scale),
         }
         with self._lock:
             self._status = status

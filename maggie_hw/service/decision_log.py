@@ -45,7 +45,8 @@ CREATE TABLE IF NOT EXISTS steps (
 
 
 class DecisionLog:
-    def __init__(self, path: str | Path, scenario_name: str = "", create: bool = True) -> None:
+    def __init__(self, path: str | Path, scenario_name: str = "", create: bool = True,
+                 policy: str = "") -> None:
         self.path = Path(path)
         if not create and not self.path.exists():
             raise StateFileError(f"{self.path}: no such decision log")
@@ -60,16 +61,24 @@ class DecisionLog:
         if row is None:
             if not create:
                 raise StateFileError(f"{self.path}: not a maggie-hw decision log")
-            self.db.execute("INSERT INTO meta VALUES ('schema', ?), ('scenario', ?)",
-                            (str(SCHEMA_VERSION), scenario_name))
+            self.db.execute("INSERT INTO meta VALUES ('schema', ?), ('scenario', ?), ('policy', ?)",
+                            (str(SCHEMA_VERSION), scenario_name, policy))
             self.db.commit()
         elif row[0] != str(SCHEMA_VERSION):
             raise StateFileError(f"{self.path}: decision log schema {row[0]}, expected {SCHEMA_VERSION}")
 
+    def _meta(self, key: str) -> str:
+        row = self.db.execute("SELECT value FROM meta WHERE key=?", (key,)).fetchone()
+        return row[0] if row else ""
+
     @property
     def scenario(self) -> str:
-        row = self.db.execute("SELECT value FROM meta WHERE key='scenario'").fetchone()
-        return row[0] if row else ""
+        return self._meta("scenario")
+
+    @property
+    def policy(self) -> str:
+        """The policy the service ran ("" in a log written before it was recorded)."""
+        return self._meta("policy")
 
     def record(self, row: dict[str, Any]) -> None:
         values = {k: (json.dumps(v) if isinstance(v, (dict, list)) else v) for k, v in row.items()}

@@ -34,4 +34,4 @@ def phases_from_log(log: DecisionLog) -> dict[str, dict[str, Any]]:
 def report_from_log(log: DecisionLog) -> dict[str, Any]:
     """The JSON shape of ``maggie simulate --json``, one run: the log's."""
     return {"scenario": log.scenario, "seeds": 1,
-            "results": [{"policy": "log", "phases": phases_from_log(log)}]}
+            "results": [{"policy": log.policy or "unrecorded", "phases": phases_from_log(log)}]}

@@ -43,6 +43,7 @@ READING = 0.01                    # resolution of BATTERY_Status.Level, %
 READING_SLACK = 1e-11             # %: a level this close under a reading's step reads as the step
 MUSIC_DB, QUIET_DB = 68.0, 38.0
 BOARDS = ("BASE", "BATTERY", "IR")
+GENERIC_ERROR = 0x1000            # CiA 301 emergency error code
 AT_DOCK, ELSEWHERE = "at_dock", "elsewhere"     # BASE_Status.Location besides the player's
 
 
@@ -115,13 +116,9 @@ class LabHardware:
     def _start_heartbeat(self, board: str, boot: bool = False) -> None:
         name = f"{board}_Heartbeat"
         if boot:
-            self._send(self.codec.encode(name, NodeState="boot_up", Fault="ok"))
-        msg = self._heartbeat_msg(board)
+            self._send(self.codec.encode(name, NodeState="boot_up"))
+        msg = self.codec.encode(name, NodeState="operational")
         self._heartbeats[board] = self.clock.send_periodic(self.bus, msg, self.codec.cycle_s(name))
-
-    def _heartbeat_msg(self, board: str) -> can.Message:
-        fault = "fault" if board in self.faults.faulty else "ok"
-        return self.codec.encode(f"{board}_Heartbeat", NodeState="operational", Fault=fault)
 
     def _stop_heartbeat(self, board: str) -> None:
         task = self._heartbeats.pop(board, None)
@@ -152,11 +149,11 @@ class LabHardware:
         self.wake()
 
     def set_faulty(self, board: str, faulty: bool = True) -> None:
+        """The board reports a fault (a CiA 301 emergency, generic error), or its end."""
         with self.lock:
             (self.faults.faulty.add if faulty else self.faults.faulty.discard)(board)
-            task = self._heartbeats.get(board)
-            if task is not None:
-                task.modify_data(self._heartbeat_msg(board))
+            self._send(self.codec.encode(f"{board}_Emergency", ErrorCode=GENERIC_ERROR if faulty else 0,
+                                         ErrorRegister=1 if faulty else 0, Manufacturer=0))
         self.wake()
 
     def stall_charging(self, stalled: bool = True) -> None:
@@ -173,7 +170,7 @@ class LabHardware:
         for i in range(n):
             kind = i % 4
             if kind == 0:
-                msg = can.Message(arbitration_id=int(self.rng.integers(0x000, 0x100)),
+                msg = can.Message(arbitration_id=int(self.rng.integers(0x300, 0x400)),   # no frame of ours
                                   data=bytes(self.rng.integers(0, 256, 8, dtype=np.uint8)),
                                   is_extended_id=False)
             elif kind == 1:

@@ -33,6 +33,7 @@ from maggie_hw.scenario.model import ActionSpec, Scenario, Transition
 
 EPS = 1e-9
 INF = math.inf
+MAX_PIECES = 1_000_000         # breakpoints in one advance before the world gives up
 
 
 @dataclass
@@ -167,6 +168,7 @@ class World:
     # -- time ----------------------------------------------------------------------------
     def advance(self, until_s: float) -> None:
         """Advance to ``until_s`` piece by piece; stops early when the running action ends."""
+        start, pieces = self.t, 0
         while not self.finished:
             if until_s == INF:
                 if self.activity is None:
@@ -174,6 +176,11 @@ class World:
             elif self.t >= until_s - EPS:
                 return
             self._piece(until_s)
+            pieces += 1
+            if pieces > MAX_PIECES:
+                raise InfeasibleActionError(
+                    f"the world took {MAX_PIECES:,} steps in {self.t - start:.3g} robot-s: its "
+                    "events come too fast to simulate (see the scenario's [[events]] mean_s)")
 
     def level_rates(self) -> list[float]:
         act = self.activity

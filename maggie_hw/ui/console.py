@@ -53,11 +53,14 @@ def status_view(st: dict[str, Any]) -> Group:
                                                   "green" if wb >= secure else "red"),
                             f" (secure line {secure:g})")
     skill = st.get("skill")
-    skill_row: Group | Text
+    skill_row: Table | Text
     if skill:
         progress = skill.get("progress")
-        skill_row = Group(Text(f"skill {skill['action']} ({skill['state']})"),
-                          ProgressBar(total=1.0, completed=progress or 0.0, width=40))
+        # a grid: the bar is a cell of its own row, so nothing runs on after it
+        skill_row = Table.grid(padding=(0, 1))
+        skill_row.add_row(Text(f"skill {skill['action']} ({skill['state']})"),
+                          ProgressBar(total=1.0, completed=progress or 0.0, width=40),
+                          Text("" if progress is None else f"{100 * progress:3.0f} %"))
     else:
         skill_row = Text("skill: none")
     boards = Text("boards: " + ", ".join(f"{b} {h}" for b, h in (st.get("boards") or {}).items())
@@ -68,25 +71,33 @@ def status_view(st: dict[str, Any]) -> Group:
                  world, skill_row, wb_line, boards, flags)
 
 
+def status_line(st: dict[str, Any]) -> str:
+    """One plain line of the status (``watch`` when its output is not a terminal)."""
+    skill = st.get("skill")
+    doing = "no skill" if not skill else (
+        f"skill {skill['action']} {skill['state']}"
+        + ("" if skill.get("progress") is None else f" {100 * skill['progress']:.0f} %"))
+    wb, secure = st.get("wellbeing", float("nan")), st.get("secure", 0.0)
+    boards = ", ".join(f"{b} {h}" for b, h in (st.get("boards") or {}).items())
+    return (f"{st.get('robot_s', 0) / 3600:.3f} h {st.get('state', '?')} {st.get('phase', '?')}: "
+            f"dominant {st.get('dominant')}, {doing}, Wb {wb:.2f} "
+            f"({'secure' if wb >= secure else 'below secure'}), {st.get('updates', 0)} updates; "
+            f"boards {boards}")
+
+
+SAID = {"pause": lambda r: "paused: the running skill ends, no other starts until resume",
+        "resume": lambda r: "resumed",
+        "estop": lambda r: "e-stop engaged: the base is halted, no skill starts until release",
+        "release": lambda r: "e-stop released",
+        "phase": lambda r: f"phase {r['phase']}",
+        "save": lambda r: f"saved {r['updates']} updates to {r['saved']}"}
+
+
 def run_console(path: str, action: str, value: str | None, as_json: bool = False,
                 count: int = 0, interval: float = 0.5) -> int:
     out = Console()
     if action == "watch":
-        from rich.live import Live
-
-        frames = 0
-        with Live(console=out, auto_refresh=False, transient=False) as live:
-            while True:
-                st = _ask(path, {"cmd": "status"})["status"]
-                live.update(Panel(status_view(st), title="Maggie"), refresh=True)
-                frames += 1
-                if count and frames >= count:
-                    break
-                try:
-                    time.sleep(interval)
-                except KeyboardInterrupt:
-                    break
-        return 0
+        return _watch(path, out, as_json, count, interval)
     payload: dict[str, Any] = {"cmd": action}
     if action == "phase":
         if value not in ("explore", "exploit"):
@@ -109,5 +120,36 @@ def run_console(path: str, action: str, value: str | None, as_json: bool = False
                         table.add_row(obj, inner, state, a, f"{q:.3f}")
         out.print(table)
     else:
-        out.print({k: v for k, v in reply.items() if k != "ok"})
+        print(SAID[action](reply))
+    return 0
+
+
+def _watch(path: str, out: Console, as_json: bool, count: int, interval: float) -> int:
+    """A live view on a terminal; otherwise (a pipe, a log) one line per update."""
+    frames = 0
+    live_view = out.is_terminal and not as_json
+    live = None
+    if live_view:
+        from rich.live import Live
+
+        live = Live(console=out, auto_refresh=False, transient=False)
+        live.start()
+    try:
+        while True:
+            st = _ask(path, {"cmd": "status"})["status"]
+            if live is not None:
+                live.update(Panel(status_view(st), title="Maggie"), refresh=True)
+            elif as_json:
+                print(json.dumps(st), flush=True)
+            else:
+                print(status_line(st), flush=True)
+            frames += 1
+            if count and frames >= count:
+                break
+            time.sleep(interval)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if live is not None:
+            live.stop()
     return 0

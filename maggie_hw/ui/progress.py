@@ -30,15 +30,18 @@ class RunProgress:
         return self
 
     def advance(self, what: str, amount: float = 1) -> None:
-        self.done = self.done + amount
+        # a phase ends at the first decision after its end: the last step may overrun the total
+        step = min(amount, self.total - self.done)
+        self.done += step
         if not self.enabled:
             return
         if self._progress is not None:
-            self._progress.update(self._task, advance=amount, description=what)
+            self._progress.update(self._task, advance=step, description=what)
             return
         now = time.monotonic()
-        if now >= self._next_line or self.done >= self.total:
-            print(f"[{self.done:g}/{self.total:g} {self.label}] {what}", file=sys.stderr, flush=True)
+        last = self.done >= self.total
+        if now >= self._next_line or (last and step > 0):
+            print(f"[{self.done:,.0f}/{self.total:,.0f} {self.label}] {what}", file=sys.stderr, flush=True)
             self._next_line = now + 2.0
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,

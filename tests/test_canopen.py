@@ -1,0 +1,68 @@
+"""Where the DBC imitates CANopen it is CANopen: a CANopen stack (the ``canopen`` library)
+sees the emulated boards' heartbeats (CiA 301: 0x700 + node id, one byte, the NMT state)
+and their emergencies (0x080 + node id) for what they are."""
+
+import can
+import canopen
+import pytest
+
+from maggie_hw.protocol import load_database
+
+from conftest import manual_lab
+
+NODES = {"BASE": 2, "BATTERY": 3, "IR": 4}
+
+
+class Wire:
+    """Hands every frame on the bus to a canopen Network, as its own listener would."""
+
+    def __init__(self, network):
+        self.network = network
+
+    def on_message_received(self, msg):
+        self.network.notify(msg.arbitration_id, msg.data, msg.timestamp)
+
+    def stop(self):
+        pass
+
+
+def test_the_dbc_uses_cia_301_identifiers():
+    db = load_database()
+    for board, node in NODES.items():
+        hb = db.get_message_by_name(f"{board}_Heartbeat")
+        assert (hb.frame_id, hb.length) == (0x700 + node, 1)
+        assert db.get_message_by_name(f"{board}_Emergency").frame_id == 0x80 + node
+    assert db.get_message_by_name("PC_Heartbeat").frame_id == 0x701
+
+
+def test_a_canopen_network_sees_the_boards_states_and_faults(lab):
+    network = canopen.Network()
+    nodes = {b: network.add_node(canopen.RemoteNode(n, canopen.ObjectDictionary())) for b, n in NODES.items()}
+    with manual_lab(lab, seed=1) as (env, hw):
+        tap = can.Bus(interface="virtual", channel=hw.bus.channel_id)    # a third node on the wire
+        sniffer = env.clock.notifier(tap, [Wire(network)])
+        env.wait(1.0)
+        assert {b: n.nmt.state for b, n in nodes.items()} == {b: "OPERATIONAL" for b in NODES}
+        hw.set_faulty("BATTERY")
+        env.wait(1.0)
+        (error,) = nodes["BATTERY"].emcy.active
+        assert error.code == 0x1000 and error.register == 1
+        assert env.health["BATTERY"] == "fault"                 # the robot's own drivers agree
+        hw.set_faulty("BATTERY", False)
+        env.wait(1.0)
+        assert nodes["BATTERY"].emcy.active == [] and env.health["BATTERY"] == "ready"
+        hw.reboot("IR")
+        env.wait(1.0)
+        assert nodes["IR"].nmt.state == "OPERATIONAL" and env.health["IR"] == "ready"
+        sniffer.stop()
+        tap.shutdown()
+
+
+@pytest.mark.parametrize("board", sorted(NODES))
+def test_heartbeats_are_one_byte_on_the_wire(lab, board):
+    frames = []
+    with manual_lab(lab, seed=1, sniff=frames) as (env, hw):
+        env.wait(1.0)
+    ids = {0x700 + NODES[board]}
+    beats = [m for m in frames if m.arbitration_id in ids]
+    assert beats and all(len(m.data) == 1 and m.data[0] == 5 for m in beats)   # 5: operational

@@ -1,0 +1,244 @@
+"""What a new user hits first: the bus a run really uses, frame logs in every format, the line
+an error names, scenarios that would hang, tables too large to build, progress, plots, the
+warning for a distorting time scale, and the packaging basics."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import matplotlib
+import numpy as np
+import pytest
+
+import maggie_hw
+from maggie_hw.cli import faithful_scale, main
+from maggie_hw.errors import ScenarioError
+from maggie_hw.lab.buses import python_can_configuration
+from maggie_hw.scenario import parse_scenario
+from maggie_hw.service.config import load_config
+from maggie_hw.service.plots import _series, drives_figure, qvalue_figure, wellbeing_figure
+from maggie_hw.ui.progress import RunProgress
+
+from conftest import lab_text
+
+ROOT = Path(__file__).parent.parent
+
+
+# -- which bus ------------------------------------------------------------------------------
+@pytest.fixture
+def no_can_config(monkeypatch, tmp_path):
+    for k in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG", "CAN_INTERFACE_MAGGIE",
+              "CAN_CHANNEL_MAGGIE"):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setattr(can.util, "CONFIG_FILES", [str(tmp_path / "none.conf")])
+    return monkeypatch
+
+
+def test_python_cans_environment_chooses_the_bus(no_can_config, capsys):
+    assert python_can_configuration() == ({}, "")
+    no_can_config.setenv("CAN_INTERFACE", "socketcan")
+    no_can_config.setenv("CAN_CHANNEL", "can0")
+    config, source = python_can_configuration()
+    assert config["interface"] == "socketcan" and source == "CAN_INTERFACE, CAN_CHANNEL"
+    # maggie run then drives that bus, and says so first; with no SocketCAN here it fails clearly
+    assert main(["run", "--hours", "0.01", "--quiet"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == ("maggie run: the robot's bus, interface=socketcan channel=can0 "
+                      "(from CAN_INTERFACE, CAN_CHANNEL), time scale 1")
+    assert "cannot open the CAN bus" in err[-1]
+
+
+def test_can_conf_chooses_the_bus(no_can_config, tmp_path):
+    conf = tmp_path / "can.conf"
+    conf.write_text("[maggie]\ninterface = slcan\nchannel = /dev/maggie-can\nbitrate = 1000000\n")
+    no_can_config.setattr(can.util, "CONFIG_FILES", [str(conf)])
+    config, source = python_can_configuration()
+    assert (config["interface"], config["channel"]) == ("slcan", "/dev/maggie-can")
+    assert source == f"[maggie] of {conf}"
+
+
+def test_without_configuration_the_virtual_lab_says_so(no_can_config, capsys):
+    assert main(["run", "--hours", "0.01", "--quiet", "--json"]) == 0
+    assert capsys.readouterr().err.startswith("maggie run: the emulated lab on an in-process virtual bus")
+
+
+@pytest.mark.parametrize("ext", ["asc", "blf", "csv", "db", "log", "trc", "txt"])
+def test_every_frame_log_format_python_can_writes(tmp_path, capsys, ext, no_can_config):
+    path = tmp_path / f"frames.{ext}"
+    assert main(["run", "--hours", "0.02", "--quiet", "--json", "--can-log", str(path)]) == 0
+    assert capsys.readouterr().out.startswith('{"scenario": "lab"')          # results are not lost
+    if ext == "txt":
+        assert "ID:      701" in path.read_text() and "ID:      182" in path.read_text()
+    else:
+        ids = {m.arbitration_id for m in can.LogReader(str(path))}
+        assert {0x701, 0x182, 0x202} <= ids
+
+
+def test_a_log_format_that_needs_a_missing_package_is_one_line(tmp_path, capsys, no_can_config):
+    assert main(["run", "--hours", "0.01", "--quiet", "--can-log", str(tmp_path / "x.unknown")]) == 2
+    assert capsys.readouterr().err.splitlines()[-1].startswith("maggie: error: --can-log")
+
+
+# -- the line an error names ------------------------------------------------------------------
+def line_of(text, needle):
+    return text.splitlines().index(needle) + 1
+
+
+def test_errors_in_arrays_of_tables_name_their_own_line():
+    text = lab_text()
+    bad = text.replace("mean_s = 1200", "mean_s = -5")
+    with pytest.raises(ScenarioError) as e:
+        parse_scenario(bad, "lab.toml")
+    assert e.value.line == line_of(bad, "mean_s = -5")
+    second = text.rfind("value = 2.0")
+    bad = text[:second] + 'value = "two"' + text[second + len("value = 2.0"):]
+    with pytest.raises(ScenarioError) as e:
+        parse_scenario(bad, "lab.toml")
+    assert e.value.key == "stimuli[1].value" and e.value.line == line_of(bad, 'value = "two"')
+
+
+def test_a_toml_syntax_error_names_the_line_of_the_unclosed_bracket():
+    text = lab_text()
+    bad = text.replace('states = ["far", "near_off", "near_on"]', 'states = ["far", "near_off", "near_on"')
+    with pytest.raises(ScenarioError) as e:
+        parse_scenario(bad, "lab.toml")
+    assert e.value.line == line_of(bad, 'states = ["far", "near_off", "near_on"')
+
+
+def test_a_personality_typo_in_the_service_config_names_the_config_line(tmp_path):
+    cfg = tmp_path / "maggied.toml"
+    cfg.write_text('[maggied]\nhardware = "sim"\n\n[personality]\ngama = 0.9\n')
+    config = load_config(cfg)
+    from maggie_hw.scenario import load_scenario
+    with pytest.raises(Exception) as e:
+        load_scenario(config.scenario, config.personality, (config.source, config.text))
+    assert str(e.value).startswith(f"{cfg}:5: personality.gama: unknown key")
+
+
+# -- never a hang -------------------------------------------------------------------------------
+STILL = """[scenario]
+name = "still"
+[wellbeing]
+ideal = 10.0
+secure = 5.0
+[motivations]
+activation = 1.0
+order = ["m"]
+[drives.d]
+motivation = "m"
+weight = 0.1
+growth_per_minute = 1.0
+saturation = 10.0
+[objects.thing]
+states = ["a", "b"]
+[objects.thing.actions.flip]
+from = ["a"]
+duration_s = FLIP
+to = "b"
+[objects.thing.actions.rest]
+from = ["b"]
+duration_s = 0
+"""
+
+
+def test_a_world_where_time_cannot_pass_is_refused_or_stopped(tmp_path, capsys):
+    frozen = tmp_path / "frozen.toml"
+    frozen.write_text(STILL.replace("FLIP", "0"))
+    assert main(["simulate", "--scenario", str(frozen), "--quiet"]) == 2
+    assert "every action takes 0 s" in capsys.readouterr().err
+    stuck = tmp_path / "stuck.toml"                 # one step forward, then only a 0 s action
+    stuck.write_text(STILL.replace("FLIP", "10"))
+    assert main(["simulate", "--scenario", str(stuck), "--quiet", "--seeds", "1"]) == 2
+    assert "robot time stands still" in capsys.readouterr().err
+    storm = tmp_path / "storm.toml"
+    storm.write_text(STILL.replace("FLIP", "10") + '[[events]]\nname = "e"\nwhile = { thing = "b" }\n'
+                     'mean_s = 0.001\nset = { thing = "a" }\n')
+    assert main(["simulate", "--scenario", str(storm), "--quiet"]) == 2
+    assert "events[0].mean_s: expected a number >= 1" in capsys.readouterr().err
+
+
+def test_a_flat_table_too_large_to_build_is_one_line(tmp_path, capsys):
+    text = lab_text() + "".join(
+        f'\n[objects.lamp{k}]\nstates = ["off", "on"]\n[objects.lamp{k}.actions.switch_on_{k}]\n'
+        f'from = ["off"]\nduration_s = 10\nto = "on"\n' for k in range(40))
+    path = tmp_path / "lamps.toml"
+    path.write_text(text)
+    assert main(["simulate", "--scenario", str(path), "--policy", "flat", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "flat Q-learning needs a table of" in err[0]
+
+
+# -- progress and plots ---------------------------------------------------------------------------
+def test_progress_never_runs_past_its_total(capsys):
+    with RunProgress(100.0, label="robot-s") as p:
+        p.advance("a", 60)
+        p.advance("b", 60)                           # a phase's last step overruns its end
+        p.advance("c", 30)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[-1] == "[100/100 robot-s] b" and p.done == 100.0
+
+
+def rows_with_a_gap():
+    def row(t, d, wb, phase="explore", status="succeeded", reason=""):
+        return {"time_s": t, "duration_s": d, "wellbeing": wb, "wellbeing_after": wb - 1, "phase": phase,
+                "status": status, "reason": reason, "drives": {"boredom": 1.0, "calm": 2.0, "energy": 0.0},
+                "drives_after": {"boredom": 2.0, "calm": 3.0, "energy": 0.0}}
+    return [row(0, 60, 18), row(60, 30, 17, status="canceled", reason="e-stop"),
+            row(600, 60, 16, phase="exploit")]                  # paused for 510 s
+
+
+def test_lines_break_across_pauses():
+    t, v = _series(rows_with_a_gap(), lambda r: r["wellbeing"], lambda r: r["wellbeing_after"])
+    assert np.isnan(v).sum() == 1 and v[4] != v[4] and t[4] == 1.5      # the break, at 90 s
+
+
+def test_plots_have_titles_labels_one_scale_and_marks(lab):
+    from maggie_hw.decision.layout import ActionLayout
+    from maggie_hw.decision.qtables import ObjectQTables
+
+    tables = ObjectQTables(ActionLayout(lab), 1.0)
+    tables.tables[0][2, 0, 0] = 7.5
+    fig = qvalue_figure(tables, lab, "fun")
+    axes = [ax for ax in fig.axes if ax.axison]
+    assert axes[0].get_ylabel() == "Q-value"
+    assert len({ax.get_ylim() for ax in axes}) == 1                      # one scale for all panels
+    rows = rows_with_a_gap()
+    for fig in (wellbeing_figure(rows, lab, "oql"), drives_figure(rows, lab)):
+        ax = fig.axes[0]
+        assert ax.get_title() and ax.get_ylabel()
+        labels = ax.get_legend_handles_labels()[1]
+        assert {"no skill running (paused or e-stopped)", "e-stop", "exploit starts"} <= set(labels)
+        assert ax.get_legend().get_bbox_to_anchor().x0 > ax.get_position().x1 * fig.bbox.width - 1
+    matplotlib.pyplot.close("all")
+
+
+# -- time scale ---------------------------------------------------------------------------------
+def test_the_faithful_time_scale_by_hand():
+    # 5 % late at scale 2000: 1 % would be at 400
+    assert faithful_scale(2000, 0.05) == 400
+    assert faithful_scale(1000, 0.066) == 100 and faithful_scale(250, 0.0) == 250
+
+
+def test_a_distorting_time_scale_is_warned_about(capsys, no_can_config):
+    # at 100,000 robot-s per wall second even 0.1 ms of wall time per skill is 10 robot-s
+    assert main(["run", "--hours", "0.2", "--quiet", "--json", "--time-scale", "100000"]) == 0
+    captured = capsys.readouterr()
+    out = json.loads(captured.out)
+    assert out["lag"]["distorting"] and out["lag"]["skills"] > 0
+    assert "results are distorted" in captured.err
+
+
+# -- packaging ------------------------------------------------------------------------------------
+def test_packaging_basics(capsys):
+    assert "MIT License" in (ROOT / "LICENSE").read_text()
+    assert (Path(maggie_hw.__file__).parent / "py.typed").exists()
+    assert maggie_hw.__version__ in (ROOT / "CHANGELOG.md").read_text()
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"maggie-hw {maggie_hw.__version__}"
+    done = subprocess.run([sys.executable, "-m", "maggie_hw.cli", "--print-completion", "bash"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and "simulate" in done.stdout and "--scenario" in done.stdout
+
