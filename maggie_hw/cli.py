@@ -102,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="extra keyword for can.Bus, e.g. sleep_after_open=0 (repeatable)")
     run.add_argument("--policy", choices=POLICIES, default="oql", help="(default: oql)")
     _add_phases_and_output(run)
-    run.add_argument("--time-scale", type=_positive_float, default=None,
+    run.add_argument("--time-scale", type=_time_scale, default=None,
                      help="robot seconds per wall second (default: 1000 on the virtual lab, 1 on "
                           "a configured bus; give the same value to hardware-sim)")
     run.add_argument("--seed", type=int, default=0,
@@ -116,13 +116,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="Play the robot's hardware — base, battery board, IR board around the simulated "
                     "lab — until stopped (Ctrl-C or SIGTERM). With --slcan an slcan USB-CAN adapter "
                     "is emulated on a pseudo-terminal whose path is printed on stdout; the robot "
-                    "opens it with python-can's slcan interface. Otherwise the boards sit on the "
-                    "configured python-can bus.")
+                    "opens it with python-can's slcan interface; SIGUSR1 makes that adapter send "
+                    "one byte of line noise (0xFF), to try the robot's bus recovery. Otherwise "
+                    "the boards sit on the configured python-can bus.")
     _add_scenario(hw)
     hw.add_argument("--slcan", action="store_true", help="emulate an slcan adapter on a pty")
     hw.add_argument("-i", "--interface", help="python-can interface, without --slcan")
     hw.add_argument("-c", "--channel", help="python-can channel, without --slcan")
-    hw.add_argument("--time-scale", type=_positive_float, default=1.0,
+    hw.add_argument("--time-scale", type=_time_scale, default=1.0,
                     help="robot seconds per wall second, the same as the robot's (default: 1)")
     hw.add_argument("--seed", type=int, default=0,
                     help="seed of the lab, for the CD's random ends (default: 0)")
@@ -185,6 +186,19 @@ def _positive_float(text: str) -> float:
     value = float(text)
     if not value > 0:
         raise argparse.ArgumentTypeError(f"expected a number > 0, got {text}")
+    return value
+
+
+def _time_scale(text: str) -> float:
+    from maggie_hw.clock import time_scale_problem
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    problem = time_scale_problem(value)
+    if problem:
+        raise argparse.ArgumentTypeError(problem)
     return value
 
 
@@ -415,8 +429,10 @@ def cmd_hardware_sim(args: argparse.Namespace) -> int:
     world_seed, _ = seeds_for(args.seed)
     world = World(scenario, np.random.default_rng(world_seed))
     stop = threading.Event()
+    noise = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    signal.signal(signal.SIGUSR1, lambda *_: noise.set())
     buses: list[can.BusABC] = []
     notifiers: list[Dispatcher] = []
     adapter = None
@@ -439,8 +455,12 @@ def cmd_hardware_sim(args: argparse.Namespace) -> int:
         print(where, flush=True)
         print(f"maggie hardware-sim: lab boards on {where} (time scale {args.time_scale:g}); "
               "Ctrl-C to stop", file=sys.stderr, flush=True)
-        while not stop.wait(0.2):
-            pass
+        while not stop.wait(0.05):
+            if noise.is_set() and adapter is not None:
+                noise.clear()
+                adapter.line_noise()
+                print("maggie hardware-sim: one byte of line noise (0xFF) sent to the robot",
+                      file=sys.stderr, flush=True)
         hardware.stop_hardware()
     finally:
         for n in notifiers:

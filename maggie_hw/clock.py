@@ -298,7 +298,7 @@ class _ManualNotifier:
 
     def _error(self, exc: Exception) -> None:
         for listener in self.listeners:
-            if hasattr(listener, "on_error"):
+            with contextlib.suppress(NotImplementedError):      # can.Listener's "not handled"
                 listener.on_error(exc)
 
     def stop(self, timeout: float = 5.0) -> None:
@@ -336,6 +336,20 @@ class _ManualTicker:
         self._stopped = True
         if self._timer is not None:
             self._timer.cancel()
+
+
+MAX_TIME_SCALE = 100_000.0
+"""Beyond this a 30 s skill lasts less wall time than one trip through the loop: the robot's
+timing would be its own latency, not the scenario's."""
+
+
+def time_scale_problem(scale: float) -> str | None:
+    """Why ``scale`` cannot be a time scale, or None if it can."""
+    if not math.isfinite(scale) or scale <= 0:
+        return f"expected a finite number > 0, got {scale!r}"
+    if scale > MAX_TIME_SCALE:
+        return f"expected at most {MAX_TIME_SCALE:g} (robot seconds per wall second), got {scale!r}"
+    return None
 
 
 def make_clock(time_scale: float | None) -> Clock:

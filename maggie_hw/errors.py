@@ -32,6 +32,25 @@ class StateFileError(MaggieError):
     """A saved learning state is corrupt, truncated or belongs to another scenario."""
 
 
+class StateAccessError(MaggieError):
+    """The state directory cannot be used as it is: read-only, full, not a directory, or in
+    use by another service. Starting afresh would not help; the directory needs seeing to."""
+
+
+class StateWriteError(StateAccessError):
+    """Writing the state failed (disk full, an I/O error). What was durable stays durable;
+    the write that failed left nothing behind and can be tried again."""
+
+    def __init__(self, message: str, disk_full: bool) -> None:
+        super().__init__(message)
+        self.disk_full = disk_full
+
+
+class HardwareUnavailable(MaggieError):
+    """The robot's hardware cannot be reached now (adapter unplugged, boards silent): worth
+    trying again later, unlike a configuration error."""
+
+
 class InfeasibleActionError(MaggieError):
     """An action was asked for in a state where the scenario does not allow it."""
 

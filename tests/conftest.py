@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from importlib import resources
 from pathlib import Path
 
@@ -89,3 +90,29 @@ class _Recorder(can.Listener):
 
     def on_message_received(self, msg: can.Message) -> None:
         self.out.append(msg)
+
+
+class Done:
+    """What a run of ``maggied`` in this process left: its exit status and its output."""
+
+    def __init__(self, returncode: int, stderr: str, stdout: str) -> None:
+        self.returncode, self.stderr, self.stdout = returncode, stderr, stdout
+
+
+@pytest.fixture
+def maggied(capsys):
+    """``maggied ARGS`` in this process (its signal handlers put back afterwards)."""
+    from maggie_hw.service.daemon import main
+
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+
+    def run(*argv):
+        capsys.readouterr()
+        try:
+            rc = main([str(a) for a in argv])
+        finally:
+            for sig, handler in saved.items():
+                signal.signal(sig, handler)
+        out = capsys.readouterr()
+        return Done(rc, out.err, out.out)
+    return run

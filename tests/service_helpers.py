@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import queue
 import signal
@@ -9,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+import zlib
 from pathlib import Path
 
 
@@ -23,11 +25,11 @@ def write_config(directory: Path, **overrides) -> Path:
 
 
 class Daemon:
-    def __init__(self, config: Path, *extra: str, env: dict | None = None) -> None:
+    def __init__(self, config: Path, *extra: str, env: dict | None = None, preexec_fn=None) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "maggie_hw.service.daemon", "--config", str(config), *extra],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            env={**os.environ, **(env or {})})
+            env={**os.environ, **(env or {})}, preexec_fn=preexec_fn)
         self.lines: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.seen: list[str] = []
         threading.Thread(target=self._read, daemon=True).start()
@@ -84,3 +86,58 @@ def run_to_end(config: Path, *extra: str, timeout: float = 300) -> subprocess.Co
 
 def durable_indices(lines: list[str]) -> list[int]:
     return [int(x.split()[1]) for x in lines if x.startswith("durable ")]
+
+
+def wait_until(predicate, timeout=60.0):
+    """Poll ``predicate`` until it holds; the timeout is a ceiling for a stuck service, far
+    above what any machine needs, never a window the test depends on."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def journal_entries(path: Path) -> list[dict]:
+    """Every update of a journal, each line's CRC checked, every line complete."""
+    lines = path.read_bytes().split(b"\n")
+    assert lines[-1] == b""                                  # every line complete
+    out = []
+    for raw in lines[1:-1]:
+        crc, body = raw.decode().split(" ", 1)
+        assert int(crc, 16) == zlib.crc32(body.encode())
+        out.append(json.loads(body))
+    return out
+
+
+def check_replay(scenario, state_dir: Path) -> list[dict]:
+    """The journal's updates are 0, 1, 2 ...; replayed from the initial tables they give the
+    logged values bit for bit and the snapshot's tables; every update has exactly one row
+    in the decision log. Returns the entries."""
+    import numpy as np
+
+    from maggie_hw.decision.layout import ActionLayout
+    from maggie_hw.decision.learning import oql_update
+    from maggie_hw.decision.qtables import ObjectQTables, load_tables
+    from maggie_hw.service.decision_log import DecisionLog
+
+    entries = journal_entries(state_dir / "journal.jsonl")
+    assert [e["index"] for e in entries] == list(range(len(entries)))
+    replay = ObjectQTables(ActionLayout(scenario), scenario.personality.initial_q)
+    for e in entries:
+        before, after = oql_update(replay, e["action"], e["inner"], tuple(e["states"]), e["reward"],
+                                   e["inner_next"], tuple(e["states_next"]), e["alpha"],
+                                   scenario.personality.gamma)
+        assert (before, after) == (e["q_before"], e["q_after"])
+    saved = ObjectQTables(ActionLayout(scenario), 1.0)
+    header = load_tables(saved, state_dir / "qtables.npz")
+    if header["updates"] == len(entries):
+        assert all(np.array_equal(a, b) for a, b in zip(replay.tables, saved.tables))
+    log = DecisionLog(state_dir / "decisions.sqlite", create=False)
+    try:
+        indices = [r["update_index"] for r in log.rows() if r["update_index"] is not None]
+    finally:
+        log.close()
+    assert sorted(indices) == list(range(len(entries)))
+    return entries

@@ -57,6 +57,27 @@ def test_systemd_analyze_verify(tmp_path):
     assert "maggied.service" not in done.stderr, done.stderr     # no warning about the unit
 
 
+def test_unit_restarts_while_the_adapter_is_away_never_on_a_configuration_error():
+    units = unit_sections(UNIT)
+    u = units["Service"]
+    assert u["Restart"] == "on-failure" and u["RestartPreventExitStatus"].split() == ["2"]
+    assert units["Unit"]["StartLimitIntervalSec"] == "0"       # no start limit to run into
+    assert int(u["LimitNOFILE"]) >= 1024
+
+
+def test_unit_exposure_is_low(tmp_path):
+    tool = shutil.which("systemd-analyze")
+    if tool is None:
+        pytest.skip("systemd-analyze is not installed on this machine")
+    unit = tmp_path / "maggied.service"
+    unit.write_text(UNIT.read_text())
+    done = subprocess.run([tool, "security", "--offline=yes", str(unit)], capture_output=True,
+                          text=True)
+    found = re.search(r"Overall exposure level for maggied\.service: (\d+\.\d+)", done.stdout)
+    assert found, done.stdout + done.stderr
+    assert float(found.group(1)) <= 1.5, done.stdout
+
+
 TOKEN = re.compile(r'\s*([A-Za-z_]+(?:\{[^}]+\})?)\s*(==|!=|\+=|-=|:=|=)\s*"([^"]*)"\s*(,|$)')
 MATCH_KEYS = {"ACTION", "SUBSYSTEM", "SUBSYSTEMS", "KERNEL", "KERNELS", "DRIVERS", "ATTR", "ATTRS",
               "ENV", "TAG"}

@@ -9,43 +9,63 @@ import zlib
 import numpy as np
 import pytest
 
-from maggie_hw.decision.layout import ActionLayout
-from maggie_hw.decision.learning import oql_update
-from maggie_hw.decision.qtables import ObjectQTables, load_tables
+from service_helpers import Daemon, check_replay, durable_indices, journal_entries, run_to_end, write_config
 
-from service_helpers import Daemon, durable_indices, run_to_end, write_config
-
-KILLS = 22
+KILLS = 22                  # at random moments, in the default suite
+SNAPSHOT_KILLS = 3          # aimed at snapshot writes, in the default suite
+SLOW_KILLS, SLOW_SNAPSHOT_KILLS = 100, 20   # pytest -m slow: each snapshot kill confirmed
 
 
-def journal_entries(path):
-    lines = path.read_bytes().split(b"\n")
-    assert lines[-1] == b""                                  # every line complete
-    out = []
-    for raw in lines[1:-1]:
-        crc, body = raw.decode().split(" ", 1)
-        assert int(crc, 16) == zlib.crc32(body.encode())
-        out.append(json.loads(body))
-    return out
+def orphans(state_dir):
+    return sorted(state_dir.glob(".qtables.npz.*.tmp"))
 
 
-def test_sigkill_at_random_moments_loses_no_completed_update(lab, tmp_path):
-    config = write_config(tmp_path)
-    journal = tmp_path / "state" / "journal.jsonl"
+def kill_during_snapshot(d, state_dir, ceiling_s=0.2):
+    """SIGKILL the moment a snapshot's temp file exists (the service prints "durable N" just
+    before it snapshots). True if the kill left the temp file behind: it landed mid-write."""
+    d.wait_for("durable ")
+    end = time.monotonic() + ceiling_s
+    while not orphans(state_dir) and time.monotonic() < end:
+        pass
+    d.kill()
+    return bool(orphans(state_dir))
+
+
+def kill_and_restart(lab, tmp_path, kills, snapshot_kills, require_snapshot_hits=False):
+    """Lives of the service ended by SIGKILL — at random moments, then aimed at snapshot
+    writes — each restart resuming where the durable updates end; then a clean end and the
+    replay check. Returns (resumed points, snapshot kills that landed mid-write)."""
+    config = write_config(tmp_path, snapshot_every="7")
+    state_dir = tmp_path / "state"
+    journal = state_dir / "journal.jsonl"
     rng = random.Random(20261213)
     last_durable = -1
     resumed = []
     waited = 0
-    for life in range(KILLS):
+    hits = attempts = 0
+
+    def start():
         d = Daemon(config, "--print-updates")
         first = d.wait_for("maggied ")
         at = int(first.split("resumed at update ")[1].split()[0])
         # nothing that was reported durable before the kill is missing after it
-        assert at >= last_durable + 1, (life, at, last_durable)
+        assert at >= last_durable + 1, (at, last_durable)
         if journal.exists():
             assert at == len(journal_entries(journal))
         resumed.append(at)
         d.wait_for("maggied: ready")
+        assert not orphans(state_dir)            # a snapshot a kill interrupted is cleaned up
+        return d, at
+
+    def after_kill(d, at):
+        nonlocal last_durable
+        seen = durable_indices(d.drain())
+        if seen:
+            assert seen == list(range(seen[0], seen[-1] + 1)) and seen[0] == at
+            last_durable = seen[-1]
+
+    for _ in range(kills):
+        d, at = start()
         # a random moment: after a random number of durable updates, then a random delay
         # (so the kill lands anywhere in a step: skill, update, journal write, snapshot)
         k = rng.randint(1, 4)
@@ -54,36 +74,41 @@ def test_sigkill_at_random_moments_loses_no_completed_update(lab, tmp_path):
             d.wait_for("durable ")
         time.sleep(rng.uniform(0.0, 0.05))
         d.kill()
-        seen = durable_indices(d.drain())
-        if seen:
-            assert seen == list(range(seen[0], seen[-1] + 1)) and seen[0] == at
-            last_durable = seen[-1]
+        after_kill(d, at)
+    config.write_text(config.read_text().replace("snapshot_every = 7", "snapshot_every = 1"))
+    while (hits < snapshot_kills if require_snapshot_hits else attempts < snapshot_kills):
+        assert attempts < 20 * max(snapshot_kills, 1), f"only {hits} of {attempts} kills mid-snapshot"
+        d, at = start()
+        attempts += 1
+        waited += 1
+        hits += kill_during_snapshot(d, state_dir)
+        after_kill(d, at)
     # the last life ends cleanly, and the service went on learning across all of them
-    d = Daemon(config, "--print-updates")
-    first = d.wait_for("maggied ")
-    assert int(first.split("resumed at update ")[1].split()[0]) >= last_durable + 1
-    d.wait_for("maggied: ready")
+    d, _ = start()
     d.wait_for("durable ")
     assert d.terminate() == 0
-    entries = journal_entries(journal)
-    assert [e["index"] for e in entries] == list(range(len(entries)))
+    entries = check_replay(lab, state_dir)
     assert len(entries) >= waited + 1 and resumed == sorted(resumed) and resumed[-1] > resumed[1]
-    # replay every completed update from the initial tables: the same numbers, bit for bit
-    replay = ObjectQTables(ActionLayout(lab), lab.personality.initial_q)
-    for e in entries:
-        before, after = oql_update(replay, e["action"], e["inner"], tuple(e["states"]), e["reward"],
-                                   e["inner_next"], tuple(e["states_next"]), e["alpha"],
-                                   lab.personality.gamma)
-        assert (before, after) == (e["q_before"], e["q_after"])
-    saved = ObjectQTables(ActionLayout(lab), 1.0)
-    header = load_tables(saved, tmp_path / "state" / "qtables.npz")
-    assert header["updates"] == len(entries)
-    assert all(np.array_equal(a, b) for a, b in zip(replay.tables, saved.tables))
     # the schedule resumed too: alpha follows the update count across every restart
     from maggie_hw.decision.schedule import explore_alpha
     for e in entries:
         if e["phase"] == "explore":
             assert e["alpha"] == explore_alpha(e["index"], lab.personality.explore)
+    return resumed, hits, attempts
+
+
+def test_sigkill_at_random_moments_loses_no_completed_update(lab, tmp_path):
+    kill_and_restart(lab, tmp_path, KILLS, SNAPSHOT_KILLS)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(3600)
+def test_sigkill_100_random_and_20_mid_snapshot(lab, tmp_path):
+    """``pytest -m slow``: the README's figure."""
+    resumed, hits, attempts = kill_and_restart(lab, tmp_path, SLOW_KILLS, SLOW_SNAPSHOT_KILLS,
+                                               require_snapshot_hits=True)
+    print(f"\n{SLOW_KILLS} random SIGKILLs and {hits} mid-snapshot ({attempts} aimed), "
+          f"{len(resumed)} restarts: nothing durable lost, tables equal to the journal's replay")
 
 
 @pytest.fixture
@@ -96,7 +121,9 @@ def state(tmp_path):
 
 
 def files(directory):
-    return {p.name: p.read_bytes() for p in sorted(directory.iterdir()) if p.is_file()}
+    """The state files (the lock names whoever last held it: not state)."""
+    return {p.name: p.read_bytes() for p in sorted(directory.iterdir())
+            if p.is_file() and p.name != "maggied.lock"}
 
 
 def refuse(config, directory, *expected):
@@ -153,6 +180,93 @@ def test_fresh_flag_keeps_the_old_state_aside(state):
     assert "resumed at update 0" in done.stdout
     kept = [p for p in d.iterdir() if p.name.startswith("journal.jsonl.old-")]
     assert len(kept) == 1 and kept[0].read_bytes() == b"garbage\n"
+
+
+def test_a_complete_last_line_without_its_newline_is_kept(lab, state, maggied):
+    """Its CRC holds: the update completed, only the newline is missing. With the snapshot
+    covering it, dropping it would leave a journal shorter than the snapshot, for good."""
+    config, d = state
+    journal = d / "journal.jsonl"
+    data = journal.read_bytes()
+    updates = data.count(b"\n") - 1
+    journal.write_bytes(data[:-1])
+    done = maggied("--config", config, "--hours", "0.4")
+    assert done.returncode == 0, done.stderr
+    assert f"resumed at update {updates} " in done.stdout and "lacked its newline" in done.stderr
+    assert len(check_replay(lab, d)) > updates
+
+
+def test_a_torn_tail_is_cut_only_after_the_whole_journal_is_checked(state, maggied):
+    """A foreign journal (another scenario's header) with a partial last line: refused, and
+    not one byte shorter."""
+    config, d = state
+    journal = d / "journal.jsonl"
+    lines = journal.read_bytes().split(b"\n")
+    header = json.loads(lines[0].split(b" ", 1)[1])
+    header["scenario_digest"] = "0" * 64
+    body = json.dumps(header, separators=(",", ":"), sort_keys=True)
+    lines[0] = f"{zlib.crc32(body.encode()):08x} {body}".encode()
+    journal.write_bytes(b"\n".join(lines) + b'0badc0de {"index": ')
+    before = files(d)
+    done = maggied("--config", config, "--hours", "0.4")
+    assert done.returncode == 2 and "journal of scenario" in done.stderr
+    assert files(d) == before
+
+
+def test_a_snapshot_of_another_run_is_refused(state, tmp_path, maggied):
+    """Another run's tables, their update count set to this run's: the journal digest they
+    carry is not this journal's."""
+    config, d = state
+    other_dir = tmp_path / "other"
+    other_dir.mkdir()
+    other = write_config(other_dir, seed="6")
+    assert maggied("--config", other, "--hours", "0.3").returncode == 0
+    mine = load_header(d / "qtables.npz")
+    with np.load(other_dir / "state" / "qtables.npz") as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    theirs = json.loads(arrays["header"].tobytes())
+    theirs["updates"] = mine["updates"]
+    arrays["header"] = np.frombuffer(json.dumps(theirs).encode(), dtype=np.uint8)
+    with open(d / "qtables.npz", "wb") as f:
+        np.savez(f, **arrays)
+    refuse_here = maggied("--config", config, "--hours", "0.4")
+    assert refuse_here.returncode == 2
+    assert "not those of the journal" in refuse_here.stderr and "--fresh" in refuse_here.stderr
+
+
+def load_header(path):
+    with np.load(path) as npz:
+        return json.loads(npz["header"].tobytes())
+
+
+def test_an_orphan_snapshot_temp_file_is_cleaned(state, maggied):
+    config, d = state
+    orphan = d / ".qtables.npz.k1ll3d.tmp"
+    orphan.write_bytes(b"half a snapshot")
+    done = maggied("--config", config, "--hours", "0.4")
+    assert done.returncode == 0 and not orphan.exists() and str(orphan) in done.stderr
+
+
+def test_a_step_whose_update_a_crash_kept_from_the_journal_is_marked(lab, state, maggied):
+    """The row is written before the update's journal line: a kill between them leaves a row
+    naming update N with no update N on disk. The restart marks it, and the next update N
+    is the only one of that index."""
+    config, d = state
+    journal = d / "journal.jsonl"
+    (d / "qtables.npz").unlink()
+    lines = journal.read_bytes().split(b"\n")
+    journal.write_bytes(b"\n".join(lines[:-2]) + b"\n")     # the last update never made it
+    kept = len(lines) - 3
+    done = maggied("--config", config, "--hours", "0.4")
+    assert done.returncode == 0, done.stderr
+    assert f"resumed at update {kept} " in done.stdout and "marked so" in done.stderr
+    check_replay(lab, d)                          # one row per update, none left over
+    from maggie_hw.service.decision_log import LOST_UPDATE, DecisionLog
+    log = DecisionLog(d / "decisions.sqlite", create=False)
+    try:
+        assert sum(r["reason"].endswith(LOST_UPDATE) for r in log.rows()) == 1
+    finally:
+        log.close()
 
 
 @pytest.mark.parametrize("text, message", [

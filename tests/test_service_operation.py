@@ -5,14 +5,13 @@ import json
 import os
 import socket
 import stat
-import time
 
 import pytest
 
 from maggie_hw.cli import main
 from maggie_hw.service.control import request
 
-from service_helpers import Daemon, run_to_end, write_config
+from service_helpers import Daemon, run_to_end, wait_until, write_config
 
 
 def ask(path, payload):
@@ -25,17 +24,6 @@ def status(path):
 
 def updates(path):
     return status(path)["updates"]
-
-
-def wait_until(predicate, timeout=60.0):
-    """Poll ``predicate`` until it holds; the timeout is a ceiling for a stuck service, far
-    above what any machine needs, never a window the test depends on."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def idle_for(sock, robot_s):
@@ -98,7 +86,8 @@ def test_estop_latches_until_released(daemon):
     d, sock, state = daemon
     assert wait_until(lambda: updates(sock) > 2)
     assert ask(sock, {"cmd": "estop"}) == {"ok": True, "estop": True}
-    assert wait_until(lambda: status(sock)["skill"] is None)     # the running skill is canceled
+    # the running skill is canceled (a status of between two skills is no proof of it)
+    assert wait_until(lambda: status(sock)["estop"] and status(sock)["skill"] is None)
     st = status(sock)
     assert st["estop"] and st["state"] == "estop"
     n = st["updates"]

@@ -44,6 +44,11 @@ class ObjectQTables:
         for i, o in enumerate(self.layout.scenario.objects):
             self.tables[i][...] = arrays[f"q_{o.name}"]
 
+    def fill(self, q: float) -> None:
+        """Every entry back to ``q`` (the initial tables)."""
+        for t in self.tables:
+            t.fill(q)
+
     def best(self, obj: int, inner: int, state: int) -> float:
         """max_a Q_obj(inner, state, a) over the feasible actions; 0 with none (DESIGN §2)."""
         feasible = self.layout.local_feasible[obj][state]
@@ -76,6 +81,9 @@ class FlatQTable:
 
     def set_arrays(self, arrays: dict[str, np.ndarray]) -> None:
         self.table[...] = arrays["q_flat"]
+
+    def fill(self, q: float) -> None:
+        self.table.fill(q)
 
     def best(self, inner: int, states: tuple[int, ...]) -> float:
         feasible = self.layout.feasible(states)

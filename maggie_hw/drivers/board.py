@@ -67,9 +67,6 @@ class BoardDriver(can.Listener):
             return
         handler(values, self.clock.bus_now())
 
-    def on_error(self, exc: Exception) -> None:
-        self.sink(BusFault("listener_error", f"{self.board}: {exc}", self.clock.bus_now()))
-
     # -- supervision ------------------------------------------------------------------
     def _on_heartbeat(self, values: dict[str, Any], t: float) -> None:
         state = values["NodeState"]

@@ -58,7 +58,7 @@ class SoundLevel:
 
 @dataclass(frozen=True)
 class BusFault:
-    kind: str              # error_frame, send_failed, listener_error
+    kind: str              # error_frame, send_failed, read_error, bus_failing
     detail: str
     t: float
 

@@ -21,9 +21,15 @@ class PcHeartbeat:
         self.period_s = codec.cycle_s("PC_Heartbeat")
         self._task: PeriodicTask | None = None
 
-    def start_beating(self) -> None:
+    @property
+    def beating(self) -> bool:
+        return self._task is not None
+
+    def start_beating(self, announce: bool = True) -> None:
+        """Heartbeats from now on, after a boot-up one if ``announce``."""
         if self._task is None:
-            self.bus.send(self.codec.encode("PC_Heartbeat", NodeState="boot_up"))
+            if announce:
+                self.bus.send(self.codec.encode("PC_Heartbeat", NodeState="boot_up"))
             msg = self.codec.encode("PC_Heartbeat", NodeState="operational")
             self._task = self.clock.send_periodic(self.bus, msg, self.period_s)
 

@@ -18,7 +18,7 @@ from typing import Any
 import can
 
 from maggie_hw.clock import Clock
-from maggie_hw.errors import ConfigError
+from maggie_hw.errors import ConfigError, HardwareUnavailable
 from maggie_hw.lab.virtual import open_virtual_lab
 from maggie_hw.scenario.model import Scenario
 
@@ -83,11 +83,14 @@ def open_configured_bus(interface: str | None = None, channel: str | None = None
         kwargs["channel"] = channel
     if bitrate:
         kwargs["bitrate"] = bitrate
+    where = ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
     try:
         return can.Bus(config_context=CONTEXT, **kwargs)
-    except (can.CanError, ValueError, OSError, ImportError) as exc:
-        where = ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
+    except (can.CanInterfaceNotImplementedError, ValueError, TypeError, ImportError) as exc:
         raise ConfigError(f"cannot open the CAN bus ({where}): {exc}") from None
+    except (can.CanError, OSError) as exc:
+        # the configuration is fine, the device is not there (yet): worth trying again
+        raise HardwareUnavailable(f"cannot open the CAN bus ({where}): {exc}") from None
 
 
 def open_robot_bus(stack: contextlib.ExitStack, scenario: Scenario, clock: Clock, seed: int,

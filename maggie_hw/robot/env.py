@@ -33,7 +33,7 @@ from maggie_hw.decision.drives import Drives
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.drivers.events import READY, RESET, BoardHealth, BusFault, Event, Wakeup
-from maggie_hw.errors import MaggieError
+from maggie_hw.errors import HardwareUnavailable, MaggieError
 from maggie_hw.fsm.objects import ObjectMachines
 from maggie_hw.fsm.skill import SkillRun
 from maggie_hw.loop.metrics import PhaseMetrics
@@ -49,8 +49,12 @@ SUPERVISION_SLACK_S = 1e-6   # bus time past a deadline at which to look again
 INACTIVE = "inactive after a battery depletion"
 
 
-class BoardsNotReady(MaggieError):
+class BoardsNotReady(HardwareUnavailable):
     """The boards did not all send operational heartbeats in time."""
+
+
+class ResetCancelled(MaggieError):
+    """``request_cancel`` came while ``reset`` was waiting for the boards (e.g. SIGTERM)."""
 
 
 class Lag:
@@ -123,12 +127,15 @@ class RobotEnv:
         """Wait for every board to be ready and for their first status; start the drives at 0.
 
         ``seed`` is accepted for the interface's sake: the robot's world is not seeded.
-        ``timeout_s`` is bus (wall) time."""
+        ``timeout_s`` is bus (wall) time; ``request_cancel`` (from any thread) ends the wait
+        at once with ResetCancelled."""
         self.drivers.pc.start_beating()
         deadline = self.clock.bus_now() + timeout_s
         while not (all(h == READY for h in self.health.values())
                    and self.drivers.battery.status is not None and self.drivers.base.status is not None
                    and self.drivers.ir.sound_db is not None):
+            if self._cancel_reason is not None:
+                raise ResetCancelled(f"stopped while waiting for the boards ({self._cancel_reason})")
             if self.clock.bus_now() > deadline:
                 boards = ", ".join(f"{b} {h}" for b, h in self.health.items())
                 raise BoardsNotReady(f"boards not ready after {timeout_s:.1f} s: {boards}")

@@ -39,6 +39,19 @@ class RobotDrivers:
     def listeners(self) -> list[can.Listener]:
         return [self.base, self.battery, self.ir, self.monitor]
 
+    def rebind(self, bus: can.BusABC) -> None:
+        """Carry on over ``bus`` (a reopened bus): every driver sends on it from now on, and
+        the PC heartbeat goes on there, without a boot-up — this software did not restart."""
+        beating = self.pc.beating
+        self.pc.stop_beating()
+        self.bus = bus
+        for driver in self.boards.values():
+            driver.bus = bus
+        self.pc.bus = bus
+        self.monitor.reset()
+        if beating:
+            self.pc.start_beating(announce=False)
+
     def poll(self) -> None:
         """Heartbeat supervision of every board."""
         for board in self.boards.values():

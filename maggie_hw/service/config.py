@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from maggie_hw.clock import MAX_TIME_SCALE
 from maggie_hw.decision.policies import LEARNING_POLICIES
 from maggie_hw.errors import ConfigFileError
 from maggie_hw.tomlfile import TomlChecker, read_toml
@@ -86,7 +87,8 @@ def load_config(path: str | Path | None) -> ServiceConfig:
         policy=check.choice(m, "policy", key, LEARNING_POLICIES, d.policy),
         hardware=check.choice(m, "hardware", key, HARDWARE, d.hardware),
         state_dir=a_path("state_dir", d.state_dir), socket=a_path("socket", d.socket),
-        time_scale=check.number(m, "time_scale", key, default=d.time_scale, positive=True),
+        time_scale=check.number(m, "time_scale", key, default=d.time_scale, positive=True,
+                                maximum=MAX_TIME_SCALE),
         snapshot_every=check.integer(m, "snapshot_every", key, d.snapshot_every),
         seed=check.integer(m, "seed", key, d.seed),
         auto_exploit=check.boolean(m, "auto_exploit", key, d.auto_exploit),

@@ -5,12 +5,23 @@ Every completed update is on disk before the next skill starts; every step is a 
 decision log; the control socket lets an operator watch and steer; systemd hears READY once
 the boards answer, WATCHDOG from the loop itself, and STATUS with what the robot is doing.
 SIGTERM cancels the running skill, halts the base, writes a snapshot and exits 0.
+
+It holds — finishes the running skill, starts no other, keeps serving the socket and the
+watchdog — while an operator paused it or engaged the e-stop, while the state cannot be
+written (disk full: tried again every second, resumed when it can be), while its bus is
+being reopened, and while any board is not ready. One service per state directory (an
+exclusive lock), one per socket (a live socket is never taken over).
+
+Exit status: 0 stopped when told; 2 a configuration or state problem that a restart cannot
+fix (one line on stderr says which file and what); 75 (EX_TEMPFAIL) the hardware cannot be
+reached now — the unit restarts on that, never on 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import signal
 import sys
 import threading
@@ -19,27 +30,45 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 
 from maggie_hw import __version__
-from maggie_hw.clock import make_clock
-from maggie_hw.decision.agent import Agent
+from maggie_hw.clock import make_clock, time_scale_problem
+from maggie_hw.decision.agent import Agent, LearningUpdate
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.qtables import ObjectQTables
-from maggie_hw.errors import ConfigError, MaggieError, StateFileError
-from maggie_hw.lab.buses import open_robot_bus
-from maggie_hw.lab.session import robot_on_bus
+from maggie_hw.drivers.events import READY
+from maggie_hw.errors import (
+    ConfigError,
+    HardwareUnavailable,
+    MaggieError,
+    StateAccessError,
+    StateFileError,
+    StateWriteError,
+)
+from maggie_hw.lab.buses import open_configured_bus
+from maggie_hw.lab.link import UP, BusLink
+from maggie_hw.lab.virtual import open_virtual_lab
 from maggie_hw.loop.step import Step, take_step
-from maggie_hw.robot.env import RobotEnv
+from maggie_hw.robot.env import ResetCancelled, RobotEnv
+from maggie_hw.robot.stack import RobotDrivers
 from maggie_hw.scenario import load_scenario
 from maggie_hw.service.config import ServiceConfig, load_config
 from maggie_hw.service.control import ControlServer
 from maggie_hw.service.decision_log import DecisionLog
 from maggie_hw.service.journal import LearningStore
+from maggie_hw.service.lock import StateLock
 from maggie_hw.service.notify import SystemdNotifier
+from maggie_hw.wiring import LAB_WIRING
 
 DECISION_LOG = "decisions.sqlite"
 STATUS_EVERY_S = 0.25
+RETRY_WALL_S = 1.0           # between tries of a state write that failed
+HOLD_WALL_S = 0.05           # wall time of one pump while holding
+BOARDS_TIMEOUT_S = 10.0      # for the boards to answer at start
+EXIT_USAGE = 2
+EXIT_TEMPFAIL = 75           # sysexits.h EX_TEMPFAIL: try again later
 
 
 class Service:
@@ -58,59 +87,101 @@ class Service:
         self._requests: list[tuple[str, Any, threading.Event, dict[str, Any]]] = []
         self._last_status = 0.0
         self.env: RobotEnv | None = None
-        self._holding = False          # the loop is holding (paused or e-stopped), no skill runs
+        self.link: BusLink | None = None
+        self._holding = False          # the loop is holding, no skill runs
+        self._hold = ""                # why, when it is not the operator's pause or e-stop
+        # state writes that failed and wait to be tried again: the rows first, then the update
+        self._pending_rows: list[dict[str, Any]] = []
+        self._pending_update: tuple[LearningUpdate, str, float, float] | None = None
+        self._write_error: StateWriteError | None = None
+        self._write_failed_at = 0.0
+        self._next_retry = 0.0
 
     # -- state ----------------------------------------------------------------------------
-    def _open_state(self) -> tuple[Agent, LearningStore]:
+    def _open_state(self) -> tuple[Agent, LearningStore, DecisionLog]:
         state_dir = Path(self.cfg.state_dir)
-        state_dir.mkdir(parents=True, exist_ok=True)
+        prepare_state_dir(state_dir)
+        self.state_lock = StateLock(state_dir)
+        self.state_lock.acquire()
         probe = Agent(self.scenario, self.cfg.policy, np.random.default_rng(0))
         store = LearningStore(state_dir, probe, self.cfg.snapshot_every)
+        if self.print_updates:
+            store.on_durable = lambda index: print(f"durable {index}", flush=True)
         if self.fresh and store.exists():
-            moved = store.set_aside(time.strftime("%Y%m%dT%H%M%S"))
+            try:
+                moved = store.set_aside(time.strftime("%Y%m%dT%H%M%S"))
+            except OSError as exc:
+                raise StateAccessError(f"{state_dir}: cannot set the old state aside: "
+                                       f"{exc.strerror}") from None
             print("maggied: --fresh: previous state kept as " + ", ".join(map(str, moved)),
                   file=sys.stderr)
         progress = store.open()
         # A fresh random stream per life of the service, reproducible from seed and progress.
         probe.rng = np.random.default_rng([self.cfg.seed, progress.updates])
-        return probe, store
+        log = DecisionLog(state_dir / DECISION_LOG, self.scenario.name, policy=probe.policy.name)
+        lost = log.forget_updates_from(progress.updates)
+        if lost:
+            print(f"maggied: {log.path}: {lost} step(s) whose update a crash kept from the journal "
+                  "are marked so", file=sys.stderr)
+        return probe, store, log
 
     # -- the loop ---------------------------------------------------------------------------
     def run(self) -> int:
-        agent, store = self._open_state()
-        self.agent, self.store = agent, store
+        agent, store, log = self._open_state()
+        self.agent, self.store, self.log = agent, store, log
         print(f"maggied {__version__}: scenario {self.scenario.name}, policy {agent.policy.name}, "
               f"resumed at update {store.progress.updates} ({store.replayed} replayed from the journal), "
               f"phase {agent.phase}", flush=True)
-        log = DecisionLog(Path(self.cfg.state_dir) / DECISION_LOG, self.scenario.name,
-                          policy=agent.policy.name)
         control = ControlServer(self.cfg.socket, self._handle_request)
         try:
             with contextlib.ExitStack() as stack:
+                stack.callback(self.state_lock.release)
                 stack.callback(store.close)
                 stack.callback(log.close)
-                env = self.env = stack.enter_context(self._open_robot(stack))
-                env.on_pump = self._on_pump
                 control.start_serving()
                 stack.callback(control.stop_serving)
-                obs, _ = env.reset(timeout_s=10.0)
+                env = self.env = self._open_robot(stack)
+                env.on_pump = self._on_pump
+                if self.stop.is_set():
+                    env.request_cancel("service stopping")
+                try:
+                    obs, _ = env.reset(timeout_s=BOARDS_TIMEOUT_S)
+                except ResetCancelled:
+                    print("maggied: stopped before the boards were ready", flush=True)
+                    return 0
                 self._publish(obs)
                 self.notifier.ready(self._status_line())
                 print("maggied: ready", flush=True)
                 self._loop(env, agent, store, log, obs)
-                store.snapshot()
+                self._final_snapshot()
                 self.notifier.stopping()
         finally:
             self.notifier.close()
         print(f"maggied: stopped at update {store.progress.updates}", flush=True)
         return 0
 
-    def _open_robot(self, stack: contextlib.ExitStack) -> contextlib.AbstractContextManager[RobotEnv]:
-        cfg = self.cfg
-        clock = make_clock(cfg.time_scale)
-        bus = open_robot_bus(stack, self.scenario, clock, cfg.seed,
-                             None if cfg.hardware == "sim" else cfg.bus)
-        return robot_on_bus(self.scenario, bus, clock)
+    def _open_robot(self, stack: contextlib.ExitStack) -> RobotEnv:
+        """The drivers on the robot's bus — kept by a BusLink that reopens it when its reads
+        keep failing — and the robot adapter over them."""
+        cfg, clock = self.cfg, make_clock(self.cfg.time_scale)
+        if cfg.hardware == "sim":
+            lab = stack.enter_context(open_virtual_lab(self.scenario, clock, cfg.seed))
+            bus, owns = lab.robot_bus, False
+
+            def reopen() -> can.BusABC:
+                return can.Bus(interface="virtual", channel=lab.channel)
+        else:
+            options = dict(cfg.bus)
+            bus, owns = open_configured_bus(**options), True
+
+            def reopen() -> can.BusABC:
+                return open_configured_bus(**options)
+        drivers = RobotDrivers(bus, clock)
+        self.link = BusLink(drivers, clock, reopen, owns_bus=owns)
+        stack.callback(self.link.close)
+        env = RobotEnv(self.scenario, drivers, clock, LAB_WIRING)
+        stack.callback(env.close)
+        return env
 
     def _loop(self, env: RobotEnv, agent: Agent, store: LearningStore, log: DecisionLog,
               obs: Observation) -> None:
@@ -120,9 +191,9 @@ class Service:
             robot_s = start_robot + env.time_s
             if self.stop_after_s is not None and robot_s >= self.stop_after_s:
                 break
-            if self.paused.is_set() or env.estop.is_set():
+            if self._holds(env, store, log):
                 self._holding = True
-                env.pump(env.clock.scale * 0.05)
+                env.pump(env.clock.scale * HOLD_WALL_S)
                 obs = env.observation()
                 continue
             self._holding = False
@@ -132,17 +203,75 @@ class Service:
             robot_s = start_robot + env.time_s
             if self.cfg.auto_exploit and phase == "explore" and explore_s >= explore_h * 3600.0:
                 agent.set_phase("exploit")
+            # the row before the update: a crash between them leaves a row to mark, never a
+            # durable update without its row
+            self._pending_rows.append(self._row(step, start_robot + obs.time_s))
             if update is not None:
-                store.append(update, agent.phase, explore_s, robot_s)
-                if self.print_updates:
-                    print(f"durable {update.index}", flush=True)
+                self._pending_update = (update, agent.phase, explore_s, robot_s)
             else:
                 store.progress.explore_s, store.progress.robot_s = explore_s, robot_s
                 if agent.phase != phase:
-                    store.snapshot(phase=agent.phase)
-            log.record(self._row(step, start_robot + obs.time_s))
+                    store.try_snapshot(phase=agent.phase)
+            self._write_pending(store, log)
             obs = step.after
             self._publish(obs)
+
+    def _holds(self, env: RobotEnv, store: LearningStore, log: DecisionLog) -> bool:
+        """Whether no skill may start now; notes why in ``_hold`` (the status says it)."""
+        if self._write_error is not None:
+            now = time.monotonic()
+            if now >= self._next_retry and not self._write_pending(store, log):
+                self._next_retry = now + RETRY_WALL_S
+            if self._write_error is not None:
+                return True
+        if self.link is not None and self.link.state != UP:
+            self._hold = "bus down"
+            return True
+        waiting = {b: h for b, h in env.health.items() if h != READY}
+        if waiting:
+            self._hold = "waiting for boards"
+            return True
+        self._hold = ""
+        return self.paused.is_set() or env.estop.is_set()
+
+    def _write_pending(self, store: LearningStore, log: DecisionLog) -> bool:
+        """Write the step's row and its update; on failure keep them and hold (True: all
+        written)."""
+        try:
+            while self._pending_rows:
+                log.record(self._pending_rows[0])
+                self._pending_rows.pop(0)
+            update, self._pending_update = self._pending_update, None
+            if update is not None:
+                store.append(*update)               # if this fails, the store keeps it pending
+            else:
+                store.retry()
+        except StateWriteError as exc:
+            if self._write_error is None:
+                self._write_failed_at = time.monotonic()
+                print(f"maggied: {'disk full' if exc.disk_full else 'cannot write'}: {exc}; holding: "
+                      f"no skill starts until it is written (tried every {RETRY_WALL_S:g} s)",
+                      file=sys.stderr, flush=True)
+            self._write_error = exc
+            self._hold = "disk full" if exc.disk_full else "state not writable"
+            if self.env is not None:
+                self._publish(self.env.observation())
+            return False
+        if self._write_error is not None:
+            held = time.monotonic() - self._write_failed_at
+            print(f"maggied: the state is written again after {held:.0f} s; resuming",
+                  file=sys.stderr, flush=True)
+            self._write_error = None
+            self._hold = ""
+        return True
+
+    def _final_snapshot(self) -> None:
+        store = self.store
+        if store.pending is not None:
+            print(f"maggied: update {store.progress.updates} could not be written ({self._write_error}); "
+                  f"a restart resumes with the {store.progress.updates} updates on disk", file=sys.stderr)
+            return
+        store.try_snapshot()
 
     def _row(self, step: Step, robot_s: float) -> dict[str, Any]:
         """One decision-log row; ``robot_s`` is the step's start over all the service's lives."""
@@ -176,6 +305,9 @@ class Service:
     # -- status, requests (loop thread) -----------------------------------------------------
     def _on_pump(self) -> None:
         self.notifier.watchdog()
+        if self.link is not None and (change := self.link.poll()) is not None:
+            print(f"maggied: {change.message}", file=sys.stderr, flush=True)
+            self._last_status = 0.0                     # the status shows it at once
         with self._lock:
             requests, self._requests = self._requests, []
         for name, arg, _, reply in requests:
@@ -226,24 +358,45 @@ class Service:
             "paused": self.paused.is_set(), "boards": dict(env.health),
             "dropped_frames": env.drivers.drops.snapshot(),
             "lag": env.lag.report(env.clock.scale),
+            "problem": self._problem(),
+            "bus": None if self.link is None else self.link.report(),
         }
         with self._lock:
             self._status = status
         self.notifier.status(self._status_line())
 
     def _state(self) -> str:
-        """running; pausing until the running skill has ended, then paused; estop."""
+        """running; estop; disk full (or state not writable), bus down, waiting for boards —
+        holds the service keeps by itself; pausing until the running skill has ended, then
+        paused. Never running while a board is not ready."""
         if self.env is not None and self.env.estop.is_set():
             return "estop"
+        if self._hold:
+            return self._hold
         if self.paused.is_set():
             return "paused" if self._holding else "pausing"
+        if self.env is not None and any(h != READY for h in self.env.health.values()):
+            return "waiting for boards"
         return "running"
+
+    def _problem(self) -> str | None:
+        """What keeps the service from running, in words (None when nothing does)."""
+        if self._write_error is not None:
+            return str(self._write_error)
+        if self.link is not None and self.link.state != UP:
+            return f"bus down: {self.link.last_error} (tries {self.link.attempts})"
+        if self.env is not None:
+            waiting = [f"{b} {h}" for b, h in self.env.health.items() if h != READY]
+            if waiting:
+                return "boards not ready: " + ", ".join(waiting)
+        return None
 
     def _status_line(self) -> str:
         st = self._status
         skill = (st.get("skill") or {}).get("action", "-")
-        return (f"{st.get('phase', '?')}: dominant {st.get('dominant', '?')}, skill {skill}, "
+        line = (f"{st.get('phase', '?')}: dominant {st.get('dominant', '?')}, skill {skill}, "
                 f"Wb {st.get('wellbeing', float('nan')):.2f}, {st.get('updates', 0)} updates")
+        return f"{st['state']}: {st['problem']}; {line}" if st.get("problem") else line
 
     # -- control socket (its own threads) ---------------------------------------------------
     def _handle_request(self, req: dict[str, Any]) -> dict[str, Any]:
@@ -285,6 +438,19 @@ class Service:
         return reply
 
 
+def prepare_state_dir(state_dir: Path) -> None:
+    """The state directory exists and is a directory, or a StateAccessError says why not."""
+    try:
+        state_dir.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise StateAccessError(f"{state_dir}: exists and is not a directory (the state "
+                               "directory must be one)") from None
+    except OSError as exc:
+        raise StateAccessError(f"{state_dir}: cannot make the state directory: {exc.strerror}") from None
+    if not state_dir.is_dir():
+        raise StateAccessError(f"{state_dir}: is not a directory (the state directory must be one)")
+
+
 def qtable_dump(agent: Agent) -> dict[str, Any]:
     """Q-values of every feasible (inner, object state, action), by name."""
     tables = agent.policy.tables
@@ -316,7 +482,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sim: emulated boards in this process; can: the configured bus")
     p.add_argument("--state-dir", help="journal, snapshot and decision log directory")
     p.add_argument("--socket", help="control socket path")
-    p.add_argument("--time-scale", type=float, help="robot seconds per wall second (sim only)")
+    p.add_argument("--time-scale", type=float,
+                   help="robot seconds per wall second (sim only; > 0, at most 100000)")
     p.add_argument("--fresh", action="store_true",
                    help="start learning from scratch: the existing state files are renamed aside")
     p.add_argument("--hours", type=float, help="stop after this many robot hours (default: never)")
@@ -337,6 +504,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             value = getattr(args, key)
             if value is not None:
                 setattr(cfg, key, Path(value) if key in ("state_dir", "socket") else value)
+        if args.time_scale is not None and (problem := time_scale_problem(args.time_scale)):
+            raise ConfigError(f"--time-scale: {problem}")
+        if args.hours is not None and not (args.hours > 0 and math.isfinite(args.hours)):
+            raise ConfigError(f"--hours: expected a finite number > 0, got {args.hours!r}")
         if cfg.time_scale != 1.0 and cfg.hardware != "sim":
             raise ConfigError(f"{cfg.source}: time_scale {cfg.time_scale:g} needs the simulated "
                               "hardware; the real robot runs in real time")
@@ -353,10 +524,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except StateFileError as exc:
         print(f"maggied: error: {exc}\nmaggied: nothing was overwritten; to start learning from "
               "scratch run with --fresh (the old files are kept aside)", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
+    except HardwareUnavailable as exc:
+        print(f"maggied: error: {exc} (exit {EXIT_TEMPFAIL}: worth trying again)", file=sys.stderr)
+        return EXIT_TEMPFAIL
     except MaggieError as exc:
         print(f"maggied: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

@@ -3,19 +3,40 @@
 Each row holds what the robot perceived, what it chose, what came of it and the exact
 wellbeing integrals of the step, so ``maggie report`` reproduces Table 3 without any
 other file, and ``maggie plot`` redraws the Q-values from the updates the rows carry.
+
+The service writes a step's row before its update's journal line, so a crash can leave a
+row whose update never became durable — never a durable update without its row. On restart
+``forget_updates_from`` marks such rows: the step happened, its learning did not survive.
+A log that cannot be written (read-only, disk full) is a StateAccessError, not a corrupt
+file: starting afresh would not help.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from maggie_hw.errors import StateFileError
+from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
 
 SCHEMA_VERSION = 1
+LOST_UPDATE = " [its learning update was lost in a crash: not in the journal]"
+# SQLite's codes for "the file is fine, it cannot be used here": no corruption among them
+ACCESS_ERRORS = {"SQLITE_READONLY", "SQLITE_CANTOPEN", "SQLITE_FULL", "SQLITE_IOERR", "SQLITE_PERM",
+                 "SQLITE_BUSY", "SQLITE_LOCKED", "SQLITE_AUTH"}
+
+
+def _primary(exc: sqlite3.Error) -> str:
+    """SQLITE_IOERR of SQLITE_IOERR_WRITE, and so on."""
+    name = getattr(exc, "sqlite_errorname", "") or ""
+    return "_".join(name.split("_")[:2])
+
+
+def _is_access(exc: sqlite3.Error) -> bool:
+    return _primary(exc) in ACCESS_ERRORS
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS steps (
@@ -56,7 +77,9 @@ class DecisionLog:
             self.db.execute("PRAGMA synchronous=NORMAL")
             self.db.executescript(SCHEMA)
             row = self.db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
-        except sqlite3.DatabaseError as exc:
+        except sqlite3.Error as exc:
+            if _is_access(exc):
+                raise StateAccessError(f"{self.path}: cannot use the decision log: {exc}") from None
             raise StateFileError(f"{self.path}: not a decision log ({exc})") from None
         if row is None:
             if not create:
@@ -81,11 +104,30 @@ class DecisionLog:
         return self._meta("policy")
 
     def record(self, row: dict[str, Any]) -> None:
+        """Add one step's row, committed; StateWriteError (and no row) if it cannot be."""
         values = {k: (json.dumps(v) if isinstance(v, (dict, list)) else v) for k, v in row.items()}
         cols = ", ".join(values)
         marks = ", ".join("?" for _ in values)
-        self.db.execute(f"INSERT INTO steps ({cols}) VALUES ({marks})", tuple(values.values()))
-        self.db.commit()
+        try:
+            self.db.execute(f"INSERT INTO steps ({cols}) VALUES ({marks})", tuple(values.values()))
+            self.db.commit()
+        except sqlite3.Error as exc:
+            with contextlib.suppress(sqlite3.Error):
+                self.db.rollback()
+            raise StateWriteError(f"{self.path}: cannot write the decision log: {exc}",
+                                  disk_full=_primary(exc) == "SQLITE_FULL") from None
+
+    def forget_updates_from(self, durable: int) -> int:
+        """Mark the rows of updates ``durable`` and later (not in the journal); how many."""
+        try:
+            cur = self.db.execute(
+                "UPDATE steps SET reason = reason || ?, update_index = NULL, q_object = NULL, "
+                "q_inner = NULL, q_state = NULL, q_after = NULL WHERE update_index >= ?",
+                (LOST_UPDATE, durable))
+            self.db.commit()
+        except sqlite3.Error as exc:
+            raise StateAccessError(f"{self.path}: cannot update the decision log: {exc}") from None
+        return cur.rowcount
 
     def rows(self) -> Iterator[dict[str, Any]]:
         cur = self.db.execute("SELECT * FROM steps ORDER BY id")

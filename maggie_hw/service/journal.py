@@ -1,37 +1,51 @@
 """Durable learning: an append-only journal of every completed update plus periodic snapshots.
 
-Each completed update is one journal line, written, flushed and fsynced before the next
-skill starts; a snapshot (the Q-tables as ``.npz``, written atomically: temp file, fsync,
-rename, fsync of the directory) lets a restart skip replaying the whole history. On start
-the snapshot is loaded and every later journal entry is replayed through the policy's own
+Each completed update is one journal line, written and fsynced before the next skill
+starts; a snapshot (the Q-tables as ``.npz``, written atomically: temp file, fsync, rename,
+fsync of the directory) lets a restart skip replaying the whole history. On start the
+snapshot is loaded and every later journal entry is replayed through the policy's own
 update — each replayed value must equal the one logged, so the tables after a restart are
 exactly those of replaying every completed update.
 
 Line format: ``<crc32 hex> <json>\\n``. The first line is a header naming the scenario
-(digest), the policy and the format version. A last line without its newline is a write
-that a crash interrupted — that update never completed — and is cut off with a notice;
-any other damage is an error naming the file and line. No pickle anywhere.
+(digest), the policy and the format version. The last line is judged by its CRC: a line
+whose CRC holds is complete even if a crash took its newline (the newline is put back); one
+whose CRC fails is a write a crash interrupted — that update never completed — and is cut
+off with a notice. Any other damage is an error naming the file and line, and nothing is
+repaired or cut until the header, every line and the snapshot have all been checked.
+
+A snapshot records the SHA-256 of the journal prefix it covers (header and its updates), so
+tables of another run under this run's header are refused, not silently resumed.
+
+A write that fails (disk full, I/O error) leaves the journal as it was before it — the
+partial line is cut back — and raises :class:`StateWriteError`; the update stays pending
+until :meth:`LearningStore.retry` writes it. No pickle anywhere.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import hashlib
 import json
 import os
 import sys
 import zlib
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 from maggie_hw.decision.agent import Agent, LearningUpdate
 from maggie_hw.decision.qtables import load_tables, save_tables
-from maggie_hw.errors import StateFileError
+from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
 from maggie_hw.storage import fsync_dir
 
 JOURNAL = "journal.jsonl"
 SNAPSHOT = "qtables.npz"
 FORMAT = "maggie-hw-journal"
 VERSION = 1
+FULL = (errno.ENOSPC, errno.EDQUOT)
 
 
 def _line(obj: dict[str, Any]) -> bytes:
@@ -40,14 +54,37 @@ def _line(obj: dict[str, Any]) -> bytes:
 
 
 def _parse(raw: bytes, path: Path, number: int) -> dict[str, Any]:
+    entry = _try_parse(raw)
+    if isinstance(entry, str):
+        raise StateFileError(f"{path}:{number}: corrupt journal line ({entry})")
+    return entry
+
+
+def _try_parse(raw: bytes) -> dict[str, Any] | str:
+    """The line's object, or why it is not one."""
     try:
         text = raw.decode()
         crc, body = text.split(" ", 1)
         if int(crc, 16) != zlib.crc32(body.encode()):
-            raise ValueError("checksum mismatch")
-        return json.loads(body)
+            return "checksum mismatch"
+        obj = json.loads(body)
     except (UnicodeDecodeError, ValueError) as exc:
-        raise StateFileError(f"{path}:{number}: corrupt journal line ({exc})") from None
+        return str(exc)
+    return obj if isinstance(obj, dict) else "not an object"
+
+
+def append_all(fd: int, data: bytes) -> None:
+    """Write all of ``data`` to ``fd`` (opened to append) and fsync it: the one place the
+    journal reaches the disk."""
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+    os.fsync(fd)
+
+
+def write_failure(path: Path, what: str, exc: OSError) -> StateWriteError:
+    full = exc.errno in FULL
+    return StateWriteError(f"{path}: cannot write {what}: {exc.strerror or exc}", disk_full=full)
 
 
 @dataclass
@@ -60,6 +97,16 @@ class Progress:
     robot_s: float = 0.0          # robot time the service has run, over all its lives
 
 
+@dataclass
+class _Journal:
+    """A journal as read, checked, not yet repaired."""
+
+    entries: list[dict[str, Any]]
+    lines: list[bytes]            # every complete line, newline included, header first
+    repair: str = ""              # "", "newline" (put it back) or "cut" (drop a torn tail)
+    torn: int = 0                 # bytes of the torn tail
+
+
 class LearningStore:
     def __init__(self, state_dir: Path, agent: Agent, snapshot_every: int = 100) -> None:
         self.dir = Path(state_dir)
@@ -67,9 +114,15 @@ class LearningStore:
         self.snapshot_every = snapshot_every
         self.journal_path = self.dir / JOURNAL
         self.snapshot_path = self.dir / SNAPSHOT
-        self._file: BinaryIO | None = None
+        self._fd: int | None = None
+        self._size = 0                          # bytes of the journal known to be on disk
+        self._sha = hashlib.sha256()            # of those bytes
+        self.pending: bytes | None = None       # a journal line not yet on disk
+        self._pending_progress: Progress | None = None
         self.progress = Progress()
         self.replayed = 0
+        # told each update's index once it is on disk, before any snapshot that follows
+        self.on_durable: Callable[[int], None] | None = None
 
     # -- opening ------------------------------------------------------------------------
     def header(self) -> dict[str, Any]:
@@ -93,54 +146,72 @@ class LearningStore:
         return moved
 
     def open(self) -> Progress:
-        """Load the snapshot, replay the journal after it, and open the journal for appending."""
-        self.dir.mkdir(parents=True, exist_ok=True)
+        """Check the journal and the snapshot, load and replay, and only then repair a torn
+        tail and open the journal for appending."""
         agent = self.agent
         if agent.policy.tables is None:
             raise StateFileError("the random policy learns nothing; there is no state to keep")
+        journal = self._read_journal()
+        entries = journal.entries if journal else []
         snap_updates = 0
+        from_snapshot = False
         if self.snapshot_path.exists():
             head = load_tables(agent.policy.tables, self.snapshot_path)
             if head.get("policy") != agent.policy.name:
                 raise StateFileError(f"{self.snapshot_path}: tables of policy {head.get('policy')!r}, "
                                      f"the service runs {agent.policy.name!r}")
             snap_updates = int(head.get("updates", 0))
-            self.progress = Progress(snap_updates, head.get("phase", "explore"),
-                                     float(head.get("explore_s", 0.0)), float(head.get("robot_s", 0.0)))
-        entries = self._read_journal()
-        if snap_updates > len(entries):
-            raise StateFileError(f"{self.snapshot_path}: holds {snap_updates} updates but the journal "
-                                 f"{self.journal_path} only {len(entries)}")
+            if snap_updates > len(entries):
+                raise StateFileError(f"{self.snapshot_path}: holds {snap_updates} updates but the "
+                                     f"journal {self.journal_path} only {len(entries)}")
+            covered = b"".join(journal.lines[:1 + snap_updates]) if journal else b""
+            digest = head.get("journal_sha256")
+            if digest is None:
+                # written before snapshots named their journal: the journal alone is trusted
+                print(f"maggied: {self.snapshot_path}: no journal digest (an older snapshot); "
+                      "the tables are rebuilt from the journal", file=sys.stderr)
+                agent.policy.tables.fill(agent.personality.initial_q)
+                snap_updates = 0
+            elif digest != hashlib.sha256(covered).hexdigest():
+                raise StateFileError(f"{self.snapshot_path}: its tables are not those of the journal "
+                                     f"{self.journal_path} (the digest of its first {snap_updates} "
+                                     "updates differs): another run's snapshot")
+            else:
+                from_snapshot = True
+                self.progress = Progress(snap_updates, head.get("phase", "explore"),
+                                         float(head.get("explore_s", 0.0)), float(head.get("robot_s", 0.0)))
         for entry in entries[snap_updates:]:
             self._replay(entry)
-        if len(entries) > snap_updates or (entries and not self.snapshot_path.exists()):
+        if entries and (len(entries) > snap_updates or not from_snapshot):
             last = entries[-1]
             self.progress = Progress(len(entries), last["phase_after"], last["explore_s"], last["robot_s"])
         agent.updates = self.progress.updates
         agent.set_phase(self.progress.phase)
-        new = not self.journal_path.exists()
-        self._file = open(self.journal_path, "ab")   # noqa: SIM115 -- held open until close()
-        if new:
-            self._file.write(_line(self.header()))
-            self._sync()
-            fsync_dir(self.dir)
+        self._clean_orphans()
+        self._open_for_append(journal)
         return self.progress
 
-    def _read_journal(self) -> list[dict[str, Any]]:
+    def _read_journal(self) -> _Journal | None:
         path = self.journal_path
-        if not path.exists():
-            return []
-        data = path.read_bytes()
-        if data and not data.endswith(b"\n"):
-            cut = data.rfind(b"\n") + 1
-            print(f"maggied: {path}: the last line was cut short by a crash; that update never "
-                  f"completed and is dropped ({len(data) - cut} bytes)", file=sys.stderr)
-            with open(path, "r+b") as f:
-                f.truncate(cut)
-                f.flush()
-                os.fsync(f.fileno())
-            data = data[:cut]
-        lines = data.split(b"\n")[:-1] if data else []
+        try:
+            data = path.read_bytes()
+        except FileNotFoundError:
+            return None
+        except IsADirectoryError:
+            raise StateAccessError(f"{path}: is a directory, not a journal") from None
+        except OSError as exc:
+            raise StateAccessError(f"{path}: cannot read the journal: {exc.strerror}") from None
+        lines = data.split(b"\n")
+        tail = lines.pop()                       # b"" when the file ends with its newline
+        full = [raw + b"\n" for raw in lines]
+        journal = _Journal([], full)
+        if tail:
+            if isinstance(_try_parse(tail), dict):
+                full.append(tail + b"\n")         # complete but for its newline
+                lines.append(tail)
+                journal.repair = "newline"
+            else:
+                journal.repair, journal.torn = "cut", len(tail)
         if not lines:
             raise StateFileError(f"{path}: empty journal (no header)")
         header = _parse(lines[0], path, 1)
@@ -157,14 +228,13 @@ class LearningStore:
         if header.get("policy") != expected["policy"]:
             raise StateFileError(f"{path}:1: journal of policy {header.get('policy')!r}, "
                                  f"the service runs {expected['policy']!r}")
-        entries: list[dict[str, Any]] = []
         for n, raw in enumerate(lines[1:], start=2):
             entry = _parse(raw, path, n)
-            if entry.get("index") != len(entries):
+            if entry.get("index") != len(journal.entries):
                 raise StateFileError(f"{path}:{n}: update {entry.get('index')!r} where "
-                                     f"{len(entries)} was expected")
-            entries.append(entry)
-        return entries
+                                     f"{len(journal.entries)} was expected")
+            journal.entries.append(entry)
+        return journal
 
     def _replay(self, e: dict[str, Any]) -> None:
         agent = self.agent
@@ -177,40 +247,121 @@ class LearningStore:
                                  f"{e['q_before']!r} -> {e['q_after']!r}: journal and snapshot disagree")
         self.replayed += 1
 
+    def _clean_orphans(self) -> None:
+        """Temp files of snapshots a kill interrupted (we hold the directory's lock)."""
+        for tmp in self.dir.glob(f".{SNAPSHOT}.*.tmp"):
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+                print(f"maggied: {tmp}: removed, a snapshot write a crash interrupted", file=sys.stderr)
+
+    def _open_for_append(self, journal: _Journal | None) -> None:
+        path = self.journal_path
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o640)
+        except OSError as exc:
+            raise StateAccessError(f"{path}: cannot open the journal for writing: {exc.strerror}") from None
+        self._fd = fd
+        if journal is None:
+            try:
+                self._write(_line(self.header()))
+                fsync_dir(self.dir)
+            except StateWriteError as exc:
+                raise StateAccessError(str(exc)) from None
+            return
+        good = b"".join(journal.lines)
+        if journal.repair == "cut":
+            print(f"maggied: {path}: the last line was cut short by a crash; that update never "
+                  f"completed and is dropped ({journal.torn} bytes)", file=sys.stderr)
+            self._truncate(len(good))
+        self._size = len(good) - (1 if journal.repair == "newline" else 0)
+        self._sha = hashlib.sha256(good[:self._size])
+        if journal.repair == "newline":
+            print(f"maggied: {path}: the last line lacked its newline (its checksum holds: the "
+                  "update is kept)", file=sys.stderr)
+            try:
+                self._write(b"\n")
+            except StateWriteError as exc:
+                raise StateAccessError(str(exc)) from None
+
     # -- writing ------------------------------------------------------------------------
     def append(self, update: LearningUpdate, phase_after: str, explore_s: float, robot_s: float) -> None:
-        """Make ``update`` durable; returns once it is on disk."""
+        """Make ``update`` durable; returns once it is on disk. On a failed write the update
+        is pending (see ``retry``) and StateWriteError is raised."""
+        if self.pending is not None:
+            raise StateWriteError(f"{self.journal_path}: update {self.progress.updates} is still "
+                                  "pending", disk_full=False)
         entry = asdict(update)
         entry.update(phase_after=phase_after, explore_s=explore_s, robot_s=robot_s)
-        self._open_file().write(_line(entry))
-        self._sync()
-        self.progress = Progress(update.index + 1, phase_after, explore_s, robot_s)
+        self.pending = _line(entry)
+        self._pending_progress = Progress(update.index + 1, phase_after, explore_s, robot_s)
+        self.retry()
+
+    def retry(self) -> None:
+        """Write the pending update, if any (raises StateWriteError if it still cannot be)."""
+        if self.pending is None or self._pending_progress is None:
+            return
+        self._write(self.pending)
+        self.pending = None
+        self.progress, self._pending_progress = self._pending_progress, None
+        if self.on_durable is not None:
+            self.on_durable(self.progress.updates - 1)
         if self.snapshot_every and self.progress.updates % self.snapshot_every == 0:
-            self.snapshot()
+            self.try_snapshot()
+
+    def _write(self, data: bytes) -> None:
+        """Append ``data`` and fsync; on failure cut the journal back to what it was."""
+        fd = self._descriptor()
+        try:
+            append_all(fd, data)
+        except OSError as exc:
+            self._truncate(self._size)
+            raise write_failure(self.journal_path, "the journal", exc) from None
+        self._size += len(data)
+        self._sha.update(data)
+
+    def _truncate(self, size: int) -> None:
+        with contextlib.suppress(OSError):
+            os.truncate(self.journal_path, size)
 
     def snapshot(self, **changes: Any) -> None:
-        """Write the tables and the progress (with ``changes``, e.g. a new phase) atomically."""
+        """Write the tables and the progress (with ``changes``, e.g. a new phase) atomically.
+        Skipped while an update is pending: the tables would be ahead of the journal."""
         for key, value in changes.items():
             setattr(self.progress, key, value)
+            if self._pending_progress is not None:
+                setattr(self._pending_progress, key, value)
+        if self.pending is not None:
+            return
         p = self.progress
         tables = self.agent.policy.tables
         if tables is None:
             raise StateFileError(f"policy {self.agent.policy.name!r} keeps no tables to save")
-        save_tables(tables, self.snapshot_path,
-                    extra={"policy": self.agent.policy.name, "updates": p.updates, "phase": p.phase,
-                           "explore_s": p.explore_s, "robot_s": p.robot_s})
+        try:
+            save_tables(tables, self.snapshot_path,
+                        extra={"policy": self.agent.policy.name, "updates": p.updates, "phase": p.phase,
+                               "explore_s": p.explore_s, "robot_s": p.robot_s,
+                               "journal_sha256": self._sha.hexdigest()})
+        except OSError as exc:
+            raise write_failure(self.snapshot_path, "the snapshot", exc) from None
 
-    def _open_file(self) -> BinaryIO:
-        if self._file is None:
+    def try_snapshot(self, **changes: Any) -> bool:
+        """A snapshot; one that cannot be written is a warning: the journal holds it all and
+        the next snapshot tries again."""
+        try:
+            self.snapshot(**changes)
+            return True
+        except StateWriteError as exc:
+            print(f"maggied: snapshot not written: {exc}; the journal holds every update",
+                  file=sys.stderr, flush=True)
+            return False
+
+    def _descriptor(self) -> int:
+        if self._fd is None:
             raise StateFileError(f"{self.journal_path}: the journal is not open")
-        return self._file
-
-    def _sync(self) -> None:
-        f = self._open_file()
-        f.flush()
-        os.fsync(f.fileno())
+        return self._fd
 
     def close(self) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self._fd)
+            self._fd = None

@@ -6,6 +6,11 @@ python-can bus — in ``maggie hardware-sim`` the virtual bus the emulated board
 so the hardware can run as its own process. Supported commands: ``O``/``L`` open, ``C``
 close, ``S<n>``/``s..`` bitrate, ``V``/``v`` version, ``N`` serial number, ``F`` status,
 ``t``/``T``/``r``/``R`` frames; anything else is answered with BEL, as the firmware does.
+
+Like the firmware, it holds at most ``MAX_LINE`` bytes of a command: a longer run without a
+CR is dropped (answered with one BEL) and the adapter resynchronises at the next CR, so
+input without a CR costs constant memory and time. ``line_noise`` puts raw bytes on the
+USB side, as a glitching adapter or cable would — to test that the robot survives them.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import tty
 import can
 
 OK, ERROR = b"\r", b"\a"
+MAX_LINE = 32              # the longest command, T + 8 id digits + dlc + 16 data digits, is 26
 
 
 def encode_frame(msg: can.Message) -> bytes:
@@ -62,6 +68,7 @@ class SlcanPtyAdapter(can.Listener):
         self.path = os.ttyname(self._slave)
         self.is_open = False
         self.frames_in = self.frames_out = self.errors = 0
+        self.overlong = 0                 # commands dropped for having no CR in time
         self._write_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -94,9 +101,14 @@ class SlcanPtyAdapter(can.Listener):
             except OSError:
                 self.errors += 1
 
+    def line_noise(self, data: bytes = b"\xff") -> None:
+        """Send ``data`` to the robot as they are, outside any frame."""
+        self._write(data)
+
     # USB side -> CAN side
     def _read_loop(self) -> None:
-        buf = b""
+        buf = bytearray()
+        overflow = False                  # dropping a command that grew past MAX_LINE
         while not self._stop.is_set():
             ready, _, _ = select.select([self.master], [], [], 0.05)
             if not ready:
@@ -105,10 +117,24 @@ class SlcanPtyAdapter(can.Listener):
                 chunk = os.read(self.master, 4096)
             except OSError:
                 continue
-            buf += chunk
-            while b"\r" in buf:
-                line, buf = buf.split(b"\r", 1)
-                self._command(line.decode("ascii", "replace"))
+            start = 0
+            while (cut := chunk.find(b"\r", start)) >= 0:
+                buf += chunk[start:cut]
+                if not overflow and len(buf) > MAX_LINE:
+                    self.overlong += 1
+                    self._write(ERROR)
+                elif not overflow:
+                    self._command(buf.decode("ascii", "replace"))
+                buf.clear()
+                overflow = False
+                start = cut + 1
+            buf += chunk[start:]
+            if len(buf) > MAX_LINE:
+                if not overflow:
+                    self.overlong += 1
+                    self._write(ERROR)
+                overflow = True
+                buf.clear()
 
     def _command(self, line: str) -> None:
         if not line:

@@ -2,7 +2,8 @@
 
 One-shot commands print a short answer (or the raw JSON reply with ``--json``); ``watch``
 is a live rich view: drives and motivations, the dominant one, object states, the current
-skill and its progress, Wb against the secure line, and the boards' health.
+skill and its progress, Wb against the secure line, the boards' health, and whatever holds
+the service (disk full, bus down, boards not ready) with the count of bus reopens.
 """
 
 from __future__ import annotations
@@ -65,8 +66,8 @@ def status_view(st: dict[str, Any]) -> Group:
         skill_row = Text("skill: none")
     boards = Text("boards: " + ", ".join(f"{b} {h}" for b, h in (st.get("boards") or {}).items())
                   + (f"   dropped frames {st['dropped_frames']}" if st.get("dropped_frames") else ""))
-    flags = Text(("E-STOP ENGAGED  " if st.get("estop") else "") + ("PAUSED" if st.get("paused") else ""),
-                 style="bold red")
+    flags = Text(("E-STOP ENGAGED  " if st.get("estop") else "") + ("PAUSED" if st.get("paused") else "")
+                 + _trouble(st).lstrip("; "), style="bold red")
     return Group(head, Text(f"dominant motivation: {st.get('dominant')}", style="bold"), needs,
                  world, skill_row, wb_line, boards, flags)
 
@@ -82,7 +83,14 @@ def status_line(st: dict[str, Any]) -> str:
     return (f"{st.get('robot_s', 0) / 3600:.3f} h {st.get('state', '?')} {st.get('phase', '?')}: "
             f"dominant {st.get('dominant')}, {doing}, Wb {wb:.2f} "
             f"({'secure' if wb >= secure else 'below secure'}), {st.get('updates', 0)} updates; "
-            f"boards {boards}")
+            f"boards {boards}{_trouble(st)}")
+
+
+def _trouble(st: dict[str, Any]) -> str:
+    """What holds the service, and how often its bus was reopened ("" when all is well)."""
+    out = f"; {st['problem']}" if st.get("problem") else ""
+    reopens = (st.get("bus") or {}).get("reopens", 0)
+    return out + (f"; bus reopened {reopens} times" if reopens else "")
 
 
 SAID = {"pause": lambda r: "paused: the running skill ends, no other starts until resume",

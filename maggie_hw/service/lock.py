@@ -1,0 +1,45 @@
+"""One service per state directory: an exclusive lock held for the service's whole life.
+
+Two services writing one journal would interleave their updates and leave a journal no
+restart can replay. The lock is ``flock`` on ``maggied.lock`` in the state directory, with
+the holder's pid written in it for the error message; the kernel drops it when the process
+ends, however it ends, so a crash never leaves a stale lock behind.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+from pathlib import Path
+
+from maggie_hw.errors import StateAccessError
+
+LOCK = "maggied.lock"
+
+
+class StateLock:
+    def __init__(self, state_dir: Path) -> None:
+        self.path = Path(state_dir) / LOCK
+        self._fd: int | None = None
+
+    def acquire(self) -> None:
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o640)
+        except OSError as exc:
+            raise StateAccessError(f"{self.path}: cannot open the state directory's lock: "
+                                   f"{exc.strerror}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise StateAccessError(f"{self.path.parent}: in use by another maggied (pid {holder}); "
+                                   "one service per state directory") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None

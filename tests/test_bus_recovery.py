@@ -1,0 +1,177 @@
+"""The robot survives its bus: reads that keep failing close the bus and open it again, with
+backoff, and the boards come back; the emulated slcan adapter holds bounded input."""
+
+import os
+import select
+import signal
+import subprocess
+import sys
+
+import can
+import pytest
+
+from maggie_hw.clock import ManualClock
+from maggie_hw.drivers.monitor import FAILING_READS
+from maggie_hw.errors import HardwareUnavailable
+from maggie_hw.lab.link import DOWN, FIRST_BACKOFF_S, UP, BusLink
+from maggie_hw.lab.virtual import open_virtual_lab
+from maggie_hw.robot.env import RobotEnv
+from maggie_hw.robot.stack import RobotDrivers
+from maggie_hw.service.control import request
+from maggie_hw.sim.slcan_pty import MAX_LINE, SlcanPtyAdapter
+from maggie_hw.wiring import LAB_WIRING
+
+from service_helpers import Daemon, wait_until, write_config
+
+
+class WedgedBus(can.BusABC):
+    """A bus whose reads fail for good once ``wedged`` — as python-can's slcan reader does
+    after one undecodable byte — while sending still works."""
+
+    def __init__(self, inner: can.BusABC) -> None:
+        self.inner = inner
+        self.wedged = False
+        self.reads_failed = 0
+        super().__init__(channel="wedged")
+
+    def send(self, msg, timeout=None):
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        if self.wedged:
+            self.reads_failed += 1
+            raise can.CanOperationError("Could not read from serial device")
+        return self.inner.recv(timeout), False
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()
+
+
+def test_a_wedged_bus_is_reopened_with_backoff_and_the_boards_come_back(lab):
+    clock = ManualClock()
+    with open_virtual_lab(lab, clock, seed=1) as virtual:
+        bus = WedgedBus(virtual.robot_bus)
+        tries = []
+
+        def reopen():
+            tries.append(clock.bus_now())
+            if len(tries) <= 2:
+                raise HardwareUnavailable("adapter unplugged")
+            return can.Bus(interface="virtual", channel=virtual.channel)
+
+        drivers = RobotDrivers(bus, clock)
+        link = BusLink(drivers, clock, reopen, owns_bus=False)
+        env = RobotEnv(lab, drivers, clock, LAB_WIRING)
+        try:
+            env.reset()
+            bus.wedged = True
+            changes, failed_when_closed = [], None
+            while not changes or changes[-1].state == DOWN:
+                env.pump(0.05)
+                if (change := link.poll()) is not None:
+                    changes.append(change)
+                    if failed_when_closed is None:
+                        failed_when_closed = bus.reads_failed
+                assert clock.bus_now() < 60.0
+            assert failed_when_closed >= FAILING_READS
+            assert [c.state for c in changes] == [DOWN, DOWN, DOWN, UP]
+            assert "reads keep failing" in changes[0].message and "Could not read" in changes[0].message
+            # tried at once, then after 0.5 s, then after 1 s more: each at the first look after
+            assert tries[1] - tries[0] == pytest.approx(FIRST_BACKOFF_S, abs=0.05 + 1e-9)
+            assert tries[2] - tries[1] == pytest.approx(2 * FIRST_BACKOFF_S, abs=0.05 + 1e-9)
+            assert tries[1] - tries[0] >= FIRST_BACKOFF_S and tries[2] - tries[1] >= 2 * FIRST_BACKOFF_S
+            assert all(h == "lost" for h in env.health.values())  # 1.5 s without a heartbeat
+            env.wait(1.0)
+            assert all(h == "ready" for h in env.health.values()) and link.reopens == 1
+            assert not drivers.monitor.failing and link.report()["state"] == UP
+            obs, reward, _, _, info = env.step(lab.action_index("go_to_player"))
+            assert info["status"] == "succeeded"                 # commands go out on the new bus
+            assert bus.reads_failed == failed_when_closed        # the wedged bus is read no more
+        finally:
+            env.close()
+            link.close()
+
+
+def test_an_slcan_adapter_drops_a_line_without_cr_and_resynchronises():
+    with can.Bus(interface="virtual", channel="adapter-test") as bus:
+        adapter = SlcanPtyAdapter(bus)
+        adapter.start_bridge()
+        fd = os.open(adapter.path, os.O_RDWR | os.O_NOCTTY)
+        try:
+            junk = b"t1238" * (8 * 1024 * 1024 // 5)           # 8 MB and not one CR
+            view = memoryview(junk)
+            while view:
+                view = view[os.write(fd, view):]
+            os.write(fd, b"\rV\r")             # the CR ends the overlong line, then a command
+            got = b""
+            while b"V1013\r" not in got:
+                ready, _, _ = select.select([fd], [], [], 30)
+                assert ready, f"no version reply, got {got[-40:]!r}"
+                got += os.read(fd, 4096)
+            assert got == b"\aV1013\r" and adapter.overlong == 1
+        finally:
+            os.close(fd)
+            adapter.stop_bridge()
+    assert len("T1FFFFFFF8" + "00" * 8) <= MAX_LINE
+
+
+def test_line_noise_on_the_adapter_is_survived_by_the_service(tmp_path):
+    """One 0xFF from the adapter wedges python-can's slcan reader: the service reopens the
+    bus, says so on stderr and on the socket, is never "running" while every board is lost,
+    and runs again with the reopen counted."""
+    hw = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "--slcan",
+                           "--time-scale", "1", "--seed", "0"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    d = None
+    try:
+        path = hw.stdout.readline().strip()
+        assert path.startswith("/dev/"), hw.stderr.read()
+        config = write_config(tmp_path, hardware='"can"', time_scale="1")
+        config.write_text(config.read_text() + f'[maggied.bus]\ninterface = "slcan"\n'
+                          f'channel = "{path}"\nbitrate = 1000000\nsleep_after_open = 0\n')
+        d = Daemon(config)
+        d.wait_for("maggied: ready")
+        sock = tmp_path / "ctl.sock"
+        assert request(sock, {"cmd": "status"})["status"]["state"] == "running"
+        hw.send_signal(signal.SIGUSR1)
+        seen = []
+
+        def recovered():
+            st = request(sock, {"cmd": "status"}, timeout=10)["status"]
+            seen.append(st)
+            return st["bus"]["reopens"] >= 1 and st["state"] == "running"
+        assert wait_until(recovered, timeout=120)
+        for st in seen:
+            if all(h != "ready" for h in st["boards"].values()):
+                assert st["state"] != "running" and st["problem"], st
+        assert d.terminate() == 0
+        err = d.proc.stderr.read()
+        assert "reads keep failing" in err and "bus reopened" in err
+    finally:
+        if d is not None and d.proc.poll() is None:
+            d.kill()
+        hw.send_signal(signal.SIGTERM)
+        hw.wait(timeout=30)
+
+
+def test_the_status_never_says_running_while_a_board_is_not_ready(tmp_path):
+    import threading
+    from types import SimpleNamespace
+
+    from maggie_hw.service.config import ServiceConfig
+    from maggie_hw.service.daemon import Service
+    from maggie_hw.ui.console import status_line
+
+    service = Service(ServiceConfig(hardware="sim", state_dir=tmp_path, socket=tmp_path / "s"))
+    service.env = SimpleNamespace(health={"BASE": "lost", "BATTERY": "lost", "IR": "lost"},
+                                  estop=threading.Event())
+    assert service._state() == "waiting for boards"
+    assert service._problem() == "boards not ready: BASE lost, BATTERY lost, IR lost"
+    service.env.health["BASE"] = service.env.health["BATTERY"] = "ready"
+    assert service._state() == "waiting for boards"
+    service.env.health["IR"] = "ready"
+    assert service._state() == "running" and service._problem() is None
+    line = status_line({"state": "bus down", "problem": "bus down: reads failing (tries 2)",
+                        "bus": {"reopens": 3}, "boards": {"BASE": "lost"}})
+    assert "bus down: reads failing (tries 2)" in line and "bus reopened 3 times" in line

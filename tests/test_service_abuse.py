@@ -1,0 +1,431 @@
+"""The service under abuse: two services on one state directory, a hostile or merely busy
+socket client, bad values and unusable directories, a disk that fills, SIGTERM too early."""
+
+import contextlib
+import errno
+import json
+import os
+import resource
+import socket
+import sqlite3
+import subprocess
+import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from maggie_hw.service import control, journal
+from maggie_hw.service.config import ServiceConfig
+from maggie_hw.service.control import ControlServer, read_reply, request
+from maggie_hw.service.daemon import Service
+
+from service_helpers import Daemon, check_replay, journal_entries, run_to_end, wait_until, write_config
+
+
+def status(path):
+    return request(path, {"cmd": "status"}, timeout=10)["status"]
+
+
+def one_line_error(done, *expected):
+    """Exit status 2, one line on stderr naming what is wrong, no traceback."""
+    assert done.returncode == 2, (done.returncode, done.stderr)
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+    for text in expected:
+        assert text in lines[0], lines[0]
+    return lines[0]
+
+
+# -- one owner per state directory and per socket ------------------------------------------
+def test_a_second_service_on_the_same_state_or_socket_is_refused(lab, tmp_path):
+    config = write_config(tmp_path)
+    first = Daemon(config, "--print-updates")
+    first.wait_for("maggied: ready")
+    first.wait_for("durable ")
+    try:
+        # the same state directory through another socket
+        line = one_line_error(run_to_end(config, "--socket", str(tmp_path / "other.sock")),
+                              "in use by another maggied", f"pid {first.proc.pid}")
+        assert "--fresh" not in line
+        # the same socket for another state directory: the live socket is left alone
+        line = one_line_error(run_to_end(config, "--state-dir", str(tmp_path / "other")),
+                              str(tmp_path / "ctl.sock"), "another maggied answers")
+        assert status(tmp_path / "ctl.sock")["state"] == "running"
+        first.wait_for("durable ")
+    finally:
+        assert first.terminate() == 0
+    check_replay(lab, tmp_path / "state")
+
+
+# -- the control socket's bounds ------------------------------------------------------------
+@pytest.fixture
+def server(tmp_path, monkeypatch):
+    """A control server with a handler that records what it was asked."""
+    monkeypatch.setattr(control, "REQUEST_TIMEOUT_S", 0.5)
+    monkeypatch.setattr(control, "SLOT_WAIT_S", 0.2)
+    asked = []
+
+    def handler(req):
+        asked.append(req["cmd"])
+        return {"echo": req["cmd"]}
+
+    srv = ControlServer(tmp_path / "c.sock", handler)
+    srv.start_serving()
+    yield srv, asked
+    srv.stop_serving()
+
+
+def connect(path):
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(30)
+    s.connect(str(path))
+    return s
+
+
+def reply_of(s):
+    data = read_reply(s)
+    return json.loads(data) if data else None
+
+
+def test_connections_beyond_the_cap_are_told_so_and_closed(server):
+    srv, asked = server
+    held = []
+    try:
+        for _ in range(control.MAX_CLIENTS):
+            s = connect(srv.path)
+            s.sendall(b'{"cmd": "status"}\n')
+            assert reply_of(s)["ok"]                       # served, and its slot still held
+            held.append(s)
+        extra = connect(srv.path)
+        reply = reply_of(extra)
+        assert reply["ok"] is False and "too many clients" in reply["error"]
+        assert extra.recv(1) == b""                        # and closed
+        extra.close()
+        held.pop().close()                                 # a slot frees: the next is served
+        assert wait_until(lambda: request(srv.path, {"cmd": "status"}).get("ok"))
+        assert srv.rejected >= 1
+    finally:
+        for s in held:
+            s.close()
+
+
+def test_a_client_trickling_bytes_is_cut_off(server):
+    srv, asked = server
+    s = connect(srv.path)
+    closed = False
+    with s:
+        for _ in range(600):                   # a byte every 50 ms, for 30 s at the very most
+            try:
+                s.sendall(b" ")
+            except (BrokenPipeError, ConnectionResetError):
+                closed = True                  # the server hung up on it
+                break
+            threading.Event().wait(0.05)
+    assert closed and asked == []
+
+
+def test_an_overlong_request_is_rejected_whole(server):
+    srv, asked = server
+    s = connect(srv.path)
+    s.sendall(b"x" * (control.MAX_REQUEST + 1) + b'{"cmd": "pause"}\n')
+    reply = reply_of(s)
+    assert reply["ok"] is False and "longer than" in reply["error"]
+    assert reply_of(s) is None                             # nothing else answered: closed
+    s.close()
+    assert "pause" not in asked
+
+
+def test_a_request_nested_too_deeply_is_answered_like_any_malformed_one(server):
+    srv, asked = server
+    s = connect(srv.path)
+    s.sendall(b"[" * 60000 + b"\n")
+    reply = reply_of(s)
+    assert reply["ok"] is False and "malformed JSON" in reply["error"]
+    s.sendall(b'{"cmd": "status"}\n')                      # the connection goes on
+    assert reply_of(s) == {"ok": True, "echo": "status"}
+    s.close()
+
+
+def test_fifty_simultaneous_console_calls_all_succeed(tmp_path):
+    config = write_config(tmp_path, time_scale="500")
+    d = Daemon(config)
+    d.wait_for("maggied: ready")
+    try:
+        sock = tmp_path / "ctl.sock"
+        with ThreadPoolExecutor(50) as pool:
+            replies = list(pool.map(lambda _: request(sock, {"cmd": "status"}, timeout=30), range(50)))
+        assert all(r["ok"] for r in replies), [r for r in replies if not r["ok"]][:3]
+        # and from the command line, all at once
+        procs = [subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "console", "--socket",
+                                   str(sock), "status"], stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.PIPE, text=True) for _ in range(20)]
+        for p in procs:
+            assert p.wait(timeout=120) == 0, p.stderr.read()
+    finally:
+        assert d.terminate() == 0
+
+
+def test_a_crowd_of_connections_cannot_exhaust_the_descriptors(lab, tmp_path):
+    """At 64 descriptors, 60 connections held open: the service still writes its journal
+    and its snapshot, and says how many it turned away."""
+    config = write_config(tmp_path, time_scale="500")
+    limit = (64, 64)
+    d = Daemon(config, "--print-updates",
+               preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_NOFILE, limit))
+    d.wait_for("maggied: ready")
+    crowd = []
+    try:
+        for _ in range(60):
+            with contextlib.suppress(OSError):
+                s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+                s.setblocking(False)
+                s.connect_ex(str(tmp_path / "ctl.sock"))
+                crowd.append(s)
+        for _ in range(3):
+            d.wait_for("durable ")
+        for s in crowd:
+            s.close()
+        crowd = []
+        reply = request(tmp_path / "ctl.sock", {"cmd": "save"}, timeout=30)
+        assert reply["ok"], reply
+        d.wait_for("durable ")
+    finally:
+        for s in crowd:
+            s.close()
+        assert d.terminate() == 0
+    check_replay(lab, tmp_path / "state")
+
+
+# -- bad values and unusable places: one line, exit 2 ----------------------------------------
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "1e308"])
+def test_bad_time_scale_on_the_command_line(tmp_path, maggied, value):
+    one_line_error(maggied("--config", write_config(tmp_path), "--time-scale", value), "--time-scale")
+
+
+@pytest.mark.parametrize("value", ["inf", "1e308", "0", "nan"])
+def test_bad_time_scale_in_the_file(tmp_path, maggied, value):
+    one_line_error(maggied("--config", write_config(tmp_path, time_scale=value)),
+                   "maggied.time_scale", "maggied.toml:")
+
+
+def test_state_dir_that_is_a_file(tmp_path, maggied):
+    (tmp_path / "state").write_text("not a directory")
+    line = one_line_error(maggied("--config", write_config(tmp_path)), "is not a directory")
+    assert "--fresh" not in line
+
+
+def test_socket_path_too_long_or_unusable(tmp_path, maggied):
+    config = write_config(tmp_path)
+    long = tmp_path / ("s" * 120 + ".sock")
+    one_line_error(maggied("--config", config, "--socket", long), "at most 107 bytes")
+    one_line_error(maggied("--config", config, "--socket", "/proc/maggie/control.sock"),
+                   "/proc/maggie")
+    one_line_error(maggied("--config", config, "--socket", "/proc/control.sock"),
+                   "/proc/control.sock")
+
+
+def test_an_adapter_that_is_not_there_is_worth_a_retry_a_bad_interface_is_not(tmp_path, maggied):
+    config = write_config(tmp_path, hardware='"can"', time_scale="1")
+    base = config.read_text()
+    config.write_text(base + '[maggied.bus]\ninterface = "slcan"\nchannel = "/dev/maggie-unplugged"\n')
+    done = maggied("--config", config)
+    assert done.returncode == 75 and "cannot open the CAN bus" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+    config.write_text(base + '[maggied.bus]\ninterface = "no-such-interface"\n')
+    one_line_error(maggied("--config", config), "cannot open the CAN bus")
+
+
+@contextlib.contextmanager
+def read_only(path: Path):
+    """``path`` made unwritable, for root too (the immutable flag; chmod for anyone else)."""
+    if os.geteuid() == 0:
+        subprocess.run(["chattr", "+i", str(path)], check=True)
+        try:
+            yield
+        finally:
+            subprocess.run(["chattr", "-i", str(path)], check=True)
+    else:
+        mode = path.stat().st_mode
+        path.chmod(0o555 if path.is_dir() else 0o444)
+        try:
+            yield
+        finally:
+            path.chmod(mode)
+
+
+def test_read_only_state_directory(tmp_path):
+    config = write_config(tmp_path)
+    assert run_to_end(config, "--hours", "0.1").returncode == 0
+    with read_only(tmp_path / "state"):
+        line = one_line_error(run_to_end(config, "--hours", "0.2"), str(tmp_path / "state"))
+    assert "--fresh" not in line
+
+
+def test_read_only_decision_log_is_not_blamed_on_the_learning(tmp_path):
+    config = write_config(tmp_path)
+    assert run_to_end(config, "--hours", "0.1").returncode == 0
+    log = tmp_path / "state" / "decisions.sqlite"
+    with read_only(log):
+        line = one_line_error(run_to_end(config, "--hours", "0.2"), str(log))
+    assert "--fresh" not in line
+
+
+def test_sigterm_while_waiting_for_the_boards_is_honoured_at_once(tmp_path):
+    """A bus on which no board will ever answer: SIGTERM ends the wait (exit 0), where the
+    boards' timeout would have ended it with an error."""
+    config = write_config(tmp_path, hardware='"can"', time_scale="1")
+    config.write_text(config.read_text() + '[maggied.bus]\ninterface = "virtual"\n'
+                      'channel = "nobody-answers-here"\n')
+    d = Daemon(config)
+    d.wait_for("maggied ")
+    rc = d.terminate()
+    assert rc == 0, d.proc.stderr.read()
+    assert "stopped before the boards were ready" in "\n".join(d.drain())
+
+
+# -- a disk that fills up, in-process: the faults are injected where the writes happen -------
+class InProcessService:
+    def __init__(self, tmp_path: Path) -> None:
+        cfg = ServiceConfig(hardware="sim", time_scale=2000.0, state_dir=tmp_path / "state",
+                            socket=tmp_path / "ctl.sock", snapshot_every=5, seed=5)
+        self.service = Service(cfg)
+        self.socket = cfg.socket
+        self.rc = None
+        self.error = None
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+        assert wait_until(lambda: self.socket.exists() and self._ready())
+
+    def _ready(self):
+        with contextlib.suppress(Exception):
+            return status(self.socket)["state"] in ("running", "disk full")
+        return False
+
+    def _run(self):
+        try:
+            self.rc = self.service.run()
+        except BaseException as exc:                       # noqa: BLE001 -- reported by stop()
+            self.error = exc
+
+    def stop(self) -> int:
+        self.service.stop.set()
+        if self.service.env is not None:
+            self.service.env.request_cancel("test stopping")
+        self.thread.join(120)
+        assert not self.thread.is_alive() and self.error is None, self.error
+        return self.rc
+
+
+class Full:
+    """While set, the disk is full: a journal write gets half its bytes out, then ENOSPC."""
+
+    def __init__(self) -> None:
+        self.on = threading.Event()
+        self.tries = 0
+
+    def append_all(self, fd, data, real=journal.append_all):
+        if self.on.is_set():
+            self.tries += 1
+            os.write(fd, data[: len(data) // 2])
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real(fd, data)
+
+    def save_tables(self, *args, real=journal.save_tables, **kwargs):
+        if self.on.is_set():
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real(*args, **kwargs)
+
+
+def complete(path):
+    """Updates in the journal's complete lines (a write in progress has no newline yet)."""
+    return path.read_bytes().count(b"\n") - 1
+
+
+def rows(state_dir):
+    with contextlib.closing(sqlite3.connect(state_dir / "decisions.sqlite")) as db:
+        return db.execute("SELECT COUNT(*) FROM steps").fetchone()[0]
+
+
+def test_disk_full_on_the_journal_holds_then_resumes(lab, tmp_path, monkeypatch, capsys):
+    full = Full()
+    monkeypatch.setattr(journal, "append_all", full.append_all)
+    monkeypatch.setattr(journal, "save_tables", full.save_tables)
+    state_dir, path = tmp_path / "state", tmp_path / "state" / "journal.jsonl"
+    svc = InProcessService(tmp_path)
+    assert wait_until(lambda: complete(path) >= 3)
+    full.on.set()
+    assert wait_until(lambda: status(svc.socket)["state"] == "disk full")
+    st = status(svc.socket)
+    assert "No space left" in st["problem"] and st["skill"] is None
+    held_rows, held = rows(state_dir), complete(path)
+    assert wait_until(lambda: full.tries >= 3)             # tried again and again ...
+    assert rows(state_dir) == held_rows                    # ... and no skill started meanwhile
+    assert complete(path) == held
+    full.on.clear()
+    assert wait_until(lambda: status(svc.socket)["state"] == "running")
+    assert wait_until(lambda: complete(path) >= held + 2)
+    assert svc.stop() == 0
+    err = capsys.readouterr().err
+    assert "disk full" in err and "written again" in err
+    check_replay(lab, state_dir)            # every line whole: each half-written one was cut back
+
+
+def test_disk_full_at_stop_loses_nothing_durable(lab, tmp_path, monkeypatch, capsys):
+    full = Full()
+    monkeypatch.setattr(journal, "append_all", full.append_all)
+    monkeypatch.setattr(journal, "save_tables", full.save_tables)
+    path = tmp_path / "state" / "journal.jsonl"
+    svc = InProcessService(tmp_path)
+    assert wait_until(lambda: complete(path) >= 3)
+    full.on.set()
+    assert wait_until(lambda: status(svc.socket)["state"] == "disk full")
+    assert svc.stop() == 0                                 # SIGTERM while full: a clean stop
+    assert "could not be written" in capsys.readouterr().err
+    durable = len(journal_entries(path))                   # whole lines only, nothing torn
+    full.on.clear()
+    again = InProcessService(tmp_path)                     # and the next start resumes there
+    assert f"resumed at update {durable} " in capsys.readouterr().out
+    assert wait_until(lambda: complete(path) >= durable + 2)
+    assert again.stop() == 0
+    check_replay(lab, tmp_path / "state")
+
+
+class FullDatabase:
+    """A decision log connection whose inserts fail as SQLite's do on a full disk."""
+
+    def __init__(self, db) -> None:
+        self.db = db
+        self.on = threading.Event()
+        self.tries = 0
+
+    def execute(self, sql, *args):
+        if self.on.is_set() and sql.startswith("INSERT"):
+            self.tries += 1
+            exc = sqlite3.OperationalError("database or disk is full")
+            exc.sqlite_errorname = "SQLITE_FULL"
+            raise exc
+        return self.db.execute(sql, *args)
+
+    def __getattr__(self, name):
+        return getattr(self.db, name)
+
+
+def test_disk_full_on_the_decision_log_holds_then_resumes(lab, tmp_path):
+    state_dir = tmp_path / "state"
+    svc = InProcessService(tmp_path)
+    log = svc.service.log
+    full = log.db = FullDatabase(log.db)
+    assert wait_until(lambda: rows(state_dir) >= 3)
+    full.on.set()
+    assert wait_until(lambda: status(svc.socket)["state"] == "disk full")
+    assert "database or disk is full" in status(svc.socket)["problem"]
+    held = complete(state_dir / "journal.jsonl")
+    assert wait_until(lambda: full.tries >= 3)
+    assert complete(state_dir / "journal.jsonl") == held   # the update waits for its row
+    full.on.clear()
+    assert wait_until(lambda: status(svc.socket)["state"] == "running")
+    assert wait_until(lambda: complete(state_dir / "journal.jsonl") >= held + 2)
+    assert svc.stop() == 0
+    check_replay(lab, state_dir)                            # every update has its one row
