@@ -24,7 +24,7 @@ from maggie_hw.scenario import load_scenario
 from maggie_hw.sim.world import World
 
 
-def second_half_secure(world_scenario, abstraction, q, seed: int, hours: float = 12.0) -> float:
+def second_half_secure(world_scenario, abstraction, plan, seed: int, hours: float = 12.0) -> float:
     layout = ActionLayout(world_scenario)
     rng = np.random.default_rng(seed)
     world = World(world_scenario, rng)
@@ -35,7 +35,7 @@ def second_half_secure(world_scenario, abstraction, q, seed: int, hours: float =
             world.take_metrics()
             half = world.t
         feasible = layout.feasible(obs.states)
-        values = q[abstraction.key(obs), list(feasible)]
+        values = plan.values(abstraction.key(obs), feasible)
         a = feasible[int(np.argmax(values))] if np.isfinite(values).any() \
             else feasible[int(rng.integers(len(feasible)))]
         world.run(a)

@@ -15,6 +15,7 @@ import math
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import shtab
 
@@ -79,8 +80,34 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--curve-hours", type=_hours_list, default=[0.5, 1, 2, 3, 6, 24, 96],
                      metavar="H,H,...", help="explore lengths of --curve (default: 0.5,1,2,3,6,24,96)")
     sim.add_argument("--plot", metavar="FILE.png", help="with --curve: draw the curves to this PNG")
+    sim.add_argument("--initial-tables", metavar="FILE.npz",
+                     help="start every run from these tables (from 'maggie train'; made for this "
+                          "scenario or one that differs only in its numbers)")
+    sim.add_argument("--decision-log", metavar="FILE",
+                     help="write every step to this SQLite decision log (one policy, one seed), "
+                          "as maggied does: for 'maggie report', 'plot' and 'calibrate'")
     _add_phases_and_output(sim)
     sim.set_defaults(func=cmd_simulate)
+
+    tr = sub.add_parser(
+        "train", help="learn or plan in the simulator and write the tables a robot starts from",
+        description="Run the explore phase (--hours of robot time, default the personality's) of "
+                    "one seed on the fast simulator and write what was learned: the Q-tables of "
+                    "oql, flat or no-collateral, or model-based's latest plan (with --hours 0, the "
+                    "plan of the prior's numbers alone). The file (.npz, no pickle, digest-checked) "
+                    "starts 'maggie simulate --initial-tables', maggied's initial_tables and "
+                    "'maggie console load' on this scenario or one that differs only in its numbers.")
+    _add_scenario(tr)
+    tr.add_argument("--prior", metavar="NAME|FILE",
+                    help="what the learner is told of the world (default: the world itself)")
+    tr.add_argument("--policy", choices=("oql", "flat", "no-collateral", "model-based"), default="oql",
+                    help="(default: oql)")
+    tr.add_argument("--hours", type=_non_negative, default=None,
+                    help="robot hours of exploring (default: the personality's explore hours)")
+    tr.add_argument("--seed", type=int, default=0, help="seed of the run (default: 0)")
+    tr.add_argument("-o", "--output", required=True, metavar="FILE.npz", help="the tables file to write")
+    tr.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    tr.set_defaults(func=cmd_train)
 
     run = sub.add_parser(
         "run", help="run the experiment through drivers, machines and skills on a CAN bus",
@@ -109,6 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="seed of the agent (and of the virtual lab) (default: 0)")
     run.add_argument("--can-log", metavar="FILE",
                      help="record every frame with can.Logger (.log, .asc, .blf, .csv, ...)")
+    run.add_argument("--decision-log", metavar="FILE",
+                     help="write every step to this SQLite decision log, as maggied does")
     run.set_defaults(func=cmd_run)
 
     hw = sub.add_parser(
@@ -137,6 +166,26 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--json", action="store_true", help="print exactly one JSON object")
     rp.set_defaults(func=cmd_report)
 
+    cal = sub.add_parser("calibrate", help="measure a scenario's numbers from a decision log",
+                         description="Estimate, from a decision log (maggied's decisions.sqlite, or "
+                                     "one written by 'maggie simulate/run --decision-log'), every "
+                                     "number of the scenario the robot's decision points show — "
+                                     "action durations, drive growth, level rates, event means — "
+                                     "each with its count and 95 %% interval, and write the prior "
+                                     "scenario with the numbers measured well enough replaced "
+                                     "(the rest kept, and why). Prints prior against measured.")
+    cal.add_argument("log", help="the decision log (SQLite)")
+    cal.add_argument("--scenario", metavar="NAME|FILE", default=None,
+                     help="the prior: the scenario the robot ran (default: the log's, if bundled)")
+    cal.add_argument("-o", "--output", metavar="FILE.toml", help="write the calibrated scenario here")
+    cal.add_argument("--name", help="the calibrated scenario's name (default: PRIOR_calibrated)")
+    cal.add_argument("--min-count", type=_positive_int, default=5,
+                     help="measurements a number needs to replace the prior's (default: 5)")
+    cal.add_argument("--max-spread", type=_positive_float, default=0.5,
+                     help="... with its 95 %% interval within this fraction of it (default: 0.5)")
+    cal.add_argument("--json", action="store_true", help="print exactly one JSON object")
+    cal.set_defaults(func=cmd_calibrate)
+
     pl = sub.add_parser("plot", help="figures from a decision log (PNG, matplotlib)",
                         description="Write the paper's Fig 4/5 (Q-values per object state for each "
                                     "dominant motivation), wellbeing over time with the secure area "
@@ -151,8 +200,9 @@ def build_parser() -> argparse.ArgumentParser:
                                     "drives, motivations, object states, the current skill, Wb and "
                                     "the boards.")
     co.add_argument("action", choices=("status", "watch", "phase", "estop", "release", "pause",
-                                       "resume", "qtable", "save"))
-    co.add_argument("value", nargs="?", help="for 'phase': explore or exploit")
+                                       "resume", "qtable", "save", "load"))
+    co.add_argument("value", nargs="?", help="for 'phase': explore or exploit; for 'load': a tables "
+                                             "file (maggie train), checked, journaled, then applied")
     co.add_argument("--socket", default=None,
                     help="control socket (default: $MAGGIE_SOCKET or /run/maggie/control.sock)")
     co.add_argument("--json", action="store_true", help="print the raw JSON reply")
@@ -167,10 +217,17 @@ def build_parser() -> argparse.ArgumentParser:
     dg.add_argument("-o", "--output", help="file to write (default: stdout)")
     dg.set_defaults(func=cmd_diagrams)
 
-    sc = sub.add_parser("scenario", help="validate a scenario file and describe it",
-                        description="Load and validate a scenario; print its objects, states and "
-                                    "actions. Exit status 2 with the file, key and line on error.")
-    sc.add_argument("file", nargs="?", default="lab", metavar="NAME|FILE")
+    sc = sub.add_parser("scenario", help="validate a scenario file and describe it, or generate one",
+                        description="maggie scenario [NAME|FILE]: load and validate a scenario; print "
+                                    "its objects, states and actions (exit status 2 with the file, "
+                                    "key and line on error). maggie scenario generate --family "
+                                    "distractors|docks --count N [-o FILE]: the lab plus N lamps that "
+                                    "matter to nothing, or N more docking stations that do, as "
+                                    "scenario TOML (stdout without -o).")
+    sc.add_argument("file", nargs="?", default="lab", metavar="NAME|FILE|generate")
+    sc.add_argument("--family", choices=("distractors", "docks"), help="with generate: what to add")
+    sc.add_argument("--count", type=int, help="with generate: how many objects to add")
+    sc.add_argument("-o", "--output", help="with generate: the file to write")
     sc.set_defaults(func=cmd_scenario)
     return parser
 
@@ -234,12 +291,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     hours = _phase_hours(args)
     if args.plot and not args.curve:
         raise ConfigError("--plot draws learning curves: give --curve too")
+    if args.initial_tables:
+        _check_initial_tables(args.initial_tables, prior or scenario, policies)
     start = time.perf_counter()
     if args.curve:
+        if args.decision_log:
+            raise ConfigError("--decision-log records one run: not with --curve")
         return _simulate_curve(args, scenario, prior, policies, seeds, hours, start)
-    with RunProgress(len(policies) * len(seeds), enabled=not args.quiet) as progress:
-        results = run_all(scenario, policies, seeds, hours=hours, prior=prior, jobs=args.jobs,
-                          progress=lambda policy, seed: progress.advance(f"{policy} seed {seed}"))
+    if args.decision_log:
+        results = _simulate_logged(args.decision_log, scenario, prior, policies, seeds, hours,
+                                   args.initial_tables)
+    else:
+        with RunProgress(len(policies) * len(seeds), enabled=not args.quiet) as progress:
+            results = run_all(scenario, policies, seeds, hours=hours, prior=prior, jobs=args.jobs,
+                              progress=lambda policy, seed: progress.advance(f"{policy} seed {seed}"),
+                              initial_tables=args.initial_tables)
     wall = time.perf_counter() - start
     out = report(scenario, results)
     if prior is not None:
@@ -255,6 +321,91 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_initial_tables(path: str, told, policies) -> None:
+    """Fail at once, in one line, when the tables cannot start these policies (before any run)."""
+    import numpy as np
+
+    from maggie_hw.planning.policies import policy_factory
+
+    for policy in policies:
+        policy_factory(policy, path)(told, np.random.SeedSequence(0))
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from maggie_hw.loop.protocol import run_protocol
+    from maggie_hw.planning.policies import policy_factory, save_policy
+    from maggie_hw.scenario import load_scenario
+    from maggie_hw.scenario.structure import check_same_structure
+    from maggie_hw.sim.env import SimEnv
+    from maggie_hw.ui.progress import RunProgress
+
+    scenario = load_scenario(args.scenario)
+    prior = load_scenario(args.prior) if args.prior else None
+    if prior is not None:
+        check_same_structure(scenario, prior)
+    told = prior or scenario
+    hours = told.personality.explore.hours if args.hours is None else args.hours
+    start = time.perf_counter()
+    with RunProgress(hours * 3600.0, enabled=not args.quiet, label="robot-s") as progress:
+        last = [0.0]
+
+        def on_step(step):
+            progress.advance(f"{scenario.actions[step.decision.action].name} {step.status}",
+                             step.after.time_s - last[0])
+            last[0] = step.after.time_s
+
+        result = run_protocol(scenario, policy_factory(args.policy), args.seed, SimEnv(scenario),
+                              hours={"explore": hours, "exploit": 0.0}, on_step=on_step, prior=prior)
+    assert result.agent is not None
+    explore = result.phases["explore"]
+    save_policy(result.agent.policy, told, args.output,
+                extra={"trained": {"policy": args.policy, "world": scenario.name, "told": told.name,
+                                   "hours": hours, "seed": args.seed, "secure_fraction":
+                                   explore.secure_fraction if explore.decisions else None}})
+    secure = f", {100 * explore.secure_fraction:.1f} % secure" if explore.decisions else ""
+    told_note = "" if prior is None else f" (told {told.name})"
+    print(f"maggie train: {args.policy} on {scenario.name}{told_note}, {hours:g} robot-hours explored "
+          f"in {time.perf_counter() - start:.2f} s"
+          + f" ({explore.decisions} decisions{secure}); wrote {args.output}")
+    return 0
+
+
+def _simulate_logged(path: str, scenario, prior, policies, seeds, hours, initial_tables):
+    """One run, every step in a decision log."""
+    from maggie_hw.planning.policies import simulate
+
+    if len(policies) != 1 or len(seeds) != 1:
+        raise ConfigError(f"--decision-log records one run: give one --policy and --seeds 1 "
+                          f"(got {len(policies)} policies x {len(seeds)} seeds)")
+    with _StepRecorder(path, scenario, policies[0]) as recorder:
+        result = simulate(scenario, policies[0], seeds[0], hours=hours, prior=prior,
+                          on_step=recorder.record, initial_tables=initial_tables)
+    return {policies[0]: [result]}
+
+
+class _StepRecorder:
+    """A decision log that a run writes its steps to (``on_step``); refuses an existing file."""
+
+    def __init__(self, path: str, scenario, policy: str) -> None:
+        from pathlib import Path
+
+        from maggie_hw.service.decision_log import DecisionLog, StepRows
+
+        if Path(path).exists():
+            raise ConfigError(f"{path}: exists; a decision log is written afresh (remove it first)")
+        self.rows = StepRows(scenario)
+        self.log = DecisionLog(path, scenario.name, policy=policy)
+
+    def record(self, step) -> None:
+        self.log.record(self.rows.row(step, step.before.time_s))
+
+    def __enter__(self) -> _StepRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.log.close()
+
+
 def _simulate_curve(args: argparse.Namespace, scenario, prior, policies, seeds, hours, start) -> int:
     from pathlib import Path
 
@@ -268,7 +419,8 @@ def _simulate_curve(args: argparse.Namespace, scenario, prior, policies, seeds, 
     n = len(policies) * len(args.curve_hours) * len(seeds)
     with RunProgress(n, enabled=not args.quiet) as progress:
         out = learning_curve(scenario, policies, seeds, args.curve_hours, exploit, prior, args.jobs,
-                             progress=lambda policy, seed: progress.advance(f"{policy} seed {seed}"))
+                             progress=lambda policy, seed: progress.advance(f"{policy} seed {seed}"),
+                             initial_tables=args.initial_tables)
     wall = time.perf_counter() - start
     if args.plot:
         out["plot"] = str(plot_curves(out, Path(args.plot)))
@@ -369,7 +521,15 @@ def cmd_run(args: argparse.Namespace) -> int:
                              f"{step.status}", step.after.time_s - last[0])
             last[0] = step.after.time_s
 
-        result = run_protocol(scenario, args.policy, args.seed, env, hours=hours, on_step=on_step)
+        recorder = stack.enter_context(_StepRecorder(args.decision_log, scenario, args.policy)) \
+            if args.decision_log else None
+
+        def on_step_logged(step):
+            on_step(step)
+            if recorder is not None:
+                recorder.record(step)
+
+        result = run_protocol(scenario, args.policy, args.seed, env, hours=hours, on_step=on_step_logged)
         drops = env.drivers.drops.snapshot()
         lag = env.lag.report(scale)
     wall = time.perf_counter() - start
@@ -490,6 +650,47 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from maggie_hw.scenario import bundled_scenarios, parse_scenario, scenario_text
+    from maggie_hw.service import calibrate as cal
+    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.ui.tables import print_calibration
+
+    spec = args.scenario
+    if spec is None:
+        log = DecisionLog(args.log, create=False)
+        name = log.scenario
+        log.close()
+        if name not in bundled_scenarios():
+            raise ConfigError(f"{args.log}: a log of scenario {name!r}, which is not bundled: give "
+                              "the scenario file the robot ran with --scenario")
+        spec = name
+    text, source = scenario_text(spec)
+    prior = parse_scenario(text, source=source)
+    records = cal.read_log(args.log, prior)
+    results = cal.calibrate(prior, records, args.min_count, args.max_spread)
+    out = None
+    if args.output:
+        out = Path(args.output)
+        cal.write(out, cal.calibrated_toml(text, prior, results, args.name))
+    if args.json:
+        json.dump({"log": args.log, "prior": prior.name, "steps": len(records),
+                   "output": str(out) if out else None,
+                   "numbers": [{"key": c.estimate.key, "unit": c.estimate.unit, "prior": c.estimate.prior,
+                                "measured": c.estimate.measured, "ci95": c.estimate.ci,
+                                "count": c.estimate.count, "used": c.used, "why": c.why}
+                               for c in results]}, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print_calibration(results, f"{args.log}: {len(records)} steps, prior {prior.name}")
+        used = sum(c.used for c in results)
+        where = f"; wrote {out}" if out else " (-o FILE writes the calibrated scenario)"
+        print(f"{used} of {len(results)} numbers measured well enough to replace the prior's{where}")
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -534,6 +735,10 @@ def cmd_diagrams(args: argparse.Namespace) -> int:
 def cmd_scenario(args: argparse.Namespace) -> int:
     from maggie_hw.scenario import load_scenario
 
+    if args.file == "generate":
+        return _generate_scenario(args)
+    if args.family or args.count is not None or args.output:
+        raise ConfigError("--family, --count and -o go with 'maggie scenario generate'")
     s = load_scenario(args.file)
     print(f"scenario {s.name}: {s.description}  (digest {s.digest[:12]})")
     for o in s.objects:
@@ -543,6 +748,25 @@ def cmd_scenario(args: argparse.Namespace) -> int:
             print(f"    action {a.name}: from {', '.join(o.states[x] for x in sorted(a.from_states))}, "
                   f"{a.duration_s:g} s")
     print("  drives: " + ", ".join(f"{d.name} -> {s.motivations[d.motivation]}" for d in s.drives))
+    return 0
+
+
+def _generate_scenario(args: argparse.Namespace) -> int:
+    from maggie_hw.scenario.families import generate
+    from maggie_hw.storage import atomic_write_bytes
+
+    if not args.family or args.count is None:
+        raise ConfigError("maggie scenario generate needs --family (distractors or docks) and --count N")
+    text = generate(args.family, args.count)
+    if args.output:
+        try:
+            atomic_write_bytes(Path(args.output), text.encode())
+        except OSError as exc:
+            raise ConfigError(f"{args.output}: cannot write: {exc.strerror}") from None
+        print(f"maggie scenario: wrote {args.output} (the lab and {args.count} {args.family})",
+              file=sys.stderr)
+    else:
+        sys.stdout.write(text)
     return 0
 
 

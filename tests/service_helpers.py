@@ -112,9 +112,12 @@ def journal_entries(path: Path) -> list[dict]:
 
 
 def check_replay(scenario, state_dir: Path) -> list[dict]:
-    """The journal's updates are 0, 1, 2 ...; replayed from the initial tables they give the
-    logged values bit for bit and the snapshot's tables; every update has exactly one row
-    in the decision log. Returns the entries."""
+    """The journal's updates are 0, 1, 2 ...; replayed from the initial tables — and, at each
+    load the journal records, from the tables it kept — they give the logged values bit for
+    bit and the snapshot's tables; every update has exactly one row in the decision log.
+    Returns the update entries."""
+    import hashlib
+
     import numpy as np
 
     from maggie_hw.decision.layout import ActionLayout
@@ -122,17 +125,23 @@ def check_replay(scenario, state_dir: Path) -> list[dict]:
     from maggie_hw.decision.qtables import ObjectQTables, load_tables
     from maggie_hw.service.decision_log import DecisionLog
 
-    entries = journal_entries(state_dir / "journal.jsonl")
+    lines = journal_entries(state_dir / "journal.jsonl")
+    entries = [e for e in lines if e.get("kind") != "load"]
     assert [e["index"] for e in entries] == list(range(len(entries)))
     replay = ObjectQTables(ActionLayout(scenario), scenario.personality.initial_q)
-    for e in entries:
+    for e in lines:
+        if e.get("kind") == "load":
+            kept = state_dir / e["file"]
+            assert hashlib.sha256(kept.read_bytes()).hexdigest() == e["sha256"]
+            load_tables(replay, kept, numbers_may_differ=True)
+            continue
         before, after = oql_update(replay, e["action"], e["inner"], tuple(e["states"]), e["reward"],
                                    e["inner_next"], tuple(e["states_next"]), e["alpha"],
                                    scenario.personality.gamma)
         assert (before, after) == (e["q_before"], e["q_after"])
     saved = ObjectQTables(ActionLayout(scenario), 1.0)
     header = load_tables(saved, state_dir / "qtables.npz")
-    if header["updates"] == len(entries):
+    if header.get("journal_lines", header["updates"]) == len(lines):
         assert all(np.array_equal(a, b) for a, b in zip(replay.tables, saved.tables))
     log = DecisionLog(state_dir / "decisions.sqlite", create=False)
     try:

@@ -15,6 +15,7 @@ from maggie_hw.planning.estimate import Estimator, _map_rate
 from maggie_hw.planning.planner import SimPlanner, moved, try_plan
 from maggie_hw.planning.policies import simulate
 from maggie_hw.scenario import load_scenario, parse_scenario
+from maggie_hw.scenario.model import ModelBasedPersonality
 from maggie_hw.scenario.structure import check_same_structure
 
 from conftest import GLASS, lab_text, lab_variant
@@ -172,6 +173,22 @@ def test_model_based_personality_is_validated():
         parse_scenario(text + "\n[personality.model_based]\nhalf_lives_h = [0.1, -1]\n")
     with pytest.raises(ScenarioError, match="unknown key"):
         parse_scenario(text + "\n[personality.model_based]\nreplan = 5\n")
+
+
+def test_the_lab_file_documents_every_model_based_key_with_its_default():
+    """lab.toml carries the block commented out; uncommented, it loads to the defaults."""
+    lines, block = [], False
+    for line in lab_text().splitlines():
+        if line.startswith("# [personality.model_based]"):
+            block, line = True, line[2:]
+        elif block and line.startswith("# ") and "=" in line:
+            line = line[2:]
+        lines.append(line)
+    assert block
+    documented = parse_scenario("\n".join(lines)).personality.model_based
+    assert documented == ModelBasedPersonality()
+    keys = {ln.split("=")[0].strip() for ln in lines if "=" in ln and not ln.startswith("#")}
+    assert set(ModelBasedPersonality.__dataclass_fields__) <= keys
 
 
 def test_cli_model_based_json_prior_and_curve(capsys, tmp_path):

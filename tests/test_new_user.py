@@ -14,9 +14,10 @@ import pytest
 
 import maggie_hw
 from maggie_hw.cli import faithful_scale, main
-from maggie_hw.errors import ScenarioError
+from maggie_hw.errors import ConfigError, ScenarioError
 from maggie_hw.lab.buses import python_can_configuration
-from maggie_hw.scenario import parse_scenario
+from maggie_hw.planning.policies import simulate
+from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.service.config import load_config
 from maggie_hw.service.plots import _series, drives_figure, qvalue_figure, wellbeing_figure
 from maggie_hw.ui.progress import RunProgress
@@ -159,15 +160,21 @@ def test_a_world_where_time_cannot_pass_is_refused_or_stopped(tmp_path, capsys):
     assert "events[0].mean_s: expected a number >= 1" in capsys.readouterr().err
 
 
-def test_a_flat_table_too_large_to_build_is_one_line(tmp_path, capsys):
+def test_flat_runs_on_a_joint_state_too_large_for_a_table_and_refuses_to_build_it_whole(tmp_path, capsys):
     text = lab_text() + "".join(
         f'\n[objects.lamp{k}]\nstates = ["off", "on"]\n[objects.lamp{k}.actions.switch_on_{k}]\n'
         f'from = ["off"]\nduration_s = 10\nto = "on"\n' for k in range(40))
     path = tmp_path / "lamps.toml"
     path.write_text(text)
-    assert main(["simulate", "--scenario", str(path), "--policy", "flat", "--quiet"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "flat Q-learning needs a table of" in err[0]
+    assert main(["simulate", "--scenario", str(path), "--policy", "flat", "--seeds", "2",
+                 "--hours", "0.5", "--quiet"]) == 0
+    assert "| flat   | exploit |" in capsys.readouterr().out      # 1.3e12 joint states, stored sparsely
+    scenario = load_scenario(path)
+    result = simulate(scenario, "flat", 0, hours={"explore": 0.5, "exploit": 0.1})
+    table = result.agent.policy.tables
+    assert 0 < len(table.rows) <= result.phases["explore"].decisions + result.phases["exploit"].decisions
+    with pytest.raises(ConfigError, match=r"the flat table of this scenario has .* entries: too many"):
+        table.dense()
 
 
 # -- progress and plots ---------------------------------------------------------------------------

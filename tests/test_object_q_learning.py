@@ -144,4 +144,4 @@ def test_single_object_oql_is_plain_q_learning():
         b = flat_update(flat, action, inner, state, r, inner2, nxt, alpha, 0.8)
         assert a == b
     # same numbers in the same places (one object: the joint state is the object state)
-    assert np.array_equal(obj_tables.tables[0], flat.table)
+    assert np.array_equal(obj_tables.tables[0], flat.dense()[:, :, :])

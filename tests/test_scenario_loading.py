@@ -9,7 +9,7 @@ from conftest import GLASS, lab_text
 
 
 def test_bundled_lab_matches_the_design(lab):
-    assert bundled_scenarios() == ["lab", "lab_elsewhere", "lab_wrong"]
+    assert bundled_scenarios() == ["lab", "lab_elsewhere", "lab_field", "lab_wrong"]
     assert [o.name for o in lab.objects] == ["player", "music", "dock"]
     assert lab.inner_states == ("none", "relax", "fun", "survival")
     feasible = {}
@@ -35,7 +35,7 @@ def test_bundled_lab_matches_the_design(lab):
 def test_the_other_bundled_labs_share_the_labs_structure(lab):
     from maggie_hw.scenario.structure import check_same_structure
 
-    for name in ("lab_elsewhere", "lab_wrong"):
+    for name in ("lab_elsewhere", "lab_field", "lab_wrong"):
         other = load_scenario(name)
         check_same_structure(lab, other)
         assert other.personality == lab.personality       # the robot's own, not the world's

@@ -8,7 +8,8 @@ depends on (equal bins between its minimum and maximum, the maximum its own bin)
 built from the scenario's structure and the robot's own constants (activation, the levels'
 bounds), never from the numbers a world may get wrong.
 
-The key is one integer (mixed radix), so plans are flat numpy arrays.
+The key is one integer (mixed radix, of any size); a plan holds rows only for the keys its
+samples reached.
 """
 
 from __future__ import annotations

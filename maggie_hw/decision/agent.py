@@ -6,17 +6,18 @@ owns the policy's tables, the phase and the update count that drives the alpha s
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from maggie_hw.decision.layout import ActionLayout
+from maggie_hw.decision.layout import ActionLayout, Actions, FeasibleTracker
 from maggie_hw.decision.motivation import MotivationModel
 from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.decision.policies import Policy, make_policy
 from maggie_hw.decision.schedule import PHASES, PhaseRule, phase_rules
-from maggie_hw.decision.selection import boltzmann_choice
+from maggie_hw.decision.selection import boltzmann_choice, boltzmann_choice_array
 from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.errors import ConfigError, InfeasibleActionError
 from maggie_hw.scenario.model import Scenario
@@ -26,8 +27,8 @@ from maggie_hw.scenario.model import Scenario
 class Decision:
     inner: int
     action: int
-    feasible: tuple[int, ...]
-    values: tuple[float, ...]
+    feasible: Actions                   # a tuple; a numpy array in a large world
+    values: Sequence[float] | np.ndarray
     temperature: float
 
 
@@ -64,6 +65,7 @@ class Agent:
         self.set_phase(phase)
         self.updates = 0            # completed learning updates, all phases
         self._last: tuple[Observation | None, int] = (None, 0)
+        self._feasible = FeasibleTracker(self.layout) if self.layout.large else None
 
     @property
     def phase(self) -> str:
@@ -84,8 +86,14 @@ class Agent:
         return inner
 
     def decide(self, obs: Observation) -> Decision:
-        """Select an action for ``obs`` by Boltzmann over the feasible actions (eqs 15-16)."""
+        """Select an action for ``obs`` by Boltzmann over the feasible actions (eqs 15-16).
+
+        In a large world the feasible set is kept up to date by the objects that changed and
+        the choice is made over numpy arrays; with a few actions, over lists, as the paper's
+        robot does — the same equations either way."""
         inner = self.inner_state(obs)
+        if self._feasible is not None:
+            return self._decide_many(obs, inner, self._feasible.array(obs.states))
         feasible = self.layout.feasible(obs.states)
         if not feasible:
             raise InfeasibleActionError(
@@ -98,6 +106,19 @@ class Agent:
         t = self.rule.temperature(values, self.personality.temperature_floor)
         choice = boltzmann_choice(values, t, self.rng.random())
         return Decision(inner, feasible[choice], feasible, tuple(values), t)
+
+    def _decide_many(self, obs: Observation, inner: int, feasible: np.ndarray) -> Decision:
+        if not len(feasible):
+            raise InfeasibleActionError(
+                f"no action is feasible in {self.scenario.state_names(obs.states)}")
+        chosen = self.policy.choose(obs, feasible, exploring=self.phase == "explore")
+        if chosen is not None:
+            choice, values = chosen
+            return Decision(inner, int(feasible[choice]), feasible, values, 0.0)
+        q = self.policy.values_array(inner, obs.states, feasible)
+        t = self.rule.temperature(q, self.personality.temperature_floor)
+        choice = boltzmann_choice_array(q, t, self.rng.random())
+        return Decision(inner, int(feasible[choice]), feasible, q, t)
 
     def learn(self, before: Observation, action: int, reward: float,
               after: Observation, info: dict[str, Any] | None = None) -> LearningUpdate:

@@ -13,6 +13,12 @@ each action for the time the robot will spend in the secure area. This policy on
     observe  every skill that ran is kept as experience; after 5, 10, ... of them and then
              every ``replan_every`` the planner is asked for a new plan from all of it
 
+Only what can matter is planned over and chosen from: the planner names the objects
+(``scenario.structure.relevant_objects``) and the actions its plans value. An action of an
+object no drive, level or stimulus depends on — one lamp of a thousand — only lets time
+pass; it is neither explored nor chosen, so a world of many such objects costs exploration
+and planning nothing.
+
 The acting step is a table look-up; planning is the planner's work, synchronous in the
 fast simulator, separate from the control loop on the robot.
 """
@@ -21,27 +27,78 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
 from maggie_hw.decision.abstraction import StateAbstraction
+from maggie_hw.decision.layout import Actions
 from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.decision.policies import MODEL_BASED, Policy
+from maggie_hw.decision.qtables import file_header, read_tables_file, write_tables_file
+from maggie_hw.errors import StateFileError
 from maggie_hw.scenario.model import ModelBasedPersonality, Scenario
 
 
 @dataclass
 class Plan:
-    """Action values per planning state; -inf where the planner has no estimate."""
+    """Action values in the planning states a plan reached; -inf where it has no estimate.
 
-    q: np.ndarray                       # (abstraction.size, number of actions)
+    Stored sparsely: a planning state's key (an integer that may be far beyond 64 bits in a
+    world of many objects) maps to a row; the columns are the planner's actions."""
+
+    q: np.ndarray                       # (planning states reached, planned actions)
+    index: dict[int, int]               # planning-state key -> row of q
     version: int = 0
     made_at: int = 0                    # experience records it was made from
     notes: dict[str, Any] = field(default_factory=dict)
 
+    def values(self, key: int, columns: np.ndarray | Sequence[int]) -> np.ndarray:
+        row = self.index.get(key)
+        if row is None:
+            return np.full(len(columns), -np.inf)
+        return self.q[row, columns]
+
+
+PLAN_KIND = "model-based"
+
+
+def save_plan(plan: Plan, scenario: Scenario, actions: Sequence[int], path: str | Path,
+              extra: dict[str, Any] | None = None) -> None:
+    """Write ``plan`` (its columns the scenario's ``actions``) as a tables file: the keys as
+    decimal text (they may exceed 64 bits), the values, and the actions by name."""
+    keys = sorted(plan.index, key=plan.index.__getitem__)
+    arrays = {"plan_keys": np.array([str(k) for k in keys], dtype=np.str_),
+              "plan_q": plan.q, "plan_actions": np.array([scenario.actions[a].name for a in actions],
+                                                         dtype=np.str_)}
+    write_tables_file(path, file_header(scenario, PLAN_KIND, {"plan_version": plan.version,
+                                                             **(extra or {})}), arrays)
+
+
+def load_plan(scenario: Scenario, actions: Sequence[int], path: str | Path) -> tuple[Plan, dict[str, Any]]:
+    """A plan written by ``save_plan`` for a scenario of this one's structure (its numbers
+    may differ: a plan made on the prior starts a robot in the world), and its header."""
+    header, arrays = read_tables_file(path, PLAN_KIND, scenario, numbers_may_differ=True)
+    names = [scenario.actions[a].name for a in actions]
+    try:
+        keys = [int(k) for k in arrays["plan_keys"].tolist()]
+        q = np.asarray(arrays["plan_q"], dtype=float)
+        stored = arrays["plan_actions"].tolist()
+    except (KeyError, ValueError) as exc:
+        raise StateFileError(f"{path}: not a model-based plan ({exc})") from None
+    if stored != names:
+        raise StateFileError(f"{path}: a plan over actions {stored}, this robot plans over {names}")
+    if q.shape != (len(keys), len(names)) or np.isnan(q).any() or np.isposinf(q).any():
+        raise StateFileError(f"{path}: plan values of shape {q.shape} or not numbers; expected "
+                             f"({len(keys)}, {len(names)})")
+    return Plan(q, {k: i for i, k in enumerate(keys)}, version=0), header
+
 
 class Planner(Protocol):
+    planned_objects: tuple[int, ...]    # the objects its planning states are made of
+    planned_actions: tuple[int, ...]    # the actions its plans value, in column order
+
     def plan(self, experience: Sequence[Experience], previous: Plan | None) -> Plan:
         """A plan from the experience so far (``previous`` may be returned unchanged)."""
         ...
@@ -62,32 +119,45 @@ class ModelBasedPolicy(Policy):
     name = MODEL_BASED
     tables = None                       # no Q-tables of the paper's kind
 
-    def __init__(self, scenario: Scenario, planner: Planner, rng: np.random.Generator) -> None:
+    def __init__(self, scenario: Scenario, planner: Planner, rng: np.random.Generator,
+                 plan: Plan | None = None) -> None:
         self.settings: ModelBasedPersonality = scenario.personality.model_based
-        self.abstraction = StateAbstraction(scenario, self.settings.level_bins)
+        self.abstraction = StateAbstraction(scenario, self.settings.level_bins,
+                                            objects=planner.planned_objects)
         self.planner = planner
         self.rng = rng
         self.experience: list[Experience] = []
         self.tries = np.zeros(len(scenario.actions), dtype=np.int64)
-        self.plan = planner.plan(self.experience, None)         # the prior's plan
+        # column of each action in the plans (-1: not planned over, never chosen)
+        self.column = np.full(len(scenario.actions), -1, dtype=np.int64)
+        self.column[list(planner.planned_actions)] = np.arange(len(planner.planned_actions))
+        # the prior's plan, unless one is given (made in the simulator beforehand)
+        self.plan = planner.plan(self.experience, None) if plan is None else plan
 
     # -- acting ---------------------------------------------------------------------------
     def values(self, inner: int, states: tuple[int, ...], feasible: Sequence[int]) -> list[float]:
         """Not used to choose (see ``choose``); the plan has no value without the drives."""
         return [0.0] * len(feasible)
 
-    def choose(self, obs: Observation, feasible: Sequence[int], exploring: bool) -> tuple[int, list[float]]:
-        """(index into ``feasible``, the plan's values of the feasible actions)."""
-        q = self.plan.q[self.abstraction.key(obs), list(feasible)]
+    def choose(self, obs: Observation, feasible: Actions, exploring: bool) -> tuple[int, list[float]]:
+        """(index into ``feasible``, the plan's values of the feasible actions: -inf for
+        those it does not plan over)."""
+        actions = np.asarray(feasible, dtype=np.int64)
+        columns = self.column[actions]
+        planned = np.flatnonzero(columns >= 0)
+        if not len(planned):                                       # nothing here matters
+            return int(self.rng.integers(len(actions))), [-np.inf] * len(actions)
+        q = np.full(len(actions), -np.inf)
+        q[planned] = self.plan.values(self.abstraction.key(obs), columns[planned])
         if exploring and self.settings.explore_tries:
-            tries = self.tries[list(feasible)]
+            tries = self.tries[actions[planned]]
             if tries.min() < self.settings.explore_tries:
-                least = np.flatnonzero(tries == tries.min())
+                least = planned[tries == tries.min()]
                 return int(least[np.argmax(q[least])]), q.tolist()
         known = np.isfinite(q)
         if not known.any():                                        # a state no plan reached
-            return int(self.rng.integers(len(feasible))), q.tolist()
-        return int(np.argmax(np.where(known, q, -np.inf))), q.tolist()
+            return int(planned[self.rng.integers(len(planned))]), q.tolist()
+        return int(np.argmax(q)), q.tolist()
 
     # -- learning -------------------------------------------------------------------------
     def observe(self, record: Experience) -> None:

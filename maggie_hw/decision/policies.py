@@ -13,7 +13,10 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
-from maggie_hw.decision.layout import ActionLayout
+import numpy as np
+
+from maggie_hw.decision.collateral import CollateralSums
+from maggie_hw.decision.layout import ActionLayout, Actions, changed_objects
 from maggie_hw.decision.learning import flat_update, oql_update
 from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.decision.qtables import FlatQTable, ObjectQTables, QTables
@@ -29,7 +32,11 @@ class Policy(ABC):
     def values(self, inner: int, states: StateVector, feasible: Sequence[int]) -> list[float]:
         """The Q-value of every action of ``feasible``, each valued by its own table."""
 
-    def choose(self, obs: Observation, feasible: Sequence[int],
+    def values_array(self, inner: int, states: StateVector, feasible: np.ndarray) -> np.ndarray:
+        """``values`` for a numpy array of actions (large worlds), as an array."""
+        return np.array(self.values(inner, states, feasible.tolist()), dtype=np.float64)
+
+    def choose(self, obs: Observation, feasible: Actions,
                exploring: bool) -> tuple[int, list[float]] | None:
         """A policy that chooses by itself returns (index into ``feasible``, values); the
         paper's policies return None and the agent draws by Boltzmann (eqs 15-16)."""
@@ -46,6 +53,23 @@ class Policy(ABC):
         """Update after ``action``; returns (Q before, Q after)."""
 
 
+class StateArray:
+    """The last state vector seen, as a numpy array, moved by the objects that changed."""
+
+    def __init__(self, n_objects: int) -> None:
+        self.states: StateVector | None = None
+        self.current = np.zeros(n_objects, dtype=np.int64)
+
+    def array(self, states: StateVector) -> np.ndarray:
+        if self.states is None:
+            self.current[:] = states
+        else:
+            for m in changed_objects(self.states, states):
+                self.current[m] = states[m]
+        self.states = states
+        return self.current
+
+
 class ObjectQPolicy(Policy):
     tables: ObjectQTables
 
@@ -55,14 +79,35 @@ class ObjectQPolicy(Policy):
         self.tables = ObjectQTables(layout, initial_q)
         self._obj = layout.action_obj
         self._local = layout.action_local
+        self._sums = CollateralSums(self.tables) if collateral else None
+        # where action a's entry of (inner, state) is in the tables' flat array:
+        # base[a] + inner * per_inner[a] + state * per_state[a]
+        t = self.tables
+        na = np.array([max(n, 1) for n in layout.n_local], dtype=np.int64)
+        ns = np.array(layout.n_states, dtype=np.int64)
+        obj = np.array(layout.action_obj, dtype=np.int64)
+        self._action_obj = obj
+        self._base = t.offsets[obj] + np.array(layout.action_local, dtype=np.int64) if len(obj) \
+            else np.zeros(0, dtype=np.int64)
+        self._per_inner = (ns * na)[obj]
+        self._per_state = na[obj]
+        self._states = StateArray(len(layout.n_states))
 
     def values(self, inner: int, states: StateVector, feasible: Sequence[int]) -> list[float]:
         tables, obj, local = self.tables.tables, self._obj, self._local
         return [float(tables[obj[a]][inner, states[obj[a]], local[a]]) for a in feasible]
 
+    def values_array(self, inner: int, states: StateVector, feasible: np.ndarray) -> np.ndarray:
+        current = self._states.array(states)
+        idx = (self._base[feasible] + inner * self._per_inner[feasible]
+               + current[self._action_obj[feasible]] * self._per_state[feasible])
+        return self.tables.flat[idx]
+
     def learn(self, action, inner, states, reward, inner_next, states_next, alpha, gamma):
-        return oql_update(self.tables, action, inner, states, reward, inner_next, states_next,
-                          alpha, gamma, self.collateral)
+        if self._sums is None:
+            return oql_update(self.tables, action, inner, states, reward, inner_next, states_next,
+                              alpha, gamma, collateral=False)
+        return self._sums.update(action, inner, states, reward, inner_next, states_next, alpha, gamma)
 
 
 class FlatQPolicy(Policy):
@@ -73,8 +118,19 @@ class FlatQPolicy(Policy):
         self.tables = FlatQTable(layout, initial_q)
 
     def values(self, inner: int, states: StateVector, feasible: Sequence[int]) -> list[float]:
-        row = self.tables.table[inner, self.tables.layout.joint_index(states)]
-        return [float(row[a]) for a in feasible]
+        row = self.tables.row(inner, states)
+        q0 = self.tables.initial_q
+        return [q0] * len(feasible) if row is None else [row.get(a, q0) for a in feasible]
+
+    def values_array(self, inner: int, states: StateVector, feasible: np.ndarray) -> np.ndarray:
+        out = np.full(len(feasible), self.tables.initial_q)
+        row = self.tables.row(inner, states)
+        if row:
+            touched = np.fromiter(row, dtype=np.int64, count=len(row))
+            where = np.searchsorted(feasible, touched)
+            hit = (where < len(feasible)) & (feasible[np.minimum(where, len(feasible) - 1)] == touched)
+            out[where[hit]] = np.fromiter(row.values(), dtype=np.float64, count=len(row))[hit]
+        return out
 
     def learn(self, action, inner, states, reward, inner_next, states_next, alpha, gamma):
         return flat_update(self.tables, action, inner, states, reward, inner_next, states_next,
@@ -89,6 +145,9 @@ class RandomPolicy(Policy):
 
     def values(self, inner: int, states: StateVector, feasible: Sequence[int]) -> list[float]:
         return [0.0] * len(feasible)
+
+    def values_array(self, inner: int, states: StateVector, feasible: np.ndarray) -> np.ndarray:
+        return np.zeros(len(feasible))
 
     def learn(self, action, inner, states, reward, inner_next, states_next, alpha, gamma):
         return 0.0, 0.0

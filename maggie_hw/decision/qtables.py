@@ -1,12 +1,17 @@
 """Q-tables: one per object for Object Q-Learning, or one over the product state.
 
-Object table i has shape (inner states, states of object i, actions of object i); the
-flat table has shape (inner states, joint external states, all actions). Entries for
-infeasible actions keep their initial value and are never read by a max or a selection.
+Object table i has shape (inner states, states of object i, actions of object i); all of
+them are views into one flat array, so that the values of many actions are gathered in
+one indexing operation. The flat table is sparse: only the entries an update touched are
+stored, per (inner state, joint external state) — the joint state of N objects has
+exponentially many values, of which a robot visits a few thousand. Entries for infeasible
+actions keep their initial value and are never read by a max or a selection.
 
 Saved as ``.npz`` without pickle: the arrays plus a JSON header holding a format version,
-the table kind, the scenario's name and digest and the update count. Loading refuses a
-file written for another scenario or kind, naming the file and what differs.
+the table kind, the scenario's name, its digest and the digest of its structure alone, and
+the update count. Loading refuses a file written for another scenario or kind, naming the
+file and what differs; tables trained in a world that differs only in its numbers may be
+accepted as a starting point (``numbers_may_differ``).
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ import numpy as np
 
 from maggie_hw.decision.layout import ActionLayout
 from maggie_hw.errors import ConfigError, StateFileError
+from maggie_hw.scenario.model import Scenario, StateVector
+from maggie_hw.scenario.structure import structure_digest
 from maggie_hw.storage import atomic_write_bytes
 
 FORMAT_VERSION = 1
@@ -34,8 +41,13 @@ class ObjectQTables:
 
     def __init__(self, layout: ActionLayout, initial_q: float) -> None:
         self.layout = layout
-        self.tables = [np.full((layout.n_inner, ns, max(na, 1)), initial_q, dtype=np.float64)
-                       for ns, na in zip(layout.n_states, layout.n_local)]
+        shapes = [(layout.n_inner, ns, max(na, 1)) for ns, na in zip(layout.n_states, layout.n_local)]
+        sizes = [a * b * c for a, b, c in shapes]
+        self.offsets = np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)])[:-1]
+        self.flat = np.full(int(sum(sizes)), initial_q, dtype=np.float64)
+        self.tables = [self.flat[o:o + n].reshape(shape)
+                       for o, n, shape in zip(self.offsets.tolist(), sizes, shapes)]
+        self.version = 0            # bumped by every change not made through a policy's update
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {f"q_{o.name}": t for o, t in zip(self.layout.scenario.objects, self.tables)}
@@ -43,11 +55,16 @@ class ObjectQTables:
     def set_arrays(self, arrays: dict[str, np.ndarray]) -> None:
         for i, o in enumerate(self.layout.scenario.objects):
             self.tables[i][...] = arrays[f"q_{o.name}"]
+        self.version += 1
 
     def fill(self, q: float) -> None:
         """Every entry back to ``q`` (the initial tables)."""
-        for t in self.tables:
-            t.fill(q)
+        self.flat.fill(q)
+        self.version += 1
+
+    def changed(self) -> None:
+        """Say that entries were written directly, so caches of maxima are rebuilt."""
+        self.version += 1
 
     def best(self, obj: int, inner: int, state: int) -> float:
         """max_a Q_obj(inner, state, a) over the feasible actions; 0 with none (DESIGN §2)."""
@@ -63,55 +80,128 @@ class ObjectQTables:
 
 
 class FlatQTable:
-    """Plain Q-learning over the full product state (a baseline)."""
+    """Plain Q-learning over the full product state (a baseline), stored sparsely: a row per
+    (inner state, state vector) an update touched, holding only the touched actions; every
+    other entry is the initial value."""
 
     kind = "flat"
 
     def __init__(self, layout: ActionLayout, initial_q: float) -> None:
         self.layout = layout
-        entries = layout.n_inner * layout.n_joint * layout.n_actions
-        if entries > MAX_TABLE_ENTRIES:
-            raise ConfigError(f"flat Q-learning needs a table of {entries:.3g} entries "
-                              f"({entries * 8 / 1e9:.3g} GB) for this scenario's {layout.n_joint:.3g} "
-                              "joint object states: too large (oql and model-based learn per object)")
-        self.table = np.full((layout.n_inner, layout.n_joint, layout.n_actions), initial_q)
+        self.initial_q = float(initial_q)
+        self.rows: dict[tuple[int, StateVector], dict[int, float]] = {}
+        self.entries = 0
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {"q_flat": self.table}
+    def row(self, inner: int, states: StateVector) -> dict[int, float] | None:
+        return self.rows.get((inner, states))
 
-    def set_arrays(self, arrays: dict[str, np.ndarray]) -> None:
-        self.table[...] = arrays["q_flat"]
+    def get(self, inner: int, states: StateVector, action: int) -> float:
+        row = self.rows.get((inner, states))
+        return self.initial_q if row is None else row.get(action, self.initial_q)
 
-    def fill(self, q: float) -> None:
-        self.table.fill(q)
+    def set(self, inner: int, states: StateVector, action: int, value: float) -> None:
+        row = self.rows.setdefault((inner, states), {})
+        if action not in row:
+            self.entries += 1
+        row[action] = value
 
-    def best(self, inner: int, states: tuple[int, ...]) -> float:
+    def best(self, inner: int, states: StateVector) -> float:
         feasible = self.layout.feasible(states)
         if not feasible:
             return 0.0
-        row = self.table[inner, self.layout.joint_index(states)]
-        return max(row[a] for a in feasible)
+        row = self.rows.get((inner, states))
+        if row is None:
+            return self.initial_q
+        touched = [q for a, q in row.items() if self.layout.is_feasible(a, states)]
+        untouched = len(feasible) > len(touched)
+        return max(touched + [self.initial_q] * untouched)
 
-    def value(self, action: int, inner: int, states: tuple[int, ...]) -> float:
-        return float(self.table[inner, self.layout.joint_index(states), action])
+    def value(self, action: int, inner: int, states: StateVector) -> float:
+        return self.get(inner, states, action)
+
+    def fill(self, q: float) -> None:
+        """Every entry back to ``q`` (the initial tables)."""
+        self.initial_q, self.rows, self.entries = float(q), {}, 0
+
+    def memory_bytes(self) -> int:
+        """About what the stored entries take: per touched entry its action and value, per
+        row its key and its state vector (8 bytes per object)."""
+        return self.entries * 16 + len(self.rows) * (8 * len(self.layout.n_states) + 64)
+
+    def dense(self) -> np.ndarray:
+        """The whole table (inner, joint state, action), for small scenarios and tests."""
+        layout = self.layout
+        entries = layout.n_inner * layout.n_joint * layout.n_actions
+        if entries > MAX_TABLE_ENTRIES:
+            raise ConfigError(f"the flat table of this scenario has {entries:.3g} entries: "
+                              "too many to build whole")
+        table = np.full((layout.n_inner, layout.n_joint, layout.n_actions), self.initial_q)
+        for (inner, states), row in self.rows.items():
+            for a, q in row.items():
+                table[inner, layout.joint_index(states), a] = q
+        return table
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """One line per touched entry: its state vector, inner state, action and value."""
+        n = len(self.layout.n_states)
+        states = np.zeros((self.entries, n), dtype=np.int32)
+        inner = np.zeros(self.entries, dtype=np.int32)
+        action = np.zeros(self.entries, dtype=np.int32)
+        value = np.zeros(self.entries)
+        k = 0
+        for (i, s), row in self.rows.items():
+            for a, q in row.items():
+                states[k], inner[k], action[k], value[k] = s, i, a, q
+                k += 1
+        return {"flat_states": states, "flat_inner": inner, "flat_action": action, "flat_value": value}
+
+    def set_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        self.rows, self.entries = {}, 0
+        for s, i, a, q in zip(arrays["flat_states"].tolist(), arrays["flat_inner"].tolist(),
+                              arrays["flat_action"].tolist(), arrays["flat_value"].tolist()):
+            self.set(i, tuple(s), a, q)
+
+    def check_arrays(self, arrays: dict[str, np.ndarray]) -> str | None:
+        """Why ``arrays`` cannot be this table's, or None."""
+        n = len(arrays.get("flat_value", ()))
+        shapes = {"flat_states": (n, len(self.layout.n_states)), "flat_inner": (n,),
+                  "flat_action": (n,), "flat_value": (n,)}
+        for k, shape in shapes.items():
+            if k not in arrays or arrays[k].shape != shape:
+                return f"table {k} missing or not of shape {shape}"
+        if not np.all(np.isfinite(arrays["flat_value"])):
+            return "non-finite values"
+        if n and (arrays["flat_inner"].min() < 0 or arrays["flat_inner"].max() >= self.layout.n_inner
+                  or arrays["flat_action"].min() < 0
+                  or arrays["flat_action"].max() >= self.layout.n_actions
+                  or (arrays["flat_states"] < 0).any()
+                  or (arrays["flat_states"] >= np.array(self.layout.n_states)).any()):
+            return "indices out of range"
+        return None
 
 
 QTables = ObjectQTables | FlatQTable
 
 
-def save_tables(tables: QTables, path: str | Path, extra: dict[str, Any] | None = None) -> None:
-    """Write ``tables`` atomically (temp file, fsync, rename, fsync of the directory)."""
-    scenario = tables.layout.scenario
-    header = {"format": "maggie-hw-qtables", "version": FORMAT_VERSION, "kind": tables.kind,
-              "scenario": scenario.name, "scenario_digest": scenario.digest, **(extra or {})}
+def file_header(scenario: Scenario, kind: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    return {"format": "maggie-hw-qtables", "version": FORMAT_VERSION, "kind": kind,
+            "scenario": scenario.name, "scenario_digest": scenario.digest,
+            "structure_digest": structure_digest(scenario), **(extra or {})}
+
+
+def write_tables_file(path: str | Path, header: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` and ``header`` atomically (temp file, fsync, rename, fsync of the directory)."""
     buf = io.BytesIO()
-    arrays = {"header": np.frombuffer(json.dumps(header).encode(), dtype=np.uint8), **tables.arrays()}
-    np.savez(buf, allow_pickle=False, **arrays)
+    np.savez(buf, allow_pickle=False, header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
+             **arrays)
     atomic_write_bytes(Path(path), buf.getvalue())
 
 
-def load_tables(tables: QTables, path: str | Path) -> dict[str, Any]:
-    """Fill ``tables`` from ``path``; returns the header. Raises StateFileError on any mismatch."""
+def read_tables_file(path: str | Path, kind: str, scenario: Scenario,
+                     numbers_may_differ: bool = False) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """(header, arrays) of a tables file of ``kind`` for ``scenario``; StateFileError on any
+    mismatch. With ``numbers_may_differ`` a file written for a scenario of the same
+    structure (objects, states, actions, wiring) and other numbers is accepted too."""
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as data:
@@ -124,18 +214,40 @@ def load_tables(tables: QTables, path: str | Path) -> dict[str, Any]:
         header = json.loads(arrays.pop("header").tobytes().decode())
     except (KeyError, ValueError, UnicodeDecodeError):
         raise StateFileError(f"{path}: no valid header; not a maggie-hw Q-table file") from None
-    if header.get("format") != "maggie-hw-qtables":
+    if not isinstance(header, dict) or header.get("format") != "maggie-hw-qtables":
         raise StateFileError(f"{path}: not a maggie-hw Q-table file")
     if header.get("version") != FORMAT_VERSION:
         raise StateFileError(f"{path}: format version {header.get('version')!r}, "
                              f"this software reads version {FORMAT_VERSION}")
-    if header.get("kind") != tables.kind:
-        raise StateFileError(f"{path}: holds {header.get('kind')!r} tables, expected {tables.kind!r}")
-    scenario = tables.layout.scenario
+    if header.get("kind") != kind:
+        raise StateFileError(f"{path}: holds {header.get('kind')!r} tables, expected {kind!r}")
     if header.get("scenario_digest") != scenario.digest:
-        raise StateFileError(f"{path}: written for scenario {header.get('scenario')!r} "
-                             f"(digest {str(header.get('scenario_digest'))[:12]}), not for "
-                             f"{scenario.name!r} (digest {scenario.digest[:12]})")
+        if not numbers_may_differ:
+            raise StateFileError(f"{path}: written for scenario {header.get('scenario')!r} "
+                                 f"(digest {str(header.get('scenario_digest'))[:12]}), not for "
+                                 f"{scenario.name!r} (digest {scenario.digest[:12]})")
+        if header.get("structure_digest") != structure_digest(scenario):
+            raise StateFileError(f"{path}: written for scenario {header.get('scenario')!r}, whose "
+                                 f"objects, states, actions or wiring are not those of {scenario.name!r}")
+    return header, arrays
+
+
+def save_tables(tables: QTables, path: str | Path, extra: dict[str, Any] | None = None) -> None:
+    """Write ``tables`` atomically (temp file, fsync, rename, fsync of the directory)."""
+    write_tables_file(path, file_header(tables.layout.scenario, tables.kind, extra), tables.arrays())
+
+
+def load_tables(tables: QTables, path: str | Path, numbers_may_differ: bool = False) -> dict[str, Any]:
+    """Fill ``tables`` from ``path``; returns the header. Raises StateFileError on any mismatch
+    (``numbers_may_differ``: see ``read_tables_file``)."""
+    header, arrays = read_tables_file(path, tables.kind, tables.layout.scenario, numbers_may_differ)
+    path = Path(path)
+    if isinstance(tables, FlatQTable):
+        problem = tables.check_arrays(arrays)
+        if problem:
+            raise StateFileError(f"{path}: {problem}")
+        tables.set_arrays(arrays)
+        return header
     expected = tables.arrays()
     if set(arrays) != set(expected):
         raise StateFileError(f"{path}: tables {sorted(arrays)} do not match {sorted(expected)}")

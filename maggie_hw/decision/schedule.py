@@ -10,7 +10,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from maggie_hw.decision.selection import temperature
+import numpy as np
+
+from maggie_hw.decision.selection import temperature, temperature_array
 from maggie_hw.scenario.model import ExplorePersonality, Personality
 
 PHASES = ("explore", "exploit")
@@ -36,11 +38,13 @@ class PhaseRule:
     fixed_temperature: float | None
     fixed_alpha: float | None   # None: the explore schedule
 
-    def temperature(self, q_values: Sequence[float], floor: float) -> float:
+    def temperature(self, q_values: Sequence[float] | np.ndarray, floor: float) -> float:
         """The phase's temperature for these Q-values: fixed, or eq 16."""
         if self.fixed_temperature is not None:
             return self.fixed_temperature
         assert self.delta is not None                    # a phase has one or the other
+        if isinstance(q_values, np.ndarray):
+            return temperature_array(q_values, self.delta, floor)
         return temperature(q_values, self.delta, floor)
 
     def alpha(self, update: int, personality: Personality) -> float:

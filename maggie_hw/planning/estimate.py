@@ -151,7 +151,7 @@ class Estimator:
     # -- the estimate of one number -----------------------------------------------------
     def _mean(self, key: str, unit: str, prior: float, samples: list[float], note: str = "") -> Estimate:
         n = len(samples)
-        value = (self.n0 * prior + sum(samples)) / (self.n0 + n)
+        value = prior if self.n0 + n == 0 else (self.n0 * prior + sum(samples)) / (self.n0 + n)
         return Estimate(key, unit, prior, value, sum(samples) / n if n else None, n,
                         _interval(samples), note)
 
@@ -362,6 +362,8 @@ class Estimator:
         actions = tuple(replace(a, duration_s=max(durations.get(a.index, a.duration_s), 0.0),
                                 level_rates=tuple((li, action_rates.get((a.index, li), r))
                                                   for li, r in a.level_rates))
+                        if a.level_rates or max(durations.get(a.index, a.duration_s), 0.0) != a.duration_s
+                        else a                  # nothing estimated differs: the prior's own
                         for a in s.actions)
         drives = tuple(replace(d, growth_per_s=max(growth.get(i, d.growth_per_s), 0.0),
                                saturation=max(saturation.get(i, d.saturation), EPS),

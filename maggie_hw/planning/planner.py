@@ -8,7 +8,8 @@ an hour away still weighs on a decision now, where the paper's discount per deci
 about five decisions ahead.
 
     1. estimate the numbers (planning.estimate) and build the estimated scenario
-    2. ``plan_rounds`` rounds of: sample ``plan_decisions`` skills in a World of it — at
+    2. ``plan_rounds`` rounds of: sample ``plan_decisions`` skills (or
+       ``plan_decisions_per_action`` per action planned over, if more) in a World of it — at
        random in the first round, then following the round before's plan (random with
        probability ``plan_epsilon``); on the empirical model of the last two rounds'
        samples, semi-Markov policy iteration over the planning states they reached
@@ -25,6 +26,12 @@ makes a long horizon harmful: the errors compound around the robot's daily cycle
 looking minutes ahead plans better than hours. ``bench/planner.py`` measures each design.
 Everything is seeded: the same experience gives the same plan. Nothing is planned again
 while no estimate has moved by more than ``replan_tolerance``.
+
+Only the objects that can matter are planned over (``scenario.structure.relevant_objects``):
+the world is simulated without the rest, so a thousand lamps cost the planner nothing. The
+planning states are the ones the samples reach — a few thousand however many the
+abstraction could name — numbered as they are met and ordered by their keys, so the plan
+is the same as over the whole (astronomically large) table would be.
 """
 
 from __future__ import annotations
@@ -42,29 +49,53 @@ from maggie_hw.decision.observation import Experience
 from maggie_hw.errors import ConfigError
 from maggie_hw.planning.estimate import Estimates, Estimator
 from maggie_hw.scenario.model import Scenario
+from maggie_hw.scenario.structure import relevant_objects, restrict
 from maggie_hw.sim.world import World
 
-MAX_PLAN_ENTRIES = 50_000_000
+MAX_REACHED_STATES = 20_000         # a dense model over more reached states would not fit
 Samples = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]   # s, a, r, tau, s'
 
 
+class Registry:
+    """Planning-state keys numbered as they are met (a key may be any size of integer)."""
+
+    def __init__(self) -> None:
+        self.ids: dict[int, int] = {}
+        self.keys: list[int] = []
+
+    def id(self, key: int) -> int:
+        found = self.ids.get(key)
+        if found is None:
+            found = self.ids[key] = len(self.keys)
+            self.keys.append(key)
+        return found
+
+    def ranks(self) -> np.ndarray:
+        """Each id's position among the keys in increasing order."""
+        order = sorted(range(len(self.keys)), key=self.keys.__getitem__)
+        rank = np.empty(len(order), dtype=np.int64)
+        rank[order] = np.arange(len(order))
+        return rank
+
+
 def sample(scenario: Scenario, abstraction: StateAbstraction, rng: np.random.Generator,
-           decisions: int, q: np.ndarray | None, epsilon: float, wellbeing_weight: float) -> Samples:
-    """Run ``decisions`` skills in a fresh World of ``scenario``: at random, or greedily in
-    ``q`` with random choices at rate ``epsilon``."""
+           decisions: int, plan: Plan | None, epsilon: float, wellbeing_weight: float,
+           registry: Registry) -> Samples:
+    """Run ``decisions`` skills in a fresh World of ``scenario``: at random, or greedily on
+    ``plan`` with random choices at rate ``epsilon``. States are ``registry`` ids."""
     layout = ActionLayout(scenario)
     world = World(scenario, rng)
     key = abstraction.key
     s_, a_, r_, t_, n_ = (np.empty(decisions, dtype=np.int64), np.empty(decisions, dtype=np.int64),
                           np.empty(decisions), np.empty(decisions), np.empty(decisions, dtype=np.int64))
     obs = world.observation()
-    s = key(obs)
+    k = key(obs)
     metrics = world.metrics
     for i in range(decisions):
         feasible = layout.feasible(obs.states)
         a = -1
-        if q is not None and rng.random() >= epsilon:
-            values = q[s, list(feasible)]
+        if plan is not None and rng.random() >= epsilon:
+            values = plan.values(k, feasible)
             if np.isfinite(values).any():
                 a = feasible[int(np.argmax(values))]
         if a < 0:
@@ -72,11 +103,11 @@ def sample(scenario: Scenario, abstraction: StateAbstraction, rng: np.random.Gen
         secure, wb, t0 = metrics.secure_s, metrics.wellbeing_integral, world.t
         world.run(a)
         obs = world.observation()
-        s2 = key(obs)
-        s_[i], a_[i], n_[i] = s, a, s2
+        k2 = key(obs)
+        s_[i], a_[i], n_[i] = registry.id(k), a, registry.id(k2)
         r_[i] = (metrics.secure_s - secure) + wellbeing_weight * (metrics.wellbeing_integral - wb)
         t_[i] = world.t - t0
-        s = s2
+        k = k2
     return s_, a_, r_, t_, n_
 
 
@@ -135,18 +166,19 @@ class SimPlanner:
     def __init__(self, prior: Scenario, seed: np.random.SeedSequence) -> None:
         self.prior = prior
         self.settings = prior.personality.model_based
-        self.abstraction = StateAbstraction(prior, self.settings.level_bins)
-        if self.abstraction.size * len(prior.actions) > MAX_PLAN_ENTRIES:
-            raise ConfigError(f"model-based would plan over {self.abstraction.size:.3g} planning states "
-                              f"x {len(prior.actions)} actions: too many for this scenario")
+        self.planned_objects = relevant_objects(prior)
+        self.planned_actions = tuple(g for o in self.planned_objects for g in prior.objects[o].actions)
+        self.world_scenario = restrict(prior, self.planned_objects)   # as its needs see it
+        self.abstraction = StateAbstraction(self.world_scenario, self.settings.level_bins)
         self.estimator = Estimator(prior)
         self.seed = seed
         self.estimates: Estimates | None = None
         self._planned_on: dict[str, float] | None = None
         self.plans = 0
-        self.seconds = 0.0                      # wall time spent planning, for the benchmark
+        self.seconds = 0.0              # wall time spent estimating and planning, for the benchmark
 
     def plan(self, experience: Sequence[Experience], previous: Plan | None) -> Plan:
+        start = time.perf_counter()
         for record in experience[self.estimator.records:]:      # only what is new since last time
             self.estimator.add(record)
         estimates = self.estimator.estimates()
@@ -154,40 +186,52 @@ class SimPlanner:
         values = estimates.values()
         if previous is not None and self._planned_on is not None \
                 and not moved(values, self._planned_on, self.settings.replan_tolerance):
+            self.seconds += time.perf_counter() - start
             return previous
-        start = time.perf_counter()
-        q, secure = self.values_for(estimates.scenario, None if previous is None else previous.q)
+        plan, secure = self.values_for(restrict(estimates.scenario, self.planned_objects), previous)
         self.seconds += time.perf_counter() - start
         self._planned_on = values
         self.plans += 1
-        return Plan(q, version=self.plans, made_at=len(experience), notes={"checked_secure": secure})
+        plan.version, plan.made_at, plan.notes = self.plans, len(experience), {"checked_secure": secure}
+        return plan
 
-    def values_for(self, scenario: Scenario, previous: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-        """The best plan found for ``scenario``, and the secure fraction it held when tried
-        (seeded by this planner's seed and its plan count). ``previous`` competes too."""
+    def values_for(self, scenario: Scenario, previous: Plan | None = None) -> tuple[Plan, float]:
+        """The best plan found for ``scenario`` (this planner's world: the relevant objects
+        only), and the secure fraction it held when tried (seeded by this planner's seed and
+        its plan count). ``previous`` competes too."""
         st = self.settings
         state = self.seed.generate_state(2)
         rng = np.random.default_rng([*state, self.plans])
         checks = [np.random.SeedSequence([*state, 7, k]) for k in range(st.plan_check_runs)]
-        n, na = self.abstraction.size, len(scenario.actions)
-        best: np.ndarray | None = None
+        na = len(scenario.actions)
+        best: Plan | None = None
         best_secure = -1.0
         if previous is not None:
             best, best_secure = previous, try_plan(scenario, self.abstraction, previous,
                                                    st.plan_check_hours, checks)
         recent: list[Samples] = []
-        behaviour: np.ndarray | None = None
+        behaviour: Plan | None = None
+        registry = Registry()
+        decisions = max(st.plan_decisions, st.plan_decisions_per_action * na)
         for _ in range(st.plan_rounds):
-            recent = [*recent[-1:], sample(scenario, self.abstraction, rng, st.plan_decisions, behaviour,
+            recent = [*recent[-1:], sample(scenario, self.abstraction, rng, decisions, behaviour,
                                            1.0 if behaviour is None else st.plan_epsilon,
-                                           st.wellbeing_weight)]
+                                           st.wellbeing_weight, registry)]
+            if len(registry.keys) > MAX_REACHED_STATES:
+                raise ConfigError(f"model-based reached {len(registry.keys)} planning states in "
+                                  f"{scenario.name}: more than the {MAX_REACHED_STATES} it can plan over")
+            # states numbered in the order of their keys: the same plan as over the whole table
+            rank = registry.ranks()
+            index = {k: int(rank[i]) for i, k in enumerate(registry.keys)}
             pooled: Samples = tuple(np.concatenate(parts) for parts in zip(*recent))  # type: ignore[assignment]
+            s, a, r, tau, s2 = pooled
+            ranked: Samples = (rank[s], a, r, tau, rank[s2])
             round_best, round_secure = None, -1.0
             for half_life in st.half_lives_h:
-                q = solve(pooled, n, na, half_life * 3600.0)
-                secure = try_plan(scenario, self.abstraction, q, st.plan_check_hours, checks)
+                plan = Plan(solve(ranked, len(rank), na, half_life * 3600.0), index)
+                secure = try_plan(scenario, self.abstraction, plan, st.plan_check_hours, checks)
                 if secure > round_secure:
-                    round_best, round_secure = q, secure
+                    round_best, round_secure = plan, secure
             behaviour = round_best
             if round_secure > best_secure:
                 best, best_secure = round_best, round_secure
@@ -195,7 +239,7 @@ class SimPlanner:
         return best, best_secure
 
 
-def try_plan(scenario: Scenario, abstraction: StateAbstraction, q: np.ndarray, hours: float,
+def try_plan(scenario: Scenario, abstraction: StateAbstraction, plan: Plan, hours: float,
              seeds: Sequence[np.random.SeedSequence]) -> float:
     """Mean fraction of time secure of the plan, greedy, over runs of ``hours`` from the start."""
     if not seeds or hours <= 0:
@@ -208,7 +252,7 @@ def try_plan(scenario: Scenario, abstraction: StateAbstraction, q: np.ndarray, h
         obs = world.observation()
         while world.t < hours * 3600.0:
             feasible = layout.feasible(obs.states)
-            values = q[abstraction.key(obs), list(feasible)]
+            values = plan.values(abstraction.key(obs), feasible)
             a = feasible[int(np.argmax(values))] if np.isfinite(values).any() \
                 else feasible[int(rng.integers(len(feasible)))]
             world.run(a)

@@ -20,12 +20,13 @@ from maggie_hw.scenario.model import Scenario
 from maggie_hw.scenario.structure import check_same_structure
 
 Progress = Callable[[str, int], None]
-Task = tuple[Scenario, Scenario | None, str, int, dict[str, float] | None]
+# world, prior, policy, seed, hours, initial tables
+Task = tuple[Scenario, Scenario | None, str, int, dict[str, float] | None, str | None]
 
 
 def _run(task: Task) -> RunResult:
-    scenario, prior, policy, seed, hours = task
-    result = simulate(scenario, policy, seed, hours=hours, prior=prior)
+    scenario, prior, policy, seed, hours, initial = task
+    result = simulate(scenario, policy, seed, hours=hours, prior=prior, initial_tables=initial)
     result.agent = None                      # the tables stay in the worker: only figures travel
     return result
 
@@ -55,11 +56,13 @@ def run_tasks(tasks: Sequence[Task], jobs: int,
 
 def run_all(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
             hours: dict[str, float] | None = None, prior: Scenario | None = None, jobs: int = 1,
-            progress: Progress | None = None) -> dict[str, list[RunResult]]:
-    """Every policy on the same seeds (as ``loop.compare.run_many``)."""
+            progress: Progress | None = None,
+            initial_tables: str | None = None) -> dict[str, list[RunResult]]:
+    """Every policy on the same seeds (as ``loop.compare.run_many``), each run started from
+    ``initial_tables`` if given."""
     if prior is not None:
         check_same_structure(scenario, prior)
-    tasks: list[Task] = [(scenario, prior, p, s, hours) for p in policies for s in seeds]
+    tasks: list[Task] = [(scenario, prior, p, s, hours, initial_tables) for p in policies for s in seeds]
     done = run_tasks(tasks, jobs, None if progress is None else (lambda t: progress(t[2], t[3])))
     out: dict[str, list[RunResult]] = {p: [] for p in policies}
     for t, r in zip(tasks, done):
@@ -70,13 +73,13 @@ def run_all(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
 def learning_curve(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
                    explore_hours: Sequence[float], exploit_hours: float | None = None,
                    prior: Scenario | None = None, jobs: int = 1,
-                   progress: Progress | None = None) -> dict[str, Any]:
+                   progress: Progress | None = None, initial_tables: str | None = None) -> dict[str, Any]:
     """The exploit phase's secure fraction (and Wb, depletions) after each length of exploring."""
     if prior is not None:
         check_same_structure(scenario, prior)
     told = prior or scenario
     xh = told.personality.exploit.hours if exploit_hours is None else exploit_hours
-    tasks: list[Task] = [(scenario, prior, p, s, {"explore": h, "exploit": xh})
+    tasks: list[Task] = [(scenario, prior, p, s, {"explore": h, "exploit": xh}, initial_tables)
                          for p in policies for h in explore_hours for s in seeds]
     done = run_tasks(tasks, jobs, None if progress is None else (lambda t: progress(t[2], t[3])))
     by: dict[tuple[str, float], list[RunResult]] = {}

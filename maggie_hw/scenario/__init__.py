@@ -1,6 +1,7 @@
 """Scenarios: the robot's world as validated data (see ``maggie_hw/scenarios/lab.toml``)."""
 
-from maggie_hw.scenario.loader import bundled_scenarios, load_scenario, parse_scenario
+from maggie_hw.scenario.loader import bundled_scenarios, load_scenario, parse_scenario, scenario_text
 from maggie_hw.scenario.model import Scenario, StateVector
 
-__all__ = ["Scenario", "StateVector", "bundled_scenarios", "load_scenario", "parse_scenario"]
+__all__ = ["Scenario", "StateVector", "bundled_scenarios", "load_scenario", "parse_scenario",
+           "scenario_text"]

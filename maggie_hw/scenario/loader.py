@@ -50,6 +50,18 @@ def bundled_scenarios() -> list[str]:
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
 
 
+def scenario_text(spec: str | Path | None = None) -> tuple[str, str]:
+    """(TOML text, its source name) of a bundled scenario or a file, unparsed."""
+    if spec is None:
+        spec = DEFAULT_SCENARIO
+    path = Path(spec)
+    if path.suffix != ".toml" and str(spec) in bundled_scenarios():
+        res = resources.files("maggie_hw") / "scenarios" / f"{spec}.toml"
+        return res.read_text(encoding="utf-8"), f"<bundled {spec}.toml>"
+    _, text = read_toml(path, ScenarioError, "scenario file")
+    return text, str(path)
+
+
 def load_scenario(spec: str | Path | None = None, personality: dict[str, Any] | None = None,
                   personality_source: tuple[str, str] | None = None) -> Scenario:
     """Load a scenario by bundled name (``"lab"``) or by path to a TOML file.
@@ -466,6 +478,8 @@ class _Builder(TomlChecker):
                 explore_tries=self.integer(t, "explore_tries", key, d.explore_tries),
                 plan_rounds=self.integer(t, "plan_rounds", key, d.plan_rounds, minimum=1),
                 plan_decisions=self.integer(t, "plan_decisions", key, d.plan_decisions, minimum=100),
+                plan_decisions_per_action=self.integer(t, "plan_decisions_per_action", key,
+                                                       d.plan_decisions_per_action, minimum=0),
                 plan_epsilon=self.number(t, "plan_epsilon", key, default=d.plan_epsilon, minimum=0.0,
                                          maximum=1.0),
                 plan_check_hours=self.number(t, "plan_check_hours", key, default=d.plan_check_hours,

@@ -170,7 +170,8 @@ class ModelBasedPersonality:
     prior_strength: float = 2.0         # how many observations the prior's numbers count for
     explore_tries: int = 2              # exploring, an action tried fewer times is taken first
     plan_rounds: int = 4                # sampling rounds of a plan: at random, then on the plan
-    plan_decisions: int = 2500          # simulated decisions per round
+    plan_decisions: int = 2500          # simulated decisions per round, at least
+    plan_decisions_per_action: int = 350   # ... and at least this many per action planned over
     plan_epsilon: float = 0.1           # random choices in the rounds on the plan
     plan_check_hours: float = 6.0       # each round's plan is tried this long in the simulator,
     plan_check_runs: int = 2            # ... this many times; the best one is kept

@@ -10,6 +10,7 @@
     snapshot_every = 100              # updates between snapshots
     seed = 0
     auto_exploit = true               # switch to exploit after the explore hours
+    initial_tables = "lab-oql.npz"    # a fresh state starts from these (maggie train); optional
 
     [maggied.bus]                     # keyword arguments of can.Bus(config_context="maggie")
     interface = "slcan"
@@ -37,7 +38,7 @@ from maggie_hw.tomlfile import TomlChecker, read_toml
 
 HARDWARE = ("can", "sim")
 KEYS = {"scenario", "policy", "hardware", "state_dir", "socket", "time_scale", "snapshot_every",
-        "seed", "auto_exploit", "bus"}
+        "seed", "auto_exploit", "bus", "initial_tables"}
 
 
 @dataclass
@@ -55,6 +56,7 @@ class ServiceConfig:
     snapshot_every: int = 100
     seed: int = 0
     auto_exploit: bool = True
+    initial_tables: Path | None = None    # what a fresh state starts from
     bus: dict[str, Any] = field(default_factory=dict)
     personality: dict[str, Any] = field(default_factory=dict)
 
@@ -92,5 +94,6 @@ def load_config(path: str | Path | None) -> ServiceConfig:
         snapshot_every=check.integer(m, "snapshot_every", key, d.snapshot_every),
         seed=check.integer(m, "seed", key, d.seed),
         auto_exploit=check.boolean(m, "auto_exploit", key, d.auto_exploit),
+        initial_tables=a_path("initial_tables", Path()) if "initial_tables" in m else None,
         bus=dict(check.table(m, "bus", f"{key}.bus", required=False)),
         personality=check.table(raw, "personality", "personality", required=False))

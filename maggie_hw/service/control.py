@@ -31,7 +31,7 @@ from typing import Any
 
 from maggie_hw.errors import MaggieError
 
-COMMANDS = ("status", "pause", "resume", "phase", "estop", "release", "qtable", "save")
+COMMANDS = ("status", "pause", "resume", "phase", "estop", "release", "qtable", "save", "load")
 MAX_REQUEST = 64 * 1024
 MAX_CLIENTS = 16
 REQUEST_TIMEOUT_S = 10.0

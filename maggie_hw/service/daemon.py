@@ -56,7 +56,7 @@ from maggie_hw.robot.stack import RobotDrivers
 from maggie_hw.scenario import load_scenario
 from maggie_hw.service.config import ServiceConfig, load_config
 from maggie_hw.service.control import ControlServer
-from maggie_hw.service.decision_log import DecisionLog
+from maggie_hw.service.decision_log import DecisionLog, StepRows
 from maggie_hw.service.journal import LearningStore
 from maggie_hw.service.lock import StateLock
 from maggie_hw.service.notify import SystemdNotifier
@@ -92,6 +92,9 @@ class Service:
         self._hold = ""                # why, when it is not the operator's pause or e-stop
         # state writes that failed and wait to be tried again: the rows first, then the update
         self._pending_rows: list[dict[str, Any]] = []
+        self._rows: StepRows | None = None
+        self._last_load: dict[str, Any] | None = None   # the last 'maggie console load'
+
         self._pending_update: tuple[LearningUpdate, str, float, float] | None = None
         self._write_error: StateWriteError | None = None
         self._write_failed_at = 0.0
@@ -116,6 +119,15 @@ class Service:
             print("maggied: --fresh: previous state kept as " + ", ".join(map(str, moved)),
                   file=sys.stderr)
         progress = store.open()
+        if self.cfg.initial_tables is not None:
+            if progress.updates or store.loads:
+                print(f"maggied: resuming at update {progress.updates}; initial_tables "
+                      f"({self.cfg.initial_tables}) starts a fresh state only", file=sys.stderr)
+            else:
+                data, scratch = store.check_load(self.cfg.initial_tables)
+                name = store.load(data, scratch, str(self.cfg.initial_tables))
+                print(f"maggied: started from {self.cfg.initial_tables} (kept as {state_dir / name})",
+                      file=sys.stderr)
         # A fresh random stream per life of the service, reproducible from seed and progress.
         probe.rng = np.random.default_rng([self.cfg.seed, progress.updates])
         log = DecisionLog(state_dir / DECISION_LOG, self.scenario.name, policy=probe.policy.name)
@@ -275,32 +287,9 @@ class Service:
 
     def _row(self, step: Step, robot_s: float) -> dict[str, Any]:
         """One decision-log row; ``robot_s`` is the step's start over all the service's lives."""
-        s = self.scenario
-        agent = self.agent
-        obs, after, info, decision, update = step.before, step.after, step.info, step.decision, step.update
-        wb = agent.wellbeing
-        mots = agent.motivation.motivations(obs.drives, obs.states)
-        row = {
-            "time_s": robot_s, "duration_s": info["duration_s"], "phase": step.phase,
-            "drives": {d.name: v for d, v in zip(s.drives, obs.drives)},
-            "drives_after": {d.name: v for d, v in zip(s.drives, after.drives)},
-            "motivations": dict(zip(s.motivations, mots)),
-            "dominant": s.inner_states[decision.inner],
-            "states": s.state_names(obs.states), "states_after": s.state_names(after.states),
-            "action": s.actions[decision.action].name, "status": step.status,
-            "reason": step.reason, "reward": step.reward,
-            "wellbeing": wb.value(obs.drives), "wellbeing_after": wb.value(after.drives),
-            "wb_integral": info["wb_integral"], "secure_s": info["secure_s"],
-            "depleted": int(bool(info.get("depleted"))),
-            "update_index": None, "q_object": None, "q_inner": None, "q_state": None, "q_after": None,
-        }
-        if update is not None:
-            spec = s.actions[update.action]
-            obj = s.objects[spec.obj]
-            row.update(update_index=update.index, q_object=obj.name,
-                       q_inner=s.inner_states[update.inner],
-                       q_state=obj.states[update.states[spec.obj]], q_after=update.q_after)
-        return row
+        if self._rows is None:
+            self._rows = StepRows(self.scenario)
+        return self._rows.row(step, robot_s)
 
     # -- status, requests (loop thread) -----------------------------------------------------
     def _on_pump(self) -> None:
@@ -320,6 +309,14 @@ class Service:
                     self.store.snapshot()
                     reply["saved"] = str(self.store.snapshot_path)
                     reply["updates"] = self.store.progress.updates
+                elif name == "load":
+                    # checked whole first; then copied, journaled and only then applied
+                    data, scratch = self.store.check_load(arg)
+                    kept = self.store.load(data, scratch, str(arg))
+                    self._last_load = {"file": str(arg), "kept_as": kept, "at": self.store.progress.updates}
+                    print(f"maggied: tables loaded from {arg} at update {self.store.progress.updates} "
+                          f"(kept as {kept})", file=sys.stderr, flush=True)
+                    reply.update(self._last_load)
             except MaggieError as exc:
                 reply["error"] = str(exc)
         if requests and self.env is not None:
@@ -360,6 +357,7 @@ class Service:
             "lag": env.lag.report(env.clock.scale),
             "problem": self._problem(),
             "bus": None if self.link is None else self.link.report(),
+            "tables_loaded": self._last_load,
         }
         with self._lock:
             self._status = status
@@ -425,6 +423,11 @@ class Service:
             return self._ask_loop("phase", phase)
         if cmd == "save":
             return self._ask_loop("save", None)
+        if cmd == "load":
+            path = req.get("path")
+            if not isinstance(path, str) or not path:
+                raise ConfigError(f'"path" must name a tables file, got {path!r}')
+            return self._ask_loop("load", Path(path))
         raise ConfigError(f"unknown command {cmd!r}")
 
     def _ask_loop(self, name: str, arg: Any) -> dict[str, Any]:

@@ -9,6 +9,10 @@ row whose update never became durable — never a durable update without its row
 ``forget_updates_from`` marks such rows: the step happened, its learning did not survive.
 A log that cannot be written (read-only, disk full) is a StateAccessError, not a corrupt
 file: starting afresh would not help.
+
+Schema 2 adds the levels (the battery) before and after each step, which ``maggie
+calibrate`` needs; a schema-1 log is upgraded in place on opening (its old rows have no
+levels: ``{}``).
 """
 
 from __future__ import annotations
@@ -20,9 +24,13 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from maggie_hw.decision.motivation import MotivationModel
+from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
+from maggie_hw.loop.step import Step
+from maggie_hw.scenario.model import Scenario
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 LOST_UPDATE = " [its learning update was lost in a crash: not in the journal]"
 # SQLite's codes for "the file is fine, it cannot be used here": no corruption among them
 ACCESS_ERRORS = {"SQLITE_READONLY", "SQLITE_CANTOPEN", "SQLITE_FULL", "SQLITE_IOERR", "SQLITE_PERM",
@@ -60,9 +68,49 @@ CREATE TABLE IF NOT EXISTS steps (
     secure_s REAL NOT NULL,          -- time of the step with Wb >= secure
     depleted INTEGER NOT NULL,
     update_index INTEGER,            -- the learning update it caused, if any
-    q_object TEXT, q_inner TEXT, q_state TEXT, q_after REAL
+    q_object TEXT, q_inner TEXT, q_state TEXT, q_after REAL,
+    levels TEXT NOT NULL DEFAULT '{}',        -- JSON {level: value} before the step (schema 2)
+    levels_after TEXT NOT NULL DEFAULT '{}'
 );
 """
+
+
+class StepRows:
+    """Turns a step of a run on ``scenario`` into its decision-log row."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.wellbeing = Wellbeing.of(scenario)
+        self.motivation = MotivationModel(scenario)
+
+    def row(self, step: Step, robot_s: float) -> dict[str, Any]:
+        """``robot_s``: the step's start (in the service, over all its lives)."""
+        s = self.scenario
+        obs, after, info, decision, update = step.before, step.after, step.info, step.decision, step.update
+        wb = self.wellbeing
+        mots = self.motivation.motivations(obs.drives, obs.states)
+        row = {
+            "time_s": robot_s, "duration_s": info["duration_s"], "phase": step.phase,
+            "drives": {d.name: v for d, v in zip(s.drives, obs.drives)},
+            "drives_after": {d.name: v for d, v in zip(s.drives, after.drives)},
+            "levels": {lv.name: v for lv, v in zip(s.levels, obs.levels)},
+            "levels_after": {lv.name: v for lv, v in zip(s.levels, after.levels)},
+            "motivations": dict(zip(s.motivations, mots)),
+            "dominant": s.inner_states[decision.inner],
+            "states": s.state_names(obs.states), "states_after": s.state_names(after.states),
+            "action": s.actions[decision.action].name, "status": step.status,
+            "reason": step.reason, "reward": step.reward,
+            "wellbeing": wb.value(obs.drives), "wellbeing_after": wb.value(after.drives),
+            "wb_integral": info["wb_integral"], "secure_s": info["secure_s"],
+            "depleted": int(bool(info.get("depleted"))),
+            "update_index": None, "q_object": None, "q_inner": None, "q_state": None, "q_after": None,
+        }
+        if update is not None:
+            spec = s.actions[update.action]
+            o = s.objects[spec.obj]
+            row.update(update_index=update.index, q_object=o.name, q_inner=s.inner_states[update.inner],
+                       q_state=o.states[update.states[spec.obj]], q_after=update.q_after)
+        return row
 
 
 class DecisionLog:
@@ -87,8 +135,22 @@ class DecisionLog:
             self.db.execute("INSERT INTO meta VALUES ('schema', ?), ('scenario', ?), ('policy', ?)",
                             (str(SCHEMA_VERSION), scenario_name, policy))
             self.db.commit()
+        elif row[0] == "1":
+            self._upgrade_from_1()
         elif row[0] != str(SCHEMA_VERSION):
             raise StateFileError(f"{self.path}: decision log schema {row[0]}, expected {SCHEMA_VERSION}")
+
+    def _upgrade_from_1(self) -> None:
+        """Schema 1 -> 2: the level columns, empty for the rows already there."""
+        try:
+            with self.db:
+                for col in ("levels", "levels_after"):
+                    self.db.execute(f"ALTER TABLE steps ADD COLUMN {col} TEXT NOT NULL DEFAULT '{{}}'")
+                self.db.execute("UPDATE meta SET value=? WHERE key='schema'", (str(SCHEMA_VERSION),))
+        except sqlite3.Error as exc:
+            if _is_access(exc):
+                raise StateAccessError(f"{self.path}: cannot upgrade the decision log: {exc}") from None
+            raise StateFileError(f"{self.path}: cannot upgrade the decision log: {exc}") from None
 
     def _meta(self, key: str) -> str:
         row = self.db.execute("SELECT value FROM meta WHERE key=?", (key,)).fetchone()
@@ -134,7 +196,8 @@ class DecisionLog:
         names = [d[0] for d in cur.description]
         for r in cur:
             row = dict(zip(names, r))
-            for k in ("drives", "drives_after", "motivations", "states", "states_after"):
+            for k in ("drives", "drives_after", "motivations", "states", "states_after", "levels",
+                      "levels_after"):
                 row[k] = json.loads(row[k])
             yield row
 

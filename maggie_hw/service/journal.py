@@ -17,6 +17,12 @@ repaired or cut until the header, every line and the snapshot have all been chec
 A snapshot records the SHA-256 of the journal prefix it covers (header and its updates), so
 tables of another run under this run's header are refused, not silently resumed.
 
+Tables loaded into the service (``initial_tables``, ``maggie console load``) are a journal
+line too: the file is first copied into the state directory (``loaded-NNNN.npz``, checked,
+written atomically), then its line — name, SHA-256, the update count it replaces the tables
+at — is made durable, and only then are the live tables replaced. A restart replays the
+load exactly where it happened; a crash before its line leaves the tables as they were.
+
 A write that fails (disk full, I/O error) leaves the journal as it was before it — the
 partial line is cut back — and raises :class:`StateWriteError`; the update stays pending
 until :meth:`LearningStore.retry` writes it. No pickle anywhere.
@@ -39,10 +45,11 @@ from typing import Any
 from maggie_hw.decision.agent import Agent, LearningUpdate
 from maggie_hw.decision.qtables import load_tables, save_tables
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
-from maggie_hw.storage import fsync_dir
+from maggie_hw.storage import atomic_write_bytes, fsync_dir
 
 JOURNAL = "journal.jsonl"
 SNAPSHOT = "qtables.npz"
+LOADED = "loaded-{:04d}.npz"
 FORMAT = "maggie-hw-journal"
 VERSION = 1
 FULL = (errno.ENOSPC, errno.EDQUOT)
@@ -71,6 +78,11 @@ def _try_parse(raw: bytes) -> dict[str, Any] | str:
     except (UnicodeDecodeError, ValueError) as exc:
         return str(exc)
     return obj if isinstance(obj, dict) else "not an object"
+
+
+def updates_in(entries: list[dict[str, Any]]) -> int:
+    """Learning updates among journal entries (loads are entries too, not updates)."""
+    return sum(1 for e in entries if e.get("kind") != "load")
 
 
 def append_all(fd: int, data: bytes) -> None:
@@ -121,6 +133,8 @@ class LearningStore:
         self._pending_progress: Progress | None = None
         self.progress = Progress()
         self.replayed = 0
+        self.loads = 0                          # tables loaded over this state's life
+        self._lines = 0                         # journal lines after the header, on disk
         # told each update's index once it is on disk, before any snapshot that follows
         self.on_durable: Callable[[int], None] | None = None
 
@@ -153,7 +167,7 @@ class LearningStore:
             raise StateFileError("the random policy learns nothing; there is no state to keep")
         journal = self._read_journal()
         entries = journal.entries if journal else []
-        snap_updates = 0
+        snap_updates = snap_lines = 0
         from_snapshot = False
         if self.snapshot_path.exists():
             head = load_tables(agent.policy.tables, self.snapshot_path)
@@ -161,17 +175,18 @@ class LearningStore:
                 raise StateFileError(f"{self.snapshot_path}: tables of policy {head.get('policy')!r}, "
                                      f"the service runs {agent.policy.name!r}")
             snap_updates = int(head.get("updates", 0))
-            if snap_updates > len(entries):
+            snap_lines = int(head.get("journal_lines", snap_updates))       # entries it covers
+            if snap_updates > updates_in(entries) or snap_lines > len(entries):
                 raise StateFileError(f"{self.snapshot_path}: holds {snap_updates} updates but the "
-                                     f"journal {self.journal_path} only {len(entries)}")
-            covered = b"".join(journal.lines[:1 + snap_updates]) if journal else b""
+                                     f"journal {self.journal_path} only {updates_in(entries)}")
+            covered = b"".join(journal.lines[:1 + snap_lines]) if journal else b""
             digest = head.get("journal_sha256")
             if digest is None:
                 # written before snapshots named their journal: the journal alone is trusted
                 print(f"maggied: {self.snapshot_path}: no journal digest (an older snapshot); "
                       "the tables are rebuilt from the journal", file=sys.stderr)
                 agent.policy.tables.fill(agent.personality.initial_q)
-                snap_updates = 0
+                snap_updates = snap_lines = 0
             elif digest != hashlib.sha256(covered).hexdigest():
                 raise StateFileError(f"{self.snapshot_path}: its tables are not those of the journal "
                                      f"{self.journal_path} (the digest of its first {snap_updates} "
@@ -180,11 +195,17 @@ class LearningStore:
                 from_snapshot = True
                 self.progress = Progress(snap_updates, head.get("phase", "explore"),
                                          float(head.get("explore_s", 0.0)), float(head.get("robot_s", 0.0)))
-        for entry in entries[snap_updates:]:
-            self._replay(entry)
-        if entries and (len(entries) > snap_updates or not from_snapshot):
+        for entry in entries[snap_lines:]:
+            if entry.get("kind") == "load":
+                self._replay_load(entry)
+            else:
+                self._replay(entry)
+        if entries and (len(entries) > snap_lines or not from_snapshot):
             last = entries[-1]
-            self.progress = Progress(len(entries), last["phase_after"], last["explore_s"], last["robot_s"])
+            self.progress = Progress(updates_in(entries), last["phase_after"], last["explore_s"],
+                                     last["robot_s"])
+        self.loads = sum(1 for e in entries if e.get("kind") == "load")
+        self._lines = len(entries)
         agent.updates = self.progress.updates
         agent.set_phase(self.progress.phase)
         self._clean_orphans()
@@ -228,11 +249,19 @@ class LearningStore:
         if header.get("policy") != expected["policy"]:
             raise StateFileError(f"{path}:1: journal of policy {header.get('policy')!r}, "
                                  f"the service runs {expected['policy']!r}")
+        updates = 0
         for n, raw in enumerate(lines[1:], start=2):
             entry = _parse(raw, path, n)
-            if entry.get("index") != len(journal.entries):
+            if entry.get("kind") == "load":
+                if entry.get("at") != updates or not isinstance(entry.get("file"), str) \
+                        or "/" in entry["file"]:
+                    raise StateFileError(f"{path}:{n}: a load at update {entry.get('at')!r} of "
+                                         f"{entry.get('file')!r} where {updates} was expected")
+            elif entry.get("index") != updates:
                 raise StateFileError(f"{path}:{n}: update {entry.get('index')!r} where "
-                                     f"{len(journal.entries)} was expected")
+                                     f"{updates} was expected")
+            else:
+                updates += 1
             journal.entries.append(entry)
         return journal
 
@@ -246,6 +275,58 @@ class LearningStore:
                                  f"{before!r} -> {after!r}, the journal says "
                                  f"{e['q_before']!r} -> {e['q_after']!r}: journal and snapshot disagree")
         self.replayed += 1
+
+    def _replay_load(self, e: dict[str, Any]) -> None:
+        """The tables a load replaced the live ones with, from its copy in the state directory."""
+        path = self.dir / e["file"]
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise StateFileError(f"{self.journal_path}: the tables loaded at update {e['at']} "
+                                 f"({path}) cannot be read: {exc.strerror}") from None
+        if hashlib.sha256(data).hexdigest() != e.get("sha256"):
+            raise StateFileError(f"{path}: not the tables the journal says were loaded at update "
+                                 f"{e['at']} (its SHA-256 differs)")
+        tables = self.agent.policy.tables
+        assert tables is not None
+        load_tables(tables, path, numbers_may_differ=True)
+
+    # -- loading tables into the running service -----------------------------------------------
+    def check_load(self, source: Path) -> tuple[bytes, Any]:
+        """Read and check a tables file for this service (its scenario, or one of the same
+        structure; its kind); returns its bytes and the filled tables, applying nothing."""
+        tables = self.agent.policy.tables
+        assert tables is not None
+        try:
+            data = source.read_bytes()
+        except OSError as exc:
+            raise StateFileError(f"{source}: cannot read the tables: {exc.strerror}") from None
+        scratch = type(tables)(tables.layout, self.agent.personality.initial_q)
+        load_tables(scratch, source, numbers_may_differ=True)
+        return data, scratch
+
+    def load(self, data: bytes, scratch: Any, source: str) -> str:
+        """Replace the live tables by ``scratch`` (from ``check_load``): the copy first, then
+        its journal line, then the tables, then a snapshot. Returns the copy's name."""
+        if self.pending is not None:
+            raise StateWriteError(f"{self.journal_path}: update {self.progress.updates} is still "
+                                  "pending; no load before it is written", disk_full=False)
+        name = LOADED.format(self.loads + 1)
+        try:
+            atomic_write_bytes(self.dir / name, data)
+        except OSError as exc:
+            raise write_failure(self.dir / name, "the loaded tables", exc) from None
+        p = self.progress
+        self._write(_line({"kind": "load", "at": p.updates, "file": name, "source": source,
+                           "sha256": hashlib.sha256(data).hexdigest(), "phase_after": p.phase,
+                           "explore_s": p.explore_s, "robot_s": p.robot_s}))
+        self.loads += 1
+        self._lines += 1
+        tables = self.agent.policy.tables
+        assert tables is not None
+        tables.set_arrays(scratch.arrays())
+        self.try_snapshot()
+        return name
 
     def _clean_orphans(self) -> None:
         """Temp files of snapshots a kill interrupted (we hold the directory's lock)."""
@@ -301,6 +382,7 @@ class LearningStore:
         if self.pending is None or self._pending_progress is None:
             return
         self._write(self.pending)
+        self._lines += 1
         self.pending = None
         self.progress, self._pending_progress = self._pending_progress, None
         if self.on_durable is not None:
@@ -340,7 +422,7 @@ class LearningStore:
             save_tables(tables, self.snapshot_path,
                         extra={"policy": self.agent.policy.name, "updates": p.updates, "phase": p.phase,
                                "explore_s": p.explore_s, "robot_s": p.robot_s,
-                               "journal_sha256": self._sha.hexdigest()})
+                               "journal_lines": self._lines, "journal_sha256": self._sha.hexdigest()})
         except OSError as exc:
             raise write_failure(self.snapshot_path, "the snapshot", exc) from None
 

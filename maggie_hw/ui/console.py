@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from rich.console import Console, Group
@@ -98,7 +99,9 @@ SAID = {"pause": lambda r: "paused: the running skill ends, no other starts unti
         "estop": lambda r: "e-stop engaged: the base is halted, no skill starts until release",
         "release": lambda r: "e-stop released",
         "phase": lambda r: f"phase {r['phase']}",
-        "save": lambda r: f"saved {r['updates']} updates to {r['saved']}"}
+        "save": lambda r: f"saved {r['updates']} updates to {r['saved']}",
+        "load": lambda r: f"tables from {r['file']} loaded at update {r['at']} (journaled, kept as "
+                          f"{r['kept_as']})"}
 
 
 def run_console(path: str, action: str, value: str | None, as_json: bool = False,
@@ -111,6 +114,10 @@ def run_console(path: str, action: str, value: str | None, as_json: bool = False
         if value not in ("explore", "exploit"):
             raise ConfigError("maggie console phase: give explore or exploit")
         payload["phase"] = value
+    elif action == "load":
+        if not value:
+            raise ConfigError("maggie console load: give the tables file (from maggie train)")
+        payload["path"] = str(Path(value).resolve())          # the service has its own directory
     elif value is not None:
         raise ConfigError(f"maggie console {action} takes no value")
     reply = _ask(path, payload)

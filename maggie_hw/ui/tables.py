@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 from rich import box
@@ -27,9 +28,9 @@ def phase_table(report: dict[str, Any]) -> Table:
     return table
 
 
-def print_markdown(table: Table, title: str | None = None) -> None:
+def print_markdown(table: Table, title: str | None = None, width: int = 200) -> None:
     """Print ``table`` as plain Markdown lines (rich pads a Markdown box with blank lines)."""
-    console = Console(width=200, highlight=False)
+    console = Console(width=width, highlight=False)
     with console.capture() as captured:
         console.print(table)
     if title:
@@ -41,3 +42,18 @@ def print_markdown(table: Table, title: str | None = None) -> None:
 
 def print_phase_table(report: dict[str, Any], title: str | None = None) -> None:
     print_markdown(phase_table(report), title)
+
+
+def print_calibration(results: Sequence[Any], title: str) -> None:
+    """Prior against measured, one row per number (``service.calibrate.Calibrated``)."""
+    table = Table(box=box.MARKDOWN)
+    for name, justify in (("number", "left"), ("unit", "left"), ("prior", "right"),
+                          ("measured", "right"), ("95 % interval", "right"), ("n", "right"),
+                          ("", "left")):
+        table.add_column(name, justify=justify)  # type: ignore[arg-type]
+    for c in results:
+        e = c.estimate
+        ci = f"{e.ci[0]:.4g} .. {e.ci[1]:.4g}" if e.ci else ""
+        table.add_row(e.key, e.unit, f"{e.prior:.4g}", "" if e.measured is None else f"{e.measured:.4g}",
+                      ci, str(e.count), ("used: " if c.used else "") + c.why)
+    print_markdown(table, title, width=300)
