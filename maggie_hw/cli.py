@@ -95,7 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "one seed on the fast simulator and write what was learned: the Q-tables of "
                     "oql, flat or no-collateral, or model-based's latest plan (with --hours 0, the "
                     "plan of the prior's numbers alone). The file (.npz, no pickle, digest-checked) "
-                    "starts 'maggie simulate --initial-tables', maggied's initial_tables and "
+                    "starts 'maggie simulate --initial-tables', 'maggie run --initial-tables', maggied's "
+                    "initial_tables and "
                     "'maggie console load' on this scenario or one that differs only in its numbers.")
     _add_scenario(tr)
     tr.add_argument("--prior", metavar="NAME|FILE",
@@ -138,6 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="record every frame with can.Logger (.log, .asc, .blf, .csv, ...)")
     run.add_argument("--decision-log", metavar="FILE",
                      help="write every step to this SQLite decision log, as maggied does")
+    run.add_argument("--initial-tables", metavar="FILE.npz",
+                     help="start from these tables (from 'maggie train'; this scenario's structure)")
     run.set_defaults(func=cmd_run)
 
     hw = sub.add_parser(
@@ -475,11 +478,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     from maggie_hw.lab.session import robot_on_bus
     from maggie_hw.loop.compare import report
     from maggie_hw.loop.protocol import run_protocol
+    from maggie_hw.planning.policies import policy_factory
     from maggie_hw.scenario import load_scenario
     from maggie_hw.ui.progress import RunProgress
     from maggie_hw.ui.tables import print_phase_table
 
     scenario = load_scenario(args.scenario)
+    if args.initial_tables:
+        _check_initial_tables(args.initial_tables, scenario, [args.policy])
     named = {k: v for k, v in {"interface": args.interface, "channel": args.channel,
                                "bitrate": args.bitrate}.items() if v}
     if args.bus == "virtual" and named:
@@ -529,7 +535,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             if recorder is not None:
                 recorder.record(step)
 
-        result = run_protocol(scenario, args.policy, args.seed, env, hours=hours, on_step=on_step_logged)
+        policy = args.policy if args.initial_tables is None else \
+            policy_factory(args.policy, args.initial_tables)
+        result = run_protocol(scenario, policy, args.seed, env, hours=hours, on_step=on_step_logged)
         drops = env.drivers.drops.snapshot()
         lag = env.lag.report(scale)
     wall = time.perf_counter() - start

@@ -12,7 +12,7 @@ from maggie_hw.planning.policies import policy_factory, simulate
 from maggie_hw.scenario import load_scenario
 from maggie_hw.service.decision_log import DecisionLog
 
-from service_helpers import Daemon, check_replay, journal_entries, write_config
+from service_helpers import Daemon, check_replay, journal_entries, run_to_end, write_config
 
 # what lab_field changes from the lab, in the units of the scenario file
 PERTURBED = {
@@ -205,9 +205,10 @@ def test_maggied_starts_from_initial_tables_and_a_load_survives_a_sigkill(traine
     state = tmp_path / "state"
     loads = [e for e in journal_entries(state / "journal.jsonl") if e.get("kind") == "load"]
     assert [e["file"] for e in loads] == ["loaded-0001.npz", "loaded-0002.npz"] and loads[0]["at"] == 0
-    check_replay(lab, state)
     assert (state / "loaded-0002.npz").read_bytes() == other.read_bytes()
-    # the restart replays both loads and goes on; initial_tables does not apply again
+    # the restart replays both loads (checking every replayed value against the journal), marks
+    # a step whose update the kill kept from the journal, and goes on; initial_tables does not
+    # apply again
     d = Daemon(config, "--print-updates")
     try:
         d.wait_for("maggied: ready")
@@ -217,3 +218,24 @@ def test_maggied_starts_from_initial_tables_and_a_load_survives_a_sigkill(traine
     assert "initial_tables" in d.proc.stderr.read()
     entries = check_replay(lab, state)
     assert len(entries) > loads[1]["at"]
+
+
+def test_initial_tables_that_cannot_start_the_service_are_a_configuration_error(trained, tmp_path):
+    for name, expected in (("none.npz", "cannot read the tables"), ("mb.npz", "expected 'object'")):
+        path = trained / name if name == "mb.npz" else tmp_path / name
+        config = write_config(tmp_path, initial_tables=f'"{path}"')
+        done = run_to_end(config, "--hours", "0.1")
+        assert done.returncode == 2
+        err = done.stderr.strip().splitlines()
+        assert len(err) == 1 and "initial_tables" in err[0] and expected in err[0], err
+        assert "--fresh" not in done.stderr
+
+
+def test_maggie_run_starts_from_trained_tables_over_can(trained, capsys):
+    capsys.readouterr()
+    assert main(["run", "--initial-tables", str(trained / "oql.npz"), "--hours", "0.05",
+                 "--time-scale", "2000", "--quiet", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["results"][0]["phases"]["explore"]["decisions"] > 0
+    assert main(["run", "--initial-tables", str(trained / "mb.npz"), "--hours", "0.05", "--quiet"]) == 2
+    assert "expected 'object'" in capsys.readouterr().err

@@ -124,7 +124,10 @@ class Service:
                 print(f"maggied: resuming at update {progress.updates}; initial_tables "
                       f"({self.cfg.initial_tables}) starts a fresh state only", file=sys.stderr)
             else:
-                data, scratch = store.check_load(self.cfg.initial_tables)
+                try:
+                    data, scratch = store.check_load(self.cfg.initial_tables)
+                except StateFileError as exc:        # the configuration names a file that cannot be
+                    raise ConfigError(f"{self.cfg.source}: initial_tables: {exc}") from None
                 name = store.load(data, scratch, str(self.cfg.initial_tables))
                 print(f"maggied: started from {self.cfg.initial_tables} (kept as {state_dir / name})",
                       file=sys.stderr)
