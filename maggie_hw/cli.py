@@ -440,15 +440,6 @@ def _simulate_curve(args: argparse.Namespace, scenario, prior, policies, seeds, 
     return 0
 
 
-def _can_logger(path: str):
-    import can
-
-    try:
-        return can.Logger(path)
-    except (ValueError, OSError, ImportError, NotImplementedError) as exc:
-        raise ConfigError(f"--can-log {path}: {exc}") from None
-
-
 def _policy_list(text: str) -> list[str]:
     names = [x.strip() for x in text.split(",") if x.strip()]
     unknown = [n for n in names if n not in ALL_POLICIES]
@@ -475,6 +466,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     from maggie_hw.clock import ScaledClock, make_clock
     from maggie_hw.lab.buses import describe_bus, open_robot_bus, parse_bus_options, python_can_configuration
+    from maggie_hw.lab.frame_log import open_frame_log
     from maggie_hw.lab.session import robot_on_bus
     from maggie_hw.loop.compare import report
     from maggie_hw.loop.protocol import run_protocol
@@ -517,7 +509,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         listeners: list[can.Listener] = []
         if args.can_log:
             # the notifier stops its listeners, the logger among them: no stop of our own
-            listeners.append(_can_logger(args.can_log))
+            listeners.append(open_frame_log(args.can_log))
         env = stack.enter_context(robot_on_bus(scenario, bus, clock, extra_listeners=listeners))
         progress = stack.enter_context(RunProgress(total_s, enabled=not args.quiet, label="robot-s"))
         last = [0.0]

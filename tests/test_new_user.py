@@ -19,6 +19,7 @@ from maggie_hw.lab.buses import python_can_configuration
 from maggie_hw.planning.policies import simulate
 from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.service.config import load_config
+from maggie_hw.service.decision_log import DecisionLog
 from maggie_hw.service.plots import _series, drives_figure, qvalue_figure, wellbeing_figure
 from maggie_hw.ui.progress import RunProgress
 
@@ -80,6 +81,46 @@ def test_every_frame_log_format_python_can_writes(tmp_path, capsys, ext, no_can_
 def test_a_log_format_that_needs_a_missing_package_is_one_line(tmp_path, capsys, no_can_config):
     assert main(["run", "--hours", "0.01", "--quiet", "--can-log", str(tmp_path / "x.unknown")]) == 2
     assert capsys.readouterr().err.splitlines()[-1].startswith("maggie: error: --can-log")
+
+
+def test_the_virtual_lab_channel_is_never_read_as_a_channel_number():
+    """Frame loggers read a trailing number of a channel name as its number: BLF's is 16 bits,
+    and a lab channel ending in hex digits (one run in ten) broke the log and the robot."""
+    from can.util import channel2int
+
+    from maggie_hw.clock import ScaledClock
+    from maggie_hw.lab.virtual import open_virtual_lab
+    from maggie_hw.scenario import load_scenario
+
+    for seed in range(20):
+        with open_virtual_lab(load_scenario("lab"), ScaledClock(1000.0), seed) as lab:
+            assert channel2int(lab.robot_bus.channel_id) is None
+
+
+def test_a_frame_log_that_fails_ends_the_log_not_the_robot(tmp_path, capsys, no_can_config, monkeypatch):
+    class Breaks(can.Listener):
+        def __init__(self, path):
+            self.seen = 0
+
+        def on_message_received(self, msg):
+            self.seen += 1
+            if self.seen == 50:
+                raise OSError(28, "No space left on device")
+
+        def stop(self):
+            pass
+
+    monkeypatch.setattr(can, "Logger", Breaks)
+    log = tmp_path / "steps.sqlite"
+    assert main(["run", "--hours", "0.05", "--quiet", "--json", "--can-log", str(tmp_path / "f.log"),
+                 "--decision-log", str(log)]) == 0
+    captured = capsys.readouterr()
+    assert "--can-log" in captured.err and "stopped after 49 frames: OSError" in captured.err
+    assert json.loads(captured.out)["results"][0]["phases"]["explore"]["decisions"] > 3
+    db = DecisionLog(log, create=False)
+    statuses = [r["status"] for r in db.rows()]
+    db.close()
+    assert statuses.count("succeeded") >= len(statuses) - 1        # the boards were never lost
 
 
 # -- the line an error names ------------------------------------------------------------------

@@ -6,6 +6,8 @@ import pytest
 
 from maggie_hw.sim.slcan_pty import SlcanPtyAdapter, decode_frame, encode_frame
 
+from service_helpers import wait_until
+
 
 @pytest.mark.parametrize("msg, line", [
     (can.Message(arbitration_id=0x182, data=b"\x01\x02\x03\x04", is_extended_id=False),
@@ -45,7 +47,9 @@ def test_python_can_slcan_talks_to_the_adapter():
             if back is not None:
                 break
         assert back is not None and back.arbitration_id == 0x284 and bytes(back.data) == b"\x88"
-        assert adapter.frames_in == 1 and adapter.frames_out == 1
+        # counted once written (after the far end may already have the frame): wait for it,
+        # with a ceiling for a stuck adapter, never a window the test depends on
+        assert wait_until(lambda: adapter.frames_in == 1 and adapter.frames_out == 1, timeout=30.0)
     finally:
         robot.shutdown()
         notifier.stop()

@@ -37,7 +37,9 @@ def open_virtual_lab(scenario: Scenario, clock: Clock, seed: int, wiring: Wiring
                      receive_own_messages: bool = False) -> Iterator[VirtualLab]:
     """Open both ends of a fresh channel, then start the boards (so the robot's end hears
     their boot-up); on the way out stop them and shut both ends."""
-    channel = f"maggie-{uuid.uuid4().hex[:8]}"
+    # ends in letters: frame loggers (BLF, ASC) read a trailing number as the channel number,
+    # and a random hex tail of digits overflowed BLF's 16-bit channel field
+    channel = f"maggie-{uuid.uuid4().hex[:8]}-lab"
     bus = can.Bus(interface="virtual", channel=channel)
     robot_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=receive_own_messages)
     world_seed, _ = seeds_for(seed)
