@@ -92,9 +92,8 @@ class Service:
         self._hold = ""                # why, when it is not the operator's pause or e-stop
         # state writes that failed and wait to be tried again: the rows first, then the update
         self._pending_rows: list[dict[str, Any]] = []
-        self._rows: StepRows | None = None
+        self._rows = StepRows(self.scenario)
         self._last_load: dict[str, Any] | None = None   # the last 'maggie console load'
-
         self._pending_update: tuple[LearningUpdate, str, float, float] | None = None
         self._write_error: StateWriteError | None = None
         self._write_failed_at = 0.0
@@ -290,8 +289,6 @@ class Service:
 
     def _row(self, step: Step, robot_s: float) -> dict[str, Any]:
         """One decision-log row; ``robot_s`` is the step's start over all the service's lives."""
-        if self._rows is None:
-            self._rows = StepRows(self.scenario)
         return self._rows.row(step, robot_s)
 
     # -- status, requests (loop thread) -----------------------------------------------------
