@@ -19,7 +19,7 @@ import numpy as np
 
 from maggie_hw.decision.layout import ActionLayout
 from maggie_hw.loop.stats import mean_ci95
-from maggie_hw.planning.planner import SimPlanner
+from maggie_hw.planning.planner import SimPlanner, greedy_action
 from maggie_hw.scenario import load_scenario
 from maggie_hw.sim.world import World
 
@@ -34,11 +34,7 @@ def second_half_secure(world_scenario, abstraction, plan, seed: int, hours: floa
         if half is None and world.t >= hours * 1800.0:
             world.take_metrics()
             half = world.t
-        feasible = layout.feasible(obs.states)
-        values = plan.values(abstraction.key(obs), feasible)
-        a = feasible[int(np.argmax(values))] if np.isfinite(values).any() \
-            else feasible[int(rng.integers(len(feasible)))]
-        world.run(a)
+        world.run(greedy_action(layout, abstraction, plan, obs, rng))
         obs = world.observation()
     return world.take_metrics().secure_fraction
 

@@ -66,15 +66,24 @@ def main() -> None:
         world = load_scenario(name)
         for design, changes in DESIGNS.items():
             scenario = with_settings(world, **changes)
-            secure, wall = [], 0.0
-            for k in range(a.plans):
-                planner = SimPlanner(scenario, np.random.SeedSequence([11, k]))
-                t0 = time.perf_counter()
-                q, _ = planner.values_for(planner.world_scenario)
-                wall += time.perf_counter() - t0
-                secure.append(try_plan(planner.world_scenario, planner.abstraction, q, 6.0, runs))
+            _, secure, wall, _ = plans_tried(scenario, a.plans, runs)
             print(f"{name:<15} {design:<17} {np.mean(secure):>11.3f} {np.min(secure):>10.3f} "
                   f"{wall / a.plans:>9.2f}", flush=True)
+
+
+def plans_tried(scenario: Scenario, plans: int, runs: list[np.random.SeedSequence]
+                ) -> tuple[SimPlanner, list[float], float, list[int]]:
+    """``plans`` plans of ``scenario`` from its own numbers (seeds 11, k), each tried greedily
+    on ``runs``: (the last planner, secure fraction per plan, wall s in all, states reached)."""
+    secure, wall, states = [], 0.0, []
+    for k in range(plans):
+        planner = SimPlanner(scenario, np.random.SeedSequence([11, k]))
+        t0 = time.perf_counter()
+        q, _ = planner.values_for(planner.world_scenario)
+        wall += time.perf_counter() - t0
+        states.append(len(q.index))
+        secure.append(try_plan(planner.world_scenario, planner.abstraction, q, 6.0, runs))
+    return planner, secure, wall, states
 
 
 def by_size(family: str, counts: list[int], plans: int, runs: list[np.random.SeedSequence]) -> None:
@@ -84,14 +93,7 @@ def by_size(family: str, counts: list[int], plans: int, runs: list[np.random.See
           f"{'states reached':>14} {'secure mean':>11} {'worst plan':>10} {'s / plan':>9}")
     for k in counts:
         world = parse_scenario(generate(family, k), source=f"<{family} {k}>")
-        secure, wall, states = [], 0.0, []
-        for j in range(plans):
-            planner = SimPlanner(world, np.random.SeedSequence([11, j]))
-            t0 = time.perf_counter()
-            q, _ = planner.values_for(planner.world_scenario)
-            wall += time.perf_counter() - t0
-            states.append(len(q.index))
-            secure.append(try_plan(planner.world_scenario, planner.abstraction, q, 6.0, runs))
+        planner, secure, wall, states = plans_tried(world, plans, runs)
         st = world.personality.model_based
         na = len(planner.planned_actions)
         print(f"{k:>5} {len(planner.planned_objects):>15} {na:>7} "

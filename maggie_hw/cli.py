@@ -334,6 +334,18 @@ def _check_initial_tables(path: str, told, policies) -> None:
         policy_factory(policy, path)(told, np.random.SeedSequence(0))
 
 
+def _advance_in_robot_time(progress, scenario, with_phase: bool):
+    """A step hook moving ``progress`` (in robot seconds) by each step, naming its skill."""
+    last = [0.0]
+
+    def on_step(step) -> None:
+        name = scenario.actions[step.decision.action].name
+        progress.advance(f"{step.phase} {name} {step.status}" if with_phase else f"{name} {step.status}",
+                         step.after.time_s - last[0])
+        last[0] = step.after.time_s
+    return on_step
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from maggie_hw.loop.protocol import run_protocol
     from maggie_hw.planning.policies import policy_factory, save_policy
@@ -350,13 +362,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     hours = told.personality.explore.hours if args.hours is None else args.hours
     start = time.perf_counter()
     with RunProgress(hours * 3600.0, enabled=not args.quiet, label="robot-s") as progress:
-        last = [0.0]
-
-        def on_step(step):
-            progress.advance(f"{scenario.actions[step.decision.action].name} {step.status}",
-                             step.after.time_s - last[0])
-            last[0] = step.after.time_s
-
+        on_step = _advance_in_robot_time(progress, scenario, with_phase=False)
         result = run_protocol(scenario, policy_factory(args.policy), args.seed, SimEnv(scenario),
                               hours={"explore": hours, "exploit": 0.0}, on_step=on_step, prior=prior)
     assert result.agent is not None
@@ -512,13 +518,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             listeners.append(open_frame_log(args.can_log))
         env = stack.enter_context(robot_on_bus(scenario, bus, clock, extra_listeners=listeners))
         progress = stack.enter_context(RunProgress(total_s, enabled=not args.quiet, label="robot-s"))
-        last = [0.0]
-
-        def on_step(step):
-            progress.advance(f"{step.phase} {scenario.actions[step.decision.action].name} "
-                             f"{step.status}", step.after.time_s - last[0])
-            last[0] = step.after.time_s
-
+        on_step = _advance_in_robot_time(progress, scenario, with_phase=True)
         recorder = stack.enter_context(_StepRecorder(args.decision_log, scenario, args.policy)) \
             if args.decision_log else None
 

@@ -45,7 +45,7 @@ import numpy as np
 from maggie_hw.decision.abstraction import StateAbstraction
 from maggie_hw.decision.layout import ActionLayout
 from maggie_hw.decision.model_based import Plan
-from maggie_hw.decision.observation import Experience
+from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.errors import ConfigError
 from maggie_hw.planning.estimate import Estimates, Estimator
 from maggie_hw.scenario.model import Scenario
@@ -239,6 +239,16 @@ class SimPlanner:
         return best, best_secure
 
 
+def greedy_action(layout: ActionLayout, abstraction: StateAbstraction, plan: Plan, obs: Observation,
+                  rng: np.random.Generator) -> int:
+    """The plan's best feasible action for ``obs``; one at random where it has no value."""
+    feasible = layout.feasible(obs.states)
+    values = plan.values(abstraction.key(obs), feasible)
+    if np.isfinite(values).any():
+        return feasible[int(np.argmax(values))]
+    return feasible[int(rng.integers(len(feasible)))]
+
+
 def try_plan(scenario: Scenario, abstraction: StateAbstraction, plan: Plan, hours: float,
              seeds: Sequence[np.random.SeedSequence]) -> float:
     """Mean fraction of time secure of the plan, greedy, over runs of ``hours`` from the start."""
@@ -251,11 +261,7 @@ def try_plan(scenario: Scenario, abstraction: StateAbstraction, plan: Plan, hour
         world = World(scenario, rng)
         obs = world.observation()
         while world.t < hours * 3600.0:
-            feasible = layout.feasible(obs.states)
-            values = plan.values(abstraction.key(obs), feasible)
-            a = feasible[int(np.argmax(values))] if np.isfinite(values).any() \
-                else feasible[int(rng.integers(len(feasible)))]
-            world.run(a)
+            world.run(greedy_action(layout, abstraction, plan, obs, rng))
             obs = world.observation()
         total += world.metrics.secure_fraction
     return total / len(seeds)
