@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Callable
-from dataclasses import fields
+from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -58,27 +58,34 @@ def scenario_text(spec: str | Path | None = None) -> tuple[str, str]:
     if path.suffix != ".toml" and str(spec) in bundled_scenarios():
         res = resources.files("maggie_hw") / "scenarios" / f"{spec}.toml"
         return res.read_text(encoding="utf-8"), f"<bundled {spec}.toml>"
-    _, text = read_toml(path, ScenarioError, "scenario file")
+    _, text = read_toml(path, ScenarioError,
+                        "scenario file (bundled: " + ", ".join(bundled_scenarios()) + ")")
     return text, str(path)
 
 
+@dataclass(frozen=True)
+class OverrideSource:
+    """Where overrides of a scenario's keys were written, so a mistake in one is reported at
+    its own line: the file's path and text, and the table the scenario's keys sit under there
+    (a service configuration writes ``[personality]`` at its top, a sweep spec under ``grid``)."""
+
+    path: str
+    text: str
+    prefix: str = ""
+
+
 def load_scenario(spec: str | Path | None = None, personality: dict[str, Any] | None = None,
-                  personality_source: tuple[str, str] | None = None) -> Scenario:
+                  personality_source: tuple[str, str] | None = None,
+                  overrides: dict[str, Any] | None = None,
+                  overrides_source: OverrideSource | None = None) -> Scenario:
     """Load a scenario by bundled name (``"lab"``) or by path to a TOML file.
 
     ``personality`` overrides keys of the scenario's ``[personality]`` table (a service
-    configuration does this); the result is validated like the file itself, and a mistake
-    in an override is reported at its line of ``personality_source`` (path, text)."""
-    if spec is None:
-        spec = DEFAULT_SCENARIO
-    path = Path(spec)
-    if path.suffix != ".toml" and str(spec) in bundled_scenarios():
-        res = resources.files("maggie_hw") / "scenarios" / f"{spec}.toml"
-        return parse_scenario(res.read_text(encoding="utf-8"), source=f"<bundled {spec}.toml>",
-                              personality=personality, personality_source=personality_source)
-    raw, text = read_toml(path, ScenarioError, "scenario file (bundled: "
-                          + ", ".join(bundled_scenarios()) + ")")
-    return _build(raw, text, str(path), personality, personality_source)
+    configuration does this), ``overrides`` any of its keys (a nested table, as in the file);
+    the result is validated like the file itself, and a mistake in an override is reported at
+    its line of ``personality_source`` (path, text) or ``overrides_source``."""
+    text, source = scenario_text(spec)
+    return parse_scenario(text, source, personality, personality_source, overrides, overrides_source)
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -89,27 +96,28 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def parse_scenario(text: str, source: str = "<string>", personality: dict[str, Any] | None = None,
-                   personality_source: tuple[str, str] | None = None) -> Scenario:
+                   personality_source: tuple[str, str] | None = None,
+                   overrides: dict[str, Any] | None = None,
+                   overrides_source: OverrideSource | None = None) -> Scenario:
     """Parse and validate scenario TOML ``text``; ``source`` names it in errors."""
-    return _build(parse_toml(text, source, ScenarioError), text, source, personality,
-                  personality_source)
-
-
-def _build(raw: dict[str, Any], text: str, source: str, personality: dict[str, Any] | None,
-           personality_source: tuple[str, str] | None) -> Scenario:
-    overrides = None
     if personality:
-        raw["personality"] = _merge(raw.get("personality", {}), personality)
         path, over_text = personality_source or ("the configuration", "")
-        overrides = (personality, TomlChecker(over_text, path, ConfigFileError))
-    return _Builder(raw, text, source, overrides).build()
+        overrides = _merge(overrides or {}, {"personality": personality})
+        overrides_source = OverrideSource(path, over_text)
+    raw = parse_toml(text, source, ScenarioError)
+    over = None
+    if overrides:
+        raw = _merge(raw, overrides)
+        where = overrides_source or OverrideSource("the overrides", "")
+        over = (overrides, where.prefix, TomlChecker(where.text, where.path, ConfigFileError))
+    return _Builder(raw, text, source, over).build()
 
 
 class _Builder(TomlChecker):
     """Walks the raw TOML tree once, checking each key as it is read."""
 
     def __init__(self, raw: dict[str, Any], text: str, source: str,
-                 overrides: tuple[dict[str, Any], TomlChecker] | None = None) -> None:
+                 overrides: tuple[dict[str, Any], str, TomlChecker] | None = None) -> None:
         super().__init__(text, source, ScenarioError)
         self.raw = raw
         self.overrides = overrides
@@ -119,14 +127,14 @@ class _Builder(TomlChecker):
         self.level_names: list[str] = []
 
     def fail(self, key: str, message: str) -> FileError:
-        """An error in a ``[personality]`` key that an override set is the override's."""
-        if self.overrides is not None and key.startswith("personality."):
-            table, checker = self.overrides
-            node: Any = {"personality": table}
+        """An error in a key that an override set is the override's, at its own line."""
+        if self.overrides is not None:
+            table, prefix, checker = self.overrides
+            node: Any = table
             for part in key_parts(key):
                 node = node.get(part) if isinstance(node, dict) and isinstance(part, str) else None
             if node is not None:
-                return checker.fail(key, message)
+                return checker.fail(prefix + key, message)
         return super().fail(key, message)
 
     def object_ref(self, name: Any, key: str) -> int:

@@ -1,0 +1,148 @@
+"""Where a sweep's runs execute: in this process, in local worker processes, or as Ray tasks.
+
+Every backend runs the same function, :func:`run_task`, on the same :class:`RunTask` (a run
+depends on its inputs alone: its seed gives it its own random streams), so the rows do not
+depend on the backend or on the number of workers. Each yields runs as they finish, never
+holding more than a few per worker in flight: a sweep of a million runs does not queue a
+million futures, and what finished is written at once.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from types import TracebackType
+from typing import Any
+
+from maggie_hw.errors import ConfigError
+from maggie_hw.planning.policies import simulate
+from maggie_hw.scenario.loader import parse_scenario
+from maggie_hw.sweep.spec import RunTask
+
+Outcome = dict[str, dict[str, float]]          # phase -> its figures, the run's wall time included
+IN_FLIGHT_PER_WORKER = 4
+
+
+def run_task(task: RunTask) -> Outcome:
+    """One run of the protocol on the fast simulator (in a worker: only figures travel back)."""
+    start = time.perf_counter()
+    overrides = task.overrides or None
+    world = parse_scenario(task.world.text, task.world.source, overrides=overrides)
+    prior = None if task.prior is None else parse_scenario(task.prior.text, task.prior.source,
+                                                           overrides=overrides)
+    result = simulate(world, task.policy, task.seed, hours=task.hours, prior=prior)
+    wall = time.perf_counter() - start
+    return {phase: {**m.as_dict(), "hours": task.hours[phase], "wall_s": wall}
+            for phase, m in result.phases.items()}
+
+
+class Backend:
+    """Runs tasks, yielding ``(task, outcome)`` as each finishes. A context manager."""
+
+    name = "serial"
+    workers = 1
+
+    def map_unordered(self, tasks: Iterable[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
+        for task in tasks:
+            yield task, run_task(task)
+
+    def __enter__(self) -> Backend:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def close(self) -> None:
+        pass
+
+
+class LocalBackend(Backend):
+    """``jobs`` worker processes on this machine (one is this process itself: no pool)."""
+
+    name = "local"
+
+    def __init__(self, jobs: int) -> None:
+        self.workers = jobs
+        self._pool = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
+
+    def map_unordered(self, tasks: Iterable[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
+        if self._pool is None:
+            yield from super().map_unordered(tasks)
+            return
+        todo = iter(tasks)
+        running: dict[Future[Outcome], RunTask] = {}
+        try:
+            while True:
+                while len(running) < IN_FLIGHT_PER_WORKER * self.workers:
+                    task = next(todo, None)
+                    if task is None:
+                        break
+                    running[self._pool.submit(run_task, task)] = task
+                if not running:
+                    return
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                for f in sorted(finished, key=lambda f: running[f].run_id):
+                    yield running.pop(f), f.result()
+        finally:
+            for f in running:
+                f.cancel()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+class RayBackend(Backend):
+    """Ray tasks on a cluster: ``address`` is ``auto`` (the cluster this machine knows of, else a
+    new local instance), ``local`` (always a new local instance) or a cluster's address. Every
+    node needs maggie-hw installed (the tasks import it)."""
+
+    name = "ray"
+
+    def __init__(self, address: str, num_cpus: int | None = None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError("--ray needs Ray, an optional extra: pip install 'maggie-hw[ray]'") from None
+        self._ray = ray
+        self._started = not ray.is_initialized()
+        if self._started:
+            options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                                       "logging_level": logging.WARNING}
+            if address == "local" or num_cpus is not None:
+                options["num_cpus"] = num_cpus
+            try:
+                ray.init(address=None if address == "auto" else address, **options)
+            except (ConnectionError, ValueError, RuntimeError) as exc:
+                raise ConfigError(f"--ray {address}: cannot reach a Ray cluster: {exc}") from None
+        self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        self._remote = ray.remote(run_task)
+
+    def map_unordered(self, tasks: Iterable[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
+        ray = self._ray
+        todo = iter(tasks)
+        running: dict[Any, RunTask] = {}
+        try:
+            while True:
+                while len(running) < IN_FLIGHT_PER_WORKER * self.workers:
+                    task = next(todo, None)
+                    if task is None:
+                        break
+                    running[self._remote.remote(task)] = task
+                if not running:
+                    return
+                finished, _ = ray.wait(list(running), num_returns=1)
+                for ref in finished:
+                    yield running.pop(ref), ray.get(ref)
+        finally:
+            for ref in running:
+                ray.cancel(ref)
+
+    def close(self) -> None:
+        if self._started and self._ray.is_initialized():
+            self._ray.shutdown()
+            self._started = False
