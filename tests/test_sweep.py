@@ -252,6 +252,10 @@ def test_a_table_of_another_sweep_or_in_use_is_refused(tmp_path, capsys):
     with ResultsTable(table_path, load_spec(spec_path).keys):
         assert main(["sweep", str(spec_path), "-o", str(table_path), "--quiet"]) == 2
         assert "another sweep is writing" in capsys.readouterr().err
+    for address, said in (("127.0.0.1:1", "cannot reach a Ray cluster there"),
+                          ("nonsense", "expected auto, local, HOST:PORT")):
+        assert main(["sweep", str(spec_path), "-o", str(tmp_path / "ray.csv"), "--ray", address]) == 2
+        assert said in capsys.readouterr().err
     assert main(["sweep", "report", str(tmp_path / "none.csv")]) == 2
     assert "no such results table" in capsys.readouterr().err
     assert main(["sweep", "report", str(spec_path)]) == 2

@@ -10,6 +10,8 @@ million futures, and what finished is written at once.
 from __future__ import annotations
 
 import logging
+import signal
+import socket
 import time
 from collections.abc import Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -59,6 +61,11 @@ class Backend:
         pass
 
 
+def _ignore_interrupts() -> None:
+    """A worker leaves Ctrl-C to the sweep, which stops handing out runs and keeps what finished."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class LocalBackend(Backend):
     """``jobs`` worker processes on this machine (one is this process itself: no pool)."""
 
@@ -66,7 +73,8 @@ class LocalBackend(Backend):
 
     def __init__(self, jobs: int) -> None:
         self.workers = jobs
-        self._pool = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
+        self._pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_interrupts) \
+            if jobs > 1 else None
 
     def map_unordered(self, tasks: Iterable[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
         if self._pool is None:
@@ -96,6 +104,20 @@ class LocalBackend(Backend):
             self._pool = None
 
 
+def reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Fail in one line, within ``timeout_s``, when nothing listens at a cluster's address
+    (Ray itself keeps retrying a dead address for minutes)."""
+    target = address.removeprefix("ray://")
+    host, _, port = target.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"--ray {address}: expected auto, local, HOST:PORT or ray://HOST:PORT")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ConfigError(f"--ray {address}: cannot reach a Ray cluster there: "
+                          f"{exc.strerror or exc}") from None
+
+
 class RayBackend(Backend):
     """Ray tasks on a cluster: ``address`` is ``auto`` (the cluster this machine knows of, else a
     new local instance), ``local`` (always a new local instance) or a cluster's address. Every
@@ -110,6 +132,8 @@ class RayBackend(Backend):
             raise ConfigError("--ray needs Ray, an optional extra: pip install 'maggie-hw[ray]'") from None
         self._ray = ray
         self._started = not ray.is_initialized()
+        if self._started and address not in ("auto", "local"):
+            reachable(address)
         if self._started:
             options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
                                        "logging_level": logging.WARNING}
