@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from maggie_hw.service import control, journal
+from maggie_hw.service import control, journal, learned
 from maggie_hw.service.config import ServiceConfig
 from maggie_hw.service.control import ControlServer, read_reply, request
 from maggie_hw.service.daemon import Service
@@ -332,7 +332,7 @@ class Full:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         real(fd, data)
 
-    def save_tables(self, *args, real=journal.save_tables, **kwargs):
+    def save_tables(self, *args, real=learned.save_tables, **kwargs):
         if self.on.is_set():
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         real(*args, **kwargs)
@@ -351,7 +351,7 @@ def rows(state_dir):
 def test_disk_full_on_the_journal_holds_then_resumes(lab, tmp_path, monkeypatch, capsys):
     full = Full()
     monkeypatch.setattr(journal, "append_all", full.append_all)
-    monkeypatch.setattr(journal, "save_tables", full.save_tables)
+    monkeypatch.setattr(learned, "save_tables", full.save_tables)
     state_dir, path = tmp_path / "state", tmp_path / "state" / "journal.jsonl"
     svc = InProcessService(tmp_path)
     assert wait_until(lambda: complete(path) >= 3)
@@ -375,7 +375,7 @@ def test_disk_full_on_the_journal_holds_then_resumes(lab, tmp_path, monkeypatch,
 def test_disk_full_at_stop_loses_nothing_durable(lab, tmp_path, monkeypatch, capsys):
     full = Full()
     monkeypatch.setattr(journal, "append_all", full.append_all)
-    monkeypatch.setattr(journal, "save_tables", full.save_tables)
+    monkeypatch.setattr(learned, "save_tables", full.save_tables)
     path = tmp_path / "state" / "journal.jsonl"
     svc = InProcessService(tmp_path)
     assert wait_until(lambda: complete(path) >= 3)

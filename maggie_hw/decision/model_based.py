@@ -95,6 +95,12 @@ def load_plan(scenario: Scenario, actions: Sequence[int], path: str | Path) -> t
     return Plan(q, {k: i for i, k in enumerate(keys)}, version=0), header
 
 
+def empty_plan(actions: int) -> Plan:
+    """A plan that values nothing: the policy chooses at random among the planned actions
+    (until a planner that works in the background hands it a first plan)."""
+    return Plan(np.zeros((0, actions)), {})
+
+
 class Planner(Protocol):
     planned_objects: tuple[int, ...]    # the objects its planning states are made of
     planned_actions: tuple[int, ...]    # the actions its plans value, in column order
@@ -161,10 +167,14 @@ class ModelBasedPolicy(Policy):
 
     # -- learning -------------------------------------------------------------------------
     def observe(self, record: Experience) -> None:
-        self.experience.append(record)
-        self.tries[record.action] += 1
+        self.remember(record)
         if replan_due(len(self.experience), self.settings.replan_every):
             self.plan = self.planner.plan(self.experience, self.plan)
+
+    def remember(self, record: Experience) -> None:
+        """Keep ``record`` without planning (a service replaying its journal)."""
+        self.experience.append(record)
+        self.tries[record.action] += 1
 
     def learn(self, action: int, inner: int, states: tuple[int, ...], reward: float,
               inner_next: int, states_next: tuple[int, ...], alpha: float,

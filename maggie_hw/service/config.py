@@ -2,7 +2,7 @@
 
     [maggied]
     scenario = "lab"                  # bundled name or path
-    policy = "oql"                    # oql, flat or no-collateral
+    policy = "oql"                    # oql, flat, no-collateral or model-based
     hardware = "can"                  # can: the bus below; sim: emulated boards in-process
     state_dir = "/var/lib/maggie"     # journal, snapshot, decision log
     socket = "/run/maggie/control.sock"
@@ -11,6 +11,8 @@
     seed = 0
     auto_exploit = true               # switch to exploit after the explore hours
     initial_tables = "lab-oql.npz"    # a fresh state starts from these (maggie train); optional
+    world = "lab_field"               # sim hardware only: the scenario the emulated boards live
+                                      # in, when it is not the one the robot is told (default: it is)
 
     [maggied.bus]                     # keyword arguments of can.Bus(config_context="maggie")
     interface = "slcan"
@@ -32,13 +34,14 @@ from pathlib import Path
 from typing import Any
 
 from maggie_hw.clock import MAX_TIME_SCALE
-from maggie_hw.decision.policies import LEARNING_POLICIES
+from maggie_hw.decision.policies import LEARNING_POLICIES, MODEL_BASED
 from maggie_hw.errors import ConfigFileError
 from maggie_hw.tomlfile import TomlChecker, read_toml
 
 HARDWARE = ("can", "sim")
+SERVICE_POLICIES = (*LEARNING_POLICIES, MODEL_BASED)
 KEYS = {"scenario", "policy", "hardware", "state_dir", "socket", "time_scale", "snapshot_every",
-        "seed", "auto_exploit", "bus", "initial_tables"}
+        "seed", "auto_exploit", "bus", "initial_tables", "world"}
 
 
 @dataclass
@@ -57,6 +60,7 @@ class ServiceConfig:
     seed: int = 0
     auto_exploit: bool = True
     initial_tables: Path | None = None    # what a fresh state starts from
+    world: str | None = None              # sim hardware: the emulated lab's own scenario
     bus: dict[str, Any] = field(default_factory=dict)
     personality: dict[str, Any] = field(default_factory=dict)
 
@@ -83,10 +87,11 @@ def load_config(path: str | Path | None) -> ServiceConfig:
         return base / value
 
     scenario = check.string(m, "scenario", key, default=d.scenario)
+    world = check.string(m, "world", key) if "world" in m else None
     return ServiceConfig(
         source=str(path), text=text,
         scenario=str(base / scenario) if scenario.endswith(".toml") else scenario,
-        policy=check.choice(m, "policy", key, LEARNING_POLICIES, d.policy),
+        policy=check.choice(m, "policy", key, SERVICE_POLICIES, d.policy),
         hardware=check.choice(m, "hardware", key, HARDWARE, d.hardware),
         state_dir=a_path("state_dir", d.state_dir), socket=a_path("socket", d.socket),
         time_scale=check.number(m, "time_scale", key, default=d.time_scale, positive=True,
@@ -95,5 +100,6 @@ def load_config(path: str | Path | None) -> ServiceConfig:
         seed=check.integer(m, "seed", key, d.seed),
         auto_exploit=check.boolean(m, "auto_exploit", key, d.auto_exploit),
         initial_tables=a_path("initial_tables", Path()) if "initial_tables" in m else None,
+        world=None if world is None else str(base / world) if world.endswith(".toml") else world,
         bus=dict(check.table(m, "bus", f"{key}.bus", required=False)),
         personality=check.table(raw, "personality", "personality", required=False))

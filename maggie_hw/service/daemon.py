@@ -36,7 +36,9 @@ import numpy as np
 from maggie_hw import __version__
 from maggie_hw.clock import make_clock, time_scale_problem
 from maggie_hw.decision.agent import Agent, LearningUpdate
+from maggie_hw.decision.model_based import ModelBasedPolicy, empty_plan
 from maggie_hw.decision.observation import Observation
+from maggie_hw.decision.policies import MODEL_BASED
 from maggie_hw.decision.qtables import ObjectQTables
 from maggie_hw.drivers.events import READY
 from maggie_hw.errors import (
@@ -51,9 +53,11 @@ from maggie_hw.lab.buses import open_configured_bus
 from maggie_hw.lab.link import UP, BusLink
 from maggie_hw.lab.virtual import open_virtual_lab
 from maggie_hw.loop.step import Step, take_step
+from maggie_hw.planning.background import BackgroundPlanner, PlanReady
 from maggie_hw.robot.env import ResetCancelled, RobotEnv
 from maggie_hw.robot.stack import RobotDrivers
 from maggie_hw.scenario import load_scenario
+from maggie_hw.scenario.structure import check_same_structure
 from maggie_hw.service.config import ServiceConfig, load_config
 from maggie_hw.service.control import ControlServer
 from maggie_hw.service.decision_log import DecisionLog, StepRows
@@ -79,6 +83,16 @@ class Service:
         self.stop_after_s = None if hours is None else hours * 3600.0
         self.print_updates = print_updates
         self.scenario = load_scenario(cfg.scenario, cfg.personality, (cfg.source, cfg.text))
+        self.world = self.scenario
+        if cfg.world is not None:
+            if cfg.hardware != "sim":
+                raise ConfigError(f"{cfg.source}: world names the emulated lab's scenario: it needs "
+                                  "hardware = \"sim\" (the real robot lives in the real world)")
+            self.world = load_scenario(cfg.world)
+            try:
+                check_same_structure(self.world, self.scenario)
+            except MaggieError as exc:
+                raise ConfigError(f"{cfg.source}: world {cfg.world!r}: {exc}") from None
         self.stop = threading.Event()
         self.paused = threading.Event()
         self.notifier = SystemdNotifier()
@@ -95,6 +109,9 @@ class Service:
         self._rows = StepRows(self.scenario)
         self._last_load: dict[str, Any] | None = None   # the last 'maggie console load'
         self._pending_update: tuple[LearningUpdate, str, float, float] | None = None
+        self.planner: BackgroundPlanner | None = None   # model-based's, in a process of its own
+        self._ready: PlanReady | None = None            # a plan made, waiting to be swapped in
+        self._planning_said: str | None = None
         self._write_error: StateWriteError | None = None
         self._write_failed_at = 0.0
         self._next_retry = 0.0
@@ -105,7 +122,7 @@ class Service:
         prepare_state_dir(state_dir)
         self.state_lock = StateLock(state_dir)
         self.state_lock.acquire()
-        probe = Agent(self.scenario, self.cfg.policy, np.random.default_rng(0))
+        probe = Agent(self.scenario, self._policy(), np.random.default_rng(0))
         store = LearningStore(state_dir, probe, self.cfg.snapshot_every)
         if self.print_updates:
             store.on_durable = lambda index: print(f"durable {index}", flush=True)
@@ -132,12 +149,65 @@ class Service:
                       file=sys.stderr)
         # A fresh random stream per life of the service, reproducible from seed and progress.
         probe.rng = np.random.default_rng([self.cfg.seed, progress.updates])
+        if isinstance(probe.policy, ModelBasedPolicy):
+            probe.policy.rng = np.random.default_rng([self.cfg.seed, progress.updates, 1])
         log = DecisionLog(state_dir / DECISION_LOG, self.scenario.name, policy=probe.policy.name)
         lost = log.forget_updates_from(progress.updates)
         if lost:
             print(f"maggied: {log.path}: {lost} step(s) whose update a crash kept from the journal "
                   "are marked so", file=sys.stderr)
         return probe, store, log
+
+    def _policy(self) -> str | ModelBasedPolicy:
+        """The configured policy; ``model-based`` with its planner in a separate process, and
+        no plan until the journal (or the first plan made) gives it one."""
+        if self.cfg.policy != MODEL_BASED:
+            return self.cfg.policy
+        self.planner = BackgroundPlanner(self.scenario, np.random.SeedSequence([self.cfg.seed, 7]))
+        return ModelBasedPolicy(self.scenario, self.planner, np.random.default_rng(0),
+                                plan=empty_plan(len(self.planner.planned_actions)))
+
+    def _start_planning(self, env: RobotEnv) -> None:
+        """Hand the planning process what the robot has lived through; with no plan yet (a
+        fresh state), wait for the first — pumping the bus and the watchdog meanwhile."""
+        planner, policy = self.planner, self.agent.policy
+        if planner is None or not isinstance(policy, ModelBasedPolicy):
+            return
+        first = not policy.plan.index
+        planner.plan(policy.experience, None if first else policy.plan)
+        if not first:
+            return
+        print("maggied: model-based: making the first plan, from the scenario's numbers"
+              + (f" and {len(policy.experience)} skills lived" if policy.experience else ""), flush=True)
+        while not self.stop.is_set() and self._ready is None:
+            self._ready = planner.poll()
+            if planner.failure:
+                raise MaggieError(f"model-based: {planner.failure}")
+            if self._ready is None:
+                env.pump(env.clock.scale * HOLD_WALL_S)
+        self._swap_plan()
+
+    def _swap_plan(self) -> None:
+        """Between two skills: a plan the planning process made goes in, journaled first."""
+        planner = self.planner
+        if planner is None:
+            return
+        if self._ready is None:
+            self._ready = planner.poll()
+        if planner.failure and planner.failure != self._planning_said:
+            print(f"maggied: model-based: {planner.failure}; the robot goes on with its plan",
+                  file=sys.stderr, flush=True)
+        self._planning_said = planner.failure
+        ready = self._ready
+        if ready is None:
+            return
+        try:
+            entry = self.store.swap_plan(ready.plan, ready.made_from, ready.seconds, ready.estimates)
+        except StateWriteError:
+            return                      # tried again between the next two skills
+        self._ready = None
+        print(f"maggied: plan {entry['version']} swapped in at update {entry['at']} (made from "
+              f"{ready.made_from} skills in {ready.seconds:.1f} s)", flush=True)
 
     # -- the loop ---------------------------------------------------------------------------
     def run(self) -> int:
@@ -154,6 +224,8 @@ class Service:
                 stack.callback(log.close)
                 control.start_serving()
                 stack.callback(control.stop_serving)
+                if self.planner is not None:
+                    stack.callback(self.planner.close)
                 env = self.env = self._open_robot(stack)
                 env.on_pump = self._on_pump
                 if self.stop.is_set():
@@ -163,6 +235,8 @@ class Service:
                 except ResetCancelled:
                     print("maggied: stopped before the boards were ready", flush=True)
                     return 0
+                self._start_planning(env)
+                obs = env.observation()
                 self._publish(obs)
                 self.notifier.ready(self._status_line())
                 print("maggied: ready", flush=True)
@@ -179,7 +253,7 @@ class Service:
         keep failing — and the robot adapter over them."""
         cfg, clock = self.cfg, make_clock(self.cfg.time_scale)
         if cfg.hardware == "sim":
-            lab = stack.enter_context(open_virtual_lab(self.scenario, clock, cfg.seed))
+            lab = stack.enter_context(open_virtual_lab(self.world, clock, cfg.seed))
             bus, owns = lab.robot_bus, False
 
             def reopen() -> can.BusABC:
@@ -205,6 +279,7 @@ class Service:
             robot_s = start_robot + env.time_s
             if self.stop_after_s is not None and robot_s >= self.stop_after_s:
                 break
+            self._swap_plan()
             if self._holds(env, store, log):
                 self._holding = True
                 env.pump(env.clock.scale * HOLD_WALL_S)
@@ -358,10 +433,22 @@ class Service:
             "problem": self._problem(),
             "bus": None if self.link is None else self.link.report(),
             "tables_loaded": self._last_load,
+            "model": self._model_status(),
         }
         with self._lock:
             self._status = status
         self.notifier.status(self._status_line())
+
+    def _model_status(self) -> dict[str, Any] | None:
+        """model-based's side of the status: the plan in use and when it came, whether one is
+        being made, and each estimated number with its interval."""
+        if self.planner is None:
+            return None
+        last = self.store.last_plan
+        plan = None if last is None else {k: last[k] for k in ("version", "at", "robot_s", "made_from",
+                                                                 "seconds")}
+        return {"plan": plan, "planning": self.planner.busy, "problem": self.planner.failure,
+                "estimates": self.planner.estimates or (last or {}).get("estimates", [])}
 
     def _state(self) -> str:
         """running; estop; disk full (or state not writable), bus down, waiting for boards —

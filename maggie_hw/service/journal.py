@@ -43,13 +43,15 @@ from pathlib import Path
 from typing import Any
 
 from maggie_hw.decision.agent import Agent, LearningUpdate
-from maggie_hw.decision.qtables import load_tables, save_tables
+from maggie_hw.decision.model_based import Plan, save_plan
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
+from maggie_hw.service.learned import KeptPlan, kept
 from maggie_hw.storage import atomic_write_bytes, fsync_dir
 
 JOURNAL = "journal.jsonl"
 SNAPSHOT = "qtables.npz"
 LOADED = "loaded-{:04d}.npz"
+PLANNED = "plan-{:06d}.npz"
 FORMAT = "maggie-hw-journal"
 VERSION = 1
 FULL = (errno.ENOSPC, errno.EDQUOT)
@@ -80,9 +82,12 @@ def _try_parse(raw: bytes) -> dict[str, Any] | str:
     return obj if isinstance(obj, dict) else "not an object"
 
 
+MARKS = ("load", "plan")       # journal entries that are not learning updates
+
+
 def updates_in(entries: list[dict[str, Any]]) -> int:
-    """Learning updates among journal entries (loads are entries too, not updates)."""
-    return sum(1 for e in entries if e.get("kind") != "load")
+    """Learning updates among journal entries (loads and plans are entries too, not updates)."""
+    return sum(1 for e in entries if e.get("kind") not in MARKS)
 
 
 def append_all(fd: int, data: bytes) -> None:
@@ -135,6 +140,8 @@ class LearningStore:
         self.replayed = 0
         self.loads = 0                          # tables loaded over this state's life
         self._lines = 0                         # journal lines after the header, on disk
+        self.plans = 0                          # plans swapped in over this state's life
+        self.last_plan: dict[str, Any] | None = None    # the journal line of the last one
         # told each update's index once it is on disk, before any snapshot that follows
         self.on_durable: Callable[[int], None] | None = None
 
@@ -163,14 +170,13 @@ class LearningStore:
         """Check the journal and the snapshot, load and replay, and only then repair a torn
         tail and open the journal for appending."""
         agent = self.agent
-        if agent.policy.tables is None:
-            raise StateFileError("the random policy learns nothing; there is no state to keep")
+        self.kept = kept(agent)
         journal = self._read_journal()
         entries = journal.entries if journal else []
         snap_updates = snap_lines = 0
         from_snapshot = False
         if self.snapshot_path.exists():
-            head = load_tables(agent.policy.tables, self.snapshot_path)
+            head = self.kept.load_snapshot(self.snapshot_path)
             if head.get("policy") != agent.policy.name:
                 raise StateFileError(f"{self.snapshot_path}: tables of policy {head.get('policy')!r}, "
                                      f"the service runs {agent.policy.name!r}")
@@ -185,7 +191,7 @@ class LearningStore:
                 # written before snapshots named their journal: the journal alone is trusted
                 print(f"maggied: {self.snapshot_path}: no journal digest (an older snapshot); "
                       "the tables are rebuilt from the journal", file=sys.stderr)
-                agent.policy.tables.fill(agent.personality.initial_q)
+                self.kept.reset()
                 snap_updates = snap_lines = 0
             elif digest != hashlib.sha256(covered).hexdigest():
                 raise StateFileError(f"{self.snapshot_path}: its tables are not those of the journal "
@@ -195,16 +201,25 @@ class LearningStore:
                 from_snapshot = True
                 self.progress = Progress(snap_updates, head.get("phase", "explore"),
                                          float(head.get("explore_s", 0.0)), float(head.get("robot_s", 0.0)))
+        for entry in entries[:snap_lines]:
+            if entry.get("kind") not in MARKS:
+                self.kept.covered(entry)
+            elif entry.get("kind") == "plan":
+                self.last_plan = entry
         for entry in entries[snap_lines:]:
             if entry.get("kind") == "load":
                 self._replay_load(entry)
+            elif entry.get("kind") == "plan":
+                self._replay_plan(entry)
             else:
-                self._replay(entry)
+                self.kept.replay(entry, self.journal_path)
+                self.replayed += 1
         if entries and (len(entries) > snap_lines or not from_snapshot):
             last = entries[-1]
             self.progress = Progress(updates_in(entries), last["phase_after"], last["explore_s"],
                                      last["robot_s"])
         self.loads = sum(1 for e in entries if e.get("kind") == "load")
+        self.plans = sum(1 for e in entries if e.get("kind") == "plan")
         self._lines = len(entries)
         agent.updates = self.progress.updates
         agent.set_phase(self.progress.phase)
@@ -252,11 +267,11 @@ class LearningStore:
         updates = 0
         for n, raw in enumerate(lines[1:], start=2):
             entry = _parse(raw, path, n)
-            if entry.get("kind") == "load":
+            if entry.get("kind") in MARKS:
                 if entry.get("at") != updates or not isinstance(entry.get("file"), str) \
                         or "/" in entry["file"]:
-                    raise StateFileError(f"{path}:{n}: a load at update {entry.get('at')!r} of "
-                                         f"{entry.get('file')!r} where {updates} was expected")
+                    raise StateFileError(f"{path}:{n}: a {entry['kind']} at update {entry.get('at')!r} "
+                                         f"of {entry.get('file')!r} where {updates} was expected")
             elif entry.get("index") != updates:
                 raise StateFileError(f"{path}:{n}: update {entry.get('index')!r} where "
                                      f"{updates} was expected")
@@ -265,45 +280,37 @@ class LearningStore:
             journal.entries.append(entry)
         return journal
 
-    def _replay(self, e: dict[str, Any]) -> None:
-        agent = self.agent
-        before, after = agent.policy.learn(e["action"], e["inner"], tuple(e["states"]), e["reward"],
-                                           e["inner_next"], tuple(e["states_next"]), e["alpha"],
-                                           agent.personality.gamma)
-        if before != e["q_before"] or after != e["q_after"]:
-            raise StateFileError(f"{self.journal_path}: replaying update {e['index']} gives "
-                                 f"{before!r} -> {after!r}, the journal says "
-                                 f"{e['q_before']!r} -> {e['q_after']!r}: journal and snapshot disagree")
-        self.replayed += 1
-
-    def _replay_load(self, e: dict[str, Any]) -> None:
-        """The tables a load replaced the live ones with, from its copy in the state directory."""
+    def _kept_file(self, e: dict[str, Any], what: str) -> Path:
+        """The file a load or a plan line names, checked against its SHA-256."""
         path = self.dir / e["file"]
         try:
             data = path.read_bytes()
         except OSError as exc:
-            raise StateFileError(f"{self.journal_path}: the tables loaded at update {e['at']} "
+            raise StateFileError(f"{self.journal_path}: the {what} at update {e['at']} "
                                  f"({path}) cannot be read: {exc.strerror}") from None
         if hashlib.sha256(data).hexdigest() != e.get("sha256"):
-            raise StateFileError(f"{path}: not the tables the journal says were loaded at update "
+            raise StateFileError(f"{path}: not the {what} the journal says was put in at update "
                                  f"{e['at']} (its SHA-256 differs)")
-        tables = self.agent.policy.tables
-        assert tables is not None
-        load_tables(tables, path, numbers_may_differ=True)
+        return path
+
+    def _replay_load(self, e: dict[str, Any]) -> None:
+        """The tables a load replaced the live ones with, from its copy in the state directory."""
+        self.kept.apply(self.kept.check(self._kept_file(e, "tables loaded")))
+
+    def _replay_plan(self, e: dict[str, Any]) -> None:
+        """The plan swapped in at this step, from its file in the state directory."""
+        self.kept.apply(self.kept.check(self._kept_file(e, "plan swapped in")))
+        self.last_plan = e
 
     # -- loading tables into the running service -----------------------------------------------
     def check_load(self, source: Path) -> tuple[bytes, Any]:
         """Read and check a tables file for this service (its scenario, or one of the same
         structure; its kind); returns its bytes and the filled tables, applying nothing."""
-        tables = self.agent.policy.tables
-        assert tables is not None
         try:
             data = source.read_bytes()
         except OSError as exc:
             raise StateFileError(f"{source}: cannot read the tables: {exc.strerror}") from None
-        scratch = type(tables)(tables.layout, self.agent.personality.initial_q)
-        load_tables(scratch, source, numbers_may_differ=True)
-        return data, scratch
+        return data, self.kept.check(source)
 
     def load(self, data: bytes, scratch: Any, source: str) -> str:
         """Replace the live tables by ``scratch`` (from ``check_load``): the copy first, then
@@ -322,11 +329,37 @@ class LearningStore:
                            "explore_s": p.explore_s, "robot_s": p.robot_s}))
         self.loads += 1
         self._lines += 1
-        tables = self.agent.policy.tables
-        assert tables is not None
-        tables.set_arrays(scratch.arrays())
+        self.kept.apply(scratch)
         self.try_snapshot()
         return name
+
+    def swap_plan(self, plan: Plan, made_from: int, seconds: float,
+                  estimates: list[dict[str, Any]]) -> dict[str, Any]:
+        """Put a plan from the planning process in use, between two skills: its file first,
+        then its journal line, and only then the plan. Returns the line (the status shows it)."""
+        if self.pending is not None:
+            raise StateWriteError(f"{self.journal_path}: update {self.progress.updates} is still "
+                                  "pending; no plan before it is written", disk_full=False)
+        name = PLANNED.format(self.plans + 1)
+        kept = self.kept
+        assert isinstance(kept, KeptPlan)
+        plan.version = self.plans + 1
+        try:
+            save_plan(plan, kept.scenario, kept.actions, self.dir / name)
+            data = (self.dir / name).read_bytes()
+        except OSError as exc:
+            raise write_failure(self.dir / name, "the plan", exc) from None
+        p = self.progress
+        entry = {"kind": "plan", "at": p.updates, "file": name, "sha256": hashlib.sha256(data).hexdigest(),
+                 "version": plan.version, "made_from": made_from, "seconds": seconds,
+                 "estimates": estimates, "phase_after": p.phase, "explore_s": p.explore_s,
+                 "robot_s": p.robot_s}
+        self._write(_line(entry))
+        self.plans += 1
+        self._lines += 1
+        kept.apply(plan)
+        self.last_plan = entry
+        return entry
 
     def _clean_orphans(self) -> None:
         """Temp files of snapshots a kill interrupted (we hold the directory's lock)."""
@@ -372,7 +405,8 @@ class LearningStore:
             raise StateWriteError(f"{self.journal_path}: update {self.progress.updates} is still "
                                   "pending", disk_full=False)
         entry = asdict(update)
-        entry.update(phase_after=phase_after, explore_s=explore_s, robot_s=robot_s)
+        entry.update(phase_after=phase_after, explore_s=explore_s, robot_s=robot_s,
+                     **self.kept.step_extra(update.index))
         self.pending = _line(entry)
         self._pending_progress = Progress(update.index + 1, phase_after, explore_s, robot_s)
         self.retry()
@@ -415,16 +449,21 @@ class LearningStore:
         if self.pending is not None:
             return
         p = self.progress
-        tables = self.agent.policy.tables
-        if tables is None:
-            raise StateFileError(f"policy {self.agent.policy.name!r} keeps no tables to save")
         try:
-            save_tables(tables, self.snapshot_path,
-                        extra={"policy": self.agent.policy.name, "updates": p.updates, "phase": p.phase,
-                               "explore_s": p.explore_s, "robot_s": p.robot_s,
-                               "journal_lines": self._lines, "journal_sha256": self._sha.hexdigest()})
+            self.kept.save_snapshot(self.snapshot_path, {
+                "policy": self.agent.policy.name, "updates": p.updates, "phase": p.phase,
+                "explore_s": p.explore_s, "robot_s": p.robot_s, "journal_lines": self._lines,
+                "journal_sha256": self._sha.hexdigest()})
         except OSError as exc:
             raise write_failure(self.snapshot_path, "the snapshot", exc) from None
+        self._prune_plans()
+
+    def _prune_plans(self) -> None:
+        """Plan files the snapshot has made unneeded: every one before the last swapped in
+        (a restart replays only the lines after the snapshot, and holds the last plan)."""
+        for old in range(1, self.plans):
+            with contextlib.suppress(OSError):
+                (self.dir / PLANNED.format(old)).unlink()
 
     def try_snapshot(self, **changes: Any) -> bool:
         """A snapshot; one that cannot be written is a warning: the journal holds it all and

@@ -69,8 +69,41 @@ def status_view(st: dict[str, Any]) -> Group:
                   + (f"   dropped frames {st['dropped_frames']}" if st.get("dropped_frames") else ""))
     flags = Text(("E-STOP ENGAGED  " if st.get("estop") else "") + ("PAUSED" if st.get("paused") else "")
                  + _trouble(st).lstrip("; "), style="bold red")
-    return Group(head, Text(f"dominant motivation: {st.get('dominant')}", style="bold"), needs,
-                 world, skill_row, wb_line, boards, flags)
+    parts: list[Any] = [head, Text(f"dominant motivation: {st.get('dominant')}", style="bold"), needs,
+             world, skill_row, wb_line, boards, flags]
+    model = st.get("model")
+    if model:
+        parts += [Text(plan_said(model)), estimates_table(model.get("estimates") or [])]
+    return Group(*parts)
+
+
+def plan_said(model: dict[str, Any]) -> str:
+    """When the policy last changed (model-based), and whether a plan is being made."""
+    plan = model.get("plan")
+    said = "no plan yet" if not plan else (
+        f"plan {plan['version']} in use since update {plan['at']}, made from {plan['made_from']} skills")
+    if model.get("planning"):
+        said += "; planning"
+    if model.get("problem"):
+        said += f"; {model['problem']}"
+    return said
+
+
+def estimates_table(estimates: list[dict[str, Any]]) -> Table:
+    """The world's numbers as model-based estimates them: prior, estimate, 95 % interval, count."""
+    table = Table(title="the world's numbers, as measured", box=None)
+    for col in ("number", "unit", "prior", "estimate", "95 % interval", "n"):
+        table.add_column(col, justify="left" if col in ("number", "unit") else "right")
+    for e in estimates:
+        ci = e.get("ci95")
+        table.add_row(e["key"], e["unit"], _num(e.get("prior")), _num(e.get("value")),
+                      "" if not ci else f"{_num(ci[0])} .. {_num(ci[1])}", str(e.get("count", 0)),
+                      style="" if e.get("count") else "dim")
+    return table
+
+
+def _num(x: float | None) -> str:
+    return "" if x is None else f"{x:.4g}"
 
 
 def status_line(st: dict[str, Any]) -> str:
@@ -84,7 +117,8 @@ def status_line(st: dict[str, Any]) -> str:
     return (f"{st.get('robot_s', 0) / 3600:.3f} h {st.get('state', '?')} {st.get('phase', '?')}: "
             f"dominant {st.get('dominant')}, {doing}, Wb {wb:.2f} "
             f"({'secure' if wb >= secure else 'below secure'}), {st.get('updates', 0)} updates; "
-            f"boards {boards}{_trouble(st)}")
+            f"boards {boards}{_trouble(st)}"
+            + (f"; {plan_said(st['model'])}" if st.get("model") else ""))
 
 
 def _trouble(st: dict[str, Any]) -> str:

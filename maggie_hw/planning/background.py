@@ -1,0 +1,165 @@
+"""``model-based``'s planner for a robot that cannot wait: the same SimPlanner, in a process of its own.
+
+On the fast simulator planning is synchronous: robot time stands still while the planner
+works. On the robot it cannot: a plan takes seconds of CPU, and the control loop must go on
+pumping the bus and feeding the watchdog. So the service's policy is given this planner:
+
+    plan(experience, current)   returns ``current`` at once; the experience so far is handed
+                                to the planning process (the part it has not seen yet), unless
+                                a plan is already being made, in which case the newest
+                                experience goes with the next request
+    poll()                      between two skills: the plan that was made, if one is ready
+                                (None while planning, or when no estimate moved enough to
+                                plan again); a new request starts if experience is waiting
+
+The planning process keeps a :class:`~maggie_hw.planning.planner.SimPlanner` for the robot's
+whole life, fed every record once, so the plans are those the same experience would give on
+the simulator; which record a plan was made from depends on how fast the planner is, which is
+why the robot's service journals each plan it swaps in (the plan itself, a file) rather than
+the requests. A planning process that dies is reported and replaced at the next request.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import time
+from collections.abc import Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from maggie_hw.decision.model_based import Plan
+from maggie_hw.decision.observation import Experience
+from maggie_hw.planning.estimate import Estimates
+from maggie_hw.planning.planner import SimPlanner
+from maggie_hw.scenario.model import Scenario
+from maggie_hw.scenario.structure import relevant_objects
+
+
+@dataclass
+class PlanReady:
+    """A plan the planning process made, and what it was made from."""
+
+    plan: Plan
+    made_from: int                      # experience records
+    seconds: float                      # of the planning process's time
+    estimates: list[dict[str, Any]]     # each estimated number, for the operator (JSON-ready)
+
+
+def estimates_summary(estimates: Estimates | None) -> list[dict[str, Any]]:
+    """Each estimated number as the console shows it: prior, estimate, its interval, count."""
+    if estimates is None:
+        return []
+
+    def clean(x: float | None) -> float | None:
+        return None if x is None or not math.isfinite(x) else float(x)
+
+    return [{"key": e.key, "unit": e.unit, "prior": clean(e.prior), "value": clean(e.value),
+             "measured": clean(e.measured), "count": e.count,
+             "ci95": None if e.ci is None else [clean(e.ci[0]), clean(e.ci[1])]}
+            for e in estimates.items]
+
+
+# -- in the planning process ------------------------------------------------------------------
+_planner: SimPlanner | None = None
+_experience: list[Experience] = []
+
+
+def _start(prior: Scenario, seed: np.random.SeedSequence) -> None:
+    global _planner
+    _planner = SimPlanner(prior, seed)
+    _experience.clear()
+
+
+def _plan(records: Sequence[Experience], current: Plan | None) -> tuple[Plan | None, int, float,
+                                                                          list[dict[str, Any]]]:
+    assert _planner is not None
+    start = time.process_time()
+    _experience.extend(records)
+    plan = _planner.plan(_experience, current)
+    seconds = time.process_time() - start
+    return (None if plan is current else plan), len(_experience), seconds, \
+        estimates_summary(_planner.estimates)
+
+
+# -- in the robot's process -------------------------------------------------------------------
+class BackgroundPlanner:
+    """``decision.model_based.Planner`` whose planning runs in a separate process."""
+
+    def __init__(self, prior: Scenario, seed: np.random.SeedSequence) -> None:
+        self.prior, self.seed = prior, seed
+        self.planned_objects = relevant_objects(prior)
+        self.planned_actions = tuple(g for o in self.planned_objects for g in prior.objects[o].actions)
+        self._pool: ProcessPoolExecutor | None = None
+        self._job: Future[tuple[Plan | None, int, float, list[dict[str, Any]]]] | None = None
+        self._experience: Sequence[Experience] = ()
+        self._current: Plan | None = None
+        self._asked = 0                 # records a plan was asked for
+        self._sent = 0                  # records the planning process has
+        self.estimates: list[dict[str, Any]] = []
+        self.failure: str | None = None     # why the last request failed, if it did
+
+    @property
+    def busy(self) -> bool:
+        return self._job is not None
+
+    def plan(self, experience: Sequence[Experience], previous: Plan | None) -> Plan:
+        """Ask for a plan from ``experience``; returns the plan in use (an empty one at first)."""
+        self._experience, self._asked = experience, len(experience)
+        self._current = previous if previous is not None and previous.index else None
+        if previous is None or not self._job:
+            self._submit()
+        return previous if previous is not None else Plan(np.zeros((0, len(self.planned_actions))), {})
+
+    def poll(self) -> PlanReady | None:
+        """The plan made since the last poll, if one is ready; never waits."""
+        job = self._job
+        if job is None or not job.done():
+            return None
+        self._job = None
+        try:
+            plan, made_from, seconds, self.estimates = job.result()
+            self.failure = None
+        except BrokenProcessPool as exc:
+            self.failure = f"the planning process died ({exc}); a new one starts at the next request"
+            self._restart()
+            return None
+        except Exception as exc:  # the planner's own error: the robot goes on with its plan
+            self.failure = f"planning failed: {exc}"
+            return None
+        if self._asked > self._sent:
+            self._submit()
+        return None if plan is None else PlanReady(plan, made_from, seconds, self.estimates)
+
+    def adopt(self, plan: Plan) -> None:
+        """The plan in use now (swapped in by the service): the next request plans against it."""
+        self._current = plan if plan.index else None
+
+    def _submit(self) -> None:
+        if self._pool is None:
+            # spawn: a fresh interpreter, never a fork of a process with threads running
+            self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_start, initargs=(self.prior, self.seed))
+        records = list(self._experience[self._sent:self._asked])
+        self._sent = self._asked
+        self._job = self._pool.submit(_plan, records, self._current)
+
+    def _restart(self) -> None:
+        self.close()
+        self._sent = 0                  # a new process knows nothing: send it everything
+
+    def close(self) -> None:
+        """Stop planning now: a plan being made is dropped (the process is ended, not waited for)."""
+        pool, self._pool, self._job = self._pool, None, None
+        if pool is None:
+            return
+        processes = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in processes:
+            p.terminate()
+        for p in processes:
+            p.join(timeout=5)

@@ -1,0 +1,130 @@
+"""model-based on the robot: planning in a process of its own, each plan swapped in between two
+skills, journaled, and put back at the same step by a restart."""
+
+import hashlib
+import json
+import time
+
+import numpy as np
+
+from maggie_hw import __version__
+from maggie_hw.cli import main
+from maggie_hw.decision.agent import Agent
+from maggie_hw.decision.model_based import ModelBasedPolicy, empty_plan, load_plan
+from maggie_hw.decision.observation import Experience
+from maggie_hw.planning.background import BackgroundPlanner
+from maggie_hw.planning.planner import SimPlanner
+from maggie_hw.planning.policies import simulate
+from maggie_hw.scenario import load_scenario
+from maggie_hw.service.decision_log import DecisionLog
+from maggie_hw.service.journal import LearningStore
+from maggie_hw.service.learned import experience_entry, experience_from
+
+from service_helpers import Daemon, journal_entries, write_config
+
+
+def lived(world: str, told: str, hours: float, seed: int = 3) -> list[Experience]:
+    """The experience records of ``hours`` of model-based exploring ``world``, told ``told``."""
+    records: list[Experience] = []
+    result = simulate(load_scenario(world), "model-based", seed, hours={"explore": hours, "exploit": 0},
+                      prior=load_scenario(told))
+    assert result.agent is not None and isinstance(result.agent.policy, ModelBasedPolicy)
+    records = result.agent.policy.experience
+    assert len(records) > 40
+    return records
+
+
+def test_an_experience_record_survives_the_journal_exactly():
+    for e in lived("lab_field", "lab", 2.0)[:50]:
+        back = experience_from(json.loads(json.dumps(experience_entry(e))))
+        assert back == e
+
+
+def test_the_background_planner_makes_the_plans_the_simulator_would():
+    """Asked at the same records, the planning process gives the synchronous planner's plans
+    bit for bit; it never makes the robot wait (plan() returns the plan in use)."""
+    lab = load_scenario("lab")
+    records = lived("lab_field", "lab", 2.0)
+    seed = np.random.SeedSequence(11)
+    sync = SimPlanner(lab, seed)
+    background = BackgroundPlanner(lab, seed)
+    try:
+        current = sync_plan = None
+        for upto in (0, 5, 10, 20, 40):
+            sync_plan = sync.plan(records[:upto], sync_plan)
+            in_use = background.plan(records[:upto], current)
+            assert in_use is (current if current is not None else in_use)
+            deadline = time.monotonic() + 120                # a ceiling for a stuck process
+            while background.busy:
+                ready = background.poll()
+                if ready is not None:
+                    current = ready.plan
+                    background.adopt(current)
+                    assert ready.made_from == upto
+                assert time.monotonic() < deadline and background.failure is None
+                time.sleep(0.01)
+            assert current is not None
+            assert np.array_equal(current.q, sync_plan.q) and current.index == sync_plan.index
+        assert {e["key"] for e in background.estimates} == {e.key for e in sync.estimates.items}
+    finally:
+        background.close()
+
+
+def test_a_plan_swapped_into_the_running_service_survives_a_sigkill(tmp_path, capsys):
+    """maggied runs model-based on the emulated lab_field, told the lab, time-scaled; it swaps
+    plans in as the planning process makes them. Killed right after a swap, its journal holds
+    the plan's file and line; reopened, the store puts back that plan and every skill lived,
+    and the restarted service goes on from there."""
+    config = write_config(tmp_path, policy='"model-based"', world='"lab_field"', time_scale="1000")
+    state = tmp_path / "state"
+    d = Daemon(config)
+    try:
+        d.wait_for("maggied: plan 1 swapped in at update 0")
+        d.wait_for("maggied: ready")
+        swapped = d.wait_for("maggied: plan 2 swapped in")
+        capsys.readouterr()
+    finally:
+        d.kill()                                            # right after the swap
+    version = int(swapped.split()[2])
+    lines = journal_entries(state / "journal.jsonl")
+    plans = [e for e in lines if e.get("kind") == "plan"]
+    assert [p["version"] for p in plans][:2] == [1, 2] and plans[0]["at"] == 0
+    last = plans[-1]
+    assert last["version"] >= version
+    kept = state / last["file"]
+    assert hashlib.sha256(kept.read_bytes()).hexdigest() == last["sha256"]
+    assert {e["key"] for e in last["estimates"]} >= {"levels.battery.rate_per_minute", "events[0].mean_s"}
+    # the journal reopened: the last plan swapped in, and one experience record per update
+    lab = load_scenario("lab")
+    planner = BackgroundPlanner(lab, np.random.SeedSequence(0))
+    policy = ModelBasedPolicy(lab, planner, np.random.default_rng(0),
+                              plan=empty_plan(len(planner.planned_actions)))
+    store = LearningStore(state, Agent(lab, policy, np.random.default_rng(0)))
+    try:
+        progress = store.open()
+    finally:
+        store.close()
+    plan, _ = load_plan(lab, planner.planned_actions, kept)
+    assert np.array_equal(policy.plan.q, plan.q) and policy.plan.index == plan.index
+    updates = [e for e in lines if e.get("kind") not in ("plan", "load")]
+    assert len(policy.experience) == progress.updates == len(updates)
+    assert [experience_entry(r) for r in policy.experience] == [u["experience"] for u in updates]
+    assert store.last_plan == last
+    # the restart resumes there, says so, and plans on from every skill lived
+    d = Daemon(config, "--hours", "2")
+    try:
+        d.wait_for(f"maggied {__version__}: scenario lab, policy model-based, "
+                   f"resumed at update {len(updates)} ")
+        d.wait_for("maggied: ready")
+        assert not any(line.startswith("maggied: model-based: making the first plan") for line in d.seen)
+        assert main(["console", "status", "--json", "--socket", str(tmp_path / "ctl.sock")]) == 0
+        model = json.loads(capsys.readouterr().out)["status"]["model"]
+        assert model["plan"]["version"] >= last["version"] and model["estimates"]
+    finally:
+        assert d.terminate() == 0
+    log = DecisionLog(state / "decisions.sqlite", create=False)
+    try:
+        indices = [r["update_index"] for r in log.rows() if r["update_index"] is not None]
+    finally:
+        log.close()
+    assert sorted(indices) == list(range(len(indices))) and len(indices) >= len(updates)
