@@ -158,6 +158,21 @@ def test_refused_ir_command_fails_play_and_leaves_the_music(lab):
     assert music == lab.state_index("music", "not_listening")
 
 
+def test_a_player_that_ignores_play_fails_it_at_the_deadline(lab):
+    """The IR code is acknowledged but the music never starts (the world's player is on a CD
+    that ran out during the last play): play waits past its duration for the music, then
+    fails at its deadline — time moves on to it, it never spins at the end of its duration."""
+    with manual_lab(lab, seed=1) as (env, hw):
+        act(env, "go_to_player")
+        with hw.lock:
+            hw.world.states[lab.object_index("player")] = lab.state_index("player", "near_on")
+        obs, info = act(env, "play")
+    spec = lab.actions[lab.action_index("play")]
+    assert info["status"] == "failed" and info["reason"] == "deadline passed"
+    assert info["ended_s"] - info["started_s"] == pytest.approx(spec.duration_s + 10.0, abs=LOOK + 1e-9)
+    assert env.machines.state_names()["music"] == "not_listening"
+
+
 def test_refused_base_command_fails_the_skill_with_that_reason(lab):
     with manual_lab(lab, seed=1) as (env, hw):
         hw.faults.refuse.add("BASE")

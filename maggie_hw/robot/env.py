@@ -207,9 +207,13 @@ class RobotEnv:
             elif now > skill.deadline():
                 run.fail(reason="deadline passed")
             else:
-                wake = min(skill.next_due(), skill.deadline() + 1e-9,
-                           self._robot_at(skill.ack_due()), self._robot_at(self._supervision_due()))
-                self.pump(min(max(wake - now, 0.0), self._longest), skill)
+                # the next moment the outcome can change without an event; a due time already
+                # past (a skill whose time is up but whose effect is not yet seen) waits for
+                # an event or the deadline instead: on a manual clock it would never move
+                wake = min(t for t in (skill.next_due(), skill.deadline() + 1e-9,
+                                       self._robot_at(skill.ack_due()),
+                                       self._robot_at(self._supervision_due())) if t > now)
+                self.pump(min(wake - now, self._longest), skill)
         self.current_skill = None
         if run.state == FAILED and "BASE" in skill.boards:
             self.drivers.base.halt()                    # a failed skill leaves the base still
