@@ -20,7 +20,7 @@ from pathlib import Path
 import shtab
 
 from maggie_hw import __version__
-from maggie_hw.decision.policies import ALL_POLICIES, POLICIES
+from maggie_hw.decision.policies import ALL_POLICIES, MODEL_BASED
 from maggie_hw.errors import ConfigError, MaggieError
 
 
@@ -128,7 +128,16 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("-b", "--bitrate", type=int, help="bit rate, for interfaces that set it")
     run.add_argument("--bus-option", action="append", default=[], metavar="KEY=VALUE",
                      help="extra keyword for can.Bus, e.g. sleep_after_open=0 (repeatable)")
-    run.add_argument("--policy", choices=POLICIES, default="oql", help="(default: oql)")
+    run.add_argument("--policy", choices=ALL_POLICIES, default="oql",
+                     help="(default: oql; model-based plans in a process of its own unless --lockstep)")
+    run.add_argument("--prior", metavar="NAME|FILE",
+                     help="virtual lab: what the robot is told of the world the emulated boards live "
+                          "in (--scenario); a scenario of its structure with other numbers")
+    run.add_argument("--lockstep", action="store_true",
+                     help="virtual lab: the robot stack and the emulated boards step together on one "
+                          "discrete-event clock, as fast as the CPU allows: the same run every time, "
+                          "and planning never keeps the world waiting (--time-scale sets bus time "
+                          "against robot time)")
     _add_phases_and_output(run)
     run.add_argument("--time-scale", type=_time_scale, default=None,
                      help="robot seconds per wall second (default: 1000 on the virtual lab, 1 on "
@@ -507,26 +516,36 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     import can
 
-    from maggie_hw.clock import ScaledClock, make_clock
+    from maggie_hw.clock import Clock, ManualClock, ScaledClock, make_clock
     from maggie_hw.lab.buses import describe_bus, open_robot_bus, parse_bus_options, python_can_configuration
     from maggie_hw.lab.frame_log import open_frame_log
     from maggie_hw.lab.session import robot_on_bus
     from maggie_hw.loop.compare import report
     from maggie_hw.loop.protocol import run_protocol
+    from maggie_hw.planning.background import OnlinePlanning
     from maggie_hw.planning.policies import policy_factory
     from maggie_hw.scenario import load_scenario
+    from maggie_hw.scenario.structure import check_same_structure
     from maggie_hw.ui.progress import RunProgress
     from maggie_hw.ui.tables import print_phase_table
 
     scenario = load_scenario(args.scenario)
+    prior = load_scenario(args.prior) if args.prior else None
+    if prior is not None:
+        check_same_structure(scenario, prior)
+    told = prior or scenario
     if args.initial_tables:
-        _check_initial_tables(args.initial_tables, scenario, [args.policy])
+        _check_initial_tables(args.initial_tables, told, [args.policy])
     named = {k: v for k, v in {"interface": args.interface, "channel": args.channel,
                                "bitrate": args.bitrate}.items() if v}
     if args.bus == "virtual" and named:
         raise ConfigError("--bus virtual emulates its own boards; -i/-c/-b name a configured bus")
     found, source = ({}, "") if args.bus == "virtual" or named else python_can_configuration()
     configured = bool(named or found or args.bus == "config")
+    if configured and (prior is not None or args.lockstep):
+        raise ConfigError(f"{'--prior' if prior is not None else '--lockstep'} goes with the virtual lab: "
+                          "on a configured bus the world is the real one, in real time, and the robot "
+                          "is told --scenario")
     scale = args.time_scale or (1.0 if configured else 1000.0)
     # the bus first, always: nobody should believe they drive the robot while in the simulator
     if configured:
@@ -535,13 +554,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"maggie run: the robot's bus, {which} (from {origin}), time scale {scale:g}",
               file=sys.stderr, flush=True)
     else:
-        print(f"maggie run: the emulated lab on an in-process virtual bus, time scale {scale:g} "
-              "(no CAN interface is configured; -i/-c, CAN_INTERFACE/CAN_CHANNEL or can.conf name "
-              "a real one)", file=sys.stderr, flush=True)
-    clock = make_clock(scale) if configured else ScaledClock(scale)
+        timing = "in lockstep (one discrete-event clock)" if args.lockstep else f"time scale {scale:g}"
+        told_of = "" if prior is None else f", the robot told {prior.name}"
+        print(f"maggie run: the emulated lab ({scenario.name}{told_of}) on an in-process virtual bus, "
+              f"{timing} (no CAN interface is configured; -i/-c, CAN_INTERFACE/CAN_CHANNEL or can.conf "
+              "name a real one)", file=sys.stderr, flush=True)
+    clock: Clock = ManualClock(scale=scale) if args.lockstep else \
+        make_clock(scale) if configured else ScaledClock(scale)
     hours = _phase_hours(args)
-    rules = scenario.personality
-    total_s = 3600.0 * sum((hours or {}).get(p, getattr(rules, p).hours) for p in ("explore", "exploit"))
+    total_s = 3600.0 * sum((hours or {}).get(p, getattr(told.personality, p).hours)
+                           for p in ("explore", "exploit"))
     options = parse_bus_options(args.bus_option)
     start = time.perf_counter()
     with contextlib.ExitStack() as stack:
@@ -558,21 +580,35 @@ def cmd_run(args: argparse.Namespace) -> int:
         on_step = _advance_in_robot_time(progress, scenario, with_phase=True)
         recorder = stack.enter_context(_StepRecorder(args.decision_log, scenario, args.policy)) \
             if args.decision_log else None
+        online = None
+        if args.policy == MODEL_BASED and not args.lockstep:
+            # the world does not wait: planning in a process of its own, plans swapped in after a step
+            online = OnlinePlanning(args.initial_tables)
+            stack.callback(online.close)
 
         def on_step_logged(step):
             on_step(step)
             if recorder is not None:
                 recorder.record(step)
+            if online is not None:
+                online.swap()
 
-        policy = args.policy if args.initial_tables is None else \
+        policy = online.factory if online is not None else args.policy \
+            if args.initial_tables is None and args.policy != MODEL_BASED else \
             policy_factory(args.policy, args.initial_tables)
-        result = run_protocol(scenario, policy, args.seed, env, hours=hours, on_step=on_step_logged)
+        result = run_protocol(scenario, policy, args.seed, env, hours=hours, on_step=on_step_logged,
+                              prior=prior)
         drops = env.drivers.drops.snapshot()
         lag = env.lag.report(scale)
     wall = time.perf_counter() - start
     out = report(scenario, {args.policy: [result]})
     out["bus"] = "virtual" if not configured else describe_bus({**found, **named}) or "configured"
     out["time_scale"] = scale
+    out["lockstep"] = args.lockstep
+    if prior is not None:
+        out["prior"] = prior.name
+    if online is not None:
+        out["plans_swapped_in"] = online.swaps
     out["dropped_frames"] = drops
     out["lag"] = lag
     if lag["distorting"]:
@@ -587,7 +623,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         robot_h = sum(ph["hours"] for ph in out["results"][0]["phases"].values())
         print_phase_table(out, title=f"scenario {scenario.name} on the {out['bus']} bus: "
-                                     f"{robot_h:.1f} robot-hours in {wall:.1f} s (time scale {scale:g}); "
+                                     f"{robot_h:.1f} robot-hours in {wall:.1f} s "
+                                     f"({'in lockstep' if args.lockstep else f'time scale {scale:g}'}); "
                                      f"skills end {lag['robot_s']:.2f} robot-s late "
                                      f"({100 * lag['fraction']:.2f} % of a skill); "
                                      f"dropped frames: {drops or 'none'}")

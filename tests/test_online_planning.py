@@ -128,3 +128,40 @@ def test_a_plan_swapped_into_the_running_service_survives_a_sigkill(tmp_path, ca
     finally:
         log.close()
     assert sorted(indices) == list(range(len(indices))) and len(indices) >= len(updates)
+
+
+def test_maggie_run_in_lockstep_is_the_same_run_every_time(capsys):
+    """Over the CAN stack, the emulated lab in lab_field and the robot told the lab, stepped on
+    one discrete-event clock: model-based plans synchronously, the world waits for nobody, and
+    the run repeats exactly."""
+    argv = ["run", "--scenario", "lab_field", "--prior", "lab", "--policy", "model-based",
+            "--lockstep", "--hours", "0.5", "--seed", "4", "--quiet", "--json"]
+    runs = []
+    for _ in range(2):
+        capsys.readouterr()
+        assert main(argv) == 0
+        runs.append(json.loads(capsys.readouterr().out))
+    first = runs[0]
+    assert first["prior"] == "lab" and first["lockstep"] and first["dropped_frames"] == {}
+    assert first["results"][0]["phases"]["explore"]["decisions"] > 5
+    assert runs[0]["results"] == runs[1]["results"]
+
+
+def test_maggie_run_plans_in_the_background_on_a_scaled_clock(capsys):
+    """Time-scaled, model-based's plans come from its own process and go in after a step; the
+    run ends with figures (outcomes only: how many plans arrive depends on the machine)."""
+    capsys.readouterr()
+    assert main(["run", "--scenario", "lab_field", "--prior", "lab", "--policy", "model-based",
+                 "--hours", "0.3", "--time-scale", "500", "--quiet", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["plans_swapped_in"] >= 0 and out["results"][0]["phases"]["explore"]["decisions"] > 0
+
+
+def test_prior_and_lockstep_go_with_the_virtual_lab(capsys):
+    for extra, said in ((["--prior", "lab"], "--prior goes with the virtual lab"),
+                        (["--lockstep"], "--lockstep goes with the virtual lab")):
+        capsys.readouterr()
+        assert main(["run", "-i", "virtual", "-c", "nowhere", "--hours", "0.1", *extra]) == 2
+        assert said in capsys.readouterr().err
+    assert main(["run", "--scenario", "lab", "--prior", "tests/scenarios/glass.toml", "--hours", "0.1"]) == 2
+    assert "does not have the structure" in capsys.readouterr().err

@@ -28,12 +28,14 @@ from collections.abc import Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from maggie_hw.decision.model_based import Plan
+from maggie_hw.decision.model_based import ModelBasedPolicy, Plan, load_plan
 from maggie_hw.decision.observation import Experience
+from maggie_hw.errors import MaggieError
 from maggie_hw.planning.estimate import Estimates
 from maggie_hw.planning.planner import SimPlanner
 from maggie_hw.scenario.model import Scenario
@@ -135,6 +137,19 @@ class BackgroundPlanner:
             self._submit()
         return None if plan is None else PlanReady(plan, made_from, seconds, self.estimates)
 
+    def first_plan(self, wait_s: float = 0.02) -> Plan:
+        """The prior's plan (and the experience's, if any was given), waited for here: for a
+        robot that has not started yet."""
+        self.plan(self._experience, None)
+        while True:
+            ready = self.poll()
+            if ready is not None:
+                self.adopt(ready.plan)
+                return ready.plan
+            if self.failure is not None:
+                raise MaggieError(f"model-based: {self.failure}")
+            time.sleep(wait_s)
+
     def adopt(self, plan: Plan) -> None:
         """The plan in use now (swapped in by the service): the next request plans against it."""
         self._current = plan if plan.index else None
@@ -163,3 +178,38 @@ class BackgroundPlanner:
             p.terminate()
         for p in processes:
             p.join(timeout=5)
+
+
+class OnlinePlanning:
+    """``model-based`` for a loop with no journal whose world does not wait (``maggie run`` on
+    a scaled or real clock): each policy made by ``factory`` plans in a process of its own, and
+    ``swap`` — called after every step, so between two skills — puts in the plans made."""
+
+    def __init__(self, initial_tables: str | Path | None = None) -> None:
+        self.initial_tables = initial_tables
+        self.made: list[tuple[ModelBasedPolicy, BackgroundPlanner]] = []
+        self.swaps = 0
+
+    def factory(self, scenario: Scenario, seed: np.random.SeedSequence) -> ModelBasedPolicy:
+        plan_seed, act_seed = seed.spawn(2)
+        planner = BackgroundPlanner(scenario, plan_seed)
+        if self.initial_tables is None:
+            plan = planner.first_plan()
+        else:
+            plan = load_plan(scenario, planner.planned_actions, self.initial_tables)[0]
+            planner.adopt(plan)
+        policy = ModelBasedPolicy(scenario, planner, np.random.default_rng(act_seed), plan=plan)
+        self.made.append((policy, planner))
+        return policy
+
+    def swap(self) -> None:
+        for policy, planner in self.made:
+            ready = planner.poll()
+            if ready is not None:
+                policy.plan = ready.plan
+                planner.adopt(ready.plan)
+                self.swaps += 1
+
+    def close(self) -> None:
+        for _, planner in self.made:
+            planner.close()

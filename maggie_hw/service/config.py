@@ -11,8 +11,9 @@
     seed = 0
     auto_exploit = true               # switch to exploit after the explore hours
     initial_tables = "lab-oql.npz"    # a fresh state starts from these (maggie train); optional
-    world = "lab_field"               # sim hardware only: the scenario the emulated boards live
-                                      # in, when it is not the one the robot is told (default: it is)
+    world = "lab_field"               # sim hardware only: the scenario the emulated boards and
+                                      # the robot's body (its skills, its drives) live in, when it
+                                      # is not the one the learner is told (default: it is)
 
     [maggied.bus]                     # keyword arguments of can.Bus(config_context="maggie")
     interface = "slcan"

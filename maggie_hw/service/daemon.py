@@ -267,7 +267,7 @@ class Service:
         drivers = RobotDrivers(bus, clock)
         self.link = BusLink(drivers, clock, reopen, owns_bus=owns)
         stack.callback(self.link.close)
-        env = RobotEnv(self.scenario, drivers, clock, LAB_WIRING)
+        env = RobotEnv(self.world, drivers, clock, LAB_WIRING)     # the robot's body lives in it too
         stack.callback(env.close)
         return env
 

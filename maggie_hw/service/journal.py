@@ -23,6 +23,12 @@ written atomically), then its line — name, SHA-256, the update count it replac
 at — is made durable, and only then are the live tables replaced. A restart replays the
 load exactly where it happened; a crash before its line leaves the tables as they were.
 
+``model-based`` keeps no tables: each update's line carries its experience record, a snapshot
+holds the plan in use, and a plan the planning process made is a line of its own
+(``{"kind": "plan", ...}``) naming its file ``plan-NNNNNN.npz`` in the state directory —
+written before the line, the line before the plan is used — so a restart remembers every
+skill and puts the same plan in at the same step (:mod:`maggie_hw.service.learned`).
+
 A write that fails (disk full, I/O error) leaves the journal as it was before it — the
 partial line is cut back — and raises :class:`StateWriteError`; the update stays pending
 until :meth:`LearningStore.retry` writes it. No pickle anywhere.
@@ -142,6 +148,7 @@ class LearningStore:
         self._lines = 0                         # journal lines after the header, on disk
         self.plans = 0                          # plans swapped in over this state's life
         self.last_plan: dict[str, Any] | None = None    # the journal line of the last one
+        self._oldest_plan = 1                   # no plan file before this one is left
         # told each update's index once it is on disk, before any snapshot that follows
         self.on_durable: Callable[[int], None] | None = None
 
@@ -461,9 +468,10 @@ class LearningStore:
     def _prune_plans(self) -> None:
         """Plan files the snapshot has made unneeded: every one before the last swapped in
         (a restart replays only the lines after the snapshot, and holds the last plan)."""
-        for old in range(1, self.plans):
+        for old in range(self._oldest_plan, self.plans):
             with contextlib.suppress(OSError):
                 (self.dir / PLANNED.format(old)).unlink()
+        self._oldest_plan = max(self._oldest_plan, self.plans)
 
     def try_snapshot(self, **changes: Any) -> bool:
         """A snapshot; one that cannot be written is a warning: the journal holds it all and

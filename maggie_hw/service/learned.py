@@ -30,7 +30,7 @@ class KeptTables:
 
     def __init__(self, agent: Agent) -> None:
         if agent.policy.tables is None:
-            raise StateFileError(f"policy {agent.policy.name!r} learns nothing; there is no state to keep")
+            raise StateFileError(f"the {agent.policy.name} policy learns nothing; there is no state to keep")
         self.agent = agent
         self.tables = agent.policy.tables
 

@@ -61,12 +61,47 @@ class Backend:
         pass
 
 
+class _InFlight(Backend):
+    """Keeps a few runs per worker in flight and yields each as it finishes; a subclass says
+    how to submit a run, which of those submitted have finished, and how to get or drop one."""
+
+    def map_unordered(self, tasks: Iterable[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
+        todo = iter(tasks)
+        running: dict[Any, RunTask] = {}
+        try:
+            while True:
+                while len(running) < IN_FLIGHT_PER_WORKER * self.workers:
+                    task = next(todo, None)
+                    if task is None:
+                        break
+                    running[self._submit(task)] = task
+                if not running:
+                    return
+                for handle in self._finished(list(running)):
+                    yield running.pop(handle), self._result(handle)
+        finally:
+            for handle in running:
+                self._cancel(handle)
+
+    def _submit(self, task: RunTask) -> Any:
+        raise NotImplementedError
+
+    def _finished(self, handles: list[Any]) -> list[Any]:
+        raise NotImplementedError
+
+    def _result(self, handle: Any) -> Outcome:
+        raise NotImplementedError
+
+    def _cancel(self, handle: Any) -> None:
+        raise NotImplementedError
+
+
 def _ignore_interrupts() -> None:
     """A worker leaves Ctrl-C to the sweep, which stops handing out runs and keeps what finished."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-class LocalBackend(Backend):
+class LocalBackend(_InFlight):
     """``jobs`` worker processes on this machine (one is this process itself: no pool)."""
 
     name = "local"
@@ -78,25 +113,22 @@ class LocalBackend(Backend):
 
     def map_unordered(self, tasks: Iterable[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
         if self._pool is None:
-            yield from super().map_unordered(tasks)
-            return
-        todo = iter(tasks)
-        running: dict[Future[Outcome], RunTask] = {}
-        try:
-            while True:
-                while len(running) < IN_FLIGHT_PER_WORKER * self.workers:
-                    task = next(todo, None)
-                    if task is None:
-                        break
-                    running[self._pool.submit(run_task, task)] = task
-                if not running:
-                    return
-                finished, _ = wait(running, return_when=FIRST_COMPLETED)
-                for f in sorted(finished, key=lambda f: running[f].run_id):
-                    yield running.pop(f), f.result()
-        finally:
-            for f in running:
-                f.cancel()
+            return Backend.map_unordered(self, tasks)
+        return super().map_unordered(tasks)
+
+    def _submit(self, task: RunTask) -> Future[Outcome]:
+        assert self._pool is not None
+        return self._pool.submit(run_task, task)
+
+    def _finished(self, handles: list[Any]) -> list[Any]:
+        done, _ = wait(handles, return_when=FIRST_COMPLETED)
+        return sorted(done, key=handles.index)
+
+    def _result(self, handle: Any) -> Outcome:
+        return handle.result()
+
+    def _cancel(self, handle: Any) -> None:
+        handle.cancel()
 
     def close(self) -> None:
         if self._pool is not None:
@@ -118,7 +150,7 @@ def reachable(address: str, timeout_s: float = 5.0) -> None:
                           f"{exc.strerror or exc}") from None
 
 
-class RayBackend(Backend):
+class RayBackend(_InFlight):
     """Ray tasks on a cluster: ``address`` is ``auto`` (the cluster this machine knows of, else a
     new local instance), ``local`` (always a new local instance) or a cluster's address. Every
     node needs maggie-hw installed (the tasks import it)."""
@@ -146,25 +178,17 @@ class RayBackend(Backend):
         self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
         self._remote = ray.remote(run_task)
 
-    def map_unordered(self, tasks: Iterable[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
-        ray = self._ray
-        todo = iter(tasks)
-        running: dict[Any, RunTask] = {}
-        try:
-            while True:
-                while len(running) < IN_FLIGHT_PER_WORKER * self.workers:
-                    task = next(todo, None)
-                    if task is None:
-                        break
-                    running[self._remote.remote(task)] = task
-                if not running:
-                    return
-                finished, _ = ray.wait(list(running), num_returns=1)
-                for ref in finished:
-                    yield running.pop(ref), ray.get(ref)
-        finally:
-            for ref in running:
-                ray.cancel(ref)
+    def _submit(self, task: RunTask) -> Any:
+        return self._remote.remote(task)
+
+    def _finished(self, handles: list[Any]) -> list[Any]:
+        return list(self._ray.wait(handles, num_returns=1)[0])
+
+    def _result(self, handle: Any) -> Outcome:
+        return self._ray.get(handle)
+
+    def _cancel(self, handle: Any) -> None:
+        self._ray.cancel(handle)
 
     def close(self) -> None:
         if self._started and self._ray.is_initialized():
