@@ -556,7 +556,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         timing = "in lockstep (one discrete-event clock)" if args.lockstep else f"time scale {scale:g}"
         told_of = "" if prior is None else f", the robot told {prior.name}"
-        print(f"maggie run: the emulated lab ({scenario.name}{told_of}) on an in-process virtual bus, "
+        print(f"maggie run: the emulated lab on an in-process virtual bus ({scenario.name}{told_of}), "
               f"{timing} (no CAN interface is configured; -i/-c, CAN_INTERFACE/CAN_CHANNEL or can.conf "
               "name a real one)", file=sys.stderr, flush=True)
     clock: Clock = ManualClock(scale=scale) if args.lockstep else \
