@@ -150,3 +150,17 @@ def check_replay(scenario, state_dir: Path) -> list[dict]:
         log.close()
     assert sorted(indices) == list(range(len(entries)))
     return entries
+
+
+def children_of(pid: int) -> list[int]:
+    """The processes ``pid`` started (Linux)."""
+    return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+
+
+def running(pid: int) -> bool:
+    """Alive, and not a zombie nobody has reaped yet."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"

@@ -20,7 +20,7 @@ from maggie_hw.service.decision_log import DecisionLog
 from maggie_hw.service.journal import LearningStore
 from maggie_hw.service.learned import experience_entry, experience_from
 
-from service_helpers import Daemon, journal_entries, write_config
+from service_helpers import Daemon, children_of, journal_entries, running, wait_until, write_config
 
 
 def lived(world: str, told: str, hours: float, seed: int = 3) -> list[Experience]:
@@ -165,3 +165,16 @@ def test_prior_and_lockstep_go_with_the_virtual_lab(capsys):
         assert said in capsys.readouterr().err
     assert main(["run", "--scenario", "lab", "--prior", "tests/scenarios/glass.toml", "--hours", "0.1"]) == 2
     assert "does not have the structure" in capsys.readouterr().err
+
+
+def test_the_planning_process_ends_with_the_robots(tmp_path):
+    """A service killed outright leaves no planning process behind."""
+    config = write_config(tmp_path, policy='"model-based"', time_scale="1000")
+    d = Daemon(config)
+    try:
+        d.wait_for("maggied: ready")
+        children = children_of(d.proc.pid)
+        assert children                                     # the planning process (and spawn's tracker)
+    finally:
+        d.kill()
+    assert wait_until(lambda: not any(running(c) for c in children), timeout=30.0)

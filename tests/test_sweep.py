@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from maggie_hw.cli import main
+from maggie_hw.errors import MaggieError
 from maggie_hw.loop.stats import mean_ci95
 from maggie_hw.planning.policies import simulate
 from maggie_hw.scenario import load_scenario, parse_scenario, scenario_text
@@ -20,6 +21,8 @@ from maggie_hw.sweep.search import complete_trials, open_study, run_search
 from maggie_hw.sweep.spec import load_spec
 from maggie_hw.sweep.summary import settings
 from maggie_hw.sweep.table import ResultsTable, read_table
+
+from service_helpers import children_of, running, wait_until
 
 GRID = """\
 [sweep]
@@ -67,6 +70,14 @@ def grid_rows(spec_path: Path, table_path: Path, backend: Backend) -> list[dict]
 def without_wall(rows: list[dict]) -> list[dict]:
     return sorted(({k: v for k, v in r.items() if k != "wall_s"} for r in rows),
                   key=lambda r: (r["run_id"], r["phase"]))
+
+
+def runs_in(path: Path) -> int:
+    """Whole runs in a table a running sweep writes (none before its header is there)."""
+    try:
+        return len({r["run_id"] for r in read_table(path).rows})
+    except MaggieError:
+        return 0
 
 
 def test_each_row_is_the_run_of_its_inputs(tmp_path):
@@ -122,8 +133,7 @@ def test_a_sweep_killed_mid_way_resumes_with_every_run_exactly_once(tmp_path):
             assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
             assert time.monotonic() < deadline, "no run finished"
             time.sleep(0.01)
-            if table_path.exists():
-                done = len({r["run_id"] for r in read_table(table_path).rows})
+            done = runs_in(table_path)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
@@ -134,6 +144,22 @@ def test_a_sweep_killed_mid_way_resumes_with_every_run_exactly_once(tmp_path):
     runs = [r["run_id"] for r in rows if r["phase"] == "explore"]
     assert len(runs) == len(set(runs)) == 48 and len(rows) == 96
     assert set(runs) == {t.run_id for t in load_spec(spec_path).tasks()} and before <= set(runs)
+
+
+def test_a_sweep_killed_alone_leaves_no_worker_behind(tmp_path):
+    spec_path = write(tmp_path, GRID.replace("seeds = [3, 4]", "seeds = 6").replace(
+        "hours = { explore = 1.0, exploit = 1.0 }\n", ""))
+    table_path = tmp_path / "r.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "sweep", str(spec_path), "-o",
+                             str(table_path), "--jobs", "2", "--quiet"], stderr=subprocess.DEVNULL)
+    try:
+        assert wait_until(lambda: runs_in(table_path) >= 1, timeout=240)
+        workers = children_of(proc.pid)
+        assert len(workers) == 2
+    finally:
+        proc.kill()                                          # the sweep alone, not its group
+        proc.wait()
+    assert wait_until(lambda: not any(running(w) for w in workers), timeout=30.0)
 
 
 def test_the_ray_backend_gives_the_local_rows(tmp_path):

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import os
+import threading
 import time
 from collections.abc import Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -71,10 +73,28 @@ _planner: SimPlanner | None = None
 _experience: list[Experience] = []
 
 
+ORPHAN_CHECK_S = 1.0
+
+
 def _start(prior: Scenario, seed: np.random.SeedSequence) -> None:
     global _planner
     _planner = SimPlanner(prior, seed)
     _experience.clear()
+    end_with_parent()
+
+
+def end_with_parent() -> None:
+    """In a worker process: end it when the process that started it is gone (killed outright:
+    nobody will ever ask it again, and work half done is worth nothing). Under systemd the
+    cgroup goes anyway; a killed command line or test would leave it behind."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(ORPHAN_CHECK_S)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="orphan-check").start()
 
 
 def _plan(records: Sequence[Experience], current: Plan | None) -> tuple[Plan | None, int, float,

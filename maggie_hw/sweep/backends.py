@@ -19,6 +19,7 @@ from types import TracebackType
 from typing import Any
 
 from maggie_hw.errors import ConfigError
+from maggie_hw.planning.background import end_with_parent
 from maggie_hw.planning.policies import simulate
 from maggie_hw.scenario.loader import parse_scenario
 from maggie_hw.sweep.spec import RunTask
@@ -96,9 +97,11 @@ class _InFlight(Backend):
         raise NotImplementedError
 
 
-def _ignore_interrupts() -> None:
-    """A worker leaves Ctrl-C to the sweep, which stops handing out runs and keeps what finished."""
+def _worker_start() -> None:
+    """A worker leaves Ctrl-C to the sweep, which stops handing out runs and keeps what finished,
+    and ends when the sweep is killed outright."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    end_with_parent()
 
 
 class LocalBackend(_InFlight):
@@ -108,7 +111,7 @@ class LocalBackend(_InFlight):
 
     def __init__(self, jobs: int) -> None:
         self.workers = jobs
-        self._pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_interrupts) \
+        self._pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_start) \
             if jobs > 1 else None
 
     def map_unordered(self, tasks: Iterable[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
