@@ -88,7 +88,7 @@ def main() -> None:
         assert result.agent is not None
         save_policy(result.agent.policy, prior, trained)
         learners = {"oql from scratch": ("oql", None), "oql from the prior": ("oql", trained),
-                    "model-based, prior lab": ("model-based", None)}
+                    f"model-based, prior {prior.name}": ("model-based", None)}
         rows: dict[str, list[list[float]]] = {}
         jobs = {(f"{name}, {stack}" if len(stacks) > 1 else name): [
             (a.world, a.prior, stack, policy, s, initial) for s in range(a.seeds)]
