@@ -112,7 +112,7 @@ def main() -> None:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(figsize=(8, 4))
+        fig, ax = plt.subplots(figsize=(11, 4.5))
         hours = np.arange(1, HOURS + 1)
         for name, cols in summary.items():
             m = np.array([c[0] for c in cols]) * 100
@@ -123,10 +123,10 @@ def main() -> None:
         ax.set_xlabel("robot hour")
         ax.set_ylabel("secure area in that hour (%)")
         ax.set_title(f"world {world.name}, learners told {prior.name}, {a.seeds} seeds (95 % CI)")
-        ax.legend(loc="lower right")
+        ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=9)
         ax.grid(alpha=0.3)
         fig.tight_layout()
-        fig.savefig(a.plot, dpi=100)
+        fig.savefig(a.plot, dpi=100, bbox_inches="tight")
         print(f"plot: {a.plot}")
 
 

@@ -816,7 +816,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from maggie_hw.planning.runs import default_jobs
     from maggie_hw.sweep.backends import Backend, LocalBackend, RayBackend
     from maggie_hw.sweep.execute import run_grid
-    from maggie_hw.sweep.search import run_search, search_runs
+    from maggie_hw.sweep.search import complete_trials, open_study, run_search, search_runs
     from maggie_hw.sweep.spec import load_spec
     from maggie_hw.sweep.table import ResultsTable
     from maggie_hw.ui.progress import RunProgress
@@ -851,7 +851,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             print(f"maggie sweep: {spec.name}: searching {', '.join(spec.keys)} for the best "
                   f"{spec.search.metric} ({spec.search.trials} trials of {len(spec.seeds)} seeds), "
                   f"on {where}; study in {storage}, runs in {output}", file=sys.stderr)
-            with RunProgress(search_runs(spec), enabled=not args.quiet, rate=True) as progress:
+            done = complete_trials(open_study(spec, storage))
+            with RunProgress(search_runs(spec, done), enabled=not args.quiet, rate=True) as progress:
                 def trial_done(number: int, params: dict, value: float, best: float) -> None:
                     progress.note(f"maggie sweep: trial {number}: {value:.4f} (best so far {best:.4f})")
                 result = run_search(spec, table, backend, storage,

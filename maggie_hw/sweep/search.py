@@ -137,8 +137,10 @@ def run_search(spec: SweepSpec, table: ResultsTable, backend: Backend, storage: 
                         metric_of(table, default, search.metric), metric_of(table, tuned, search.metric))
 
 
-def search_runs(spec: SweepSpec) -> int:
-    """How many runs a whole search takes (cached ones included), for its progress bar."""
+def search_runs(spec: SweepSpec, complete: int = 0) -> int:
+    """How many runs the rest of a search takes, ``complete`` trials being done, for its
+    progress bar (a run found in the table does not count when it is skipped)."""
     assert spec.search is not None
     per_point = len(spec.worlds) * len(spec.policies)
-    return per_point * (spec.search.trials * len(spec.seeds) + 2 * len(spec.search.holdout_seeds))
+    trials = max(spec.search.trials - complete, 0)
+    return per_point * (trials * len(spec.seeds) + 2 * len(spec.search.holdout_seeds))
