@@ -815,7 +815,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                               "'maggie sweep report RESULTS.csv'")
     from maggie_hw.planning.runs import default_jobs
     from maggie_hw.sweep.backends import Backend, LocalBackend, RayBackend
-    from maggie_hw.sweep.execute import run_grid
+    from maggie_hw.sweep.execute import execute
     from maggie_hw.sweep.search import complete_trials, open_study, run_search, search_runs
     from maggie_hw.sweep.spec import load_spec
     from maggie_hw.sweep.table import ResultsTable
@@ -841,8 +841,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 print(f"maggie sweep: {spec.name}: {total} runs ({already} done before), on {where}, "
                       f"into {output}", file=sys.stderr)
                 with RunProgress(total, enabled=not args.quiet, done=already, rate=True) as progress:
-                    run_grid(spec, table, backend,
-                             lambda t, _: progress.advance(f"{t.policy} {t.world.name} seed {t.seed}"))
+                    execute(tasks, table, backend,
+                            lambda t, _: progress.advance(f"{t.policy} {t.world.name} seed {t.seed}"))
                 print(f"maggie sweep: {total} runs in {output} ({total - already} run now, in "
                       f"{time.perf_counter() - start:.1f} s); summary: maggie sweep report {output}",
                       file=sys.stderr)
@@ -867,11 +867,12 @@ def _print_search(spec, result) -> None:
 
     from maggie_hw.loop.stats import mean_ci95
     from maggie_hw.sweep.spec import nest
-    from maggie_hw.ui.sweep_report import metric_label
+    from maggie_hw.ui.sweep_report import metric_label, metric_scale
+    from maggie_hw.ui.tables import plus_minus
 
     assert spec.search is not None
     metric = spec.search.metric
-    scale = 100.0 if metric.endswith("secure_fraction") else 1.0
+    scale = metric_scale(metric)
     print(f"{spec.name}: best of {result.trials} trials, {metric_label(metric)} "
           f"{result.best_value * scale:.2f} on the {len(spec.seeds)} tuning seeds")
     print(f"on {len(spec.search.holdout_seeds)} held-out seeds (mean ± 95 % CI):")
@@ -881,7 +882,7 @@ def _print_search(spec, result) -> None:
                          ("difference", paired)):
         mean, ci = mean_ci95(values)
         sign = "+" if name == "difference" and mean >= 0 else ""
-        print(f"  {name:<11} {sign}{mean * scale:.2f}" + ("" if math.isnan(ci) else f" ± {ci * scale:.2f}")
+        print(f"  {name:<11} {sign}{plus_minus(mean, ci, scale, 2)}"
               + (" (best minus as written, paired by seed)" if name == "difference" else ""))
     print("the best setting found, as a scenario's tables:\n")
     sys.stdout.write(tomli_w.dumps(nest(result.best_params)))
@@ -889,7 +890,7 @@ def _print_search(spec, result) -> None:
 
 def _sweep_report(args: argparse.Namespace) -> int:
     from maggie_hw.sweep.spec import DEFAULT_METRIC
-    from maggie_hw.sweep.summary import check_metric, settings, varied
+    from maggie_hw.sweep.summary import check_metric, lower_is_better, settings, varied
     from maggie_hw.sweep.table import read_table
     from maggie_hw.ui.sweep_report import plot_heatmap, plot_over_key, print_settings
 
@@ -907,7 +908,7 @@ def _sweep_report(args: argparse.Namespace) -> int:
     keys = varied(table, found)
     shown = found
     if args.top:
-        sign = -1.0 if metric.endswith(".depletions") else 1.0
+        sign = -1.0 if lower_is_better(metric) else 1.0
         shown = sorted(found, key=lambda s: -sign * s.mean_ci[0])[:args.top]
     runs = len({r["run_id"] for r in table.rows})
     print_settings(shown, table.keys, metric, f"{args.table}: {runs} runs, {len(found)} settings")

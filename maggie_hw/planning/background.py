@@ -26,7 +26,7 @@ import multiprocessing
 import os
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -35,13 +35,12 @@ from typing import Any
 
 import numpy as np
 
-from maggie_hw.decision.model_based import ModelBasedPolicy, Plan, load_plan
+from maggie_hw.decision.model_based import ModelBasedPolicy, Plan, empty_plan, load_plan
 from maggie_hw.decision.observation import Experience
 from maggie_hw.errors import MaggieError
 from maggie_hw.planning.estimate import Estimates
-from maggie_hw.planning.planner import SimPlanner
+from maggie_hw.planning.planner import SimPlanner, planned_over
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.scenario.structure import relevant_objects
 
 
 @dataclass
@@ -114,8 +113,7 @@ class BackgroundPlanner:
 
     def __init__(self, prior: Scenario, seed: np.random.SeedSequence) -> None:
         self.prior, self.seed = prior, seed
-        self.planned_objects = relevant_objects(prior)
-        self.planned_actions = tuple(g for o in self.planned_objects for g in prior.objects[o].actions)
+        self.planned_objects, self.planned_actions = planned_over(prior)
         self._pool: ProcessPoolExecutor | None = None
         self._job: Future[tuple[Plan | None, int, float, list[dict[str, Any]]]] | None = None
         self._experience: Sequence[Experience] = ()
@@ -135,7 +133,7 @@ class BackgroundPlanner:
         self._current = previous if previous is not None and previous.index else None
         if previous is None or not self._job:
             self._submit()
-        return previous if previous is not None else Plan(np.zeros((0, len(self.planned_actions))), {})
+        return previous if previous is not None else empty_plan(len(self.planned_actions))
 
     def poll(self) -> PlanReady | None:
         """The plan made since the last poll, if one is ready; never waits."""
@@ -157,18 +155,22 @@ class BackgroundPlanner:
             self._submit()
         return None if plan is None else PlanReady(plan, made_from, seconds, self.estimates)
 
-    def first_plan(self, wait_s: float = 0.02) -> Plan:
-        """The prior's plan (and the experience's, if any was given), waited for here: for a
-        robot that has not started yet."""
-        self.plan(self._experience, None)
-        while True:
+    def first_plan(self, experience: Sequence[Experience] = (),
+                   wait: Callable[[], None] = lambda: time.sleep(0.02),
+                   stop: Callable[[], bool] = lambda: False) -> PlanReady | None:
+        """The plan of the prior's numbers (and of ``experience``), waited for with ``wait``
+        (a service pumps its bus and watchdog meanwhile): for a robot that has no plan yet.
+        None if ``stop`` says so first."""
+        self.plan(experience, None)
+        while not stop():
             ready = self.poll()
             if ready is not None:
                 self.adopt(ready.plan)
-                return ready.plan
+                return ready
             if self.failure is not None:
                 raise MaggieError(f"model-based: {self.failure}")
-            time.sleep(wait_s)
+            wait()
+        return None
 
     def adopt(self, plan: Plan) -> None:
         """The plan in use now (swapped in by the service): the next request plans against it."""
@@ -214,7 +216,9 @@ class OnlinePlanning:
         plan_seed, act_seed = seed.spawn(2)
         planner = BackgroundPlanner(scenario, plan_seed)
         if self.initial_tables is None:
-            plan = planner.first_plan()
+            ready = planner.first_plan()
+            assert ready is not None                    # nothing stops it
+            plan = ready.plan
         else:
             plan = load_plan(scenario, planner.planned_actions, self.initial_tables)[0]
             planner.adopt(plan)

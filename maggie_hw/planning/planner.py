@@ -160,14 +160,20 @@ def solve(samples: Samples, n_states: int, n_actions: int, half_life_s: float,
     return q
 
 
+def planned_over(prior: Scenario) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """The objects a plan's states are made of (those that can matter) and their actions, in
+    the order of a plan's columns."""
+    objects = relevant_objects(prior)
+    return objects, tuple(g for o in objects for g in prior.objects[o].actions)
+
+
 class SimPlanner:
     """``decision.model_based.Planner`` by sampling the estimated world (see the module)."""
 
     def __init__(self, prior: Scenario, seed: np.random.SeedSequence) -> None:
         self.prior = prior
         self.settings = prior.personality.model_based
-        self.planned_objects = relevant_objects(prior)
-        self.planned_actions = tuple(g for o in self.planned_objects for g in prior.objects[o].actions)
+        self.planned_objects, self.planned_actions = planned_over(prior)
         self.world_scenario = restrict(prior, self.planned_objects)   # as its needs see it
         self.abstraction = StateAbstraction(self.world_scenario, self.settings.level_bins)
         self.estimator = Estimator(prior)

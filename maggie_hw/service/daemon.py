@@ -173,18 +173,13 @@ class Service:
         planner, policy = self.planner, self.agent.policy
         if planner is None or not isinstance(policy, ModelBasedPolicy):
             return
-        first = not policy.plan.index
-        planner.plan(policy.experience, None if first else policy.plan)
-        if not first:
+        if policy.plan.index:
+            planner.plan(policy.experience, policy.plan)
             return
         print("maggied: model-based: making the first plan, from the scenario's numbers"
               + (f" and {len(policy.experience)} skills lived" if policy.experience else ""), flush=True)
-        while not self.stop.is_set() and self._ready is None:
-            self._ready = planner.poll()
-            if planner.failure:
-                raise MaggieError(f"model-based: {planner.failure}")
-            if self._ready is None:
-                env.pump(env.clock.scale * HOLD_WALL_S)
+        self._ready = planner.first_plan(policy.experience, lambda: env.pump(env.clock.scale * HOLD_WALL_S),
+                                         self.stop.is_set)
         self._swap_plan()
 
     def _swap_plan(self) -> None:

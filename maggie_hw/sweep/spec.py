@@ -54,6 +54,15 @@ METRICS = ("secure_fraction", "wellbeing_mean", "depletions", "decisions")
 DEFAULT_METRIC = "exploit.secure_fraction"
 
 
+def metric_problem(metric: str) -> str | None:
+    """Why ``metric`` is not a phase and a Table 3 figure ("exploit.secure_fraction"), or None."""
+    phase, _, figure = metric.partition(".")
+    if phase in PHASES and figure in METRICS:
+        return None
+    return (f"expected a phase and a figure, e.g. {DEFAULT_METRIC!r} (phases {', '.join(PHASES)}; "
+            f"figures {', '.join(METRICS)}), got {metric!r}")
+
+
 @dataclass(frozen=True)
 class Range:
     """One key's range in a search: numbers between ``low`` and ``high`` (whole numbers when
@@ -273,11 +282,8 @@ class _Reader(TomlChecker):
         self.only(t, "search", {"trials", "metric", "direction", "holdout_seeds", "sampler_seed",
                                 "ranges"})
         metric = self.string(t, "metric", "search", default=DEFAULT_METRIC)
-        phase, _, figure = metric.partition(".")
-        if phase not in PHASES or figure not in METRICS:
-            raise self.fail("search.metric", "expected a phase and a figure, e.g. "
-                            f"{DEFAULT_METRIC!r} (phases {', '.join(PHASES)}; figures "
-                            f"{', '.join(METRICS)}), got {metric!r}")
+        if (problem := metric_problem(metric)) is not None:
+            raise self.fail("search.metric", problem)
         ranges: dict[str, Range] = {}
         for key, r in _leaves(self.table(t, "ranges", "search.ranges"),
                               lambda v: "low" in v or "high" in v or "choices" in v):

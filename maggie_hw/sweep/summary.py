@@ -16,7 +16,7 @@ from typing import Any
 from maggie_hw.decision.schedule import PHASES
 from maggie_hw.errors import ConfigError
 from maggie_hw.loop.stats import mean_ci95
-from maggie_hw.sweep.spec import DEFAULT_METRIC, METRICS
+from maggie_hw.sweep.spec import DEFAULT_METRIC, metric_problem
 from maggie_hw.sweep.table import Table
 
 
@@ -40,11 +40,15 @@ class Setting:
 
 
 def check_metric(metric: str) -> tuple[str, str]:
+    if (problem := metric_problem(metric)) is not None:
+        raise ConfigError(f"--metric: {problem}")
     phase, _, figure = metric.partition(".")
-    if phase not in PHASES or figure not in METRICS:
-        raise ConfigError(f"--metric: expected a phase and a figure, e.g. {DEFAULT_METRIC} (phases "
-                          f"{', '.join(PHASES)}; figures {', '.join(METRICS)}), got {metric!r}")
     return phase, figure
+
+
+def lower_is_better(metric: str) -> bool:
+    """Depletions are counted to be avoided; every other figure is better higher."""
+    return metric.endswith(".depletions")
 
 
 def settings(table: Table, metric: str = DEFAULT_METRIC) -> list[Setting]:

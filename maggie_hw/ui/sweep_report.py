@@ -12,8 +12,8 @@ from typing import Any
 from rich import box
 from rich.table import Table as RichTable
 
-from maggie_hw.sweep.summary import Setting, marginal
-from maggie_hw.ui.tables import print_markdown
+from maggie_hw.sweep.summary import Setting, lower_is_better, marginal
+from maggie_hw.ui.tables import plus_minus, print_markdown
 
 
 def metric_label(metric: str) -> str:
@@ -22,7 +22,8 @@ def metric_label(metric: str) -> str:
     return f"{phase} {figure.replace('_', ' ')}{unit}"
 
 
-def _scale(metric: str) -> float:
+def metric_scale(metric: str) -> float:
+    """Fractions are shown in per cent."""
     return 100.0 if metric.endswith(".secure_fraction") else 1.0
 
 
@@ -35,15 +36,11 @@ def _value(v: Any) -> str:
     return json.dumps(v)
 
 
-def _pm(mean: float, ci: float, scale: float) -> str:
-    return f"{mean * scale:.1f}" + ("" if math.isnan(ci) else f" ± {ci * scale:.1f}")
-
-
 def print_settings(all_settings: Sequence[Setting], keys: Sequence[str], metric: str, title: str) -> None:
     """One row per setting: its inputs, seeds, and the metric's mean ± 95 % CI; the best of each
     scenario and policy marked."""
-    scale = _scale(metric)
-    sign = -1.0 if metric.endswith(".depletions") else 1.0
+    scale = metric_scale(metric)
+    sign = -1.0 if lower_is_better(metric) else 1.0
     best: dict[tuple[str, ...], float] = {}
     for s in all_settings:
         line = (s.scenario, s.prior, s.policy)
@@ -62,7 +59,7 @@ def print_settings(all_settings: Sequence[Setting], keys: Sequence[str], metric:
         mean, ci = s.mean_ci
         told = s.scenario if not s.prior else f"{s.scenario} told {s.prior}"
         cells = ([told] if many_worlds else []) + [s.policy, *(_value(v) for v in s.values),
-                                                   str(len(s.by_seed)), _pm(mean, ci, scale)]
+                                                   str(len(s.by_seed)), plus_minus(mean, ci, scale, 1)]
         table.add_row(*cells, "best" if sign * mean == best[(s.scenario, s.prior, s.policy)] else "")
     print_markdown(table, title, width=300)
 
@@ -96,7 +93,7 @@ def plot_over_key(all_settings: Sequence[Setting], keys: Sequence[str], key: str
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    scale = _scale(metric)
+    scale = metric_scale(metric)
     lines = _lines(all_settings)
     worlds = len({(s.scenario, s.prior) for s in all_settings})
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -132,7 +129,7 @@ def plot_heatmap(all_settings: Sequence[Setting], keys: Sequence[str], x: str, y
     import matplotlib.pyplot as plt
     import numpy as np
 
-    scale = _scale(metric)
+    scale = metric_scale(metric)
     lines = _lines(all_settings)
     worlds = len({(s.scenario, s.prior) for s in all_settings})
     xs = [v for v, _ in _sorted_points(marginal(list(all_settings), keys, [x]))]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -10,9 +11,10 @@ from rich.console import Console
 from rich.table import Table
 
 
-def _pm(value: float, ci: float | None, scale: float = 1.0, digits: int = 3) -> str:
+def plus_minus(value: float, ci: float | None, scale: float = 1.0, digits: int = 3) -> str:
+    """``value ± ci`` (``ci`` None or nan: the value alone), both times ``scale``."""
     text = f"{value * scale:.{digits}f}"
-    return text if ci is None else f"{text} ± {ci * scale:.{digits}f}"
+    return text if ci is None or math.isnan(ci) else f"{text} ± {ci * scale:.{digits}f}"
 
 
 def phase_table(report: dict[str, Any]) -> Table:
@@ -22,8 +24,8 @@ def phase_table(report: dict[str, Any]) -> Table:
         table.add_column(col, justify="left" if col in ("policy", "phase") else "right")
     for result in report["results"]:
         for phase, m in result["phases"].items():
-            table.add_row(result["policy"], phase, _pm(m["wellbeing_mean"], m["wellbeing_ci95"]),
-                          _pm(m["secure_fraction"], m["secure_fraction_ci95"], 100.0, 1),
+            table.add_row(result["policy"], phase, plus_minus(m["wellbeing_mean"], m["wellbeing_ci95"]),
+                          plus_minus(m["secure_fraction"], m["secure_fraction_ci95"], 100.0, 1),
                           f"{m['depletions']:.2f}", f"{m['decisions']:.1f}", f"{m['hours']:.2f}")
     return table
 
