@@ -7,14 +7,20 @@ Per robot-hour of the protocol (6 h explore, then 6 h exploit), the secure fract
   oql from scratch          the paper's learner, as it starts on a robot
   oql from the prior        started from tables trained on the prior (``maggie train``)
   model-based, prior lab    told the lab's numbers, measuring the world's
+  fixed plan, world's numbers   the reference, the best fixed policy found: of 4 plans made from
+                            the world's true numbers with four times the shipped budget (as
+                            bench/best_fixed.py makes them), the one that held most over 10
+                            runs of 12 h on seeds of its own; never changed, never exploring;
+                            on the simulator only
 
 Each learner runs twice per seed: on the fast simulator, and over the full CAN stack — the
 robot's drivers, object machines and skills against the emulated boards on a virtual bus,
 both stepped in lockstep on one discrete-event clock (``maggie run --lockstep``), so that
 model-based's planning never keeps the world waiting and the run is the same every time.
 Each step's secure time is counted in the hour the step started. Mean ± 95 % CI over the
-seeds; ``--plot`` draws the curves; ``--jobs`` runs seeds in parallel (the results do not
-depend on it).
+seeds; the last column pools hours 2-12 (each seed's mean over them, then the CI over
+seeds), the span the learners are held to against the fixed plan. ``--plot`` draws the
+curves; ``--jobs`` runs seeds in parallel (the results do not depend on it).
 
     python bench/sim_to_robot.py [--seeds 10] [--world lab_field] [--prior lab] [--stack sim,can]
                                  [--jobs 2] [--plot FILE.png]
@@ -24,24 +30,72 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import math
 import tempfile
 import time
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from maggie_hw.clock import ManualClock
+from maggie_hw.decision.model_based import ModelBasedPolicy, Plan, load_plan, save_plan
+from maggie_hw.decision.observation import Experience
+from maggie_hw.decision.policies import Policy
 from maggie_hw.lab.session import robot_on_bus
 from maggie_hw.lab.virtual import open_virtual_lab
-from maggie_hw.loop.protocol import run_protocol
+from maggie_hw.loop.protocol import PolicyFactory, run_protocol
 from maggie_hw.loop.stats import mean_ci95
+from maggie_hw.planning.planner import SimPlanner, planned_over, try_plan
 from maggie_hw.planning.policies import policy_factory, save_policy, simulate
 from maggie_hw.scenario import load_scenario
+from maggie_hw.scenario.model import Scenario
 from maggie_hw.sim.env import SimEnv
+from maggie_hw.ui.tables import plus_minus
 
 HOURS = 12
+
+
+class FixedPlanner:
+    """A planner that keeps the plan it was given: the fixed plan's runs never replan."""
+
+    def __init__(self, world: Scenario) -> None:
+        self.planned_objects, self.planned_actions = planned_over(world)
+
+    def plan(self, experience: Sequence[Experience], previous: Plan | None) -> Plan:
+        assert previous is not None
+        return previous
+
+
+def fixed_policy(path: Path) -> PolicyFactory:
+    """``model-based``'s acting on the plan in ``path`` that never changes, not exploring."""
+    def factory(world: Scenario, seed: np.random.SeedSequence) -> Policy:
+        mb = replace(world.personality.model_based, explore_tries=0)
+        told = replace(world, personality=replace(world.personality, model_based=mb))
+        planner = FixedPlanner(told)
+        plan = load_plan(world, planner.planned_actions, path)[0]
+        return ModelBasedPolicy(told, planner, np.random.default_rng(seed), plan=plan)
+    return factory
+
+
+def fixed_plan(world: Scenario, path: Path, restarts: int = 4, runs: int = 10) -> None:
+    """The reference plan, written where ``model-based`` can start from it: of ``restarts``
+    plans made from ``world``'s true numbers with four times the shipped budget (as
+    ``bench/best_fixed.py``), the one that holds the most secure time over ``runs`` runs of
+    12 h on seeds of its own (not the benchmark's)."""
+    big = replace(world.personality.model_based, plan_rounds=8, plan_decisions=5000, plan_check_runs=4)
+    strong = replace(world, personality=replace(world.personality, model_based=big))
+    picks = [np.random.SeedSequence([1000, k]) for k in range(runs)]
+    best: tuple[float, Plan] | None = None
+    for k in range(restarts):
+        planner = SimPlanner(strong, np.random.SeedSequence([21, k]))
+        plan = planner.values_for(strong)[0]
+        held = try_plan(strong, planner.abstraction, plan, HOURS, picks)
+        if best is None or held > best[0]:
+            best = (held, plan)
+    assert best is not None
+    save_plan(best[1], world, planned_over(world)[1], path)
 
 
 def per_hour(job: tuple) -> list[float]:
@@ -57,7 +111,9 @@ def per_hour(job: tuple) -> list[float]:
             secure[h] += step.info["secure_s"]
             length[h] += step.info["duration_s"]
 
-    if stack == "sim":
+    if policy == "fixed":
+        run_protocol(world, fixed_policy(initial), seed, SimEnv(world), on_step=on_step)
+    elif stack == "sim":
         simulate(world, policy, seed, prior=prior, on_step=on_step, initial_tables=initial)
     else:
         clock = ManualClock(scale=1000.0)
@@ -87,25 +143,30 @@ def main() -> None:
                               hours={"explore": prior.personality.explore.hours, "exploit": 0.0})
         assert result.agent is not None
         save_policy(result.agent.policy, prior, trained)
+        planned = Path(tmp) / "fixed.npz"
+        fixed_plan(world, planned)
         learners = {"oql from scratch": ("oql", None), "oql from the prior": ("oql", trained),
                     f"model-based, prior {prior.name}": ("model-based", None)}
         rows: dict[str, list[list[float]]] = {}
         jobs = {(f"{name}, {stack}" if len(stacks) > 1 else name): [
             (a.world, a.prior, stack, policy, s, initial) for s in range(a.seeds)]
             for stack in stacks for name, (policy, initial) in learners.items()}
+        jobs[f"fixed plan, {world.name}'s numbers" + (", sim" if len(stacks) > 1 else "")] = [
+            (a.world, a.world, "sim", "fixed", s, planned) for s in range(a.seeds)]
         with ProcessPoolExecutor(a.jobs) as pool:
             for name, runs in jobs.items():
                 rows[name] = list(pool.map(per_hour, runs))
                 print(f"  {name}: done ({time.perf_counter() - start:.0f} s)", flush=True)
     print(f"\nsim_to_robot: world {world.name}, learners told {prior.name}, {a.seeds} seeds; "
           "secure area % per robot-hour (hours 1-6 explore, 7-12 exploit)")
-    print("| learner | " + " | ".join(f"h{h + 1}" for h in range(HOURS)) + " |")
-    print("|---|" + "---:|" * HOURS)
+    print("| learner | " + " | ".join(f"h{h + 1}" for h in range(HOURS)) + f" | h2-{HOURS} |")
+    print("|---|" + "---:|" * (HOURS + 1))
     summary: dict[str, list[tuple[float, float]]] = {}
     for name, runs in rows.items():
         cols = [mean_ci95([r[h] for r in runs]) for h in range(HOURS)]
         summary[name] = cols
-        cells = [f"{100 * m:.1f}" + ("" if math.isnan(ci) else f" ± {100 * ci:.1f}") for m, ci in cols]
+        pooled = mean_ci95([float(np.mean(r[1:])) for r in runs])
+        cells = [plus_minus(m, ci, 100.0, 1) for m, ci in [*cols, pooled]]
         print(f"| {name} | " + " | ".join(cells) + " |")
     if a.plot:
         import matplotlib

@@ -55,6 +55,17 @@ def test_durations_and_an_action_rate_combine_with_the_prior(lab):
     assert go.duration_s == 35.0 and go.level_rates[0][1] == pytest.approx(-3.0 / 60)
 
 
+
+def test_by_default_one_measurement_outweighs_the_prior(lab):
+    # the shipped prior_strength is 0.25: one dance of 90 s against the file's 60 s gives
+    # (0.25 x 60 + 90) / 1.25 = 84; four give (0.25 x 60 + 4 x 90) / 4.25 = 88.2...
+    assert lab.personality.model_based.prior_strength == 0.25
+    dance = [rec(lab, "dance", 100 * k, 100 * k + 90, (2, 0, 0), (2, 0, 0)) for k in range(4)]
+    one = Estimator(lab).fit(dance[:1]).by_key()["objects.music.actions.dance.duration_s"]
+    four = Estimator(lab).fit(dance).by_key()["objects.music.actions.dance.duration_s"]
+    assert (one.prior, one.count, one.value) == (60.0, 1, pytest.approx(84.0))
+    assert four.value == pytest.approx(375.0 / 4.25)
+
 def test_a_level_rule_is_measured_under_its_states_only(lab):
     # idle near the player, unplugged: the default rate; 10 s from 90 % to 89.75 %: -1.5 %/min
     idle = rec(lab, "idle", 0, 10, NEAR_OFF_UNPLUGGED, NEAR_OFF_UNPLUGGED, b0=90.0, b1=89.75)

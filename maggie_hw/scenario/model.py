@@ -167,8 +167,8 @@ class ModelBasedPersonality:
 
     replan_every: int = 20              # decisions between two re-estimations of the numbers
     replan_tolerance: float = 0.1       # replan when an estimate moved by more than this (relative)
-    prior_strength: float = 2.0         # how many observations the prior's numbers count for
-    explore_tries: int = 2              # exploring, an action tried fewer times is taken first
+    prior_strength: float = 0.25        # how many observations the prior's numbers count for
+    explore_tries: int = 1              # exploring, an action tried fewer times is taken first
     plan_rounds: int = 4                # sampling rounds of a plan: at random, then on the plan
     plan_decisions: int = 2500          # simulated decisions per round, at least
     plan_decisions_per_action: int = 350   # ... and at least this many per action planned over
