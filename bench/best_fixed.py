@@ -24,6 +24,13 @@ from maggie_hw.scenario import load_scenario
 from maggie_hw.sim.world import World
 
 
+def strong(world):
+    """``world`` with four times the shipped planning budget: 8 rounds of 5,000 decisions,
+    each plan tried 4 x 6 h."""
+    big = replace(world.personality.model_based, plan_rounds=8, plan_decisions=5000, plan_check_runs=4)
+    return replace(world, personality=replace(world.personality, model_based=big))
+
+
 def second_half_secure(world_scenario, abstraction, plan, seed: int, hours: float = 12.0) -> float:
     layout = ActionLayout(world_scenario)
     rng = np.random.default_rng(seed)
@@ -48,12 +55,11 @@ def main() -> None:
     a = p.parse_args()
     world = load_scenario(a.scenario)
     prior = load_scenario(a.prior)
-    big = replace(world.personality.model_based, plan_rounds=8, plan_decisions=5000, plan_check_runs=4)
-    strong = replace(world, personality=replace(world.personality, model_based=big))
+    planning = strong(world)
     candidates = []
     for k in range(a.restarts):
-        planner = SimPlanner(strong, np.random.SeedSequence([21, k]))
-        q = planner.values_for(strong)[0]
+        planner = SimPlanner(planning, np.random.SeedSequence([21, k]))
+        q = planner.values_for(planning)[0]
         candidates.append((f"planned on {world.name}'s numbers, seed {k}", planner, q))
     planner = SimPlanner(prior, np.random.SeedSequence([21, 0]))
     candidates.append((f"planned on {prior.name}'s numbers", planner, planner.values_for(prior)[0]))

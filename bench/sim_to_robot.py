@@ -38,6 +38,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from best_fixed import strong
 
 from maggie_hw.clock import ManualClock
 from maggie_hw.decision.model_based import ModelBasedPolicy, Plan, load_plan, save_plan
@@ -84,14 +85,13 @@ def fixed_plan(world: Scenario, path: Path, restarts: int = 4, runs: int = 10) -
     plans made from ``world``'s true numbers with four times the shipped budget (as
     ``bench/best_fixed.py``), the one that holds the most secure time over ``runs`` runs of
     12 h on seeds of its own (not the benchmark's)."""
-    big = replace(world.personality.model_based, plan_rounds=8, plan_decisions=5000, plan_check_runs=4)
-    strong = replace(world, personality=replace(world.personality, model_based=big))
+    planning = strong(world)
     picks = [np.random.SeedSequence([1000, k]) for k in range(runs)]
     best: tuple[float, Plan] | None = None
     for k in range(restarts):
-        planner = SimPlanner(strong, np.random.SeedSequence([21, k]))
-        plan = planner.values_for(strong)[0]
-        held = try_plan(strong, planner.abstraction, plan, HOURS, picks)
+        planner = SimPlanner(planning, np.random.SeedSequence([21, k]))
+        plan = planner.values_for(planning)[0]
+        held = try_plan(planning, planner.abstraction, plan, HOURS, picks)
         if best is None or held > best[0]:
             best = (held, plan)
     assert best is not None
