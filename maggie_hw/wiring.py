@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 from maggie_hw.errors import ConfigError
 from maggie_hw.scenario.model import Scenario
@@ -44,10 +45,12 @@ class Dance:
 
 @dataclass(frozen=True)
 class IrCode:
-    """IR ``send(code)``, acknowledged, then the music heard to be ``music_after``."""
+    """IR ``send(code)``, acknowledged, then the music heard to be ``music_after`` by the end
+    of the action's duration; a code the player missed shows ``patience_s`` after that."""
 
     code: str
     music_after: bool
+    patience_s: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -94,6 +97,7 @@ class Wiring:
             return states.index(name)
 
         player, music, dock = obj(self.player), obj(self.music), obj(self.dock)
+        self._check_promised(scenario, player, music, state)
         levels = [lv.name for lv in scenario.levels]
         if self.battery not in levels:
             raise ConfigError(f"scenario {scenario.name!r} has no level {self.battery!r}, which the "
@@ -111,6 +115,23 @@ class Wiring:
             dock=dock, plugged=state(dock, self.plugged), unplugged=state(dock, self.unplugged),
             battery=levels.index(self.battery),
             skills={a.index: self.skills[a.name] for a in scenario.actions})
+
+
+    def _check_promised(self, scenario: Scenario, player: int, music: int, state: Any) -> None:
+        """The robot tells the player on from off near it by the music it hears: the
+        scenario must promise that (``seen_with``), so that its loader checks the world never
+        reaches a state the robot would take for the other."""
+        quiet, playing = state(player, self.player_near_quiet), state(player, self.player_near_playing)
+        off, on = state(music, self.music_off), state(music, self.music_on)
+        promised = {st: c.terms for st, c in scenario.objects[player].seen_with}
+        if promised.get(quiet) != ((music, frozenset({off})),) or \
+                promised.get(playing) != ((music, frozenset({on})),):
+            wanted = (f'{self.player_near_quiet} = {{ {self.music} = "{self.music_off}" }}, '
+                      f'{self.player_near_playing} = {{ {self.music} = "{self.music_on}" }}')
+            raise ConfigError(
+                f"scenario {scenario.name!r}: the robot tells {self.player} {self.player_near_playing!r} "
+                f"from {self.player_near_quiet!r} by the music it hears, and the scenario must say "
+                f"so: [objects.{self.player}] seen_with = {{ {wanted} }}")
 
 
 @dataclass(frozen=True)

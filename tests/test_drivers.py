@@ -73,7 +73,8 @@ def test_status_frames_become_events_only_on_change(rig):
     clock, bus, d = rig
     feed(d, "BASE_Status", NavState="moving", Location="elsewhere", Seq=1, Ack="accepted")
     feed(d, "BASE_Status", NavState="moving", Location="elsewhere", Seq=1, Ack="accepted")
-    feed(d, "BATTERY_Status", Level=80.0, Voltage=26.0, Current=-1.5, Charger="unplugged")
+    feed(d, "BATTERY_Status", Level=80.0, Voltage=26.0, Current=-1.5, Charger="unplugged",
+         Cutoff="off", Counter=1)
     feed(d, "IR_Sound", Level=68.0)
     feed(d, "IR_Sound", Level=68.0)
     feed(d, "IR_Ack", Seq=4, Result="ok")
@@ -97,7 +98,7 @@ def test_bad_frames_are_counted_and_dropped(rig):
     clock, bus, d = rig
     frames = [can.Message(arbitration_id=0x55, data=b"\x01", is_extended_id=False),
               can.Message(arbitration_id=387, data=b"\x00", is_extended_id=False),
-              can.Message(arbitration_id=387, data=b"\xff\xff" + bytes(5), is_extended_id=False),
+              can.Message(arbitration_id=387, data=b"\xff\xff" + bytes(6), is_extended_id=False),
               can.Message(arbitration_id=386, data=bytes([77, 0, 0, 0]), is_extended_id=False)]
     for msg in frames:
         for listener in d.listeners:

@@ -48,7 +48,7 @@ def test_durations_and_an_action_rate_combine_with_the_prior(lab):
     d = est["objects.player.actions.go_to_player.duration_s"]
     # the prior's 30 s counts as 2 observations: (2 x 30 + 40 + 40) / 4 = 35
     assert (d.prior, d.measured, d.count, d.value) == (30.0, 40.0, 2, 35.0)
-    assert d.ci == (40.0, 40.0)
+    assert d.ci == (35.0, 35.0)             # the interval of the very estimate: no spread
     r = est["objects.player.actions.go_to_player.level_rates.battery"]
     assert r.measured == pytest.approx(-3.0) and r.count == 2
     go = scenario.actions[lab.action_index("go_to_player")]
@@ -121,7 +121,7 @@ def test_the_estimator_recovers_another_labs_numbers(lab):
     simulate(world, "random", 0, hours={"explore": 6.0, "exploit": 0.0}, on_step=steps.append)
     records = [Experience(s.decision.action, s.before, s.after, s.status, bool(s.info.get("depleted")))
                for s in steps if s.status in ("succeeded", "failed")]
-    est, _ = by_key(lab, records)
+    est, _ = by_key(lab, records, strength=0.0)
     truth, _ = by_key(world, [])
     for key in ("levels.battery.rate_per_minute", "objects.music.actions.dance.duration_s",
                 "objects.music.actions.dance.level_rates.battery", "drives.calm.growth_per_minute",
@@ -170,9 +170,10 @@ def test_a_prior_must_have_the_worlds_structure(lab, glass):
     check_same_structure(lab, load_scenario("lab_wrong"))
     with pytest.raises(ConfigError, match="objects differ"):
         check_same_structure(lab, glass)
-    moved_dock = lab_variant(('collateral = { player = "far" }', 'collateral = { player = "near_off" }'))
+    dock_anywhere = lab_variant(('from = ["unplugged"]\nduration_s = 30',
+                                 'from = ["unplugged", "plugged"]\nduration_s = 30'))
     with pytest.raises(ConfigError, match="actions differ"):
-        check_same_structure(lab, moved_dock)
+        check_same_structure(lab, dock_anywhere)
 
 
 def test_model_based_personality_is_validated():

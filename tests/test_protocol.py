@@ -46,7 +46,8 @@ def test_round_trip_every_message():
         "BASE_Emergency": dict(ErrorCode=0x1000, ErrorRegister=1, Manufacturer=0),
         "BASE_Command": dict(Command="dance", Target="none", Duration=60.0, Seq=7),
         "BASE_Status": dict(NavState="arrived", Location="near_player", Seq=7, Ack="accepted"),
-        "BATTERY_Status": dict(Level=87.25, Voltage=26.3, Current=-1.5, Charger="unplugged"),
+        "BATTERY_Status": dict(Level=87.25, Voltage=26.3, Current=-1.5, Charger="unplugged",
+                               Cutoff="off", Counter=255),
         "IR_Send": dict(Code="play", Seq=3),
         "IR_Ack": dict(Seq=3, Result="error"),
         "IR_Sound": dict(Level=68.0),
@@ -54,19 +55,25 @@ def test_round_trip_every_message():
     for name, signals in samples.items():
         decoded_name, values = c.decode(c.encode(name, **signals))
         assert decoded_name == name
-        assert values == pytest.approx(signals) if name == "BATTERY_Status" else values == signals
+        if name == "BATTERY_Status":
+            assert {k: values[k] for k in ("Charger", "Cutoff")} == {"Charger": "unplugged", "Cutoff": "off"}
+            assert [values[k] for k in ("Level", "Voltage", "Current", "Counter")] == \
+                pytest.approx([signals[k] for k in ("Level", "Voltage", "Current", "Counter")])
+        else:
+            assert values == signals
 
 
 def test_encoding_is_strict():
     with pytest.raises(cantools.database.EncodeError):
-        Codec().encode("BATTERY_Status", Level=120.0, Voltage=1.0, Current=0.0, Charger="plugged")
+        Codec().encode("BATTERY_Status", Level=120.0, Voltage=1.0, Current=0.0, Charger="plugged",
+                       Cutoff="off", Counter=0)
 
 
 @pytest.mark.parametrize("arb, data, reason", [
     (0x123, b"\x00", UNKNOWN_ID),
     (387, b"\x00\x00\x00", WRONG_LENGTH),
-    (387, bytes(9)[:8], WRONG_LENGTH),
-    (387, b"\xff\xff" + bytes(5), OUT_OF_RANGE),          # 655.35 %
+    (387, bytes(7), WRONG_LENGTH),
+    (387, b"\xff\xff" + bytes(6), OUT_OF_RANGE),          # 655.35 %
     (386, bytes([200, 0, 0, 0]), OUT_OF_RANGE),           # undefined navigation state
     (516, bytes([0, 1]), OUT_OF_RANGE),                   # IR code 0 is not defined
 ])

@@ -9,7 +9,7 @@ from conftest import GLASS, lab_text
 
 
 def test_bundled_lab_matches_the_design(lab):
-    assert bundled_scenarios() == ["lab", "lab_elsewhere", "lab_field", "lab_wrong"]
+    assert bundled_scenarios() == ["lab", "lab_drift", "lab_elsewhere", "lab_field", "lab_real", "lab_wrong"]
     assert [o.name for o in lab.objects] == ["player", "music", "dock"]
     assert lab.inner_states == ("none", "relax", "fun", "survival")
     feasible = {}
@@ -35,7 +35,7 @@ def test_bundled_lab_matches_the_design(lab):
 def test_the_other_bundled_labs_share_the_labs_structure(lab):
     from maggie_hw.scenario.structure import check_same_structure
 
-    for name in ("lab_elsewhere", "lab_field", "lab_wrong"):
+    for name in ("lab_elsewhere", "lab_field", "lab_wrong", "lab_real", "lab_drift"):
         other = load_scenario(name)
         check_same_structure(lab, other)
         assert other.personality == lab.personality       # the robot's own, not the world's
@@ -55,9 +55,9 @@ def bad(old, new):
 
 
 def test_unknown_state_in_a_transition():
-    e = bad('to = "near_on"\ncollateral = { music = "listening" }',
-            'to = "nearon"\ncollateral = { music = "listening" }')
-    assert e.key == "objects.player.actions.play.to"
+    e = bad('to = "near_off"\ncollateral = { music = "not_listening" }',
+            'to = "nearon"\ncollateral = { music = "not_listening" }')
+    assert e.key == "objects.player.actions.stop.to"
     assert "unknown state of object 'player' 'nearon'" in str(e)
     assert "expected one of far, near_off, near_on" in str(e)
     assert str(e).startswith("lab-bad.toml:") and e.line is not None

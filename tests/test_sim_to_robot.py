@@ -100,8 +100,8 @@ def test_a_schema_1_log_is_upgraded_in_place_and_its_old_rows_are_skipped(field_
     log = DecisionLog(old, create=False)
     rows = list(log.rows())
     log.close()
-    assert rows[0]["levels"] == {} and rows[0]["action"] == "remain"
-    assert sqlite3.connect(old).execute("SELECT value FROM meta WHERE key='schema'").fetchone() == ("2",)
+    assert rows[0]["levels"] == {} and rows[0]["readings"] == [] and rows[0]["action"] == "remain"
+    assert sqlite3.connect(old).execute("SELECT value FROM meta WHERE key='schema'").fetchone() == ("3",)
     assert main(["calibrate", str(old)]) == 2
     assert "no step with level readings" in capsys.readouterr().err
 

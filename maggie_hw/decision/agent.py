@@ -14,7 +14,7 @@ import numpy as np
 
 from maggie_hw.decision.layout import ActionLayout, Actions, FeasibleTracker
 from maggie_hw.decision.motivation import MotivationModel
-from maggie_hw.decision.observation import Experience, Observation
+from maggie_hw.decision.observation import Experience, Observation, kept_readings
 from maggie_hw.decision.policies import Policy, make_policy
 from maggie_hw.decision.schedule import PHASES, PhaseRule, phase_rules
 from maggie_hw.decision.selection import boltzmann_choice, boltzmann_choice_array
@@ -64,6 +64,8 @@ class Agent:
         self.rule: PhaseRule = self.rules["explore"]
         self.set_phase(phase)
         self.updates = 0            # completed learning updates, all phases
+        self._decisions = 0
+        self._learned_at = -2       # the decision the last update learned from
         self._last: tuple[Observation | None, int] = (None, 0)
         self._feasible = FeasibleTracker(self.layout) if self.layout.large else None
 
@@ -92,6 +94,7 @@ class Agent:
         the choice is made over numpy arrays; with a few actions, over lists, as the paper's
         robot does — the same equations either way."""
         inner = self.inner_state(obs)
+        self._decisions += 1
         if self._feasible is not None:
             return self._decide_many(obs, inner, self._feasible.array(obs.states))
         feasible = self.layout.feasible(obs.states)
@@ -125,8 +128,11 @@ class Agent:
         """Make the update for an action that ran (succeeded or failed); ``info`` is the
         environment's account of the step (its outcome, whether a depletion happened)."""
         info = info or {}
+        follows = self._learned_at == self._decisions - 1    # nothing unrecorded ran between
+        self._learned_at = self._decisions
         self.policy.observe(Experience(action, before, after, str(info.get("status", "")),
-                                       bool(info.get("depleted", False))))
+                                       bool(info.get("depleted", False)),
+                                       kept_readings(info.get("readings", ())), follows))
         inner = self.inner_state(before)
         inner_next = self.inner_state(after)
         explore_updates = self.updates if self.rule.fixed_alpha is None else 0

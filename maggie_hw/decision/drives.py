@@ -7,7 +7,9 @@ satisfaction time ending) every growing drive is linear in time, which is what l
 simulated lab and the robot integrate wellbeing exactly.
 
 The same class serves the fast simulator (advanced by the world, piece by piece) and the
-robot (advanced by the clock, with the battery level its driver last reported).
+robot (advanced by the clock, with the battery level its driver last reported). A world that
+drifts (``[[drift]]``) changes how the drives grow at given times; a drift time is one more
+breakpoint, so both sides switch at the same moment.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 
-from maggie_hw.scenario.model import Scenario
+from maggie_hw.scenario.model import DriveSpec, Scenario
 
 EPS = 1e-9
 
@@ -25,19 +27,32 @@ PieceHook = Callable[[tuple[float, ...], tuple[float, ...], float], None]
 
 class Drives:
     def __init__(self, scenario: Scenario) -> None:
-        self.specs = scenario.drives
+        self._base = scenario.drives
+        self._schedule = [(d.at_s, d.numbers.drives) for d in scenario.drift]
+        self.reset()
+
+    def reset(self) -> None:
+        self._tune(self._base)
+        self._next = 0                       # the first drift not yet applied
+        self.grown = [d.initial for d in self.specs]
+        self.frozen_until = [0.0] * len(self.specs)
+
+    def _tune(self, specs: tuple[DriveSpec, ...]) -> None:
+        self.specs = specs
         # level index -> level values at which a sensed drive's clipping starts or ends
         self.kinks: dict[int, tuple[float, ...]] = {}
-        for d in self.specs:
+        for d in specs:
             if d.sensed is not None:
                 s = d.sensed
                 self.kinks[s.level] = self.kinks.get(s.level, ()) + (
                     s.reference, s.reference - d.saturation / s.gain)
-        self.reset()
 
-    def reset(self) -> None:
-        self.grown = [d.initial for d in self.specs]
-        self.frozen_until = [0.0] * len(self.specs)
+    def _drift_to(self, t: float) -> None:
+        """Apply every drift due by ``t``."""
+        while self._next < len(self._schedule) and t >= self._schedule[self._next][0] - EPS:
+            self._tune(self._schedule[self._next][1])
+            self._next += 1
+            self.grown = [min(g, d.saturation) for g, d in zip(self.grown, self.specs)]
 
     def values(self, levels: Sequence[float]) -> tuple[float, ...]:
         out = []
@@ -51,6 +66,8 @@ class Drives:
 
     def growth_rates(self, t: float) -> list[float]:
         """Per-second growth of each drive at time ``t`` (0 while frozen, saturated or sensed)."""
+        if self._schedule:
+            self._drift_to(t)
         rates = []
         for i, d in enumerate(self.specs):
             grows = (d.sensed is None and d.growth_per_s > 0 and t >= self.frozen_until[i] - EPS
@@ -66,6 +83,8 @@ class Drives:
                 h = min(h, (d.saturation - self.grown[i]) / rates[i])
             elif t < self.frozen_until[i] - EPS:
                 h = min(h, self.frozen_until[i] - t)
+        if self._next < len(self._schedule):
+            h = min(h, max(self._schedule[self._next][0] - t, 0.0))
         return h
 
     def grow(self, rates: Sequence[float], h: float) -> None:
@@ -75,6 +94,8 @@ class Drives:
 
     def satisfy(self, drive: int, t: float) -> None:
         """The drive is satisfied at ``t``: 0, and frozen for its satisfaction time."""
+        if self._schedule:
+            self._drift_to(t)
         self.grown[drive] = 0.0
         self.frozen_until[drive] = t + self.specs[drive].satisfaction_s
 

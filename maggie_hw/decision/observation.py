@@ -7,6 +7,7 @@ same record: one state index per object (the external state, eq 5), the drive va
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from maggie_hw.scenario.model import StateVector
@@ -20,12 +21,42 @@ class Observation:
     levels: tuple[float, ...] = ()     # every level of the scenario, in its order (the battery)
 
 
+Reading = tuple[int, float, float]     # (level, robot time, what its board read)
+MAX_READINGS = 256                     # per level and skill: a long charge is thinned evenly
+
+
 @dataclass(frozen=True)
 class Experience:
-    """One skill that ran, as the robot lived it: what a model of the world is fitted to."""
+    """One skill that ran, as the robot lived it: what a model of the world is fitted to.
+
+    ``readings`` are the levels' readings its boards reported while it ran, each at the time
+    it was taken, with the last one taken before it began (empty where the robot only read
+    the levels at the decision points). ``follows``: it began where the previous record
+    ended — no skill ran between them that is not a record (one canceled, say), so the
+    levels' course runs on from one to the next."""
 
     action: int
     before: Observation
     after: Observation
     status: str
     depleted: bool
+    readings: tuple[Reading, ...] = ()
+    follows: bool = False
+
+
+def kept_readings(readings: Sequence[Reading]) -> tuple[Reading, ...]:
+    """At most ``MAX_READINGS`` of each level's readings, evenly spaced, first and last kept."""
+    by_level: dict[int, list[Reading]] = {}
+    for r in readings:
+        by_level.setdefault(r[0], []).append(r)
+    if all(len(rs) <= MAX_READINGS for rs in by_level.values()):
+        return tuple(readings)
+    out: list[Reading] = []
+    for rs in by_level.values():
+        n = len(rs)
+        if n <= MAX_READINGS:
+            out.extend(rs)
+        else:
+            out.extend(rs[round(i * (n - 1) / (MAX_READINGS - 1))] for i in range(MAX_READINGS))
+    out.sort(key=lambda r: (r[1], r[0]))
+    return tuple(out)

@@ -36,11 +36,13 @@ class BaseStatus:
 
 @dataclass(frozen=True)
 class BatteryStatus:
-    level: float           # %
+    level: float           # % as the gauge reads it
     voltage: float
     current: float
     plugged: bool
     t: float
+    cutoff: bool = False   # the battery ran flat: the robot is down (carried to the dock)
+    counter: int = -1      # the gauge's sample counter: a new value is a new reading
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
 """One decision step — decide, run, learn — the same for the simulator and the service.
 
 The agent chooses on the observation (dominant motivation, Boltzmann over Q, eqs 12-16);
-the environment runs the skill; the agent learns from it only if it ran (eqs 9-11). The
+the environment runs the skill; the agent learns from it only if it ran, as experience of
+the world (eqs 9-11; ``loop.outcomes.learned_from``). The
 protocol runner and ``maggied`` both call :func:`take_step`, and add around it only what is
 theirs (phase ends, persistence, logging).
 """
@@ -15,7 +16,7 @@ from typing import Any
 from maggie_hw.decision.agent import Agent, Decision, LearningUpdate
 from maggie_hw.decision.observation import Observation
 from maggie_hw.loop.environment import Environment
-from maggie_hw.loop.outcomes import LEARNED_FROM
+from maggie_hw.loop.outcomes import learned_from
 
 
 @dataclass
@@ -42,5 +43,5 @@ def take_step(env: Environment, agent: Agent, obs: Observation) -> Step:
     decision = agent.decide(obs)
     after, reward, _, _, info = env.step(decision.action)
     status = info["status"]
-    update = agent.learn(obs, decision.action, reward, after, info) if status in LEARNED_FROM else None
+    update = agent.learn(obs, decision.action, reward, after, info) if learned_from(info) else None
     return Step(phase, obs, decision, status, info.get("reason", ""), reward, after, update, info)

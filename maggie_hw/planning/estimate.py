@@ -1,29 +1,42 @@
-"""Estimate a scenario's numbers from what the robot lived, starting from a prior.
+"""Estimate a world's numbers from what the robot lived, starting from a prior.
 
 The structure of the world is known (the scenario file); its numbers are what this module
-measures, each from the decision points the robot observed (object states, drives, levels
-and the time, before and after every skill that ran):
+measures, each from the skills the robot ran (object states, drives, levels and the time
+before and after each, and the levels' readings while it ran):
 
-===================  ==========================================================  ==========
-number               measured from                                                 combined
-===================  ==========================================================  ==========
-action duration      the length of each skill that succeeded (no ``until``)        mean
-level rate           level change / time over a skill under one rate regime        per time
-                     (an action's own rate, or the level's rule for the states)
-drive growth         drive change / time where the drive grew freely               per time
-drive saturation     a drive that stayed put above 0 over a skill                  mean
-satisfaction time    time from a satisfaction to the drive growing again, less     mean
-                     the part its value shows it has grown
-event mean           how often the event's condition ended while it held           MAP, Gamma
-                     (interval-censored: the decision points bracket it)           prior
-charge-like actions  (``until`` a level target) the total length, less the time    mean
-                     the level's rate gives for the rest: their timed part
-===================  ==========================================================  ==========
+======================  ====================================================  ==============
+number                  measured from                                         combined
+======================  ====================================================  ==============
+action duration         each run's length (a run a depletion cut short not)   mean
+... its spread          the same runs                                         coefficient of
+                                                                              variation
+... failure probability runs that failed with nothing explaining it (not a    Beta posterior
+                        depletion, not its success condition)
+level rates             every reading, through the level's course across      one fit
+                        consecutive skills (``planning.level_fit``): robust,  (level_fit)
+                        censored at the bounds, held at the top while full
+... reading noise       that fit's residuals                                  MAD
+... an action's rate    its runs' own slopes, less what their noise explains  between-run sd
+    spread
+drive growth            drive change / time where the drive grew freely       per time
+drive saturation        a drive that stayed put above 0 over a skill          mean
+satisfaction time       time from a satisfaction to the drive growing again   mean
+event mean              how often the event's condition ended while it held   MAP, Gamma
+                        (interval-censored: the decision points bracket it)   prior
+charge-like actions     (``until`` a level) the total length less the time    mean
+                        the level's rate gives for the rest: their timed part
+======================  ====================================================  ==============
 
-Each estimate combines the prior's number, counted as ``prior_strength`` observations,
-with the measurements; each carries the measurements' count and a 95 % interval. Numbers
-that decision points cannot show (the level rate during a charge's drive to the dock, say)
-keep the prior's value and say so.
+Each estimate combines the prior's number, counted as ``prior_strength`` observations, with
+the measurements; its 95 % interval is the interval of that very estimate, so the estimate
+always lies inside it (with the prior's weight, it is the posterior's under a normal model).
+Numbers the decision points cannot show (the level's rate during a charge's drive to the
+dock) keep the prior's value and say so.
+
+**Change.** Every number is also measured on its last ``change_window_h`` alone; when that
+disagrees with the older measurements by more than ``change_z`` standard errors, the older
+ones are forgotten from then on (the robot was moved, a part wore). The planner replans as
+soon as an estimate moves.
 """
 
 from __future__ import annotations
@@ -35,11 +48,17 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from maggie_hw.decision.observation import Experience
-from maggie_hw.loop.outcomes import SUCCEEDED
-from maggie_hw.loop.stats import t975
-from maggie_hw.scenario.model import ActionSpec, Scenario
+from maggie_hw.loop.outcomes import FAILED, SUCCEEDED
+from maggie_hw.loop.stats import beta_interval, normal_tail, t975, t_tail
+from maggie_hw.planning.level_fit import LevelFit, LevelTrack, Regime
+from maggie_hw.scenario.model import ActionSpec, Reading, Scenario, Variation
 
 EPS = 1e-6
+# an estimate on [since, until): (value, standard error, count), or None where nothing shows it
+Summary = Callable[[float, float], "tuple[float, float, int] | None"]
+MIN_CHANGE_SAMPLES = 5          # measurements each side before a noisy number is tested for change
+NOTICEABLE_NOISE = 1e-3         # x the level's span: a reading noise worth planning with
+NOTICEABLE_SPREAD = 0.01        # a coefficient of variation worth planning with
 
 
 @dataclass(frozen=True)
@@ -50,8 +69,19 @@ class Estimate:
     value: float                     # the prior and the measurements combined
     measured: float | None           # from the measurements alone
     count: int
-    ci: tuple[float, float] | None   # 95 % interval of the measured value
+    ci: tuple[float, float] | None   # 95 % interval of ``value``
     note: str = ""
+
+
+@dataclass(frozen=True)
+class Change:
+    """A number found to have changed: when, which, and the two estimates (value, standard
+    error, count) of its last window and of what came before."""
+
+    time_s: float
+    key: str
+    recent: tuple[float, float, int]
+    old: tuple[float, float, int]
 
 
 @dataclass
@@ -66,22 +96,38 @@ class Estimates:
         return {e.key: e.value for e in self.items}
 
 
-def _interval(samples: Sequence[float]) -> tuple[float, float] | None:
-    n = len(samples)
-    if n < 2:
-        return None
-    samples = [float(x) for x in samples]
-    m = sum(samples) / n
-    sd = math.sqrt(sum((x - m) ** 2 for x in samples) / (n - 1))
-    h = t975(n - 1) * sd / math.sqrt(n)
-    return m - h, m + h
-
-
 def _apply(states: Sequence[int], transitions: Sequence) -> list[int]:
     out = list(states)
     for tr in transitions:
         tr.apply(out)
     return out
+
+
+def _mean_se(xs: Sequence[float]) -> tuple[float, float, int]:
+    """(mean, its standard error — inf for one value: unknown —, count)."""
+    n = len(xs)
+    m = sum(xs) / n
+    if n < 2:
+        return m, math.inf, n
+    s = math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1))
+    return m, s / math.sqrt(n), n
+
+
+def differs(a: tuple[float, float, int], b: tuple[float, float, int], z: float) -> bool:
+    """Whether two estimates (value, standard error, count) disagree as rarely as a normal
+    deviate beyond ``z`` would: by Welch's t, so that a few noisy measurements are not
+    taken for a change; exact ones (no error) by more than rounding."""
+    (va, sa, na), (vb, sb, nb) = a, b
+    gap = abs(va - vb)
+    if gap <= 1e-9 * max(1.0, abs(va), abs(vb)) or math.isinf(sa) or math.isinf(sb):
+        return False
+    if sa == 0 and sb == 0:
+        return True
+    if min(na, nb) < MIN_CHANGE_SAMPLES:
+        return False
+    va2, vb2 = sa * sa, sb * sb
+    df = (va2 + vb2) ** 2 / (va2 * va2 / (na - 1) + vb2 * vb2 / (nb - 1))
+    return t_tail(gap / math.sqrt(va2 + vb2), df) < normal_tail(z)
 
 
 class Estimator:
@@ -91,17 +137,26 @@ class Estimator:
 
     def __init__(self, prior: Scenario, strength: float | None = None) -> None:
         self.prior = prior
-        self.n0 = prior.personality.model_based.prior_strength if strength is None else strength
+        settings = prior.personality.model_based
+        self.n0 = settings.prior_strength if strength is None else strength
+        self.change_z = settings.change_z
+        self.window_s = settings.change_window_h * 3600.0
         self.records = 0
-        self._pieces: dict[tuple[str, int, int], list[tuple[float, float]]] = {}
-        self._durations: dict[int, list[float]] = {}
-        self._until: dict[int, list[tuple[int, float, float]]] = {}
-        self._plateau: dict[int, list[float]] = {}
-        self._growth: dict[int, list[tuple[float, float, float]]] = {}
-        self._episodes: dict[int, list[tuple[float, float]]] = {}
-        self._since: dict[int, float] = {}
-        self._hits: dict[int, list[float]] = {}
-        self._misses: dict[int, list[float]] = {}
+        self.now = 0.0
+        self._durations: dict[int, list[tuple[float, float]]] = {}
+        self._runs: dict[int, list[tuple[float, bool]]] = {}     # action -> (t, failed by itself)
+        self._failing: dict[int, list[tuple[float, float]]] = {}  # action -> (t, length) of those
+        self._until: dict[int, list[tuple[float, int, float, float]]] = {}
+        self._plateau: dict[int, list[tuple[float, float]]] = {}
+        self._growth: dict[int, list[tuple[float, float, float, float]]] = {}
+        self._episodes: dict[int, list[tuple[float, float, float]]] = {}
+        self._since_satisfied: dict[int, float] = {}
+        self._hits: dict[int, list[tuple[float, float]]] = {}
+        self._misses: dict[int, list[tuple[float, float]]] = {}
+        self._tracks = [LevelTrack(prior, i) for i in range(len(prior.levels))]
+        self._gaps: dict[int, list[float]] = {}                  # level -> time between readings
+        self.since: dict[str, float] = {}                        # number -> forgotten before
+        self.changes: list[Change] = []                          # the changes seen, in order
 
     def fit(self, experience: Sequence[Experience]) -> Estimates:
         fresh = Estimator(self.prior, self.n0)
@@ -114,24 +169,36 @@ class Estimator:
         self.records += 1
         s = self.prior
         a = s.actions[e.action]
+        t1 = e.after.time_s
+        self.now = max(self.now, t1)
         for di in range(len(s.drives)):                 # satisfaction episodes: in time order
             d = e.after.drives[di]
-            if di in self._since and d > EPS:
+            if di in self._since_satisfied and d > EPS:
                 if not self._satisfied(e, di):
-                    self._episodes.setdefault(di, []).append((e.after.time_s - self._since[di], d))
-                del self._since[di]
+                    self._episodes.setdefault(di, []).append(
+                        (t1, e.after.time_s - self._since_satisfied[di], d))
+                del self._since_satisfied[di]
             if self._satisfied(e, di):
-                self._since[di] = e.after.time_s
+                self._since_satisfied[di] = e.after.time_s
         dt = e.after.time_s - e.before.time_s
-        if dt <= 0:
+        during = self._during(e)
+        for li, track in enumerate(self._tracks):
+            timed = None
+            if a.until is not None and a.until.level == li:
+                timed = self._longest_timed_part(a)
+            track.add(e, during, timed)
+            times = sorted(t for lv, t, _ in e.readings if lv == li)
+            self._gaps.setdefault(li, []).extend(b - c for b, c in zip(times[1:], times) if b > c)
+        if dt <= 0 or e.depleted:
             return
-        for regime, dx, t in self._level_pieces(e):
-            self._pieces.setdefault(regime, []).append((dx, t))
-        if e.status == SUCCEEDED and not e.depleted:
-            if a.until is None:
-                self._durations.setdefault(a.index, []).append(dt)
-            else:
-                self._until.setdefault(a.index, []).extend(self._until_run(a, e))
+        by_itself = self._failed_by_itself(a, e)
+        if by_itself:                    # it may take its own time to show: not a duration
+            self._failing.setdefault(a.index, []).append((t1, dt))
+        elif a.until is None:
+            self._durations.setdefault(a.index, []).append((t1, dt))
+        elif e.status == SUCCEEDED:
+            self._until.setdefault(a.index, []).extend((t1, *run) for run in self._until_run(a, e))
+        self._runs.setdefault(a.index, []).append((t1, by_itself))
         for di, drive in enumerate(s.drives):
             if drive.sensed is not None:
                 continue
@@ -139,70 +206,128 @@ class Estimator:
             if self._satisfied(e, di) or d0 <= EPS:
                 continue
             if abs(d1 - d0) < 1e-9:
-                self._plateau.setdefault(di, []).append(d1)
+                self._plateau.setdefault(di, []).append((t1, d1))
             elif d1 > d0:
-                self._growth.setdefault(di, []).append((d1 - d0, dt, d1))
+                self._growth.setdefault(di, []).append((t1, d1 - d0, dt, d1))
+        nothing = e.status == FAILED and tuple(e.after.states) == tuple(e.before.states)
         for ei, ev in enumerate(s.events):
-            during = self._during(e)
-            if e.depleted or not ev.while_.holds(during) or not ev.while_.holds(self._outcome(a, during)):
-                continue                     # not exposed, or the skill itself ends the condition
-            (self._misses if ev.while_.holds(e.after.states) else self._hits).setdefault(ei, []).append(dt)
+            if nothing or not ev.while_.holds(during) or not ev.while_.holds(self._outcome(a, during)):
+                # not exposed, or the skill itself ends the condition; or it failed with
+                # nothing changed: by itself (no exposure) or by the event (a hit), unseen which
+                continue
+            (self._misses if ev.while_.holds(e.after.states) else self._hits).setdefault(
+                ei, []).append((t1, dt))
+
+    def _failed_by_itself(self, a: ActionSpec, e: Experience) -> bool:
+        """A failure nothing explains: not its success condition (the music that stopped
+        during a dance changed the world); nothing at all happened, or the condition holds."""
+        if e.status != FAILED:
+            return False
+        return tuple(e.after.states) == tuple(e.before.states) or a.succeeds_if.holds(e.after.states)
+
+    def _longest_timed_part(self, a: ActionSpec) -> float:
+        """An upper bound of the timed part of an ``until`` action: past it, its level is
+        surely under the rule of the states it ends in."""
+        spread = max(a.variation.spread, self._spread_of(a.index))
+        return a.duration_s * (1.0 + 4.0 * spread) * 1.5 + 5.0
+
+    def _spread_of(self, action: int) -> float:
+        xs = [x for _, x in self._durations.get(action, [])]
+        if len(xs) < 3:
+            return 0.0
+        m, se, n = _mean_se(xs)
+        return se * math.sqrt(n) / m if m > 0 else 0.0
+
+    # -- which numbers changed -------------------------------------------------------------
+    def _window(self, key: str) -> float:
+        return self.since.get(key, -math.inf)
+
+    def _check_change(self, key: str, summarise: Summary) -> None:
+        """Compare the last window with what came before it (since the last change)."""
+        if self.change_z <= 0:
+            return
+        cut = self.now - self.window_s
+        since = self._window(key)
+        if cut <= since:
+            return
+        recent, old = summarise(cut, math.inf), summarise(since, cut)
+        if recent is not None and old is not None and differs(recent, old, self.change_z):
+            self.since[key] = cut
+            self.changes.append(Change(self.now, key, recent, old))
 
     # -- the estimate of one number -----------------------------------------------------
-    def _mean(self, key: str, unit: str, prior: float, samples: list[float], note: str = "") -> Estimate:
-        n = len(samples)
-        value = prior if self.n0 + n == 0 else (self.n0 * prior + sum(samples)) / (self.n0 + n)
-        return Estimate(key, unit, prior, value, sum(samples) / n if n else None, n,
-                        _interval(samples), note)
-
-    def _rate(self, key: str, unit: str, scale: float, prior: float,
-              pieces: list[tuple[float, float]]) -> Estimate:
-        """A rate from (change, time) pieces, time-weighted; reported times ``scale``."""
-        n = len(pieces)
+    def _mean(self, key: str, unit: str, prior: float, samples: Sequence[tuple[float, float]],
+              note: str = "", change: bool = True) -> Estimate:
+        if change:
+            self._check_change(key, lambda a, b: self._summary([x for t, x in samples if a <= t < b]))
+        xs = [x for t, x in samples if t >= self._window(key)]
+        n, n0 = len(xs), self.n0
         if not n:
-            return Estimate(key, unit, prior * scale, prior * scale, None, 0, None)
-        total_dt = sum(dt for _, dt in pieces)
-        measured = sum(dx for dx, _ in pieces) / total_dt
-        pseudo = self.n0 * total_dt / n
-        value = (pseudo * prior + measured * total_dt) / (pseudo + total_dt)
-        ci = _interval([dx / dt * scale for dx, dt in pieces])
-        return Estimate(key, unit, prior * scale, value * scale, measured * scale, n, ci)
+            return Estimate(key, unit, prior, prior, None, 0, None, note)
+        m = sum(xs) / n
+        value = (n0 * prior + m * n) / (n0 + n)
+        ci = None
+        if n >= 2:
+            sd = math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1))
+            h = t975(n - 1) * sd / math.sqrt(n0 + n)
+            ci = (value - h, value + h)
+        return Estimate(key, unit, prior, value, m, n, ci, note)
+
+    @staticmethod
+    def _summary(xs: Sequence[float]) -> tuple[float, float, int] | None:
+        return _mean_se(xs) if xs else None
+
+    def _growth_rate(self, key: str, prior_per_s: float,
+                     pieces: Sequence[tuple[float, float, float]]) -> Estimate:
+        """A rate from (time, change, duration) pieces, time-weighted; reported per minute.
+        Its interval is the weighted mean's (each piece's rate weighted by its duration)."""
+        def summary(a: float, b: float) -> tuple[float, float, int] | None:
+            chosen = [(dx, dt) for t, dx, dt in pieces if a <= t < b]
+            return _ratio(chosen)[:3] if chosen else None
+        self._check_change(key, summary)
+        chosen = [(dx, dt) for t, dx, dt in pieces if t >= self._window(key)]
+        if not chosen:
+            return Estimate(key, "/min", prior_per_s * 60, prior_per_s * 60, None, 0, None)
+        measured, se, n, total = _ratio(chosen)
+        pseudo = self.n0 * total / n
+        value = (pseudo * prior_per_s + measured * total) / (pseudo + total)
+        ci = None
+        if n >= 2:
+            h = t975(n - 1) * se * total / (pseudo + total)
+            ci = (60 * (value - h), 60 * (value + h))
+        return Estimate(key, "/min", prior_per_s * 60, value * 60, measured * 60, n, ci)
 
     # -- combining them ---------------------------------------------------------------------
     def estimates(self) -> Estimates:
         s = self.prior
         items: list[Estimate] = []
         durations: dict[int, float] = {}
+        variation: dict[int, Variation] = {}
         action_rates: dict[tuple[int, int], float] = {}
         level_default: dict[int, float] = {}
         level_rules: dict[tuple[int, int], float] = {}
+        readings: dict[int, Reading | None] = {}
         growth: dict[int, float] = {}
         saturation: dict[int, float] = {}
         satisfaction: dict[int, float] = {}
         event_means: dict[int, float] = {}
-        pieces = self._pieces
-        slopes: dict[tuple[int, int], list[tuple[float, float]]] = {}
-        for ai, runs in self._until.items():
-            until = s.actions[ai].until
-            assert until is not None
-            for ri, gain, total in runs:
-                if ri >= 0:
-                    slopes.setdefault((until.level, ri), []).append((gain, total))
+        fits: dict[int, LevelFit] = {}
         for li, lv in enumerate(s.levels):
+            fits[li] = fit = self._level(li)
             base = f"levels.{lv.name}"
-            est = self._rate(f"{base}.rate_per_minute", "%/min", 60.0, lv.default_rate_per_s,
-                             pieces.get(("default", li, -1), []))
+            est = self._rate(f"{base}.rate_per_minute", lv.default_rate_per_s, fit, ("default",))
             items.append(est)
             level_default[li] = est.value / 60.0
             for ri, rule in enumerate(lv.rates):
                 key = f"{base}.rates[{ri}].rate_per_minute"
-                direct = pieces.get(("rule", li, ri), [])
-                if not direct and (li, ri) in slopes:
-                    est = self._from_slope(key, rule.rate_per_s, slopes[(li, ri)])
+                if ("rule", ri) not in fit.rates and self._slopes(li, ri):
+                    est = self._from_slope(key, rule.rate_per_s, self._slopes(li, ri))
                 else:
-                    est = self._rate(key, "%/min", 60.0, rule.rate_per_s, direct)
+                    est = self._rate(key, rule.rate_per_s, fit, ("rule", ri))
                 items.append(est)
                 level_rules[(li, ri)] = est.value / 60.0
+            items.append(self._noise(li, fit))
+            readings[li] = self._reading(li, items[-1])
         for a in s.actions:
             akey = f"objects.{s.objects[a.obj].name}.actions.{a.name}"
             for li, r in a.level_rates:
@@ -211,20 +336,20 @@ class Estimator:
                                           r * 60, None, 0, None,
                                           "kept: its part of a charge is not seen apart at decision points"))
                     continue
-                est = self._rate(f"{akey}.level_rates.{s.levels[li].name}", "%/min", 60.0, r,
-                                 pieces.get(("action", a.index, li), []))
+                est = self._rate(f"{akey}.level_rates.{s.levels[li].name}", r, fits[li], ("action", a.index))
                 items.append(est)
                 action_rates[(a.index, li)] = est.value / 60.0
         for a in s.actions:
-            akey = f"objects.{s.objects[a.obj].name}.actions.{a.name}.duration_s"
+            akey = f"objects.{s.objects[a.obj].name}.actions.{a.name}"
             if a.until is None:
-                est = self._mean(akey, "s", a.duration_s, self._durations.get(a.index, []))
+                est = self._mean(f"{akey}.duration_s", "s", a.duration_s, self._durations.get(a.index, []))
             else:
                 parts = self._timed_parts(a, self._until.get(a.index, []), level_rules, level_default)
-                est = self._mean(akey, "s", a.duration_s, parts,
+                est = self._mean(f"{akey}.duration_s", "s", a.duration_s, parts,
                                  "the timed part: total length less the rest at the level's rate")
             items.append(est)
             durations[a.index] = est.value
+            variation[a.index] = self._variation(a, akey, items, fits)
         for di, d in enumerate(s.drives):
             if d.sensed is not None:
                 continue
@@ -232,13 +357,13 @@ class Estimator:
             sat = self._mean(f"{dkey}.saturation", "", d.saturation, self._plateau.get(di, []))
             items.append(sat)
             saturation[di] = sat.value
-            grow = [(dx, dt) for dx, dt, d1 in self._growth.get(di, []) if d1 < sat.value - 1e-6]
-            est = self._rate(f"{dkey}.growth_per_minute", "/min", 60.0, d.growth_per_s, grow)
+            grow = [(t, dx, dt) for t, dx, dt, d1 in self._growth.get(di, []) if d1 < sat.value - 1e-6]
+            est = self._growth_rate(f"{dkey}.growth_per_minute", d.growth_per_s, grow)
             items.append(est)
             growth[di] = est.value / 60.0
             if d.satisfaction_s > 0 or any(di in a.satisfies for a in s.actions):
                 g = growth[di]
-                samples = [elapsed - v / g for elapsed, v in self._episodes.get(di, [])
+                samples = [(t, elapsed - v / g) for t, elapsed, v in self._episodes.get(di, [])
                            if g > 0 and v / g < elapsed and v < sat.value - 1e-6]
                 est = self._mean(f"{dkey}.satisfaction_s", "s", d.satisfaction_s, samples)
                 items.append(est)
@@ -248,34 +373,125 @@ class Estimator:
                               self._misses.get(ei, []))
             items.append(est)
             event_means[ei] = est.value
-        return Estimates(items, self._scenario(durations, action_rates, level_default, level_rules,
-                                               growth, saturation, satisfaction, event_means))
+        return Estimates(items, self._scenario(durations, variation, action_rates, level_default,
+                                               level_rules, readings, growth, saturation,
+                                               satisfaction, event_means))
+
+    # -- levels -----------------------------------------------------------------------------
+    def _level(self, li: int) -> LevelFit:
+        """The level's fit since its last change (testing for a new one first: in a noisy
+        world by the runs' own rates, independent from run to run; in an exact one by the
+        fit, whose rates are then exact)."""
+        key = f"levels.{self.prior.levels[li].name}"
+        track = self._tracks[li]
+        fit = track.fit(self.n0, self._window(key))
+        if self.change_z <= 0 or self.now - self.window_s <= self._window(key):
+            return fit
+        exact = not fit.noise
+
+        def summary(regime: Regime) -> Summary:
+            def f(a: float, b: float) -> tuple[float, float, int] | None:
+                if not exact:
+                    slopes = track.run_slopes(regime, a, b, track.band(fit.noise))
+                    return _mean_se(slopes) if slopes else None
+                got = track.fit(0.0, a, b).rates.get(regime)
+                return None if got is None or got.measured is None else (got.measured, 0.0, got.count)
+            return f
+        for regime in list(track.columns):
+            before = self._window(key)
+            self._check_change(key, summary(regime))
+            if self._window(key) != before:
+                return track.fit(self.n0, self._window(key))
+        return fit
+
+    def _rate(self, key: str, prior_per_s: float, fit: LevelFit, regime: Regime) -> Estimate:
+        f = fit.rates.get(regime)
+        if f is None:
+            return Estimate(key, "%/min", prior_per_s * 60, prior_per_s * 60, None, 0, None)
+        ci = None if f.ci is None else (f.ci[0] * 60, f.ci[1] * 60)
+        return Estimate(key, "%/min", prior_per_s * 60, f.value * 60,
+                        None if f.measured is None else f.measured * 60, f.count, ci,
+                        f"from {fit.readings} readings")
+
+    def _noise(self, li: int, fit: LevelFit) -> Estimate:
+        lv = self.prior.levels[li]
+        prior = lv.reading.noise if lv.reading is not None else 0.0
+        key = f"levels.{lv.name}.reading.noise"
+        if fit.noise is None:
+            return Estimate(key, "", prior, prior, None, 0, None)
+        ci = fit.noise_ci
+        return Estimate(key, "", prior, fit.noise, fit.noise, fit.readings, ci,
+                        "the readings' error about the fitted course")
+
+    def _reading(self, li: int, noise: Estimate) -> Reading | None:
+        """How the planner's world reads level ``li``: the prior's gauge with the noise as
+        measured, or one of the period seen, or (the noise negligible) the level exactly."""
+        lv = self.prior.levels[li]
+        if noise.value <= NOTICEABLE_NOISE * (lv.maximum - lv.minimum):
+            return None if lv.reading is None else replace(lv.reading, noise=0.0)
+        if lv.reading is not None:
+            return replace(lv.reading, noise=noise.value)
+        gaps = self._gaps.get(li, [])
+        period = float(np.median(gaps)) if gaps else Reading.period_s
+        return Reading(noise=noise.value, resolution=0.0, period_s=max(period, 0.05))
+
+    def _slopes(self, li: int, ri: int) -> list[tuple[float, float]]:
+        out: list[tuple[float, float]] = []
+        for ai, runs in self._until.items():
+            until = self.prior.actions[ai].until
+            assert until is not None
+            if until.level == li:
+                out.extend((gain, total) for _, r, gain, total in runs if r == ri)
+        return out
+
+    # -- actions ----------------------------------------------------------------------------
+    def _variation(self, a: ActionSpec, akey: str, items: list[Estimate],
+                   fits: dict[int, LevelFit]) -> Variation:
+        """How the action's runs vary: the spread of its length, how often it fails by
+        itself, how much its own rates differ from run to run."""
+        v = a.variation
+        key = f"{akey}.variation"
+        spread = v.spread
+        if a.until is None:
+            xs = [x for t, x in self._durations.get(a.index, [])
+                  if t >= self._window(f"{akey}.duration_s")]
+            if len(xs) >= 3:
+                m, se, n = _mean_se(xs)
+                cv = se * math.sqrt(n) / m if m > 0 else 0.0
+                k = 1.96 / math.sqrt(2 * (n - 1))
+                spread = cv
+                items.append(Estimate(f"{key}.spread", "", v.spread, cv, cv, n,
+                                      (cv * math.exp(-k), cv * math.exp(k)),
+                                      "the runs' coefficient of variation"))
+        runs = self._runs.get(a.index, [])
+        n = len(runs)
+        fails = sum(1 for _, f in runs if f)
+        p0, n0 = v.failure_probability, self.n0
+        alpha, beta = n0 * p0 + fails, n0 * (1 - p0) + n - fails
+        p = alpha / (alpha + beta) if alpha + beta > 0 else p0
+        if n:
+            # none seen: from 0 to where seeing none had a 2.5 % chance
+            lo, hi = beta_interval(alpha, beta) if alpha > 0 else (0.0, 1.0 - 0.025 ** (1 / max(beta, 1e-9)))
+            items.append(Estimate(f"{key}.failure_probability", "", p0, p, fails / n, n,
+                                  (min(lo, p), max(hi, p)), f"{fails} of {n} runs failed by themselves"))
+        rate_spread = v.rate_spread
+        for li, _ in a.level_rates:
+            between = fits[li].spreads.get(("action", a.index)) if li in fits else None
+            if between is not None and a.until is None:
+                rate_spread = between
+                items.append(Estimate(f"{key}.rate_spread", "", v.rate_spread, between, between, 0, None,
+                                      "between runs, less what the readings' noise explains"))
+        failing = [x for _, x in self._failing.get(a.index, [])]
+        failure_s = sum(failing) / len(failing) if failing else v.failure_s
+        return Variation(spread=spread if spread > NOTICEABLE_SPREAD else 0.0, law=v.law,
+                         failure_probability=p if p > 0 else 0.0,
+                         rate_spread=rate_spread if rate_spread > NOTICEABLE_SPREAD else 0.0,
+                         failure_s=failure_s)
 
     # -- which experience shows what --------------------------------------------------------
     def _during(self, e: Experience) -> list[int]:
         """The object states while the skill ran: after its collateral transitions."""
         return _apply(e.before.states, self.prior.actions[e.action].collateral)
-
-    def _level_pieces(self, e: Experience):
-        """(regime, level change, time) for every level under one rate over the whole skill."""
-        s = self.prior
-        a = s.actions[e.action]
-        if e.depleted or a.until is not None or not e.before.levels or not e.after.levels:
-            return
-        during = self._during(e)
-        if tuple(self._outcome(a, during)) != tuple(e.after.states):
-            return                                       # something else happened: an event
-        own = dict(a.level_rates)
-        dt = e.after.time_s - e.before.time_s
-        for li, lv in enumerate(s.levels):
-            x0, x1 = e.before.levels[li], e.after.levels[li]
-            if not lv.minimum + EPS < x1 < lv.maximum - EPS:
-                continue                                 # held at a bound: the rate does not show
-            if li in own:
-                yield ("action", a.index, li), x1 - x0, dt
-            else:
-                ri = next((k for k, r in enumerate(lv.rates) if r.when.holds(during)), -1)
-                yield ("rule" if ri >= 0 else "default", li, ri), x1 - x0, dt
 
     @staticmethod
     def _outcome(a: ActionSpec, during: list[int]) -> list[int]:
@@ -315,66 +531,97 @@ class Estimator:
         resid = y - (slope * x + intercept)
         se = math.sqrt(float(resid @ resid) / max(n - 2, 1) / float(((x - x.mean()) ** 2).sum()))
         h = t975(max(n - 2, 1)) * se
+        # the interval of the slope, turned into rates, moved to centre on the value reported
         ci = (60.0 / (slope + h), 60.0 / (slope - h)) if slope > h else None
+        if ci is not None:
+            shift = value * 60 - measured * 60
+            ci = (ci[0] + shift, ci[1] + shift)
         return Estimate(key, "%/min", prior * 60, value * 60, measured * 60, n, ci,
                         "from how long charges take against what they charge")
 
     @staticmethod
-    def _timed_parts(a: ActionSpec, runs: Sequence[tuple[int, float, float]],
-                     rules: dict[tuple[int, int], float], defaults: dict[int, float]) -> list[float]:
+    def _timed_parts(a: ActionSpec, runs: Sequence[tuple[float, int, float, float]],
+                     rules: dict[tuple[int, int], float],
+                     defaults: dict[int, float]) -> list[tuple[float, float]]:
         """For an action that runs until a level target, its timed part from each success:
         total length = d + (target - start - r_a d) / r_rest, r_a the action's own rate."""
         assert a.until is not None
         li = a.until.level
         r_a = dict(a.level_rates).get(li, 0.0)
         out = []
-        for ri, gain, total in runs:
+        for t, ri, gain, total in runs:
             r_rest = rules[(li, ri)] if ri >= 0 else defaults[li]
             if r_rest > 0 and abs(1 - r_a / r_rest) > 1e-9:
-                out.append((total - gain / r_rest) / (1 - r_a / r_rest))
+                out.append((t, (total - gain / r_rest) / (1 - r_a / r_rest)))
         return out
 
     def _satisfied(self, e: Experience, di: int) -> bool:
         return e.status == SUCCEEDED and di in self.prior.actions[e.action].satisfies
 
-    def _event(self, key: str, prior_mean: float, hit: list[float], miss: list[float]) -> Estimate:
+    def _event(self, key: str, prior_mean: float, hit: list[tuple[float, float]],
+               miss: list[tuple[float, float]]) -> Estimate:
         """MAP of the rate of a memoryless event from interval-censored exposures."""
+        def summary(a: float, b: float) -> tuple[float, float, int] | None:
+            h = sum(1 for t, _ in hit if a <= t < b)
+            exposure = sum(x for t, x in hit + miss if a <= t < b)
+            if exposure <= 0:
+                return None
+            return h / exposure, math.sqrt(max(h, 1)) / exposure, h
+        self._check_change(key, summary)
+        since = self._window(key)
+        hits = [x for t, x in hit if t >= since]
+        misses = [x for t, x in miss if t >= since]
         n0 = self.n0
         # Gamma(n0 + 1, n0 x prior mean): its mode is the prior's rate, as if n0 events had
         # been seen in n0 prior means of exposure
-        lam = _map_rate(hit, miss, n0 + 1.0, n0 * prior_mean)
+        shape, rate = n0 + 1.0, n0 * prior_mean
+        lam = _map_rate(hits, misses, shape, rate)
         value = 1.0 / lam
         measured = ci = None
-        if hit:
-            lam_data = _map_rate(hit, miss, 1.0, 0.0)
-            info = _fisher(hit, lam_data)
-            measured = 1.0 / lam_data
+        if hits:
+            measured = 1.0 / _map_rate(hits, misses, 1.0, 0.0)
+            info = _fisher(hits, lam) + (shape - 1) / lam ** 2
             if info > 0:
-                se = 1.0 / (lam_data * math.sqrt(info))
-                ci = (measured * math.exp(-1.96 * se), measured * math.exp(1.96 * se))
-        return Estimate(key, "s", prior_mean, value, measured, len(hit) + len(miss), ci,
-                        f"{len(hit)} seen in {sum(hit) + sum(miss):.0f} s of exposure")
+                se = 1.0 / (lam * math.sqrt(info))          # of log lambda, at the estimate
+                ci = (value * math.exp(-1.96 * se), value * math.exp(1.96 * se))
+        return Estimate(key, "s", prior_mean, value, measured, len(hits) + len(misses), ci,
+                        f"{len(hits)} seen in {sum(hits) + sum(misses):.0f} s of exposure")
 
     # -- the estimated scenario ---------------------------------------------------------------
-    def _scenario(self, durations, action_rates, level_default, level_rules, growth, saturation,
-                  satisfaction, event_means) -> Scenario:
+    def _scenario(self, durations, variation, action_rates, level_default, level_rules, readings,
+                  growth, saturation, satisfaction, event_means) -> Scenario:
         s = self.prior
-        actions = tuple(replace(a, duration_s=max(durations.get(a.index, a.duration_s), 0.0),
-                                level_rates=tuple((li, action_rates.get((a.index, li), r))
-                                                  for li, r in a.level_rates))
-                        if a.level_rates or max(durations.get(a.index, a.duration_s), 0.0) != a.duration_s
-                        else a                  # nothing estimated differs: the prior's own
-                        for a in s.actions)
+        actions = []
+        for a in s.actions:
+            d = max(durations.get(a.index, a.duration_s), 0.0)
+            v = variation.get(a.index, a.variation)
+            if a.level_rates or d != a.duration_s or v != a.variation:
+                rates = tuple((li, action_rates.get((a.index, li), r)) for li, r in a.level_rates)
+                a = replace(a, duration_s=d, variation=v, level_rates=rates)
+            actions.append(a)             # nothing estimated differs: the prior's own
         drives = tuple(replace(d, growth_per_s=max(growth.get(i, d.growth_per_s), 0.0),
                                saturation=max(saturation.get(i, d.saturation), EPS),
                                satisfaction_s=max(satisfaction.get(i, d.satisfaction_s), 0.0))
                        for i, d in enumerate(s.drives))
         levels = tuple(replace(lv, default_rate_per_s=level_default.get(li, lv.default_rate_per_s),
                                rates=tuple(replace(r, rate_per_s=level_rules.get((li, ri), r.rate_per_s))
-                                           for ri, r in enumerate(lv.rates)))
+                                           for ri, r in enumerate(lv.rates)),
+                               reading=readings.get(li, lv.reading))
                        for li, lv in enumerate(s.levels))
         events = tuple(replace(ev, mean_s=event_means.get(i, ev.mean_s)) for i, ev in enumerate(s.events))
-        return replace(s, actions=actions, drives=drives, levels=levels, events=events)
+        return replace(s, actions=tuple(actions), drives=drives, levels=levels, events=events, drift=())
+
+
+def _ratio(pieces: Sequence[tuple[float, float]]) -> tuple[float, float, int, float]:
+    """(sum dx / sum dt, its standard error as a dt-weighted mean of the pieces' rates, n,
+    sum dt)."""
+    total = sum(dt for _, dt in pieces)
+    mean = sum(dx for dx, _ in pieces) / total
+    n = len(pieces)
+    if n < 2:
+        return mean, 0.0, n, total
+    var = sum(dt * dt * (dx / dt - mean) ** 2 for dx, dt in pieces) * n / (n - 1)
+    return mean, math.sqrt(var) / total, n, total
 
 
 def _score(hit: Sequence[float], miss_total: float, shape: float, rate: float) -> Callable[[float], float]:

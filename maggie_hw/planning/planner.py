@@ -273,10 +273,17 @@ def try_plan(scenario: Scenario, abstraction: StateAbstraction, plan: Plan, hour
     return total / len(seeds)
 
 
+# numbers that are fractions: a change of tolerance x this, at least, matters to a plan
+FRACTIONS = (".spread", ".failure_probability", ".rate_spread", ".reading.noise")
+FRACTION_FLOOR = 0.1
+
+
 def moved(new: dict[str, float], old: dict[str, float], tolerance: float) -> bool:
-    """Whether any estimate moved by more than ``tolerance``, relative to its size."""
+    """Whether any estimate moved by more than ``tolerance``, relative to its size (for a
+    fraction — a probability, a spread — to at least ``FRACTION_FLOOR``)."""
     for key, value in new.items():
         before = old.get(key)
-        if before is None or abs(value - before) > tolerance * max(abs(before), 1e-6):
+        floor = FRACTION_FLOOR if key.endswith(FRACTIONS) else 1e-6
+        if before is None or abs(value - before) > tolerance * max(abs(before), floor):
             return True
     return False

@@ -32,12 +32,12 @@ from maggie_hw.clock import Clock
 from maggie_hw.decision.drives import Drives
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.wellbeing import Wellbeing
-from maggie_hw.drivers.events import READY, RESET, BoardHealth, BusFault, Event, Wakeup
+from maggie_hw.drivers.events import READY, RESET, BatteryStatus, BoardHealth, BusFault, Event, Wakeup
 from maggie_hw.errors import HardwareUnavailable, MaggieError
 from maggie_hw.fsm.objects import ObjectMachines
 from maggie_hw.fsm.skill import SkillRun
 from maggie_hw.loop.metrics import PhaseMetrics
-from maggie_hw.loop.outcomes import FAILED, REJECTED, SUCCEEDED
+from maggie_hw.loop.outcomes import FAILED, INFRASTRUCTURE, REJECTED, SUCCEEDED
 from maggie_hw.robot.perception import BoardPerception
 from maggie_hw.robot.skills import Skill, make_skill
 from maggie_hw.robot.stack import RobotDrivers
@@ -117,6 +117,8 @@ class RobotEnv:
         self._longest = clock.longest_wait(POLL_WALL_S)
         self.lag = Lag()
         self._reset_seen: set[str] = set()     # boards that restarted during the running skill
+        self._sample: tuple[int, float, float] | None = None    # last (counter, clock time, reading)
+        self._readings: list[tuple[int, float, float]] | None = None   # during a skill: what it read
 
     # -- the environment interface --------------------------------------------------------
     @property
@@ -162,6 +164,9 @@ class RobotEnv:
     def step(self, action: int) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         spec = self.scenario.actions[action]
         before = self.observation()
+        battery = self.wiring.battery
+        self._readings = [] if self._sample is None else \
+            [(battery, self._sample[1] - self._t0, self._sample[2])]
         run = SkillRun(spec.name, on_success=lambda: self._satisfy(spec.satisfies))
         self.current = run
         started = self.time_s
@@ -183,8 +188,10 @@ class RobotEnv:
         self._reset_seen.clear()
         run.launch()
         failure = skill.begin(self.clock.now())
+        infrastructure = False                         # the robot's own failure, not the world's
         if failure:
             run.fail(reason=failure)
+            infrastructure = True
         while not run.done:
             now = self.clock.now()
             if self._cancel_reason is not None or self.estop.is_set():
@@ -194,16 +201,20 @@ class RobotEnv:
                 run.fail(reason="battery depleted")
             elif lost := self._lost.intersection(skill.boards):
                 run.fail(reason="board " + ", ".join(f"{b} {self.health[b]}" for b in sorted(lost)))
+                infrastructure = True
             elif reset := self._reset_seen.intersection(skill.boards):
                 run.fail(reason="board " + ", ".join(f"{b} {RESET}" for b in sorted(reset)))
+                infrastructure = True
             elif skill.ack_overdue():
                 run.fail(reason="no acknowledgement")
+                infrastructure = True
             elif (out := skill.outcome(now)) is not None:
                 status, reason = out
                 if status == SUCCEEDED:
                     run.reach_goal()
                 else:
                     run.fail(reason=reason)
+                    infrastructure = skill.infrastructure
             elif now > skill.deadline():
                 run.fail(reason="deadline passed")
             else:
@@ -218,7 +229,7 @@ class RobotEnv:
         if run.state == FAILED and "BASE" in skill.boards:
             self.drivers.base.halt()                    # a failed skill leaves the base still
         self._sit_out()                                 # depleted during the skill: inactive
-        return self._end(run, spec, before, started, mark)
+        return self._end(run, spec, before, started, mark, infrastructure)
 
     def request_cancel(self, reason: str) -> None:
         """Ask the running skill to cancel (any thread): no effects, the base halted."""
@@ -239,7 +250,8 @@ class RobotEnv:
 
     # -- internals ------------------------------------------------------------------------
     def _end(self, run: SkillRun, spec: ActionSpec, before: Observation, started: float,
-             mark: PhaseMetrics) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
+             mark: PhaseMetrics, infrastructure: bool = False
+             ) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         after = self.observation()
         if run.state == SUCCEEDED and spec.until is None and spec.duration_s > 0:
             self.lag.add(after.time_s - started - spec.duration_s, spec.duration_s)
@@ -248,7 +260,9 @@ class RobotEnv:
         self.current = None
         info = {"status": run.state, "reason": run.reason, "started_s": started,
                 "ended_s": self.time_s, "effects_applied": run.effects_applied,
+                "readings": tuple(self._readings or ()), INFRASTRUCTURE: infrastructure,
                 **self.metrics.since(mark)}
+        self._readings = None
         if self._depleted_unreported:
             info["depleted"] = True
             self._depleted_unreported = False
@@ -325,6 +339,12 @@ class RobotEnv:
             return
         if self.perception.on_event(ev):
             self._on_depletion()
+        if isinstance(ev, BatteryStatus) and (self._sample is None or ev.counter != self._sample[0]):
+            # a new sample of the gauge, at the (clock's) robot time it was received
+            when = self.clock.now() - max(self.clock.bus_now() - ev.t, 0.0) * self.clock.scale
+            self._sample = (ev.counter, when, ev.level)
+            if self._readings is not None:
+                self._readings.append((self.wiring.battery, when - self._t0, ev.level))
         if self._rescue_pending and self._rescued():
             self._rescue_pending = False
             self.inactive_until = self.time_s + self._inactive_s

@@ -3,7 +3,8 @@
 The player object is near (playing or quiet, by the music heard) when the base reports the
 location near the player, else far; the music object is on when the sound level is above
 the wiring's threshold; the dock object is plugged on charger contact. A depletion is seen
-when the battery level reaches its minimum while the depletion's ``unless`` does not hold.
+when the battery board's cut-off comes on — not from the level, which a gauge reads with
+noise (a reading of 0.0 % may be an empty battery or a noisy one).
 Everything here is observed on the bus; nothing is assumed from the action run.
 """
 
@@ -28,6 +29,7 @@ class BoardPerception:
         self._minimum = level.minimum
         self._depletion = level.depletion
         self.plugged = machines.state_vector()[wiring.dock] == wiring.plugged
+        self.cutoff = False
 
     @property
     def battery(self) -> float:
@@ -46,10 +48,9 @@ class BoardPerception:
         elif isinstance(ev, SoundLevel):
             self.playing = ev.db > self.threshold
         elif isinstance(ev, BatteryStatus):
-            was_low = self.battery <= self._minimum + 1e-9
             self._levels[self._battery] = ev.level
-            depleted = (self._depletion is not None and ev.level <= self._minimum + 1e-9
-                        and not was_low and not self._depletion.unless.holds(self.machines.state_vector()))
+            depleted = self._depletion is not None and ev.cutoff and not self.cutoff
+            self.cutoff = ev.cutoff
             self.plugged = ev.plugged
         else:
             return False

@@ -31,6 +31,7 @@ class Skill:
         self.drivers = drivers
         self.perception = perception
         self.started = 0.0
+        self.infrastructure = False        # it failed because a board did, not the world
         self.seq: int | None = None
         self.acked = False
         self.ack_deadline = math.inf
@@ -91,14 +92,18 @@ class BaseSkill(Skill):
         if isinstance(ev, BaseStatus) and self.seq is not None and ev.seq == self.seq:
             if ev.ack == "refused":
                 self.acked = True
-                self.failure = self.failure or "base refused the command"
+                self._fail("base refused the command", infrastructure=True)
             elif ev.ack == "accepted":
                 self.acked = True
                 self.nav = ev.nav
                 if ev.nav == "failed":
-                    self.failure = self.failure or "navigation failed"
+                    self._fail("navigation failed")
                 elif ev.nav == "halted":
-                    self.failure = self.failure or "base halted"
+                    self._fail("base halted", infrastructure=True)    # its watchdog, a restart
+
+    def _fail(self, reason: str, infrastructure: bool = False) -> None:
+        if self.failure is None:
+            self.failure, self.infrastructure = reason, infrastructure
 
 
 class GoToSkill(BaseSkill):
@@ -189,7 +194,10 @@ class DanceSkill(BaseSkill):
 
 
 class IrSkill(Skill):
-    """play / stop: send the IR code, then wait for the music to be heard to change."""
+    """play / stop: send the IR code, then the music must be heard to have changed by the end
+    of its duration. Heard to change and then back (a CD that ended meanwhile), it fails
+    then; never heard to change (a code the player missed), it fails ``patience_s`` later,
+    its deadline: the frames may be late, but not that late."""
 
     boards = ("IR",)
 
@@ -198,6 +206,8 @@ class IrSkill(Skill):
         super().__init__(spec, drivers, perception)
         self.code = kind.code
         self.playing_after = kind.music_after
+        self.patience_s = kind.patience_s
+        self.changed = False                # the music was heard as the code asks, at some point
         self.failure: str | None = None
 
     def begin(self, now: float) -> str | None:
@@ -209,17 +219,23 @@ class IrSkill(Skill):
             self.acked = True
             if not ev.ok:
                 self.failure = "IR emitter refused the code"
+                self.infrastructure = True
+        if self.acked and self.perception.playing == self.playing_after:
+            self.changed = True
 
     def outcome(self, now: float) -> Outcome | None:
         if self.failure:
             return FAILED, self.failure
-        if (self.acked and self.perception.playing == self.playing_after
-                and now >= self.started + self.spec.duration_s):
+        if not self.acked or now < self.started + self.spec.duration_s:
+            return None
+        if self.perception.playing == self.playing_after:
             return SUCCEEDED, ""
-        return None
+        if self.changed:
+            return FAILED, "the music changed back before the end"
+        return None                          # not heard yet: until the deadline
 
     def deadline(self) -> float:
-        return self.started + self.spec.duration_s + 10.0
+        return self.started + self.spec.duration_s + self.patience_s
 
 
 def make_skill(kind: SkillKind, spec: ActionSpec, drivers: RobotDrivers,

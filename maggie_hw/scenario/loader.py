@@ -8,19 +8,25 @@ optional keys.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
+import math
+import re
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from maggie_hw.errors import ConfigFileError, FileError, ScenarioError
 from maggie_hw.scenario.model import (
+    DURATION_LAWS,
+    NO_VARIATION,
     ActionSpec,
     Condition,
     DepletionSpec,
+    DriftSpec,
     DriveSpec,
     EventSpec,
     ExploitPersonality,
@@ -32,16 +38,24 @@ from maggie_hw.scenario.model import (
     ObjectSpec,
     Outcome,
     Personality,
+    Reading,
     Scenario,
     SensedSpec,
     StimulusSpec,
     Transition,
+    Variation,
 )
+from maggie_hw.scenario.perceivable import broken_promise
+from maggie_hw.scenario.structure import structure
 from maggie_hw.tomlfile import TomlChecker, key_parts, parse_toml, read_toml
 
 DEFAULT_SCENARIO = "lab"
 # s: faster spontaneous events are not a robot's world, and would make the simulator crawl
 MIN_EVENT_MEAN_S = 1.0
+MIN_READING_PERIOD_S = 0.05     # s: a board that reports faster is not read reading by reading
+# what a drift may change: the world's numbers, never the robot's personality or structure
+DRIFT_ROOTS = ("levels", "objects", "events", "drives")
+_PATH = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
 
 
 def bundled_scenarios() -> list[str]:
@@ -119,6 +133,7 @@ class _Builder(TomlChecker):
     def __init__(self, raw: dict[str, Any], text: str, source: str,
                  overrides: tuple[dict[str, Any], str, TomlChecker] | None = None) -> None:
         super().__init__(text, source, ScenarioError)
+        self.text = text
         self.raw = raw
         self.overrides = overrides
         self.object_names: list[str] = []
@@ -189,7 +204,7 @@ class _Builder(TomlChecker):
     def build(self) -> Scenario:
         raw = self.raw
         self.only(raw, "", {"scenario", "wellbeing", "motivations", "drives", "stimuli",
-                            "levels", "events", "objects", "personality"})
+                            "levels", "events", "objects", "personality", "drift"})
         head = self.table(raw, "scenario", "scenario")
         self.only(head, "scenario", {"name", "description"})
         name = self.ident(head.get("name"), "scenario.name")
@@ -249,11 +264,73 @@ class _Builder(TomlChecker):
                 raise self.fail("motivations.order", f"motivation {m!r} must be linked to exactly one "
                                 f"drive (eq 12), found {linked.count(i)}")
         digest = hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()
-        return Scenario(name=name, description=description, source=self.source, digest=digest,
-                        objects=tuple(objects), actions=tuple(actions), drives=tuple(drives),
-                        motivations=tuple(motivations), activation=activation,
-                        stimuli=tuple(stimuli), levels=tuple(levels), events=tuple(events),
-                        wellbeing_ideal=ideal, secure=secure, personality=personality)
+        scenario = Scenario(name=name, description=description, source=self.source, digest=digest,
+                            objects=tuple(objects), actions=tuple(actions), drives=tuple(drives),
+                            motivations=tuple(motivations), activation=activation,
+                            stimuli=tuple(stimuli), levels=tuple(levels), events=tuple(events),
+                            wellbeing_ideal=ideal, secure=secure, personality=personality)
+        drift = self.drift(raw.get("drift", []), scenario)
+        failing = {a.index for d in drift for a in d.numbers.actions if a.variation.failure_probability > 0}
+        broken = broken_promise(scenario, failing)
+        if broken is not None:
+            raise self.fail(f"objects.{broken[0]}.seen_with", broken[1])
+        if drift:
+            scenario = replace(scenario, drift=drift)
+        return scenario
+
+    def drift(self, items: Any, base: Scenario) -> tuple[DriftSpec, ...]:
+        """The ``[[drift]]`` blocks: each sets some of the world's numbers from an hour on."""
+        if not isinstance(items, list):
+            raise self.fail("drift", "expected an array of [[drift]] tables")
+        out: list[DriftSpec] = []
+        numbers = {k: v for k, v in self.raw.items() if k != "drift"}
+        last = -math.inf
+        for i, d in enumerate(items):
+            key = f"drift[{i}]"
+            if not isinstance(d, dict):
+                raise self.fail(key, "expected a table")
+            self.only(d, key, {"at_hours", "set"})
+            at = self.number(d, "at_hours", key, positive=True)
+            if at <= last:
+                raise self.fail(key + ".at_hours", f"expected the drifts in time order, after {last:g} h")
+            last = at
+            changes = self.table(d, "set", key + ".set")
+            if not changes:
+                raise self.fail(key + ".set", "expected at least one \"key.path\" = number")
+            numbers = copy.deepcopy(numbers)
+            for path, value in changes.items():
+                self._set_number(numbers, path, value, f"{key}.set")
+            try:
+                drifted = _Builder(numbers, self.text, self.source).build()
+            except ScenarioError as exc:
+                raise self.fail(key + ".set", f"{exc.key}: {exc.detail}" if exc.key else exc.detail) from None
+            if structure(drifted) != structure(base):
+                raise self.fail(key + ".set", "a drift changes numbers only, not the world's structure")
+            out.append(DriftSpec(at * 3600.0, drifted))
+        return tuple(out)
+
+    def _set_number(self, tree: dict[str, Any], path: Any, value: Any, key: str) -> None:
+        parts = [m.group(1) if m.group(1) is not None else int(m.group(2)) for m in _PATH.finditer(path)]
+        if not parts or parts[0] not in DRIFT_ROOTS:
+            raise self.fail(key, f"{path!r}: a drift sets numbers under {', '.join(DRIFT_ROOTS)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(key, f"{path!r}: expected a number, got {value!r}")
+        node: Any = tree
+        for part, nxt in zip(parts[:-1], parts[1:]):
+            if isinstance(part, int):
+                if not isinstance(node, list) or not 0 <= part < len(node):
+                    raise self.fail(key, f"{path!r}: no element [{part}]")
+                node = node[part]
+            else:
+                if not isinstance(node, dict):
+                    raise self.fail(key, f"{path!r}: {part!r} is not in a table")
+                node = node.setdefault(part, [] if isinstance(nxt, int) else {})
+        last = parts[-1]
+        if not isinstance(node, dict) or isinstance(last, int):
+            raise self.fail(key, f"{path!r}: does not name a number")
+        if isinstance(node.get(last), (dict, list)):
+            raise self.fail(key, f"{path!r}: names a table, not a number")
+        node[last] = value
 
     def drives(self, table: dict[str, Any], motivations: list[str]) -> list[DriveSpec]:
         if not table:
@@ -298,9 +375,19 @@ class _Builder(TomlChecker):
         seen: dict[str, str] = {}
         for oi, (oname, otable) in enumerate(table.items()):
             key = f"objects.{oname}"
-            self.only(otable, key, {"states", "initial", "actions"})
+            self.only(otable, key, {"states", "initial", "actions", "seen_with"})
             states = list(self.object_states[oi])
             initial = self.state_ref(oi, otable.get("initial", states[0]), key + ".initial")
+            seen_raw = self.table(otable, "seen_with", key + ".seen_with", required=False)
+            seen_with = []
+            for sname, cond in seen_raw.items():
+                skey = f"{key}.seen_with.{sname}"
+                state = self.state_ref(oi, sname, skey)
+                condition = self.condition(cond, skey)
+                if not condition.terms or any(obj == oi for obj, _ in condition.terms):
+                    raise self.fail(skey, "expected { other_object = state(s) }: how the robot tells "
+                                          f"{oname} {sname!r} apart is by another object's state")
+                seen_with.append((state, condition))
             local: list[int] = []
             for aname, a in self.table(otable, "actions", key + ".actions", required=False).items():
                 akey = f"{key}.actions.{aname}"
@@ -311,7 +398,7 @@ class _Builder(TomlChecker):
                 seen[aname] = oname
                 actions.append(self.action(a, akey, aname, len(actions), oi, len(local)))
                 local.append(len(actions) - 1)
-            objects.append(ObjectSpec(oname, tuple(states), initial, tuple(local)))
+            objects.append(ObjectSpec(oname, tuple(states), initial, tuple(local), tuple(seen_with)))
         if not actions:
             raise self.fail("objects", "expected at least one action on some object")
         if all(a.duration_s == 0 and a.until is None for a in actions):
@@ -323,7 +410,7 @@ class _Builder(TomlChecker):
         if not isinstance(a, dict):
             raise self.fail(key, "expected a table")
         self.only(a, key, {"from", "duration_s", "to", "collateral", "level_rates",
-                           "succeeds_if", "satisfies", "until"})
+                           "succeeds_if", "satisfies", "until", "variation"})
         if "from" not in a:
             raise self.fail(key + ".from", "missing: the states of its object in which it is feasible")
         from_states = self.state_list(obj, a["from"], key + ".from")
@@ -368,7 +455,24 @@ class _Builder(TomlChecker):
             collateral=self.transitions(a.get("collateral"), key + ".collateral"),
             level_rates=rates,
             succeeds_if=self.condition(a.get("succeeds_if"), key + ".succeeds_if"),
-            satisfies=satisfies, until=until)
+            satisfies=satisfies, until=until,
+            variation=self.variation(self.table(a, "variation", key + ".variation", required=False),
+                                     key + ".variation"))
+
+    def variation(self, v: dict[str, Any], key: str) -> Variation:
+        if not v:
+            return NO_VARIATION
+        self.only(v, key, {"spread", "law", "failure_probability", "rate_spread", "failure_s"})
+        law = self.choice(v, "law", key, DURATION_LAWS, NO_VARIATION.law)
+        # a uniform law of mean 1 stays positive up to a coefficient of variation of 1/sqrt(3)
+        spread = self.number(v, "spread", key, default=0.0, minimum=0.0,
+                             maximum=1 / math.sqrt(3) if law == "uniform" else 2.0)
+        return Variation(spread=spread, law=law,
+                         failure_probability=self.number(v, "failure_probability", key, default=0.0,
+                                                         minimum=0.0, maximum=0.99),
+                         rate_spread=self.number(v, "rate_spread", key, default=0.0, minimum=0.0,
+                                                 maximum=2.0),
+                         failure_s=self.number(v, "failure_s", key, minimum=0.0) if "failure_s" in v else None)
 
     def stimuli(self, items: Any, motivations: list[str]) -> list[StimulusSpec]:
         if not isinstance(items, list):
@@ -391,7 +495,8 @@ class _Builder(TomlChecker):
             key = f"levels.{lname}"
             if not isinstance(lv, dict):
                 raise self.fail(key, "expected a table")
-            self.only(lv, key, {"initial", "min", "max", "rate_per_minute", "rates", "depletion"})
+            self.only(lv, key, {"initial", "min", "max", "rate_per_minute", "rates", "depletion",
+                                "reading", "fade_per_cycle"})
             lo = self.number(lv, "min", key)
             hi = self.number(lv, "max", key)
             if hi <= lo:
@@ -420,9 +525,21 @@ class _Builder(TomlChecker):
                 depletion = DepletionSpec(self.condition(d.get("unless"), dkey + ".unless"),
                                           self.transitions(d.get("set"), dkey + ".set"),
                                           self.number(d, "inactive_s", dkey, default=0.0, minimum=0.0))
+            reading = None
+            if "reading" in lv:
+                r = self.table(lv, "reading", key + ".reading")
+                rkey = key + ".reading"
+                self.only(r, rkey, {"noise", "resolution", "period_s"})
+                reading = Reading(noise=self.number(r, "noise", rkey, default=0.0, minimum=0.0),
+                                  resolution=self.number(r, "resolution", rkey, default=0.0, minimum=0.0,
+                                                         maximum=(hi - lo) / 2),
+                                  period_s=self.number(r, "period_s", rkey, default=Reading.period_s,
+                                                       minimum=MIN_READING_PERIOD_S))
             out.append(LevelSpec(lname, initial, lo, hi,
                                  self.number(lv, "rate_per_minute", key, default=0.0) / 60.0,
-                                 tuple(rates), depletion))
+                                 tuple(rates), depletion, reading,
+                                 self.number(lv, "fade_per_cycle", key, default=0.0, minimum=0.0,
+                                             maximum=0.5)))
         return out
 
     def events(self, items: Any) -> list[EventSpec]:
@@ -496,7 +613,11 @@ class _Builder(TomlChecker):
                 half_lives_h=self.numbers(t, "half_lives_h", key, d.half_lives_h, positive=True),
                 wellbeing_weight=self.number(t, "wellbeing_weight", key, default=d.wellbeing_weight,
                                              minimum=0.0),
-                level_bins=self.integer(t, "level_bins", key, d.level_bins, minimum=1))
+                level_bins=self.integer(t, "level_bins", key, d.level_bins, minimum=1),
+                change_z=self.number(t, "change_z", key, default=d.change_z, minimum=0.0),
+                change_window_h=self.number(t, "change_window_h", key, default=d.change_window_h,
+                                            positive=True),
+                plan_worlds=self.integer(t, "plan_worlds", key, d.plan_worlds, minimum=1))
             return out
 
         return Personality(

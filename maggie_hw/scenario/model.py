@@ -7,6 +7,11 @@ learning personality. The loader turns a TOML file into these frozen records; ev
 downstream works with integer indices so the hot loops never look names up.
 
 A *state vector* is a tuple of one state index per object, in ``Scenario.objects`` order.
+
+A world is not exact (DESIGN §6): an action's run varies and may fail by itself
+(:class:`Variation`), a level's board reports it with noise and a resolution
+(:class:`Reading`), a battery fades per charge cycle, and the world's numbers may change at
+given hours (:class:`DriftSpec`). All of it is off unless the file says so.
 """
 
 from __future__ import annotations
@@ -56,6 +61,35 @@ class LevelTarget:
     at_least: float
 
 
+DURATION_LAWS = ("lognormal", "uniform")
+
+
+@dataclass(frozen=True)
+class Variation:
+    """How one run of an action differs from the next in the world; the defaults: not at all.
+
+    ``spread`` is the coefficient of variation of its timed part, whose mean stays the
+    action's ``duration_s``; ``law`` its distribution. ``failure_probability``: the run fails
+    by itself (a navigation that does not arrive, an IR code the player misses) — it takes its
+    timed part (or ``failure_s``: how long until the failure shows) and its own level rates,
+    and none of its transitions happen. ``rate_spread``: its own level rates are multiplied,
+    per run, by a factor of mean 1 and this coefficient of variation (a path longer than the
+    last, a floor that drags)."""
+
+    spread: float = 0.0
+    law: str = "lognormal"
+    failure_probability: float = 0.0
+    rate_spread: float = 0.0
+    failure_s: float | None = None
+
+    @property
+    def any(self) -> bool:
+        return self.spread > 0 or self.failure_probability > 0 or self.rate_spread > 0
+
+
+NO_VARIATION = Variation()
+
+
 @dataclass(frozen=True)
 class ActionSpec:
     """One action (skill) of one object."""
@@ -72,6 +106,7 @@ class ActionSpec:
     succeeds_if: Condition
     satisfies: tuple[int, ...]      # drive indices satisfied when it succeeds
     until: LevelTarget | None
+    variation: Variation = NO_VARIATION
 
 
 @dataclass(frozen=True)
@@ -80,6 +115,9 @@ class ObjectSpec:
     states: tuple[str, ...]
     initial: int
     actions: tuple[int, ...]        # global action indices, in local order
+    # (state, condition): at a decision point the state is only ever seen with the condition
+    # holding — how the robot tells it from another (near_on from near_off: by the music)
+    seen_with: tuple[tuple[int, Condition], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -124,6 +162,18 @@ class DepletionSpec:
 
 
 @dataclass(frozen=True)
+class Reading:
+    """How a level's board reports it, as a fuel gauge does: a new reading every
+    ``period_s`` (at instants its own timer sets, not the robot's), the truth plus a normal
+    error of sd ``noise``, rounded to ``resolution`` (0: not rounded), clipped to the level's
+    bounds — a full battery reads 99.6, 100, 99.8 ..."""
+
+    noise: float = 0.0
+    resolution: float = 0.0
+    period_s: float = 1.0
+
+
+@dataclass(frozen=True)
 class LevelSpec:
     name: str
     initial: float
@@ -132,6 +182,10 @@ class LevelSpec:
     default_rate_per_s: float
     rates: tuple[LevelRate, ...]
     depletion: DepletionSpec | None
+    reading: Reading | None = None     # None: the robot reads the level exactly
+    # capacity lost per cycle (each time the level is refilled to its maximum): every drain
+    # (a negative rate) grows by 1 / (1 - fade_per_cycle) per cycle
+    fade_per_cycle: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -142,6 +196,15 @@ class EventSpec:
     while_: Condition
     mean_s: float
     transitions: tuple[Transition, ...]
+
+
+@dataclass(frozen=True)
+class DriftSpec:
+    """From robot time ``at_s`` on, the world's numbers are ``numbers``' (a scenario of the
+    same structure): the robot moved to another room, a worn part."""
+
+    at_s: float
+    numbers: Scenario
 
 
 @dataclass(frozen=True)
@@ -179,6 +242,11 @@ class ModelBasedPersonality:
                                         # time this far ahead counts half; each is tried
     wellbeing_weight: float = 0.001     # secure seconds first; then this x integral of Wb
     level_bins: int = 10                # bins of each watched level in the planning state
+    change_z: float = 4.0               # a number whose last change_window_h of measurements
+    change_window_h: float = 1.0        # ... disagree with the older ones by more than this many
+                                        # standard errors forgets the older ones (0: never)
+    plan_worlds: int = 1                # 1: plan in the world as estimated; more: each round in
+                                        # a world whose numbers are drawn from their intervals
 
 
 @dataclass(frozen=True)
@@ -208,6 +276,13 @@ class Scenario:
     wellbeing_ideal: float
     secure: float
     personality: Personality
+    drift: tuple[DriftSpec, ...] = ()
+
+    @property
+    def imperfect(self) -> bool:
+        """Whether the world is anything but exact: variation, readings, fading or drift."""
+        return bool(self.drift) or any(a.variation.any for a in self.actions) or any(
+            lv.reading is not None or lv.fade_per_cycle > 0 for lv in self.levels)
 
     @property
     def inner_states(self) -> tuple[str, ...]:

@@ -28,7 +28,8 @@ def _trans(ts: tuple[Transition, ...]) -> tuple[Any, ...]:
 def structure(s: Scenario) -> dict[str, Any]:
     """The structure of ``s``, part by part (comparable with ==)."""
     return {
-        "objects": tuple((o.name, o.states) for o in s.objects),
+        "objects": tuple((o.name, o.states, tuple((st, _cond(c)) for st, c in o.seen_with))
+                         for o in s.objects),
         "actions": tuple((a.name, a.obj, tuple(sorted(a.from_states)),
                           tuple((_cond(b.when), b.state) for b in a.outcomes), _trans(a.collateral),
                           tuple(li for li, _ in a.level_rates), _cond(a.succeeds_if), a.satisfies,

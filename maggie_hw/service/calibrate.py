@@ -25,6 +25,7 @@ import tomli_w
 
 from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.errors import ConfigError
+from maggie_hw.loop.outcomes import LEARNED_FROM
 from maggie_hw.planning.estimate import Estimate, Estimator
 from maggie_hw.scenario import parse_scenario
 from maggie_hw.scenario.model import Scenario
@@ -48,25 +49,37 @@ def _states(scenario: Scenario, names: dict[str, str]) -> tuple[int, ...]:
 
 
 def experience_of(rows: Iterable[dict[str, Any]], scenario: Scenario, source: str) -> list[Experience]:
-    """The steps of a decision log as the estimator's records (in log order)."""
+    """The steps of a decision log the robot learned from, as the estimator's records (in
+    log order): those that ran (succeeded or failed) as experience of the world, each
+    following the previous when nothing else ran between them."""
     out: list[Experience] = []
     levels = [lv.name for lv in scenario.levels]
+    follows = False
     for row in rows:
         if levels and not row.get("levels"):
+            follows = False
             continue                       # a row of schema 1: no level readings
+        if row["status"] not in LEARNED_FROM or not row.get("world", 1):
+            follows = False                # rejected, canceled, or the robot's own failure
+            continue
         try:
             action = scenario.action_index(row["action"])
+            start = float(row["time_s"])
             before = Observation(_states(scenario, row["states"]),
                                  tuple(float(row["drives"][d.name]) for d in scenario.drives),
-                                 float(row["time_s"]), tuple(float(row["levels"][n]) for n in levels))
+                                 start, tuple(float(row["levels"][n]) for n in levels))
             after = Observation(_states(scenario, row["states_after"]),
                                 tuple(float(row["drives_after"][d.name]) for d in scenario.drives),
-                                float(row["time_s"]) + float(row["duration_s"]),
+                                start + float(row["duration_s"]),
                                 tuple(float(row["levels_after"][n]) for n in levels))
+            readings = tuple((levels.index(name), start + float(dt), float(y))
+                             for name, dt, y in row.get("readings", []))
         except (KeyError, ValueError, TypeError) as exc:
             raise ConfigError(f"{source}: step {row.get('id', '?')} does not fit scenario "
                               f"{scenario.name!r} ({exc})") from None
-        out.append(Experience(action, before, after, str(row["status"]), bool(row["depleted"])))
+        out.append(Experience(action, before, after, str(row["status"]), bool(row["depleted"]),
+                              readings, follows))
+        follows = True
     return out
 
 
@@ -114,12 +127,12 @@ def calibrate(prior: Scenario, records: Sequence[Experience], min_count: int = M
 
 def _set(raw: dict[str, Any], key: str, value: float) -> None:
     """Set ``key`` (``objects.player.actions.play.duration_s``, ``events[0].mean_s``) in the
-    TOML tree ``raw``."""
+    TOML tree ``raw``, making the tables on the way (a ``variation`` the prior had not)."""
     parts: list[str | int] = [m.group(1) if m.group(1) is not None else int(m.group(2))
                               for m in _PART.finditer(key)]
     node: Any = raw
     for part in parts[:-1]:
-        node = node[part]
+        node = node[part] if isinstance(part, int) else node.setdefault(part, {})
     node[parts[-1]] = value
 
 
@@ -132,8 +145,9 @@ def calibrated_toml(prior_text: str, prior: Scenario, results: Sequence[Calibrat
     """The prior's TOML with the numbers used replaced, checked by the loader."""
     raw = tomllib.loads(prior_text)
     for c in results:
-        if c.used and c.estimate.measured is not None:
-            _set(raw, c.estimate.key, _rounded(c.estimate.measured))
+        measured = c.estimate.measured
+        if c.used and measured is not None and _rounded(measured) != _rounded(c.estimate.prior):
+            _set(raw, c.estimate.key, _rounded(measured))
     raw.setdefault("scenario", {})["name"] = name or f"{prior.name}_calibrated"
     text = tomli_w.dumps(raw)
     parse_scenario(text, source="<calibrated>")          # valid, or an error naming the key

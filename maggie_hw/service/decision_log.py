@@ -11,8 +11,10 @@ A log that cannot be written (read-only, disk full) is a StateAccessError, not a
 file: starting afresh would not help.
 
 Schema 2 adds the levels (the battery) before and after each step, which ``maggie
-calibrate`` needs; a schema-1 log is upgraded in place on opening (its old rows have no
-levels: ``{}``).
+calibrate`` needs; schema 3 the readings the boards reported while the step ran (level,
+seconds after the step began, reading) and whether it was experience of the world (not a
+failure of the robot's own boards). An older log is upgraded in place on opening (its old
+rows have no levels, ``{}``, and no readings, ``[]``).
 """
 
 from __future__ import annotations
@@ -27,10 +29,11 @@ from typing import Any
 from maggie_hw.decision.motivation import MotivationModel
 from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
+from maggie_hw.loop.outcomes import INFRASTRUCTURE
 from maggie_hw.loop.step import Step
 from maggie_hw.scenario.model import Scenario
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 LOST_UPDATE = " [its learning update was lost in a crash: not in the journal]"
 # SQLite's codes for "the file is fine, it cannot be used here": no corruption among them
 ACCESS_ERRORS = {"SQLITE_READONLY", "SQLITE_CANTOPEN", "SQLITE_FULL", "SQLITE_IOERR", "SQLITE_PERM",
@@ -70,9 +73,14 @@ CREATE TABLE IF NOT EXISTS steps (
     update_index INTEGER,            -- the learning update it caused, if any
     q_object TEXT, q_inner TEXT, q_state TEXT, q_after REAL,
     levels TEXT NOT NULL DEFAULT '{}',        -- JSON {level: value} before the step (schema 2)
-    levels_after TEXT NOT NULL DEFAULT '{}'
+    levels_after TEXT NOT NULL DEFAULT '{}',
+    readings TEXT NOT NULL DEFAULT '[]',      -- JSON [[level, s after the start, reading]] (schema 3)
+    world INTEGER NOT NULL DEFAULT 1          -- experience of the world (not the robot's own failure)
 );
 """
+# the columns each schema added, to bring an older log up to date
+UPGRADES = {1: (("levels", "TEXT NOT NULL DEFAULT '{}'"), ("levels_after", "TEXT NOT NULL DEFAULT '{}'")),
+            2: (("readings", "TEXT NOT NULL DEFAULT '[]'"), ("world", "INTEGER NOT NULL DEFAULT 1"))}
 
 
 class StepRows:
@@ -103,6 +111,8 @@ class StepRows:
             "wellbeing": wb.value(obs.drives), "wellbeing_after": wb.value(after.drives),
             "wb_integral": info["wb_integral"], "secure_s": info["secure_s"],
             "depleted": int(bool(info.get("depleted"))),
+            "readings": [[s.levels[li].name, tr - obs.time_s, y] for li, tr, y in info.get("readings", ())],
+            "world": int(not info.get(INFRASTRUCTURE, False)),
             "update_index": None, "q_object": None, "q_inner": None, "q_state": None, "q_after": None,
         }
         if update is not None:
@@ -135,17 +145,20 @@ class DecisionLog:
             self.db.execute("INSERT INTO meta VALUES ('schema', ?), ('scenario', ?), ('policy', ?)",
                             (str(SCHEMA_VERSION), scenario_name, policy))
             self.db.commit()
-        elif row[0] == "1":
-            self._upgrade_from_1()
+        elif row[0] in {str(v) for v in UPGRADES}:
+            self._upgrade_from(int(row[0]))
         elif row[0] != str(SCHEMA_VERSION):
             raise StateFileError(f"{self.path}: decision log schema {row[0]}, expected {SCHEMA_VERSION}")
 
-    def _upgrade_from_1(self) -> None:
-        """Schema 1 -> 2: the level columns, empty for the rows already there."""
+    def _upgrade_from(self, version: int) -> None:
+        """An older schema -> this one: the columns added since, empty for the rows there."""
         try:
             with self.db:
-                for col in ("levels", "levels_after"):
-                    self.db.execute(f"ALTER TABLE steps ADD COLUMN {col} TEXT NOT NULL DEFAULT '{{}}'")
+                have = {r[1] for r in self.db.execute("PRAGMA table_info(steps)")}
+                for v in range(version, SCHEMA_VERSION):
+                    for col, decl in UPGRADES[v]:
+                        if col not in have:
+                            self.db.execute(f"ALTER TABLE steps ADD COLUMN {col} {decl}")
                 self.db.execute("UPDATE meta SET value=? WHERE key='schema'", (str(SCHEMA_VERSION),))
         except sqlite3.Error as exc:
             if _is_access(exc):
@@ -197,7 +210,7 @@ class DecisionLog:
         for r in cur:
             row = dict(zip(names, r))
             for k in ("drives", "drives_after", "motivations", "states", "states_after", "levels",
-                      "levels_after"):
+                      "levels_after", "readings"):
                 row[k] = json.loads(row[k])
             yield row
 

@@ -82,13 +82,18 @@ def _from(d: dict[str, Any]) -> Observation:
 
 def experience_entry(e: Experience) -> dict[str, Any]:
     """An experience record as a journal field (floats as JSON keeps them: exactly)."""
-    return {"action": e.action, "before": _observation(e.before), "after": _observation(e.after),
-            "status": e.status, "depleted": e.depleted}
+    entry = {"action": e.action, "before": _observation(e.before), "after": _observation(e.after),
+             "status": e.status, "depleted": e.depleted, "follows": e.follows}
+    if e.readings:
+        entry["readings"] = [list(r) for r in e.readings]
+    return entry
 
 
 def experience_from(d: dict[str, Any]) -> Experience:
+    """The record of a journal field (a line written before readings were kept has none)."""
+    readings = tuple((int(li), float(t), float(y)) for li, t, y in d.get("readings", ()))
     return Experience(int(d["action"]), _from(d["before"]), _from(d["after"]), str(d["status"]),
-                      bool(d["depleted"]))
+                      bool(d["depleted"]), readings, bool(d.get("follows", False)))
 
 
 class KeptPlan:

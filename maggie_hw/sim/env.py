@@ -34,7 +34,7 @@ class SimEnv:
 
     def step(self, action: int) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         world = self.world
-        before = world.drive_values()
+        before = world.observation().drives if world.gauges else world.drive_values()
         mark = world.metrics.mark()
         try:
             result = world.run(action)
@@ -43,9 +43,12 @@ class SimEnv:
                 "status": REJECTED, "reason": str(exc), **world.metrics.since(mark)}
         obs = world.observation()
         reward = world.wellbeing.reward(before, obs.drives)
-        return obs, reward, False, False, {
+        info: dict[str, Any] = {
             "status": result.status, "reason": result.reason, "started_s": result.started_s,
             "ended_s": result.ended_s, "events": result.events, **world.metrics.since(mark)}
+        if world.gauges:                     # what the boards read while it ran
+            info["readings"] = tuple(world.readings_between(result.started_s, result.ended_s))
+        return obs, reward, False, False, info
 
     def take_metrics(self) -> PhaseMetrics:
         """The exact metrics since the last call (see ``World.take_metrics``)."""

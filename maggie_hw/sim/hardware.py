@@ -7,7 +7,16 @@ built from), advances the world with the clock, and reports what the world is in
 frames, exactly as the real boards would. Same bytes as the robot, same DBC.
 
 Status frames go out every 100 ms of bus time and at once on a change (the battery's on
-every change of its 0.01 % reading). The physics runs as a ticker of the clock: on a real
+every change of its 0.01 % reading, or, where the world gives the battery a gauge, on every
+sample the gauge takes — the world's own readings, so both paths read alike; its counter
+tells a new sample from a repetition). The battery's cut-off is on while the robot, run
+flat, sits out its time at the dock.
+
+What the world makes vary the boards render as they would: a navigation that takes longer,
+one that fails by itself (the base reports it failed), a code the player misses (the IR
+board emitted it; nothing happens). A wait is the robot's own timer, and a play or a stop
+lasts the robot's own time for hearing the music change: variation the boards cannot render
+there is refused when the boards are built. The physics runs as a ticker of the clock: on a real
 or scaled clock a thread waking at least every millisecond, on a manual clock an event at
 the exact moment of the next change (the world's next breakpoint, the next reading, the
 next periodic frame, the watchdog's deadline), so a manual-clock run is exact.
@@ -29,11 +38,12 @@ import can
 import numpy as np
 
 from maggie_hw.clock import Clock, PeriodicTask, Ticker
-from maggie_hw.errors import InfeasibleActionError
+from maggie_hw.errors import ConfigError, InfeasibleActionError
+from maggie_hw.loop.outcomes import FAILED
 from maggie_hw.protocol import Codec, FrameRejected
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.sim.world import Activity, World
-from maggie_hw.wiring import Wiring
+from maggie_hw.sim.world import FAILED_BY_ITSELF, Activity, World
+from maggie_hw.wiring import BoundWiring, IrCode, Wait, Wiring
 
 WATCHDOG_S = 0.5
 STATUS_PERIOD_S = 0.1
@@ -77,6 +87,7 @@ class LabHardware:
         self.world = world
         self.scenario: Scenario = world.scenario
         self.wiring = w = wiring.bind(world.scenario)
+        _check_renderable(w, world.scenario)
         self.faults = Faults()
         self.rng = rng or np.random.default_rng()
         self._near = {w.player_near_quiet, w.player_near_playing}
@@ -94,6 +105,9 @@ class LabHardware:
         self._heartbeats: dict[str, PeriodicTask] = {}
         self._ticker: Ticker | None = None
         self._navigation_fails_at: float | None = None
+        self._gauged = self._battery in world.gauges
+        self._read_level: float | None = None       # the last floored reading (no gauge)
+        self._samples = 0                            # ... and how many it has changed
         self._listener = _CommandListener(self)
 
     # -- lifecycle ----------------------------------------------------------------------
@@ -178,7 +192,7 @@ class LabHardware:
                                   data=bytes(3), is_extended_id=False)
             elif kind == 2:       # level 655.35 %
                 msg = can.Message(arbitration_id=self.codec.frame_id("BATTERY_Status"),
-                                  data=b"\xff\xff" + bytes(5), is_extended_id=False)
+                                  data=b"\xff\xff" + bytes(6), is_extended_id=False)
             else:                 # an undefined navigation state
                 msg = can.Message(arbitration_id=self.codec.frame_id("BASE_Status"),
                                   data=bytes([200, 0, 0, 0]), is_extended_id=False)
@@ -288,13 +302,17 @@ class LabHardware:
         world, clock = self.world, self.clock
         now, bus_now, scale = clock.now(), clock.bus_now(), clock.scale
         due = world.horizon()
-        level = world.levels[self._battery]
-        rate = world.level_rates()[self._battery]
-        reading = battery_reading(level)
-        if rate < 0:                   # the reading steps down once the level is below it
-            due = min(due, (level - reading + 2 * READING_SLACK) / -rate)
-        elif rate > 0:                 # ... and up once it is (nearly) at the next step
-            due = min(due, (reading + READING - READING_SLACK - level) / rate)
+        if self._gauged:               # the gauge's next sample
+            gauge = world.gauges[self._battery]
+            due = min(due, gauge.time(gauge.latest(world.t) + 1) - world.t)
+        else:
+            level = world.levels[self._battery]
+            rate = world.level_rates()[self._battery]
+            reading = battery_reading(level)
+            if rate < 0:               # the reading steps down once the level is below it
+                due = min(due, (level - reading + 2 * READING_SLACK) / -rate)
+            elif rate > 0:             # ... and up once it is (nearly) at the next step
+                due = min(due, (reading + READING - READING_SLACK - level) / rate)
         for name, (_, sent) in self._sent.items():
             if name.split("_", 1)[0] not in self.faults.silent:      # BASE_Status: the base's
                 due = min(due, (sent + STATUS_PERIOD_S - bus_now) * scale)
@@ -325,7 +343,10 @@ class LabHardware:
         if act.stage == "done":
             if isinstance(act, Activity) and act.action.index in self._base_actions \
                     and self.nav in ("moving", "dancing"):
-                self.nav = "arrived" if self.nav == "moving" else "idle"
+                if act.status == FAILED and act.reason == FAILED_BY_ITSELF:
+                    self.nav = "failed"          # it did not get there (the world says so)
+                else:
+                    self.nav = "arrived" if self.nav == "moving" else "idle"
             self.world.take_finished()
 
     def location(self) -> str:
@@ -349,13 +370,22 @@ class LabHardware:
                       NavState=self.nav, Location=loc, Seq=self.base_seq, Ack=self.base_ack)
 
     def _publish_battery(self) -> None:
-        level = battery_reading(self.world.levels[self._battery])
-        plugged = self.world.states[self.wiring.dock] == self.wiring.plugged
-        rate = self.world.level_rates()[self._battery] * 60.0          # %/min
+        world = self.world
+        if self._gauged:
+            sample, level = world.latest_reading(self._battery)
+        else:
+            level = battery_reading(world.levels[self._battery])
+            if level != self._read_level:
+                self._read_level, self._samples = level, self._samples + 1
+            sample = self._samples
+        plugged = world.states[self.wiring.dock] == self.wiring.plugged
+        cutoff = world.inactive
+        rate = world.level_rates()[self._battery] * 60.0          # %/min
         current = max(min(rate, 30.0), -30.0)
-        self._publish("BATTERY", "BATTERY_Status", (level, plugged), False, Level=level,
-                      Voltage=22.0 + 0.05 * level, Current=current,
-                      Charger="plugged" if plugged else "unplugged")
+        self._publish("BATTERY", "BATTERY_Status", (sample, level, plugged, cutoff), False,
+                      Level=level, Voltage=22.0 + 0.05 * level, Current=current,
+                      Charger="plugged" if plugged else "unplugged", Cutoff="on" if cutoff else "off",
+                      Counter=sample % 256)
 
     def _publish_sound(self) -> None:
         db = MUSIC_DB if self.world.states[self.wiring.music] == self.wiring.music_on else QUIET_DB
@@ -364,6 +394,35 @@ class LabHardware:
     def _send(self, msg: can.Message) -> None:
         with contextlib.suppress(can.CanError):  # a real board would retry; the robot notices
             self.bus.send(msg)
+
+
+def _check_renderable(wiring: BoundWiring, scenario: Scenario) -> None:
+    """Refuse what the boards cannot render: a wait varying (it is the robot's own timer), a
+    play or a stop whose length varies or drifts (its length is the robot's time for hearing
+    the music change); a code the player misses is fine."""
+    worlds = [scenario, *(d.numbers for d in scenario.drift)]
+    for a in scenario.actions:
+        kind = wiring.skills[a.index]
+        if not isinstance(kind, (Wait, IrCode)):
+            continue
+        for numbers in worlds:
+            b = numbers.actions[a.index]
+            v = b.variation
+            varies = v.any if isinstance(kind, Wait) else (v.spread > 0 or v.rate_spread > 0)
+            if varies or b.duration_s != a.duration_s:
+                if isinstance(kind, Wait):
+                    why = "is a wait, the robot's own timer: the boards cannot make it vary or drift"
+                else:
+                    why = ("lasts the robot's own time for hearing the music change: the boards cannot "
+                           "make it vary or drift (a code the player misses they can: "
+                           "variation.failure_probability)")
+                raise ConfigError(f"scenario {scenario.name!r}: {a.name!r} {why}")
+            if isinstance(kind, IrCode) and v.failure_probability > 0 and \
+                    v.failure_s != b.duration_s + kind.patience_s:
+                raise ConfigError(
+                    f"scenario {scenario.name!r}: {a.name!r}: the robot notices a code the player "
+                    f"missed at its deadline, {kind.patience_s:g} s after its {b.duration_s:g} s: "
+                    f"variation.failure_s must be {b.duration_s + kind.patience_s:g}")
 
 
 class _CommandListener(can.Listener):

@@ -14,6 +14,15 @@ it has an ``until``, it keeps running until the level reaches the target. It suc
 ``succeeds_if`` holds at the end of its timed part; a level reaching its minimum while the
 depletion's ``unless`` does not hold fails it, applies the rescue and holds the robot
 inactive for ``inactive_s``. Drive effects are applied on success only.
+
+A world that is not exact (DESIGN §6) renders its imperfections from its own seed, in one
+place for both paths: an action's run draws its variation when it begins (from a stream of
+its own, so an action the boards never run — a wait — does not shift another's draws); a
+level with a ``reading`` is reported by a :class:`~maggie_hw.sim.gauge.Gauge`, whose samples
+the fast adapter's observations and the emulated battery board read alike; an ``until`` on
+such a level ends at the first sample that reads the target, as the robot's skill does; a
+fading level counts its cycles; a drift swaps the world's numbers at its hour. The world
+keeps the truth (its levels, the metrics); the robot is handed readings.
 """
 
 from __future__ import annotations
@@ -29,11 +38,27 @@ from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.errors import InfeasibleActionError
 from maggie_hw.loop.metrics import PhaseMetrics
 from maggie_hw.loop.outcomes import CANCELED, FAILED, SUCCEEDED
-from maggie_hw.scenario.model import ActionSpec, Scenario, Transition
+from maggie_hw.scenario.model import ActionSpec, LevelSpec, Scenario, Transition, Variation
+from maggie_hw.sim.gauge import TIME_TOLERANCE_S, Gauge
 
 EPS = 1e-9
 INF = math.inf
 MAX_PIECES = 1_000_000         # breakpoints in one advance before the world gives up
+MAX_SCAN = 1_000_000           # gauge periods looked ahead for an `until` before calling it stuck
+FAILED_BY_ITSELF = "failed by itself"
+
+
+def duration_factor(rng: np.random.Generator, v: Variation) -> float:
+    """One run's factor on its timed part: mean 1, coefficient of variation ``v.spread``."""
+    if v.law == "uniform":
+        return 1.0 + math.sqrt(3.0) * v.spread * (2.0 * float(rng.random()) - 1.0)
+    return spread_factor(rng, v.spread)
+
+
+def spread_factor(rng: np.random.Generator, cv: float) -> float:
+    """A lognormal factor of mean 1 and coefficient of variation ``cv``."""
+    s2 = math.log1p(cv * cv)
+    return math.exp(math.sqrt(s2) * float(rng.standard_normal()) - s2 / 2)
 
 
 @dataclass
@@ -51,6 +76,8 @@ class Activity:
     reason: str = ""
     success_pending: bool = True    # succeeds_if held at the end of the timed part
     ended_s: float = INF
+    fails: bool = False             # this run fails by itself at the end of its timed part
+    rate_factor: float = 1.0        # this run's factor on the action's own level rates
 
 
 @dataclass
@@ -97,6 +124,10 @@ class World:
         s = self.scenario
         self.rng = rng
         self.t = 0.0
+        self.numbers = s                     # the world's numbers now (a drift swaps them)
+        self._levels = s.levels
+        self._events = s.events
+        self._drift = list(s.drift)
         self.states: list[int] = [o.initial for o in s.objects]
         self.levels: list[float] = [lv.initial for lv in s.levels]
         self.drives.reset()
@@ -105,6 +136,22 @@ class World:
         self.activity: Activity | Inactivity | None = None
         self.metrics = PhaseMetrics()
         self.log: list[WorldEvent] = []      # what happened since the current action began
+        self.capacity = [1.0] * len(s.levels)      # what is left of each fading level's capacity
+        self.cycles = [0] * len(s.levels)          # times each level was refilled to its maximum
+        self.gauges: dict[int, Gauge] = {}
+        self._action_rngs: list[np.random.Generator] = []
+        self._trace: list[tuple[float, tuple[float, ...], tuple[float, ...]]] = []
+        self._keep_from = 0.0
+        self._scan: tuple[tuple[int, float, float, float], int, float | None] | None = None
+        if s.imperfect:                      # its own streams: an exact world draws nothing more
+            own = rng.spawn(1)[0]
+            key = int(own.integers(2 ** 63))
+            self.gauges = {i: Gauge(lv.reading, lv, key + i) for i, lv in enumerate(s.levels)
+                           if lv.reading is not None}
+            self._action_rngs = own.spawn(len(s.actions))
+        self._longest_period = max((g.period for g in self.gauges.values()), default=0.0)
+        self._fading = any(lv.fade_per_cycle > 0 for numbers in [s, *(d.numbers for d in s.drift)]
+                           for lv in numbers.levels)
         self._schedule_events()
 
     def drive_values(self) -> tuple[float, ...]:
@@ -114,7 +161,53 @@ class World:
         return self.wellbeing.value(self.drive_values())
 
     def observation(self) -> Observation:
-        return Observation(tuple(self.states), self.drive_values(), self.t, tuple(self.levels))
+        """What the robot perceives now: the states, and each level as its board reads it
+        (the drives sensed from those readings)."""
+        if not self.gauges:
+            return Observation(tuple(self.states), self.drive_values(), self.t, tuple(self.levels))
+        read = self.read_levels()
+        return Observation(tuple(self.states), self.drives.values(read), self.t, read)
+
+    # -- what the boards read ------------------------------------------------------------
+    def read_levels(self) -> tuple[float, ...]:
+        """Every level as the robot reads it now: a gauge's latest sample, else the truth."""
+        return tuple(self.latest_reading(i)[1] if i in self.gauges else x
+                     for i, x in enumerate(self.levels))
+
+    def latest_reading(self, level: int) -> tuple[int, float]:
+        """(sample number, reading) of the last sample of ``level``'s gauge taken by now."""
+        g = self.gauges[level]
+        k = g.latest(self.t)
+        return k, g.reading(k, self._truth_at(level, g.time(k)))
+
+    def readings_between(self, a: float, b: float) -> list[tuple[int, float, float]]:
+        """(level, time, reading) of every gauge sample in (a, b], and the last one taken by
+        ``a``: what the robot read while an action ran from ``a`` to ``b``, in time order."""
+        out = []
+        for i, g in self.gauges.items():
+            for k in [g.latest(a)] + g.between(a, b):
+                tk = g.time(k)
+                out.append((i, tk, g.reading(k, self._truth_at(i, tk))))
+        out.sort(key=lambda r: (r[1], r[0]))
+        return out
+
+    def _truth_at(self, level: int, t: float) -> float:
+        """The true level at a recent time ``t`` (at most now), from the pieces kept."""
+        lv = self._levels[level]
+        for start, levels, rates in reversed(self._trace):
+            if start <= t + TIME_TOLERANCE_S:
+                return _line(levels[level], rates[level], t - start, lv.minimum, lv.maximum)
+        return self.levels[level] if not self._trace else self._trace[0][1][level]
+
+    def _read(self, level: int) -> float:
+        """The level as the robot reads it (what an ``until`` on it waits for)."""
+        return self.latest_reading(level)[1] if level in self.gauges else self.levels[level]
+
+    @property
+    def inactive(self) -> bool:
+        """Carried to the dock after a depletion, sitting out its inactive time."""
+        act = self.activity
+        return act is not None and act.stage == "inactive"
 
     def take_metrics(self) -> PhaseMetrics:
         """The metrics since the last call, and a fresh accumulator from now on."""
@@ -129,14 +222,30 @@ class World:
             raise InfeasibleActionError(f"{busy.action.name!r} is still running")
         if busy is not None:
             raise InfeasibleActionError("the robot is inactive after a depletion")
-        spec = self.scenario.actions[action]
+        spec = self.numbers.actions[action]
         if self.states[spec.obj] not in spec.from_states:
             obj = self.scenario.objects[spec.obj]
             raise InfeasibleActionError(
                 f"action {spec.name!r} is not feasible with {obj.name} {obj.states[self.states[spec.obj]]!r}")
-        self.activity = Activity(spec, self.t, "timed", self.t + spec.duration_s)
+        v = spec.variation
+        if not v.any:
+            self.activity = Activity(spec, self.t, "timed", self.t + spec.duration_s)
+        else:                                # this run's own: drawn in the same order every run
+            rng = self._action_rngs[action]
+            fails = v.failure_probability > 0 and float(rng.random()) < v.failure_probability
+            factor = duration_factor(rng, v) if v.spread > 0 else 1.0
+            rate_factor = spread_factor(rng, v.rate_spread) if v.rate_spread > 0 else 1.0
+            timed = spec.duration_s * factor
+            if fails and v.failure_s is not None:
+                timed = v.failure_s                  # how long until its failure shows
+            self.activity = Activity(spec, self.t, "timed", self.t + timed, fails=fails,
+                                     rate_factor=rate_factor)
         self.log = []
-        self._apply(spec.collateral)
+        self._keep_from = self.t - 2.0 * self._longest_period
+        if self.activity.fails:              # nothing of it happens: only its time and rates
+            self._schedule_events()
+        else:
+            self._apply(spec.collateral)
         return self.activity
 
     def cancel(self, reason: str) -> None:
@@ -184,7 +293,8 @@ class World:
 
     def level_rates(self) -> list[float]:
         act = self.activity
-        override = act.action.level_rates if isinstance(act, Activity) and act.stage == "timed" else ()
+        timed = isinstance(act, Activity) and act.stage == "timed"
+        override = act.action.level_rates if timed else ()   # type: ignore[union-attr]
         rates = []
         for i, lv in enumerate(self._levels):
             rate = lv.default_rate_per_s
@@ -194,9 +304,11 @@ class World:
                     break
             for li, r in override:
                 if li == i:
-                    rate = r
+                    rate = r * act.rate_factor               # type: ignore[union-attr]
             if i in self.level_rate_fault and rate > 0:
                 rate = self.level_rate_fault[i]
+            if rate < 0 and self.capacity[i] != 1.0:
+                rate /= self.capacity[i]                 # a faded battery drains faster
             rates.append(rate)
         return rates
 
@@ -226,10 +338,17 @@ class World:
                 h = min(h, (levels[i] - lv.minimum) / -r)
             elif r > 0 and levels[i] < lv.maximum:
                 h = min(h, (lv.maximum - levels[i]) / r)
+        if self._drift:
+            h = min(h, self._drift[0].at_s - t)
         if isinstance(act, Activity) and act.stage == "until" and act.action.until is not None:
             tgt = act.action.until
             r = rates[tgt.level]
-            if r > 0:
+            if tgt.level in self.gauges:
+                due = self._first_reading_at_least(tgt.level, tgt.at_least, r, h)
+                if due == INF and h == INF:
+                    return h, True, rates, []
+                h = min(h, due)
+            elif r > 0:
                 h = min(h, (tgt.at_least - levels[tgt.level]) / r)
             elif h == INF:
                 return h, True, rates, []
@@ -255,16 +374,75 @@ class World:
         t = self.t
         levels = self.levels
         w0 = self.wellbeing_now()
+        if self.gauges:
+            self._remember_piece(t, rates)
+        before = list(levels) if self._fading else levels
         for i, lv in enumerate(self._levels):
             levels[i] = min(max(levels[i] + rates[i] * h, lv.minimum), lv.maximum)
+        if self._fading:
+            for i, lv in enumerate(self._levels):
+                if lv.fade_per_cycle > 0 and rates[i] > 0 and before[i] < lv.maximum <= levels[i]:
+                    self.cycles[i] += 1                  # refilled: one more cycle
+                    self.capacity[i] *= 1.0 - lv.fade_per_cycle
         self.drives.grow(growth, h)
         self.t = t + h
         self.metrics.add_piece(w0, self.wellbeing_now(), h, self.wellbeing.secure)
         self._breakpoint()
 
+    def _remember_piece(self, t: float, rates: list[float]) -> None:
+        trace = self._trace
+        trace.append((t, tuple(self.levels), tuple(rates)))
+        if len(trace) > 64:                      # keep what a reading or an action's readings need
+            keep = min(self._keep_from, t - 2.0 * self._longest_period)
+            drop = 0
+            while drop < len(trace) - 1 and trace[drop + 1][0] <= keep:
+                drop += 1
+            del trace[:drop]
+
+    def _first_reading_at_least(self, level: int, target: float, rate: float, h: float) -> float:
+        """Time from now to the first gauge sample after now that reads at least ``target``,
+        if within ``h`` (inf otherwise), the level moving at ``rate`` meanwhile.
+
+        The samples scanned are remembered for the level's course (the line it moves on):
+        the next piece of the same charge goes on from where this scan stopped."""
+        g, lv = self.gauges[level], self._levels[level]
+        t, x = self.t, self.levels[level]
+        line = (level, target, rate, x - rate * t)
+        cached = self._scan
+        k = -1
+        if cached is not None and cached[0][:3] == line[:3] and abs(cached[0][3] - line[3]) <= 1e-9:
+            k, found = cached[1], cached[2]
+            if found is not None:
+                if found > t + TIME_TOLERANCE_S:
+                    return found - t
+                k += 1                               # that sample is behind us
+        return self._rescan(line, g, lv, h, k)
+
+    def _rescan(self, line: tuple[int, float, float, float], g: Gauge, lv: LevelSpec, h: float,
+                k: int = -1) -> float:
+        level, target, rate, _ = line
+        t, x = self.t, self.levels[level]
+        lowest = g.lowest_truth_reading(target)
+        if x >= lowest:
+            start = t
+        elif rate > 0 and lv.maximum >= lowest:
+            start = t + (lowest - x) / rate          # before this no sample can read it
+        else:
+            return INF
+        k = max(k, g.latest(t) + 1, g.latest(start) + 1)
+        until = t + min(h, MAX_SCAN * g.period)
+        k, found = g.first_reading_at_least(k, until, t, x, rate, target)
+        if not found:
+            self._scan = (line, k, None)             # nothing before k: go on from there
+            return INF
+        self._scan = (line, k, g.time(k))
+        return g.time(k) - t
+
     def _breakpoint(self) -> None:
         """Handle whatever happens at the current time."""
         t = self.t
+        while self._drift and t >= self._drift[0].at_s - EPS:
+            self._retune(self._drift.pop(0).numbers)
         for i, due in enumerate(self.event_due):
             if due <= t + EPS:
                 ev = self._events[i]
@@ -288,6 +466,9 @@ class World:
         assert isinstance(act, Activity)                # an Inactivity is only ever inactive
         spec = act.action
         if act.stage == "timed" and t >= act.stage_end_s - EPS:
+            if act.fails:
+                self._finish(act, FAILED, FAILED_BY_ITSELF)
+                return
             act.success_pending = spec.succeeds_if.holds(self.states)
             for branch in spec.outcomes:
                 if branch.when.holds(self.states):
@@ -299,8 +480,15 @@ class World:
                 return
             act.stage = "until"
         until = spec.until
-        if act.stage == "until" and until is not None and self.levels[until.level] >= until.at_least - EPS:
+        if act.stage == "until" and until is not None and self._read(until.level) >= until.at_least - EPS:
             self._complete(act)
+
+    def _retune(self, numbers: Scenario) -> None:
+        """A drift: from now on the world's numbers are ``numbers``' (a running action keeps
+        its own; a CD already playing ends when it was due)."""
+        self.numbers = numbers
+        self._levels = numbers.levels
+        self._events = numbers.events
 
     def _deplete(self, level: str, inactive_s: float) -> None:
         """A level ran out: the running action fails and the robot is inactive for a while."""
@@ -338,3 +526,8 @@ class World:
                     self.event_due[i] = self.t + float(self.rng.exponential(ev.mean_s))
             else:
                 self.event_due[i] = INF
+
+
+def _line(x: float, rate: float, dt: float, lo: float, hi: float) -> float:
+    """A level ``dt`` after it was ``x``, moving at ``rate`` within [lo, hi]."""
+    return min(max(x + rate * dt, lo), hi)
