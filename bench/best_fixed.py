@@ -59,10 +59,11 @@ def main() -> None:
     candidates = []
     for k in range(a.restarts):
         planner = SimPlanner(planning, np.random.SeedSequence([21, k]))
-        q = planner.values_for(planning)[0]
+        q = planner.values_for(planner.planning_world(planning))[0]
         candidates.append((f"planned on {world.name}'s numbers, seed {k}", planner, q))
     planner = SimPlanner(prior, np.random.SeedSequence([21, 0]))
-    candidates.append((f"planned on {prior.name}'s numbers", planner, planner.values_for(prior)[0]))
+    candidates.append((f"planned on {prior.name}'s numbers", planner,
+                       planner.values_for(planner.planning_world(prior))[0]))
     print(f"best fixed policy on {world.name}: secure area % in hours 6-12, {a.seeds} runs each")
     best = None
     for name, planner, q in candidates:

@@ -17,7 +17,8 @@ Each learner runs twice per seed: on the fast simulator, and over the full CAN s
 robot's drivers, object machines and skills against the emulated boards on a virtual bus,
 both stepped in lockstep on one discrete-event clock (``maggie run --lockstep``), so that
 model-based's planning never keeps the world waiting and the run is the same every time.
-Each step's secure time is counted in the hour the step started. Mean ± 95 % CI over the
+Each step's secure time is counted in the hour the step started — the world's own (over CAN:
+the emulated world's, what its levels truly were, not what the boards read). Mean ± 95 % CI over the
 seeds; the last column pools hours 2-12 (each seed's mean over them, then the CI over
 seeds), the span the learners are held to against the fixed plan. ``--plot`` draws the
 curves; ``--jobs`` runs seeds in parallel (the results do not depend on it).
@@ -46,6 +47,7 @@ from maggie_hw.decision.observation import Experience
 from maggie_hw.decision.policies import Policy
 from maggie_hw.lab.session import robot_on_bus
 from maggie_hw.lab.virtual import open_virtual_lab
+from maggie_hw.loop.metrics import PhaseMetrics
 from maggie_hw.loop.protocol import PolicyFactory, run_protocol
 from maggie_hw.loop.stats import mean_ci95
 from maggie_hw.planning.planner import SimPlanner, planned_over, try_plan
@@ -90,7 +92,7 @@ def fixed_plan(world: Scenario, path: Path, restarts: int = 4, runs: int = 10) -
     best: tuple[float, Plan] | None = None
     for k in range(restarts):
         planner = SimPlanner(planning, np.random.SeedSequence([21, k]))
-        plan = planner.values_for(planning)[0]
+        plan = planner.values_for(planner.planning_world(planning))[0]
         held = try_plan(planning, planner.abstraction, plan, HOURS, picks)
         if best is None or held > best[0]:
             best = (held, plan)
@@ -105,12 +107,21 @@ def per_hour(job: tuple) -> list[float]:
     secure = np.zeros(HOURS)
     length = np.zeros(HOURS)
 
+    truth = None                     # over CAN: the emulated world's own metrics, not the robot's
+
     def on_step(step) -> None:
+        nonlocal last
         h = int(step.before.time_s // 3600)
+        if truth is not None:
+            now = truth()
+            gained, last = now.secure_s - last.secure_s, now
+        else:
+            gained = step.info["secure_s"]
         if h < HOURS:
-            secure[h] += step.info["secure_s"]
+            secure[h] += gained
             length[h] += step.info["duration_s"]
 
+    last = PhaseMetrics()
     if policy == "fixed":
         run_protocol(world, fixed_policy(initial), seed, SimEnv(world), on_step=on_step)
     elif stack == "sim":
@@ -120,6 +131,8 @@ def per_hour(job: tuple) -> list[float]:
         with contextlib.ExitStack() as es:
             lab = es.enter_context(open_virtual_lab(world, clock, seed))
             env = es.enter_context(robot_on_bus(world, lab.robot_bus, clock))
+            truth = lab.hardware.truth
+            last = truth()
             run_protocol(world, policy_factory(policy, initial), seed, env, prior=prior, on_step=on_step)
     return list(secure / np.maximum(length, 1e-9))
 

@@ -9,10 +9,14 @@ an event, or at the latest 1 µs of bus time after it, when it looks again by it
 
 import pytest
 
+from maggie_hw.loop.outcomes import INFRASTRUCTURE
 from maggie_hw.loop.protocol import run_protocol
-from maggie_hw.planning.policies import simulate
+from maggie_hw.loop.step import take_step
+from maggie_hw.planning.policies import policy_factory, simulate
 from maggie_hw.protocol import load_database
 from maggie_hw.robot.env import INACTIVE, SUPERVISION_SLACK_S
+from maggie_hw.scenario import load_scenario, parse_scenario
+from maggie_hw.sim.world import FAILED_BY_ITSELF
 
 from conftest import lab_variant, manual_lab
 
@@ -74,6 +78,75 @@ def test_can_stack_and_simulator_make_the_same_decisions(lab, variant, policy, s
     if variant == "low battery":
         assert sim.phases["explore"].depletions == 1
         assert any(s.reason == "battery depleted" for s in can_steps)
+
+
+# -- the same robot in a world that is not exact ----------------------------------------------
+def real_lab_variant(*replacements):
+    from importlib import resources
+    text = (resources.files("maggie_hw") / "scenarios" / "lab_real.toml").read_text()
+    for old, new in replacements:
+        assert old in text, old
+        text = text.replace(old, new)
+    return parse_scenario(text, "<lab_real variant>")
+
+
+@pytest.mark.parametrize("variant, policy, seed", [
+    ("lab_real", "oql", 21),          # a play, a charge, a stop and a play more fail by themselves
+    ("lab_real", "oql", 23),          # a navigation, two stops, a play
+    ("low battery", "oql", 1),        # a depletion through a noisy gauge: seen by the cut-off
+    ("lab_real", "model-based", 0),   # estimates from the very same readings, the same plans
+])
+def test_in_the_real_lab_the_can_stack_and_the_simulator_are_the_same_robot(variant, policy, seed):
+    """The world renders its imperfections once for both paths: the same runs vary and fail,
+    the gauge reads the same samples at the same instants, and the robot over CAN makes the
+    same decisions, reads the same readings during every skill, and lives the same times."""
+    world = load_scenario("lab_real") if variant == "lab_real" else real_lab_variant(
+        ("rate_per_minute = -1.5", "rate_per_minute = -6.0"), ("initial = 100.0", "initial = 5.0"))
+    hours = {"explore": 0.5, "exploit": 0.5 if variant == "lab_real" else 0.0}
+    chosen = policy_factory(policy) if policy == "model-based" else policy
+    sim_steps, can_steps = [], []
+    simulate(world, policy, seed, hours=hours, on_step=sim_steps.append)
+    with manual_lab(world, seed, scale=100.0) as (env, hw):
+        run_protocol(world, chosen, seed, env, hours=hours, on_step=can_steps.append)
+    assert len(can_steps) == len(sim_steps) >= 10
+    for s, c in zip(sim_steps, can_steps):
+        assert (c.decision.action, c.status) == (s.decision.action, s.status)
+        assert c.after.states == s.after.states
+        assert c.after.time_s == pytest.approx(s.after.time_s, abs=1e-6)
+        assert c.after.levels == pytest.approx(s.after.levels, abs=1e-9)        # the same reading
+        assert c.after.drives == pytest.approx(s.after.drives, abs=1e-9)
+        cr, sr = c.info["readings"], s.info["readings"]
+        assert [r[2] for r in cr] == pytest.approx([r[2] for r in sr], abs=1e-9)
+        assert [r[1] for r in cr] == pytest.approx([r[1] for r in sr], abs=1e-6)
+    imperfect = {world.actions[s.decision.action].name for s in sim_steps if s.reason == FAILED_BY_ITSELF}
+    if variant == "lab_real" and policy == "oql":
+        assert len(imperfect) >= 2                         # the seeds were chosen for it
+    if variant == "low battery":
+        assert any(s.info.get("depleted") for s in sim_steps)
+        assert sum(bool(c.info.get("depleted")) for c in can_steps) == \
+            sum(bool(s.info.get("depleted")) for s in sim_steps)
+
+
+def test_a_failure_of_the_robots_own_board_is_no_experience_of_the_world(lab):
+    """A skill that failed because a board did not answer is the robot's own failure, not the
+    world's: the step says so, and no policy learns from it (DESIGN §6)."""
+    from maggie_hw.decision.agent import Agent
+    from maggie_hw.loop.protocol import seeds_for
+
+    class Forced:                                   # the robot's stack, asked for one move
+        def __init__(self, env):
+            self.env = env
+
+        def step(self, action):
+            return self.env.step(lab.action_index("go_to_player"))
+
+    with manual_lab(lab, seed=1) as (env, hw):
+        hw.silence("BASE")
+        agent = Agent(lab, "oql", seeds_for(1)[1])
+        step = take_step(Forced(env), agent, env.observation())
+    assert (step.status, step.reason) == ("failed", "no acknowledgement")
+    assert step.info[INFRASTRUCTURE] is True
+    assert step.update is None and agent.updates == 0
 
 
 # -- skills and their failures -----------------------------------------------------------------

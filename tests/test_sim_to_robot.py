@@ -106,6 +106,31 @@ def test_a_schema_1_log_is_upgraded_in_place_and_its_old_rows_are_skipped(field_
     assert "no step with level readings" in capsys.readouterr().err
 
 
+def test_a_log_keeps_what_the_gauge_read_and_calibrate_reads_it_back(tmp_path):
+    """Schema 3: each step's readings (as offsets from its start) and whether it was
+    experience of the world; the records calibrate rebuilds are the ones the learner had."""
+    from maggie_hw.decision.observation import kept_readings
+    from maggie_hw.loop.outcomes import learned_from
+    from maggie_hw.service.calibrate import read_log
+    from maggie_hw.service.learned import experience_entry, experience_from
+
+    log = tmp_path / "real.sqlite"
+    assert main(["simulate", "--scenario", "lab_real", "--prior", "lab", "--policy", "random", "--seeds", "1",
+                 "--explore-hours", "1", "--exploit-hours", "0", "--decision-log", str(log), "--quiet"]) == 0
+    world, lab = load_scenario("lab_real"), load_scenario("lab")
+    steps = []
+    simulate(world, "random", 0, hours={"explore": 1.0, "exploit": 0.0}, prior=lab, on_step=steps.append)
+    learned = [s for s in steps if learned_from(s.info)]
+    records = read_log(log, lab)
+    assert len(records) == len(learned) > 50
+    for k, (r, s) in enumerate(zip(records, learned)):
+        want = kept_readings(s.info["readings"])
+        assert [(li, y) for li, _, y in r.readings] == [(li, y) for li, _, y in want]
+        assert [t for _, t, _ in r.readings] == pytest.approx([t for _, t, _ in want], abs=1e-9)
+        assert r.follows == (k > 0)                 # the random policy never has a step rejected here
+        assert experience_from(json.loads(json.dumps(experience_entry(r)))) == r     # as the journal keeps it
+
+
 def test_decision_log_records_one_run_only(tmp_path, capsys):
     path = tmp_path / "d.sqlite"
     assert main(["simulate", "--seeds", "2", "--decision-log", str(path), "--quiet"]) == 2

@@ -44,7 +44,12 @@ def open_virtual_lab(scenario: Scenario, clock: Clock, seed: int, wiring: Wiring
     robot_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=receive_own_messages)
     world_seed, _ = seeds_for(seed)
     world = World(scenario, np.random.default_rng(world_seed))
-    hardware = LabHardware(bus, Codec(), clock, world, wiring)
+    try:
+        hardware = LabHardware(bus, Codec(), clock, world, wiring)
+    except BaseException:                     # a world the boards cannot render, say
+        robot_bus.shutdown()
+        bus.shutdown()
+        raise
     notifier = clock.notifier(bus, [hardware.listener])
     hardware.start_hardware()
     try:

@@ -57,7 +57,7 @@ EPS = 1e-6
 # an estimate on [since, until): (value, standard error, count), or None where nothing shows it
 Summary = Callable[[float, float], "tuple[float, float, int] | None"]
 MIN_CHANGE_SAMPLES = 5          # measurements each side before a noisy number is tested for change
-NOTICEABLE_NOISE = 1e-3         # x the level's span: a reading noise worth planning with
+NOTICEABLE_NOISE = 1e-6         # x the level's span: a reading noise that is there at all
 NOTICEABLE_SPREAD = 0.01        # a coefficient of variation worth planning with
 
 
@@ -424,8 +424,8 @@ class Estimator:
                         "the readings' error about the fitted course")
 
     def _reading(self, li: int, noise: Estimate) -> Reading | None:
-        """How the planner's world reads level ``li``: the prior's gauge with the noise as
-        measured, or one of the period seen, or (the noise negligible) the level exactly."""
+        """How the world reads level ``li``, as measured: the prior's gauge with the noise
+        found, or one of the period seen, or (no noise at all) the level exactly."""
         lv = self.prior.levels[li]
         if noise.value <= NOTICEABLE_NOISE * (lv.maximum - lv.minimum):
             return None if lv.reading is None else replace(lv.reading, noise=0.0)

@@ -423,11 +423,7 @@ def _fit(segs: Sequence[Segment], track: LevelTrack, strength: float) -> _Solved
     n = len(z)
     dof = max(n - len(shown) - np.unique(rows.seg[free]).size, 1)
     model = inv * sigma ** 2
-    scores = np.zeros((nseg, len(shown)))
-    np.add.at(scores, group, xs * resid[:, None])
-    used_segs = max(np.unique(group).size, 1)
-    meat = scores.T @ scores * (used_segs / max(used_segs - 1, 1))
-    clustered = inv @ meat @ inv
+    clustered = _jackknife(xs, z, group, nseg, post, lam @ b[shown])
     rates: dict[int, RateFit] = {}
     for k, col in enumerate(shown):
         var = float(model[k, k])
@@ -439,6 +435,29 @@ def _fit(segs: Sequence[Segment], track: LevelTrack, strength: float) -> _Solved
         rates[int(col)] = RateFit(v, float(measured[col]), se, (v - h, v + h), int(count[k]))
     noise_ci = _noise_interval(y - course, used, rows.seg, sigma)
     return _Solved(rates, sigma, noise_ci, int(used.sum()))
+
+
+def _jackknife(x: np.ndarray, z: np.ndarray, group: np.ndarray, nseg: int, post: np.ndarray,
+               prior_rhs: np.ndarray) -> np.ndarray:
+    """The covariance of the rates by leaving out one segment at a time (the jackknife over
+    segments): unlike the sandwich it is not fooled when a few long segments — one charge
+    from empty — carry most of a rate's information, or when a drain that differs from run
+    to run makes a segment's readings move together."""
+    k = x.shape[1]
+    present = np.unique(group)
+    if len(present) < 2 or k == 0:
+        return np.zeros((k, k))
+    parts = np.zeros((nseg, k, k))
+    np.add.at(parts, group, x[:, :, None] * x[:, None, :])
+    rhs = np.zeros((nseg, k))
+    np.add.at(rhs, group, x * z[:, None])
+    total = x.T @ z + prior_rhs
+    left = post[None, :, :] - parts[present]
+    left += np.eye(k)[None] * 1e-12 * max(float(np.abs(post).max()), 1e-300)
+    loo = np.linalg.solve(left, (total[None, :] - rhs[present])[:, :, None])[:, :, 0]
+    dev = loo - loo.mean(axis=0)
+    s = len(present)
+    return (s - 1) / s * dev.T @ dev
 
 
 def _course(rows: _Rows, b: np.ndarray, c: np.ndarray, hi: float) -> tuple[np.ndarray, np.ndarray]:

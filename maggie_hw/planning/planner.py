@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -194,12 +195,22 @@ class SimPlanner:
                 and not moved(values, self._planned_on, self.settings.replan_tolerance):
             self.seconds += time.perf_counter() - start
             return previous
-        plan, secure = self.values_for(restrict(estimates.scenario, self.planned_objects), previous)
+        plan, secure = self.values_for(self.planning_world(estimates.scenario), previous)
         self.seconds += time.perf_counter() - start
         self._planned_on = values
         self.plans += 1
         plan.version, plan.made_at, plan.notes = self.plans, len(experience), {"checked_secure": secure}
         return plan
+
+    def planning_world(self, estimated: Scenario) -> Scenario:
+        """The world a plan is made in: the estimated one, its relevant objects only, and its
+        levels read exactly where a gauge's noise is under a tenth of a planning bin (there it
+        changes no decision, and reading every sample would cost the planner dearly)."""
+        bins = self.settings.level_bins
+        levels = tuple(replace(lv, reading=None) if lv.reading is not None and
+                       lv.reading.noise < (lv.maximum - lv.minimum) / bins / 10 else lv
+                       for lv in estimated.levels)
+        return restrict(replace(estimated, levels=levels), self.planned_objects)
 
     def values_for(self, scenario: Scenario, previous: Plan | None = None) -> tuple[Plan, float]:
         """The best plan found for ``scenario`` (this planner's world: the relevant objects

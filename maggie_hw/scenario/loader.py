@@ -472,7 +472,8 @@ class _Builder(TomlChecker):
                                                          minimum=0.0, maximum=0.99),
                          rate_spread=self.number(v, "rate_spread", key, default=0.0, minimum=0.0,
                                                  maximum=2.0),
-                         failure_s=self.number(v, "failure_s", key, minimum=0.0) if "failure_s" in v else None)
+                         failure_s=self.number(v, "failure_s", key, minimum=0.0)
+                         if "failure_s" in v else None)
 
     def stimuli(self, items: Any, motivations: list[str]) -> list[StimulusSpec]:
         if not isinstance(items, list):

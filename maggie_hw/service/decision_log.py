@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from maggie_hw.decision.motivation import MotivationModel
+from maggie_hw.decision.observation import kept_readings
 from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
 from maggie_hw.loop.outcomes import INFRASTRUCTURE
@@ -111,7 +112,8 @@ class StepRows:
             "wellbeing": wb.value(obs.drives), "wellbeing_after": wb.value(after.drives),
             "wb_integral": info["wb_integral"], "secure_s": info["secure_s"],
             "depleted": int(bool(info.get("depleted"))),
-            "readings": [[s.levels[li].name, tr - obs.time_s, y] for li, tr, y in info.get("readings", ())],
+            "readings": [[s.levels[li].name, tr - obs.time_s, y]          # those the learner kept
+                         for li, tr, y in kept_readings(info.get("readings", ()))],
             "world": int(not info.get(INFRASTRUCTURE, False)),
             "update_index": None, "q_object": None, "q_inner": None, "q_state": None, "q_after": None,
         }

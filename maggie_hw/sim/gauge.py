@@ -99,14 +99,19 @@ class Gauge:
     # -- when ---------------------------------------------------------------------------
     def time(self, k: int) -> float:
         """When sample ``k`` is taken."""
-        return self._block(k // BLOCK)[0][k % BLOCK]
+        b, i = divmod(k, BLOCK)
+        got = self._blocks.get(b)
+        return (got if got is not None else self._block(b))[0][i]
 
     def latest(self, t: float) -> int:
-        """The last sample taken at or before ``t`` (sample 0 is at the start)."""
-        k = max(int(math.floor(t / self.period)), 0)
-        while k > 0 and self.time(k) > t + TIME_TOLERANCE_S:
+        """The last sample taken at or before ``t`` (sample 0 is at the start): sample k is
+        taken in [k, k + 1) periods, so it is the one of t's period or the one before."""
+        k = max(int(t / self.period), 0)
+        limit = t + TIME_TOLERANCE_S
+        time = self.time
+        while k > 0 and time(k) > limit:
             k -= 1
-        while self.time(k + 1) <= t + TIME_TOLERANCE_S:
+        while time(k + 1) <= limit:
             k += 1
         return k
 
@@ -122,7 +127,9 @@ class Gauge:
     # -- what -----------------------------------------------------------------------------
     def deviate(self, k: int) -> float:
         """Sample ``k``'s standard normal error (|z| <= Z_MAX)."""
-        return self._block(k // BLOCK)[1][k % BLOCK]
+        b, i = divmod(k, BLOCK)
+        got = self._blocks.get(b)
+        return (got if got is not None else self._block(b))[1][i]
 
     def reading(self, k: int, truth: float) -> float:
         """What sample ``k`` reads when the level truly is ``truth``."""

@@ -39,6 +39,7 @@ import numpy as np
 
 from maggie_hw.clock import Clock, PeriodicTask, Ticker
 from maggie_hw.errors import ConfigError, InfeasibleActionError
+from maggie_hw.loop.metrics import PhaseMetrics
 from maggie_hw.loop.outcomes import FAILED
 from maggie_hw.protocol import Codec, FrameRejected
 from maggie_hw.scenario.model import Scenario
@@ -210,6 +211,13 @@ class LabHardware:
             elif name == "IR_Send" and not {"IR"} & (self.faults.silent | self.faults.deaf):
                 self._ir_command(values)
                 self.wake()
+
+    def truth(self) -> PhaseMetrics:
+        """The world's own metrics so far (its truth: the levels themselves, not what the
+        boards read), caught up to the clock's time."""
+        with self.lock:
+            self._catch_up(self.clock.now())
+            return self.world.metrics.mark()
 
     def wake(self) -> None:
         """The world may have changed (a command, an injected fault, a test's hand): step
