@@ -131,8 +131,15 @@ def test_the_estimator_recovers_another_labs_numbers(lab):
 
 
 def test_estimates_move_only_past_the_tolerance():
-    assert not moved({"a": 100.0, "b": -2.0}, {"a": 95.0, "b": -2.1}, 0.1)
-    assert moved({"a": 100.0}, {"a": 80.0}, 0.1) and moved({"a": 1.0}, {}, 0.1)
+    assert not moved({"a": (100.0, None), "b": (-2.0, None)}, {"a": (95.0, None), "b": (-2.1, None)}, 0.1)
+    assert moved({"a": (100.0, None)}, {"a": (80.0, None)}, 0.1) and moved({"a": (1.0, None)}, {}, 0.1)
+    # beyond the tolerance, but within the interval the old estimate had: not moved
+    assert not moved({"a": (100.0, None)}, {"a": (80.0, (50.0, 110.0))}, 0.1)
+    assert moved({"a": (100.0, None)}, {"a": (80.0, (70.0, 90.0))}, 0.1)
+    # a probability from 0 to 0.005 is not a change a plan notices; to 0.05 it is
+    key = "x.variation.failure_probability"
+    assert not moved({key: (0.005, None)}, {key: (0.0, None)}, 0.1)
+    assert moved({key: (0.05, None)}, {key: (0.0, None)}, 0.1)
 
 
 # -- the planning state and the planner ----------------------------------------------------------

@@ -42,8 +42,10 @@ soon as an estimate moves.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -59,6 +61,7 @@ Summary = Callable[[float, float], "tuple[float, float, int] | None"]
 MIN_CHANGE_SAMPLES = 5          # measurements each side before a noisy number is tested for change
 NOTICEABLE_NOISE = 1e-6         # x the level's span: a reading noise that is there at all
 NOTICEABLE_SPREAD = 0.01        # a coefficient of variation worth planning with
+GAPS_KEPT = 2000                # the latest times between readings: the gauge's period, as seen
 
 
 @dataclass(frozen=True)
@@ -88,6 +91,7 @@ class Change:
 class Estimates:
     items: list[Estimate]
     scenario: Scenario               # the prior with every estimated number put in
+    draw: Callable[[np.random.Generator], Scenario] | None = None   # ... or drawn from its interval
 
     def by_key(self) -> dict[str, Estimate]:
         return {e.key: e for e in self.items}
@@ -154,7 +158,7 @@ class Estimator:
         self._hits: dict[int, list[tuple[float, float]]] = {}
         self._misses: dict[int, list[tuple[float, float]]] = {}
         self._tracks = [LevelTrack(prior, i) for i in range(len(prior.levels))]
-        self._gaps: dict[int, list[float]] = {}                  # level -> time between readings
+        self._gaps: dict[int, deque[float]] = {}                 # level -> time between readings
         self.since: dict[str, float] = {}                        # number -> forgotten before
         self.changes: list[Change] = []                          # the changes seen, in order
 
@@ -188,7 +192,8 @@ class Estimator:
                 timed = self._longest_timed_part(a)
             track.add(e, during, timed)
             times = sorted(t for lv, t, _ in e.readings if lv == li)
-            self._gaps.setdefault(li, []).extend(b - c for b, c in zip(times[1:], times) if b > c)
+            self._gaps.setdefault(li, deque(maxlen=GAPS_KEPT)).extend(
+                b - c for b, c in zip(times[1:], times) if b > c)
         if dt <= 0 or e.depleted:
             return
         by_itself = self._failed_by_itself(a, e)
@@ -312,12 +317,14 @@ class Estimator:
         satisfaction: dict[int, float] = {}
         event_means: dict[int, float] = {}
         fits: dict[int, LevelFit] = {}
+        placed: list[tuple[Estimate, dict[Any, Any], Any, float]] = []    # each number, where it goes
         for li, lv in enumerate(s.levels):
             fits[li] = fit = self._level(li)
             base = f"levels.{lv.name}"
             est = self._rate(f"{base}.rate_per_minute", lv.default_rate_per_s, fit, ("default",))
             items.append(est)
             level_default[li] = est.value / 60.0
+            placed.append((est, level_default, li, 1 / 60.0))
             for ri, rule in enumerate(lv.rates):
                 key = f"{base}.rates[{ri}].rate_per_minute"
                 if ("rule", ri) not in fit.rates and self._slopes(li, ri):
@@ -326,6 +333,7 @@ class Estimator:
                     est = self._rate(key, rule.rate_per_s, fit, ("rule", ri))
                 items.append(est)
                 level_rules[(li, ri)] = est.value / 60.0
+                placed.append((est, level_rules, (li, ri), 1 / 60.0))
             items.append(self._noise(li, fit))
             readings[li] = self._reading(li, items[-1])
         for a in s.actions:
@@ -339,6 +347,7 @@ class Estimator:
                 est = self._rate(f"{akey}.level_rates.{s.levels[li].name}", r, fits[li], ("action", a.index))
                 items.append(est)
                 action_rates[(a.index, li)] = est.value / 60.0
+                placed.append((est, action_rates, (a.index, li), 1 / 60.0))
         for a in s.actions:
             akey = f"objects.{s.objects[a.obj].name}.actions.{a.name}"
             if a.until is None:
@@ -349,6 +358,7 @@ class Estimator:
                                  "the timed part: total length less the rest at the level's rate")
             items.append(est)
             durations[a.index] = est.value
+            placed.append((est, durations, a.index, 1.0))
             variation[a.index] = self._variation(a, akey, items, fits)
         for di, d in enumerate(s.drives):
             if d.sensed is not None:
@@ -357,10 +367,12 @@ class Estimator:
             sat = self._mean(f"{dkey}.saturation", "", d.saturation, self._plateau.get(di, []))
             items.append(sat)
             saturation[di] = sat.value
+            placed.append((sat, saturation, di, 1.0))
             grow = [(t, dx, dt) for t, dx, dt, d1 in self._growth.get(di, []) if d1 < sat.value - 1e-6]
             est = self._growth_rate(f"{dkey}.growth_per_minute", d.growth_per_s, grow)
             items.append(est)
             growth[di] = est.value / 60.0
+            placed.append((est, growth, di, 1 / 60.0))
             if d.satisfaction_s > 0 or any(di in a.satisfies for a in s.actions):
                 g = growth[di]
                 samples = [(t, elapsed - v / g) for t, elapsed, v in self._episodes.get(di, [])
@@ -368,14 +380,28 @@ class Estimator:
                 est = self._mean(f"{dkey}.satisfaction_s", "s", d.satisfaction_s, samples)
                 items.append(est)
                 satisfaction[di] = est.value
+                placed.append((est, satisfaction, di, 1.0))
         for ei, ev in enumerate(s.events):
             est = self._event(f"events[{ei}].mean_s", ev.mean_s, self._hits.get(ei, []),
                               self._misses.get(ei, []))
             items.append(est)
             event_means[ei] = est.value
-        return Estimates(items, self._scenario(durations, variation, action_rates, level_default,
-                                               level_rules, readings, growth, saturation,
-                                               satisfaction, event_means))
+            placed.append((est, event_means, ei, 1.0))
+        tables = (durations, variation, action_rates, level_default, level_rules, readings, growth,
+                  saturation, satisfaction, event_means)
+
+        def draw(rng: np.random.Generator) -> Scenario:
+            """A world whose numbers are drawn from their intervals (normal, sd a quarter of
+            the interval's width, of the same sign), the variation as estimated."""
+            copies: dict[int, dict[Any, Any]] = {id(d): dict(d) for d in tables}
+            for est, table, key, scale in placed:
+                if est.ci is None:
+                    continue
+                sd = (est.ci[1] - est.ci[0]) / (2 * 1.96)
+                x = float(rng.normal(est.value, sd)) if sd > 0 else est.value
+                copies[id(table)][key] = (x if x * est.value > 0 else est.value * 1e-3) * scale
+            return self._scenario(*(copies[id(d)] for d in tables))
+        return Estimates(items, self._scenario(*tables), draw)
 
     # -- levels -----------------------------------------------------------------------------
     def _level(self, li: int) -> LevelFit:
@@ -431,7 +457,7 @@ class Estimator:
             return None if lv.reading is None else replace(lv.reading, noise=0.0)
         if lv.reading is not None:
             return replace(lv.reading, noise=noise.value)
-        gaps = self._gaps.get(li, [])
+        gaps: Sequence[float] = self._gaps.get(li, ())
         period = float(np.median(gaps)) if gaps else Reading.period_s
         return Reading(noise=noise.value, resolution=0.0, period_s=max(period, 0.05))
 

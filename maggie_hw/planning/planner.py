@@ -180,7 +180,7 @@ class SimPlanner:
         self.estimator = Estimator(prior)
         self.seed = seed
         self.estimates: Estimates | None = None
-        self._planned_on: dict[str, float] | None = None
+        self._planned_on: dict[str, tuple[float, tuple[float, float] | None]] | None = None
         self.plans = 0
         self.seconds = 0.0              # wall time spent estimating and planning, for the benchmark
 
@@ -190,12 +190,17 @@ class SimPlanner:
             self.estimator.add(record)
         estimates = self.estimator.estimates()
         self.estimates = estimates
-        values = estimates.values()
+        values = {e.key: (e.value, e.ci) for e in estimates.items}
         if previous is not None and self._planned_on is not None \
                 and not moved(values, self._planned_on, self.settings.replan_tolerance):
             self.seconds += time.perf_counter() - start
             return previous
-        plan, secure = self.values_for(self.planning_world(estimates.scenario), previous)
+        worlds = None
+        if self.settings.plan_worlds > 1 and estimates.draw is not None:
+            # worlds whose numbers are drawn from their intervals: a plan that holds in all
+            draws = np.random.default_rng([*self.seed.generate_state(2), 11, self.plans])
+            worlds = [self.planning_world(estimates.draw(draws)) for _ in range(self.settings.plan_worlds)]
+        plan, secure = self.values_for(self.planning_world(estimates.scenario), previous, worlds)
         self.seconds += time.perf_counter() - start
         self._planned_on = values
         self.plans += 1
@@ -212,26 +217,38 @@ class SimPlanner:
                        for lv in estimated.levels)
         return restrict(replace(estimated, levels=levels), self.planned_objects)
 
-    def values_for(self, scenario: Scenario, previous: Plan | None = None) -> tuple[Plan, float]:
+    def values_for(self, scenario: Scenario, previous: Plan | None = None,
+                   worlds: Sequence[Scenario] | None = None) -> tuple[Plan, float]:
         """The best plan found for ``scenario`` (this planner's world: the relevant objects
         only), and the secure fraction it held when tried (seeded by this planner's seed and
-        its plan count). ``previous`` competes too."""
+        its plan count). ``previous`` competes too. With ``worlds`` (the same structure, other
+        numbers: drawn from the estimates' intervals) each round samples the next of them,
+        and a plan is tried once in each: the one that holds best across them is kept."""
         st = self.settings
         state = self.seed.generate_state(2)
         rng = np.random.default_rng([*state, self.plans])
         checks = [np.random.SeedSequence([*state, 7, k]) for k in range(st.plan_check_runs)]
         na = len(scenario.actions)
+        if worlds:
+            tried = [(w, [np.random.SeedSequence([*state, 7, k])]) for k, w in enumerate(worlds)]
+        else:
+            tried = [(scenario, checks)]
+
+        def held(plan: Plan) -> float:
+            return sum(try_plan(w, self.abstraction, plan, st.plan_check_hours, seeds)
+                       for w, seeds in tried) / len(tried)
+
         best: Plan | None = None
         best_secure = -1.0
         if previous is not None:
-            best, best_secure = previous, try_plan(scenario, self.abstraction, previous,
-                                                   st.plan_check_hours, checks)
+            best, best_secure = previous, held(previous)
         recent: list[Samples] = []
         behaviour: Plan | None = None
         registry = Registry()
         decisions = max(st.plan_decisions, st.plan_decisions_per_action * na)
-        for _ in range(st.plan_rounds):
-            recent = [*recent[-1:], sample(scenario, self.abstraction, rng, decisions, behaviour,
+        for turn in range(st.plan_rounds):
+            world = worlds[turn % len(worlds)] if worlds else scenario
+            recent = [*recent[-1:], sample(world, self.abstraction, rng, decisions, behaviour,
                                            1.0 if behaviour is None else st.plan_epsilon,
                                            st.wellbeing_weight, registry)]
             if len(registry.keys) > MAX_REACHED_STATES:
@@ -246,7 +263,7 @@ class SimPlanner:
             round_best, round_secure = None, -1.0
             for half_life in st.half_lives_h:
                 plan = Plan(solve(ranked, len(rank), na, half_life * 3600.0), index)
-                secure = try_plan(scenario, self.abstraction, plan, st.plan_check_hours, checks)
+                secure = held(plan)
                 if secure > round_secure:
                     round_best, round_secure = plan, secure
             behaviour = round_best
@@ -289,12 +306,20 @@ FRACTIONS = (".spread", ".failure_probability", ".rate_spread", ".reading.noise"
 FRACTION_FLOOR = 0.1
 
 
-def moved(new: dict[str, float], old: dict[str, float], tolerance: float) -> bool:
+Number = tuple[float, "tuple[float, float] | None"]      # an estimate and its 95 % interval
+
+
+def moved(new: dict[str, Number], old: dict[str, Number], tolerance: float) -> bool:
     """Whether any estimate moved by more than ``tolerance``, relative to its size (for a
-    fraction — a probability, a spread — to at least ``FRACTION_FLOOR``)."""
-    for key, value in new.items():
-        before = old.get(key)
+    fraction — a probability, a spread — to at least ``FRACTION_FLOOR``), and out of the
+    interval it had: a CD's mean seen to end three times wobbles by far more than 10 %
+    from one sighting to the next, which the plan made on it already allowed for."""
+    for key, (value, _) in new.items():
+        if key not in old:
+            return True
+        before, ci = old[key]
         floor = FRACTION_FLOOR if key.endswith(FRACTIONS) else 1e-6
-        if before is None or abs(value - before) > tolerance * max(abs(before), floor):
+        if abs(value - before) > tolerance * max(abs(before), floor) and (
+                ci is None or not ci[0] <= value <= ci[1]):
             return True
     return False
