@@ -452,7 +452,7 @@ class _StepRecorder:
         self.log = DecisionLog(path, scenario.name, policy=policy)
 
     def record(self, step) -> None:
-        self.log.record(self.rows.row(step, step.before.time_s))
+        self.log.record(self.rows.row(step, step.start.time_s))
 
     def __enter__(self) -> _StepRecorder:
         return self

@@ -149,6 +149,26 @@ def test_a_failure_of_the_robots_own_board_is_no_experience_of_the_world(lab):
     assert step.update is None and agent.updates == 0
 
 
+def test_a_step_begins_where_its_skill_began_not_where_it_was_decided(lab):
+    """Time the robot spends between deciding and starting (writing its journal, on a scaled
+    clock) is no part of the skill: its experience and its log row begin at the skill's start,
+    so the drives' growth over it is the growth per robot-second."""
+    from maggie_hw.decision.agent import Agent
+    from maggie_hw.loop.protocol import seeds_for
+    from maggie_hw.service.decision_log import StepRows
+
+    with manual_lab(lab, seed=2) as (env, hw):
+        agent = Agent(lab, "oql", seeds_for(2)[1])
+        obs = env.observation()
+        env.wait(7.0)                                    # the robot busy elsewhere
+        step = take_step(env, agent, obs)
+    assert step.start.time_s == pytest.approx(obs.time_s + 7.0, abs=1e-6)
+    row = StepRows(lab).row(step, step.start.time_s)
+    assert row["time_s"] + row["duration_s"] == pytest.approx(step.after.time_s, abs=1e-6)
+    grown = row["drives_after"]["calm"] - row["drives"]["calm"]
+    assert grown == pytest.approx(2.0 / 60 * row["duration_s"], abs=1e-9)
+
+
 # -- skills and their failures -----------------------------------------------------------------
 def test_every_frame_on_the_wire_decodes_with_the_dbc(lab):
     frames = []

@@ -130,7 +130,8 @@ class Agent:
         info = info or {}
         follows = self._learned_at == self._decisions - 1    # nothing unrecorded ran between
         self._learned_at = self._decisions
-        self.policy.observe(Experience(action, before, after, str(info.get("status", "")),
+        began = info.get("start", before)                    # the world when the skill began
+        self.policy.observe(Experience(action, began, after, str(info.get("status", "")),
                                        bool(info.get("depleted", False)),
                                        kept_readings(info.get("readings", ())), follows))
         inner = self.inner_state(before)

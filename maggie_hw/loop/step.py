@@ -33,6 +33,12 @@ class Step:
     update: LearningUpdate | None
     info: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def start(self) -> Observation:
+        """The world when the skill began (``info["start"]``): later than the decision on a
+        robot whose clock ran on while it decided and wrote its journal."""
+        return self.info.get("start", self.before)
+
 
 StepHook = Callable[[Step], None]
 

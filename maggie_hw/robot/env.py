@@ -15,8 +15,13 @@ step's ``info["depleted"]``, and no skill starts until the scenario's inactive t
 passed (a step asked for earlier waits it out and is rejected). The inactive time runs
 from the rescue — the moment the robot perceives the depletion's ``set`` transitions, in
 the lab being carried to the dock — or, if no rescue is seen, from the depletion itself.
-The battery board's reading reaches its minimum up to one resolution step before the
-battery is really empty; the rescue is what marks the real moment.
+The depletion is seen by the battery board's cut-off, not by the level: a gauge's reading
+of its minimum may be noise.
+
+Each step's ``info`` carries what the experience of it needs: ``start``, the observation
+when the skill began (on a time-scaled clock the robot's own decision and writes take robot
+time, so it is later than the one decided on), and ``readings``, every new sample of the
+gauge received while it ran, with the last one before it.
 """
 
 from __future__ import annotations
@@ -260,7 +265,7 @@ class RobotEnv:
         self.current = None
         info = {"status": run.state, "reason": run.reason, "started_s": started,
                 "ended_s": self.time_s, "effects_applied": run.effects_applied,
-                "readings": tuple(self._readings or ()), INFRASTRUCTURE: infrastructure,
+                "readings": tuple(self._readings or ()), INFRASTRUCTURE: infrastructure, "start": before,
                 **self.metrics.since(mark)}
         self._readings = None
         if self._depleted_unreported:

@@ -289,7 +289,7 @@ class Service:
                 agent.set_phase("exploit")
             # the row before the update: a crash between them leaves a row to mark, never a
             # durable update without its row
-            self._pending_rows.append(self._row(step, start_robot + obs.time_s))
+            self._pending_rows.append(self._row(step, start_robot + step.start.time_s))
             if update is not None:
                 self._pending_update = (update, agent.phase, explore_s, robot_s)
             else:

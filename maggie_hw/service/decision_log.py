@@ -93,9 +93,10 @@ class StepRows:
         self.motivation = MotivationModel(scenario)
 
     def row(self, step: Step, robot_s: float) -> dict[str, Any]:
-        """``robot_s``: the step's start (in the service, over all its lives)."""
+        """``robot_s``: the step's start (in the service, over all its lives). What it had
+        before is the world when the skill began (``step.start``), as its duration counts."""
         s = self.scenario
-        obs, after, info, decision, update = step.before, step.after, step.info, step.decision, step.update
+        obs, after, info, decision, update = step.start, step.after, step.info, step.decision, step.update
         wb = self.wellbeing
         mots = self.motivation.motivations(obs.drives, obs.states)
         row = {
