@@ -16,12 +16,17 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import shtab
 
 from maggie_hw import __version__
 from maggie_hw.decision.policies import ALL_POLICIES, MODEL_BASED
 from maggie_hw.errors import ConfigError, MaggieError
+
+if TYPE_CHECKING:
+    from maggie_hw.planning.estimate import Estimate
+    from maggie_hw.scenario import Scenario
 
 
 def _add_scenario(p: argparse.ArgumentParser) -> None:
@@ -949,10 +954,32 @@ def cmd_scenario(args: argparse.Namespace) -> int:
         print(f"  object {o.name}: states {', '.join(o.states)} (starts {o.states[o.initial]})")
         for g in o.actions:
             a = s.actions[g]
+            v = a.variation
+            varies = (f" ±{v.spread:.0%} ({v.law})" if v.spread else "") + \
+                (f", fails by itself {v.failure_probability:.1%}" if v.failure_probability else "") + \
+                (f" (shown after {v.failure_s:g} s)" if v.failure_probability and v.failure_s is not None
+                 else "") + (f", its drain ±{v.rate_spread:.0%} from run to run" if v.rate_spread else "")
             print(f"    action {a.name}: from {', '.join(o.states[x] for x in sorted(a.from_states))}, "
-                  f"{a.duration_s:g} s")
+                  f"{a.duration_s:g} s{varies}")
     print("  drives: " + ", ".join(f"{d.name} -> {s.motivations[d.motivation]}" for d in s.drives))
+    for lv in s.levels:
+        r = lv.reading
+        if r is not None:
+            print(f"  level {lv.name}: read by a gauge every {r.period_s:g} s, noise {r.noise:g}"
+                  + (f", in steps of {r.resolution:g}" if r.resolution else ""))
+        if lv.fade_per_cycle:
+            print(f"  level {lv.name}: loses {lv.fade_per_cycle:.3%} of its capacity per refill")
+    base = {e.key: e.prior for e in _numbers(s)}
+    for d in s.drift:
+        changed = [k for k, v in ((e.key, e.prior) for e in _numbers(d.numbers)) if base.get(k) != v]
+        print(f"  from hour {d.at_s / 3600:g}: {len(changed)} numbers change ({', '.join(changed)})")
     return 0
+
+
+def _numbers(s: Scenario) -> list[Estimate]:
+    """Every number of ``s`` the estimator knows, as its prior."""
+    from maggie_hw.planning.estimate import Estimator
+    return Estimator(s, 0.0).fit([]).items
 
 
 def _generate_scenario(args: argparse.Namespace) -> int:

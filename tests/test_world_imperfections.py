@@ -221,3 +221,18 @@ def test_the_bundled_real_worlds_load_and_say_what_they_are():
     assert [a.duration_s for a in numbers.actions] == [a.duration_s for a in field.actions]
     assert numbers.levels[0].default_rate_per_s == field.levels[0].default_rate_per_s
     assert numbers.events[0].mean_s == field.events[0].mean_s
+
+
+def test_maggie_scenario_says_what_a_world_adds_to_the_exact_lab(capsys):
+    from maggie_hw.cli import main
+
+    assert main(["scenario", "lab_real"]) == 0
+    out = capsys.readouterr().out
+    assert "action go_to_player: from far, 30 s ±15% (lognormal), fails by itself 2.0%, its drain ±10% " \
+           "from run to run" in out
+    assert "action play: from near_off, 5 s, fails by itself 3.0% (shown after 15 s)" in out
+    assert "level battery: read by a gauge every 1 s, noise 0.3, in steps of 0.1" in out
+    assert main(["scenario", "lab_drift"]) == 0
+    assert "from hour 24: 7 numbers change (levels.battery.rate_per_minute," in capsys.readouterr().out
+    assert main(["scenario", "lab"]) == 0
+    assert "gauge" not in capsys.readouterr().out
