@@ -48,7 +48,8 @@ def hourly(job: tuple[str, str, int, float, float]) -> tuple[list[float], list[f
     agent = result.agent
     if agent is not None and isinstance(agent.policy, ModelBasedPolicy) \
             and isinstance(agent.policy.planner, SimPlanner):
-        changes = [c.time_s / 3600 for c in agent.policy.planner.estimator.changes]
+        changes = [c.time_s / 3600 for c in agent.policy.planner.estimator.changes if c.key != "world"]
+        changes += [-c.time_s / 3600 for c in agent.policy.planner.estimator.changes if c.key == "world"]
     return list(secure / np.maximum(length, 1e-9)), changes
 
 
@@ -83,13 +84,17 @@ def main() -> None:
         pooled = mean_ci95([float(np.mean(r[2:])) for r in runs])
         print(f"| {name} | " + " | ".join(plus_minus(m, ci, 100.0, 1) for m, ci in [*cols, pooled]) + " |")
     for policy, changes in found.items():
-        if any(changes):
+        if any(changes):                    # a number's change at +t h, the world's at -t h
             after = [[t - at for t in c if t >= at] for c in changes]
+            world = [[-t - at for t in c if t < 0 and -t >= at] for c in changes]
             firsts = [min(c) for c in after if c]
+            worlds = [min(c) for c in world if c]
             print(f"{policy}: numbers found changed after the change: {np.mean([len(c) for c in after]):.1f} "
                   f"per run, the first {np.mean(firsts) * 60:.0f} min after it on average "
-                  f"({len(firsts)} of {len(after)} runs); before it: "
-                  f"{np.mean([sum(1 for t in c if t < at) for c in changes]):.2f} per run")
+                  f"({len(firsts)} of {len(after)} runs); the world as a whole "
+                  f"{np.mean(worlds) * 60:.0f} min after it ({len(worlds)} runs); "
+                  "numbers found changed before it: "
+                  f"{np.mean([sum(1 for t in c if 0 <= t < at) for c in changes]):.2f} per run")
 
 
 if __name__ == "__main__":

@@ -194,6 +194,37 @@ def test_a_change_is_found_within_the_window_and_the_old_measurements_forgotten(
     assert change.recent[0] > 60.0 and change.old[0] == pytest.approx(60.0)
 
 
+def test_numbers_changing_together_are_the_world_changing(lab):
+    """The robot is moved: dances of 60 s become 90 s and plays of 5 s become 7 s. Two
+    numbers changing within the hour is the world changing: every number forgets what came
+    before — the CD's mean too, which no test could find changed so soon."""
+    near_off, playing = (1, 1, 0), (2, 0, 0)
+    records, t, k = [], 0.0, 0
+    while t < 20_000.0 + 4_000.0:
+        moved = t >= 20_000.0
+        d, p = (90.0, 7.0) if moved else (60.0, 5.0)
+        ends = k % (4 if moved else 20) == 0          # the CD ends during this dance
+        records.append(Experience(lab.action_index("play"), obs(t, near_off, 90.0),
+                                  obs(t + p, playing, 90.0), "succeeded", False))
+        t += p
+        records.append(Experience(lab.action_index("dance"), obs(t, playing, 90.0),
+                                  obs(t + d, near_off if ends else playing, 90.0),
+                                  "failed" if ends else "succeeded", False))
+        t += d + 5.0
+        k += 1
+    est = Estimator(lab)
+    for r in records:
+        est.add(r)
+        if est.records % 20 == 0:
+            est.estimates()
+    world = [c for c in est.changes if c.key == "world"]
+    assert len(world) == 1 and 20_000.0 - 3600.0 <= world[0].since_s <= 20_000.0 + 600.0
+    got = est.estimates().by_key()
+    exposures = sum(1 for r in records if r.after.time_s >= est.world_since)   # plays and dances
+    assert got["events[0].mean_s"].count == exposures          # only what came after
+    assert got["objects.player.actions.play.duration_s"].measured == pytest.approx(7.0)
+
+
 def test_no_change_is_found_in_a_world_that_only_varies(lab):
     rng = np.random.default_rng(1)
     est = Estimator(lab)

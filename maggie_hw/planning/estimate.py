@@ -62,6 +62,7 @@ MIN_CHANGE_SAMPLES = 5          # measurements each side before a noisy number i
 NOTICEABLE_NOISE = 1e-6         # x the level's span: a reading noise that is there at all
 NOTICEABLE_SPREAD = 0.01        # a coefficient of variation worth planning with
 GAPS_KEPT = 2000                # the latest times between readings: the gauge's period, as seen
+CHANGE_POINTS = 12              # where in its window a change is looked for
 
 
 @dataclass(frozen=True)
@@ -78,13 +79,15 @@ class Estimate:
 
 @dataclass(frozen=True)
 class Change:
-    """A number found to have changed: when, which, and the two estimates (value, standard
-    error, count) of its last window and of what came before."""
+    """A number found to have changed: when, which, the two estimates (value, standard
+    error, count) of its last window and of what came before, and where it forgets from.
+    ``key`` "world": several numbers changed at once, and every number forgets."""
 
     time_s: float
     key: str
     recent: tuple[float, float, int]
     old: tuple[float, float, int]
+    since_s: float = -math.inf
 
 
 @dataclass
@@ -117,6 +120,15 @@ def _mean_se(xs: Sequence[float]) -> tuple[float, float, int]:
     return m, s / math.sqrt(n), n
 
 
+def _separation(a: tuple[float, float, int], b: tuple[float, float, int]) -> float:
+    """How clearly two estimates differ: their gap in standard errors (inf when exact)."""
+    gap = abs(a[0] - b[0])
+    se = math.hypot(a[1], b[1])
+    if math.isinf(se):
+        return 0.0
+    return gap / se if se > 0 else (math.inf if gap > 1e-9 * max(1.0, abs(a[0])) else 0.0)
+
+
 def differs(a: tuple[float, float, int], b: tuple[float, float, int], z: float) -> bool:
     """Whether two estimates (value, standard error, count) disagree as rarely as a normal
     deviate beyond ``z`` would: by Welch's t, so that a few noisy measurements are not
@@ -145,6 +157,8 @@ class Estimator:
         self.n0 = settings.prior_strength if strength is None else strength
         self.change_z = settings.change_z
         self.window_s = settings.change_window_h * 3600.0
+        self.together = settings.change_together
+        self.world_since = -math.inf             # a change of the whole world: all forget
         self.records = 0
         self.now = 0.0
         self._durations: dict[int, list[tuple[float, float]]] = {}
@@ -245,10 +259,11 @@ class Estimator:
 
     # -- which numbers changed -------------------------------------------------------------
     def _window(self, key: str) -> float:
-        return self.since.get(key, -math.inf)
+        return max(self.since.get(key, -math.inf), self.world_since)
 
     def _check_change(self, key: str, summarise: Summary) -> None:
-        """Compare the last window with what came before it (since the last change)."""
+        """Compare the last window with what came before it (since the last change); on a
+        change, forget from the point in the window that splits the two most clearly."""
         if self.change_z <= 0:
             return
         cut = self.now - self.window_s
@@ -256,9 +271,32 @@ class Estimator:
         if cut <= since:
             return
         recent, old = summarise(cut, math.inf), summarise(since, cut)
-        if recent is not None and old is not None and differs(recent, old, self.change_z):
-            self.since[key] = cut
-            self.changes.append(Change(self.now, key, recent, old))
+        if recent is None or old is None or not differs(recent, old, self.change_z):
+            return
+        best, best_gap = cut, _separation(recent, old)
+        for k in range(1, CHANGE_POINTS):                   # where in the window did it change?
+            at = cut + self.window_s * k / CHANGE_POINTS
+            after, before = summarise(at, math.inf), summarise(since, at)
+            if after is not None and before is not None and after[2] >= 2:
+                gap = _separation(after, before)
+                if gap > best_gap:
+                    best, best_gap, recent, old = at, gap, after, before
+        self.since[key] = best
+        self.changes.append(Change(self.now, key, recent, old, best))
+
+    def _world_changed(self) -> bool:
+        """Several numbers changed within one window (the robot was moved, not a part that
+        wore): from the earliest of them on, every number forgets what came before — also the
+        slow ones, a CD's mean seen to end a few times an hour, that no test could find soon."""
+        if self.together <= 0:
+            return False
+        recent = [c for c in self.changes if c.key != "world" and c.time_s >= self.now - self.window_s
+                  and c.since_s > self.world_since]
+        if len({c.key for c in recent}) < self.together:
+            return False
+        self.world_since = min(c.since_s for c in recent)
+        self.changes.append(Change(self.now, "world", (0.0, 0.0, 0), (0.0, 0.0, 0), self.world_since))
+        return True
 
     # -- the estimate of one number -----------------------------------------------------
     def _mean(self, key: str, unit: str, prior: float, samples: Sequence[tuple[float, float]],
@@ -304,6 +342,10 @@ class Estimator:
 
     # -- combining them ---------------------------------------------------------------------
     def estimates(self) -> Estimates:
+        got = self._estimates()
+        return self._estimates() if self._world_changed() else got
+
+    def _estimates(self) -> Estimates:
         s = self.prior
         items: list[Estimate] = []
         durations: dict[int, float] = {}

@@ -618,6 +618,7 @@ class _Builder(TomlChecker):
                 change_z=self.number(t, "change_z", key, default=d.change_z, minimum=0.0),
                 change_window_h=self.number(t, "change_window_h", key, default=d.change_window_h,
                                             positive=True),
+                change_together=self.integer(t, "change_together", key, d.change_together),
                 plan_worlds=self.integer(t, "plan_worlds", key, d.plan_worlds, minimum=1))
             return out
 
