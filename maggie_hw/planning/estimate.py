@@ -34,9 +34,11 @@ Numbers the decision points cannot show (the level's rate during a charge's driv
 dock) keep the prior's value and say so.
 
 **Change.** Every number is also measured on its last ``change_window_h`` alone; when that
-disagrees with the older measurements by more than ``change_z`` standard errors, the older
-ones are forgotten from then on (the robot was moved, a part wore). The planner replans as
-soon as an estimate moves.
+disagrees with the older measurements as rarely as a normal deviate beyond ``change_z``
+would (Welch's t), the older ones are forgotten — from the point in the window that splits
+the two most clearly (a part wore). When ``change_together`` numbers change within one
+window, the world changed (the robot was moved): every number forgets what came before the
+earliest of them. The planner replans as soon as an estimate leaves its interval.
 """
 
 from __future__ import annotations
