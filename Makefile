@@ -12,6 +12,8 @@ $(STAMP): pyproject.toml
 	@echo "maggie-hw: installing into $(VENV) (once; about a minute)..."
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	@$(BIN)/python -c "from maggie_hw.planning.fast_world import compile_now; \
+		print(f'maggie-hw: the planner compiled its world ({compile_now():.0f} s, once)')"
 	@touch $(STAMP)
 
 run: $(STAMP)

@@ -333,7 +333,7 @@ def _non_negative(text: str) -> float:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from maggie_hw.loop.compare import report
-    from maggie_hw.planning.runs import run_all
+    from maggie_hw.planning.runs import all_tasks, run_all, task_work
     from maggie_hw.scenario import load_scenario
     from maggie_hw.ui.progress import RunProgress
     from maggie_hw.ui.tables import print_phase_table
@@ -356,9 +356,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         results = _simulate_logged(args.decision_log, scenario, prior, policies, seeds, hours,
                                    args.initial_tables)
     else:
-        with RunProgress(len(policies) * len(seeds), enabled=not args.quiet) as progress:
+        work = sum(task_work(t) for t in all_tasks(scenario, policies, seeds, hours, prior))
+        with RunProgress(work, enabled=not args.quiet, label="work") as progress:
             results = run_all(scenario, policies, seeds, hours=hours, prior=prior, jobs=args.jobs,
-                              progress=lambda policy, seed: progress.advance(f"{policy} seed {seed}"),
+                              progress=lambda policy, seed, w: progress.advance(f"{policy} seed {seed}", w),
                               initial_tables=args.initial_tables)
     wall = time.perf_counter() - start
     out = report(scenario, results)
@@ -469,17 +470,17 @@ class _StepRecorder:
 def _simulate_curve(args: argparse.Namespace, scenario, prior, policies, seeds, hours, start) -> int:
     from pathlib import Path
 
-    from maggie_hw.planning.runs import learning_curve
+    from maggie_hw.planning.runs import curve_tasks, learning_curve, task_work
     from maggie_hw.ui.curves import plot_curves, print_curve_table
     from maggie_hw.ui.progress import RunProgress
 
     if hours and "explore" in hours and args.explore_hours is not None:
         raise ConfigError("--curve sets the explore hours itself (--curve-hours); give --exploit-hours only")
     exploit = (hours or {}).get("exploit")
-    n = len(policies) * len(args.curve_hours) * len(seeds)
-    with RunProgress(n, enabled=not args.quiet) as progress:
+    work = sum(task_work(t) for t in curve_tasks(scenario, policies, seeds, args.curve_hours, exploit, prior))
+    with RunProgress(work, enabled=not args.quiet, label="work") as progress:
         out = learning_curve(scenario, policies, seeds, args.curve_hours, exploit, prior, args.jobs,
-                             progress=lambda policy, seed: progress.advance(f"{policy} seed {seed}"),
+                             progress=lambda policy, seed, w: progress.advance(f"{policy} seed {seed}", w),
                              initial_tables=args.initial_tables)
     wall = time.perf_counter() - start
     if args.plot:

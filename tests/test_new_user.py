@@ -228,6 +228,19 @@ def test_progress_never_runs_past_its_total(capsys):
     assert lines[-1] == "[100/100 robot-s] b" and p.done == 100.0
 
 
+def test_the_bar_counts_work_not_runs(lab):
+    """A model-based robot-hour costs several of the paper's (it plans): the bar weighs a run
+    by its hours and its policy, so it is not 'almost done' with the planner's runs ahead."""
+    from maggie_hw.planning.runs import RELATIVE_COST, all_tasks, curve_tasks, task_work
+
+    tasks = all_tasks(lab, ["oql", "model-based"], [0, 1])
+    work = [task_work(t) for t in tasks]
+    assert work[0] == work[1] == 12.0                   # 6 h + 6 h of the paper's protocol
+    assert work[2] == work[3] == 12.0 * RELATIVE_COST["model-based"] > 3 * work[0]
+    longer = curve_tasks(lab, ["oql"], [0], [1.0, 96.0], exploit_hours=6.0)
+    assert [task_work(t) for t in longer] == [7.0, 102.0]
+
+
 def rows_with_a_gap():
     def row(t, d, wb, phase="explore", status="succeeded", reason=""):
         return {"time_s": t, "duration_s": d, "wellbeing": wb, "wellbeing_after": wb - 1, "phase": phase,

@@ -458,13 +458,19 @@ class Estimator:
         if self.change_z <= 0 or self.now - self.window_s <= self._window(key):
             return fit
         exact = not fit.noise
+        windows: dict[tuple[float, float], LevelFit] = {}      # one fit of a window serves every regime
+
+        def windowed(a: float, b: float) -> LevelFit:
+            if (a, b) not in windows:
+                windows[a, b] = track.fit(0.0, a, b)
+            return windows[a, b]
 
         def summary(regime: Regime) -> Summary:
             def f(a: float, b: float) -> tuple[float, float, int] | None:
                 if not exact:
                     slopes = track.run_slopes(regime, a, b, track.band(fit.noise))
                     return _mean_se(slopes) if slopes else None
-                got = track.fit(0.0, a, b).rates.get(regime)
+                got = windowed(a, b).rates.get(regime)
                 return None if got is None or got.measured is None else (got.measured, 0.0, got.count)
             return f
         for regime in list(track.columns):

@@ -39,6 +39,7 @@ readings' noise allows.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -66,6 +67,7 @@ class Segment:
     intervals: list[tuple[float, float, int]] = field(default_factory=list)   # (from, to, column)
     t: list[float] = field(default_factory=list)
     y: list[float] = field(default_factory=list)
+    rows: tuple | None = field(default=None, repr=False, compare=False)    # kept by _segment_rows
 
     def span(self) -> float:
         return (self.intervals[-1][1] if self.intervals else self.start) - self.start
@@ -105,6 +107,8 @@ class LevelTrack:
         self.columns: dict[Regime, int] = {}
         self.prior_rate: list[float] = []
         self.closed: list[Segment] = []
+        self._stack: tuple[int, _Rows] | None = None    # the closed segments' rows, stacked
+        self._starts: list[float] = []
         self.open: Segment | None = None
         self._states: tuple[int, ...] | None = None     # where the open segment's course is
         # regime -> (end, slope, its se, lowest and highest reading) of each run
@@ -267,10 +271,40 @@ class LevelTrack:
         segs = self.closed + ([self.open] if self.open is not None and len(self.open.t) >= 2 else [])
         return [s for s in segs if since - 1e-6 <= s.start < until]
 
+    def rows(self, since: float = -math.inf, until: float = math.inf) -> tuple[_Rows, np.ndarray] | None:
+        """The rows of the segments that began in [since, until) and each one's first reading
+        (None if there are none). The closed segments' rows are stacked once, as they close:
+        every estimate fits a window of them, and a closed segment never changes."""
+        columns = len(self.prior_rate)
+        stack = self._stack
+        if stack is None or stack[1].design.shape[1] != columns:
+            stack = (0, _rows([], columns))
+        if stack[0] != len(self.closed):
+            stack = (len(self.closed), _Rows.joined([stack[1], _rows(self.closed[stack[0]:], columns)]))
+        self._stack = stack
+        closed = stack[1]
+        starts = [s.start for s in self.closed] if len(self._starts) != len(self.closed) else self._starts
+        self._starts = starts
+        i = bisect.bisect_left(starts, since - 1e-6)
+        j = bisect.bisect_left(starts, until)
+        segs = self.closed[i:j]
+        tail = self.open if (self.open is not None and len(self.open.t) >= 2
+                             and since - 1e-6 <= self.open.start < until) else None
+        if not segs and tail is None:
+            return None
+        lo = int(closed.first[i]) if i < closed.segments else len(closed.t)
+        hi = int(closed.first[j]) if j < closed.segments else len(closed.t)
+        parts = [_Rows(closed.t[lo:hi], closed.y[lo:hi], closed.design[lo:hi], closed.seg[lo:hi] - i,
+                       closed.first[i:j] - lo, closed.reading[lo:hi])]
+        if tail is not None:
+            parts.append(_rows([tail], columns))
+        rows = parts[0] if len(parts) == 1 else _Rows.joined(parts)
+        return rows, np.array([s.y[0] for s in segs] + ([tail.y[0]] if tail is not None else []))
+
     def fit(self, strength: float, since: float = -math.inf, until: float = math.inf) -> LevelFit:
         """The rates from the segments that began in [since, until), the prior counted as
         ``strength`` segments' worth of information."""
-        fitted = _fit(self.segments(since, until), self, strength)
+        fitted = _fit(self.rows(since, until), self, strength)
         by_col = {col: regime for regime, col in self.columns.items()}
         rates: dict[Regime, RateFit] = {}
         if fitted is not None:
@@ -306,6 +340,17 @@ class _Rows:
     def segments(self) -> int:
         return len(self.first)
 
+    @staticmethod
+    def joined(parts: Sequence[_Rows]) -> _Rows:
+        """Rows of consecutive groups of segments, as one."""
+        offsets = np.cumsum([0] + [len(p.t) for p in parts[:-1]])
+        seg_offsets = np.cumsum([0] + [p.segments for p in parts[:-1]])
+        return _Rows(np.concatenate([p.t for p in parts]), np.concatenate([p.y for p in parts]),
+                     np.concatenate([p.design for p in parts]),
+                     np.concatenate([p.seg + k for p, k in zip(parts, seg_offsets)]),
+                     np.concatenate([p.first + o for p, o in zip(parts, offsets)]),
+                     np.concatenate([p.reading for p in parts]))
+
 
 def _design(seg: Segment, t: np.ndarray, columns: int) -> np.ndarray:
     """T_g(t): the time spent in each regime since the segment began, at each time ``t``."""
@@ -315,24 +360,34 @@ def _design(seg: Segment, t: np.ndarray, columns: int) -> np.ndarray:
     return out
 
 
-def _rows(segs: Sequence[Segment], columns: int) -> _Rows:
-    ts, ys, ds, gs, firsts, rs = [], [], [], [], [], []
-    n = 0
-    for k, seg in enumerate(segs):
+def _segment_rows(seg: Segment, columns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One segment's rows (times, readings with nan at a knot, design), kept on the segment
+    while it is unchanged: every estimate refits all the segments, and a closed one never
+    changes (a regime met later only adds a column of zeros)."""
+    key = (len(seg.t), len(seg.intervals))
+    cached = seg.rows
+    if cached is None or cached[0] != key or cached[3].shape[1] > columns:
         knots = sorted({b for _, b, _ in seg.intervals} | {a for a, _, _ in seg.intervals})
         t = np.concatenate([np.asarray(seg.t, dtype=float), np.asarray(knots, dtype=float)])
         y = np.concatenate([np.asarray(seg.y, dtype=float), np.full(len(knots), np.nan)])
         order = np.argsort(t, kind="stable")
         t, y = t[order], y[order]
-        ts.append(t)
-        ys.append(y)
-        ds.append(_design(seg, t, columns))
-        gs.append(np.full(len(t), k))
-        rs.append(~np.isnan(y))
-        firsts.append(n)
-        n += len(t)
-    return _Rows(np.concatenate(ts), np.concatenate(ys), np.concatenate(ds), np.concatenate(gs),
-                 np.asarray(firsts, dtype=np.int64), np.concatenate(rs))
+        cached = seg.rows = (key, t, y, _design(seg, t, columns))
+    design = cached[3]
+    if design.shape[1] < columns:
+        design = np.pad(design, ((0, 0), (0, columns - design.shape[1])))
+    return cached[1], cached[2], design
+
+
+def _rows(segs: Sequence[Segment], columns: int) -> _Rows:
+    if not segs:
+        return _Rows(np.zeros(0), np.zeros(0), np.zeros((0, columns)), np.zeros(0, dtype=np.int64),
+                     np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
+    parts = [_segment_rows(seg, columns) for seg in segs]
+    lengths = np.array([len(t) for t, _, _ in parts], dtype=np.int64)
+    y = np.concatenate([y for _, y, _ in parts])
+    return _Rows(np.concatenate([t for t, _, _ in parts]), y, np.concatenate([d for _, _, d in parts]),
+                 np.repeat(np.arange(len(parts)), lengths), np.cumsum(lengths) - lengths, ~np.isnan(y))
 
 
 @dataclass
@@ -348,7 +403,7 @@ OUTLIER = 5.0           # ... and those this many off the course
 ROUNDS = 8
 
 
-def _fit(segs: Sequence[Segment], track: LevelTrack, strength: float) -> _Solved | None:
+def _fit(stacked: tuple[_Rows, np.ndarray] | None, track: LevelTrack, strength: float) -> _Solved | None:
     """The rates, by the level's clipped course: in each segment the level starts at its own
     c and moves by the regimes' rates, but it cannot pass the top — a rising regime holds it
     there, and it leaves the top exactly where a falling one begins (from then on its course
@@ -357,9 +412,9 @@ def _fit(segs: Sequence[Segment], track: LevelTrack, strength: float) -> _Solved
     readings are used depends on the course, never on their own noise, so the bounds'
     clipping does not bias the fit. Iterated until the course is stable."""
     ncol = len(track.prior_rate)
-    if not segs or ncol == 0:
+    if stacked is None or ncol == 0:
         return None
-    rows = _rows(segs, ncol)
+    rows, first_y = stacked
     lo, hi = track.lo, track.hi
     values = np.unique(rows.y[rows.reading])
     steps = np.diff(values)
@@ -368,8 +423,7 @@ def _fit(segs: Sequence[Segment], track: LevelTrack, strength: float) -> _Solved
     resolution = max(track.resolution, float(steps.min()) if len(steps) >= 20 else 0.0)
     nseg = rows.segments
     b = np.asarray(track.prior_rate, dtype=float)
-    first_y = np.array([s.y[0] for s in segs])
-    c = first_y.copy()
+    c = first_y.astype(float)
     sigma = track.prior_noise
     y = rows.y
     reading = rows.reading
@@ -395,9 +449,10 @@ def _fit(segs: Sequence[Segment], track: LevelTrack, strength: float) -> _Solved
             return _Solved({}, None, None, 0)
         new_b = b.copy()
         new_b[shown] = _lstsq(x[:, shown].T @ x[:, shown], x[:, shown].T @ z)
-        for k in np.unique(rows.seg[free]):
-            mask = free & (rows.seg == k)
-            c[k] = float(np.mean(y[mask] - rows.design[mask] @ new_b))
+        # each segment's start level: the mean of its free readings less their course
+        in_seg = np.bincount(rows.seg[free], minlength=nseg)
+        level = np.bincount(rows.seg[free], weights=y[free] - rows.design[free] @ new_b, minlength=nseg)
+        c = np.where(in_seg > 0, level / np.maximum(in_seg, 1), c)
         resid = y - _course(rows, new_b, c, hi)[0]
         new_sigma = _noise(resid, take, rows.seg)
         stable = np.array_equal(take, used) and np.allclose(new_b, b, rtol=1e-10, atol=1e-14)

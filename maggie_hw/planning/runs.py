@@ -19,9 +19,42 @@ from maggie_hw.planning.policies import simulate
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.scenario.structure import check_same_structure
 
-Progress = Callable[[str, int], None]
+Progress = Callable[[str, int, float], None]         # policy, seed, the run's work
 # world, prior, policy, seed, hours, initial tables
 Task = tuple[Scenario, Scenario | None, str, int, dict[str, float] | None, str | None]
+
+# The cost of a robot-hour of each policy against the paper's (bench/sim_speed.py: about 7
+# with a planner); a progress bar counts work, and a model-based run is worth several.
+RELATIVE_COST = {"model-based": 7.0}
+
+
+def task_work(task: Task) -> float:
+    """A run's work: its robot-hours times its policy's relative cost."""
+    scenario, prior, policy, _, hours, _ = task
+    told = (prior or scenario).personality
+    h = hours or {}
+    robot_h = h.get("explore", told.explore.hours) + h.get("exploit", told.exploit.hours)
+    return max(robot_h, 1e-3) * RELATIVE_COST.get(policy, 1.0)
+
+
+def _reporting(progress: Progress) -> Callable[[Task], None]:
+    return lambda t: progress(t[2], t[3], task_work(t))
+
+
+def all_tasks(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
+              hours: dict[str, float] | None = None, prior: Scenario | None = None,
+              initial_tables: str | None = None) -> list[Task]:
+    """The runs of ``run_all``, in order."""
+    return [(scenario, prior, p, s, hours, initial_tables) for p in policies for s in seeds]
+
+
+def curve_tasks(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
+                explore_hours: Sequence[float], exploit_hours: float | None = None,
+                prior: Scenario | None = None, initial_tables: str | None = None) -> list[Task]:
+    """The runs of ``learning_curve``, in order."""
+    xh = (prior or scenario).personality.exploit.hours if exploit_hours is None else exploit_hours
+    return [(scenario, prior, p, s, {"explore": h, "exploit": xh}, initial_tables)
+            for p in policies for h in explore_hours for s in seeds]
 
 
 def _run(task: Task) -> RunResult:
@@ -62,8 +95,8 @@ def run_all(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
     ``initial_tables`` if given."""
     if prior is not None:
         check_same_structure(scenario, prior)
-    tasks: list[Task] = [(scenario, prior, p, s, hours, initial_tables) for p in policies for s in seeds]
-    done = run_tasks(tasks, jobs, None if progress is None else (lambda t: progress(t[2], t[3])))
+    tasks = all_tasks(scenario, policies, seeds, hours, prior, initial_tables)
+    done = run_tasks(tasks, jobs, None if progress is None else _reporting(progress))
     out: dict[str, list[RunResult]] = {p: [] for p in policies}
     for t, r in zip(tasks, done):
         out[t[2]].append(r)
@@ -79,9 +112,8 @@ def learning_curve(scenario: Scenario, policies: Sequence[str], seeds: Sequence[
         check_same_structure(scenario, prior)
     told = prior or scenario
     xh = told.personality.exploit.hours if exploit_hours is None else exploit_hours
-    tasks: list[Task] = [(scenario, prior, p, s, {"explore": h, "exploit": xh}, initial_tables)
-                         for p in policies for h in explore_hours for s in seeds]
-    done = run_tasks(tasks, jobs, None if progress is None else (lambda t: progress(t[2], t[3])))
+    tasks = curve_tasks(scenario, policies, seeds, explore_hours, xh, prior, initial_tables)
+    done = run_tasks(tasks, jobs, None if progress is None else _reporting(progress))
     by: dict[tuple[str, float], list[RunResult]] = {}
     for t, r in zip(tasks, done):
         assert t[4] is not None

@@ -232,10 +232,10 @@ class ModelBasedPersonality:
     replan_tolerance: float = 0.1       # replan when an estimate moved by more than this (relative)
     prior_strength: float = 0.25        # how many observations the prior's numbers count for
     explore_tries: int = 1              # exploring, an action tried fewer times is taken first
-    plan_rounds: int = 4                # sampling rounds of a plan: at random, then on the plan
+    plan_rounds: int = 8                # sampling rounds of a plan: at random, then on the plan
     plan_decisions: int = 2500          # simulated decisions per round, at least
     plan_decisions_per_action: int = 350   # ... and at least this many per action planned over
-    plan_epsilon: float = 0.1           # random choices in the rounds on the plan
+    plan_epsilon: float = 0.2           # random choices in the rounds on the plan
     plan_check_hours: float = 6.0       # each round's plan is tried this long in the simulator,
     plan_check_runs: int = 2            # ... this many times; the best one is kept
     half_lives_h: tuple[float, ...] = (0.075, 0.15, 0.3)   # how far ahead a plan looks: the secure
