@@ -283,3 +283,19 @@ def test_calibrating_on_twenty_real_lab_logs_covers_each_true_number_and_its_own
                 inside.setdefault(e.key, []).append(e.ci[0] - 1e-9 <= truth[e.key] <= e.ci[1] + 1e-9)
     missed = {k: v.count(False) for k, v in inside.items() if v.count(False) > len(v) - 18}
     assert len(inside) >= 25 and missed == {}, missed
+
+
+def test_a_level_is_fitted_over_the_last_hours_of_readings_only():
+    """readings_horizon_h bounds what each estimate refits (a robot living for weeks must not
+    plan slower every day): in the exact lab the rates are the same, from fewer stretches;
+    calibrate, which runs once over a whole log, reads every reading."""
+    lab = load_scenario("lab")
+    run = simulate(lab, "model-based", 0, hours={"explore": 3.0, "exploit": 0.0})
+    experience = run.agent.policy.experience
+    key = "levels.battery.rate_per_minute"
+    whole = Estimator(lab, 0.0, horizon_h=0.0).fit(experience).by_key()[key]
+    last = Estimator(lab, 0.0, horizon_h=1.0).fit(experience).by_key()[key]
+    assert whole.value == pytest.approx(-1.5, abs=1e-9) and last.value == pytest.approx(-1.5, abs=1e-9)
+    assert 0 < last.count < whole.count
+    default = Estimator(lab, 0.0).fit(experience).by_key()[key]     # 12 h: all of these 3 h
+    assert default.count == whole.count

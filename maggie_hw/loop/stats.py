@@ -1,9 +1,12 @@
-"""Mean and 95 % confidence half-width over independent runs (Student's t)."""
+"""Mean and 95 % confidence half-width over independent runs (Student's t), and the tails
+and intervals the estimator's tests need (scipy's incomplete beta function)."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+
+from scipy.special import betainc, betaincinv
 
 # Two-sided 95 % quantiles of Student's t, t_{0.975, df}, for df = 1..30.
 _T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228,
@@ -41,7 +44,7 @@ def t_tail(t: float, df: float) -> float:
     t = abs(t)
     if math.isinf(t):
         return 0.0
-    return _beta_cdf(df / (df + t * t), df / 2.0, 0.5)
+    return float(betainc(df / 2.0, 0.5, df / (df + t * t)))
 
 
 def normal_tail(z: float) -> float:
@@ -54,42 +57,4 @@ def beta_interval(a: float, b: float) -> tuple[float, float]:
     point mass at 0)."""
     if a <= 0:
         return 0.0, 0.0
-    return _beta_quantile(0.025, a, b), _beta_quantile(0.975, a, b)
-
-
-def _beta_quantile(p: float, a: float, b: float) -> float:
-    lo, hi = 0.0, 1.0
-    for _ in range(100):                       # bisection: the cdf is increasing
-        mid = (lo + hi) / 2
-        if _beta_cdf(mid, a, b) < p:
-            lo = mid
-        else:
-            hi = mid
-    return (lo + hi) / 2
-
-
-def _beta_cdf(x: float, a: float, b: float) -> float:
-    """The regularised incomplete beta function I_x(a, b) (a continued fraction, Lentz)."""
-    if x <= 0:
-        return 0.0
-    if x >= 1:
-        return 1.0
-    front = math.exp(math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b)
-                     + a * math.log(x) + b * math.log1p(-x))
-    if x > (a + 1) / (a + b + 2):
-        return 1.0 - _beta_cdf(1.0 - x, b, a)
-    tiny = 1e-300
-    c, d = 1.0, 1.0 - (a + b) * x / (a + 1)
-    d = 1.0 / (d if abs(d) > tiny else tiny)
-    f = d
-    for m in range(1, 300):
-        for num in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
-                    -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):
-            d = 1.0 + num * d
-            d = 1.0 / (d if abs(d) > tiny else tiny)
-            c = 1.0 + num / c
-            c = c if abs(c) > tiny else tiny
-            f *= c * d
-        if abs(c * d - 1.0) < 1e-14:
-            break
-    return front * f / a
+    return float(betaincinv(a, b, 0.025)), float(betaincinv(a, b, 0.975))

@@ -153,10 +153,14 @@ class Estimator:
     the numbers it shows (once: the cost of an estimate does not grow with a long life);
     ``estimates`` combines them with the prior. ``fit`` does both for a whole history."""
 
-    def __init__(self, prior: Scenario, strength: float | None = None) -> None:
+    def __init__(self, prior: Scenario, strength: float | None = None,
+                 horizon_h: float | None = None) -> None:
         self.prior = prior
         settings = prior.personality.model_based
         self.n0 = settings.prior_strength if strength is None else strength
+        # a level's rates from the last hours of readings only: each estimate refits them, and
+        # a robot that lives for weeks must not plan slower every day (0: all, as calibrate)
+        self.horizon_s = (settings.readings_horizon_h if horizon_h is None else horizon_h) * 3600.0
         self.change_z = settings.change_z
         self.window_s = settings.change_window_h * 3600.0
         self.together = settings.change_together
@@ -179,7 +183,7 @@ class Estimator:
         self.changes: list[Change] = []                          # the changes seen, in order
 
     def fit(self, experience: Sequence[Experience]) -> Estimates:
-        fresh = Estimator(self.prior, self.n0)
+        fresh = Estimator(self.prior, self.n0, self.horizon_s / 3600.0)
         for e in experience:
             fresh.add(e)
         return fresh.estimates()
@@ -454,7 +458,7 @@ class Estimator:
         fit, whose rates are then exact)."""
         key = f"levels.{self.prior.levels[li].name}"
         track = self._tracks[li]
-        fit = track.fit(self.n0, self._window(key))
+        fit = track.fit(self.n0, self._fit_from(key))
         if self.change_z <= 0 or self.now - self.window_s <= self._window(key):
             return fit
         exact = not fit.noise
@@ -477,8 +481,13 @@ class Estimator:
             before = self._window(key)
             self._check_change(key, summary(regime))
             if self._window(key) != before:
-                return track.fit(self.n0, self._window(key))
+                return track.fit(self.n0, self._fit_from(key))
         return fit
+
+    def _fit_from(self, key: str) -> float:
+        """Where a level's fit begins: its last change, or ``readings_horizon_h`` ago."""
+        since = self._window(key)
+        return max(since, self.now - self.horizon_s) if self.horizon_s > 0 else since
 
     def _rate(self, key: str, prior_per_s: float, fit: LevelFit, regime: Regime) -> Estimate:
         f = fit.rates.get(regime)

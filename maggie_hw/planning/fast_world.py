@@ -37,6 +37,7 @@ import numpy as np
 from numba import njit
 
 from maggie_hw.decision.abstraction import StateAbstraction
+from maggie_hw.loop.metrics import secure_time
 from maggie_hw.scenario.model import Condition, Scenario, Transition
 
 INF = math.inf
@@ -286,17 +287,7 @@ def _wellbeing(M, P, X):
     return w
 
 
-@njit(cache=True, error_model="numpy")
-def _secure_time(w0, w1, h, secure):
-    above0 = w0 >= secure
-    above1 = w1 >= secure
-    if above0 and above1:
-        return h
-    if not above0 and not above1:
-        return 0.0
-    if above0:
-        return h * (w0 - secure) / (w0 - w1)
-    return h * (w1 - secure) / (w1 - w0)
+_secure_time = njit(cache=True, error_model="numpy")(secure_time)      # the Python world's, compiled
 
 
 @njit(cache=True, error_model="numpy")

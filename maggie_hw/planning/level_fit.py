@@ -502,10 +502,12 @@ def _jackknife(x: np.ndarray, z: np.ndarray, group: np.ndarray, nseg: int, post:
     present = np.unique(group)
     if len(present) < 2 or k == 0:
         return np.zeros((k, k))
-    parts = np.zeros((nseg, k, k))
-    np.add.at(parts, group, x[:, :, None] * x[:, None, :])
-    rhs = np.zeros((nseg, k))
-    np.add.at(rhs, group, x * z[:, None])
+    # each segment's share of the normal equations, one weighted count per entry
+    parts = np.empty((nseg, k, k))
+    for i in range(k):
+        for j in range(i, k):
+            parts[:, i, j] = parts[:, j, i] = np.bincount(group, weights=x[:, i] * x[:, j], minlength=nseg)
+    rhs = np.stack([np.bincount(group, weights=x[:, i] * z, minlength=nseg) for i in range(k)], axis=1)
     total = x.T @ z + prior_rhs
     left = post[None, :, :] - parts[present]
     left += np.eye(k)[None] * 1e-12 * max(float(np.abs(post).max()), 1e-300)

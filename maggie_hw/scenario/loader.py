@@ -619,7 +619,9 @@ class _Builder(TomlChecker):
                 change_window_h=self.number(t, "change_window_h", key, default=d.change_window_h,
                                             positive=True),
                 change_together=self.integer(t, "change_together", key, d.change_together),
-                plan_worlds=self.integer(t, "plan_worlds", key, d.plan_worlds, minimum=1))
+                plan_worlds=self.integer(t, "plan_worlds", key, d.plan_worlds, minimum=1),
+                readings_horizon_h=self.number(t, "readings_horizon_h", key, default=d.readings_horizon_h,
+                                               minimum=0.0))
             return out
 
         return Personality(

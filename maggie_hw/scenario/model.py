@@ -249,6 +249,8 @@ class ModelBasedPersonality:
                                         # changed (the robot was moved): every number forgets (0: never)
     plan_worlds: int = 1                # 1: plan in the world as estimated; more: each round in
                                         # a world whose numbers are drawn from their intervals
+    readings_horizon_h: float = 12.0    # a level's rates are fitted over this many robot-hours
+                                        # of readings at most (0: all of them)
 
 
 @dataclass(frozen=True)
