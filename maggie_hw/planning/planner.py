@@ -8,16 +8,20 @@ an hour away still weighs on a decision now, where the paper's discount per deci
 about five decisions ahead.
 
     1. estimate the numbers (planning.estimate) and build the estimated scenario
-    2. ``plan_rounds`` rounds of: sample ``plan_decisions`` skills (or
-       ``plan_decisions_per_action`` per action planned over, if more) in a World of it — at
+    2. up to ``plan_rounds`` rounds of: sample ``plan_decisions`` skills (or
+       ``plan_decisions_per_action`` per action planned over, if more) in a world of it — at
        random in the first round, then following the round before's plan (random with
        probability ``plan_epsilon``); on the empirical model of the last two rounds'
        samples, semi-Markov policy iteration over the planning states they reached
            Q(s, a) = mean r + sum_s' P(s' | s, a) E[exp(-rho tau) | s, a, s'] V(s')
        once for each of ``half_lives_h``; try each plan greedily for ``plan_check_runs`` x
        ``plan_check_hours`` in the estimated world (the same runs for every plan: common
-       random numbers)
+       random numbers). After ``MIN_ROUNDS``, two rounds that find nothing better end it.
     3. keep the plan that held the most secure time — the previous plan competes too
+
+The world is ``planning.fast_world`` (compiled) wherever it renders the scenario, else
+``sim.World``; ``SimPlanner(..., reference=True)`` plans as the planner was first built, for
+``bench/planner.py`` to measure against.
 
 Why so: the planning state is coarse, so what follows an action depends on the policy that
 led there; sampling under the plan being made corrects the model where it matters, and
@@ -200,15 +204,15 @@ def solve(samples: Samples | Model, n_states: int, n_actions: int, half_life_s: 
     trans = model.transitions(math.log(2.0) / half_life_s)
     reward, pair_state = model.reward, model.pair_state
     m = len(model.states)
-    # start from the pair with the best immediate reward in each state (the last of equals)
-    best_r = np.full(m, -np.inf)
-    np.maximum.at(best_r, pair_state, reward)
     pair = np.arange(len(reward))
-    first = reward >= best_r[pair_state]
-    choice = np.full(m, -1)
-    np.maximum.at(choice, pair_state[first], pair[first])
     if start is not None:           # another half-life's policy on the same model: fewer steps
         choice = start.copy()
+    else:                           # the pair with the best immediate reward (the last of equals)
+        best_r = np.full(m, -np.inf)
+        np.maximum.at(best_r, pair_state, reward)
+        first = reward >= best_r[pair_state]
+        choice = np.full(m, -1)
+        np.maximum.at(choice, pair_state[first], pair[first])
     idx = np.flatnonzero(choice >= 0)
     q_pairs = reward
     with _one_blas_thread():
