@@ -164,6 +164,19 @@ def test_a_failure_probability_is_a_beta_posterior(lab):
     assert p.note == "3 of 100 runs failed by themselves"
 
 
+def test_lengths_equal_but_for_their_rounding_do_not_spread(lab):
+    """Ten idles of 10 s whose ends, summed from the pieces of their course (0.1 + 0.2 + 9.7
+    s), round differently: their coefficient of variation is 0, its interval the point 0 —
+    not 1e-15 beside a prior of 0 that calibrate would call outside it."""
+    ends = {t0: ((t0 + 0.1) + 0.2) + 9.7 for t0 in (123.456 + 0.1 * k for k in range(10))}
+    idles = [rec(lab, "idle", t0, t1, NEAR_OFF_UNPLUGGED, NEAR_OFF_UNPLUGGED, [(t0, 90.0), (t1, 89.75)])
+             for t0, t1 in ends.items()]
+    lengths = {e.after.time_s - e.before.time_s for e in idles}
+    assert len(lengths) > 1                                # the rounding is there
+    s = estimates(lab, idles)["objects.player.actions.idle.variation.spread"]
+    assert (s.value, s.ci) == (0.0, (0.0, 0.0))
+
+
 # -- change ------------------------------------------------------------------------------------
 def dances(lab, rng, n, start, length, spread=0.0):
     out = []

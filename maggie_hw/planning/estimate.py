@@ -63,6 +63,7 @@ Summary = Callable[[float, float], "tuple[float, float, int] | None"]
 MIN_CHANGE_SAMPLES = 5          # measurements each side before a noisy number is tested for change
 NOTICEABLE_NOISE = 1e-6         # x the level's span: a reading noise that is there at all
 NOTICEABLE_SPREAD = 0.01        # a coefficient of variation worth planning with
+EXACT_SPREAD = 1e-9             # ... and one that is only the rounding of equal lengths
 GAPS_KEPT = 2000                # the latest times between readings: the gauge's period, as seen
 CHANGE_POINTS = 12              # where in its window a change is looked for
 
@@ -543,6 +544,7 @@ class Estimator:
             if len(xs) >= 3:
                 m, se, n = _mean_se(xs)
                 cv = se * math.sqrt(n) / m if m > 0 else 0.0
+                cv = cv if cv > EXACT_SPREAD else 0.0       # lengths equal but for their rounding
                 k = 1.96 / math.sqrt(2 * (n - 1))
                 spread = cv
                 items.append(Estimate(f"{key}.spread", "", v.spread, cv, cv, n,
