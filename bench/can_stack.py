@@ -35,10 +35,11 @@ def traffic(n: int, with_base_status: bool = True) -> list[can.Message]:
     """A realistic mix: statuses, sound, heartbeats (the latency probe's own base status
     is left out of the load so that the load cannot answer for it)."""
     base = (codec.encode("BASE_Status", NavState="moving", Location="elsewhere", Seq=1, Ack="accepted")
-            if with_base_status else codec.encode("IR_Heartbeat", NodeState="operational", Fault="ok"))
-    kinds = [codec.encode("BATTERY_Status", Level=80.0, Voltage=26.0, Current=-1.5, Charger="unplugged"),
+            if with_base_status else codec.encode("IR_Heartbeat", NodeState="operational"))
+    kinds = [codec.encode("BATTERY_Status", Level=80.0, Voltage=26.0, Current=-1.5, Charger="unplugged",
+                          Cutoff="off", Counter=1),
              base, codec.encode("IR_Sound", Level=38.0),
-             codec.encode("BASE_Heartbeat", NodeState="operational", Fault="ok")]
+             codec.encode("BASE_Heartbeat", NodeState="operational")]
     out = []
     for i in range(n):
         m = kinds[i % len(kinds)]
