@@ -37,6 +37,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from maggie_hw.errors import ConfigError, MaggieError
 from maggie_hw.planning.planner import SimPlanner, try_plan
 from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.scenario.families import FAMILIES, generate
@@ -61,8 +62,7 @@ def world_named(name: str) -> Scenario:
     family, _, count = name.partition(":")
     if count:
         if family not in FAMILIES or not count.isdigit():
-            raise SystemExit(f"bench/planner.py: --worlds: {name!r} is not NAME or FAMILY:K "
-                             f"(families: {', '.join(FAMILIES)})")
+            raise ConfigError(f"--worlds: {name!r} is not NAME or FAMILY:K (families: {', '.join(FAMILIES)})")
         return parse_scenario(generate(family, int(count)), source=f"<{name}>")
     return load_scenario(name)
 
@@ -90,7 +90,10 @@ def main() -> None:
         by_size(a.family, counts, a.plans, runs)
         return
     default = "lab,lab_elsewhere" if a.designs else "lab,lab_elsewhere,docks:1,docks:10"
-    worlds = [(name, world_named(name)) for name in (a.worlds or default).split(",")]
+    try:
+        worlds = [(name, world_named(name)) for name in (a.worlds or default).split(",")]
+    except MaggieError as e:                           # a name that is no world: one line, status 2
+        p.error(str(e))
     rows = {design: (changes, False) for design, changes in DESIGNS.items()} if a.designs else \
         {"reference": (REFERENCE, True), "shipped": ({}, False)}
     print(f"planner: {a.plans} plans per planner, each tried {a.runs} x 6 h from the start; "
