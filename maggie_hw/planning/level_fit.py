@@ -267,10 +267,6 @@ class LevelTrack:
         return BAND * (noise or 0.0) + self.resolution / 2
 
     # -- fitting ------------------------------------------------------------------------------
-    def segments(self, since: float = -math.inf, until: float = math.inf) -> list[Segment]:
-        segs = self.closed + ([self.open] if self.open is not None and len(self.open.t) >= 2 else [])
-        return [s for s in segs if since - 1e-6 <= s.start < until]
-
     def rows(self, since: float = -math.inf, until: float = math.inf) -> tuple[_Rows, np.ndarray] | None:
         """The rows of the segments that began in [since, until) and each one's first reading
         (None if there are none). The closed segments' rows are stacked once, as they close:
