@@ -42,7 +42,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -67,7 +67,6 @@ class Segment:
     intervals: list[tuple[float, float, int]] = field(default_factory=list)   # (from, to, column)
     t: list[float] = field(default_factory=list)
     y: list[float] = field(default_factory=list)
-    rows: tuple | None = field(default=None, repr=False, compare=False)    # kept by _segment_rows
 
     def span(self) -> float:
         return (self.intervals[-1][1] if self.intervals else self.start) - self.start
@@ -107,8 +106,8 @@ class LevelTrack:
         self.columns: dict[Regime, int] = {}
         self.prior_rate: list[float] = []
         self.closed: list[Segment] = []
-        self._stack: tuple[int, _Rows] | None = None    # the closed segments' rows, stacked
-        self._starts: list[float] = []
+        self._stack: tuple[int, _Rows] = (0, _rows([], 0))     # the closed segments' rows, stacked
+        self._starts: list[float] = []                         # ... and where each began
         self.open: Segment | None = None
         self._states: tuple[int, ...] | None = None     # where the open segment's course is
         # regime -> (end, slope, its se, lowest and highest reading) of each run
@@ -233,6 +232,7 @@ class LevelTrack:
     def _close(self) -> None:
         if self.open is not None and len(self.open.t) >= 2:
             self.closed.append(self.open)
+            self._starts.append(self.open.start)
         self.open = None
         self._states = None
 
@@ -272,17 +272,15 @@ class LevelTrack:
         (None if there are none). The closed segments' rows are stacked once, as they close:
         every estimate fits a window of them, and a closed segment never changes."""
         columns = len(self.prior_rate)
-        stack = self._stack
-        if stack is None or stack[1].design.shape[1] != columns:
-            stack = (0, _rows([], columns))
-        if stack[0] != len(self.closed):
-            stack = (len(self.closed), _Rows.joined([stack[1], _rows(self.closed[stack[0]:], columns)]))
-        self._stack = stack
-        closed = stack[1]
-        starts = [s.start for s in self.closed] if len(self._starts) != len(self.closed) else self._starts
-        self._starts = starts
-        i = bisect.bisect_left(starts, since - 1e-6)
-        j = bisect.bisect_left(starts, until)
+        done, closed = self._stack
+        if closed.design.shape[1] < columns:        # a regime met since: no time in it before
+            missing = columns - closed.design.shape[1]
+            closed = replace(closed, design=np.pad(closed.design, ((0, 0), (0, missing))))
+        if done < len(self.closed):
+            closed = _Rows.joined([closed, _rows(self.closed[done:], columns)])
+        self._stack = (len(self.closed), closed)
+        i = bisect.bisect_left(self._starts, since - 1e-6)
+        j = bisect.bisect_left(self._starts, until)
         segs = self.closed[i:j]
         tail = self.open if (self.open is not None and len(self.open.t) >= 2
                              and since - 1e-6 <= self.open.start < until) else None
@@ -357,22 +355,13 @@ def _design(seg: Segment, t: np.ndarray, columns: int) -> np.ndarray:
 
 
 def _segment_rows(seg: Segment, columns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One segment's rows (times, readings with nan at a knot, design), kept on the segment
-    while it is unchanged: every estimate refits all the segments, and a closed one never
-    changes (a regime met later only adds a column of zeros)."""
-    key = (len(seg.t), len(seg.intervals))
-    cached = seg.rows
-    if cached is None or cached[0] != key or cached[3].shape[1] > columns:
-        knots = sorted({b for _, b, _ in seg.intervals} | {a for a, _, _ in seg.intervals})
-        t = np.concatenate([np.asarray(seg.t, dtype=float), np.asarray(knots, dtype=float)])
-        y = np.concatenate([np.asarray(seg.y, dtype=float), np.full(len(knots), np.nan)])
-        order = np.argsort(t, kind="stable")
-        t, y = t[order], y[order]
-        cached = seg.rows = (key, t, y, _design(seg, t, columns))
-    design = cached[3]
-    if design.shape[1] < columns:
-        design = np.pad(design, ((0, 0), (0, columns - design.shape[1])))
-    return cached[1], cached[2], design
+    """One segment's rows: its times, its readings (nan at a knot), its design."""
+    knots = sorted({b for _, b, _ in seg.intervals} | {a for a, _, _ in seg.intervals})
+    t = np.concatenate([np.asarray(seg.t, dtype=float), np.asarray(knots, dtype=float)])
+    y = np.concatenate([np.asarray(seg.y, dtype=float), np.full(len(knots), np.nan)])
+    order = np.argsort(t, kind="stable")
+    t, y = t[order], y[order]
+    return t, y, _design(seg, t, columns)
 
 
 def _rows(segs: Sequence[Segment], columns: int) -> _Rows:
