@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from pathlib import Path
+
+from maggie_hw.errors import StateFileError
 
 
 def fsync_dir(directory: Path) -> None:
@@ -31,3 +34,51 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             os.unlink(tmp)
         raise
     fsync_dir(directory)
+
+
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def read_bounded(path: Path, limit: int, what: str) -> bytes:
+    """The bytes of the regular file at ``path``, read once, at most ``limit`` of them.
+
+    Why not ``read_bytes``: the service reads files an operator names while its decision
+    loop waits, so a FIFO (which would block the open or the read forever), a device such
+    as ``/dev/zero`` (endless) or a huge file must be refused at once, in one line. The
+    file is opened without blocking, checked to be a regular file, and read up to one byte
+    past the limit (a file that grows while it is read is refused too)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise StateFileError(f"{path}: no such file (expected {what})") from None
+    except OSError as exc:
+        raise StateFileError(f"{path}: cannot read {what}: {exc.strerror}") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise StateFileError(f"{path}: is {_kind(info.st_mode)}, not a regular file "
+                                 f"(expected {what})")
+        if info.st_size > limit:
+            raise StateFileError(f"{path}: {info.st_size} bytes, more than {what} may be "
+                                 f"({limit} bytes)")
+        chunks, size = [], 0
+        while size <= limit:
+            chunk = os.read(fd, min(1 << 20, limit + 1 - size))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        if size > limit:
+            raise StateFileError(f"{path}: grew past {limit} bytes while it was read "
+                                 f"(expected {what})")
+        return b"".join(chunks)
+    except OSError as exc:
+        raise StateFileError(f"{path}: cannot read {what}: {exc.strerror}") from None
+    finally:
+        os.close(fd)

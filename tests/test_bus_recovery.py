@@ -32,9 +32,13 @@ class WedgedBus(can.BusABC):
         self.inner = inner
         self.wedged = False
         self.reads_failed = 0
+        self.shut = False
+        self.sent_when_shut = 0             # tries to send on it after it was shut
         super().__init__(channel="wedged")
 
     def send(self, msg, timeout=None):
+        if self.shut:
+            self.sent_when_shut += 1
         self.inner.send(msg, timeout)
 
     def _recv_internal(self, timeout):
@@ -44,6 +48,7 @@ class WedgedBus(can.BusABC):
         return self.inner.recv(timeout), False
 
     def shutdown(self):
+        self.shut = True
         self.inner.shutdown()
         super().shutdown()
 
@@ -89,6 +94,52 @@ def test_a_wedged_bus_is_reopened_with_backoff_and_the_boards_come_back(lab):
             assert info["status"] == "succeeded"                 # commands go out on the new bus
             assert bus.reads_failed == failed_when_closed        # the wedged bus is read no more
         finally:
+            env.close()
+            link.close()
+
+
+def test_the_pc_heartbeat_stops_before_its_bus_is_shut(lab):
+    """A bus the link owns is shut when it is taken down; the PC heartbeat task must have
+    stopped sending on it first (on a real clock it is a thread of its own, and a send on a
+    shut bus killed it with a traceback in the robot's journal), and it beats again on the
+    reopened bus, without a boot-up."""
+    clock = ManualClock()
+    with open_virtual_lab(lab, clock, seed=1) as virtual:
+        bus = WedgedBus(can.Bus(interface="virtual", channel=virtual.channel))
+        tries = []
+
+        def reopen():                               # the adapter is back after a second try
+            tries.append(clock.bus_now())
+            if len(tries) < 2:
+                raise HardwareUnavailable("adapter unplugged")
+            return can.Bus(interface="virtual", channel=virtual.channel)
+
+        drivers = RobotDrivers(bus, clock)
+        link = BusLink(drivers, clock, reopen, owns_bus=True)
+        env = RobotEnv(lab, drivers, clock, LAB_WIRING)
+        watcher = can.Bus(interface="virtual", channel=virtual.channel)
+        try:
+            env.reset()
+            assert drivers.pc.beating
+            bus.wedged = True
+            states = []
+            while UP not in states:
+                env.pump(0.05)
+                if (change := link.poll()) is not None:
+                    states.append(change.state)
+                assert clock.bus_now() < 60.0
+            assert states == [DOWN, DOWN, UP] and bus.shut and drivers.pc.beating
+            assert bus.sent_when_shut == 0 and drivers.bus is not bus
+            while watcher.recv(0) is not None:
+                pass
+            env.wait(1.0)
+            beats = []
+            while (msg := watcher.recv(0)) is not None:
+                if msg.arbitration_id == drivers.codec.frame_id("PC_Heartbeat"):
+                    beats.append(drivers.codec.decode(msg)[1]["NodeState"])
+            assert beats and "boot_up" not in beats
+        finally:
+            watcher.shutdown()
             env.close()
             link.close()
 

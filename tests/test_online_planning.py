@@ -3,7 +3,10 @@ skills, journaled, and put back at the same step by a restart."""
 
 import hashlib
 import json
+import os
+import signal
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -178,3 +181,49 @@ def test_the_planning_process_ends_with_the_robots(tmp_path):
     finally:
         d.kill()
     assert wait_until(lambda: not any(running(c) for c in children), timeout=30.0)
+
+
+def planning_processes(pid: int) -> list[int]:
+    """The planning processes among ``pid``'s children (spawn's workers, not its resource
+    tracker)."""
+    out = []
+    for child in children_of(pid):
+        try:
+            cmdline = Path(f"/proc/{child}/cmdline").read_bytes()
+        except FileNotFoundError:
+            continue
+        if b"spawn_main" in cmdline:
+            out.append(child)
+    return out
+
+
+def test_a_planning_process_killed_while_idle_is_replaced():
+    """Killed between two requests, the pool is broken when the next request comes: that
+    request used to raise BrokenProcessPool out of the service's loop. It goes to a new
+    process, with every record, and the plans are those the simulator would make."""
+    lab = load_scenario("lab")
+    records = lived("lab_field", "lab", 2.0)
+    seed = np.random.SeedSequence(11)
+    background = BackgroundPlanner(lab, seed)
+    try:
+        first = background.first_plan(records[:10])
+        assert first is not None
+        for child in planning_processes(os.getpid()):
+            os.kill(child, signal.SIGKILL)
+        assert wait_until(lambda: not any(running(c) for c in planning_processes(os.getpid())))
+        # asked with no plan in use, so that a plan is made whatever the estimates did
+        # (the pool, broken, refuses the request; or takes it and fails it: either way a
+        # new process gets it)
+        assert background.plan(records[:20], None).index == {}   # no BrokenProcessPool here
+        deadline = time.monotonic() + 120                    # a ceiling for a stuck process
+        ready = None
+        while ready is None:
+            ready = background.poll()
+            assert time.monotonic() < deadline, background.failure
+            time.sleep(0.01)
+        assert background.failure is None and ready.made_from == 20
+        # the new process was sent every record: its plan is the one of a planner fed them all
+        sync = SimPlanner(lab, seed)
+        assert np.array_equal(ready.plan.q, sync.plan(records[:20], None).q)
+    finally:
+        background.close()

@@ -237,6 +237,22 @@ def test_an_adapter_that_is_not_there_is_worth_a_retry_a_bad_interface_is_not(tm
     one_line_error(maggied("--config", config), "cannot open the CAN bus")
 
 
+@pytest.mark.parametrize("line, expected", [
+    ('bitrate = "fast"', 'maggied.bus.bitrate: expected a whole number >= 1, got \'fast\''),
+    ("bitrate = -500000", "maggied.bus.bitrate: expected a whole number >= 1"),
+    ("bitrate = 1e6", "maggied.bus.bitrate: expected a whole number >= 1"),
+    ("bitrate = true", "maggied.bus.bitrate: expected a whole number >= 1"),
+])
+def test_a_bad_bus_setting_is_a_configuration_error_not_worth_a_retry(tmp_path, maggied, line, expected):
+    """A bitrate of "fast" used to exit 75 ("worth trying again"): systemd restarted it for
+    ever. A mistake in the file is 2, naming the file and its line."""
+    config = write_config(tmp_path, hardware='"can"', time_scale="1")
+    config.write_text(config.read_text() + f'[maggied.bus]\ninterface = "slcan"\n'
+                      f'channel = "/dev/maggie-unplugged"\n{line}\n')
+    err = one_line_error(maggied("--config", config), expected)
+    assert f"{config}:{len(config.read_text().splitlines())}" in err
+
+
 @contextlib.contextmanager
 def read_only(path: Path):
     """``path`` made unwritable, for root too (the immutable flag; chmod for anyone else)."""

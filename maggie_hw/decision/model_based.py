@@ -68,18 +68,26 @@ def save_plan(plan: Plan, scenario: Scenario, actions: Sequence[int], path: str 
               extra: dict[str, Any] | None = None) -> None:
     """Write ``plan`` (its columns the scenario's ``actions``) as a tables file: the keys as
     decimal text (they may exceed 64 bits), the values, and the actions by name."""
-    keys = sorted(plan.index, key=plan.index.__getitem__)
-    arrays = {"plan_keys": np.array([str(k) for k in keys], dtype=np.str_),
-              "plan_q": plan.q, "plan_actions": np.array([scenario.actions[a].name for a in actions],
-                                                         dtype=np.str_)}
     write_tables_file(path, file_header(scenario, PLAN_KIND, {"plan_version": plan.version,
-                                                             **(extra or {})}), arrays)
+                                                             **(extra or {})}),
+                      plan_arrays(plan, scenario, actions))
 
 
-def load_plan(scenario: Scenario, actions: Sequence[int], path: str | Path) -> tuple[Plan, dict[str, Any]]:
+def plan_arrays(plan: Plan, scenario: Scenario, actions: Sequence[int]) -> dict[str, np.ndarray]:
+    """The arrays a plan file holds: the keys as decimal text (they may exceed 64 bits), the
+    values, and the actions by name."""
+    keys = sorted(plan.index, key=plan.index.__getitem__)
+    return {"plan_keys": np.array([str(k) for k in keys], dtype=np.str_),
+            "plan_q": plan.q, "plan_actions": np.array([scenario.actions[a].name for a in actions],
+                                                       dtype=np.str_)}
+
+
+def load_plan(scenario: Scenario, actions: Sequence[int], path: str | Path,
+              data: bytes | None = None) -> tuple[Plan, dict[str, Any]]:
     """A plan written by ``save_plan`` for a scenario of this one's structure (its numbers
-    may differ: a plan made on the prior starts a robot in the world), and its header."""
-    header, arrays = read_tables_file(path, PLAN_KIND, scenario, numbers_may_differ=True)
+    may differ: a plan made on the prior starts a robot in the world), and its header;
+    ``data``: the file's bytes, if already read."""
+    header, arrays = read_tables_file(path, PLAN_KIND, scenario, numbers_may_differ=True, data=data)
     names = [scenario.actions[a].name for a in actions]
     try:
         keys = [int(k) for k in arrays["plan_keys"].tolist()]

@@ -16,6 +16,7 @@ accepted as a starting point (``numbers_may_differ``).
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import zipfile
@@ -28,7 +29,7 @@ from maggie_hw.decision.layout import ActionLayout
 from maggie_hw.errors import ConfigError, StateFileError
 from maggie_hw.scenario.model import Scenario, StateVector
 from maggie_hw.scenario.structure import structure_digest
-from maggie_hw.storage import atomic_write_bytes
+from maggie_hw.storage import atomic_write_bytes, read_bounded
 
 FORMAT_VERSION = 1
 MAX_TABLE_ENTRIES = 50_000_000      # 400 MB of float64
@@ -197,19 +198,33 @@ def write_tables_file(path: str | Path, header: dict[str, Any], arrays: dict[str
     atomic_write_bytes(Path(path), buf.getvalue())
 
 
-def read_tables_file(path: str | Path, kind: str, scenario: Scenario,
-                     numbers_may_differ: bool = False) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+def arrays_digest(arrays: dict[str, np.ndarray], bound_to: str = "") -> str:
+    """SHA-256 of ``arrays`` (each one's name, dtype, shape and bytes, by name) and of
+    ``bound_to``: a snapshot carries the digest of its tables bound to the journal's, so
+    another run's tables put under this run's header are found out."""
+    h = hashlib.sha256(bound_to.encode())
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"\0{name}\0{a.dtype.str}\0{a.shape}\0".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+MAX_TABLES_BYTES = 128 * 2**20      # a tables or plan file, on disk and unpacked
+WHAT = "a maggie-hw tables file (an .npz written by maggie train, maggie calibrate or maggied)"
+
+
+def read_tables_file(path: str | Path, kind: str, scenario: Scenario, numbers_may_differ: bool = False,
+                     data: bytes | None = None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """(header, arrays) of a tables file of ``kind`` for ``scenario``; StateFileError on any
     mismatch. With ``numbers_may_differ`` a file written for a scenario of the same
-    structure (objects, states, actions, wiring) and other numbers is accepted too."""
+    structure (objects, states, actions, wiring) and other numbers is accepted too.
+    ``data``: the file's bytes, already read (the service checks and keeps exactly the bytes
+    it read once); otherwise the file is read here, bounded (``storage.read_bounded``)."""
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except FileNotFoundError:
-        raise StateFileError(f"{path}: no such Q-table file") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise StateFileError(f"{path}: not a readable Q-table file ({exc})") from None
+    if data is None:
+        data = read_bounded(path, MAX_TABLES_BYTES, WHAT)
+    arrays = _npz_arrays(path, data)
     try:
         header = json.loads(arrays.pop("header").tobytes().decode())
     except (KeyError, ValueError, UnicodeDecodeError):
@@ -232,15 +247,39 @@ def read_tables_file(path: str | Path, kind: str, scenario: Scenario,
     return header, arrays
 
 
+def _npz_arrays(path: Path, data: bytes) -> dict[str, np.ndarray]:
+    """The arrays of an .npz held in ``data``: numeric arrays only (never pickled objects),
+    their unpacked size bounded like the file's."""
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as z:
+            unpacked = sum(i.file_size for i in z.infolist())
+    except (zipfile.BadZipFile, ValueError, EOFError) as exc:
+        raise StateFileError(f"{path}: not a readable Q-table file ({exc}); expected {WHAT}") from None
+    if unpacked > MAX_TABLES_BYTES:
+        raise StateFileError(f"{path}: unpacks to {unpacked} bytes, more than {WHAT} may "
+                             f"({MAX_TABLES_BYTES})")
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            return {k: npz[k] for k in npz.files}
+    except ValueError as exc:
+        if "pickle" in str(exc):
+            raise StateFileError(f"{path}: not a readable Q-table file: it holds pickled Python "
+                                 f"objects, which are never loaded; expected {WHAT}") from None
+        raise StateFileError(f"{path}: not a readable Q-table file ({exc}); expected {WHAT}") from None
+    except (OSError, zipfile.BadZipFile, EOFError) as exc:
+        raise StateFileError(f"{path}: not a readable Q-table file ({exc}); expected {WHAT}") from None
+
+
 def save_tables(tables: QTables, path: str | Path, extra: dict[str, Any] | None = None) -> None:
     """Write ``tables`` atomically (temp file, fsync, rename, fsync of the directory)."""
     write_tables_file(path, file_header(tables.layout.scenario, tables.kind, extra), tables.arrays())
 
 
-def load_tables(tables: QTables, path: str | Path, numbers_may_differ: bool = False) -> dict[str, Any]:
-    """Fill ``tables`` from ``path``; returns the header. Raises StateFileError on any mismatch
-    (``numbers_may_differ``: see ``read_tables_file``)."""
-    header, arrays = read_tables_file(path, tables.kind, tables.layout.scenario, numbers_may_differ)
+def load_tables(tables: QTables, path: str | Path, numbers_may_differ: bool = False,
+                data: bytes | None = None) -> dict[str, Any]:
+    """Fill ``tables`` from ``path`` (or ``data``, its bytes); returns the header. Raises
+    StateFileError on any mismatch (``numbers_may_differ``, ``data``: see ``read_tables_file``)."""
+    header, arrays = read_tables_file(path, tables.kind, tables.layout.scenario, numbers_may_differ, data)
     path = Path(path)
     if isinstance(tables, FlatQTable):
         problem = tables.check_arrays(arrays)

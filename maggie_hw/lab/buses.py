@@ -76,6 +76,8 @@ def describe_bus(config: dict[str, Any]) -> str:
 
 def open_configured_bus(interface: str | None = None, channel: str | None = None,
                         bitrate: int | None = None, **options: Any) -> can.BusABC:
+    if bitrate is not None and (isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0):
+        raise ConfigError(f"bitrate {bitrate!r}: expected a whole number of bit/s > 0, e.g. 500000")
     kwargs = dict(options)
     if interface:
         kwargs["interface"] = interface

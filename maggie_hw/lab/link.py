@@ -85,6 +85,7 @@ class BusLink:
 
     def close(self) -> None:
         self._stop_notifier()
+        self.drivers.release()
         if self._owns:
             with contextlib.suppress(Exception):
                 self.drivers.bus.shutdown()
@@ -93,6 +94,7 @@ class BusLink:
     def _take_down(self, now: float) -> None:
         self.last_error = self.drivers.monitor.last_error
         self._stop_notifier()
+        self.drivers.release()                  # its heartbeat task stops before the bus shuts
         if self._owns:
             with contextlib.suppress(Exception):      # a broken bus may fail to shut, too
                 self.drivers.bus.shutdown()

@@ -16,7 +16,8 @@ The planning process keeps a :class:`~maggie_hw.planning.planner.SimPlanner` for
 whole life, fed every record once, so the plans are those the same experience would give on
 the simulator; which record a plan was made from depends on how fast the planner is, which is
 why the robot's service journals each plan it swaps in (the plan itself, a file) rather than
-the requests. A planning process that dies is reported and replaced at the next request.
+the requests. A planning process that dies — while planning or while idle — is reported and
+replaced, and the request goes to the new one with every record.
 """
 
 from __future__ import annotations
@@ -73,6 +74,7 @@ _experience: list[Experience] = []
 
 
 ORPHAN_CHECK_S = 1.0
+MAX_DEATHS = 3          # planning processes dying one after another before the first plan: give up
 
 
 def _start(prior: Scenario, seed: np.random.SeedSequence) -> None:
@@ -122,6 +124,7 @@ class BackgroundPlanner:
         self._sent = 0                  # records the planning process has
         self.estimates: list[dict[str, Any]] = []
         self.failure: str | None = None     # why the last request failed, if it did
+        self.deaths = 0                     # planning processes that died since the last plan
 
     @property
     def busy(self) -> bool:
@@ -143,10 +146,12 @@ class BackgroundPlanner:
         self._job = None
         try:
             plan, made_from, seconds, self.estimates = job.result()
-            self.failure = None
+            self.failure, self.deaths = None, 0
         except BrokenProcessPool as exc:
-            self.failure = f"the planning process died ({exc}); a new one starts at the next request"
+            self.failure = f"the planning process died ({exc}); a new one is started"
+            self.deaths += 1
             self._restart()
+            self._submit()                  # the request again, to the new process
             return None
         except Exception as exc:  # the planner's own error: the robot goes on with its plan
             self.failure = f"planning failed: {exc}"
@@ -167,7 +172,7 @@ class BackgroundPlanner:
             if ready is not None:
                 self.adopt(ready.plan)
                 return ready
-            if self.failure is not None:
+            if self.failure is not None and (not self.busy or self.deaths >= MAX_DEATHS):
                 raise MaggieError(f"model-based: {self.failure}")
             wait()
         return None
@@ -177,13 +182,25 @@ class BackgroundPlanner:
         self._current = plan if plan.index else None
 
     def _submit(self) -> None:
-        if self._pool is None:
-            # spawn: a fresh interpreter, never a fork of a process with threads running
-            self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=_start, initargs=(self.prior, self.seed))
-        records = list(self._experience[self._sent:self._asked])
-        self._sent = self._asked
-        self._job = self._pool.submit(_plan, records, self._current)
+        """Hand the planning process the records it has not seen and ask for a plan. A process
+        that died while idle (killed, out of memory) is found here — its pool refuses the
+        request — and replaced: the new one is sent every record."""
+        for _ in range(2):
+            if self._pool is None:
+                # spawn: a fresh interpreter, never a fork of a process with threads running
+                self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                                 initializer=_start, initargs=(self.prior, self.seed))
+            records = list(self._experience[self._sent:self._asked])
+            try:
+                self._job = self._pool.submit(_plan, records, self._current)
+            except BrokenProcessPool as exc:
+                self.failure = f"the planning process died while idle ({exc}); a new one is started"
+                self.deaths += 1
+                self._restart()
+                continue
+            self._sent = self._asked
+            return
+        self._job = None                    # tried again at the next request
 
     def _restart(self) -> None:
         self.close()

@@ -30,6 +30,7 @@ class RobotDrivers:
         self.ir = IrDriver(bus, self.codec, clock, sink, self.drops)
         self.monitor = BusMonitor(self.codec, clock, sink, self.drops)
         self.pc = PcHeartbeat(bus, self.codec, clock)
+        self._was_beating = False           # the heartbeat, stopped while the bus is reopened
 
     @property
     def boards(self) -> dict[str, BoardDriver]:
@@ -39,10 +40,17 @@ class RobotDrivers:
     def listeners(self) -> list[can.Listener]:
         return [self.base, self.battery, self.ir, self.monitor]
 
+    def release(self) -> None:
+        """Before the bus is shut: nothing sends on it any more. The PC heartbeat is a task
+        of its own thread on a real clock; left running it would send on a shut bus and die
+        there with a traceback. ``rebind`` starts it again on the new bus."""
+        self._was_beating = self._was_beating or self.pc.beating
+        self.pc.stop_beating()
+
     def rebind(self, bus: can.BusABC) -> None:
         """Carry on over ``bus`` (a reopened bus): every driver sends on it from now on, and
         the PC heartbeat goes on there, without a boot-up — this software did not restart."""
-        beating = self.pc.beating
+        beating, self._was_beating = self._was_beating or self.pc.beating, False
         self.pc.stop_beating()
         self.bus = bus
         for driver in self.boards.values():

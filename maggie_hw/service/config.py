@@ -102,5 +102,17 @@ def load_config(path: str | Path | None) -> ServiceConfig:
         auto_exploit=check.boolean(m, "auto_exploit", key, d.auto_exploit),
         initial_tables=a_path("initial_tables", Path()) if "initial_tables" in m else None,
         world=None if world is None else str(base / world) if world.endswith(".toml") else world,
-        bus=dict(check.table(m, "bus", f"{key}.bus", required=False)),
+        bus=bus_table(check, m, f"{key}.bus"),
         personality=check.table(raw, "personality", "personality", required=False))
+
+
+def bus_table(check: TomlChecker, m: dict[str, Any], key: str) -> dict[str, Any]:
+    """``[maggied.bus]``: can.Bus's keyword arguments, passed on as they are but for those a
+    mistake in would otherwise look like hardware that is not there yet (exit 75, retried for
+    ever): the interface is a string, the bitrate a whole number of bit/s."""
+    bus = dict(check.table(m, "bus", key, required=False))
+    if "interface" in bus:
+        check.string(bus, "interface", key)
+    if "bitrate" in bus:
+        check.integer(bus, "bitrate", key, 0, minimum=1)
+    return bus

@@ -107,7 +107,6 @@ class Service:
         # state writes that failed and wait to be tried again: the rows first, then the update
         self._pending_rows: list[dict[str, Any]] = []
         self._rows = StepRows(self.scenario)
-        self._last_load: dict[str, Any] | None = None   # the last 'maggie console load'
         self._pending_update: tuple[LearningUpdate, str, float, float] | None = None
         self.planner: BackgroundPlanner | None = None   # model-based's, in a process of its own
         self._ready: PlanReady | None = None            # a plan made, waiting to be swapped in
@@ -383,10 +382,9 @@ class Service:
                     # checked whole first; then copied, journaled and only then applied
                     data, scratch = self.store.check_load(arg)
                     kept = self.store.load(data, scratch, str(arg))
-                    self._last_load = {"file": str(arg), "kept_as": kept, "at": self.store.progress.updates}
                     print(f"maggied: tables loaded from {arg} at update {self.store.progress.updates} "
                           f"(kept as {kept})", file=sys.stderr, flush=True)
-                    reply.update(self._last_load)
+                    reply.update(self._tables_loaded() or {})
             except MaggieError as exc:
                 reply["error"] = str(exc)
         if requests and self.env is not None:
@@ -427,21 +425,28 @@ class Service:
             "lag": env.lag.report(env.clock.scale),
             "problem": self._problem(),
             "bus": None if self.link is None else self.link.report(),
-            "tables_loaded": self._last_load,
+            "tables_loaded": self._tables_loaded(),
             "model": self._model_status(),
         }
         with self._lock:
             self._status = status
         self.notifier.status(self._status_line())
 
+    def _tables_loaded(self) -> dict[str, Any] | None:
+        """The last tables loaded (``console load`` or ``initial_tables``), over restarts."""
+        last = self.store.last_load
+        return None if last is None else {"file": last["source"], "kept_as": last["file"], "at": last["at"]}
+
     def _model_status(self) -> dict[str, Any] | None:
-        """model-based's side of the status: the plan in use and when it came, whether one is
-        being made, and each estimated number with its interval."""
+        """model-based's side of the status: the plan in use (swapped in or loaded) and when
+        it came, whether one is being made, and each estimated number with its interval."""
         if self.planner is None:
             return None
         last = self.store.last_plan
-        plan = None if last is None else {k: last[k] for k in ("version", "at", "robot_s", "made_from",
-                                                                 "seconds")}
+        plan = None
+        if last is not None:
+            plan = {k: last.get(k) for k in ("version", "at", "robot_s", "made_from", "seconds")}
+            plan["loaded_from"] = last.get("source")            # a load's, None for a plan made
         return {"plan": plan, "planning": self.planner.busy, "problem": self.planner.failure,
                 "estimates": self.planner.estimates or (last or {}).get("estimates", [])}
 

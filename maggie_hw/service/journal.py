@@ -50,9 +50,10 @@ from typing import Any
 
 from maggie_hw.decision.agent import Agent, LearningUpdate
 from maggie_hw.decision.model_based import Plan, save_plan
+from maggie_hw.decision.qtables import MAX_TABLES_BYTES
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
 from maggie_hw.service.learned import KeptPlan, kept
-from maggie_hw.storage import atomic_write_bytes, fsync_dir
+from maggie_hw.storage import atomic_write_bytes, fsync_dir, read_bounded
 
 JOURNAL = "journal.jsonl"
 SNAPSHOT = "qtables.npz"
@@ -61,6 +62,7 @@ PLANNED = "plan-{:06d}.npz"
 FORMAT = "maggie-hw-journal"
 VERSION = 1
 FULL = (errno.ENOSPC, errno.EDQUOT)
+TEMP_PREFIXES = (f".{SNAPSHOT}.", ".plan-", ".loaded-")     # storage.atomic_write_bytes's temp files
 
 
 def _line(obj: dict[str, Any]) -> bytes:
@@ -147,7 +149,8 @@ class LearningStore:
         self.loads = 0                          # tables loaded over this state's life
         self._lines = 0                         # journal lines after the header, on disk
         self.plans = 0                          # plans swapped in over this state's life
-        self.last_plan: dict[str, Any] | None = None    # the journal line of the last one
+        self.last_plan: dict[str, Any] | None = None    # model-based: the line of the plan in use
+        self.last_load: dict[str, Any] | None = None    # the line of the last tables loaded
         self._oldest_plan = 1                   # no plan file before this one is left
         # told each update's index once it is on disk, before any snapshot that follows
         self.on_durable: Callable[[int], None] | None = None
@@ -162,9 +165,11 @@ class LearningStore:
         return self.journal_path.exists() or self.snapshot_path.exists()
 
     def set_aside(self, stamp: str) -> list[Path]:
-        """Move existing state files out of the way (``--fresh``): renamed, never deleted."""
+        """Move existing state files out of the way (``--fresh``): renamed, never deleted —
+        the plans and tables the old journal names go with it."""
         moved = []
-        for p in (self.journal_path, self.snapshot_path):
+        kept_files = sorted([*self.dir.glob("plan-*.npz"), *self.dir.glob("loaded-*.npz")])
+        for p in (self.journal_path, self.snapshot_path, *kept_files):
             if p.exists():
                 target = p.with_name(f"{p.name}.old-{stamp}")
                 p.rename(target)
@@ -180,47 +185,25 @@ class LearningStore:
         self.kept = kept(agent)
         journal = self._read_journal()
         entries = journal.entries if journal else []
-        snap_updates = snap_lines = 0
-        from_snapshot = False
-        if self.snapshot_path.exists():
-            head = self.kept.load_snapshot(self.snapshot_path)
-            if head.get("policy") != agent.policy.name:
-                raise StateFileError(f"{self.snapshot_path}: tables of policy {head.get('policy')!r}, "
-                                     f"the service runs {agent.policy.name!r}")
-            snap_updates = int(head.get("updates", 0))
-            snap_lines = int(head.get("journal_lines", snap_updates))       # entries it covers
-            if snap_updates > updates_in(entries) or snap_lines > len(entries):
-                raise StateFileError(f"{self.snapshot_path}: holds {snap_updates} updates but the "
-                                     f"journal {self.journal_path} only {updates_in(entries)}")
-            covered = b"".join(journal.lines[:1 + snap_lines]) if journal else b""
-            digest = head.get("journal_sha256")
-            if digest is None:
-                # written before snapshots named their journal: the journal alone is trusted
-                print(f"maggied: {self.snapshot_path}: no journal digest (an older snapshot); "
-                      "the tables are rebuilt from the journal", file=sys.stderr)
-                self.kept.reset()
-                snap_updates = snap_lines = 0
-            elif digest != hashlib.sha256(covered).hexdigest():
-                raise StateFileError(f"{self.snapshot_path}: its tables are not those of the journal "
-                                     f"{self.journal_path} (the digest of its first {snap_updates} "
-                                     "updates differs): another run's snapshot")
-            else:
-                from_snapshot = True
-                self.progress = Progress(snap_updates, head.get("phase", "explore"),
-                                         float(head.get("explore_s", 0.0)), float(head.get("robot_s", 0.0)))
+        snap_lines, from_snapshot = self._open_snapshot(journal, entries)
+        planned = self.kept.kind == "plan"
         for entry in entries[:snap_lines]:
             if entry.get("kind") not in MARKS:
                 self.kept.covered(entry)
-            elif entry.get("kind") == "plan":
-                self.last_plan = entry
+            self._note_mark(entry)
+        in_use = None                   # model-based: the last plan or load after the snapshot
         for entry in entries[snap_lines:]:
-            if entry.get("kind") == "load":
+            kind = entry.get("kind")
+            if kind in MARKS and planned:
+                in_use = entry          # only the last one decides the plan in use
+            elif kind == "load":
                 self._replay_load(entry)
-            elif entry.get("kind") == "plan":
-                self._replay_plan(entry)
-            else:
+            elif kind != "plan":
                 self.kept.replay(entry, self.journal_path)
                 self.replayed += 1
+            self._note_mark(entry)
+        if in_use is not None:
+            self._replay_plan(in_use)
         if entries and (len(entries) > snap_lines or not from_snapshot):
             last = entries[-1]
             self.progress = Progress(updates_in(entries), last["phase_after"], last["explore_s"],
@@ -233,6 +216,65 @@ class LearningStore:
         self._clean_orphans()
         self._open_for_append(journal)
         return self.progress
+
+    def _open_snapshot(self, journal: _Journal | None, entries: list[dict[str, Any]]) -> tuple[int, bool]:
+        """Load the snapshot if there is one that belongs to this journal: (journal entries it
+        covers, whether it was used). Its tables must be those it was written with, bound to
+        the digest of the journal prefix it covers; a plan's snapshot that cannot be used is
+        rebuilt from the journal (every experience record is there), tables never are."""
+        agent = self.agent
+        if not self.snapshot_path.exists():
+            return 0, False
+        try:
+            head = self.kept.load_snapshot(self.snapshot_path)
+        except StateFileError as exc:
+            if self.kept.kind != "plan":
+                raise
+            self._rebuild(f"{exc}")
+            return 0, False
+        if head.get("policy") != agent.policy.name:
+            raise StateFileError(f"{self.snapshot_path}: tables of policy {head.get('policy')!r}, "
+                                 f"the service runs {agent.policy.name!r}")
+        snap_updates = int(head.get("updates", 0))
+        snap_lines = int(head.get("journal_lines", snap_updates))       # entries it covers
+        if snap_updates > updates_in(entries) or snap_lines > len(entries):
+            raise StateFileError(f"{self.snapshot_path}: holds {snap_updates} updates but the "
+                                 f"journal {self.journal_path} only {updates_in(entries)}")
+        covered = b"".join(journal.lines[:1 + snap_lines]) if journal else b""
+        digest, binding = head.get("journal_sha256"), head.get("tables_sha256")
+        if digest is None or binding is None:
+            # written before snapshots named their journal and their tables: the journal alone
+            # is trusted
+            print(f"maggied: {self.snapshot_path}: no journal or tables digest (an older snapshot); "
+                  "what it holds is rebuilt from the journal", file=sys.stderr)
+            self.kept.reset()
+            return 0, False
+        if digest != hashlib.sha256(covered).hexdigest():
+            raise StateFileError(f"{self.snapshot_path}: its tables are not those of the journal "
+                                 f"{self.journal_path} (the digest of its first {snap_updates} "
+                                 "updates differs): another run's snapshot")
+        if binding != self.kept.digest(digest):
+            raise StateFileError(f"{self.snapshot_path}: its tables are not those it was written "
+                                 f"with (their digest differs from the one bound to the journal "
+                                 f"{self.journal_path}): another run's tables under this run's header")
+        self.progress = Progress(snap_updates, head.get("phase", "explore"),
+                                 float(head.get("explore_s", 0.0)), float(head.get("robot_s", 0.0)))
+        return snap_lines, True
+
+    def _rebuild(self, why: str) -> None:
+        """model-based: the plan in use cannot be read back; the service makes one again from
+        every experience record the journal holds (nothing lived is lost)."""
+        print(f"maggied: {why}; the plan is rebuilt from the journal's experience records",
+              file=sys.stderr, flush=True)
+        self.kept.reset()
+
+    def _note_mark(self, entry: dict[str, Any]) -> None:
+        """The status's memory of the last load and of the plan in use, over restarts."""
+        kind = entry.get("kind")
+        if kind == "load":
+            self.last_load = entry
+        if kind in MARKS and self.kept.kind == "plan":
+            self.last_plan = entry
 
     def _read_journal(self) -> _Journal | None:
         path = self.journal_path
@@ -287,37 +329,37 @@ class LearningStore:
             journal.entries.append(entry)
         return journal
 
-    def _kept_file(self, e: dict[str, Any], what: str) -> Path:
-        """The file a load or a plan line names, checked against its SHA-256."""
+    def _kept_file(self, e: dict[str, Any], what: str) -> tuple[Path, bytes]:
+        """The file a load or a plan line names and its bytes, checked against its SHA-256."""
         path = self.dir / e["file"]
-        try:
-            data = path.read_bytes()
-        except OSError as exc:
-            raise StateFileError(f"{self.journal_path}: the {what} at update {e['at']} "
-                                 f"({path}) cannot be read: {exc.strerror}") from None
+        data = read_bounded(path, MAX_TABLES_BYTES, f"the {what} at update {e['at']}")
         if hashlib.sha256(data).hexdigest() != e.get("sha256"):
             raise StateFileError(f"{path}: not the {what} the journal says was put in at update "
                                  f"{e['at']} (its SHA-256 differs)")
-        return path
+        return path, data
 
     def _replay_load(self, e: dict[str, Any]) -> None:
         """The tables a load replaced the live ones with, from its copy in the state directory."""
-        self.kept.apply(self.kept.check(self._kept_file(e, "tables loaded")))
+        self.kept.apply(self.kept.check(*self._kept_file(e, "tables loaded")))
 
     def _replay_plan(self, e: dict[str, Any]) -> None:
-        """The plan swapped in at this step, from its file in the state directory."""
-        self.kept.apply(self.kept.check(self._kept_file(e, "plan swapped in")))
-        self.last_plan = e
+        """The plan in use from the last plan or load line: its file in the state directory;
+        one that cannot be read (or is not the journaled one) is made again."""
+        what = "tables loaded" if e.get("kind") == "load" else "plan swapped in"
+        try:
+            self.kept.apply(self.kept.check(*self._kept_file(e, what)))
+        except StateFileError as exc:
+            self._rebuild(str(exc))
 
     # -- loading tables into the running service -----------------------------------------------
     def check_load(self, source: Path) -> tuple[bytes, Any]:
-        """Read and check a tables file for this service (its scenario, or one of the same
-        structure; its kind); returns its bytes and the filled tables, applying nothing."""
-        try:
-            data = source.read_bytes()
-        except OSError as exc:
-            raise StateFileError(f"{source}: cannot read the tables: {exc.strerror}") from None
-        return data, self.kept.check(source)
+        """Read a tables file for this service once (bounded, a regular file) and check it
+        (its scenario, or one of the same structure; its kind); returns the bytes read and
+        the tables they hold, applying nothing: the bytes kept are the bytes applied."""
+        data = read_bounded(source, MAX_TABLES_BYTES, "a tables file of this robot's "
+                            + ("plan (maggie train --policy model-based)" if self.kept.kind == "plan"
+                               else "Q-tables (maggie train)"))
+        return data, self.kept.check(source, data)
 
     def load(self, data: bytes, scratch: Any, source: str) -> str:
         """Replace the live tables by ``scratch`` (from ``check_load``): the copy first, then
@@ -331,12 +373,14 @@ class LearningStore:
         except OSError as exc:
             raise write_failure(self.dir / name, "the loaded tables", exc) from None
         p = self.progress
-        self._write(_line({"kind": "load", "at": p.updates, "file": name, "source": source,
-                           "sha256": hashlib.sha256(data).hexdigest(), "phase_after": p.phase,
-                           "explore_s": p.explore_s, "robot_s": p.robot_s}))
+        entry = {"kind": "load", "at": p.updates, "file": name, "source": source,
+                 "sha256": hashlib.sha256(data).hexdigest(), "phase_after": p.phase,
+                 "explore_s": p.explore_s, "robot_s": p.robot_s}
+        self._write(_line(entry))
         self.loads += 1
         self._lines += 1
         self.kept.apply(scratch)
+        self._note_mark(entry)
         self.try_snapshot()
         return name
 
@@ -365,15 +409,21 @@ class LearningStore:
         self.plans += 1
         self._lines += 1
         kept.apply(plan)
-        self.last_plan = entry
+        self._note_mark(entry)
         return entry
 
     def _clean_orphans(self) -> None:
-        """Temp files of snapshots a kill interrupted (we hold the directory's lock)."""
-        for tmp in self.dir.glob(f".{SNAPSHOT}.*.tmp"):
+        """Files a kill left behind (we hold the directory's lock): temp files of snapshots,
+        plans and loads whose write it interrupted, and plan or loaded files written whose
+        journal line never was (the next one of that number is written afresh)."""
+        unused = [self.dir / PLANNED.format(n) for n in range(self.plans + 1, self.plans + 3)]
+        unused += [self.dir / LOADED.format(n) for n in range(self.loads + 1, self.loads + 3)]
+        for path in [*self.dir.glob(".*.tmp"), *unused]:
+            if not (path.name.startswith(TEMP_PREFIXES) or path in unused) or not path.is_file():
+                continue
             with contextlib.suppress(OSError):
-                tmp.unlink()
-                print(f"maggied: {tmp}: removed, a snapshot write a crash interrupted", file=sys.stderr)
+                path.unlink()
+                print(f"maggied: {path}: removed, a write a crash interrupted", file=sys.stderr)
 
     def _open_for_append(self, journal: _Journal | None) -> None:
         path = self.journal_path
@@ -456,11 +506,12 @@ class LearningStore:
         if self.pending is not None:
             return
         p = self.progress
+        digest = self._sha.hexdigest()
         try:
             self.kept.save_snapshot(self.snapshot_path, {
                 "policy": self.agent.policy.name, "updates": p.updates, "phase": p.phase,
                 "explore_s": p.explore_s, "robot_s": p.robot_s, "journal_lines": self._lines,
-                "journal_sha256": self._sha.hexdigest()})
+                "journal_sha256": digest, "tables_sha256": self.kept.digest(digest)})
         except OSError as exc:
             raise write_failure(self.snapshot_path, "the snapshot", exc) from None
         self._prune_plans()

@@ -19,9 +19,16 @@ from pathlib import Path
 from typing import Any
 
 from maggie_hw.decision.agent import Agent
-from maggie_hw.decision.model_based import ModelBasedPolicy, Plan, load_plan, save_plan
+from maggie_hw.decision.model_based import (
+    ModelBasedPolicy,
+    Plan,
+    empty_plan,
+    load_plan,
+    plan_arrays,
+    save_plan,
+)
 from maggie_hw.decision.observation import Experience, Observation
-from maggie_hw.decision.qtables import load_tables, save_tables
+from maggie_hw.decision.qtables import arrays_digest, load_tables, save_tables
 from maggie_hw.errors import StateFileError
 
 
@@ -43,6 +50,10 @@ class KeptTables:
     def save_snapshot(self, path: Path, extra: dict[str, Any]) -> None:
         save_tables(self.tables, path, extra=extra)
 
+    def digest(self, bound_to: str) -> str:
+        """Of the tables held now, bound to a journal digest (the snapshot's binding)."""
+        return arrays_digest(self.tables.arrays(), bound_to)
+
     def step_extra(self, index: int) -> dict[str, Any]:
         return {}
 
@@ -60,10 +71,11 @@ class KeptTables:
                                  f"{before!r} -> {after!r}, the journal says "
                                  f"{e['q_before']!r} -> {e['q_after']!r}: journal and snapshot disagree")
 
-    def check(self, path: Path) -> Any:
-        """The tables of a file of ``maggie train`` (this structure), applying nothing."""
+    def check(self, path: Path, data: bytes) -> Any:
+        """The tables of a file of ``maggie train`` (this structure) whose bytes are ``data``,
+        applying nothing."""
         scratch = type(self.tables)(self.tables.layout, self.agent.personality.initial_q)
-        load_tables(scratch, path, numbers_may_differ=True)
+        load_tables(scratch, path, numbers_may_differ=True, data=data)
         return scratch
 
     def apply(self, checked: Any) -> None:
@@ -108,7 +120,8 @@ class KeptPlan:
         self.actions = policy.planner.planned_actions
 
     def reset(self) -> None:
-        """Nothing to reset: the plan in use is the one the service started with."""
+        """No plan: the service makes one from the experience the journal gives back."""
+        self.apply(empty_plan(len(self.actions)))
 
     def load_snapshot(self, path: Path) -> dict[str, Any]:
         plan, header = load_plan(self.scenario, self.actions, path)
@@ -118,6 +131,10 @@ class KeptPlan:
 
     def save_snapshot(self, path: Path, extra: dict[str, Any]) -> None:
         save_plan(self.policy.plan, self.scenario, self.actions, path, extra)
+
+    def digest(self, bound_to: str) -> str:
+        """Of the plan in use, bound to a journal digest (the snapshot's binding)."""
+        return arrays_digest(plan_arrays(self.policy.plan, self.scenario, self.actions), bound_to)
 
     def step_extra(self, index: int) -> dict[str, Any]:
         """The experience record of update ``index`` (one per update, in order)."""
@@ -137,8 +154,8 @@ class KeptPlan:
             raise StateFileError(f"update {entry.get('index')!r} has no experience record "
                                  f"({exc}): not a model-based journal line") from None
 
-    def check(self, path: Path) -> Plan:
-        plan, header = load_plan(self.scenario, self.actions, path)
+    def check(self, path: Path, data: bytes) -> Plan:
+        plan, header = load_plan(self.scenario, self.actions, path, data)
         plan.version = int(header.get("plan_version", 0))
         return plan
 

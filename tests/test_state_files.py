@@ -1,0 +1,246 @@
+"""What the service reads from its disk and an operator's: each file read once, bounded, of the
+kind expected; a snapshot bound to its journal; a plan that cannot be read made again from the
+journal; what a kill left behind cleaned up."""
+
+import hashlib
+import io
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+
+from maggie_hw.decision.agent import Agent
+from maggie_hw.decision.model_based import ModelBasedPolicy, empty_plan
+from maggie_hw.decision.qtables import MAX_TABLES_BYTES, save_tables
+from maggie_hw.errors import StateFileError
+from maggie_hw.planning.background import BackgroundPlanner
+from maggie_hw.service.journal import LearningStore
+
+from service_helpers import journal_entries, run_to_end, write_config
+
+
+def oql_store(scenario, state_dir):
+    state_dir.mkdir(exist_ok=True)
+    store = LearningStore(state_dir, Agent(scenario, "oql", np.random.default_rng(0)))
+    store.open()
+    return store
+
+
+def planned_store(scenario, state_dir):
+    state_dir.mkdir(exist_ok=True)
+    planner = BackgroundPlanner(scenario, np.random.SeedSequence(0))     # never asked: no process
+    policy = ModelBasedPolicy(scenario, planner, np.random.default_rng(0),
+                              plan=empty_plan(len(planner.planned_actions)))
+    store = LearningStore(state_dir, Agent(scenario, policy, np.random.default_rng(0)))
+    store.open()
+    return store, policy
+
+
+def tables_file(lab, path, value):
+    store_agent = Agent(lab, "oql", np.random.default_rng(0))
+    store_agent.policy.tables.fill(value)
+    save_tables(store_agent.policy.tables, path)
+    return path
+
+
+@pytest.mark.parametrize("kind", ["/dev/zero", "fifo", "directory", "huge"])
+def test_a_device_a_fifo_a_directory_or_a_huge_file_is_refused_at_once(lab, tmp_path, kind):
+    """``console load /dev/zero`` was read without a bound (MemoryError, the service gone); a
+    FIFO blocked the decision loop for good. Neither is a tables file: one line, at once."""
+    store = oql_store(lab, tmp_path / "state")
+    try:
+        if kind == "fifo":
+            source = tmp_path / "x.npz"
+            os.mkfifo(source)                      # nobody ever writes: a read would block
+            said = "is a FIFO"
+        elif kind == "directory":
+            source, said = tmp_path, "is a directory"
+        elif kind == "huge":
+            source = tmp_path / "huge.npz"
+            with open(source, "wb") as f:
+                f.truncate(MAX_TABLES_BYTES + 1)    # sparse: nothing is written
+            said = f"{MAX_TABLES_BYTES + 1} bytes, more than"
+        else:
+            source, said = "/dev/zero", "is a character device"
+        with pytest.raises(StateFileError, match=said) as info:
+            store.check_load(type(tmp_path)(source))
+        assert str(source) in str(info.value) and "\n" not in str(info.value)
+    finally:
+        store.close()
+
+
+def test_a_load_reads_its_file_once_and_keeps_the_bytes_it_applied(lab, tmp_path):
+    """The loader read the bytes, then opened the path again to check them: a file swapped by
+    rename in between was journaled as one and applied as the other."""
+    source = tables_file(lab, tmp_path / "a.npz", 3.0)
+    opened = []
+    watching = [True]
+
+    def hook(event, args):
+        if watching[0] and event == "open" and isinstance(args[0], (str, bytes, os.PathLike)) \
+                and os.fsdecode(args[0]) == str(source):
+            opened.append(event)
+
+    sys.addaudithook(hook)                          # (hooks stay: this one is switched off below)
+    store = oql_store(lab, tmp_path / "state")
+    try:
+        data, scratch = store.check_load(source)
+        watching[0] = False
+        assert len(opened) == 1
+        tables_file(lab, source, 9.0)              # the file changes after it was read
+        name = store.load(data, scratch, str(source))
+        kept = (tmp_path / "state" / name).read_bytes()
+        assert kept == data and kept != source.read_bytes()
+        assert float(store.agent.policy.tables.tables[0].flat[0]) == 3.0
+        line = journal_entries(tmp_path / "state" / "journal.jsonl")[-1]
+        assert line["sha256"] == hashlib.sha256(data).hexdigest()
+    finally:
+        watching[0] = False
+        store.close()
+
+
+@pytest.mark.parametrize("what", ["npy", "npz"])
+def test_a_file_of_pickled_objects_is_named_for_what_it_is(lab, tmp_path, what):
+    """numpy's own message ("... you can load it unsafely using allow_pickle=...") invited an
+    operator to do what must never be done; say what the file holds and what was expected."""
+    path = tmp_path / f"objects.{what}"
+    objects = np.array([{"a": 1}], dtype=object)
+    buf = io.BytesIO()
+    if what == "npy":
+        np.save(buf, objects, allow_pickle=True)
+    else:
+        np.savez(buf, header=np.frombuffer(b"{}", dtype=np.uint8), tables=objects)
+    path.write_bytes(buf.getvalue())
+    store = oql_store(lab, tmp_path / "state")
+    try:
+        with pytest.raises(StateFileError) as info:
+            store.check_load(path)
+    finally:
+        store.close()
+    message = str(info.value)
+    assert "allow_pickle" not in message and "unsafely" not in message
+    assert "maggie-hw tables file" in message
+    if what == "npz":
+        assert "pickled Python objects" in message
+
+
+def test_the_last_load_and_the_plan_in_use_survive_a_restart(lab, tmp_path):
+    """The status named the plan swapped in before a load, not the loaded one; after a
+    restart it said no tables had been loaded."""
+    state = tmp_path / "state"
+    store, policy = planned_store(lab, state)
+    try:
+        first = ModelBasedPolicy(lab, policy.planner, np.random.default_rng(0),
+                                 plan=empty_plan(len(policy.planner.planned_actions)))
+        first.plan.q = np.array([[1.0] * len(policy.planner.planned_actions)])
+        first.plan.index = {42: 0}
+        store.swap_plan(first.plan, 0, 0.1, [])
+        assert store.last_plan["kind"] == "plan" and store.last_load is None
+        from maggie_hw.decision.model_based import save_plan
+        loaded_plan = empty_plan(len(policy.planner.planned_actions))
+        loaded_plan.q = np.array([[2.0] * len(policy.planner.planned_actions)])
+        loaded_plan.index = {7: 0}
+        save_plan(loaded_plan, lab, policy.planner.planned_actions, tmp_path / "mine.npz")
+        data, checked = store.check_load(tmp_path / "mine.npz")
+        store.load(data, checked, str(tmp_path / "mine.npz"))
+        assert store.last_plan["kind"] == "load" and store.last_plan["source"] == str(tmp_path / "mine.npz")
+        assert policy.plan.index == {7: 0}
+    finally:
+        store.close()
+    again, policy = planned_store(lab, state)
+    try:
+        assert again.last_load == again.last_plan and again.last_load["source"] == str(tmp_path / "mine.npz")
+        assert policy.plan.index == {7: 0}
+    finally:
+        again.close()
+
+
+@pytest.fixture
+def oql_state(tmp_path):
+    config = write_config(tmp_path)
+    done = run_to_end(config, "--hours", "0.3")
+    assert done.returncode == 0, done.stderr
+    return config, tmp_path / "state"
+
+
+def npz_arrays(path):
+    with np.load(path) as npz:
+        return {k: npz[k] for k in npz.files}
+
+
+def write_npz(path, arrays):
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
+
+
+def test_another_runs_tables_under_this_runs_header_are_refused(oql_state, tmp_path, maggied):
+    """The header (update count, journal digest) is this run's, the tables another's: it
+    started with rc 0 and failed later, in a replay. The tables are bound to the journal."""
+    config, state = oql_state
+    other_dir = tmp_path / "other"
+    other_dir.mkdir()
+    assert maggied("--config", write_config(other_dir, seed="6"), "--hours", "0.3").returncode == 0
+    mine, theirs = npz_arrays(state / "qtables.npz"), npz_arrays(other_dir / "state" / "qtables.npz")
+    spliced = {**theirs, "header": mine["header"]}
+    assert any(not np.array_equal(mine[k], theirs[k]) for k in mine if k != "header")
+    write_npz(state / "qtables.npz", spliced)
+    before = (state / "journal.jsonl").read_bytes()
+    done = maggied("--config", config, "--hours", "0.4")
+    assert done.returncode == 2, done.stderr
+    assert "another run's tables under this run's header" in done.stderr and "--fresh" in done.stderr
+    assert (state / "journal.jsonl").read_bytes() == before
+
+
+def test_a_snapshot_without_a_tables_digest_is_rebuilt_from_the_journal(oql_state, maggied, lab):
+    """One written before snapshots carried the digest of their tables: the journal alone is
+    trusted, and replayed from the start."""
+    config, state = oql_state
+    arrays = npz_arrays(state / "qtables.npz")
+    header = json.loads(arrays["header"].tobytes())
+    del header["tables_sha256"]
+    arrays["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    write_npz(state / "qtables.npz", arrays)
+    updates = sum(1 for e in journal_entries(state / "journal.jsonl") if e.get("kind") is None)
+    done = maggied("--config", config, "--hours", "0.4")
+    assert done.returncode == 0, done.stderr
+    assert "no journal or tables digest" in done.stderr
+    assert f"resumed at update {updates} ({updates} replayed" in done.stdout
+
+
+def test_temp_files_a_kill_left_are_removed(oql_state, maggied):
+    """Temp files of plans and loads survived every restart; a plan file whose journal line
+    never came is not left either. Files the journal names are kept."""
+    config, state = oql_state
+    left = [state / ".plan-000001.npz.k1ll3d.tmp", state / ".loaded-0001.npz.abc.tmp",
+            state / ".qtables.npz.x.tmp", state / "plan-000001.npz"]
+    for path in left:
+        path.write_bytes(b"half a file")
+    keep = state / "notes.tmp"
+    keep.write_bytes(b"not ours")
+    done = maggied("--config", config, "--hours", "0.4")
+    assert done.returncode == 0, done.stderr
+    assert not any(p.exists() for p in left) and keep.exists()
+    assert all(str(p) in done.stderr for p in left)
+
+
+def test_a_plan_file_that_cannot_be_read_is_made_again_from_the_journal(tmp_path, maggied):
+    """model-based's plan files hold what the journal's experience records can give again:
+    a corrupt one was refused with advice to start afresh; now the plan is rebuilt."""
+    config = write_config(tmp_path, policy='"model-based"', time_scale="2000", snapshot_every="0")
+    state = tmp_path / "state"
+    done = maggied("--config", config, "--hours", "0.5")
+    assert done.returncode == 0, done.stderr
+    (state / "qtables.npz").unlink(missing_ok=True)            # the journal alone, then
+    plans = [e for e in journal_entries(state / "journal.jsonl") if e.get("kind") == "plan"]
+    assert plans
+    last = state / plans[-1]["file"]
+    last.write_bytes(last.read_bytes()[:100])                 # torn by a disk fault
+    lived = sum(1 for e in journal_entries(state / "journal.jsonl") if e.get("kind") is None)
+    done = maggied("--config", config, "--hours", "0.7")
+    assert done.returncode == 0, done.stderr
+    assert str(last) in done.stderr and "the plan is rebuilt from the journal's experience" in done.stderr
+    assert f"making the first plan, from the scenario's numbers and {lived} skills lived" in done.stdout
+    after = [e for e in journal_entries(state / "journal.jsonl") if e.get("kind") == "plan"]
+    assert len(after) > len(plans) and after[len(plans)]["made_from"] == lived
