@@ -34,7 +34,12 @@ class StateFileError(MaggieError):
 
 class StateAccessError(MaggieError):
     """The state directory cannot be used as it is: read-only, full, not a directory, or in
-    use by another service. Starting afresh would not help; the directory needs seeing to."""
+    use by another service. Starting afresh would not help; the directory needs seeing to —
+    unless ``disk_full``: then it is a condition that passes once space is freed."""
+
+    def __init__(self, message: str, disk_full: bool = False) -> None:
+        super().__init__(message)
+        self.disk_full = disk_full
 
 
 class StateWriteError(StateAccessError):
@@ -42,8 +47,7 @@ class StateWriteError(StateAccessError):
     the write that failed left nothing behind and can be tried again."""
 
     def __init__(self, message: str, disk_full: bool) -> None:
-        super().__init__(message)
-        self.disk_full = disk_full
+        super().__init__(message, disk_full)
 
 
 class HardwareUnavailable(MaggieError):

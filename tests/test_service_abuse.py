@@ -303,9 +303,9 @@ def test_sigterm_while_waiting_for_the_boards_is_honoured_at_once(tmp_path):
 
 # -- a disk that fills up, in-process: the faults are injected where the writes happen -------
 class InProcessService:
-    def __init__(self, tmp_path: Path) -> None:
+    def __init__(self, tmp_path: Path, **overrides) -> None:
         cfg = ServiceConfig(hardware="sim", time_scale=2000.0, state_dir=tmp_path / "state",
-                            socket=tmp_path / "ctl.sock", snapshot_every=5, seed=5)
+                            socket=tmp_path / "ctl.sock", snapshot_every=5, seed=5, **overrides)
         self.service = Service(cfg)
         self.socket = cfg.socket
         self.rc = None
@@ -408,21 +408,32 @@ def test_disk_full_at_stop_loses_nothing_durable(lab, tmp_path, monkeypatch, cap
     check_replay(lab, tmp_path / "state")
 
 
-class FullDatabase:
-    """A decision log connection whose inserts fail as SQLite's do on a full disk."""
+def sqlite_full():
+    exc = sqlite3.OperationalError("database or disk is full")
+    exc.sqlite_errorname = "SQLITE_FULL"
+    return exc
 
-    def __init__(self, db) -> None:
+
+class FullDatabase:
+    """A decision log connection whose inserts (or, ``on_create``, its schema) fail as
+    SQLite's do on a full disk."""
+
+    def __init__(self, db, on_create=False) -> None:
         self.db = db
         self.on = threading.Event()
+        self.on_create = on_create
         self.tries = 0
 
     def execute(self, sql, *args):
         if self.on.is_set() and sql.startswith("INSERT"):
             self.tries += 1
-            exc = sqlite3.OperationalError("database or disk is full")
-            exc.sqlite_errorname = "SQLITE_FULL"
-            raise exc
+            raise sqlite_full()
         return self.db.execute(sql, *args)
+
+    def executescript(self, script):
+        if self.on_create:
+            raise sqlite_full()
+        return self.db.executescript(script)
 
     def __getattr__(self, name):
         return getattr(self.db, name)
@@ -445,3 +456,83 @@ def test_disk_full_on_the_decision_log_holds_then_resumes(lab, tmp_path):
     assert wait_until(lambda: complete(state_dir / "journal.jsonl") >= held + 2)
     assert svc.stop() == 0
     check_replay(lab, state_dir)                            # every update has its one row
+
+
+def test_loading_a_device_or_a_fifo_is_answered_and_the_loop_goes_on(tmp_path):
+    """``console load /dev/zero`` ended the service (MemoryError); a FIFO froze its loop
+    (robot time stopped, the watchdog unfed, ``save`` timed out). Each is one error reply."""
+    fifo = tmp_path / "x.npz"
+    os.mkfifo(fifo)
+    svc = InProcessService(tmp_path)
+    try:
+        for path, said in (("/dev/zero", "is a character device"), (str(fifo), "is a FIFO")):
+            reply = request(svc.socket, {"cmd": "load", "path": path}, timeout=10)
+            assert reply["ok"] is False and said in reply["error"] and path in reply["error"]
+            before = status(svc.socket)["updates"]
+            assert wait_until(lambda: status(svc.socket)["updates"] > before)   # the loop goes on
+            assert request(svc.socket, {"cmd": "save"}, timeout=10)["ok"] is True
+    finally:
+        assert svc.stop() == 0
+
+
+def enospc(*args, **kwargs):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+class FullOnCreate:
+    """sqlite3.connect on a full disk: the schema cannot be created."""
+
+    def __init__(self, real=sqlite3.connect) -> None:
+        self.real = real
+
+    def __call__(self, *args, **kwargs):
+        return FullDatabase(self.real(*args, **kwargs), on_create=True)
+
+
+def test_a_fresh_state_on_a_full_disk_is_worth_a_retry(tmp_path, monkeypatch, capsys):
+    """It exited 2, and with RestartPreventExitStatus=2 systemd never tried again once space
+    was freed. A full disk at start is 75 (the unit restarts), in one line."""
+    from maggie_hw.service import daemon
+    config = write_config(tmp_path)
+    with monkeypatch.context() as m:
+        m.setattr(journal, "append_all", enospc)               # the journal's header
+        assert daemon.main(["--config", str(config), "--hours", "0.1"]) == 75
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "No space left" in err[0] and "once space is freed" in err[0]
+    with monkeypatch.context() as m:
+        m.setattr(sqlite3, "connect", FullOnCreate())          # the decision log's schema
+        assert daemon.main(["--config", str(config), "--hours", "0.1"]) == 75
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "database or disk is full" in err[0] and "exit 75" in err[0]
+    assert daemon.main(["--config", str(config), "--hours", "0.1"]) == 0     # space again: it runs
+
+
+def test_a_first_plan_that_cannot_be_written_holds_the_robot(tmp_path, monkeypatch, capsys):
+    """model-based's first plan failed to write on a full disk and the service went on,
+    READY, with no plan and no word of it: the first skills ran on an empty plan."""
+    full = threading.Event()
+    full.set()
+    real = journal.save_plan
+
+    def save_plan(*args, **kwargs):
+        if full.is_set():
+            enospc()
+        real(*args, **kwargs)
+
+    monkeypatch.setattr(journal, "save_plan", save_plan)
+    svc = InProcessService(tmp_path, policy="model-based")
+    try:
+        assert wait_until(lambda: status(svc.socket)["state"] == "disk full")
+        st = status(svc.socket)
+        assert "plan not written" in st["problem"]
+        assert "No space left" in st["problem"] and st["model"]["plan"] is None
+        assert st["updates"] == 0 and st["skill"] is None           # no skill on an empty plan
+        full.clear()
+        assert wait_until(lambda: status(svc.socket)["state"] == "running")
+        assert wait_until(lambda: status(svc.socket)["updates"] >= 2)
+        st = status(svc.socket)
+        assert st["model"]["plan"]["version"] == 1 and st["model"]["plan"]["at"] == 0
+    finally:
+        assert svc.stop() == 0
+    err = capsys.readouterr().err
+    assert "plan not written" in err and "holding" in err and "written again" in err

@@ -14,7 +14,7 @@ exclusive lock), one per socket (a live socket is never taken over).
 
 Exit status: 0 stopped when told; 2 a configuration or state problem that a restart cannot
 fix (one line on stderr says which file and what); 75 (EX_TEMPFAIL) the hardware cannot be
-reached now — the unit restarts on that, never on 2.
+reached now, or the disk is full at start — the unit restarts on that, never on 2.
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ from maggie_hw.scenario.structure import check_same_structure
 from maggie_hw.service.config import ServiceConfig, load_config
 from maggie_hw.service.control import ControlServer
 from maggie_hw.service.decision_log import DecisionLog, StepRows
-from maggie_hw.service.journal import LearningStore
+from maggie_hw.service.journal import FULL, LearningStore
 from maggie_hw.service.lock import StateLock
 from maggie_hw.service.notify import SystemdNotifier
 from maggie_hw.wiring import LAB_WIRING
@@ -111,6 +111,8 @@ class Service:
         self.planner: BackgroundPlanner | None = None   # model-based's, in a process of its own
         self._ready: PlanReady | None = None            # a plan made, waiting to be swapped in
         self._planning_said: str | None = None
+        self._plan_error: StateWriteError | None = None   # the plan made could not be written
+        self._plan_retry_at = 0.0
         self._write_error: StateWriteError | None = None
         self._write_failed_at = 0.0
         self._next_retry = 0.0
@@ -121,6 +123,13 @@ class Service:
         prepare_state_dir(state_dir)
         self.state_lock = StateLock(state_dir)
         self.state_lock.acquire()
+        try:
+            return self._open_locked(state_dir)
+        except BaseException:
+            self.state_lock.release()           # (a process ends anyway; a caller in-process not)
+            raise
+
+    def _open_locked(self, state_dir: Path) -> tuple[Agent, LearningStore, DecisionLog]:
         probe = Agent(self.scenario, self._policy(), np.random.default_rng(0))
         store = LearningStore(state_dir, probe, self.cfg.snapshot_every)
         if self.print_updates:
@@ -177,8 +186,12 @@ class Service:
             return
         print("maggied: model-based: making the first plan, from the scenario's numbers"
               + (f" and {len(policy.experience)} skills lived" if policy.experience else ""), flush=True)
-        self._ready = planner.first_plan(policy.experience, lambda: env.pump(env.clock.scale * HOLD_WALL_S),
-                                         self.stop.is_set)
+        self._hold = "making the first plan"          # what the status says meanwhile
+        try:
+            self._ready = planner.first_plan(policy.experience,
+                                             lambda: env.pump(env.clock.scale * HOLD_WALL_S), self.stop.is_set)
+        finally:
+            self._hold = ""
         self._swap_plan()
 
     def _swap_plan(self) -> None:
@@ -193,12 +206,22 @@ class Service:
                   file=sys.stderr, flush=True)
         self._planning_said = planner.failure
         ready = self._ready
-        if ready is None:
+        if ready is None or time.monotonic() < self._plan_retry_at:
             return
         try:
             entry = self.store.swap_plan(ready.plan, ready.made_from, ready.seconds, ready.estimates)
-        except StateWriteError:
-            return                      # tried again between the next two skills
+        except StateWriteError as exc:
+            # tried again between two skills; with no plan at all yet, no skill starts meanwhile
+            if self._plan_error is None:
+                print(f"maggied: model-based: plan not written: {exc}; "
+                      + ("holding: no skill starts until it is" if not self._has_plan()
+                         else "the robot goes on with its plan")
+                      + f" (tried every {RETRY_WALL_S:g} s)", file=sys.stderr, flush=True)
+            self._plan_error, self._plan_retry_at = exc, time.monotonic() + RETRY_WALL_S
+            return
+        if self._plan_error is not None:
+            print("maggied: model-based: the plan is written again; resuming", file=sys.stderr, flush=True)
+        self._plan_error = None
         self._ready = None
         print(f"maggied: plan {entry['version']} swapped in at update {entry['at']} (made from "
               f"{ready.made_from} skills in {ready.seconds:.1f} s)", flush=True)
@@ -307,6 +330,9 @@ class Service:
                 self._next_retry = now + RETRY_WALL_S
             if self._write_error is not None:
                 return True
+        if self._plan_error is not None and not self._has_plan():
+            self._hold = "disk full" if self._plan_error.disk_full else "state not writable"
+            return True
         if self.link is not None and self.link.state != UP:
             self._hold = "bus down"
             return True
@@ -316,6 +342,11 @@ class Service:
             return True
         self._hold = ""
         return self.paused.is_set() or env.estop.is_set()
+
+    def _has_plan(self) -> bool:
+        """Not model-based, or model-based with a plan in use (not the empty one of a start)."""
+        policy = self.agent.policy
+        return not isinstance(policy, ModelBasedPolicy) or bool(policy.plan.index)
 
     def _write_pending(self, store: LearningStore, log: DecisionLog) -> bool:
         """Write the step's row and its update; on failure keep them and hold (True: all
@@ -468,6 +499,8 @@ class Service:
         """What keeps the service from running, in words (None when nothing does)."""
         if self._write_error is not None:
             return str(self._write_error)
+        if self._plan_error is not None:
+            return f"plan not written: {self._plan_error}"
         if self.link is not None and self.link.state != UP:
             return f"bus down: {self.link.last_error} (tries {self.link.attempts})"
         if self.env is not None:
@@ -536,7 +569,8 @@ def prepare_state_dir(state_dir: Path) -> None:
         raise StateAccessError(f"{state_dir}: exists and is not a directory (the state "
                                "directory must be one)") from None
     except OSError as exc:
-        raise StateAccessError(f"{state_dir}: cannot make the state directory: {exc.strerror}") from None
+        raise StateAccessError(f"{state_dir}: cannot make the state directory: {exc.strerror}",
+                               disk_full=exc.errno in FULL) from None
     if not state_dir.is_dir():
         raise StateAccessError(f"{state_dir}: is not a directory (the state directory must be one)")
 
@@ -617,6 +651,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     except HardwareUnavailable as exc:
         print(f"maggied: error: {exc} (exit {EXIT_TEMPFAIL}: worth trying again)", file=sys.stderr)
+        return EXIT_TEMPFAIL
+    except StateAccessError as exc:
+        if not exc.disk_full:
+            print(f"maggied: error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        print(f"maggied: error: {exc} (exit {EXIT_TEMPFAIL}: the disk is full; worth trying again "
+              "once space is freed)", file=sys.stderr)
         return EXIT_TEMPFAIL
     except MaggieError as exc:
         print(f"maggied: error: {exc}", file=sys.stderr)

@@ -140,7 +140,8 @@ class DecisionLog:
             row = self.db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
         except sqlite3.Error as exc:
             if _is_access(exc):
-                raise StateAccessError(f"{self.path}: cannot use the decision log: {exc}") from None
+                raise StateAccessError(f"{self.path}: cannot use the decision log: {exc}",
+                                       disk_full=_primary(exc) == "SQLITE_FULL") from None
             raise StateFileError(f"{self.path}: not a decision log ({exc})") from None
         if row is None:
             if not create:
@@ -165,7 +166,8 @@ class DecisionLog:
                 self.db.execute("UPDATE meta SET value=? WHERE key='schema'", (str(SCHEMA_VERSION),))
         except sqlite3.Error as exc:
             if _is_access(exc):
-                raise StateAccessError(f"{self.path}: cannot upgrade the decision log: {exc}") from None
+                raise StateAccessError(f"{self.path}: cannot upgrade the decision log: {exc}",
+                                       disk_full=_primary(exc) == "SQLITE_FULL") from None
             raise StateFileError(f"{self.path}: cannot upgrade the decision log: {exc}") from None
 
     def _meta(self, key: str) -> str:
@@ -204,7 +206,8 @@ class DecisionLog:
                 (LOST_UPDATE, durable))
             self.db.commit()
         except sqlite3.Error as exc:
-            raise StateAccessError(f"{self.path}: cannot update the decision log: {exc}") from None
+            raise StateAccessError(f"{self.path}: cannot update the decision log: {exc}",
+                                   disk_full=_primary(exc) == "SQLITE_FULL") from None
         return cur.rowcount
 
     def rows(self) -> Iterator[dict[str, Any]]:

@@ -286,6 +286,12 @@ class LearningStore:
             raise StateAccessError(f"{path}: is a directory, not a journal") from None
         except OSError as exc:
             raise StateAccessError(f"{path}: cannot read the journal: {exc.strerror}") from None
+        if not data and not self.snapshot_path.exists():
+            # created, and the header never written (a crash, a full disk): nothing was ever
+            # recorded in it
+            print(f"maggied: {path}: empty (its header was never written); starting it afresh",
+                  file=sys.stderr)
+            return None
         lines = data.split(b"\n")
         tail = lines.pop()                       # b"" when the file ends with its newline
         full = [raw + b"\n" for raw in lines]
@@ -430,14 +436,18 @@ class LearningStore:
         try:
             fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o640)
         except OSError as exc:
-            raise StateAccessError(f"{path}: cannot open the journal for writing: {exc.strerror}") from None
+            raise StateAccessError(f"{path}: cannot open the journal for writing: {exc.strerror}",
+                                   disk_full=exc.errno in FULL) from None
         self._fd = fd
         if journal is None:
             try:
                 self._write(_line(self.header()))
                 fsync_dir(self.dir)
             except StateWriteError as exc:
-                raise StateAccessError(str(exc)) from None
+                self.close()
+                with contextlib.suppress(OSError):
+                    path.unlink()           # it holds nothing: the next start begins it again
+                raise StateAccessError(str(exc), disk_full=exc.disk_full) from None
             return
         good = b"".join(journal.lines)
         if journal.repair == "cut":
@@ -452,7 +462,7 @@ class LearningStore:
             try:
                 self._write(b"\n")
             except StateWriteError as exc:
-                raise StateAccessError(str(exc)) from None
+                raise StateAccessError(str(exc), disk_full=exc.disk_full) from None
 
     # -- writing ------------------------------------------------------------------------
     def append(self, update: LearningUpdate, phase_after: str, explore_s: float, robot_s: float) -> None:

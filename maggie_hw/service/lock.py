@@ -8,11 +8,15 @@ ends, however it ends, so a crash never leaves a stale lock behind.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import fcntl
 import os
 from pathlib import Path
 
 from maggie_hw.errors import StateAccessError
+
+FULL = (errno.ENOSPC, errno.EDQUOT)
 
 LOCK = "maggied.lock"
 
@@ -27,7 +31,7 @@ class StateLock:
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o640)
         except OSError as exc:
             raise StateAccessError(f"{self.path}: cannot open the state directory's lock: "
-                                   f"{exc.strerror}") from None
+                                   f"{exc.strerror}", disk_full=exc.errno in FULL) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -35,9 +39,11 @@ class StateLock:
             os.close(fd)
             raise StateAccessError(f"{self.path.parent}: in use by another maggied (pid {holder}); "
                                    "one service per state directory") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         self._fd = fd
+        # who holds it, for the message above; on a full disk the lock holds without it
+        with contextlib.suppress(OSError):
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
 
     def release(self) -> None:
         if self._fd is not None:
