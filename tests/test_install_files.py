@@ -75,7 +75,14 @@ def test_unit_exposure_is_low(tmp_path):
                           text=True)
     found = re.search(r"Overall exposure level for maggied\.service: (\d+\.\d+)", done.stdout)
     assert found, done.stdout + done.stderr
-    assert float(found.group(1)) <= 1.5, done.stdout
+    assert float(found.group(1)) <= 1.3, done.stdout
+
+
+def test_unit_bounds_the_memory_it_may_take():
+    u = unit_sections(UNIT)["Service"]
+    high, most = (int(u[k].rstrip("M")) if u[k].endswith("M") else int(u[k].rstrip("G")) * 1024
+                  for k in ("MemoryHigh", "MemoryMax"))
+    assert 0 < high < most
 
 
 TOKEN = re.compile(r'\s*([A-Za-z_]+(?:\{[^}]+\})?)\s*(==|!=|\+=|-=|:=|=)\s*"([^"]*)"\s*(,|$)')

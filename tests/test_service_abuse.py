@@ -198,6 +198,77 @@ def test_a_crowd_of_connections_cannot_exhaust_the_descriptors(lab, tmp_path):
     check_replay(lab, tmp_path / "state")
 
 
+def hold_idle_connections(path, count):
+    """``count`` connections to the control socket attempted and held, sending nothing."""
+    held = []
+    for _ in range(count):
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.setblocking(False)
+        if s.connect_ex(str(path)) in (0, errno.EINPROGRESS):
+            held.append(s)
+        else:                                   # the backlog is full: attempted, not held
+            s.close()
+    return held
+
+
+@pytest.mark.parametrize("idle", [control.MAX_CLIENTS, 1000])
+def test_an_estop_gets_through_whatever_the_control_clients_do(tmp_path, capsys, idle):
+    """16 idle connections took every slot of the control socket: ``console estop`` waited
+    2.5 s and failed with "too many clients". The e-stop has a datagram socket of its own."""
+    from maggie_hw.cli import main
+    config = write_config(tmp_path, time_scale="500")
+    sock = tmp_path / "ctl.sock"
+    d = Daemon(config)
+    held = []
+    try:
+        d.wait_for("maggied: ready")
+        held = hold_idle_connections(sock, idle)
+        assert len(held) >= control.MAX_CLIENTS
+        try:
+            request(sock, {"cmd": "status"}, timeout=0.5)
+            locked_out = False
+        except Exception:                          # noqa: BLE001 -- refused or unreachable
+            locked_out = True
+        capsys.readouterr()
+        # answered within the client's deadline (0.5 s) or it fails: rc 0 means it came in time
+        assert main(["console", "estop", "--socket", str(sock)]) == 0
+        assert "e-stop engaged" in capsys.readouterr().out
+        for s in held:
+            s.close()
+        held = []
+        assert wait_until(lambda: status(sock)["state"] == "estop")
+        st = status(sock)
+        assert st["estop"] is True and st["skill"] is None
+        print(f"\n{idle} idle clients (control socket locked out: {locked_out}): e-stop answered")
+        assert main(["console", "release", "--socket", str(sock)]) == 0
+        assert wait_until(lambda: status(sock)["state"] == "running")
+    finally:
+        for s in held:
+            s.close()
+        assert d.terminate() == 0
+
+
+def test_the_estop_socket_takes_nothing_but_an_estop(tmp_path):
+    from maggie_hw.service.estop import estop_socket_path
+    config = write_config(tmp_path, time_scale="500")
+    d = Daemon(config)
+    try:
+        d.wait_for("maggied: ready")
+        path = estop_socket_path(tmp_path / "ctl.sock")
+        assert path.is_socket() and (path.stat().st_mode & 0o777) == 0o660
+        with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
+            s.bind("")
+            s.settimeout(10)
+            for junk in (b'{"cmd": "release"}', b"\xff\xfe", b"[" * 400, b'{"cmd": 3}'):
+                s.sendto(junk, str(path))
+                reply = json.loads(s.recv(512))
+                assert reply["ok"] is False and "only" in reply["error"]
+        assert status(tmp_path / "ctl.sock")["estop"] is False
+    finally:
+        assert d.terminate() == 0
+    assert not estop_socket_path(tmp_path / "ctl.sock").exists()     # removed with the service
+
+
 # -- bad values and unusable places: one line, exit 2 ----------------------------------------
 @pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "1e308"])
 def test_bad_time_scale_on_the_command_line(tmp_path, maggied, value):
@@ -469,7 +540,7 @@ def test_loading_a_device_or_a_fifo_is_answered_and_the_loop_goes_on(tmp_path):
             reply = request(svc.socket, {"cmd": "load", "path": path}, timeout=10)
             assert reply["ok"] is False and said in reply["error"] and path in reply["error"]
             before = status(svc.socket)["updates"]
-            assert wait_until(lambda: status(svc.socket)["updates"] > before)   # the loop goes on
+            assert wait_until(lambda b=before: status(svc.socket)["updates"] > b)   # the loop goes on
             assert request(svc.socket, {"cmd": "save"}, timeout=10)["ok"] is True
     finally:
         assert svc.stop() == 0

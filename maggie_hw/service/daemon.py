@@ -61,6 +61,7 @@ from maggie_hw.scenario.structure import check_same_structure
 from maggie_hw.service.config import ServiceConfig, load_config
 from maggie_hw.service.control import ControlServer
 from maggie_hw.service.decision_log import DecisionLog, StepRows
+from maggie_hw.service.estop import EstopServer, estop_socket_path
 from maggie_hw.service.journal import FULL, LearningStore
 from maggie_hw.service.lock import StateLock
 from maggie_hw.service.notify import SystemdNotifier
@@ -95,6 +96,7 @@ class Service:
                 raise ConfigError(f"{cfg.source}: world {cfg.world!r}: {exc}") from None
         self.stop = threading.Event()
         self.paused = threading.Event()
+        self._estop_early = threading.Event()       # an e-stop asked for before the robot was up
         self.notifier = SystemdNotifier()
         self._lock = threading.Lock()
         self._status: dict[str, Any] = {"state": "starting"}
@@ -188,8 +190,8 @@ class Service:
               + (f" and {len(policy.experience)} skills lived" if policy.experience else ""), flush=True)
         self._hold = "making the first plan"          # what the status says meanwhile
         try:
-            self._ready = planner.first_plan(policy.experience,
-                                             lambda: env.pump(env.clock.scale * HOLD_WALL_S), self.stop.is_set)
+            self._ready = planner.first_plan(policy.experience, lambda: env.pump(env.clock.scale * HOLD_WALL_S),
+                                             self.stop.is_set)
         finally:
             self._hold = ""
         self._swap_plan()
@@ -234,6 +236,7 @@ class Service:
               f"resumed at update {store.progress.updates} ({store.replayed} replayed from the journal), "
               f"phase {agent.phase}", flush=True)
         control = ControlServer(self.cfg.socket, self._handle_request)
+        estop = EstopServer(estop_socket_path(self.cfg.socket), self._engage_estop)
         try:
             with contextlib.ExitStack() as stack:
                 stack.callback(self.state_lock.release)
@@ -241,9 +244,13 @@ class Service:
                 stack.callback(log.close)
                 control.start_serving()
                 stack.callback(control.stop_serving)
+                estop.start_serving()
+                stack.callback(estop.stop_serving)
                 if self.planner is not None:
                     stack.callback(self.planner.close)
                 env = self.env = self._open_robot(stack)
+                if self._estop_early.is_set():
+                    env.engage_estop()              # asked for before the robot was up
                 env.on_pump = self._on_pump
                 if self.stop.is_set():
                     env.request_cancel("service stopping")
@@ -529,10 +536,11 @@ class Service:
             self.paused.clear()
             return {"paused": False}
         if cmd == "estop":
-            self._robot().engage_estop()
+            self._engage_estop()
             return {"estop": True}
         if cmd == "release":
             self._robot().release_estop()
+            self._estop_early.clear()
             return {"estop": False}
         if cmd == "qtable":
             return {"qtable": qtable_dump(self.agent)}
@@ -549,6 +557,14 @@ class Service:
                 raise ConfigError(f'"path" must name a tables file, got {path!r}')
             return self._ask_loop("load", Path(path))
         raise ConfigError(f"unknown command {cmd!r}")
+
+    def _engage_estop(self) -> None:
+        """The e-stop, from either socket's thread: at once on the robot, or — before the
+        robot is up — as soon as it is."""
+        self._estop_early.set()
+        env = self.env
+        if env is not None:
+            env.engage_estop()
 
     def _ask_loop(self, name: str, arg: Any) -> dict[str, Any]:
         done, reply = threading.Event(), dict[str, Any]()

@@ -22,12 +22,25 @@ from rich.text import Text
 
 from maggie_hw.errors import ConfigError, MaggieError
 from maggie_hw.service.control import request
+from maggie_hw.service.estop import estop_socket_path, send_estop
 
 
 def _ask(path: str, payload: dict[str, Any]) -> dict[str, Any]:
     reply = request(path, payload)
     if not reply.get("ok"):
         raise MaggieError(f"maggied refused {payload['cmd']!r}: {reply.get('error')}")
+    return reply
+
+
+def _estop(path: str) -> dict[str, Any]:
+    """The e-stop goes by its own socket (a datagram: no client of the control socket can hold
+    it up), or by the control socket of a service that has none."""
+    quick = estop_socket_path(path)
+    if not quick.exists() and Path(path).exists():
+        return _ask(path, {"cmd": "estop"})
+    reply = send_estop(quick)
+    if not reply.get("ok"):
+        raise MaggieError(f"maggied refused 'estop': {reply.get('error')}")
     return reply
 
 
@@ -154,7 +167,7 @@ def run_console(path: str, action: str, value: str | None, as_json: bool = False
         payload["path"] = str(Path(value).resolve())          # the service has its own directory
     elif value is not None:
         raise ConfigError(f"maggie console {action} takes no value")
-    reply = _ask(path, payload)
+    reply = _estop(path) if action == "estop" else _ask(path, payload)
     if as_json:
         json.dump(reply, sys.stdout)
         sys.stdout.write("\n")
