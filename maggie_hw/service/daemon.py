@@ -190,8 +190,8 @@ class Service:
               + (f" and {len(policy.experience)} skills lived" if policy.experience else ""), flush=True)
         self._hold = "making the first plan"          # what the status says meanwhile
         try:
-            self._ready = planner.first_plan(policy.experience, lambda: env.pump(env.clock.scale * HOLD_WALL_S),
-                                             self.stop.is_set)
+            wait = lambda: env.pump(env.clock.scale * HOLD_WALL_S)     # noqa: E731 -- bus, watchdog
+            self._ready = planner.first_plan(policy.experience, wait, self.stop.is_set)
         finally:
             self._hold = ""
         self._swap_plan()
