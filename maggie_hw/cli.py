@@ -837,6 +837,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         if table.repaired:
             print(f"maggie sweep: {output}: cut off a run torn by a stop ({table.repaired} bytes)",
                   file=sys.stderr)
+        for why in table.rejected:
+            print(f"maggie sweep: {why}: not used; the run is done again", file=sys.stderr)
         backend: Backend = RayBackend(args.ray) if args.ray else LocalBackend(args.jobs or default_jobs())
         with backend:
             where = f"{backend.workers} {backend.name} worker{'s' if backend.workers > 1 else ''}"
@@ -908,6 +910,8 @@ def _sweep_report(args: argparse.Namespace) -> int:
     metric = args.metric or DEFAULT_METRIC
     check_metric(metric)
     table = read_table(args.table)
+    for why in table.rejected:
+        print(f"maggie sweep report: {why}: not used (run the sweep again to redo it)", file=sys.stderr)
     found = settings(table, metric)
     if not found:
         raise ConfigError(f"{args.table}: no finished run yet")

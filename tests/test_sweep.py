@@ -288,3 +288,59 @@ def test_a_table_of_another_sweep_or_in_use_is_refused(tmp_path, capsys):
     assert "not a sweep's results table" in capsys.readouterr().err
     assert main(["sweep", "report", str(table_path), "--metric", "exploit.speed"]) == 2
     assert "--metric" in capsys.readouterr().err
+
+
+def edit_cell(path, line, column, value):
+    """The table with one cell of one line changed, as an editor would leave it."""
+    lines = path.read_text().splitlines(keepends=True)
+    header = lines[0].rstrip("\n").split(",")
+    cells = lines[line - 1].rstrip("\n").split(",")
+    cells[header.index(column)] = value
+    lines[line - 1] = ",".join(cells) + "\n"
+    path.write_text("".join(lines))
+
+
+@pytest.mark.parametrize("column, value, said", [
+    ("secure_fraction", "0.123456789", "does not match its check"),
+    ("secure_fraction", "7.5", "does not match its check"),
+    ("decisions", "-3.0", "does not match its check"),
+])
+def test_an_edited_row_is_not_used_and_its_run_is_done_again(tmp_path, capsys, column, value, said):
+    """One secure_fraction changed by hand was resumed as done and moved the report's best; 7.5
+    for a fraction and -3 for decisions were accepted. The row's check finds the edit."""
+    spec_path = write(tmp_path, GRID)
+    table_path = tmp_path / "r.csv"
+    full = grid_rows(spec_path, table_path, Backend())
+    edit_cell(table_path, 4, column, value)                 # the second run's explore row
+    edited_run = full[2]["run_id"]
+    assert main(["sweep", "report", str(table_path)]) == 0
+    err = capsys.readouterr().err
+    assert f"{table_path}:4: run {edited_run}'s explore row {said}" in err and "not used" in err
+    assert edited_run not in {r["run_id"] for r in read_table(table_path).rows}
+    spec = load_spec(spec_path)
+    ran = []
+    with ResultsTable(table_path, spec.keys) as table:
+        assert len(table.done) == 15 and table.rejected
+        run_grid(spec, table, Backend(), lambda t, _: ran.append(t.run_id))
+    assert ran == [edited_run]                              # that run, and only it, again
+    again = read_table(table_path)
+    assert without_wall(sorted(again.rows, key=lambda r: (r["run_id"], r["phase"]))) == \
+        without_wall(sorted(full, key=lambda r: (r["run_id"], r["phase"])))
+    assert len(again.rejected) == 1                         # the edited rows stay, named
+
+
+def test_a_row_whose_numbers_cannot_be_a_runs_is_not_used_even_with_its_check(tmp_path):
+    """A fraction of 7.5 with a check made to match: the range finds it."""
+    from maggie_hw.sweep.table import row_check
+    spec_path = write(tmp_path, GRID)
+    table_path = tmp_path / "r.csv"
+    grid_rows(spec_path, table_path, Backend())
+    lines = table_path.read_text().splitlines(keepends=True)
+    header = lines[0].rstrip("\n").split(",")
+    cells = lines[2].rstrip("\n").split(",")
+    cells[header.index("secure_fraction")] = "7.5"
+    cells[-1] = row_check(cells[:-1])
+    lines[2] = ",".join(cells) + "\n"
+    table_path.write_text("".join(lines))
+    table = read_table(table_path)
+    assert len(table.rejected) == 1 and "secure_fraction 7.5 is outside 0..1" in table.rejected[0]

@@ -9,6 +9,13 @@ loses a finished run. An exclusive lock keeps two sweeps from writing the same f
 Values are written so that they read back exactly: floats by ``repr``, the varied keys' values
 as JSON (a list stays a list). The key columns sit between ``seed`` and ``phase``; an empty key
 cell means the scenario's own value.
+
+Why each row carries a check (the SHA-256 of its own cells, cut to 16 hex digits): a table is a
+file anyone may open in an editor, and a number changed by hand was resumed as done and moved
+the report's "best". A row whose check fails, or whose numbers cannot be a run's (a fraction
+outside 0..1, a negative count), is not used: its run is left out of ``rows`` and
+``done`` — so a resumed sweep runs it again and appends it — and named in ``rejected``, each
+time the table is read. The rows stay in the file as they are: nothing is thrown away.
 """
 
 from __future__ import annotations
@@ -16,11 +23,13 @@ from __future__ import annotations
 import contextlib
 import csv
 import fcntl
+import hashlib
 import io
 import json
+import math
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +38,7 @@ from maggie_hw.errors import ConfigError, MaggieError
 
 HEAD = ("run_id", "scenario", "prior", "policy", "seed")
 TAIL = ("phase", "hours", "secure_fraction", "wellbeing_mean", "depletions", "decisions",
-        "duration_s", "wall_s")
+        "duration_s", "wall_s", "check")
 FLOATS = ("hours", "secure_fraction", "wellbeing_mean", "depletions", "decisions", "duration_s",
           "wall_s")
 
@@ -50,6 +59,34 @@ class Table:
     keys: list[str]
     rows: list[dict[str, Any]]
     good_bytes: int                   # the length of the file's whole runs (a torn tail after)
+    rejected: list[str] = field(default_factory=list)   # rows not used, and why (line, run)
+
+
+def row_check(cells: Sequence[str]) -> str:
+    """The check of a row's cells (all of them but the check itself)."""
+    return hashlib.sha256("\x1f".join(cells).encode("utf-8")).hexdigest()[:16]
+
+
+def _implausible(row: dict[str, Any]) -> str | None:
+    """Why a row's numbers cannot be those of a run, or None."""
+    decisions = row["decisions"]
+    if not (math.isfinite(decisions) and decisions >= 0 and decisions == int(decisions)):
+        return f"decisions {decisions!r} is not a whole number >= 0"
+    if not (math.isfinite(row["depletions"]) and row["depletions"] >= 0
+            and row["depletions"] == int(row["depletions"])):
+        return f"depletions {row['depletions']!r} is not a whole number >= 0"
+    for k in ("hours", "duration_s", "wall_s"):
+        if not (math.isfinite(row[k]) and row[k] >= 0):
+            return f"{k} {row[k]!r} is not a number >= 0"
+    fraction, wellbeing = row["secure_fraction"], row["wellbeing_mean"]
+    if decisions == 0:                # a phase with no decision has no fraction or mean
+        if not all(math.isnan(x) or math.isfinite(x) for x in (fraction, wellbeing)):
+            return "infinite figures"
+    elif not (0.0 <= fraction <= 1.0):
+        return f"secure_fraction {fraction!r} is outside 0..1"
+    elif not math.isfinite(wellbeing):
+        return f"wellbeing_mean {wellbeing!r} is not finite"
+    return None
 
 
 def parse(path: Path, data: bytes) -> Table:
@@ -62,9 +99,10 @@ def parse(path: Path, data: bytes) -> Table:
         raise ResultsError(f"{path}:1: not a sweep's results table (expected columns "
                            f"{', '.join(HEAD)}, the keys, {', '.join(TAIL)})")
     keys = header[len(HEAD):-len(TAIL)]
-    rows: list[dict[str, Any]] = []
-    good = offset = len(lines[0]) + 1
+    table = Table(path, keys, [], len(lines[0]) + 1)
+    offset = table.good_bytes
     group: list[dict[str, Any]] = []
+    bad = ""                                                 # why the run in hand is not used
     seen: set[str] = set()
     for number, line in enumerate(lines[1:-1], start=2):    # the last piece has no newline: torn
         offset += len(line) + 1
@@ -80,22 +118,29 @@ def parse(path: Path, data: bytes) -> Table:
         if group and group[0]["run_id"] != row["run_id"]:
             raise ResultsError(f"{path}:{number}: run {group[0]['run_id']} has no "
                                f"{PHASES[len(group)]} row before the next run's")
+        if not bad and row_check(cells[:-1]) != cells[-1]:
+            bad = f"{path}:{number}: run {row['run_id']}'s {row['phase']} row does not match its check (edited?)"
+        elif not bad and (why := _implausible(row)):
+            bad = f"{path}:{number}: run {row['run_id']}'s {row['phase']} row: {why}"
         group.append(row)
         if len(group) == len(PHASES):
             if [r["phase"] for r in group] != list(PHASES):
                 raise ResultsError(f"{path}:{number}: run {row['run_id']} has phases "
                                    f"{[r['phase'] for r in group]}, expected {list(PHASES)}")
-            if row["run_id"] in seen:
+            if bad:
+                table.rejected.append(bad)
+            elif row["run_id"] in seen:
                 raise ResultsError(f"{path}:{number}: run {row['run_id']} appears twice")
-            seen.add(row["run_id"])
-            rows.extend(group)
-            group = []
-            good = offset
-    return Table(path, keys, rows, good)
+            else:
+                seen.add(row["run_id"])
+                table.rows.extend(group)
+            group, bad = [], ""
+            table.good_bytes = offset
+    return table
 
 
 def _typed(row: dict[str, str], keys: Sequence[str]) -> dict[str, Any]:
-    out: dict[str, Any] = dict(row)
+    out: dict[str, Any] = {k: v for k, v in row.items() if k != "check"}
     out["seed"] = int(row["seed"])
     for k in FLOATS:
         out[k] = float(row[k])
@@ -125,8 +170,9 @@ def format_rows(keys: Sequence[str], run: dict[str, Any], values: Sequence[Any],
     key_cells = [json.dumps(v) for v in values] if values else [""] * len(keys)
     for phase in PHASES:
         m = phases[phase]
-        writer.writerow([run["run_id"], run["scenario"], run["prior"] or "", run["policy"], run["seed"],
-                         *key_cells, phase, *(repr(float(m[k])) for k in FLOATS)])
+        cells = [run["run_id"], run["scenario"], run["prior"] or "", run["policy"], str(run["seed"]),
+                 *key_cells, phase, *(repr(float(m[k])) for k in FLOATS)]
+        writer.writerow([*cells, row_check(cells)])
     return buf.getvalue().encode("utf-8")
 
 
@@ -138,6 +184,7 @@ class ResultsTable:
         self.keys = list(keys)
         self.done: dict[str, dict[str, dict[str, Any]]] = {}   # run -> phase -> its row
         self.repaired = 0                 # bytes of a torn tail cut off on opening
+        self.rejected: list[str] = []     # rows not used (their runs are run again), and why
         self._fd = -1
 
     def __enter__(self) -> ResultsTable:
@@ -172,6 +219,7 @@ class ResultsTable:
                                f"not {self.keys}: give another results file (-o)")
         for r in table.rows:
             self.done.setdefault(r["run_id"], {})[r["phase"]] = r
+        self.rejected = table.rejected
         if table.good_bytes < size:
             self.repaired = size - table.good_bytes
             os.ftruncate(self._fd, table.good_bytes)
