@@ -119,7 +119,8 @@ def parse(path: Path, data: bytes) -> Table:
             raise ResultsError(f"{path}:{number}: run {group[0]['run_id']} has no "
                                f"{PHASES[len(group)]} row before the next run's")
         if not bad and row_check(cells[:-1]) != cells[-1]:
-            bad = f"{path}:{number}: run {row['run_id']}'s {row['phase']} row does not match its check (edited?)"
+            bad = (f"{path}:{number}: run {row['run_id']}'s {row['phase']} row does not match its "
+                   "check (edited?)")
         elif not bad and (why := _implausible(row)):
             bad = f"{path}:{number}: run {row['run_id']}'s {row['phase']} row: {why}"
         group.append(row)
