@@ -2,7 +2,9 @@
 exactly; bad state files are clear errors that overwrite nothing."""
 
 import json
+import os
 import random
+import signal
 import time
 import zlib
 
@@ -291,3 +293,92 @@ def test_bad_configs(tmp_path, text, message):
 def test_missing_config(tmp_path):
     done = run_to_end(tmp_path / "nope.toml")
     assert done.returncode == 2 and "no such configuration file" in done.stderr
+
+
+# -- model-based: plans swapped in, a planning process of its own --------------------------
+PLANNED_KILLS, SWAP_KILLS, CHILD_KILLS = 4, 2, 2            # in the default suite
+SLOW_PLANNED = (100, 20, 10)                                # pytest -m slow: the README's figure
+
+
+def plan_in_journal(journal):
+    """The version of the last plan line of a journal (None before any), as a restart sees it."""
+    plans = [e for e in journal_entries(journal) if e.get("kind") == "plan"] if journal.exists() else []
+    return plans[-1]["version"] if plans else None
+
+
+def kill_and_restart_planned(tmp_path, kills, swap_kills, child_kills):
+    """model-based's lives ended by SIGKILL — at random moments, right after a plan swap — and
+    its planning process killed under it; each restart resumes at the journal's update and
+    puts in the journal's last plan, and nothing reported durable is lost."""
+    from test_online_planning import planning_processes
+    config = write_config(tmp_path, policy='"model-based"', time_scale="500", snapshot_every="7")
+    state_dir = tmp_path / "state"
+    journal = state_dir / "journal.jsonl"
+    rng = random.Random(20261217)
+    last_durable, lives, swaps_hit, children_hit = -1, 0, 0, 0
+
+    def start():
+        nonlocal lives
+        expected_plan = plan_in_journal(journal)
+        d = Daemon(config, "--print-updates")
+        first = d.wait_for("maggied ")
+        at = int(first.split("resumed at update ")[1].split()[0])
+        assert at >= last_durable + 1, (at, last_durable)
+        if expected_plan is not None:                       # the journal's last plan, put back
+            assert f", plan {expected_plan} (swapped in" in first, (first, expected_plan)
+        d.wait_for("maggied: ready")
+        lives += 1
+        return d, at
+
+    def after_kill(d, at):
+        nonlocal last_durable
+        lines = d.drain()
+        seen = durable_indices(lines)
+        if seen:
+            assert seen == list(range(seen[0], seen[-1] + 1)) and seen[0] == at
+            last_durable = seen[-1]
+        assert "Traceback" not in d.proc.stderr.read()
+
+    plan_moments = ["random"] * kills + ["swap"] * swap_kills + ["child"] * child_kills
+    for moment in plan_moments:
+        d, at = start()
+        if moment == "swap":
+            d.wait_for("maggied: plan ", timeout=600)       # killed right after the swap
+            swaps_hit += 1
+        elif moment == "child":
+            for _ in range(rng.randint(1, 3)):
+                d.wait_for("durable ")
+            for child in planning_processes(d.proc.pid):
+                os.kill(child, signal.SIGKILL)
+            children_hit += 1
+            for _ in range(3):                              # the service lives on
+                d.wait_for("durable ")
+            assert d.proc.poll() is None
+        else:
+            for _ in range(rng.randint(1, 4)):
+                d.wait_for("durable ")
+            time.sleep(rng.uniform(0.0, 0.05))
+        d.kill()
+        after_kill(d, at)
+    d, _ = start()
+    d.wait_for("durable ")
+    assert d.terminate() == 0
+    entries = journal_entries(journal)
+    updates = [e for e in entries if e.get("kind") is None]
+    assert [e["index"] for e in updates] == list(range(len(updates)))
+    assert all("experience" in e for e in updates) and len(updates) > last_durable
+    return lives, swaps_hit, children_hit, len(updates)
+
+
+def test_model_based_sigkills_and_a_killed_planning_process_lose_nothing(tmp_path):
+    kill_and_restart_planned(tmp_path, PLANNED_KILLS, SWAP_KILLS, CHILD_KILLS)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(7200)
+def test_model_based_100_random_20_after_a_swap_10_at_the_planning_process(tmp_path):
+    """``pytest -m slow``: the README's figure."""
+    lives, swaps, children, updates = kill_and_restart_planned(tmp_path, *SLOW_PLANNED)
+    print(f"\nmodel-based: {SLOW_PLANNED[0]} random SIGKILLs, {swaps} right after a plan swap, "
+          f"{children} of the planning process; {lives} lives, {updates} updates: nothing durable "
+          "lost, each restart on the journal's plan")

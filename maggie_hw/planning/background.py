@@ -77,18 +77,21 @@ ORPHAN_CHECK_S = 1.0
 MAX_DEATHS = 3          # planning processes dying one after another before the first plan: give up
 
 
-def _start(prior: Scenario, seed: np.random.SeedSequence) -> None:
+def _start(prior: Scenario, seed: np.random.SeedSequence, parent: int) -> None:
     global _planner
+    end_with_parent(parent)
     _planner = SimPlanner(prior, seed)
     _experience.clear()
-    end_with_parent()
 
 
-def end_with_parent() -> None:
-    """In a worker process: end it when the process that started it is gone (killed outright:
-    nobody will ever ask it again, and work half done is worth nothing). Under systemd the
-    cgroup goes anyway; a killed command line or test would leave it behind."""
-    parent = os.getppid()
+def end_with_parent(parent: int) -> None:
+    """In a worker process: end it when the process that started it (``parent``, its pid as
+    that process knew it — a parent killed while this one was still starting is gone before
+    this runs) is gone: killed outright, nobody will ever ask it again, and work half done is
+    worth nothing. Under systemd the cgroup goes anyway; a killed command line or test would
+    leave it behind."""
+    if os.getppid() != parent:
+        os._exit(0)
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -189,7 +192,8 @@ class BackgroundPlanner:
             if self._pool is None:
                 # spawn: a fresh interpreter, never a fork of a process with threads running
                 self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                                                 initializer=_start, initargs=(self.prior, self.seed))
+                                                 initializer=_start,
+                                                 initargs=(self.prior, self.seed, os.getpid()))
             records = list(self._experience[self._sent:self._asked])
             try:
                 self._job = self._pool.submit(_plan, records, self._current)

@@ -234,7 +234,7 @@ class Service:
         self.agent, self.store, self.log = agent, store, log
         print(f"maggied {__version__}: scenario {self.scenario.name}, policy {agent.policy.name}, "
               f"resumed at update {store.progress.updates} ({store.replayed} replayed from the journal), "
-              f"phase {agent.phase}", flush=True)
+              f"phase {agent.phase}{self._plan_in_use()}", flush=True)
         control = ControlServer(self.cfg.socket, self._handle_request)
         estop = EstopServer(estop_socket_path(self.cfg.socket), self._engage_estop)
         try:
@@ -469,6 +469,17 @@ class Service:
         with self._lock:
             self._status = status
         self.notifier.status(self._status_line())
+
+    def _plan_in_use(self) -> str:
+        """model-based's plan as the journal gave it back, for the start line."""
+        if self.planner is None:
+            return ""
+        last, policy = self.store.last_plan, self.agent.policy
+        if not isinstance(policy, ModelBasedPolicy) or not policy.plan.index or last is None:
+            return ", no plan yet"
+        if last.get("kind") == "load":
+            return f", plan loaded at update {last['at']} ({last['file']})"
+        return f", plan {last['version']} (swapped in at update {last['at']})"
 
     def _tables_loaded(self) -> dict[str, Any] | None:
         """The last tables loaded (``console load`` or ``initial_tables``), over restarts."""

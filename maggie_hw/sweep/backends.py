@@ -10,6 +10,7 @@ million futures, and what finished is written at once.
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import socket
 import time
@@ -97,11 +98,11 @@ class _InFlight(Backend):
         raise NotImplementedError
 
 
-def _worker_start() -> None:
+def _worker_start(parent: int) -> None:
     """A worker leaves Ctrl-C to the sweep, which stops handing out runs and keeps what finished,
-    and ends when the sweep is killed outright."""
+    and ends when the sweep (``parent``) is killed outright."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    end_with_parent()
+    end_with_parent(parent)
 
 
 class LocalBackend(_InFlight):
@@ -111,8 +112,8 @@ class LocalBackend(_InFlight):
 
     def __init__(self, jobs: int) -> None:
         self.workers = jobs
-        self._pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_start) \
-            if jobs > 1 else None
+        self._pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_start,
+                                         initargs=(os.getpid(),)) if jobs > 1 else None
 
     def map_unordered(self, tasks: Iterable[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
         if self._pool is None:
