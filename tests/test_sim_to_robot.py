@@ -238,6 +238,10 @@ def test_maggied_starts_from_initial_tables_and_a_load_survives_a_sigkill(traine
     try:
         d.wait_for("maggied: ready")
         d.wait_for("durable")
+        capsys.readouterr()
+        assert main(["console", "status", "--json", "--socket", socket]) == 0
+        loaded = json.loads(capsys.readouterr().out)["status"]["tables_loaded"]
+        assert loaded == {"file": str(other), "kept_as": "loaded-0002.npz", "at": loads[1]["at"]}
     finally:
         assert d.terminate() == 0
     assert "initial_tables" in d.proc.stderr.read()
