@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -1006,7 +1007,20 @@ def _generate_scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+EXIT_PIPE = 141                 # 128 + SIGPIPE: what a shell reports for coreutils in this case
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """The ``maggie`` command. Output into a pipe whose reader is gone (``| head``) ends it
+    quietly, as coreutils end, never with a traceback."""
+    try:
+        return _run(argv)
+    except BrokenPipeError:
+        _silence_stdout()
+        return EXIT_PIPE
+
+
+def _run(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -1017,6 +1031,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("maggie: interrupted", file=sys.stderr)
         return 130
+
+
+def _silence_stdout() -> None:
+    """What is still buffered for the closed pipe goes nowhere: Python's flush at exit would
+    otherwise fail again and say so on stderr (the recipe of Python's signal docs)."""
+    if sys.stdout is sys.__stdout__ and sys.stdout is not None:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ an error names, scenarios that would hang, tables too large to build, progress, 
 warning for a distorting time scale, and the packaging basics."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -303,3 +304,38 @@ def test_packaging_basics(capsys):
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and "simulate" in done.stdout and "--scenario" in done.stdout
 
+
+
+def into_a_closed_pipe(*argv, env=None):
+    """``maggie ARGV | head -0``: its output goes to a pipe whose reader has already gone."""
+    import subprocess
+    import sys
+    read, write = os.pipe()
+    os.close(read)                                  # the reader is gone before the first write
+    try:
+        done = subprocess.run([sys.executable, "-m", "maggie_hw.cli", *argv], stdout=write,
+                              stderr=subprocess.PIPE, text=True, timeout=120,
+                              env={**os.environ, **(env or {})})
+    finally:
+        os.close(write)
+    return done
+
+
+@pytest.mark.parametrize("argv", [["--print-completion", "bash"], ["scenario", "lab"],
+                                  ["simulate", "--hours", "0.2", "--seeds", "1", "--json"]])
+def test_output_into_a_closed_pipe_ends_quietly(argv):
+    """``maggie scenario F | head -2`` and the like gave a BrokenPipeError traceback."""
+    done = into_a_closed_pipe(*argv)
+    assert "Error" not in done.stderr and "Traceback" not in done.stderr, done.stderr
+    assert done.returncode == 141
+
+
+def test_console_watch_into_a_closed_pipe_ends_quietly(tmp_path):
+    from service_helpers import Daemon, write_config
+    d = Daemon(write_config(tmp_path, time_scale="500"))
+    try:
+        d.wait_for("maggied: ready")
+        done = into_a_closed_pipe("console", "watch", "--socket", str(tmp_path / "ctl.sock"))
+    finally:
+        assert d.terminate() == 0
+    assert done.stderr == "" and done.returncode == 141, done.stderr
