@@ -10,7 +10,6 @@ printed as one line on stderr with exit status 2; progress goes to stderr, resul
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -24,6 +23,7 @@ import shtab
 from maggie_hw import __version__
 from maggie_hw.decision.policies import ALL_POLICIES, MODEL_BASED
 from maggie_hw.errors import ConfigError, MaggieError
+from maggie_hw.ui.json_out import print_json
 
 if TYPE_CHECKING:
     from maggie_hw.planning.estimate import Estimate
@@ -367,8 +367,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if prior is not None:
         out["prior"] = prior.name
     if args.json:
-        json.dump(out, sys.stdout)
-        sys.stdout.write("\n")
+        print_json(out)
     else:
         robot_h = sum(ph["hours"] for r in out["results"] for ph in r["phases"].values()) * len(seeds)
         told = "" if prior is None else f" (the learner told {prior.name})"
@@ -487,8 +486,7 @@ def _simulate_curve(args: argparse.Namespace, scenario, prior, policies, seeds, 
     if args.plot:
         out["plot"] = str(plot_curves(out, Path(args.plot)))
     if args.json:
-        json.dump(out, sys.stdout)
-        sys.stdout.write("\n")
+        print_json(out)
     else:
         told = "" if prior is None else f" (the learner told {prior.name})"
         print_curve_table(out, f"scenario {scenario.name}{told}: secure area % in the "
@@ -625,8 +623,7 @@ def cmd_run(args: argparse.Namespace) -> int:
               f"are distorted; about {faithful_scale(scale, lag['fraction']):g} or less is faithful",
               file=sys.stderr)
     if args.json:
-        json.dump(out, sys.stdout)
-        sys.stdout.write("\n")
+        print_json(out)
     else:
         robot_h = sum(ph["hours"] for ph in out["results"][0]["phases"].values())
         print_phase_table(out, title=f"scenario {scenario.name} on the {out['bus']} bus: "
@@ -724,8 +721,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     finally:
         log.close()
     if args.json:
-        json.dump(out, sys.stdout)
-        sys.stdout.write("\n")
+        print_json(out)
     else:
         print_phase_table(out, title=f"{args.log}: scenario {out['scenario']}")
     return 0
@@ -757,13 +753,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         out = Path(args.output)
         cal.write(out, cal.calibrated_toml(text, prior, results, args.name))
     if args.json:
-        json.dump({"log": args.log, "prior": prior.name, "steps": len(records),
-                   "output": str(out) if out else None,
-                   "numbers": [{"key": c.estimate.key, "unit": c.estimate.unit, "prior": c.estimate.prior,
-                                "measured": c.estimate.measured, "ci95": c.estimate.ci,
-                                "count": c.estimate.count, "used": c.used, "why": c.why}
-                               for c in results]}, sys.stdout)
-        sys.stdout.write("\n")
+        print_json({"log": args.log, "prior": prior.name, "steps": len(records),
+                    "output": str(out) if out else None,
+                    "numbers": [{"key": c.estimate.key, "unit": c.estimate.unit, "prior": c.estimate.prior,
+                                 "measured": c.estimate.measured, "ci95": c.estimate.ci,
+                                 "count": c.estimate.count, "used": c.used, "why": c.why}
+                                for c in results]})
     else:
         print_calibration(results, f"{args.log}: {len(records)} steps, prior {prior.name}")
         used = sum(c.used for c in results)

@@ -339,3 +339,28 @@ def test_console_watch_into_a_closed_pipe_ends_quietly(tmp_path):
     finally:
         assert d.terminate() == 0
     assert done.stderr == "" and done.returncode == 141, done.stderr
+
+
+def strict_json(text):
+    """``text`` parsed as JSON is: NaN and Infinity are not JSON."""
+    def refuse(word):
+        raise ValueError(f"{word} is not JSON")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_json_is_always_json_and_a_phase_without_decisions_has_no_figures(capsys, no_can_config):
+    """``--json`` printed ``"wellbeing_mean": NaN``; ``maggie run --hours 0`` printed a mean Wb
+    of 19.998 and 100.0 % secure over 0 decisions."""
+    from maggie_hw.cli import main
+    assert main(["simulate", "--explore-hours", "0.2", "--exploit-hours", "0", "--seeds", "1",
+                 "--json"]) == 0
+    exploit = strict_json(capsys.readouterr().out)["results"][0]["phases"]["exploit"]
+    assert exploit["decisions"] == 0 and exploit["wellbeing_mean"] is None
+    assert exploit["secure_fraction"] is None
+    assert main(["run", "--hours", "0", "--time-scale", "100"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| oql")]
+    assert len(rows) == 2 and all(r.split("|")[6].strip() == "0.0" for r in rows)    # decisions
+    assert all(r.split("|")[3].strip() == "—" and r.split("|")[4].strip() == "—" for r in rows)
+    assert main(["run", "--hours", "0", "--time-scale", "100", "--json"]) == 0
+    for phase in strict_json(capsys.readouterr().out)["results"][0]["phases"].values():
+        assert phase["wellbeing_mean"] is None and phase["secure_fraction"] is None

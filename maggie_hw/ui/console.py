@@ -8,8 +8,6 @@ the service (disk full, bus down, boards not ready) with the count of bus reopen
 
 from __future__ import annotations
 
-import json
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -23,6 +21,7 @@ from rich.text import Text
 from maggie_hw.errors import ConfigError, MaggieError
 from maggie_hw.service.control import request
 from maggie_hw.service.estop import estop_socket_path, send_estop
+from maggie_hw.ui.json_out import print_json
 
 
 def _ask(path: str, payload: dict[str, Any]) -> dict[str, Any]:
@@ -169,8 +168,7 @@ def run_console(path: str, action: str, value: str | None, as_json: bool = False
         raise ConfigError(f"maggie console {action} takes no value")
     reply = _estop(path) if action == "estop" else _ask(path, payload)
     if as_json:
-        json.dump(reply, sys.stdout)
-        sys.stdout.write("\n")
+        print_json(reply)
     elif action == "status":
         out.print(status_view(reply["status"]))
     elif action == "qtable":
@@ -202,7 +200,7 @@ def _watch(path: str, out: Console, as_json: bool, count: int, interval: float) 
             if live is not None:
                 live.update(Panel(status_view(st), title="Maggie"), refresh=True)
             elif as_json:
-                print(json.dumps(st), flush=True)
+                print_json(st)
             else:
                 print(status_line(st), flush=True)
             frames += 1

@@ -11,8 +11,11 @@ from rich.console import Console
 from rich.table import Table
 
 
-def plus_minus(value: float, ci: float | None, scale: float = 1.0, digits: int = 3) -> str:
-    """``value ± ci`` (``ci`` None or nan: the value alone), both times ``scale``."""
+def plus_minus(value: float | None, ci: float | None, scale: float = 1.0, digits: int = 3) -> str:
+    """``value ± ci`` (``ci`` None or nan: the value alone), both times ``scale``; a value that
+    is not a number (a phase without a decision has no mean) is a dash."""
+    if value is None or not math.isfinite(value):
+        return "—"
     text = f"{value * scale:.{digits}f}"
     return text if ci is None or math.isnan(ci) else f"{text} ± {ci * scale:.{digits}f}"
 
