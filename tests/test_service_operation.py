@@ -11,7 +11,7 @@ import pytest
 from maggie_hw.cli import main
 from maggie_hw.service.control import request
 
-from service_helpers import Daemon, run_to_end, wait_until, write_config
+from service_helpers import Daemon, journal_entries, run_to_end, wait_until, write_config
 
 
 def ask(path, payload):
@@ -195,3 +195,16 @@ def test_torn_journal_tail_is_dropped_with_notice(tmp_path):
     assert done.returncode == 0, done.stderr
     assert "cut short by a crash" in done.stderr
     assert f"resumed at update {complete} ({complete} replayed" in done.stdout
+
+
+def test_hours_count_from_the_start_of_this_run_not_of_the_state(tmp_path):
+    """On a resumed state ``--hours 0.2`` stopped at once: it counted the state's total robot
+    hours. It counts this run's."""
+    config = write_config(tmp_path)
+    journal = tmp_path / "state" / "journal.jsonl"
+    ends = []
+    for _ in range(2):
+        done = run_to_end(config, "--hours", "0.3")
+        assert done.returncode == 0, done.stderr
+        ends.append(journal_entries(journal)[-1]["robot_s"])
+    assert ends[0] >= 0.25 * 3600 and ends[1] - ends[0] >= 0.25 * 3600, ends

@@ -299,9 +299,9 @@ class Service:
               obs: Observation) -> None:
         explore_h = self.scenario.personality.explore.hours
         start_robot = store.progress.robot_s - env.time_s
+        began = env.time_s                  # --hours counts from here, not from the state's start
         while not self.stop.is_set():
-            robot_s = start_robot + env.time_s
-            if self.stop_after_s is not None and robot_s >= self.stop_after_s:
+            if self.stop_after_s is not None and env.time_s - began >= self.stop_after_s:
                 break
             self._swap_plan()
             if self._holds(env, store, log):
@@ -637,7 +637,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="robot seconds per wall second (sim only; > 0, at most 100000)")
     p.add_argument("--fresh", action="store_true",
                    help="start learning from scratch: the existing state files are renamed aside")
-    p.add_argument("--hours", type=float, help="stop after this many robot hours (default: never)")
+    p.add_argument("--hours", type=float,
+                   help="stop after this many robot hours from now, on a fresh or a resumed state "
+                        "(default: never)")
     p.add_argument("--print-updates", action="store_true",
                    help="print 'durable N' on stdout once update N is on disk")
     p.add_argument("--version", action="version", version=f"maggied {__version__}")
