@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 
 run: $(STAMP)
 	$(BIN)/maggie simulate --compare
-	$(BIN)/maggie run --hours 1 --time-scale 1000
+	$(BIN)/maggie run --hours 1 --lockstep
 
 # The layering contract, lint and types first (seconds), then the suite.
 test: $(STAMP)

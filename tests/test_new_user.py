@@ -364,3 +364,16 @@ def test_json_is_always_json_and_a_phase_without_decisions_has_no_figures(capsys
     assert main(["run", "--hours", "0", "--time-scale", "100", "--json"]) == 0
     for phase in strict_json(capsys.readouterr().out)["results"][0]["phases"].values():
         assert phase["wellbeing_mean"] is None and phase["secure_fraction"] is None
+
+
+def test_the_session_make_run_shows_is_faithful(capsys, no_can_config):
+    """``make run`` ended with ``maggie run --hours 1 --time-scale 1000``, which warned that its
+    own results were distorted. The command it runs now gives no warning and no lag."""
+    from maggie_hw.cli import main
+    makefile = (Path(__file__).parent.parent / "Makefile").read_text()
+    recipe = makefile.split("\nrun:", 1)[1].split("\n\n", 1)[0]
+    line = next(x for x in recipe.splitlines() if "maggie run" in x)
+    argv = line.split("maggie run", 1)[1].split()
+    assert main(["run", *argv]) == 0
+    said = capsys.readouterr()
+    assert "warning" not in said.err and "skills end 0.00 robot-s late" in said.out
