@@ -55,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"maggie-hw {__version__}")
     # e.g. source <(maggie --print-completion bash)
     shtab.add_argument_to(parser, ["--print-completion"],
-                          help="print a shell completion script (bash, zsh or tcsh) and exit")
+                          help="print a shell completion script and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     sim = sub.add_parser(
@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "95 % CI over seeds), depletions and decisions per run. With --curve, the "
                     "exploit phase's secure time after each of several lengths of exploring.")
     _add_scenario(sim)
-    sim.add_argument("--policy", type=_policy_list, default=["oql"], metavar="POLICY[,POLICY...]",
+    sim.add_argument("--policy", type=_policy_list, default=None, metavar="POLICY[,POLICY...]",
                      help="oql: Object Q-Learning (the paper's); flat: Q-learning over the full product "
                           "state; no-collateral: OQL without eq 11's sum; random: uniform over feasible "
                           "actions; model-based: learn the world's numbers, plan in the simulator "
@@ -341,7 +341,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     prior = load_scenario(args.prior) if args.prior else None
-    policies = list(ALL_POLICIES) if args.compare else args.policy
+    if args.compare and args.policy is not None:
+        raise ConfigError("--compare runs every policy: give --compare or --policy, not both")
+    policies = list(ALL_POLICIES) if args.compare else args.policy or ["oql"]
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     hours = _phase_hours(args)
     if args.plot and not args.curve:
@@ -662,6 +664,9 @@ def cmd_hardware_sim(args: argparse.Namespace) -> int:
     from maggie_hw.sim.world import World
     from maggie_hw.wiring import LAB_WIRING
 
+    if args.slcan and (args.interface or args.channel):
+        raise ConfigError("hardware-sim: --slcan emulates its own adapter on a pty; -i/-c name a "
+                          "python-can bus to serve instead: give one or the other")
     scenario = load_scenario(args.scenario)
     clock = make_clock(args.time_scale)
     world_seed, _ = seeds_for(args.seed)

@@ -377,3 +377,20 @@ def test_the_session_make_run_shows_is_faithful(capsys, no_can_config):
     assert main(["run", *argv]) == 0
     said = capsys.readouterr()
     assert "warning" not in said.err and "skills end 0.00 robot-s late" in said.out
+
+
+def test_options_that_conflict_are_refused_not_ignored(capsys, no_can_config, tmp_path):
+    """``--compare --policy oql`` ran all five; ``hardware-sim --slcan -i socketcan`` ignored
+    ``-i``; ``maggied --hardware can`` with no bus said ``Unknown interface type "None"``."""
+    from maggie_hw.cli import main
+    from maggie_hw.service.daemon import main as maggied
+    assert main(["simulate", "--compare", "--policy", "oql", "--hours", "0.1"]) == 2
+    assert "give --compare or --policy, not both" in capsys.readouterr().err
+    assert main(["hardware-sim", "--slcan", "-i", "socketcan"]) == 2
+    assert "give one or the other" in capsys.readouterr().err
+    config = tmp_path / "m.toml"
+    config.write_text(f'[maggied]\nhardware = "can"\nstate_dir = "{tmp_path / "s"}"\n'
+                      f'socket = "{tmp_path / "c.sock"}"\n')
+    assert maggied(["--config", str(config)]) == 2
+    err = capsys.readouterr().err
+    assert "no CAN bus is configured" in err and "None" not in err

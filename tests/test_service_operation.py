@@ -208,3 +208,20 @@ def test_hours_count_from_the_start_of_this_run_not_of_the_state(tmp_path):
         assert done.returncode == 0, done.stderr
         ends.append(journal_entries(journal)[-1]["robot_s"])
     assert ends[0] >= 0.25 * 3600 and ends[1] - ends[0] >= 0.25 * 3600, ends
+
+
+def test_watch_into_a_pipe_writes_a_line_per_update_not_per_look(tmp_path, capsys):
+    """Into a pipe it printed every 0.5 s whatever happened; the README says one line per
+    update. Three lines, looked for every 20 ms, are three different updates (or states)."""
+    from maggie_hw.cli import main
+    d = Daemon(write_config(tmp_path, time_scale="50"))
+    try:
+        d.wait_for("maggied: ready")
+        capsys.readouterr()
+        assert main(["console", "--socket", str(tmp_path / "ctl.sock"), "watch", "--count", "3",
+                     "--interval", "0.02", "--json"]) == 0
+        lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    finally:
+        assert d.terminate() == 0
+    seen = [(st["updates"], st["state"], st["problem"]) for st in lines]
+    assert len(seen) == 3 and len(set(seen)) == 3, seen

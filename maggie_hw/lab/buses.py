@@ -86,6 +86,11 @@ def open_configured_bus(interface: str | None = None, channel: str | None = None
     if bitrate:
         kwargs["bitrate"] = bitrate
     where = ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
+    if "interface" not in kwargs and "bustype" not in kwargs and not python_can_configuration()[0]:
+        raise ConfigError("no CAN bus is configured: name one — [maggied.bus] interface and channel "
+                          "in maggied's configuration, -i/-c on the command line, or python-can's own "
+                          "configuration (CAN_INTERFACE and CAN_CHANNEL, or the [maggie] section of "
+                          "can.conf)")
     try:
         return can.Bus(config_context=CONTEXT, **kwargs)
     except (can.CanInterfaceNotImplementedError, ValueError, TypeError, ImportError) as exc:

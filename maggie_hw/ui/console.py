@@ -194,9 +194,16 @@ def _watch(path: str, out: Console, as_json: bool, count: int, interval: float) 
 
         live = Live(console=out, auto_refresh=False, transient=False)
         live.start()
+    last: tuple[Any, ...] | None = None
     try:
         while True:
             st = _ask(path, {"cmd": "status"})["status"]
+            # into a pipe or a log: a line per update (or change of state), not per look
+            seen = (st.get("updates"), st.get("state"), st.get("problem"))
+            if live is None and seen == last:
+                time.sleep(interval)
+                continue
+            last = seen
             if live is not None:
                 live.update(Panel(status_view(st), title="Maggie"), refresh=True)
             elif as_json:
