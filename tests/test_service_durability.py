@@ -326,6 +326,9 @@ def kill_and_restart_planned(tmp_path, kills, swap_kills, child_kills):
     puts in the journal's last plan, and nothing reported durable is lost."""
     from test_online_planning import planning_processes
     config = write_config(tmp_path, policy='"model-based"', time_scale="500", snapshot_every="7")
+    # a plan at every chance (every 10 decisions, whatever moved): swaps to aim at, all along
+    config.write_text(config.read_text() + "[personality.model_based]\nreplan_every = 10\n"
+                      "replan_tolerance = 0.0\n")
     state_dir = tmp_path / "state"
     journal = state_dir / "journal.jsonl"
     rng = random.Random(20261217)
@@ -353,8 +356,8 @@ def kill_and_restart_planned(tmp_path, kills, swap_kills, child_kills):
             last_durable = seen[-1]
         assert "Traceback" not in d.proc.stderr.read()
 
-    # the swaps first: a young robot's estimates move, and a plan is swapped in every few
-    # updates; a life with none within SWAP_WAIT updates ends at random and the next tries again
+    # the swaps first (a life with none within SWAP_WAIT updates ends at random and the next
+    # tries again)
     moments = ["swap"] * swap_kills + ["child"] * child_kills + ["random"] * kills
     tries = 0
     while moments:
