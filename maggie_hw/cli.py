@@ -524,8 +524,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     import can
 
     from maggie_hw.clock import Clock, ManualClock, ScaledClock, make_clock
-    from maggie_hw.lab.buses import describe_bus, open_robot_bus, parse_bus_options, python_can_configuration
+    from maggie_hw.lab.buses import (
+        describe_bus,
+        open_configured_bus,
+        open_robot_bus,
+        parse_bus_options,
+        python_can_configuration,
+    )
     from maggie_hw.lab.frame_log import open_frame_log
+    from maggie_hw.lab.link import UP, LinkChange
     from maggie_hw.lab.session import robot_on_bus
     from maggie_hw.loop.compare import report
     from maggie_hw.loop.protocol import run_protocol
@@ -582,7 +589,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         if args.can_log:
             # the notifier stops its listeners, the logger among them: no stop of our own
             listeners.append(open_frame_log(args.can_log))
-        env = stack.enter_context(robot_on_bus(scenario, bus, clock, extra_listeners=listeners))
+        reopens = 0
+
+        def bus_changed(change: LinkChange) -> None:
+            nonlocal reopens
+            reopens += change.state == UP
+            print(f"maggie run: {change.message}", file=sys.stderr, flush=True)
+
+        # a configured bus is kept: reopened when its reads keep failing, as maggied does
+        reopen = (lambda: open_configured_bus(**bus_options)) if bus_options is not None else None
+        env = stack.enter_context(robot_on_bus(scenario, bus, clock, extra_listeners=listeners,
+                                               reopen=reopen, on_change=bus_changed))
         progress = stack.enter_context(RunProgress(total_s, enabled=not args.quiet, label="robot-s"))
         on_step = _advance_in_robot_time(progress, scenario, with_phase=True)
         recorder = stack.enter_context(_StepRecorder(args.decision_log, scenario, args.policy)) \
@@ -617,6 +634,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if online is not None:
         out["plans_swapped_in"] = online.swaps
     out["dropped_frames"] = drops
+    out["bus_reopens"] = reopens
     out["lag"] = lag
     if lag["distorting"]:
         print(f"maggie run: warning: each skill ended {lag['robot_s']:.2f} robot-s late on average "
@@ -633,7 +651,9 @@ def cmd_run(args: argparse.Namespace) -> int:
                                      f"({'in lockstep' if args.lockstep else f'time scale {scale:g}'}); "
                                      f"skills end {lag['robot_s']:.2f} robot-s late "
                                      f"({100 * lag['fraction']:.2f} % of a skill); "
-                                     f"dropped frames: {drops or 'none'}")
+                                     f"dropped frames: {drops or 'none'}"
+                                     + (f"; bus reopened {reopens} time{'s' * (reopens != 1)}"
+                                        if reopens else ""))
     return 0
 
 

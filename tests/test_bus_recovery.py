@@ -226,3 +226,61 @@ def test_the_status_never_says_running_while_a_board_is_not_ready(tmp_path):
     line = status_line({"state": "bus down", "problem": "bus down: reads failing (tries 2)",
                         "bus": {"reopens": 3}, "boards": {"BASE": "lost"}})
     assert "bus down: reads failing (tries 2)" in line and "bus reopened 3 times" in line
+
+
+def test_line_noise_on_the_adapter_is_survived_by_maggie_run():
+    """``maggie run`` over slcan died on one byte of line noise and reported success: exit 0,
+    0.0 % secure, every step after it 'board BASE lost'. It keeps its bus as maggied does."""
+    import json
+    hw = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "--slcan",
+                           "--time-scale", "200", "--seed", "0"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run = None
+    try:
+        path = hw.stdout.readline().strip()
+        assert path.startswith("/dev/"), hw.stderr.read()
+        run = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "run", "-i", "slcan", "-c", path,
+                                "--time-scale", "200", "--bus-option", "sleep_after_open=0",
+                                "--explore-hours", "0.2", "--exploit-hours", "0.2", "--quiet", "--json"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        first = run.stderr.readline()
+        assert "the robot's bus, interface=slcan" in first, first
+        hw.send_signal(signal.SIGUSR1)              # one 0xFF while the robot runs
+        out, err = run.communicate(timeout=300)
+        assert run.returncode == 0, err
+        assert "reads keep failing" in err and "bus reopened" in err and "Traceback" not in err
+        result = json.loads(out)
+        assert result["bus_reopens"] >= 1
+        exploit = result["results"][0]["phases"]["exploit"]
+        assert exploit["decisions"] > 0 and exploit["secure_fraction"] > 0.0
+    finally:
+        if run is not None and run.poll() is None:
+            run.kill()
+        hw.send_signal(signal.SIGTERM)
+        hw.wait(timeout=30)
+
+
+def test_a_skill_the_robots_own_failure_ended_is_not_learned_from(lab):
+    """A board lost is the robot's failure, not the world's: no policy learns from the steps
+    it failed (on the manual clock, through the whole stack)."""
+    import numpy as np
+
+    from maggie_hw.decision.agent import Agent
+    from maggie_hw.loop.step import take_step
+
+    from conftest import manual_lab
+
+    with manual_lab(lab, seed=1) as (env, hardware):
+        agent = Agent(lab, "oql", np.random.default_rng(0))
+        obs = env.observation()
+        for _ in range(10):
+            obs = take_step(env, agent, obs).after
+        hardware.silence("BASE")
+        failed = []
+        for _ in range(30):
+            step = take_step(env, agent, obs)
+            obs = step.after
+            if step.reason == "board BASE lost":
+                failed.append(step)
+                assert step.update is None and step.info["infrastructure"] is True
+        assert len(failed) >= 10

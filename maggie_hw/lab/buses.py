@@ -110,5 +110,12 @@ def open_robot_bus(stack: contextlib.ExitStack, scenario: Scenario, clock: Clock
                                                    receive_own_messages=receive_own_messages))
         return lab.robot_bus
     bus = open_configured_bus(**configured)
-    stack.callback(bus.shutdown)
+    stack.callback(shut_quietly, bus)
     return bus
+
+
+def shut_quietly(bus: can.BusABC) -> None:
+    """Shut ``bus``, which may be shut already (a BusLink shuts the one it takes down) or broken:
+    python-can's slcan writes to its port on a second shutdown and raises."""
+    with contextlib.suppress(can.CanError, OSError, ValueError):
+        bus.shutdown()
