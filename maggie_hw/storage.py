@@ -19,11 +19,24 @@ def fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+def _umask() -> int:
+    """The process's umask, read without changing it (os.umask would, for every thread)."""
+    with contextlib.suppress(OSError, ValueError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    return 0o022
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temp file in the same directory, fsync, rename, fsync dir."""
+    """Write ``data`` to ``path`` via a temp file in the same directory, fsync, rename, fsync dir.
+
+    The file gets the mode any new file would (0666 less the umask): a temp file is made 0600,
+    and tables written by ``maggie train -o`` for the service to read must not stay so."""
     directory = path.parent if str(path.parent) else Path(".")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -60,6 +73,17 @@ def read_bounded(path: Path, limit: int, what: str) -> bytes:
     except OSError as exc:
         raise StateFileError(f"{path}: cannot read {what}: {exc.strerror}") from None
     try:
+        return read_bounded_fd(fd, path, limit, what)
+    finally:
+        os.close(fd)
+
+
+def read_bounded_fd(fd: int, path: Path, limit: int, what: str) -> bytes:
+    """``read_bounded`` of a file already open (``fd``, left open; e.g. one an operator's
+    console opened and passed over the control socket), named ``path`` in messages."""
+    if fd < 0:
+        raise StateFileError(f"{path}: not an open file (expected {what})")
+    try:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
             raise StateFileError(f"{path}: is {_kind(info.st_mode)}, not a regular file "
@@ -80,5 +104,3 @@ def read_bounded(path: Path, limit: int, what: str) -> bytes:
         return b"".join(chunks)
     except OSError as exc:
         raise StateFileError(f"{path}: cannot read {what}: {exc.strerror}") from None
-    finally:
-        os.close(fd)

@@ -221,7 +221,7 @@ def test_maggied_starts_from_initial_tables_and_a_load_survives_a_sigkill(traine
         d.wait_for("durable 3")
         capsys.readouterr()
         assert main(["console", "load", str(tmp_path / "none.npz"), "--socket", socket]) == 2
-        assert "none.npz: no such file" in capsys.readouterr().err
+        assert "none.npz: cannot read the tables: No such file" in capsys.readouterr().err
         assert main(["console", "load", str(other), "--socket", socket]) == 0
         said = capsys.readouterr().out
         assert said.startswith(f"tables from {other} loaded at update ") and "loaded-0002.npz" in said

@@ -244,3 +244,37 @@ def test_a_plan_file_that_cannot_be_read_is_made_again_from_the_journal(tmp_path
     assert f"making the first plan, from the scenario's numbers and {lived} skills lived" in done.stdout
     after = [e for e in journal_entries(state / "journal.jsonl") if e.get("kind") == "plan"]
     assert len(after) > len(plans) and after[len(plans)]["made_from"] == lived
+
+
+def test_console_load_passes_the_file_it_opened(lab, tmp_path):
+    """The service opened the path itself, and its unit's ProtectHome and PrivateTmp hide ~
+    and /tmp from it: an operator's load failed. The console opens the file and passes it on
+    the socket; the service reads that. A descriptor named in the JSON is no descriptor."""
+    from maggie_hw.service.control import request
+    from test_service_abuse import InProcessService
+    source = tables_file(lab, tmp_path / "mine.npz", 4.0)
+    svc = InProcessService(tmp_path)
+    try:
+        fd = os.open(source, os.O_RDONLY)
+        try:
+            source.unlink()                          # gone by name: only the open file is left
+            reply = request(svc.socket, {"cmd": "load", "path": str(source)}, timeout=10, fd=fd)
+        finally:
+            os.close(fd)
+        assert reply["ok"] is True, reply
+        assert reply["kept_as"] == "loaded-0001.npz"
+        reply = request(svc.socket, {"cmd": "load", "path": str(source), "fd": 0}, timeout=10)
+        assert reply["ok"] is False and "no such file" in reply["error"]
+    finally:
+        assert svc.stop() == 0
+
+
+def test_files_the_tools_write_have_the_mode_of_any_new_file(lab, tmp_path):
+    """``maggie train -o`` wrote 0600 files the service's user could not read."""
+    from maggie_hw.cli import main
+    old = os.umask(0o022)
+    try:
+        assert main(["train", "--hours", "0.2", "--quiet", "-o", str(tmp_path / "t.npz")]) == 0
+    finally:
+        os.umask(old)
+    assert (tmp_path / "t.npz").stat().st_mode & 0o777 == 0o644

@@ -33,6 +33,7 @@ from maggie_hw.errors import MaggieError
 
 COMMANDS = ("status", "pause", "resume", "phase", "estop", "release", "qtable", "save", "load")
 MAX_REQUEST = 64 * 1024
+MAX_FDS = 2                     # descriptors read with one chunk (a request uses one at most)
 MAX_CLIENTS = 16
 REQUEST_TIMEOUT_S = 10.0
 IDLE_TIMEOUT_S = 10.0
@@ -48,28 +49,47 @@ class _RequestHandler(socketserver.BaseRequestHandler):
         server: ControlServer = self.server.control        # type: ignore[attr-defined]
         sock: socket.socket = self.request
         pending = b""
-        while True:
-            try:
-                line, pending = _read_line(sock, pending)
-            except (TimeoutError, OSError):
-                return                                      # too slow, idle, or gone
-            if line is None:
-                return                                      # client went away
-            reply = server.dispatch(line) if line is not _TOO_LONG else server.too_long()
-            try:
-                sock.sendall((json.dumps(reply) + "\n").encode())
-            except OSError:
-                return
-            if line is _TOO_LONG:
-                return                                      # the rest of it is not a request
+        fds: list[int] = []
+        try:
+            while True:
+                try:
+                    line, pending = _read_line(sock, pending, fds)
+                except (TimeoutError, OSError):
+                    return                                  # too slow, idle, or gone
+                if line is None:
+                    return                                  # client went away
+                if line is _TOO_LONG:
+                    reply = server.too_long()
+                else:
+                    reply = server.dispatch(line, fds[:1])
+                    _close(fds)
+                try:
+                    sock.sendall((json.dumps(reply) + "\n").encode())
+                except OSError:
+                    return
+                if line is _TOO_LONG:
+                    return                                  # the rest of it is not a request
+        finally:
+            _close(fds)
+
+
+def _close(fds: list[int]) -> None:
+    """Close the descriptors a client passed (a request takes at most one; the rest are not
+    kept), and forget them."""
+    for fd in fds:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+    fds.clear()
 
 
 _TOO_LONG = b"\0too long\0"
 
 
-def _read_line(sock: socket.socket, pending: bytes) -> tuple[bytes | None, bytes]:
+def _read_line(sock: socket.socket, pending: bytes, fds: list[int]) -> tuple[bytes | None, bytes]:
     """(next request line, what follows it); None when the client closed. An idle wait is
-    bounded by IDLE_TIMEOUT_S, a request once begun by REQUEST_TIMEOUT_S in all."""
+    bounded by IDLE_TIMEOUT_S, a request once begun by REQUEST_TIMEOUT_S in all. File
+    descriptors the client passed (SCM_RIGHTS: ``load`` sends the file it opened) go to
+    ``fds``."""
     deadline = None
     buf = bytearray(pending)
     while True:
@@ -84,7 +104,8 @@ def _read_line(sock: socket.socket, pending: bytes) -> tuple[bytes | None, bytes
         if wait <= 0:
             raise TimeoutError("request not complete in time")
         sock.settimeout(wait)
-        chunk = sock.recv(65536)
+        chunk, passed, _, _ = socket.recv_fds(sock, 65536, MAX_FDS)
+        fds.extend(passed)
         if not chunk:
             return None, b""
         if not buf:
@@ -163,7 +184,9 @@ class ControlServer:
         with contextlib.suppress(FileNotFoundError):
             self.path.unlink()
 
-    def dispatch(self, line: bytes) -> dict[str, Any]:
+    def dispatch(self, line: bytes, fds: list[int] | None = None) -> dict[str, Any]:
+        """The reply to one request line; ``fds``: a file the client passed with it (the
+        handler reads it during the call; the descriptor is closed after)."""
         self.requests += 1
         try:
             request = json.loads(line)
@@ -175,6 +198,9 @@ class ControlServer:
             return self._error('expected an object with a "cmd" string, e.g. {"cmd": "status"}')
         if request["cmd"] not in COMMANDS:
             return self._error(f"unknown command {request['cmd']!r} (commands: {', '.join(COMMANDS)})")
+        request.pop("fd", None)         # only a descriptor passed on the socket is one
+        if fds:
+            request["fd"] = fds[0]
         try:
             return {"ok": True, **self.handler(request)}
         except MaggieError as exc:
@@ -209,15 +235,17 @@ def socket_is_served(path: Path) -> bool:
             return False
 
 
-def request(path: str | Path, payload: dict[str, Any], timeout: float = 5.0) -> dict[str, Any]:
-    """One request to a control socket; the reply (raises MaggieError if unreachable).
+def request(path: str | Path, payload: dict[str, Any], timeout: float = 5.0,
+            fd: int | None = None) -> dict[str, Any]:
+    """One request to a control socket; the reply (raises MaggieError if unreachable). ``fd``:
+    an open file passed with it (SCM_RIGHTS), for the service to read.
 
     A connection refused for a full backlog (EAGAIN) is tried again until ``timeout``."""
     deadline = time.monotonic() + timeout
     delay = 0.01
     while True:
         try:
-            return _request_once(path, payload, max(deadline - time.monotonic(), 0.1))
+            return _request_once(path, payload, max(deadline - time.monotonic(), 0.1), fd)
         except OSError as exc:
             if exc.errno not in (errno.EAGAIN, errno.EWOULDBLOCK) or time.monotonic() + delay > deadline:
                 raise MaggieError(f"cannot reach maggied at {path}: {exc}") from None
@@ -236,11 +264,18 @@ def read_reply(s: socket.socket) -> bytes:
     return data
 
 
-def _request_once(path: str | Path, payload: dict[str, Any], timeout: float) -> dict[str, Any]:
+def _request_once(path: str | Path, payload: dict[str, Any], timeout: float,
+                  fd: int | None = None) -> dict[str, Any]:
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
         s.settimeout(timeout)
         s.connect(str(path))
-        s.sendall((json.dumps(payload) + "\n").encode())
+        line = (json.dumps(payload) + "\n").encode()
+        if fd is None:
+            s.sendall(line)
+        else:
+            sent = socket.send_fds(s, [line], [fd])          # the descriptor goes with the first bytes
+            if sent < len(line):
+                s.sendall(line[sent:])
         data = read_reply(s)
     try:
         reply = json.loads(data)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import os
 import signal
 import sys
 import threading
@@ -418,9 +419,14 @@ class Service:
                     reply["updates"] = self.store.progress.updates
                 elif name == "load":
                     # checked whole first; then copied, journaled and only then applied
-                    data, scratch = self.store.check_load(arg)
-                    kept = self.store.load(data, scratch, str(arg))
-                    print(f"maggied: tables loaded from {arg} at update {self.store.progress.updates} "
+                    source, fd = arg
+                    try:
+                        data, scratch = self.store.check_load(source, fd)
+                    finally:
+                        if fd is not None:
+                            os.close(fd)
+                    kept = self.store.load(data, scratch, str(source))
+                    print(f"maggied: tables loaded from {source} at update {self.store.progress.updates} "
                           f"(kept as {kept})", file=sys.stderr, flush=True)
                     reply.update(self._tables_loaded() or {})
             except MaggieError as exc:
@@ -566,7 +572,10 @@ class Service:
             path = req.get("path")
             if not isinstance(path, str) or not path:
                 raise ConfigError(f'"path" must name a tables file, got {path!r}')
-            return self._ask_loop("load", Path(path))
+            # the file the console opened and passed, if it did: the service reads what the
+            # operator can, wherever it is (ProtectHome, PrivateTmp hide ~ and /tmp from it)
+            fd = os.dup(req["fd"]) if isinstance(req.get("fd"), int) else None
+            return self._ask_loop("load", (Path(path), fd))
         raise ConfigError(f"unknown command {cmd!r}")
 
     def _engage_estop(self) -> None:

@@ -53,7 +53,7 @@ from maggie_hw.decision.model_based import Plan, save_plan
 from maggie_hw.decision.qtables import MAX_TABLES_BYTES
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
 from maggie_hw.service.learned import KeptPlan, kept
-from maggie_hw.storage import atomic_write_bytes, fsync_dir, read_bounded
+from maggie_hw.storage import atomic_write_bytes, fsync_dir, read_bounded, read_bounded_fd
 
 JOURNAL = "journal.jsonl"
 SNAPSHOT = "qtables.npz"
@@ -358,13 +358,15 @@ class LearningStore:
             self._rebuild(str(exc))
 
     # -- loading tables into the running service -----------------------------------------------
-    def check_load(self, source: Path) -> tuple[bytes, Any]:
+    def check_load(self, source: Path, fd: int | None = None) -> tuple[bytes, Any]:
         """Read a tables file for this service once (bounded, a regular file) and check it
         (its scenario, or one of the same structure; its kind); returns the bytes read and
-        the tables they hold, applying nothing: the bytes kept are the bytes applied."""
-        data = read_bounded(source, MAX_TABLES_BYTES, "a tables file of this robot's "
-                            + ("plan (maggie train --policy model-based)" if self.kept.kind == "plan"
-                               else "Q-tables (maggie train)"))
+        the tables they hold, applying nothing: the bytes kept are the bytes applied. ``fd``:
+        the file already open (the operator's console opened it), ``source`` its name."""
+        what = "a tables file of this robot's " + ("plan (maggie train --policy model-based)"
+                                                   if self.kept.kind == "plan" else "Q-tables (maggie train)")
+        data = read_bounded(source, MAX_TABLES_BYTES, what) if fd is None else \
+            read_bounded_fd(fd, source, MAX_TABLES_BYTES, what)
         return data, self.kept.check(source, data)
 
     def load(self, data: bytes, scratch: Any, source: str) -> str:

@@ -8,6 +8,7 @@ the service (disk full, bus down, boards not ready) with the count of bus reopen
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,23 @@ def _ask(path: str, payload: dict[str, Any]) -> dict[str, Any]:
     reply = request(path, payload)
     if not reply.get("ok"):
         raise MaggieError(f"maggied refused {payload['cmd']!r}: {reply.get('error')}")
+    return reply
+
+
+def _load(path: str, payload: dict[str, Any]) -> dict[str, Any]:
+    """The file is opened here, with the operator's rights, and passed to the service over the
+    socket (SCM_RIGHTS): the service need not see the operator's directories (its unit hides
+    ``~`` and ``/tmp``) nor be able to read the file by name."""
+    try:
+        fd = os.open(payload["path"], os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as exc:
+        raise MaggieError(f"{payload['path']}: cannot read the tables: {exc.strerror}") from None
+    try:
+        reply = request(path, payload, timeout=15.0, fd=fd)
+    finally:
+        os.close(fd)
+    if not reply.get("ok"):
+        raise MaggieError(f"maggied refused 'load': {reply.get('error')}")
     return reply
 
 
@@ -166,7 +184,12 @@ def run_console(path: str, action: str, value: str | None, as_json: bool = False
         payload["path"] = str(Path(value).resolve())          # the service has its own directory
     elif value is not None:
         raise ConfigError(f"maggie console {action} takes no value")
-    reply = _estop(path) if action == "estop" else _ask(path, payload)
+    if action == "estop":
+        reply = _estop(path)
+    elif action == "load":
+        reply = _load(path, payload)
+    else:
+        reply = _ask(path, payload)
     if as_json:
         print_json(reply)
     elif action == "status":
