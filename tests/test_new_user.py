@@ -394,3 +394,32 @@ def test_options_that_conflict_are_refused_not_ignored(capsys, no_can_config, tm
     assert maggied(["--config", str(config)]) == 2
     err = capsys.readouterr().err
     assert "no CAN bus is configured" in err and "None" not in err
+
+
+def command_usages() -> str:
+    """The usage line of ``maggie``, each of its commands, and ``maggied``, at 100 columns."""
+    import argparse
+
+    from maggie_hw.cli import build_parser
+    from maggie_hw.service.daemon import build_parser as daemon_parser
+    out: list[str] = []
+
+    def walk(parser):
+        out.append(parser.format_usage().strip())
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub in dict.fromkeys(action.choices.values()):
+                    walk(sub)
+
+    walk(build_parser())
+    walk(daemon_parser())
+    return "\n".join(out)
+
+
+def test_the_readme_lists_every_option_of_every_command(monkeypatch):
+    """Options were in ``--help`` and nowhere in the README (``run --bus config``, ``console
+    --interval``, ``calibrate --name``, ``--scenario`` on hardware-sim, plot and diagrams)."""
+    monkeypatch.setenv("COLUMNS", "100")
+    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    shown = readme.split("<!-- usage:begin -->\n```\n", 1)[1].split("\n```\n<!-- usage:end -->", 1)[0]
+    assert shown == command_usages()

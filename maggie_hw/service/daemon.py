@@ -73,6 +73,7 @@ STATUS_EVERY_S = 0.25
 RETRY_WALL_S = 1.0           # between tries of a state write that failed
 HOLD_WALL_S = 0.05           # wall time of one pump while holding
 BOARDS_TIMEOUT_S = 10.0      # for the boards to answer at start
+RUNNING_AT_MOST = 0.99        # the progress a running skill may show
 EXIT_USAGE = 2
 EXIT_TEMPFAIL = 75           # sysexits.h EX_TEMPFAIL: try again later
 
@@ -452,7 +453,9 @@ class Service:
         skill_info = None
         if run is not None and skill is not None:
             d = skill.spec.duration_s
-            progress = min(1.0, (env.clock.now() - skill.started) / d) if d > 0 else None
+            # a skill still running is not done, whatever its nominal length says (a charge
+            # goes on until the battery is full)
+            progress = min(RUNNING_AT_MOST, (env.clock.now() - skill.started) / d) if d > 0 else None
             skill_info = {"action": run.action, "state": run.state, "progress": progress}
         wb = agent.wellbeing.value(obs.drives)
         status = {
