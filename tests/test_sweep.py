@@ -9,6 +9,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from optuna.trial import TrialState
 
 from maggie_hw.cli import main
 from maggie_hw.errors import MaggieError
@@ -198,6 +199,18 @@ def test_a_search_resumes_its_study_and_judges_the_best_on_held_out_seeds(tmp_pa
     as_written = sorted(r["secure_fraction"] for r in held if r["personality.gamma"] is None)
     assert sorted(second.default_holdout) == as_written
     assert all(r["seed"] in (0, 1, 2, 3) for r in rows)
+    # Optuna's own tools see what the sweep printed: each trial's per-seed values and runs, and
+    # the held-out comparison, in the study
+    study = open_study(spec5, storage)
+    by_run = {r["run_id"]: r["secure_fraction"] for r in rows if r["phase"] == "exploit"}
+    for trial in study.get_trials(states=(TrialState.COMPLETE,)):
+        values, runs = trial.user_attrs["values"], trial.user_attrs["run_ids"]
+        assert values == [by_run[r] for r in runs] and trial.value == sum(values) / len(values)
+    held_out = study.user_attrs["held_out"]
+    assert held_out["seeds"] == [2, 3] and held_out["default"]["values"] == second.default_holdout
+    assert held_out["tuned"]["values"] == second.best_holdout
+    assert held_out["best_params"] == second.best_params
+    assert [by_run[r] for r in held_out["tuned"]["run_ids"]] == second.best_holdout
     # the best setting, written as the CLI prints it, is a valid scenario
     capsys.readouterr()
     spec_file = tmp_path / "spec.toml"

@@ -13,7 +13,8 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,7 @@ from typing import Any
 from maggie_hw.errors import ConfigError, MaggieError
 from maggie_hw.sweep.backends import Backend
 from maggie_hw.sweep.execute import OnDone, execute, metric_of
-from maggie_hw.sweep.spec import Range, SweepSpec
+from maggie_hw.sweep.spec import Range, RunTask, SweepSpec
 from maggie_hw.sweep.table import ResultsTable
 
 OnTrial = Callable[[int, dict[str, Any], float, float], None]   # number, params, value, best value
@@ -125,6 +126,9 @@ def run_search(spec: SweepSpec, table: ResultsTable, backend: Backend, storage: 
         execute(tasks, table, backend, on_done)
         values = metric_of(table, tasks, search.metric)
         value = sum(values) / len(values)
+        # what Optuna's own tools (optuna-dashboard) then show beside the value: each seed's
+        trial.set_user_attr("values", values)
+        trial.set_user_attr("run_ids", [t.run_id for t in tasks])
         study.tell(trial, value)
         if on_trial is not None:
             on_trial(trial.number, params, value, study.best_value)
@@ -133,8 +137,25 @@ def run_search(spec: SweepSpec, table: ResultsTable, backend: Backend, storage: 
     default = spec.tasks((), search.holdout_seeds)
     tuned = spec.tasks(best_values, search.holdout_seeds)
     execute(default + tuned, table, backend, on_done)
-    return SearchResult(complete_trials(study), {k: best.params[k] for k in spec.keys}, best.value,
-                        metric_of(table, default, search.metric), metric_of(table, tuned, search.metric))
+    result = SearchResult(complete_trials(study), {k: best.params[k] for k in spec.keys}, best.value,
+                          metric_of(table, default, search.metric), metric_of(table, tuned, search.metric))
+    study.set_user_attr("held_out", held_out_record(result, search.holdout_seeds, best.number,
+                                                    default, tuned))
+    return result
+
+
+def held_out_record(result: SearchResult, seeds: Sequence[int], trial: int,
+                    default: Sequence[RunTask], tuned: Sequence[RunTask]) -> dict[str, Any]:
+    """The held-out comparison as the study keeps it (JSON): what ``maggie sweep`` prints."""
+    from maggie_hw.loop.stats import mean_ci95
+
+    def side(values: Sequence[float], tasks: Sequence[RunTask]) -> dict[str, Any]:
+        mean, ci = mean_ci95(list(values))
+        return {"values": list(values), "run_ids": [t.run_id for t in tasks], "mean": mean,
+                "ci95": ci if math.isfinite(ci) else None}
+
+    return {"seeds": list(seeds), "best_trial": trial, "best_params": result.best_params,
+            "default": side(result.default_holdout, default), "tuned": side(result.best_holdout, tuned)}
 
 
 def search_runs(spec: SweepSpec, complete: int = 0) -> int:
