@@ -250,8 +250,9 @@ def test_console_load_passes_the_file_it_opened(lab, tmp_path):
     """The service opened the path itself, and its unit's ProtectHome and PrivateTmp hide ~
     and /tmp from it: an operator's load failed. The console opens the file and passes it on
     the socket; the service reads that. A descriptor named in the JSON is no descriptor."""
-    from maggie_hw.service.control import request
     from test_service_abuse import InProcessService
+
+    from maggie_hw.service.control import request
     source = tables_file(lab, tmp_path / "mine.npz", 4.0)
     svc = InProcessService(tmp_path)
     try:
