@@ -66,3 +66,59 @@ def test_heartbeats_are_one_byte_on_the_wire(lab, board):
     ids = {0x700 + NODES[board]}
     beats = [m for m in frames if m.arbitration_id in ids]
     assert beats and all(len(m.data) == 1 and m.data[0] == 5 for m in beats)   # 5: operational
+
+
+def test_the_boards_obey_nmt_commands_from_a_canopen_master(lab):
+    """The boards reported NMT states but ignored NMT commands (after STOPPED the heartbeat
+    still said OPERATIONAL). A CANopen master — the ``canopen`` library connected to the bus
+    itself — stops, starts, sends to pre-operational and resets them, as CiA 301 slaves."""
+    from maggie_hw.clock import ScaledClock
+    from maggie_hw.lab.virtual import open_virtual_lab
+
+    with open_virtual_lab(lab, ScaledClock(1.0), seed=1) as virtual:
+        network = canopen.Network()
+        network.connect(interface="virtual", channel=virtual.channel)
+        try:
+            base = network.add_node(canopen.RemoteNode(NODES["BASE"], canopen.ObjectDictionary()))
+            ir = network.add_node(canopen.RemoteNode(NODES["IR"], canopen.ObjectDictionary()))
+            assert base.nmt.wait_for_heartbeat(timeout=10) == "OPERATIONAL"
+            status = []
+            network.subscribe(0x182, lambda cob, data, t: status.append(t))    # BASE_Status, a PDO
+            base.nmt.state = "STOPPED"
+            assert wait_for_state(base, "STOPPED")
+            status.clear()
+            assert wait_for_state(base, "STOPPED")          # a few heartbeats later: still silent
+            assert status == []
+            assert wait_for_state(ir, "OPERATIONAL")        # the others go on
+            base.nmt.state = "PRE-OPERATIONAL"
+            assert wait_for_state(base, "PRE-OPERATIONAL")
+            base.nmt.state = "OPERATIONAL"
+            assert wait_for_state(base, "OPERATIONAL")
+            assert wait_for_status(status)                  # its status frames again
+            # a reset: a boot-up frame, then operational by itself (without a boot-up frame after
+            # the command, this fails: the list stays empty)
+            bootups = []
+            network.subscribe(0x700 + NODES["IR"], lambda cob, data, t: bootups.extend(data[:1] == b"\0"
+                                                                                     and [t] or []))
+            ir.nmt.state = "RESET"
+            assert wait_for_state(ir, "OPERATIONAL") and bootups
+            network.nmt.state = "STOPPED"                   # node 0: every node
+            assert all(wait_for_state(n, "STOPPED") for n in (base, ir))
+        finally:
+            network.disconnect()
+
+
+def wait_for_state(node, state, beats=40):
+    """Whether ``node``'s heartbeat says ``state`` within ``beats`` heartbeats (a ceiling)."""
+    for _ in range(beats):
+        if node.nmt.wait_for_heartbeat(timeout=10) == state:
+            return True
+    return False
+
+
+def wait_for_status(seen, ceiling_s=30.0):
+    import time
+    end = time.monotonic() + ceiling_s
+    while not seen and time.monotonic() < end:
+        time.sleep(0.02)
+    return bool(seen)

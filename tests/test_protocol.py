@@ -14,7 +14,7 @@ def test_dbc_has_every_node_and_message():
     db = load_database()
     assert sorted(n.name for n in db.nodes) == ["BASE", "BATTERY", "IR", "PC"]
     names = {m.name for m in db.messages}
-    assert names == {"PC_Heartbeat", "BASE_Heartbeat", "BATTERY_Heartbeat", "IR_Heartbeat",
+    assert names == {"NMT_Command", "PC_Heartbeat", "BASE_Heartbeat", "BATTERY_Heartbeat", "IR_Heartbeat",
                      "BASE_Emergency", "BATTERY_Emergency", "IR_Emergency",
                      "BASE_Command", "BASE_Status", "BATTERY_Status", "IR_Send", "IR_Ack", "IR_Sound"}
     for m in db.messages:

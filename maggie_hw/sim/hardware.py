@@ -54,6 +54,9 @@ READING = 0.01                    # resolution of BATTERY_Status.Level, %
 READING_SLACK = 1e-11             # %: a level this close under a reading's step reads as the step
 MUSIC_DB, QUIET_DB = 68.0, 38.0
 BOARDS = ("BASE", "BATTERY", "IR")
+OPERATIONAL = "operational"
+# an NMT command -> the state it puts a board in
+NMT_STATES = {"start": OPERATIONAL, "stop": "stopped", "pre_operational": "pre_operational"}
 GENERIC_ERROR = 0x1000            # CiA 301 emergency error code
 AT_DOCK, ELSEWHERE = "at_dock", "elsewhere"     # BASE_Status.Location besides the player's
 
@@ -110,6 +113,9 @@ class LabHardware:
         self._read_level: float | None = None       # the last floored reading (no gauge)
         self._samples = 0                            # ... and how many it has changed
         self._listener = _CommandListener(self)
+        # CiA 301: node id = heartbeat id - 0x700; the NMT state each board is in
+        self.node_ids = {b: self.codec.frame_id(f"{b}_Heartbeat") - 0x700 for b in BOARDS}
+        self.nmt = dict.fromkeys(BOARDS, OPERATIONAL)
 
     # -- lifecycle ----------------------------------------------------------------------
     @property
@@ -132,7 +138,8 @@ class LabHardware:
         name = f"{board}_Heartbeat"
         if boot:
             self._send(self.codec.encode(name, NodeState="boot_up"))
-        msg = self.codec.encode(name, NodeState="operational")
+            self.nmt[board] = OPERATIONAL           # it starts itself (CiA 301's auto-start)
+        msg = self.codec.encode(name, NodeState=self.nmt[board])
         self._heartbeats[board] = self.clock.send_periodic(self.bus, msg, self.codec.cycle_s(name))
 
     def _stop_heartbeat(self, board: str) -> None:
@@ -205,12 +212,39 @@ class LabHardware:
             if name == "PC_Heartbeat":
                 if values["NodeState"] == "operational":
                     self.last_pc_heartbeat = self.clock.bus_now()
-            elif name == "BASE_Command" and not {"BASE"} & (self.faults.silent | self.faults.deaf):
+            elif name == "NMT_Command":
+                self._nmt(str(values["Command"]), int(values["NodeId"]))
+            elif name == "BASE_Command" and self._listening("BASE"):
                 self._base_command(values)
                 self.wake()
-            elif name == "IR_Send" and not {"IR"} & (self.faults.silent | self.faults.deaf):
+            elif name == "IR_Send" and self._listening("IR"):
                 self._ir_command(values)
                 self.wake()
+
+    def _listening(self, board: str) -> bool:
+        """Whether ``board`` takes commands: operational (CiA 301: no PDOs otherwise), not
+        silenced or deaf by a fault."""
+        return self.nmt[board] == OPERATIONAL and board not in self.faults.silent | self.faults.deaf
+
+    def _nmt(self, command: str, node: int) -> None:
+        """A CiA 301 NMT command for ``node`` (0: all): start, stop, pre-operational, or a reset
+        (a boot-up heartbeat, then operational by itself). A board not operational sends no
+        status frames and takes no commands; the base halts on leaving operational."""
+        for board in BOARDS:
+            if node not in (0, self.node_ids[board]) or board in self.faults.silent:
+                continue
+            if command in ("reset_node", "reset_communication"):
+                self.reboot(board)
+                continue
+            state = NMT_STATES.get(command)
+            if state is None or state == self.nmt[board]:
+                continue
+            if board == "BASE" and state != OPERATIONAL:
+                self._halt(f"NMT {command}")
+            self.nmt[board] = state
+            self._stop_heartbeat(board)
+            self._start_heartbeat(board)
+        self.wake()
 
     def truth(self) -> PhaseMetrics:
         """The world's own metrics so far (its truth: the levels themselves, not what the
@@ -364,7 +398,7 @@ class LabHardware:
         return AT_DOCK if s[w.dock] == w.plugged else ELSEWHERE
 
     def _publish(self, board: str, name: str, content: Any, force: bool, **signals: Any) -> None:
-        if board in self.faults.silent:
+        if board in self.faults.silent or self.nmt[board] != OPERATIONAL:
             return
         now = self.clock.bus_now()
         last = self._sent.get(name)
@@ -438,7 +472,8 @@ class _CommandListener(can.Listener):
 
     def __init__(self, hw: LabHardware) -> None:
         self.hw = hw
-        self.ids = {hw.codec.frame_id(n): n for n in ("PC_Heartbeat", "BASE_Command", "IR_Send")}
+        self.ids = {hw.codec.frame_id(n): n
+                    for n in ("PC_Heartbeat", "NMT_Command", "BASE_Command", "IR_Send")}
 
     def on_message_received(self, msg: can.Message) -> None:
         name = self.ids.get(msg.arbitration_id)
