@@ -110,10 +110,7 @@ def test_the_boards_obey_nmt_commands_from_a_canopen_master(lab):
 
 def wait_for_state(node, state, beats=40):
     """Whether ``node``'s heartbeat says ``state`` within ``beats`` heartbeats (a ceiling)."""
-    for _ in range(beats):
-        if node.nmt.wait_for_heartbeat(timeout=10) == state:
-            return True
-    return False
+    return any(node.nmt.wait_for_heartbeat(timeout=10) == state for _ in range(beats))
 
 
 def wait_for_status(seen, ceiling_s=30.0):
