@@ -854,39 +854,39 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if spec.search is None and args.storage:
         raise ConfigError("--storage is the study's: it goes with a spec that has a [search]")
     start = time.perf_counter()
-    with ResultsTable(output, spec.keys) as table:
+    # the backend first: a cluster that cannot be reached leaves no results file behind
+    backend: Backend = RayBackend(args.ray) if args.ray else LocalBackend(args.jobs or default_jobs())
+    with backend, ResultsTable(output, spec.keys) as table:
         if table.repaired:
             print(f"maggie sweep: {output}: cut off a run torn by a stop ({table.repaired} bytes)",
                   file=sys.stderr)
         for why in table.rejected:
             print(f"maggie sweep: {why}: not used; the run is done again", file=sys.stderr)
-        backend: Backend = RayBackend(args.ray) if args.ray else LocalBackend(args.jobs or default_jobs())
-        with backend:
-            where = f"{backend.workers} {backend.name} worker{'s' if backend.workers > 1 else ''}"
-            if spec.search is None:
-                tasks = spec.tasks()
-                already = sum(t.run_id in table.done for t in {t.run_id: t for t in tasks}.values())
-                total = len({t.run_id for t in tasks})
-                print(f"maggie sweep: {spec.name}: {total} runs ({already} done before), on {where}, "
-                      f"into {output}", file=sys.stderr)
-                with RunProgress(total, enabled=not args.quiet, done=already, rate=True) as progress:
-                    execute(tasks, table, backend,
-                            lambda t, _: progress.advance(f"{t.policy} {t.world.name} seed {t.seed}"))
-                print(f"maggie sweep: {total} runs in {output} ({total - already} run now, in "
-                      f"{time.perf_counter() - start:.1f} s); summary: maggie sweep report {output}",
-                      file=sys.stderr)
-                return 0
-            storage = Path(args.storage) if args.storage else spec_path.with_suffix(".optuna.db")
-            print(f"maggie sweep: {spec.name}: searching {', '.join(spec.keys)} for the best "
-                  f"{spec.search.metric} ({spec.search.trials} trials of {len(spec.seeds)} seeds), "
-                  f"on {where}; study in {storage}, runs in {output}", file=sys.stderr)
-            done = complete_trials(open_study(spec, storage))
-            with RunProgress(search_runs(spec, done), enabled=not args.quiet, rate=True) as progress:
-                def trial_done(number: int, params: dict, value: float, best: float) -> None:
-                    progress.note(f"maggie sweep: trial {number}: {value:.4f} (best so far {best:.4f})")
-                result = run_search(spec, table, backend, storage,
-                                    lambda t, _: progress.advance(f"{t.policy} seed {t.seed}"),
-                                    trial_done)
+        where = f"{backend.workers} {backend.name} worker{'s' if backend.workers > 1 else ''}"
+        if spec.search is None:
+            tasks = spec.tasks()
+            already = sum(t.run_id in table.done for t in {t.run_id: t for t in tasks}.values())
+            total = len({t.run_id for t in tasks})
+            print(f"maggie sweep: {spec.name}: {total} runs ({already} done before), on {where}, "
+                  f"into {output}", file=sys.stderr)
+            with RunProgress(total, enabled=not args.quiet, done=already, rate=True) as progress:
+                execute(tasks, table, backend,
+                        lambda t, _: progress.advance(f"{t.policy} {t.world.name} seed {t.seed}"))
+            print(f"maggie sweep: {total} runs in {output} ({total - already} run now, in "
+                  f"{time.perf_counter() - start:.1f} s); summary: maggie sweep report {output}",
+                  file=sys.stderr)
+            return 0
+        storage = Path(args.storage) if args.storage else spec_path.with_suffix(".optuna.db")
+        print(f"maggie sweep: {spec.name}: searching {', '.join(spec.keys)} for the best "
+              f"{spec.search.metric} ({spec.search.trials} trials of {len(spec.seeds)} seeds), "
+              f"on {where}; study in {storage}, runs in {output}", file=sys.stderr)
+        done = complete_trials(open_study(spec, storage))
+        with RunProgress(search_runs(spec, done), enabled=not args.quiet, rate=True) as progress:
+            def trial_done(number: int, params: dict, value: float, best: float) -> None:
+                progress.note(f"maggie sweep: trial {number}: {value:.4f} (best so far {best:.4f})")
+            result = run_search(spec, table, backend, storage,
+                                lambda t, _: progress.advance(f"{t.policy} seed {t.seed}"),
+                                trial_done)
     _print_search(spec, result)
     return 0
 

@@ -1,5 +1,6 @@
 """Sweeps: the rows are the runs themselves, on any backend, and nothing is lost or redone."""
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -357,3 +358,61 @@ def test_a_row_whose_numbers_cannot_be_a_runs_is_not_used_even_with_its_check(tm
     table_path.write_text("".join(lines))
     table = read_table(table_path)
     assert len(table.rejected) == 1 and "secure_fraction 7.5 is outside 0..1" in table.rejected[0]
+
+
+def test_a_port_that_is_not_a_ray_cluster_is_one_line_and_leaves_no_table(tmp_path, capsys):
+    """A port that accepted connections but was not Ray's passed the check, then hung for
+    minutes printing Ray's C++ warnings; a failed start left a header-only results file."""
+    import socket
+    import threading
+
+    pytest.importorskip("ray")
+    spec = write(tmp_path, GRID)
+    out = tmp_path / "r.csv"
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+    port = server.getsockname()[1]
+
+    def answer_as_http_1():
+        with contextlib.suppress(OSError):
+            conn, _ = server.accept()
+            conn.recv(100)
+            conn.sendall(b"HTTP/1.1 400 Bad Request\r\n\r\n")
+            conn.close()
+
+    threading.Thread(target=answer_as_http_1, daemon=True).start()
+    try:
+        assert main(["sweep", str(spec), "--ray", f"127.0.0.1:{port}", "-o", str(out)]) == 2
+    finally:
+        server.close()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a Ray cluster" in err[0] and not out.exists()
+
+
+def test_the_readmes_cluster_steps_work_as_written(tmp_path):
+    """``ray start --head``, a sweep joining it by address, ``ray stop``: the README's steps."""
+    import re
+    import shutil
+    ray = shutil.which("ray", path=str(Path(sys.executable).parent))
+    if ray is None:
+        pytest.skip("Ray is not installed")
+    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    steps = readme.split("<!-- ray-cluster:begin -->\n```sh\n", 1)[1].split("```", 1)[0]
+    commands = [line.split("#", 1)[0].strip() for line in steps.splitlines()]
+    commands = [c for c in commands if c and not c.startswith("pip ")]
+    spec = write(tmp_path, GRID)
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    done = []
+    try:
+        for command in commands:
+            command = command.replace("SPEC.toml", str(spec)).replace("HEAD", "127.0.0.1")
+            if command.startswith("ray start --address"):
+                continue                                    # a second node: this machine is one
+            argv = command.split()
+            done.append(subprocess.run(argv, capture_output=True, text=True, timeout=300, env=env,
+                                       cwd=tmp_path))
+            assert done[-1].returncode == 0, (command, done[-1].stderr[-2000:])
+    finally:
+        subprocess.run([ray, "stop", "--force"], capture_output=True, timeout=120, env=env)
+    assert any(re.search(r"16 runs in", d.stderr) for d in done)

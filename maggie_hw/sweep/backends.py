@@ -140,18 +140,38 @@ class LocalBackend(_InFlight):
             self._pool = None
 
 
+# HTTP/2's client preface and an empty SETTINGS frame: a gRPC server (Ray's GCS, its client
+# server) answers with a SETTINGS frame of its own (RFC 9113, 3.4 and 6.5)
+HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+SETTINGS_FRAME = 4
+
+
 def reachable(address: str, timeout_s: float = 5.0) -> None:
-    """Fail in one line, within ``timeout_s``, when nothing listens at a cluster's address
-    (Ray itself keeps retrying a dead address for minutes)."""
+    """Fail in one line, within ``timeout_s``, when no Ray cluster answers at ``address``:
+    nothing listens (Ray itself keeps retrying a dead address for minutes), or something
+    listens that does not speak gRPC (Ray would hang there, printing its C++ warnings)."""
     target = address.removeprefix("ray://")
     host, _, port = target.rpartition(":")
     if not host or not port.isdigit():
         raise ConfigError(f"--ray {address}: expected auto, local, HOST:PORT or ray://HOST:PORT")
     try:
-        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s) as s:
+            s.sendall(HTTP2_PREFACE)
+            answer = b""
+            while len(answer) < 9:                      # a frame's header
+                chunk = s.recv(9 - len(answer))
+                if not chunk:
+                    break
+                answer += chunk
+    except TimeoutError:
+        raise ConfigError(f"--ray {address}: something listens there but does not answer as a Ray "
+                          f"cluster does (no gRPC reply within {timeout_s:g} s)") from None
     except OSError as exc:
         raise ConfigError(f"--ray {address}: cannot reach a Ray cluster there: "
                           f"{exc.strerror or exc}") from None
+    if len(answer) < 9 or answer[3] != SETTINGS_FRAME:
+        raise ConfigError(f"--ray {address}: something listens there but it is not a Ray cluster "
+                          "(it does not speak gRPC)")
 
 
 class RayBackend(_InFlight):
