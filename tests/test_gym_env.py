@@ -67,3 +67,35 @@ def test_object_q_learning_learns_through_the_gymnasium_api_alone():
         return lab.actions[feasible[int(np.argmax(agent.policy.values(fun, states, feasible)))]].name
 
     assert [greedy((0, 1, 1)), greedy((1, 1, 0)), greedy((2, 0, 0))] == ["go_to_player", "play", "dance"]
+
+
+def test_an_episode_ends_even_on_rejected_actions_and_the_mask_is_maskableppos():
+    """An unmasked PPO's greedy policy repeated one rejected action 20,000 times at robot time
+    0 and the episode never ended (SB3's evaluate_policy would hang): rejected steps count
+    toward the episode's bound. sb3-contrib asks for ``action_masks()``."""
+    env = gym.make("maggie/Lab-v0")
+    assert env.spec.max_episode_steps == maggie_hw.sim.gym.MAX_STEPS
+    bounded = gym.make("maggie/Lab-v0", max_steps=50)
+    obs, info = bounded.reset(seed=0)
+    play = load_scenario("lab").action_index("play")
+    assert not info["action_mask"][play]
+    for steps in range(1, 51):
+        obs, reward, terminated, truncated, info = bounded.step(play)
+        assert info["status"] == "rejected" and info["time_s"] == 0.0
+        if truncated:
+            break
+    assert truncated and steps == 50
+    masks = bounded.unwrapped.action_masks()
+    assert masks.dtype == bool and masks.tolist() == info["action_mask"].astype(bool).tolist()
+
+
+def test_both_render_modes_and_no_warning_from_a_video_recorder(recwarn):
+    """``make_vec_env`` asks for ``render_mode="rgb_array"``: it warned, not in ['ansi']."""
+    env = gym.make("maggie/Lab-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    image = env.render()
+    assert image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
+    assert not [w for w in recwarn if "render" in str(w.message)]
+    text = gym.make("maggie/Lab-v0", render_mode="ansi")
+    text.reset(seed=0)
+    assert "min" in text.render()
