@@ -79,11 +79,11 @@ def test_an_episode_ends_even_on_rejected_actions_and_the_mask_is_maskableppos()
     obs, info = bounded.reset(seed=0)
     play = load_scenario("lab").action_index("play")
     assert not info["action_mask"][play]
-    for steps in range(1, 51):
+    steps, truncated = 0, False
+    while not truncated and steps < 1000:
         obs, reward, terminated, truncated, info = bounded.step(play)
         assert info["status"] == "rejected" and info["time_s"] == 0.0
-        if truncated:
-            break
+        steps += 1
     assert truncated and steps == 50
     masks = bounded.unwrapped.action_masks()
     assert masks.dtype == bool and masks.tolist() == info["action_mask"].astype(bool).tolist()
