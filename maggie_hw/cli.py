@@ -209,7 +209,9 @@ def build_parser() -> argparse.ArgumentParser:
                                     "dominant motivation), wellbeing over time with the secure area "
                                     "shaded, and drives over time.")
     pl.add_argument("log", help="decisions.sqlite of a maggied state directory")
-    _add_scenario(pl)
+    pl.add_argument("--scenario", metavar="NAME|FILE", default=None,
+                    help="the log's scenario as a file, when it is not a bundled one (default: the "
+                         "one the log names; another scenario is refused)")
     pl.add_argument("-o", "--out-dir", default="plots", help="directory for the PNG files")
     pl.set_defaults(func=cmd_plot)
 
@@ -801,7 +803,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     log = DecisionLog(args.log, create=False)
     try:
-        scenario = load_scenario(args.scenario if args.scenario != "lab" else (log.scenario or "lab"))
+        scenario = load_scenario(args.scenario or log.scenario or "lab")
+        if log.scenario and scenario.name != log.scenario:
+            raise ConfigError(f"{args.log}: a log of scenario {log.scenario!r}, not of {scenario.name!r}: "
+                              "leave --scenario out (or give the file of that scenario)")
         for path in plot_all(log, scenario, Path(args.out_dir)):
             print(path)
     finally:

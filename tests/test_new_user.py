@@ -423,3 +423,42 @@ def test_the_readme_lists_every_option_of_every_command(monkeypatch):
     readme = (Path(__file__).parent.parent / "README.md").read_text()
     shown = readme.split("<!-- usage:begin -->\n```\n", 1)[1].split("\n```\n<!-- usage:end -->", 1)[0]
     assert shown == command_usages()
+
+
+def test_the_plots_shade_holds_not_lag_and_no_interval_past_what_a_figure_can_be():
+    """"paused or e-stopped" bands marked the 1.1–1.6 s gaps of a time-scaled stack's lag; the
+    CI shading of the learning curves and sweep plots went past 100 %."""
+    from maggie_hw.service.plots import gap_threshold
+    from maggie_hw.ui.curves import ci_band
+    from maggie_hw.ui.sweep_report import metric_bounds
+    rows, t = [], 0.0
+    for k in range(40):
+        rows.append({"time_s": t, "duration_s": 30.0})
+        t += 30.0 + (300.0 if k == 20 else 1.1 + 0.5 * (k % 2))    # lag after each; a pause once
+    threshold = gap_threshold(rows)
+    gaps = [b["time_s"] - a["time_s"] - a["duration_s"] for a, b in zip(rows, rows[1:])]
+    assert [g > threshold for g in gaps].count(True) == 1 and max(gaps) > threshold
+    assert ci_band([99.0, 50.0], [5.0, 5.0], 0.0, 100.0) == ([94.0, 45.0], [100.0, 55.0])
+    assert ci_band([1.0], [3.0], 0.0, 100.0) == ([0.0], [4.0])
+    assert metric_bounds("exploit.secure_fraction") == (0.0, 100.0)
+    assert metric_bounds("exploit.depletions") == (0.0, None)
+    assert metric_bounds("exploit.wellbeing_mean") == (None, None)
+
+
+def test_a_learning_curve_names_its_hours_in_plain_numbers(tmp_path, monkeypatch):
+    """Log-axis ticks read ``6×10⁻¹``: the hours explored are the ticks, as numbers."""
+    import matplotlib.pyplot as plt
+
+    from maggie_hw.ui.curves import plot_curves
+    seen = {}
+    monkeypatch.setattr(plt, "close", lambda fig: seen.setdefault("fig", fig))
+    curves = {"scenario": "lab", "prior": "lab", "seeds": 3, "exploit_hours": 6.0, "curves": [
+        {"policy": "oql", "points": [{"explore_hours": h, "secure_fraction": 0.9,
+                                      "secure_fraction_ci95": 0.2} for h in (0.25, 0.6, 1.0, 3.0)]}]}
+    plot_curves(curves, tmp_path / "c.png")
+    ax = seen["fig"].axes[0]
+    labels = [t.get_text() for t in ax.get_xticklabels()]
+    assert labels == ["0.25", "0.6", "1", "3"]
+    assert all(not t.get_text() for t in ax.xaxis.get_minorticklabels())
+    band = ax.collections[0].get_paths()[0].vertices[:, 1]
+    assert band.max() <= 100.0 + 1e-9

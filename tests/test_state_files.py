@@ -279,3 +279,43 @@ def test_files_the_tools_write_have_the_mode_of_any_new_file(lab, tmp_path):
     finally:
         os.umask(old)
     assert (tmp_path / "t.npz").stat().st_mode & 0o777 == 0o644
+
+
+def test_the_plots_rebuild_the_tables_the_service_held_loads_included(lab, tmp_path, capsys):
+    """``maggie plot`` rebuilt Fig 4/5 from the updates only: after a ``console load``, entries
+    differed from the live tables and the load was not marked. With the journal beside the
+    log, the loads are applied where they happened; a log of another scenario is refused."""
+    from maggie_hw.cli import main
+    from maggie_hw.decision.layout import ActionLayout
+    from maggie_hw.decision.qtables import ObjectQTables, load_tables
+    from maggie_hw.service.control import request
+    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.service.plots import loads_beside, tables_from_log
+    from service_helpers import wait_until
+    from test_service_abuse import InProcessService, status
+    source = tables_file(lab, tmp_path / "mine.npz", 4.0)
+    svc = InProcessService(tmp_path)
+    try:
+        assert wait_until(lambda: status(svc.socket)["updates"] >= 5)
+        assert request(svc.socket, {"cmd": "load", "path": str(source)}, timeout=10)["ok"]
+        at = status(svc.socket)["updates"]
+        assert wait_until(lambda: status(svc.socket)["updates"] >= at + 5)
+    finally:
+        assert svc.stop() == 0
+    state = tmp_path / "state"
+    live = ObjectQTables(ActionLayout(lab), 1.0)
+    load_tables(live, state / "qtables.npz")
+    log = DecisionLog(state / "decisions.sqlite", create=False)
+    try:
+        loads = loads_beside(log.path)
+        rebuilt = tables_from_log(log, lab, loads)
+        updates_only = tables_from_log(log, lab)
+    finally:
+        log.close()
+    assert len(loads) == 1
+    assert all(np.array_equal(a, b) for a, b in zip(rebuilt.tables, live.tables))
+    assert not all(np.array_equal(a, b) for a, b in zip(updates_only.tables, live.tables))
+    assert main(["plot", str(state / "decisions.sqlite"), "-o", str(tmp_path / "plots")]) == 0
+    assert main(["plot", str(state / "decisions.sqlite"), "--scenario", "lab_elsewhere",
+                 "-o", str(tmp_path / "plots")]) == 2
+    assert "a log of scenario 'lab', not of 'lab_elsewhere'" in capsys.readouterr().err

@@ -1,12 +1,16 @@
 """Figures from a decision log (matplotlib): the paper's Fig 4/5, wellbeing and drives.
 
 The Q-values are rebuilt from the updates the log's rows carry (every update's new value),
-so the figures need nothing but the log and the scenario.
+and — for a log in a maggied state directory — from the tables loaded into the service
+(``console load``, ``initial_tables``: the journal's load lines and the files they keep), each
+applied at the update it was loaded at and marked on the timelines.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import json
+from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -18,20 +22,50 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from maggie_hw.decision.layout import ActionLayout  # noqa: E402
-from maggie_hw.decision.qtables import ObjectQTables  # noqa: E402
+from maggie_hw.decision.qtables import ObjectQTables, load_tables  # noqa: E402
+from maggie_hw.errors import StateFileError  # noqa: E402
 from maggie_hw.scenario.model import Scenario  # noqa: E402
 from maggie_hw.service.decision_log import DecisionLog  # noqa: E402
 
 
-def tables_from_log(log: DecisionLog, scenario: Scenario) -> ObjectQTables:
+def loads_beside(log_path: Path) -> list[dict[str, Any]]:
+    """The loads of the journal beside a decision log (none when there is no journal)."""
+    journal = log_path.parent / "journal.jsonl"
+    out = []
+    try:
+        lines = journal.read_bytes().split(b"\n")[1:]
+    except OSError:
+        return []
+    for raw in lines:
+        with contextlib.suppress(ValueError, UnicodeDecodeError, IndexError):   # a torn tail
+            entry = json.loads(raw.decode().split(" ", 1)[1])
+            if isinstance(entry, dict) and entry.get("kind") == "load":
+                out.append(entry)
+    return out
+
+
+def tables_from_log(log: DecisionLog, scenario: Scenario,
+                    loads: list[dict[str, Any]] | None = None) -> ObjectQTables:
+    """The tables after every update of the log, and every load (``loads_beside``) at its
+    update: what the service held."""
     tables = ObjectQTables(ActionLayout(scenario), scenario.personality.initial_q)
+    pending = sorted(loads or [], key=lambda e: e["at"])
+
+    def load_until(index: float) -> None:
+        while pending and pending[0]["at"] <= index:
+            entry = pending.pop(0)
+            with contextlib.suppress(StateFileError):     # a plan (model-based): no tables
+                load_tables(tables, log.path.parent / entry["file"], numbers_may_differ=True)
+
     for row in log.rows():
         if row["update_index"] is None:
             continue
+        load_until(row["update_index"])
         spec = scenario.actions[scenario.action_index(row["action"])]
         obj = scenario.objects[spec.obj]
         tables.tables[spec.obj][scenario.inner_states.index(row["q_inner"]),
                                 obj.states.index(row["q_state"]), spec.local] = row["q_after"]
+    load_until(float("inf"))
     return tables
 
 
@@ -74,7 +108,18 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
-GAP_S = 1.0         # robot time between two steps that is no step: paused or e-stopped
+GAP_S = 1.0         # robot time between two steps that may be no step: paused or e-stopped ...
+LAG_TIMES = 10.0    # ... when longer than this many times the usual gap (the stack's own lag)
+
+
+def gap_threshold(rows: list[dict[str, Any]]) -> float:
+    """How long a time between two steps is a hold (paused, e-stopped, waiting) rather than
+    the stack's own lag: on a time-scaled robot a millisecond of wall time between two skills
+    is a robot-second at scale 1000, and such gaps come after every skill."""
+    gaps = [b["time_s"] - (a["time_s"] + a["duration_s"]) for a, b in zip(rows, rows[1:])]
+    gaps = [g for g in gaps if g > 0]
+    usual = float(np.median(gaps)) if gaps else 0.0
+    return max(GAP_S, LAG_TIMES * usual)
 
 
 def _series(rows: list[dict[str, Any]], before: Callable[[dict[str, Any]], float],
@@ -83,8 +128,9 @@ def _series(rows: list[dict[str, Any]], before: Callable[[dict[str, Any]], float
     t: list[float] = []
     v: list[float] = []
     end = None
+    gap = gap_threshold(rows)
     for row in rows:
-        if end is not None and row["time_s"] > end + GAP_S:
+        if end is not None and row["time_s"] > end + gap:
             t.append(end)
             v.append(float("nan"))
         t += [row["time_s"], row["time_s"] + row["duration_s"]]
@@ -93,12 +139,17 @@ def _series(rows: list[dict[str, Any]], before: Callable[[dict[str, Any]], float
     return np.array(t) / 60.0, np.array(v, dtype=float)
 
 
-def _mark_events(ax: Any, rows: list[dict[str, Any]]) -> None:
-    """Shade the time no skill ran (paused, e-stopped), mark e-stops and the switch to exploit."""
+def _mark_events(ax: Any, rows: list[dict[str, Any]], loads: Sequence[float] = ()) -> None:
+    """Shade the time no skill ran (paused, e-stopped), mark e-stops, tables loaded (at the
+    robot times ``loads``) and the switch to exploit."""
     end = None
     shaded = estopped = switched = False
+    gap = gap_threshold(rows)
+    for k, t in enumerate(loads):
+        ax.axvline(t / 60.0, color="tab:purple", linestyle="-.", linewidth=0.9,
+                   label=None if k else "tables loaded")
     for row in rows:
-        if end is not None and row["time_s"] > end + GAP_S:
+        if end is not None and row["time_s"] > end + gap:
             ax.axvspan(end / 60.0, row["time_s"] / 60.0, color="gray", alpha=0.2,
                        label=None if shaded else "no skill running (paused or e-stopped)")
             shaded = True
@@ -120,32 +171,33 @@ def _timeline(fig: Any, ax: Any, ylabel: str, title: str) -> Any:
     return fig
 
 
-def plot_wellbeing(log: DecisionLog, scenario: Scenario, path: Path) -> Path:
-    return _save(wellbeing_figure(list(log.rows()), scenario, log.policy), path)
+def plot_wellbeing(log: DecisionLog, scenario: Scenario, path: Path, loads: Sequence[float] = ()) -> Path:
+    return _save(wellbeing_figure(list(log.rows()), scenario, log.policy, loads), path)
 
 
-def wellbeing_figure(rows: list[dict[str, Any]], scenario: Scenario, policy: str) -> Any:
+def wellbeing_figure(rows: list[dict[str, Any]], scenario: Scenario, policy: str,
+                     loads: Sequence[float] = ()) -> Any:
     t, wb = _series(rows, lambda r: r["wellbeing"], lambda r: r["wellbeing_after"])
     fig, ax = plt.subplots(figsize=(11, 3.5))
     ax.axhspan(scenario.secure, scenario.wellbeing_ideal, color="tab:green", alpha=0.15,
                label=f"secure area (Wb ≥ {scenario.secure:g})")
     ax.plot(t, wb, color="tab:blue", linewidth=0.9, label="wellbeing")
-    _mark_events(ax, rows)
+    _mark_events(ax, rows, loads)
     return _timeline(fig, ax, "Wb", f"Wellbeing over robot time ({scenario.name}, "
                                     f"{policy or 'policy unrecorded'})")
 
 
-def plot_drives(log: DecisionLog, scenario: Scenario, path: Path) -> Path:
-    return _save(drives_figure(list(log.rows()), scenario), path)
+def plot_drives(log: DecisionLog, scenario: Scenario, path: Path, loads: Sequence[float] = ()) -> Path:
+    return _save(drives_figure(list(log.rows()), scenario, loads), path)
 
 
-def drives_figure(rows: list[dict[str, Any]], scenario: Scenario) -> Any:
+def drives_figure(rows: list[dict[str, Any]], scenario: Scenario, loads: Sequence[float] = ()) -> Any:
     fig, ax = plt.subplots(figsize=(11, 3.5))
     for d in scenario.drives:
         t, v = _series(rows, partial(_drive, "drives", d.name), partial(_drive, "drives_after", d.name))
         ax.plot(t, v, linewidth=0.9, label=d.name)
     ax.axhline(scenario.activation, color="gray", linestyle=":", label="activation level")
-    _mark_events(ax, rows)
+    _mark_events(ax, rows, loads)
     return _timeline(fig, ax, "drive", f"Drives over robot time ({scenario.name})")
 
 
@@ -155,9 +207,11 @@ def _drive(column: str, name: str, row: dict[str, Any]) -> float:
 
 def plot_all(log: DecisionLog, scenario: Scenario, out_dir: Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
-    tables = tables_from_log(log, scenario)
+    loads = loads_beside(log.path)
+    tables = tables_from_log(log, scenario, loads)
     paths = [plot_qvalues(tables, scenario, inner, out_dir / f"qvalues_{inner}.png")
              for inner in scenario.motivations]
-    paths.append(plot_wellbeing(log, scenario, out_dir / "wellbeing.png"))
-    paths.append(plot_drives(log, scenario, out_dir / "drives.png"))
+    at = [float(e.get("robot_s", 0.0)) for e in loads]
+    paths.append(plot_wellbeing(log, scenario, out_dir / "wellbeing.png", at))
+    paths.append(plot_drives(log, scenario, out_dir / "drives.png", at))
     return paths

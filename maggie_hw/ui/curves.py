@@ -39,6 +39,7 @@ def plot_curves(curves: dict[str, Any], path: Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for c in curves["curves"]:
@@ -46,9 +47,12 @@ def plot_curves(curves: dict[str, Any], path: Path) -> Path:
         ys = [100 * p["secure_fraction"] for p in c["points"]]
         cis = [100 * (p["secure_fraction_ci95"] or 0.0) for p in c["points"]]
         line, = ax.plot(xs, ys, marker="o", label=c["policy"])
-        ax.fill_between(xs, [y - e for y, e in zip(ys, cis)], [y + e for y, e in zip(ys, cis)],
-                        color=line.get_color(), alpha=0.15)
+        ax.fill_between(xs, *ci_band(ys, cis, 0.0, 100.0), color=line.get_color(), alpha=0.15)
     ax.set_xscale("log")
+    # the hours explored are the ticks, in plain numbers (a log axis otherwise labels 6×10⁻¹)
+    hours = sorted({p["explore_hours"] for c in curves["curves"] for p in c["points"]})
+    ax.set_xticks(hours, [f"{h:g}" for h in hours])
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("robot hours explored before exploiting")
     ax.set_ylabel(f"secure area in the {curves['exploit_hours']:g} h exploit phase (%)")
     told = "" if curves["prior"] == curves["scenario"] else f", told {curves['prior']}"
@@ -62,3 +66,12 @@ def plot_curves(curves: dict[str, Any], path: Path) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def ci_band(ys: list[float], cis: list[float], low: float | None = None,
+            high: float | None = None) -> tuple[list[float], list[float]]:
+    """The shaded 95 % interval around ``ys``, cut to what the figure can be (a share is
+    between 0 and 100 %: an interval past it is the normal approximation's, not the data's)."""
+    lo = [y - e if low is None else max(y - e, low) for y, e in zip(ys, cis)]
+    hi = [y + e if high is None else min(y + e, high) for y, e in zip(ys, cis)]
+    return lo, hi

@@ -13,6 +13,7 @@ from rich import box
 from rich.table import Table as RichTable
 
 from maggie_hw.sweep.summary import Setting, lower_is_better, marginal
+from maggie_hw.ui.curves import ci_band
 from maggie_hw.ui.tables import plus_minus, print_markdown
 
 
@@ -20,6 +21,14 @@ def metric_label(metric: str) -> str:
     phase, _, figure = metric.partition(".")
     unit = " (%)" if figure == "secure_fraction" else ""
     return f"{phase} {figure.replace('_', ' ')}{unit}"
+
+
+def metric_bounds(metric: str) -> tuple[float | None, float | None]:
+    """What the metric can be, as shown: a share 0..100 %, a count at least 0."""
+    figure = metric.partition(".")[2]
+    if figure == "secure_fraction":
+        return 0.0, 100.0
+    return (0.0, None) if figure in ("depletions", "decisions") else (None, None)
 
 
 def metric_scale(metric: str) -> float:
@@ -106,8 +115,8 @@ def plot_over_key(all_settings: Sequence[Setting], keys: Sequence[str], key: str
         ys = [m * scale for m, _ in stats]
         cis = [0.0 if math.isnan(c) else c * scale for _, c in stats]
         drawn, = ax.plot(xs, ys, marker="o", label=_line_name(line, len(lines), worlds))
-        ax.fill_between(xs, [y - e for y, e in zip(ys, cis)], [y + e for y, e in zip(ys, cis)],
-                        color=drawn.get_color(), alpha=0.15)
+        low, high = metric_bounds(metric)
+        ax.fill_between(xs, *ci_band(ys, cis, low, high), color=drawn.get_color(), alpha=0.15)
         if not numeric:
             ax.set_xticks(xs, [_value(v) for v, _ in points])
     ax.set_xlabel(key)
