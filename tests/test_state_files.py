@@ -285,14 +285,16 @@ def test_the_plots_rebuild_the_tables_the_service_held_loads_included(lab, tmp_p
     """``maggie plot`` rebuilt Fig 4/5 from the updates only: after a ``console load``, entries
     differed from the live tables and the load was not marked. With the journal beside the
     log, the loads are applied where they happened; a log of another scenario is refused."""
+    from test_service_abuse import InProcessService, status
+
     from maggie_hw.cli import main
     from maggie_hw.decision.layout import ActionLayout
     from maggie_hw.decision.qtables import ObjectQTables, load_tables
     from maggie_hw.service.control import request
     from maggie_hw.service.decision_log import DecisionLog
     from maggie_hw.service.plots import loads_beside, tables_from_log
+
     from service_helpers import wait_until
-    from test_service_abuse import InProcessService, status
     source = tables_file(lab, tmp_path / "mine.npz", 4.0)
     svc = InProcessService(tmp_path)
     try:
