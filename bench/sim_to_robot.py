@@ -7,6 +7,9 @@ Per robot-hour of the protocol (6 h explore, then 6 h exploit), the secure fract
   oql from scratch          the paper's learner, as it starts on a robot
   oql from the prior        started from tables trained on the prior (``maggie train``)
   model-based, prior lab    told the lab's numbers, measuring the world's
+  MaskablePPO, trained on the prior   sb3-contrib's MaskablePPO trained 100,000 decisions in
+                            the simulator of the lab (bench/ppo.py), then acting on the world it
+                            was not trained on, never learning there (with the rl extra only)
   fixed plan, world's numbers   the reference, the best fixed policy found: of 4 plans made from
                             the world's true numbers with four times the shipped budget (as
                             bench/best_fixed.py makes them), the one that held most over 10
@@ -31,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib.util
 import tempfile
 import time
 from collections.abc import Sequence
@@ -124,6 +128,9 @@ def per_hour(job: tuple) -> list[float]:
     last = PhaseMetrics()
     if policy == "fixed":
         run_protocol(world, fixed_policy(initial), seed, SimEnv(world), on_step=on_step)
+    elif policy == "ppo":
+        from ppo import ppo_policy
+        run_protocol(world, ppo_policy(initial), seed, SimEnv(world), on_step=on_step)
     elif stack == "sim":
         simulate(world, policy, seed, prior=prior, on_step=on_step, initial_tables=initial)
     else:
@@ -145,6 +152,8 @@ def main() -> None:
     p.add_argument("--stack", default="sim,can", help="sim, can or both (default: sim,can)")
     p.add_argument("--jobs", type=int, default=1, help="processes (default: 1)")
     p.add_argument("--plot", metavar="FILE.png")
+    p.add_argument("--ppo-steps", type=int, default=100_000,
+                   help="decisions MaskablePPO trains on the prior (0: no PPO row; needs the rl extra)")
     a = p.parse_args()
     stacks = a.stack.split(",")
     world, prior = load_scenario(a.world), load_scenario(a.prior)
@@ -166,6 +175,14 @@ def main() -> None:
             for stack in stacks for name, (policy, initial) in learners.items()}
         jobs[f"fixed plan, {world.name}'s numbers" + (", sim" if len(stacks) > 1 else "")] = [
             (a.world, a.world, "sim", "fixed", s, planned) for s in range(a.seeds)]
+        if a.ppo_steps and importlib.util.find_spec("sb3_contrib") is not None:
+            from ppo import train
+            ppo = Path(tmp) / "ppo.zip"
+            done = train(prior, a.ppo_steps, 10_000, ppo)
+            print(f"  MaskablePPO trained on {prior.name}: {done['steps']:.0f} decisions, "
+                  f"{done['robot_h']:.0f} robot-hours, {done['wall_s']:.0f} s", flush=True)
+            jobs[f"MaskablePPO trained on {prior.name}" + (", sim" if len(stacks) > 1 else "")] = [
+                (a.world, a.prior, "sim", "ppo", s, ppo) for s in range(a.seeds)]
         with ProcessPoolExecutor(a.jobs) as pool:
             for name, runs in jobs.items():
                 rows[name] = list(pool.map(per_hour, runs))
