@@ -613,6 +613,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             stack.callback(online.close)
 
         def on_step_logged(step):
+            if (problem := env.pace.problem(scale)) is not None:
+                raise ConfigError(f"{problem}: give hardware-sim and maggie run the same --time-scale")
             on_step(step)
             if recorder is not None:
                 recorder.record(step)

@@ -284,3 +284,25 @@ def test_a_skill_the_robots_own_failure_ended_is_not_learned_from(lab):
                 failed.append(step)
                 assert step.update is None and step.info["infrastructure"] is True
         assert len(failed) >= 10
+
+
+@pytest.mark.parametrize("boards, robot, said", [("1", "1000", "runs slower than the robot's"),
+                                                 ("5000", "50", "runs faster than the robot's")])
+def test_boards_and_robot_on_different_time_scales_are_refused(boards, robot, said):
+    """The boards at 1 and the robot at 1000 gave 25.4 % / 0.0 % secure, 7 decisions, exit 0
+    and no warning. The skills' own lengths tell: the run stops, in one line, exit 2."""
+    hw = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "--slcan",
+                           "--time-scale", boards, "--seed", "0"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        path = hw.stdout.readline().strip()
+        assert path.startswith("/dev/"), hw.stderr.read()
+        done = subprocess.run([sys.executable, "-m", "maggie_hw.cli", "run", "-i", "slcan", "-c", path,
+                               "--time-scale", robot, "--bus-option", "sleep_after_open=0",
+                               "--hours", "2", "--quiet"], capture_output=True, text=True, timeout=280)
+    finally:
+        hw.send_signal(signal.SIGTERM)
+        hw.wait(timeout=30)
+    assert done.returncode == 2, done.stderr
+    err = [line for line in done.stderr.splitlines() if line.startswith("maggie: error")]
+    assert len(err) == 1 and said in err[0] and "the same --time-scale" in err[0], done.stderr

@@ -92,6 +92,45 @@ class Lag:
                 "fraction": self.fraction, "distorting": self.fraction > self.DISTORTING}
 
 
+class Pace:
+    """Whether the boards keep the robot's time: fixed-length skills that end in less than half
+    their length, or pass their deadline, one after another, mean that the boards' clock runs
+    at another time scale than the robot's (``hardware-sim --time-scale 1`` under ``maggie run
+    --time-scale 1000``): every result of such a run is wrong. Real boards never dance for
+    90 s in 45; on a time-scaled robot a run of deadlines is the same sign."""
+
+    IN_A_ROW = 3
+    EARLY = 0.5                 # of a skill's length
+    JUDGED = 10                 # fixed-length skills looked at: a mismatch shows from the start,
+                                # and a world whose skills vary is not judged on its bad luck later
+
+    def __init__(self) -> None:
+        self.early = 0
+        self.overdue = 0
+        self.seen = 0
+        self.last: tuple[float, float] = (0.0, 0.0)     # nominal, took
+
+    def add(self, nominal_s: float, took_s: float, succeeded: bool, deadline: bool) -> None:
+        self.seen += 1
+        if self.seen > self.JUDGED:
+            return
+        early = succeeded and took_s < self.EARLY * nominal_s
+        self.early = self.early + 1 if early else 0
+        self.overdue = self.overdue + 1 if deadline else 0
+        self.last = (nominal_s, took_s)
+
+    def problem(self, scale: float) -> str | None:
+        """Why the boards' clock and the robot's disagree, or None."""
+        nominal, took = self.last
+        if self.early >= self.IN_A_ROW:
+            return (f"{self.early} skills in a row ended early (the last, of {nominal:g} s, in "
+                    f"{took:.3g} robot-s): the boards' clock runs faster than the robot's")
+        if self.overdue >= self.IN_A_ROW and scale != 1.0:
+            return (f"{self.overdue} skills in a row passed their deadline (the last, of {nominal:g} s, "
+                    f"after {took:.3g} robot-s): the boards' clock runs slower than the robot's")
+        return None
+
+
 class RobotEnv:
     def __init__(self, scenario: Scenario, drivers: RobotDrivers, clock: Clock, wiring: Wiring) -> None:
         self.scenario = scenario
@@ -121,6 +160,7 @@ class RobotEnv:
         self.on_pump: Callable[[], None] | None = None   # e.g. the systemd watchdog ping
         self._longest = clock.longest_wait(POLL_WALL_S)
         self.lag = Lag()
+        self.pace = Pace()
         self._reset_seen: set[str] = set()     # boards that restarted during the running skill
         self._sample: tuple[int, float, float] | None = None    # last (counter, clock time, reading)
         self._readings: list[tuple[int, float, float]] | None = None   # during a skill: what it read
@@ -234,7 +274,7 @@ class RobotEnv:
         if run.state == FAILED and "BASE" in skill.boards:
             self.drivers.base.halt()                    # a failed skill leaves the base still
         self._sit_out()                                 # depleted during the skill: inactive
-        return self._end(run, spec, before, started, mark, infrastructure)
+        return self._end(run, spec, before, started, mark, infrastructure, bool(skill.boards))
 
     def request_cancel(self, reason: str) -> None:
         """Ask the running skill to cancel (any thread): no effects, the base halted."""
@@ -255,11 +295,15 @@ class RobotEnv:
 
     # -- internals ------------------------------------------------------------------------
     def _end(self, run: SkillRun, spec: ActionSpec, before: Observation, started: float,
-             mark: PhaseMetrics, infrastructure: bool = False
+             mark: PhaseMetrics, infrastructure: bool = False, on_boards: bool = False
              ) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         after = self.observation()
-        if run.state == SUCCEEDED and spec.until is None and spec.duration_s > 0:
-            self.lag.add(after.time_s - started - spec.duration_s, spec.duration_s)
+        if spec.until is None and spec.duration_s > 0 and run.state in (SUCCEEDED, FAILED):
+            took = after.time_s - started
+            if on_boards:                   # a wait is the robot's own timer: it tells nothing
+                self.pace.add(spec.duration_s, took, run.state == SUCCEEDED, run.reason == "deadline passed")
+            if run.state == SUCCEEDED:
+                self.lag.add(took - spec.duration_s, spec.duration_s)
         # a rejected skill did nothing: no reward, as in the simulator
         reward = 0.0 if run.state == REJECTED else self.wellbeing.reward(before.drives, after.drives)
         self.current = None
