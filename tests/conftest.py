@@ -116,3 +116,13 @@ def maggied(capsys):
         out = capsys.readouterr()
         return Done(rc, out.err, out.out)
     return run
+
+
+@pytest.fixture
+def state(tmp_path):
+    """(configuration, state directory) of maggied after a short, clean run."""
+    from service_helpers import run_to_end, write_config
+    config = write_config(tmp_path)
+    done = run_to_end(config, "--hours", "0.3")
+    assert done.returncode == 0, done.stderr
+    return config, tmp_path / "state"

@@ -1,6 +1,7 @@
 """The robot survives its bus: reads that keep failing close the bus and open it again, with
 backoff, and the boards come back; the emulated slcan adapter holds bounded input."""
 
+import contextlib
 import os
 import select
 import signal
@@ -167,43 +168,52 @@ def test_an_slcan_adapter_drops_a_line_without_cr_and_resynchronises():
     assert len("T1FFFFFFF8" + "00" * 8) <= MAX_LINE
 
 
+@contextlib.contextmanager
+def hardware_sim(scale):
+    """``maggie hardware-sim --slcan`` in a process of its own: (the process, its pty's path)."""
+    hw = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "--slcan",
+                           "--time-scale", str(scale), "--seed", "0"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        path = hw.stdout.readline().strip()
+        assert path.startswith("/dev/"), hw.stderr.read()
+        yield hw, path
+    finally:
+        hw.send_signal(signal.SIGTERM)
+        hw.wait(timeout=30)
+
+
 def test_line_noise_on_the_adapter_is_survived_by_the_service(tmp_path):
     """One 0xFF from the adapter wedges python-can's slcan reader: the service reopens the
     bus, says so on stderr and on the socket, is never "running" while every board is lost,
     and runs again with the reopen counted."""
-    hw = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "--slcan",
-                           "--time-scale", "1", "--seed", "0"],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     d = None
-    try:
-        path = hw.stdout.readline().strip()
-        assert path.startswith("/dev/"), hw.stderr.read()
-        config = write_config(tmp_path, hardware='"can"', time_scale="1")
-        config.write_text(config.read_text() + f'[maggied.bus]\ninterface = "slcan"\n'
-                          f'channel = "{path}"\nbitrate = 1000000\nsleep_after_open = 0\n')
-        d = Daemon(config)
-        d.wait_for("maggied: ready")
-        sock = tmp_path / "ctl.sock"
-        assert request(sock, {"cmd": "status"})["status"]["state"] == "running"
-        hw.send_signal(signal.SIGUSR1)
-        seen = []
+    with hardware_sim(1) as (hw, path):
+        try:
+            config = write_config(tmp_path, hardware='"can"', time_scale="1")
+            config.write_text(config.read_text() + f'[maggied.bus]\ninterface = "slcan"\n'
+                              f'channel = "{path}"\nbitrate = 1000000\nsleep_after_open = 0\n')
+            d = Daemon(config)
+            d.wait_for("maggied: ready")
+            sock = tmp_path / "ctl.sock"
+            assert request(sock, {"cmd": "status"})["status"]["state"] == "running"
+            hw.send_signal(signal.SIGUSR1)
+            seen = []
 
-        def recovered():
-            st = request(sock, {"cmd": "status"}, timeout=10)["status"]
-            seen.append(st)
-            return st["bus"]["reopens"] >= 1 and st["state"] == "running"
-        assert wait_until(recovered, timeout=120)
-        for st in seen:
-            if all(h != "ready" for h in st["boards"].values()):
-                assert st["state"] != "running" and st["problem"], st
-        assert d.terminate() == 0
-        err = d.proc.stderr.read()
-        assert "reads keep failing" in err and "bus reopened" in err
-    finally:
-        if d is not None and d.proc.poll() is None:
-            d.kill()
-        hw.send_signal(signal.SIGTERM)
-        hw.wait(timeout=30)
+            def recovered():
+                st = request(sock, {"cmd": "status"}, timeout=10)["status"]
+                seen.append(st)
+                return st["bus"]["reopens"] >= 1 and st["state"] == "running"
+            assert wait_until(recovered, timeout=120)
+            for st in seen:
+                if all(h != "ready" for h in st["boards"].values()):
+                    assert st["state"] != "running" and st["problem"], st
+            assert d.terminate() == 0
+            err = d.proc.stderr.read()
+            assert "reads keep failing" in err and "bus reopened" in err
+        finally:
+            if d is not None and d.proc.poll() is None:
+                d.kill()
 
 
 def test_the_status_never_says_running_while_a_board_is_not_ready(tmp_path):
@@ -232,32 +242,25 @@ def test_line_noise_on_the_adapter_is_survived_by_maggie_run():
     """``maggie run`` over slcan died on one byte of line noise and reported success: exit 0,
     0.0 % secure, every step after it 'board BASE lost'. It keeps its bus as maggied does."""
     import json
-    hw = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "--slcan",
-                           "--time-scale", "200", "--seed", "0"],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    run = None
-    try:
-        path = hw.stdout.readline().strip()
-        assert path.startswith("/dev/"), hw.stderr.read()
+    with hardware_sim(200) as (hw, path):
         run = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "run", "-i", "slcan", "-c", path,
                                 "--time-scale", "200", "--bus-option", "sleep_after_open=0",
                                 "--explore-hours", "0.2", "--exploit-hours", "0.2", "--quiet", "--json"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        first = run.stderr.readline()
-        assert "the robot's bus, interface=slcan" in first, first
-        hw.send_signal(signal.SIGUSR1)              # one 0xFF while the robot runs
-        out, err = run.communicate(timeout=300)
-        assert run.returncode == 0, err
-        assert "reads keep failing" in err and "bus reopened" in err and "Traceback" not in err
-        result = json.loads(out)
-        assert result["bus_reopens"] >= 1
-        exploit = result["results"][0]["phases"]["exploit"]
-        assert exploit["decisions"] > 0 and exploit["secure_fraction"] > 0.0
-    finally:
-        if run is not None and run.poll() is None:
-            run.kill()
-        hw.send_signal(signal.SIGTERM)
-        hw.wait(timeout=30)
+        try:
+            first = run.stderr.readline()
+            assert "the robot's bus, interface=slcan" in first, first
+            hw.send_signal(signal.SIGUSR1)              # one 0xFF while the robot runs
+            out, err = run.communicate(timeout=300)
+        finally:
+            if run.poll() is None:
+                run.kill()
+    assert run.returncode == 0, err
+    assert "reads keep failing" in err and "bus reopened" in err and "Traceback" not in err
+    result = json.loads(out)
+    assert result["bus_reopens"] >= 1
+    exploit = result["results"][0]["phases"]["exploit"]
+    assert exploit["decisions"] > 0 and exploit["secure_fraction"] > 0.0
 
 
 def test_a_skill_the_robots_own_failure_ended_is_not_learned_from(lab):
@@ -291,18 +294,10 @@ def test_a_skill_the_robots_own_failure_ended_is_not_learned_from(lab):
 def test_boards_and_robot_on_different_time_scales_are_refused(boards, robot, said):
     """The boards at 1 and the robot at 1000 gave 25.4 % / 0.0 % secure, 7 decisions, exit 0
     and no warning. The skills' own lengths tell: the run stops, in one line, exit 2."""
-    hw = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "--slcan",
-                           "--time-scale", boards, "--seed", "0"],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        path = hw.stdout.readline().strip()
-        assert path.startswith("/dev/"), hw.stderr.read()
+    with hardware_sim(boards) as (_, path):
         done = subprocess.run([sys.executable, "-m", "maggie_hw.cli", "run", "-i", "slcan", "-c", path,
                                "--time-scale", robot, "--bus-option", "sleep_after_open=0",
                                "--hours", "2", "--quiet"], capture_output=True, text=True, timeout=280)
-    finally:
-        hw.send_signal(signal.SIGTERM)
-        hw.wait(timeout=30)
     assert done.returncode == 2, done.stderr
     err = [line for line in done.stderr.splitlines() if line.startswith("maggie: error")]
     assert len(err) == 1 and said in err[0] and "the same --time-scale" in err[0], done.stderr

@@ -113,15 +113,6 @@ def test_sigkill_100_random_and_20_mid_snapshot(lab, tmp_path):
           f"{len(resumed)} restarts: nothing durable lost, tables equal to the journal's replay")
 
 
-@pytest.fixture
-def state(tmp_path):
-    """A state directory after a short, clean run."""
-    config = write_config(tmp_path)
-    done = run_to_end(config, "--hours", "0.3")
-    assert done.returncode == 0, done.stderr
-    return config, tmp_path / "state"
-
-
 def files(directory):
     """The state files (the lock names whoever last held it: not state)."""
     return {p.name: p.read_bytes() for p in sorted(directory.iterdir())

@@ -18,7 +18,7 @@ from maggie_hw.errors import StateFileError
 from maggie_hw.planning.background import BackgroundPlanner
 from maggie_hw.service.journal import LearningStore
 
-from service_helpers import journal_entries, run_to_end, write_config
+from service_helpers import journal_entries, write_config
 
 
 def oql_store(scenario, state_dir):
@@ -157,14 +157,6 @@ def test_the_last_load_and_the_plan_in_use_survive_a_restart(lab, tmp_path):
         again.close()
 
 
-@pytest.fixture
-def oql_state(tmp_path):
-    config = write_config(tmp_path)
-    done = run_to_end(config, "--hours", "0.3")
-    assert done.returncode == 0, done.stderr
-    return config, tmp_path / "state"
-
-
 def npz_arrays(path):
     with np.load(path) as npz:
         return {k: npz[k] for k in npz.files}
@@ -175,10 +167,10 @@ def write_npz(path, arrays):
         np.savez(f, **arrays)
 
 
-def test_another_runs_tables_under_this_runs_header_are_refused(oql_state, tmp_path, maggied):
+def test_another_runs_tables_under_this_runs_header_are_refused(state, tmp_path, maggied):
     """The header (update count, journal digest) is this run's, the tables another's: it
     started with rc 0 and failed later, in a replay. The tables are bound to the journal."""
-    config, state = oql_state
+    config, state = state
     other_dir = tmp_path / "other"
     other_dir.mkdir()
     assert maggied("--config", write_config(other_dir, seed="6"), "--hours", "0.3").returncode == 0
@@ -193,10 +185,10 @@ def test_another_runs_tables_under_this_runs_header_are_refused(oql_state, tmp_p
     assert (state / "journal.jsonl").read_bytes() == before
 
 
-def test_a_snapshot_without_a_tables_digest_is_rebuilt_from_the_journal(oql_state, maggied, lab):
+def test_a_snapshot_without_a_tables_digest_is_rebuilt_from_the_journal(state, maggied, lab):
     """One written before snapshots carried the digest of their tables: the journal alone is
     trusted, and replayed from the start."""
-    config, state = oql_state
+    config, state = state
     arrays = npz_arrays(state / "qtables.npz")
     header = json.loads(arrays["header"].tobytes())
     del header["tables_sha256"]
@@ -209,10 +201,10 @@ def test_a_snapshot_without_a_tables_digest_is_rebuilt_from_the_journal(oql_stat
     assert f"resumed at update {updates} ({updates} replayed" in done.stdout
 
 
-def test_temp_files_a_kill_left_are_removed(oql_state, maggied):
+def test_temp_files_a_kill_left_are_removed(state, maggied):
     """Temp files of plans and loads survived every restart; a plan file whose journal line
     never came is not left either. Files the journal names are kept."""
-    config, state = oql_state
+    config, state = state
     left = [state / ".plan-000001.npz.k1ll3d.tmp", state / ".loaded-0001.npz.abc.tmp",
             state / ".qtables.npz.x.tmp", state / "plan-000001.npz"]
     for path in left:
