@@ -409,6 +409,10 @@ def test_the_readmes_cluster_steps_work_as_written(tmp_path):
             command = command.replace("SPEC.toml", str(spec)).replace("HEAD", "127.0.0.1")
             if command.startswith("ray start --address"):
                 continue                                    # a second node: this machine is one
+            if command.startswith("export "):
+                key, _, value = command.removeprefix("export ").partition("=")
+                env[key] = value
+                continue
             argv = command.split()
             done.append(subprocess.run(argv, capture_output=True, text=True, timeout=300, env=env,
                                        cwd=tmp_path))
