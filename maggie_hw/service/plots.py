@@ -110,16 +110,17 @@ def _save(fig: Any, path: Path) -> Path:
 
 GAP_S = 1.0         # robot time between two steps that may be no step: paused or e-stopped ...
 LAG_TIMES = 10.0    # ... when longer than this many times the usual gap (the stack's own lag)
+ENOUGH_GAPS = 10    # gaps needed to tell the usual one
 
 
 def gap_threshold(rows: list[dict[str, Any]]) -> float:
     """How long a time between two steps is a hold (paused, e-stopped, waiting) rather than
     the stack's own lag: on a time-scaled robot a millisecond of wall time between two skills
     is a robot-second at scale 1000, and such gaps come after every skill."""
-    gaps = [b["time_s"] - (a["time_s"] + a["duration_s"]) for a, b in zip(rows, rows[1:])]
-    gaps = [g for g in gaps if g > 0]
-    usual = float(np.median(gaps)) if gaps else 0.0
-    return max(GAP_S, LAG_TIMES * usual)
+    gaps = [max(b["time_s"] - (a["time_s"] + a["duration_s"]), 0.0) for a, b in zip(rows, rows[1:])]
+    if len(gaps) < ENOUGH_GAPS:                 # too few to tell what is usual
+        return GAP_S
+    return max(GAP_S, LAG_TIMES * float(np.median(gaps)))
 
 
 def _series(rows: list[dict[str, Any]], before: Callable[[dict[str, Any]], float],
