@@ -613,7 +613,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             stack.callback(online.close)
 
         def on_step_logged(step):
-            if (problem := env.pace.problem(scale)) is not None:
+            # boards of their own (another process, the robot) may keep another time; the
+            # virtual lab shares the robot's clock, where lateness is lag, warned about below
+            if configured and (problem := env.pace.problem(scale)) is not None:
                 raise ConfigError(f"{problem}: give hardware-sim and maggie run the same --time-scale")
             on_step(step)
             if recorder is not None:

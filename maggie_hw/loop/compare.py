@@ -34,13 +34,19 @@ def run_many(scenario: Scenario, make_env: EnvFactory,
     return out
 
 
+NAN = float("nan")
+
+
 def summarise(runs: Sequence[RunResult]) -> dict[str, dict[str, Any]]:
     """Per phase: mean over runs, with 95 % CI half-widths for Wb and secure time."""
     phases: dict[str, dict[str, Any]] = {}
     for phase in PHASES:
         metrics = [r.phases[phase] for r in runs]
-        wb, wb_ci = mean_ci95([m.wellbeing_mean for m in metrics])
-        sec, sec_ci = mean_ci95([m.secure_fraction for m in metrics])
+        # a phase without a decision has no figures: time spent waiting for the boards
+        # before the first skill is no result of the policy's
+        decided = [m for m in metrics if m.decisions]
+        wb, wb_ci = mean_ci95([m.wellbeing_mean for m in decided]) if decided else (NAN, NAN)
+        sec, sec_ci = mean_ci95([m.secure_fraction for m in decided]) if decided else (NAN, NAN)
         phases[phase] = {
             "wellbeing_mean": wb, "wellbeing_ci95": _clean(wb_ci),
             "secure_fraction": sec, "secure_fraction_ci95": _clean(sec_ci),

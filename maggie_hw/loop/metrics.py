@@ -39,13 +39,11 @@ class PhaseMetrics:
 
     @property
     def wellbeing_mean(self) -> float:
-        """NaN for a phase without a decision: the robot waiting for its boards is no result."""
-        return self.wellbeing_integral / self.duration_s if self.duration_s and self.decisions \
-            else float("nan")
+        return self.wellbeing_integral / self.duration_s if self.duration_s else float("nan")
 
     @property
     def secure_fraction(self) -> float:
-        return self.secure_s / self.duration_s if self.duration_s and self.decisions else float("nan")
+        return self.secure_s / self.duration_s if self.duration_s else float("nan")
 
     def mark(self) -> PhaseMetrics:
         """A copy of the integrals now, to measure one step against with ``since`` (built
