@@ -66,8 +66,10 @@ class PpoPolicy(Policy):
     tables = None
 
     def __init__(self, scenario: Scenario, path: Path) -> None:
+        import torch
         from sb3_contrib import MaskablePPO
 
+        torch.set_num_threads(1)            # one small network, one decision at a time
         self.scenario = scenario
         self.model = MaskablePPO.load(path, device="cpu")
         self.n = len(scenario.actions)

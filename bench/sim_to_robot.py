@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib.util
+import multiprocessing
 import tempfile
 import time
 from collections.abc import Sequence
@@ -183,7 +184,9 @@ def main() -> None:
                   f"{done['robot_h']:.0f} robot-hours, {done['wall_s']:.0f} s", flush=True)
             jobs[f"MaskablePPO trained on {prior.name}" + (", sim" if len(stacks) > 1 else "")] = [
                 (a.world, a.prior, "sim", "ppo", s, ppo) for s in range(a.seeds)]
-        with ProcessPoolExecutor(a.jobs) as pool:
+        # spawn: fresh interpreters (a fork of a process that trained PPO inherits PyTorch's
+        # threads and hangs in its first operation)
+        with ProcessPoolExecutor(a.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
             for name, runs in jobs.items():
                 rows[name] = list(pool.map(per_hour, runs))
                 print(f"  {name}: done ({time.perf_counter() - start:.0f} s)", flush=True)
