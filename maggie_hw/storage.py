@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import stat
 import tempfile
 from pathlib import Path
 
 from maggie_hw.errors import StateFileError
+
+FULL = (errno.ENOSPC, errno.EDQUOT)    # the errors of a disk that is full (a quota is a disk)
 
 
 def fsync_dir(directory: Path) -> None:

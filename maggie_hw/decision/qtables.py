@@ -261,13 +261,9 @@ def _npz_arrays(path: Path, data: bytes) -> dict[str, np.ndarray]:
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
             return {k: npz[k] for k in npz.files}
-    except ValueError as exc:
-        if "pickle" in str(exc):
-            raise StateFileError(f"{path}: not a readable Q-table file: it holds pickled Python "
-                                 f"objects, which are never loaded; expected {WHAT}") from None
-        raise StateFileError(f"{path}: not a readable Q-table file ({exc}); expected {WHAT}") from None
-    except (OSError, zipfile.BadZipFile, EOFError) as exc:
-        raise StateFileError(f"{path}: not a readable Q-table file ({exc}); expected {WHAT}") from None
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
+        why = "it holds pickled Python objects, which are never loaded" if "pickle" in str(exc) else str(exc)
+        raise StateFileError(f"{path}: not a readable Q-table file ({why}); expected {WHAT}") from None
 
 
 def save_tables(tables: QTables, path: str | Path, extra: dict[str, Any] | None = None) -> None:

@@ -63,9 +63,10 @@ from maggie_hw.service.config import ServiceConfig, load_config
 from maggie_hw.service.control import ControlServer
 from maggie_hw.service.decision_log import DecisionLog, StepRows
 from maggie_hw.service.estop import EstopServer, estop_socket_path
-from maggie_hw.service.journal import FULL, LearningStore
+from maggie_hw.service.journal import LearningStore
 from maggie_hw.service.lock import StateLock
 from maggie_hw.service.notify import SystemdNotifier
+from maggie_hw.storage import FULL
 from maggie_hw.wiring import LAB_WIRING
 
 DECISION_LOG = "decisions.sqlite"

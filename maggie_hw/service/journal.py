@@ -37,7 +37,6 @@ until :meth:`LearningStore.retry` writes it. No pickle anywhere.
 from __future__ import annotations
 
 import contextlib
-import errno
 import hashlib
 import json
 import os
@@ -53,7 +52,7 @@ from maggie_hw.decision.model_based import Plan, save_plan
 from maggie_hw.decision.qtables import MAX_TABLES_BYTES
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
 from maggie_hw.service.learned import KeptPlan, kept
-from maggie_hw.storage import atomic_write_bytes, fsync_dir, read_bounded, read_bounded_fd
+from maggie_hw.storage import FULL, atomic_write_bytes, fsync_dir, read_bounded, read_bounded_fd
 
 JOURNAL = "journal.jsonl"
 SNAPSHOT = "qtables.npz"
@@ -61,7 +60,6 @@ LOADED = "loaded-{:04d}.npz"
 PLANNED = "plan-{:06d}.npz"
 FORMAT = "maggie-hw-journal"
 VERSION = 1
-FULL = (errno.ENOSPC, errno.EDQUOT)
 TEMP_PREFIXES = (f".{SNAPSHOT}.", ".plan-", ".loaded-")     # storage.atomic_write_bytes's temp files
 
 

@@ -9,14 +9,12 @@ ends, however it ends, so a crash never leaves a stale lock behind.
 from __future__ import annotations
 
 import contextlib
-import errno
 import fcntl
 import os
 from pathlib import Path
 
 from maggie_hw.errors import StateAccessError
-
-FULL = (errno.ENOSPC, errno.EDQUOT)
+from maggie_hw.storage import FULL
 
 LOCK = "maggied.lock"
 
