@@ -164,7 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "lab — until stopped (Ctrl-C or SIGTERM). With --slcan an slcan USB-CAN adapter "
                     "is emulated on a pseudo-terminal whose path is printed on stdout; the robot "
                     "opens it with python-can's slcan interface; SIGUSR1 makes that adapter send "
-                    "one byte of line noise (0xFF), to try the robot's bus recovery. Otherwise "
+                    "one byte of line noise (0xFF), to try the robot's bus recovery (held until "
+                    "the robot has opened the channel, if it has not yet). Otherwise "
                     "the boards sit on the configured python-can bus.")
     _add_scenario(hw)
     hw.add_argument("--slcan", action="store_true", help="emulate an slcan adapter on a pty")
@@ -727,8 +728,9 @@ def cmd_hardware_sim(args: argparse.Namespace) -> int:
         while not stop.wait(0.05):
             if noise.is_set() and adapter is not None:
                 noise.clear()
-                adapter.line_noise()
-                print("maggie hardware-sim: one byte of line noise (0xFF) sent to the robot",
+                when = "sent to the robot" if adapter.line_noise() else \
+                    "held until the robot opens the channel"
+                print(f"maggie hardware-sim: one byte of line noise (0xFF) {when}",
                       file=sys.stderr, flush=True)
         hardware.stop_hardware()
     finally:

@@ -1,6 +1,9 @@
 """The slcan line format of the emulated adapter, checked against python-can's own parser."""
 
 
+import os
+import select
+
 import can
 import pytest
 
@@ -56,3 +59,29 @@ def test_python_can_slcan_talks_to_the_adapter():
         adapter.stop_bridge()
         near.shutdown()
         far.shutdown()
+
+
+def test_line_noise_asked_for_before_the_channel_is_open_reaches_the_robot_after_it_opens():
+    """Bytes put on the pty before the robot opens its port are flushed by the open and never
+    seen: the adapter holds them until the robot has opened the channel."""
+    with can.Bus(interface="virtual", channel="noise-test") as bus:
+        adapter = SlcanPtyAdapter(bus)
+        adapter.start_bridge()
+        fd = os.open(adapter.path, os.O_RDWR | os.O_NOCTTY)
+        try:
+            adapter.line_noise()
+            ready, _, _ = select.select([fd], [], [], 0)
+            assert not ready                      # nothing yet: the channel is closed
+            os.write(fd, b"O\r")
+            got = b""
+            while len(got) < 2:
+                ready, _, _ = select.select([fd], [], [], 30)
+                assert ready, f"no reply to O, got {got!r}"
+                got += os.read(fd, 4096)
+            assert got == b"\r\xff"                 # the OK, then the noise
+            adapter.line_noise(b"\xfe")             # open now: sent at once
+            ready, _, _ = select.select([fd], [], [], 30)
+            assert ready and os.read(fd, 4096) == b"\xfe"
+        finally:
+            os.close(fd)
+            adapter.stop_bridge()

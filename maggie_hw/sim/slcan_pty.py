@@ -10,7 +10,9 @@ close, ``S<n>``/``s..`` bitrate, ``V``/``v`` version, ``N`` serial number, ``F``
 Like the firmware, it holds at most ``MAX_LINE`` bytes of a command: a longer run without a
 CR is dropped (answered with one BEL) and the adapter resynchronises at the next CR, so
 input without a CR costs constant memory and time. ``line_noise`` puts raw bytes on the
-USB side, as a glitching adapter or cable would — to test that the robot survives them.
+USB side, as a glitching adapter or cable would — to test that the robot survives them; bytes
+asked for before the robot has opened the channel are held until it has (sent earlier, the
+serial port's open would flush them and the robot would never see them).
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ class SlcanPtyAdapter(can.Listener):
         self.frames_in = self.frames_out = self.errors = 0
         self.overlong = 0                 # commands dropped for having no CR in time
         self._write_lock = threading.Lock()
+        self._noise = b""                 # line noise held until the robot opens the channel
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -101,9 +104,15 @@ class SlcanPtyAdapter(can.Listener):
             except OSError:
                 self.errors += 1
 
-    def line_noise(self, data: bytes = b"\xff") -> None:
-        """Send ``data`` to the robot as they are, outside any frame."""
+    def line_noise(self, data: bytes = b"\xff") -> bool:
+        """Send ``data`` to the robot as they are, outside any frame — now if the robot has the
+        channel open (True), else right after it opens it (False)."""
+        with self._write_lock:
+            if not self.is_open:
+                self._noise += data
+                return False
         self._write(data)
+        return True
 
     # USB side -> CAN side
     def _read_loop(self) -> None:
@@ -142,8 +151,10 @@ class SlcanPtyAdapter(can.Listener):
             return
         c = line[0]
         if c in "OL":
-            self.is_open = True
-            self._write(OK)
+            with self._write_lock:
+                self.is_open = True
+                noise, self._noise = self._noise, b""
+            self._write(OK + noise)
         elif c == "C":
             self.is_open = False
             self._write(OK)
