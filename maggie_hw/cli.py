@@ -185,6 +185,20 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--json", action="store_true", help="print exactly one JSON object")
     rp.set_defaults(func=cmd_report)
 
+    ex = sub.add_parser("export", help="a decision log or a frame log as MCAP (Foxglove, PlotJuggler)",
+                        description="Write a decision log (decisions.sqlite, or 'maggie simulate/run "
+                                    "--decision-log') as MCAP: one typed JSON channel per part of a "
+                                    "step (/maggie/step, /maggie/drives, /maggie/motivations, "
+                                    "/maggie/states, /maggie/readings ...) at robot time, and "
+                                    "model-based's plans with their estimates from the journal beside "
+                                    "it. A frame log python-can reads (.asc, .blf, .log, .trc ...) "
+                                    "becomes /can/frames and one decoded channel per DBC message. "
+                                    "Each channel's clock is stated in the file's 'clocks' record.")
+    ex.add_argument("source", help="decisions.sqlite, or a python-can frame log")
+    ex.add_argument("-o", "--out", help="the MCAP file (default: SOURCE with the suffix .mcap)")
+    ex.add_argument("--json", action="store_true", help="print exactly one JSON object")
+    ex.set_defaults(func=cmd_export)
+
     cal = sub.add_parser("calibrate", help="measure a scenario's numbers from a decision log",
                          description="Estimate, from a decision log (maggied's decisions.sqlite, or "
                                      "one written by 'maggie simulate/run --decision-log'), every "
@@ -219,11 +233,14 @@ def build_parser() -> argparse.ArgumentParser:
     co = sub.add_parser("console", help="operate a running maggied through its control socket",
                         description="Client of maggied's control socket. 'watch' is a live view of "
                                     "drives, motivations, object states, the current skill, Wb and "
-                                    "the boards.")
+                                    "the boards; 'dashboard-url' prints the address of the page "
+                                    "maggied serves in a browser ([maggied.dashboard]), with a token.")
     co.add_argument("action", choices=("status", "watch", "phase", "estop", "release", "pause",
-                                       "resume", "qtable", "save", "load"))
+                                       "resume", "qtable", "save", "load", "dashboard-url"))
     co.add_argument("value", nargs="?", help="for 'phase': explore or exploit; for 'load': a tables "
-                                             "file (maggie train), checked, journaled, then applied")
+                                             "file (maggie train), checked, journaled, then applied; "
+                                             "for 'dashboard-url': operator (default) or viewer, "
+                                             "whose token the address carries")
     co.add_argument("--socket", default=None,
                     help="control socket (default: $MAGGIE_SOCKET or /run/maggie/control.sock)")
     co.add_argument("--json", action="store_true", help="print the raw JSON reply")
@@ -757,6 +774,35 @@ def cmd_report(args: argparse.Namespace) -> int:
         print_json(out)
     else:
         print_phase_table(out, title=f"{args.log}: scenario {out['scenario']}")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from maggie_hw.service.export import export
+
+    source = Path(args.source)
+    out = Path(args.out) if args.out else source.with_suffix(".mcap")
+    if out.suffix != ".mcap":
+        raise ConfigError(f"-o {out}: an MCAP file's name ends in .mcap")
+    if out.resolve() == source.resolve():
+        raise ConfigError(f"-o {out}: is the source itself")
+    start = time.perf_counter()
+
+    def told(n: int) -> None:
+        print(f"\rmaggie export: {n:,} read", end="", file=sys.stderr, flush=True)
+
+    counts = export(source, out, told if sys.stderr.isatty() else None)
+    seconds = time.perf_counter() - start
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
+    size = out.stat().st_size
+    if args.json:
+        print_json({"out": str(out), "bytes": size, "seconds": seconds, "channels": counts})
+        return 0
+    print(f"{out}: {sum(counts.values()):,} messages on {len(counts)} channels, "
+          f"{size / 1e6:.2f} MB, in {seconds:.1f} s")
+    for topic, n in counts.items():
+        print(f"  {topic:<28} {n:>9,}")
     return 0
 
 

@@ -40,8 +40,12 @@ class GuardedLog(can.Listener):
 
 
 def open_frame_log(path: str) -> GuardedLog:
-    """``can.Logger(path)`` (the format from the suffix), guarded; ConfigError if it cannot be."""
+    """``can.Logger(path)`` (the format from the suffix), or MCAP for ``.mcap``, guarded;
+    ConfigError if it cannot be."""
     try:
+        if path.endswith(".mcap"):
+            from maggie_hw.lab.mcap_log import CanMcapLog
+            return GuardedLog(CanMcapLog(path), path)
         return GuardedLog(can.Logger(path), path)
     except (ValueError, OSError, ImportError, NotImplementedError) as exc:
         raise ConfigError(f"--can-log {path}: {exc}") from None

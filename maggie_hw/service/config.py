@@ -15,6 +15,10 @@
                                       # the robot's body (its skills, its drives) live in, when it
                                       # is not the one the learner is told (default: it is)
 
+    [maggied.dashboard]               # the operator's page in a browser; off without this table
+    address = "127.0.0.1:8321"        # host:port (loopback by default), or unix:PATH for a proxy
+    max_viewers = 32                  # live pages at a time
+
     [maggied.bus]                     # keyword arguments of can.Bus(config_context="maggie")
     interface = "slcan"
     channel = "/dev/maggie-can"
@@ -42,7 +46,8 @@ from maggie_hw.tomlfile import TomlChecker, read_toml
 HARDWARE = ("can", "sim")
 SERVICE_POLICIES = (*LEARNING_POLICIES, MODEL_BASED)
 KEYS = {"scenario", "policy", "hardware", "state_dir", "socket", "time_scale", "snapshot_every",
-        "seed", "auto_exploit", "bus", "initial_tables", "world"}
+        "seed", "auto_exploit", "bus", "initial_tables", "world", "dashboard"}
+DASHBOARD_KEYS = {"address", "max_viewers"}
 
 
 @dataclass
@@ -63,7 +68,34 @@ class ServiceConfig:
     initial_tables: Path | None = None    # what a fresh state starts from
     world: str | None = None              # sim hardware: the emulated lab's own scenario
     bus: dict[str, Any] = field(default_factory=dict)
+    dashboard: Address | None = None      # where the dashboard listens; None: it is off
+    max_viewers: int = 32
     personality: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Address:
+    """Where the dashboard listens: a TCP host and port, or a Unix socket a proxy fronts."""
+    host: str = "127.0.0.1"
+    port: int = 8321
+    unix: Path | None = None
+
+    def __str__(self) -> str:
+        if self.unix is not None:
+            return f"unix:{self.unix}"
+        return f"[{self.host}]:{self.port}" if ":" in self.host else f"{self.host}:{self.port}"
+
+
+def parse_address(text: str, base: Path) -> Address:
+    """``host:port``, ``[v6]:port`` or ``unix:PATH`` (relative to ``base``); port 0: any free one."""
+    if text.startswith("unix:"):
+        if not text[5:]:
+            raise ValueError("expected unix:PATH, got 'unix:'")
+        return Address(unix=base / text[5:])
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f"expected host:port (e.g. 127.0.0.1:8321) or unix:PATH, got {text!r}")
+    return Address(host=host.strip("[]"), port=int(port))
 
 
 def load_config(path: str | Path | None) -> ServiceConfig:
@@ -89,6 +121,16 @@ def load_config(path: str | Path | None) -> ServiceConfig:
 
     scenario = check.string(m, "scenario", key, default=d.scenario)
     world = check.string(m, "world", key) if "world" in m else None
+    dash = check.table(m, "dashboard", f"{key}.dashboard", required=False) if "dashboard" in m else None
+    address, viewers = None, d.max_viewers
+    if dash is not None:
+        check.only(dash, f"{key}.dashboard", DASHBOARD_KEYS)
+        text = check.string(dash, "address", f"{key}.dashboard", default="127.0.0.1:8321")
+        try:
+            address = parse_address(text, base)
+        except ValueError as exc:
+            raise check.fail(f"{key}.dashboard.address", str(exc)) from None
+        viewers = check.integer(dash, "max_viewers", f"{key}.dashboard", d.max_viewers, minimum=1)
     return ServiceConfig(
         source=str(path), text=text,
         scenario=str(base / scenario) if scenario.endswith(".toml") else scenario,
@@ -102,7 +144,7 @@ def load_config(path: str | Path | None) -> ServiceConfig:
         auto_exploit=check.boolean(m, "auto_exploit", key, d.auto_exploit),
         initial_tables=a_path("initial_tables", Path()) if "initial_tables" in m else None,
         world=None if world is None else str(base / world) if world.endswith(".toml") else world,
-        bus=bus_table(check, m, f"{key}.bus"),
+        bus=bus_table(check, m, f"{key}.bus"), dashboard=address, max_viewers=viewers,
         personality=check.table(raw, "personality", "personality", required=False))
 
 

@@ -1,7 +1,7 @@
 """The control socket: newline-delimited JSON requests and replies on a Unix socket.
 
 Requests are ``{"cmd": "status"}``, ``{"cmd": "phase", "phase": "exploit"}``, ... — status,
-pause, resume, phase, estop, release, qtable, save. Every request gets exactly one reply
+pause, resume, phase, estop, release, qtable, save, load, dashboard. Every request gets exactly one reply
 line, ``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``; a malformed request, an
 unknown command or a client that vanishes mid-request never disturbs the service. The
 socket file is created with mode 0660 in the runtime directory.
@@ -31,7 +31,8 @@ from typing import Any
 
 from maggie_hw.errors import MaggieError
 
-COMMANDS = ("status", "pause", "resume", "phase", "estop", "release", "qtable", "save", "load")
+COMMANDS = ("status", "pause", "resume", "phase", "estop", "release", "qtable", "save", "load",
+            "dashboard")
 MAX_REQUEST = 64 * 1024
 MAX_FDS = 2                     # descriptors read with one chunk (a request uses one at most)
 MAX_CLIENTS = 16

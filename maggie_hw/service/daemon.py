@@ -29,7 +29,7 @@ import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
@@ -69,6 +69,9 @@ from maggie_hw.service.notify import SystemdNotifier
 from maggie_hw.storage import FULL
 from maggie_hw.wiring import LAB_WIRING
 
+if TYPE_CHECKING:
+    from maggie_hw.service.dashboard import Dashboard
+
 DECISION_LOG = "decisions.sqlite"
 STATUS_EVERY_S = 0.25
 RETRY_WALL_S = 1.0           # between tries of a state write that failed
@@ -107,6 +110,7 @@ class Service:
         self._last_status = 0.0
         self.env: RobotEnv | None = None
         self.link: BusLink | None = None
+        self.dashboard: Dashboard | None = None
         self._holding = False          # the loop is holding, no skill runs
         self._hold = ""                # why, when it is not the operator's pause or e-stop
         # state writes that failed and wait to be tried again: the rows first, then the update
@@ -249,6 +253,9 @@ class Service:
                 stack.callback(control.stop_serving)
                 estop.start_serving()
                 stack.callback(estop.stop_serving)
+                if self.cfg.dashboard is not None:
+                    self.dashboard = self._serve_dashboard(control)
+                    stack.callback(self.dashboard.stop_serving)
                 if self.planner is not None:
                     stack.callback(self.planner.close)
                 env = self.env = self._open_robot(stack)
@@ -274,6 +281,22 @@ class Service:
             self.notifier.close()
         print(f"maggied: stopped at update {store.progress.updates}", flush=True)
         return 0
+
+    def _serve_dashboard(self, control: ControlServer) -> Dashboard:
+        """The operator's page, a second door to the control socket's dispatcher."""
+        from maggie_hw.service.dashboard import Dashboard  # aiohttp, only when it is on
+        from maggie_hw.service.tokens import load_or_make
+
+        assert self.cfg.dashboard is not None
+        s = self.scenario
+        about = {"scenario": s.name, "policy": self.agent.policy.name, "secure": s.secure,
+                 "ideal": s.wellbeing_ideal, "saturation": {d.name: d.saturation for d in s.drives}}
+        dashboard = Dashboard(self.cfg.dashboard, load_or_make(self.cfg.state_dir, self.cfg.socket),
+                              control.dispatch, about, self.cfg.max_viewers)
+        dashboard.start_serving()
+        print(f"maggied: dashboard at {dashboard.url} (`maggie console dashboard-url` gives its "
+              "address with the operator's token)", flush=True)
+        return dashboard
 
     def _open_robot(self, stack: contextlib.ExitStack) -> RobotEnv:
         """The drivers on the robot's bus — kept by a BusLink that reopens it when its reads
@@ -565,6 +588,13 @@ class Service:
             return {"estop": False}
         if cmd == "qtable":
             return {"qtable": qtable_dump(self.agent)}
+        if cmd == "dashboard":
+            if self.dashboard is None:
+                raise ConfigError("the dashboard is off: a [maggied.dashboard] table in the "
+                                  "configuration turns it on")
+            tokens = self.dashboard.tokens
+            return {"dashboard": {"url": self.dashboard.url, "operator": tokens.operator,
+                                  "viewer": tokens.viewer}}
         if cmd == "phase":
             phase = req.get("phase")
             if phase not in ("explore", "exploit"):

@@ -91,6 +91,19 @@ def _try_parse(raw: bytes) -> dict[str, Any] | str:
 MARKS = ("load", "plan")       # journal entries that are not learning updates
 
 
+def marks_in(path: Path) -> list[dict[str, Any]]:
+    """The plan and load lines of the journal at ``path``, in order, up to its first line that
+    does not read (a torn tail): for a recording of the run, not for resuming it."""
+    out = []
+    for raw in path.read_bytes().split(b"\n")[1:]:
+        entry = _try_parse(raw)
+        if isinstance(entry, str):
+            break
+        if entry.get("kind") in MARKS:
+            out.append(entry)
+    return out
+
+
 def updates_in(entries: list[dict[str, Any]]) -> int:
     """Learning updates among journal entries (loads and plans are entries too, not updates)."""
     return sum(1 for e in entries if e.get("kind") not in MARKS)

@@ -168,6 +168,14 @@ SAID = {"pause": lambda r: "paused: the running skill ends, no other starts unti
                           f"{r['kept_as']})"}
 
 
+def dashboard_url(dashboard: dict[str, Any], role: str) -> str:
+    """The page's address with the role's token (on a Unix socket: the path a proxy fronts)."""
+    url, token = dashboard["url"], dashboard[role]
+    if url.startswith("unix:"):
+        return f"{url} — through the proxy that fronts it: /?token={token}"
+    return f"{url}?token={token}"
+
+
 def run_console(path: str, action: str, value: str | None, as_json: bool = False,
                 count: int = 0, interval: float = 0.5) -> int:
     out = Console()
@@ -178,6 +186,10 @@ def run_console(path: str, action: str, value: str | None, as_json: bool = False
         if value not in ("explore", "exploit"):
             raise ConfigError("maggie console phase: give explore or exploit")
         payload["phase"] = value
+    elif action == "dashboard-url":
+        if value not in (None, "operator", "viewer"):
+            raise ConfigError("maggie console dashboard-url: give operator (the default) or viewer")
+        payload["cmd"] = "dashboard"
     elif action == "load":
         if not value:
             raise ConfigError("maggie console load: give the tables file (from maggie train)")
@@ -192,6 +204,8 @@ def run_console(path: str, action: str, value: str | None, as_json: bool = False
         reply = _ask(path, payload)
     if as_json:
         print_json(reply)
+    elif action == "dashboard-url":
+        print(dashboard_url(reply["dashboard"], value or "operator"))
     elif action == "status":
         out.print(status_view(reply["status"]))
     elif action == "qtable":

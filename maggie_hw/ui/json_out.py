@@ -1,31 +1,17 @@
-"""JSON for other programs: always valid JSON, one document per line.
-
-Why not ``json.dump`` as it is: Python writes a mean of no decisions as ``NaN``, which is not
-JSON (``jq``, JavaScript and most parsers refuse it). A number that is not finite is
-``null`` here — "no value" — and ``allow_nan=False`` makes sure no other slips through.
-"""
+"""JSON for other programs on stdout: one strict document per line (``maggie_hw.jsontext``)."""
 
 from __future__ import annotations
 
-import json
-import math
 import sys
 from typing import Any, TextIO
 
+from maggie_hw.jsontext import finite, strict_dumps
 
-def finite(value: Any) -> Any:
-    """``value`` with every float that is not finite made None, through dicts, lists, tuples."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [finite(v) for v in value]
-    return value
+__all__ = ["finite", "print_json"]
 
 
 def print_json(value: Any, out: TextIO | None = None) -> None:
     """One line of strict JSON on ``out`` (stdout), flushed."""
     out = out or sys.stdout
-    out.write(json.dumps(finite(value), allow_nan=False) + "\n")
+    out.write(strict_dumps(value) + "\n")
     out.flush()

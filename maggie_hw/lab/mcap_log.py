@@ -1,0 +1,133 @@
+"""Recordings in MCAP, the container the robotics toolchain reads (Foxglove, PlotJuggler, the
+ROS 2 bag tools): typed JSON channels, each with its JSON Schema.
+
+``JsonMcap`` is the writer every recording here goes through; ``CanMcapLog`` is the frame log
+of a run (``maggie run --can-log run.mcap``), a ``can.Listener`` like python-can's own
+loggers. Each frame is a message on ``/can/frames`` as it crossed the bus (id, flags, data
+in hex) and, when the DBC knows it, on ``/can/<Message>`` with its signals decoded by
+cantools (raw values scaled to physical units; choices left as numbers, so every field is
+a number a plot can take). A frame the DBC does not know, or of the wrong length, is on
+``/can/frames`` only.
+
+Clocks, as the file's ``clocks`` metadata record states: a frame's log time is its
+timestamp as python-can gives it (``msg.timestamp``: the bus's clock, seconds since the
+epoch on the virtual and slcan interfaces, the adapter's own on some hardware), in
+nanoseconds.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import IO, Any
+
+import can
+from cantools.database import Database
+from mcap.writer import Writer
+
+from maggie_hw import __version__
+from maggie_hw.jsontext import finite
+from maggie_hw.protocol import load_database
+
+FRAME_SCHEMA = {
+    "title": "maggie_hw.CanFrame", "type": "object",
+    "properties": {
+        "timestamp": {"type": "number", "description": "python-can's msg.timestamp, seconds"},
+        "arbitration_id": {"type": "integer"}, "is_extended_id": {"type": "boolean"},
+        "is_remote_frame": {"type": "boolean"}, "is_error_frame": {"type": "boolean"},
+        "dlc": {"type": "integer"}, "data": {"type": "string", "description": "the payload, hex"},
+        "channel": {"type": ["string", "integer", "null"]}, "is_rx": {"type": "boolean"},
+    },
+}
+CAN_CLOCK = ("log_time of /can/* is the frame's timestamp as python-can gives it (the bus's "
+             "clock: seconds since the epoch on the virtual and slcan interfaces), in ns")
+
+
+def ns(seconds: float) -> int:
+    return round(seconds * 1e9)
+
+
+class JsonMcap:
+    """An MCAP file of JSON channels: a channel is made by its first message's topic."""
+
+    def __init__(self, out: str | IO[bytes], clocks: dict[str, str], about: dict[str, str]) -> None:
+        self.file = open(out, "wb") if isinstance(out, str) else out      # noqa: SIM115 (kept open)
+        self.writer = Writer(self.file)
+        self.writer.start(profile="", library=f"maggie-hw {__version__}")
+        self.writer.add_metadata("clocks", clocks)
+        self.writer.add_metadata("maggie-hw", about)
+        self.channels: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+
+    def channel(self, topic: str, schema: dict[str, Any]) -> int:
+        if topic not in self.channels:
+            sid = self.writer.register_schema(name=schema["title"], encoding="jsonschema",
+                                              data=json.dumps(schema).encode())
+            self.channels[topic] = self.writer.register_channel(topic=topic, message_encoding="json",
+                                                                schema_id=sid)
+            self.counts[topic] = 0
+        return self.channels[topic]
+
+    def write(self, topic: str, schema: dict[str, Any], t_ns: int, message: dict[str, Any]) -> None:
+        cid = self.channel(topic, schema)
+        self.writer.add_message(channel_id=cid, log_time=t_ns, publish_time=t_ns,
+                                sequence=self.counts[topic],
+                                data=json.dumps(finite(message), allow_nan=False).encode())
+        self.counts[topic] += 1
+
+    def close(self) -> None:
+        self.writer.finish()
+        self.file.close()
+
+
+def frame_message(msg: can.Message) -> dict[str, Any]:
+    return {"timestamp": msg.timestamp, "arbitration_id": msg.arbitration_id,
+            "is_extended_id": msg.is_extended_id, "is_remote_frame": msg.is_remote_frame,
+            "is_error_frame": msg.is_error_frame, "dlc": msg.dlc, "data": bytes(msg.data).hex(),
+            "channel": msg.channel, "is_rx": msg.is_rx}
+
+
+class CanFrames:
+    """Writes frames to a JsonMcap: raw on /can/frames, decoded on /can/<Message>."""
+
+    def __init__(self, out: JsonMcap, db: Database | None = None) -> None:
+        self.out = out
+        self.db = db or load_database()
+        self._by_id = {m.frame_id: m for m in self.db.messages}
+        self._schemas: dict[str, dict[str, Any]] = {}
+
+    def schema(self, name: str) -> dict[str, Any]:
+        if name not in self._schemas:
+            m = self.db.get_message_by_name(name)
+            self._schemas[name] = {"title": f"maggie_hw.can.{name}", "type": "object", "properties": {
+                s.name: {"type": "number", **({"description": s.unit} if s.unit else {})}
+                for s in m.signals}}
+        return self._schemas[name]
+
+    def add(self, msg: can.Message) -> None:
+        t = ns(msg.timestamp)
+        self.out.write("/can/frames", FRAME_SCHEMA, t, frame_message(msg))
+        m = None if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id \
+            else self._by_id.get(msg.arbitration_id)
+        if m is None or len(msg.data) != m.length:
+            return
+        try:
+            signals = m.decode(bytes(msg.data), decode_choices=False)
+        except Exception:                     # cantools' own errors of a payload it cannot read
+            return
+        if not isinstance(signals, dict):
+            return
+        self.out.write(f"/can/{m.name}", self.schema(m.name), t, dict(signals))
+
+
+class CanMcapLog(can.Listener):
+    """``--can-log run.mcap``: every frame of a run, raw and decoded (see the module)."""
+
+    def __init__(self, path: str) -> None:
+        self.mcap = JsonMcap(path, {"can": CAN_CLOCK}, {"what": "the frames of a run"})
+        self.frames = CanFrames(self.mcap)
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.frames.add(msg)
+
+    def stop(self) -> None:
+        self.mcap.close()

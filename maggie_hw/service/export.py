@@ -1,0 +1,155 @@
+"""``maggie export``: a decision log, or a python-can frame log, as an MCAP file.
+
+A decision log becomes one message per step on each of these channels, at the step's robot
+time (every column of the log is a field of exactly one of them, so a row can be rebuilt
+from its messages):
+
+    /maggie/step          the step: time, phase, dominant motivation, action, outcome
+                          (status, reason), reward, Wb before and after, its integral and
+                          secure time, the update it caused
+    /maggie/drives, /maggie/drives_after, /maggie/motivations, /maggie/levels,
+    /maggie/levels_after, /maggie/states, /maggie/states_after
+                          one object each, keyed by drive, motivation, level or object
+    /maggie/readings      each reading the learner kept, at its own time: {step, level,
+                          after_s, reading}
+    /maggie/plans         model-based's plans, with the estimates each was made from, and
+    /maggie/loads         the tables loaded — from the journal beside the log, when it is there
+
+A frame log (any format python-can reads: .asc, .blf, .csv, .db, .log, .trc) becomes the
+``/can/*`` channels of ``maggie_hw.lab.mcap_log``. The file's ``clocks`` record says which
+clock each channel's log time is.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import can
+
+from maggie_hw.errors import ConfigError, MaggieError
+from maggie_hw.lab.mcap_log import CAN_CLOCK, CanFrames, JsonMcap, ns
+from maggie_hw.service.decision_log import DecisionLog
+from maggie_hw.service.journal import JOURNAL, marks_in
+
+ROBOT_CLOCK = ("log_time of /maggie/* is robot time: seconds since the robot's first start, over "
+               "all the service's lives (the decision log's time_s), in ns")
+OBJECTS = ("drives", "drives_after", "motivations", "levels", "levels_after", "states", "states_after")
+NUMBER, TEXT, COUNT = {"type": "number"}, {"type": "string"}, {"type": "integer"}
+STEP_FIELDS = {
+    "id": COUNT, "time_s": NUMBER, "duration_s": NUMBER, "phase": TEXT, "dominant": TEXT,
+    "action": TEXT, "status": TEXT, "reason": TEXT, "reward": NUMBER, "wellbeing": NUMBER,
+    "wellbeing_after": NUMBER, "wb_integral": NUMBER, "secure_s": NUMBER, "depleted": COUNT,
+    "world": COUNT, "update_index": {"type": ["integer", "null"]},
+    "q_object": {"type": ["string", "null"]}, "q_inner": {"type": ["string", "null"]},
+    "q_state": {"type": ["string", "null"]}, "q_after": {"type": ["number", "null"]},
+}
+STEP = {"title": "maggie_hw.Step", "type": "object", "properties": STEP_FIELDS}
+READING = {"title": "maggie_hw.Reading", "type": "object", "properties": {
+    "step": COUNT, "level": TEXT, "after_s": NUMBER, "reading": NUMBER}}
+ESTIMATE = {"type": "object", "properties": {
+    "key": TEXT, "unit": TEXT, "prior": NUMBER, "value": NUMBER, "count": COUNT,
+    "ci95": {"type": ["array", "null"], "items": NUMBER}}}
+PLAN = {"title": "maggie_hw.Plan", "type": "object", "properties": {
+    "version": COUNT, "at": COUNT, "made_from": COUNT, "seconds": NUMBER, "file": TEXT,
+    "estimates": {"type": "array", "items": ESTIMATE}}}
+LOAD = {"title": "maggie_hw.Load", "type": "object", "properties": {
+    "at": COUNT, "file": TEXT, "source": TEXT, "sha256": TEXT}}
+FRAMES_EVERY = 10_000       # progress is told every this many frames
+
+Progress = Callable[[int], None]
+
+
+def is_decision_log(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            if f.read(16) != b"SQLite format 3\x00":
+                return False
+        db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            return db.execute("SELECT 1 FROM sqlite_master WHERE name='steps'").fetchone() is not None
+        finally:
+            db.close()
+    except (OSError, sqlite3.Error):
+        return False
+
+
+def export(source: Path, out: Path, progress: Progress | None = None) -> dict[str, int]:
+    """Write ``source`` to ``out`` as MCAP; the messages on each channel. Nothing is left at
+    ``out`` if it fails (written beside it, then renamed)."""
+    if not source.is_file():
+        raise ConfigError(f"{source}: no such file")
+    tmp = out.with_name(f".{out.name}.part")
+    try:
+        f = open(tmp, "wb")                                       # noqa: SIM115 (JsonMcap closes it)
+    except OSError as exc:
+        raise ConfigError(f"{out}: cannot write here: {exc.strerror}") from None
+    try:
+        if is_decision_log(source):
+            mcap = JsonMcap(f, {"maggie": ROBOT_CLOCK}, {"source": str(source), "what": "decision log"})
+            _steps(mcap, source, progress)
+        else:
+            mcap = JsonMcap(f, {"can": CAN_CLOCK}, {"source": str(source), "what": "frame log"})
+            _frames(mcap, source, progress)
+        mcap.close()
+        tmp.replace(out)
+    except BaseException:
+        f.close()
+        tmp.unlink(missing_ok=True)
+        raise
+    return dict(mcap.counts)
+
+
+def _steps(mcap: JsonMcap, source: Path, progress: Progress | None) -> None:
+    log = DecisionLog(source, create=False)
+    schemas: dict[str, dict[str, Any]] = {}
+    try:
+        for n, row in enumerate(log.rows(), 1):
+            t = ns(row["time_s"])
+            mcap.write("/maggie/step", STEP, t, {k: row[k] for k in STEP_FIELDS})
+            for col in OBJECTS:
+                if col not in schemas:
+                    kind = TEXT if col.startswith("states") else NUMBER
+                    schemas[col] = {"title": f"maggie_hw.{col}", "type": "object",
+                                    "properties": {k: kind for k in row[col]}}
+                mcap.write(f"/maggie/{col}", schemas[col], t, row[col])
+            for level, after_s, reading in row["readings"]:
+                mcap.write("/maggie/readings", READING, ns(row["time_s"] + after_s),
+                           {"step": row["id"], "level": level, "after_s": after_s, "reading": reading})
+            if progress is not None and n % 1000 == 0:
+                progress(n)
+    finally:
+        log.close()
+    journal = source.parent / JOURNAL
+    if journal.is_file():
+        for e in marks_in(journal):
+            if e.get("kind") == "plan":
+                mcap.write("/maggie/plans", PLAN, ns(e["robot_s"]), {k: e.get(k) for k in PLAN["properties"]})
+            else:
+                mcap.write("/maggie/loads", LOAD, ns(e["robot_s"]), {k: e.get(k) for k in LOAD["properties"]})
+
+
+def _frames(mcap: JsonMcap, source: Path, progress: Progress | None) -> None:
+    try:
+        reader = can.LogReader(str(source))
+    except (ValueError, OSError, ImportError, NotImplementedError) as exc:
+        raise ConfigError(f"{source}: neither a decision log nor a frame log python-can reads "
+                          f"({exc})") from None
+    frames = CanFrames(mcap)
+    n = 0
+    try:
+        for n, msg in enumerate(reader, 1):
+            frames.add(msg)
+            if progress is not None and n % FRAMES_EVERY == 0:
+                progress(n)
+    except MaggieError:
+        raise
+    except Exception as exc:                      # a reader's own error on a line it cannot parse
+        raise ConfigError(f"{source}: not readable as a frame log: {type(exc).__name__}: {exc}") from None
+    finally:
+        reader.stop()
+    if n == 0 and source.stat().st_size > 0:
+        raise ConfigError(f"{source}: no frame could be read from it (python-can's reader for "
+                          f"{source.suffix} skips the lines it cannot parse)")

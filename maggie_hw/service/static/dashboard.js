@@ -1,0 +1,133 @@
+// The operator's dashboard: renders what /api/stream pushes; commands are POSTs with the CSRF token.
+"use strict";
+const csrf = document.querySelector('meta[name="csrf"]').content;
+const role = document.querySelector('meta[name="role"]').content;
+const $ = (id) => document.getElementById(id);
+let about = {}, trace = [];
+
+function el(tag, text, cls) {
+  const e = document.createElement(tag);
+  if (text !== undefined && text !== null) e.textContent = String(text);
+  if (cls) e.className = cls;
+  return e;
+}
+const fmt = (x, d = 2) => (x === null || x === undefined || Number.isNaN(x)) ? "–" : Number(x).toFixed(d);
+
+function bars(values, scale, cls, dominantOf) {
+  const box = document.createDocumentFragment();
+  for (const [name, v] of Object.entries(values || {})) {
+    const row = el("div", null, "row" + (dominantOf && dominantOf(name) ? " dominant" : ""));
+    row.dataset.name = name;
+    row.append(el("span", name, "name"));
+    const bar = el("div", null, "bar " + cls), fill = el("div");
+    fill.style.width = Math.max(0, Math.min(100, 100 * v / (scale(name) || 1))) + "%";
+    bar.append(fill); row.append(bar, el("span", fmt(v, 1), "num"));
+    box.append(row);
+  }
+  return box;
+}
+
+function table(id, head, rows) {
+  const t = $(id); t.replaceChildren();
+  if (head) { const tr = el("tr"); head.forEach((h, i) => tr.append(el("th", h, i ? "num" : ""))); t.append(tr); }
+  for (const r of rows) { const tr = el("tr"); r.forEach((c, i) => tr.append(el("td", c, i ? "num" : ""))); t.append(tr); }
+}
+
+function drawTrace(secure) {
+  const svg = $("wb"); svg.replaceChildren();
+  const ns = "http://www.w3.org/2000/svg";
+  if (!trace.length) return;
+  const t1 = trace[trace.length - 1][0], t0 = t1 - 3600;
+  const hi = Math.max(about.ideal || 20, ...trace.map((p) => p[1])), lo = Math.min(0, ...trace.map((p) => p[1]));
+  const x = (t) => 300 * (t - t0) / 3600, y = (v) => 115 - 110 * (v - lo) / ((hi - lo) || 1);
+  const line = document.createElementNS(ns, "line");
+  Object.entries({x1: 0, x2: 300, y1: y(secure), y2: y(secure), stroke: "#b26a00", "stroke-dasharray": "4 3", "stroke-width": 1})
+    .forEach(([k, v]) => line.setAttribute(k, v));
+  const path = document.createElementNS(ns, "polyline");
+  path.setAttribute("points", trace.map((p) => `${x(p[0]).toFixed(1)},${y(p[1]).toFixed(1)}`).join(" "));
+  Object.entries({fill: "none", stroke: "#4a6fd8", "stroke-width": 1.5, "vector-effect": "non-scaling-stroke"})
+    .forEach(([k, v]) => path.setAttribute(k, v));
+  const label = (text, yy) => {
+    const t = document.createElementNS(ns, "text");
+    Object.entries({x: 3, y: yy, "font-size": 9, fill: "#6b6b70"}).forEach(([k, v]) => t.setAttribute(k, v));
+    t.textContent = text; return t;
+  };
+  svg.append(line, path, label(`secure ${fmt(secure, 0)}`, y(secure) - 2), label(fmt(hi, 0), 10),
+             label("−1 h", 117));
+}
+
+function render(st) {
+  if (!st) return;
+  const badge = $("state");
+  badge.textContent = st.state + (st.paused && st.state !== "paused" ? " (pause asked)" : "");
+  badge.className = "badge" + (st.estop ? " estop" : st.state === "running" ? "" : " hold");
+  $("estop-banner").hidden = !st.estop;
+  const dominantMotivation = st.dominant;
+  $("drives").replaceChildren(
+    el("div", "drives", "muted"),
+    bars(st.drives, (d) => (about.saturation || {})[d] || 100, "",
+         (d) => (st.drive_motivation || {})[d] === dominantMotivation),
+    el("div", "motivations", "muted"),
+    bars(st.motivations, () => Math.max(40, ...Object.values(st.motivations || {})), "mot",
+         (m) => m === dominantMotivation));
+  $("wb-now").textContent = `Wb ${fmt(st.wellbeing)} (${st.wellbeing >= st.secure ? "secure" : "below secure"} ` +
+    `at ${fmt(st.secure, 1)}), ${st.phase}, ${st.updates} updates, robot time ${fmt((st.robot_s || 0) / 3600, 3)} h`;
+  drawTrace(st.secure);
+  const sk = st.skill;
+  $("skill").textContent = sk ? `${sk.action} — ${sk.state}` : "no skill running";
+  $("skill-progress").style.width = (sk && sk.progress !== null ? 100 * sk.progress : 0) + "%";
+  table("objects", null, Object.entries(st.states || {}));
+  const bus = st.bus ? [["bus", `${st.bus.state}${st.bus.reopens ? `, reopened ${st.bus.reopens}×` : ""}`]] : [];
+  table("boards", null, [...Object.entries(st.boards || {}), ...bus]);
+  $("problem").textContent = st.problem || "";
+  const model = st.model;
+  if (model) {
+    const p = model.plan;
+    $("plan").textContent = (p ? (p.loaded_from ? `plan loaded from ${p.loaded_from} at update ${p.at}`
+                                  : `plan ${p.version}, swapped in at update ${p.at} (made from ${p.made_from} skills)`)
+                               : "no plan yet") + (model.planning ? "; a new plan is being made" : "")
+                              + (model.problem ? `; ${model.problem}` : "");
+    table("estimates", ["number", "unit", "prior", "estimate", "95 % interval", "n"],
+      (model.estimates || []).map((e) => [e.key, e.unit, fmt(e.prior, 3), fmt(e.value, 3),
+        e.ci95 ? `${fmt(e.ci95[0], 3)} .. ${fmt(e.ci95[1], 3)}` : "", e.count || 0]));
+  } else {
+    $("plan").textContent = `policy ${about.policy || "?"}: it learns its Q-tables, it has no model`;
+  }
+}
+
+async function command(btn) {
+  const body = btn.dataset.phase ? {phase: btn.dataset.phase} : {};
+  $("said").textContent = `${btn.textContent}…`;
+  try {
+    const r = await fetch(`/api/${btn.dataset.cmd}`, {method: "POST", credentials: "same-origin",
+      headers: {"Content-Type": "application/json", "X-CSRF-Token": csrf}, body: JSON.stringify(body)});
+    const reply = await r.json().catch(() => ({ok: false, error: `HTTP ${r.status}`}));
+    $("said").textContent = reply.ok ? `${btn.dataset.cmd}: done` : `${btn.dataset.cmd}: ${reply.error}`;
+  } catch (e) {
+    $("said").textContent = `${btn.dataset.cmd}: ${e}`;
+  }
+}
+
+function connect() {
+  const source = new EventSource("/api/stream");
+  source.onmessage = (ev) => {
+    const m = JSON.parse(ev.data);
+    if (m.about) {
+      about = m.about; trace = m.trace || [];
+      $("title").textContent = `Maggie — ${about.scenario}, ${about.policy}`;
+      $("footer").textContent = `signed in as ${m.role}` + (m.role === "viewer" ? " (watching only)" : "");
+    } else {
+      trace.push(...(m.trace || []));
+      const end = trace.length ? trace[trace.length - 1][0] : 0;
+      while (trace.length && trace[0][0] < end - 3600) trace.shift();
+    }
+    render(m.status);
+  };
+  source.onerror = () => { $("state").textContent = "connection lost: retrying"; $("state").className = "badge estop"; };
+}
+
+document.querySelectorAll("#controls button").forEach((b) => {
+  if (role !== "operator") b.disabled = true;
+  b.addEventListener("click", () => command(b));
+});
+connect();

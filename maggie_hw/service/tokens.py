@@ -1,0 +1,92 @@
+"""The dashboard's tokens: one for operators (watch and command), one for viewers (watch).
+
+Each is a file in the state directory, made once and kept over restarts, with the control
+socket's group and mode: whoever may command the robot through the socket may read the
+operator's token, nobody else. ``maggie console dashboard-url`` prints the page's address
+with one of them. A token file that is not a token (empty after a crash while it was made,
+edited by hand) is made anew, with a line on stderr: the old address stops working, which is
+what an operator who suspects a leaked token wants anyway (remove the file, restart).
+
+The CSRF token the page sends with every command is derived from the session's token
+(an HMAC), so it needs no state of its own and a page of one token cannot command with
+another's.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import hmac
+import os
+import re
+import secrets
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from maggie_hw.errors import StateAccessError
+from maggie_hw.storage import FULL
+
+OPERATOR, VIEWER = "operator", "viewer"
+FILES = {OPERATOR: "dashboard.token", VIEWER: "dashboard-viewer.token"}
+TOKEN = re.compile(r"[A-Za-z0-9_-]{32,128}")
+
+
+@dataclass(frozen=True)
+class Tokens:
+    operator: str
+    viewer: str
+
+    def role(self, token: str | None) -> str | None:
+        """OPERATOR, VIEWER, or None for no token or a wrong one (compared in constant time)."""
+        if not token:
+            return None
+        for role, known in ((OPERATOR, self.operator), (VIEWER, self.viewer)):
+            if hmac.compare_digest(token.encode(), known.encode()):
+                return role
+        return None
+
+    @staticmethod
+    def csrf(token: str) -> str:
+        return hmac.new(token.encode(), b"maggie-hw dashboard csrf", hashlib.sha256).hexdigest()
+
+
+def load_or_make(state_dir: Path, like: Path) -> Tokens:
+    """The tokens of ``state_dir``, made with ``like``'s group and mode (the control socket's)
+    where they are missing or not tokens."""
+    st = os.stat(like)
+    return Tokens(**{role: _token(state_dir / name, st.st_gid, st.st_mode & 0o660)
+                     for role, name in FILES.items()})
+
+
+def _token(path: Path, gid: int, mode: int) -> str:
+    try:
+        text = path.read_text(encoding="ascii", errors="replace").strip()
+    except FileNotFoundError:
+        text = None
+    except OSError as exc:
+        raise StateAccessError(f"{path}: cannot read the dashboard's token: {exc.strerror}") from None
+    if text is not None and TOKEN.fullmatch(text):
+        return text
+    if text is not None:
+        print(f"maggied: {path}: not a token; a new one is made (the old address no longer works)",
+              file=sys.stderr, flush=True)
+    token = secrets.token_urlsafe(32)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, mode)
+        try:
+            os.fchmod(fd, mode)                       # whatever the umask
+            with contextlib.suppress(PermissionError):
+                os.fchown(fd, -1, gid)                # a group the service is not in stays its own
+            os.write(fd, (token + "\n").encode())
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise StateAccessError(f"{path}: cannot write the dashboard's token: {exc.strerror}",
+                               disk_full=exc.errno in FULL) from None
+    return token

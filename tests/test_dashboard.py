@@ -1,0 +1,271 @@
+"""The dashboard's doors, over real HTTP against a dispatcher that records what reaches it:
+tokens and roles, the cookie, CSRF and origin, sizes, the number of viewers, the stream."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import os
+import threading
+
+import pytest
+
+from maggie_hw.errors import ConfigFileError
+from maggie_hw.service.config import Address, load_config, parse_address
+from maggie_hw.service.dashboard import (
+    COOKIE,
+    CSRF_HEADER,
+    MAX_BODY,
+    TRACE_POINTS,
+    TRACE_SPAN_S,
+    Dashboard,
+    WellbeingTrace,
+)
+from maggie_hw.service.tokens import FILES, OPERATOR, VIEWER, Tokens, load_or_make
+
+from service_helpers import wait_until
+
+OP, VW = "o" * 43, "v" * 43
+
+
+class Robot:
+    """The control socket's dispatcher, as far as the dashboard can tell."""
+
+    def __init__(self) -> None:
+        self.lines: list[dict] = []
+        self.robot_s = 100.0
+        self.lock = threading.Lock()
+
+    def dispatch(self, line: bytes) -> dict:
+        req = json.loads(line)
+        with self.lock:
+            if req["cmd"] == "status":
+                return {"ok": True, "status": {"state": "running", "robot_s": self.robot_s,
+                                               "wellbeing": 15.0, "secure": 12.0, "estop": False}}
+            self.lines.append(req)
+        if req["cmd"] == "phase" and req.get("phase") not in ("explore", "exploit"):
+            return {"ok": False, "error": f'"phase" must be "explore" or "exploit", got {req.get("phase")!r}'}
+        return {"ok": True, req["cmd"]: True}
+
+    def commands(self) -> list[dict]:
+        with self.lock:
+            return list(self.lines)
+
+
+@pytest.fixture
+def served():
+    robot = Robot()
+    dash = Dashboard(Address("127.0.0.1", 0), Tokens(OP, VW), robot.dispatch,
+                     {"scenario": "lab", "policy": "oql"}, max_viewers=2)
+    dash.start_serving()
+    try:
+        yield dash, robot
+    finally:
+        dash.stop_serving()
+
+
+def call(dash, method, path, headers=None, body=None):
+    host, port = dash.url.removeprefix("http://").rstrip("/").rsplit(":", 1)
+    conn = http.client.HTTPConnection(host, int(port), timeout=30)
+    try:
+        conn.request(method, path, body=body, headers=headers or {})
+        r = conn.getresponse()
+        return r.status, dict(r.getheaders()), r.read().decode()
+    finally:
+        conn.close()
+
+
+def as_(token):
+    return {"Cookie": f"{COOKIE}={token}"}
+
+
+def post(dash, cmd, token=OP, csrf=None, body=b"{}", **headers):
+    h = {**as_(token), "Content-Type": "application/json", **headers}
+    if csrf is not False:
+        h[CSRF_HEADER] = Tokens.csrf(token) if csrf is None else csrf
+    return call(dash, "POST", f"/api/{cmd}", h, body)
+
+
+def test_without_the_token_nothing_is_served_and_nothing_commanded(served):
+    dash, robot = served
+    for path in ("/", "/api/stream", "/api/status", "/static/dashboard.js", "/?token=" + "x" * 43):
+        status, _, text = call(dash, "GET", path)
+        assert status == 401 and "maggie console dashboard-url" in text, (path, status)
+    assert post(dash, "estop", token="x" * 43)[0] == 401
+    assert call(dash, "GET", "/", {"Authorization": "Bearer " + "x" * 43})[0] == 401
+    assert robot.commands() == [] and dash.refused == 7
+
+
+def test_the_token_in_the_address_becomes_a_cookie_scripts_cannot_read(served):
+    dash, _ = served
+    status, headers, _ = call(dash, "GET", f"/?token={OP}")
+    assert status == 303 and headers["Location"] == "/"
+    cookie = headers["Set-Cookie"]
+    assert cookie.startswith(f"{COOKIE}={OP};") and "HttpOnly" in cookie and "SameSite=Strict" in cookie
+    status, headers, page = call(dash, "GET", "/", as_(OP))
+    assert status == 200 and f'content="{Tokens.csrf(OP)}"' in page and 'content="operator"' in page
+    assert "frame-ancestors 'none'" in headers["Content-Security-Policy"]
+    status, _, page = call(dash, "GET", "/", as_(VW))           # a viewer's page has no CSRF token
+    assert status == 200 and '<meta name="csrf" content="">' in page and 'content="viewer"' in page
+    assert call(dash, "GET", "/static/dashboard.js", as_(VW))[0] == 200
+    assert call(dash, "GET", "/static/../tokens.py", as_(OP))[0] == 404
+
+
+def test_a_command_needs_the_operator_the_csrf_token_and_this_origin(served):
+    dash, robot = served
+    assert post(dash, "estop", token=VW)[0] == 403                        # a viewer watches
+    assert post(dash, "estop", csrf=False)[0] == 403                       # no CSRF token
+    assert post(dash, "estop", csrf=Tokens.csrf(VW))[0] == 403             # another session's
+    assert post(dash, "estop", Origin="http://evil.example")[0] == 403
+    assert post(dash, "estop", **{"Sec-Fetch-Site": "cross-site"})[0] == 403
+    assert post(dash, "load", body=b'{"path": "/etc/shadow"}')[0] == 404   # the console's only
+    assert robot.commands() == []
+    status, headers, text = post(dash, "estop", Origin=dash.url.rstrip("/"))
+    assert status == 200 and json.loads(text) == {"ok": True, "estop": True}
+    assert "Access-Control-Allow-Origin" not in headers
+    # the body's own "cmd" never replaces the address's
+    assert post(dash, "phase", body=b'{"phase": "exploit", "cmd": "load"}')[0] == 200
+    status, _, text = post(dash, "phase", body=b'{"phase": "sideways"}')
+    assert status == 400 and "explore" in json.loads(text)["error"]
+    assert post(dash, "pause", body=b"[1, 2]")[0] == 400
+    assert post(dash, "pause", body=b"{nope")[0] == 400
+    assert robot.commands() == [{"cmd": "estop"}, {"phase": "exploit", "cmd": "phase"},
+                                {"phase": "sideways", "cmd": "phase"}]
+
+
+def test_a_body_over_the_limit_is_refused_unread(served):
+    dash, robot = served
+    status, _, _ = post(dash, "pause", body=b'{"x": "' + b"a" * MAX_BODY + b'"}')
+    assert status == 413 and robot.commands() == []
+
+
+def read_event(response) -> dict:
+    while True:
+        line = response.fp.readline()
+        assert line, "the stream ended"
+        if line.startswith(b"data: "):
+            return json.loads(line[6:])
+
+
+def open_stream(dash, token=OP):
+    host, port = dash.url.removeprefix("http://").rstrip("/").rsplit(":", 1)
+    conn = http.client.HTTPConnection(host, int(port), timeout=30)
+    conn.request("GET", "/api/stream", headers=as_(token))
+    return conn, conn.getresponse()
+
+
+def test_the_stream_pushes_the_status_and_the_wb_trace(served):
+    dash, robot = served
+    conn, r = open_stream(dash, VW)
+    try:
+        assert r.status == 200 and r.getheader("Content-Type") == "text/event-stream"
+        first = read_event(r)
+        assert first["role"] == VIEWER and first["about"] == {"scenario": "lab", "policy": "oql"}
+        with robot.lock:
+            robot.robot_s = 200.0
+        seen = read_event(r)
+        while seen["status"]["robot_s"] != 200.0:
+            seen = read_event(r)
+        assert seen["trace"] == [[200.0, 15.0]]
+    finally:
+        conn.close()
+
+
+def test_viewers_are_bounded_and_a_slot_comes_back_when_one_leaves(served):
+    dash, _ = served
+    first = open_stream(dash)
+    second = open_stream(dash, VW)
+    try:
+        for _, r in (first, second):
+            assert r.status == 200 and read_event(r)["about"]
+        status, _, text = call(dash, "GET", "/api/stream", as_(OP))
+        assert status == 503 and "2 viewers" in text
+        first[0].close()
+        assert wait_until(lambda: dash.viewers == 1, timeout=30)
+        third = open_stream(dash)
+        assert third[1].status == 200
+        third[0].close()
+    finally:
+        first[0].close()
+        second[0].close()
+
+
+def test_the_trace_keeps_the_last_hour_at_a_bounded_resolution():
+    trace = WellbeingTrace()
+    step = TRACE_SPAN_S / TRACE_POINTS                   # 5 robot seconds
+    assert trace.add(0.0, 10.0) and not trace.add(step / 2, 11.0) and trace.add(step, 12.0)
+    for i in range(2, 2 * TRACE_POINTS):
+        trace.add(i * step, 13.0)
+    t_last = (2 * TRACE_POINTS - 1) * step
+    assert trace.points[-1][0] == t_last and trace.points[0][0] >= t_last - TRACE_SPAN_S
+    assert len(trace.points) == TRACE_POINTS + 1
+    assert trace.add(1.0, 9.0) and list(trace.points) == [(1.0, 9.0)]   # a state begun afresh
+
+
+def test_tokens_take_the_sockets_group_and_mode_are_kept_and_a_bad_one_is_remade(tmp_path, capsys):
+    sock = tmp_path / "ctl.sock"
+    sock.write_text("")
+    os.chmod(sock, 0o660)
+    old = os.umask(0o077)
+    try:
+        tokens = load_or_make(tmp_path, sock)
+    finally:
+        os.umask(old)
+    for name in FILES.values():
+        st = os.stat(tmp_path / name)
+        assert st.st_mode & 0o777 == 0o660 and st.st_gid == os.stat(sock).st_gid
+    assert tokens.operator != tokens.viewer and len(tokens.operator) >= 43
+    assert load_or_make(tmp_path, sock) == tokens                     # kept over restarts
+    (tmp_path / FILES[OPERATOR]).write_text("")                       # cut short by a crash
+    again = load_or_make(tmp_path, sock)
+    assert again.viewer == tokens.viewer and again.operator not in ("", tokens.operator)
+    assert "not a token; a new one is made" in capsys.readouterr().err
+    assert again.role(again.operator) == OPERATOR and again.role(again.viewer) == VIEWER
+    assert again.role(tokens.operator) is None and again.role("") is None
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("127.0.0.1:8321", Address("127.0.0.1", 8321)),
+    ("0.0.0.0:80", Address("0.0.0.0", 80)),
+    ("[::1]:9000", Address("::1", 9000)),
+    ("localhost:0", Address("localhost", 0)),
+])
+def test_addresses(tmp_path, text, expected):
+    assert parse_address(text, tmp_path) == expected
+
+
+@pytest.mark.parametrize("text", ["8321", "127.0.0.1", "127.0.0.1:http", "127.0.0.1:70000", ":80", "unix:"])
+def test_a_bad_address_is_one_line_with_its_file_and_line(tmp_path, text):
+    config = tmp_path / "maggied.toml"
+    config.write_text(f'[maggied]\nhardware = "sim"\n\n[maggied.dashboard]\naddress = "{text}"\n')
+    with pytest.raises(ConfigFileError) as err:
+        load_config(config)
+    said = str(err.value)
+    assert said.startswith(f"{config}:5") and ("host:port" in said or "unix:PATH" in said), said
+
+
+def test_the_dashboard_is_off_unless_its_table_is_there(tmp_path):
+    config = tmp_path / "maggied.toml"
+    config.write_text('[maggied]\nhardware = "sim"\n')
+    assert load_config(config).dashboard is None
+    config.write_text('[maggied]\nhardware = "sim"\n[maggied.dashboard]\n')
+    on = load_config(config)
+    assert on.dashboard == Address("127.0.0.1", 8321) and on.max_viewers == 32
+    config.write_text('[maggied]\nhardware = "sim"\n[maggied.dashboard]\nadress = "x:1"\n')
+    with pytest.raises(ConfigFileError, match="adress"):
+        load_config(config)
+    config.write_text('[maggied]\nhardware = "sim"\n[maggied.dashboard]\naddress = "unix:dash.sock"\n')
+    assert load_config(config).dashboard == Address(unix=tmp_path / "dash.sock")
+
+
+def test_a_dashboard_that_cannot_listen_says_where_and_why():
+    from maggie_hw.errors import MaggieError
+    first = Dashboard(Address("127.0.0.1", 0), Tokens(OP, VW), Robot().dispatch, {})
+    first.start_serving()
+    try:
+        port = int(first.url.rstrip("/").rsplit(":", 1)[1])
+        second = Dashboard(Address("127.0.0.1", port), Tokens(OP, VW), Robot().dispatch, {})
+        with pytest.raises(MaggieError, match=f"dashboard at 127.0.0.1:{port}: cannot listen there"):
+            second.start_serving()
+    finally:
+        first.stop_serving()
