@@ -269,3 +269,69 @@ def test_a_dashboard_that_cannot_listen_says_where_and_why():
             second.start_serving()
     finally:
         first.stop_serving()
+
+
+def test_on_a_unix_socket_for_a_proxy_it_asks_the_same_token(tmp_path):
+    import socket as so
+    robot = Robot()
+    path = tmp_path / "dash.sock"
+    path_stale = so.socket(so.AF_UNIX, so.SOCK_STREAM)
+    path_stale.bind(str(path))                          # a stale socket of a previous life
+    path_stale.close()
+    dash = Dashboard(Address(unix=path), Tokens(OP, VW), robot.dispatch, {})
+    dash.start_serving()
+    try:
+        assert dash.url == f"unix:{path}" and os.stat(path).st_mode & 0o777 == 0o660
+
+        def get(headers: str) -> bytes:
+            with so.socket(so.AF_UNIX, so.SOCK_STREAM) as s:
+                s.settimeout(30)
+                s.connect(str(path))
+                s.sendall(f"GET /api/status HTTP/1.1\r\nHost: robot\r\n{headers}"
+                          "Connection: close\r\n\r\n".encode())
+                out = b""
+                while chunk := s.recv(65536):
+                    out += chunk
+                return out
+        assert get("").startswith(b"HTTP/1.1 401")
+        reply = get(f"Authorization: Bearer {VW}\r\n")
+        assert reply.startswith(b"HTTP/1.1 200") and b'"state": "running"' in reply
+    finally:
+        dash.stop_serving()
+
+
+def test_the_console_prints_the_address_with_a_token_and_says_when_it_is_off(tmp_path):
+    import subprocess
+    import sys
+    from urllib.request import Request, urlopen
+
+    from service_helpers import Daemon, write_config
+
+    def console(*args):
+        return subprocess.run([sys.executable, "-m", "maggie_hw.cli", "console", "--socket",
+                               str(tmp_path / "ctl.sock"), *args], capture_output=True, text=True, timeout=60)
+
+    config = write_config(tmp_path, time_scale="100")
+    plain = config.read_text()
+    for dashboard in (False, True):
+        config.write_text(plain + ('[maggied.dashboard]\naddress = "127.0.0.1:0"\n' if dashboard else ""))
+        d = Daemon(config)
+        try:
+            d.wait_for("maggied: ready")
+            r = console("dashboard-url")
+            if not dashboard:
+                assert r.returncode == 2 and "the dashboard is off" in r.stderr
+                continue
+            assert r.returncode == 0, r.stderr
+            operator = r.stdout.strip()
+            viewer = console("dashboard-url", "viewer").stdout.strip()
+            tokens = load_or_make(tmp_path / "state", tmp_path / "ctl.sock")
+            assert operator.endswith(f"?token={tokens.operator}")
+            assert viewer.endswith(f"?token={tokens.viewer}")
+            assert console("dashboard-url", "admin").returncode == 2
+            base = operator.split("?")[0]
+            with urlopen(Request(base + "api/status", headers={"Authorization": f"Bearer {tokens.viewer}"}),
+                         timeout=30) as reply:
+                assert json.loads(reply.read())["status"]["state"] in ("running", "waiting for boards")
+        finally:
+            assert d.terminate() == 0

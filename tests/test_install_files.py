@@ -138,3 +138,18 @@ def test_example_configuration_loads():
     cfg = load_config(ROOT / "systemd" / "maggied.toml")
     assert cfg.hardware == "can" and cfg.bus["channel"] == "/dev/maggie-can"
     assert cfg.bus["interface"] == "slcan"
+
+
+def test_the_example_dashboard_is_the_socket_the_nginx_site_fronts(tmp_path):
+    """Uncommented, the example's dashboard listens where the shipped nginx site looks."""
+    text = (ROOT / "systemd" / "maggied.toml").read_text()
+    on = text.replace("# [maggied.dashboard]", "[maggied.dashboard]").replace(
+        '# address = "unix:', 'address = "unix:')
+    assert on != text
+    (tmp_path / "maggied.toml").write_text(on)
+    cfg = load_config(tmp_path / "maggied.toml")
+    assert cfg.dashboard is not None and cfg.dashboard.unix == Path("/run/maggie/dashboard.sock")
+    site = (ROOT / "systemd" / "maggie-dashboard.nginx").read_text()
+    assert "server unix:/run/maggie/dashboard.sock;" in site and "proxy_buffering off;" in site
+    assert "proxy_set_header X-Forwarded-Proto $scheme;" in site
+    assert load_config(ROOT / "systemd" / "maggied.toml").dashboard is None     # off as shipped

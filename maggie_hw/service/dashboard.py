@@ -16,7 +16,9 @@ console's line does, and the status it shows is the one ``maggie console status`
 What it refuses: no token or a wrong one (401), a viewer's command (403), a command without
 the CSRF token or from another origin (403), a body over ``MAX_BODY`` bytes (413), more than
 ``MAX_VIEWERS`` live streams (503). It never sends CORS headers: a page of another origin
-cannot read a reply. ``load`` is the console's only (it names a file on the robot PC).
+cannot read a reply. Behind a reverse proxy (a Unix socket), the proxy passes the browser's
+Host and its scheme (X-Forwarded-Proto), which the origin check compares with.
+``load`` is the console's only (it names a file on the robot PC).
 One sampler pushes to every stream, so a viewer costs a queue, not a status of its own.
 """
 
@@ -194,6 +196,13 @@ class Dashboard:
             response.headers.setdefault(k, v)
         return response
 
+    def _scheme(self, request: web.Request) -> str:
+        """http or https as the browser sees it: behind the proxy that fronts a Unix socket,
+        the scheme it was reached by (X-Forwarded-Proto: TLS ends at the proxy)."""
+        if self.address.unix is not None:
+            return request.headers.get("X-Forwarded-Proto", request.scheme)
+        return request.scheme
+
     def _token(self, request: web.Request) -> str | None:
         auth = request.headers.get("Authorization", "")
         if auth.startswith("Bearer "):
@@ -220,7 +229,7 @@ class Dashboard:
             # the token leaves the address bar (and the history) for a cookie scripts cannot read
             response = web.HTTPSeeOther("/")
             response.set_cookie(COOKIE, given, httponly=True, samesite="Strict", path="/",
-                                secure=request.secure)
+                                secure=self._scheme(request) == "https")
             raise response
         role, token = self._role(request)
         page = resources.files("maggie_hw.service").joinpath("static/dashboard.html").read_text()
@@ -273,7 +282,7 @@ class Dashboard:
         if role != OPERATOR:
             raise web.HTTPForbidden(text="a viewer's token watches; the operator's commands\n")
         origin = request.headers.get("Origin")
-        if origin is not None and origin != f"{request.scheme}://{request.host}":
+        if origin is not None and origin != f"{self._scheme(request)}://{request.host}":
             raise web.HTTPForbidden(text=f"a command from another origin ({origin}) is refused\n")
         if request.headers.get("Sec-Fetch-Site", "same-origin") not in ("same-origin", "none"):
             raise web.HTTPForbidden(text="a command from another site is refused\n")

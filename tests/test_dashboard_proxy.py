@@ -1,0 +1,136 @@
+"""The dashboard on a Unix socket behind the shipped nginx site (systemd/maggie-dashboard.nginx),
+as on the robot PC, where the service itself keeps no IP: the page, the live stream as it
+is pushed (the service's ``X-Accel-Buffering: no`` and the site's ``proxy_buffering off``
+keep nginx from holding it back), and commands checked against the browser's own origin.
+
+``.ci/run`` installs nginx (Debian's nginx-light); elsewhere the test is skipped when it is
+not installed."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import os
+import shutil
+import socket
+import subprocess
+import threading
+from pathlib import Path
+
+import pytest
+
+from maggie_hw.service.config import Address
+from maggie_hw.service.dashboard import COOKIE, CSRF_HEADER, Dashboard
+from maggie_hw.service.tokens import Tokens
+
+from service_helpers import wait_until
+
+SITE = Path(__file__).parent.parent / "systemd" / "maggie-dashboard.nginx"
+NGINX = shutil.which("nginx") or "/usr/sbin/nginx"
+OP = "p" * 43
+
+if not os.path.exists(NGINX):
+    if os.environ.get("CI"):
+        pytest.fail(f"{NGINX}: no nginx; .ci/run installs it (apt-get install nginx-light)", pytrace=False)
+    pytest.skip("no nginx here (apt-get install nginx-light)", allow_module_level=True)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def proxied(tmp_path):
+    sock = tmp_path / "dashboard.sock"
+    state = {"robot_s": 10.0}
+    lock = threading.Lock()
+    commands = []
+
+    def dispatch(line: bytes) -> dict:
+        req = json.loads(line)
+        with lock:
+            if req["cmd"] == "status":
+                return {"ok": True, "status": {"state": "running", "robot_s": state["robot_s"],
+                                               "wellbeing": 14.0}}
+            commands.append(req)
+        return {"ok": True, req["cmd"]: True}
+
+    dash = Dashboard(Address(unix=sock), Tokens(OP, "w" * 43), dispatch, {"scenario": "lab"})
+    dash.start_serving()
+    port = free_port()
+    site = SITE.read_text().replace("unix:/run/maggie/dashboard.sock", f"unix:{sock}") \
+        .replace("listen 8321;", f"listen 127.0.0.1:{port};")
+    assert f"unix:{sock}" in site and f"127.0.0.1:{port}" in site
+    temp = "".join(f"{kind}_temp_path {tmp_path}/{kind};\n" for kind in
+                   ("client_body", "proxy", "fastcgi", "uwsgi", "scgi"))
+    (tmp_path / "nginx.conf").write_text(
+        f"daemon off; user root; worker_processes 1; pid {tmp_path}/nginx.pid;\n"
+        f"error_log {tmp_path}/error.log;\nevents {{}}\n"
+        f"http {{\naccess_log off;\n{temp}{site}\n}}\n")
+    nginx = subprocess.Popen([NGINX, "-c", str(tmp_path / "nginx.conf"), "-p", str(tmp_path)],
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        def up() -> bool:
+            try:
+                return get(port, "/")[0] == 401
+            except OSError:
+                assert nginx.poll() is None, nginx.stderr.read()
+                return False
+        assert wait_until(up, timeout=60)
+        yield port, state, lock, commands
+    finally:
+        nginx.terminate()
+        nginx.wait(timeout=30)
+        dash.stop_serving()
+
+
+def get(port, path, headers=None, method="GET", body=None):
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
+    try:
+        conn.request(method, path, body=body, headers=headers or {})
+        r = conn.getresponse()
+        return r.status, dict(r.getheaders()), r.read().decode()
+    finally:
+        conn.close()
+
+
+def test_the_dashboard_behind_the_shipped_nginx_site(proxied):
+    port, state, lock, commands = proxied
+    status, headers, _ = get(port, f"/?token={OP}")
+    assert status == 303 and headers["Set-Cookie"].startswith(f"{COOKIE}={OP};")
+    cookie = {"Cookie": f"{COOKIE}={OP}"}
+    status, _, page = get(port, "/", cookie)
+    assert status == 200 and Tokens.csrf(OP) in page
+
+    # the stream comes through as it is pushed
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
+    try:
+        conn.request("GET", "/api/stream", headers=cookie)
+        r = conn.getresponse()
+        assert r.status == 200
+
+        def event() -> dict:
+            while not (line := r.fp.readline()).startswith(b"data: "):
+                assert line, "the stream ended"
+            return json.loads(line[6:])
+        assert event()["about"] == {"scenario": "lab"}
+        with lock:
+            state["robot_s"] = 20.0
+        while (e := event())["status"]["robot_s"] != 20.0:
+            pass
+        assert e["trace"] == [[20.0, 14.0]]
+    finally:
+        conn.close()
+
+    # the origin check sees the browser's host and scheme through the proxy
+    here = f"http://127.0.0.1:{port}"
+    command = {**cookie, CSRF_HEADER: Tokens.csrf(OP), "Content-Type": "application/json"}
+    assert get(port, "/api/estop", {**command, "Origin": "http://evil.example"}, "POST", "{}")[0] == 403
+    assert get(port, "/api/estop", {**command, "Origin": f"https://127.0.0.1:{port}"}, "POST", "{}")[0] == 403
+    status, _, text = get(port, "/api/estop", {**command, "Origin": here}, "POST", "{}")
+    assert status == 200 and json.loads(text)["ok"] and commands == [{"cmd": "estop"}]
+    # the proxy's own body limit, and the service's behind it
+    assert get(port, "/api/pause", {**command, "Origin": here}, "POST", "{" + " " * 8000 + "}")[0] == 413
+    assert commands == [{"cmd": "estop"}]
