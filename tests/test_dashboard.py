@@ -301,6 +301,7 @@ def test_on_a_unix_socket_for_a_proxy_it_asks_the_same_token(tmp_path):
 
 
 def test_the_console_prints_the_address_with_a_token_and_says_when_it_is_off(tmp_path):
+    import socket
     import subprocess
     import sys
     from urllib.request import Request, urlopen
@@ -313,14 +314,22 @@ def test_the_console_prints_the_address_with_a_token_and_says_when_it_is_off(tmp
 
     config = write_config(tmp_path, time_scale="100")
     plain = config.read_text()
-    for dashboard in (False, True):
-        config.write_text(plain + ('[maggied.dashboard]\naddress = "127.0.0.1:0"\n' if dashboard else ""))
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    port = taken.getsockname()[1]
+    for dashboard in ("off", f"127.0.0.1:{port}", "127.0.0.1:0"):
+        table = f'[maggied.dashboard]\naddress = "{dashboard}"\n' if dashboard != "off" else ""
+        config.write_text(plain + table)
         d = Daemon(config)
         try:
-            d.wait_for("maggied: ready")
+            d.wait_for("maggied: ready")                # the robot runs, whatever the page can do
             r = console("dashboard-url")
-            if not dashboard:
+            if dashboard == "off":
                 assert r.returncode == 2 and "the dashboard is off" in r.stderr
+                continue
+            if dashboard.endswith(f":{port}"):
+                assert r.returncode == 2 and f"127.0.0.1:{port}: cannot listen there" in r.stderr
                 continue
             assert r.returncode == 0, r.stderr
             operator = r.stdout.strip()
@@ -335,3 +344,4 @@ def test_the_console_prints_the_address_with_a_token_and_says_when_it_is_off(tmp
                 assert json.loads(reply.read())["status"]["state"] in ("running", "waiting for boards")
         finally:
             assert d.terminate() == 0
+    taken.close()

@@ -111,6 +111,7 @@ class Service:
         self.env: RobotEnv | None = None
         self.link: BusLink | None = None
         self.dashboard: Dashboard | None = None
+        self._dashboard_error = ""      # why the dashboard configured is not served
         self._holding = False          # the loop is holding, no skill runs
         self._hold = ""                # why, when it is not the operator's pause or e-stop
         # state writes that failed and wait to be tried again: the rows first, then the update
@@ -255,7 +256,8 @@ class Service:
                 stack.callback(estop.stop_serving)
                 if self.cfg.dashboard is not None:
                     self.dashboard = self._serve_dashboard(control)
-                    stack.callback(self.dashboard.stop_serving)
+                    if self.dashboard is not None:
+                        stack.callback(self.dashboard.stop_serving)
                 if self.planner is not None:
                     stack.callback(self.planner.close)
                 env = self.env = self._open_robot(stack)
@@ -282,8 +284,10 @@ class Service:
         print(f"maggied: stopped at update {store.progress.updates}", flush=True)
         return 0
 
-    def _serve_dashboard(self, control: ControlServer) -> Dashboard:
-        """The operator's page, a second door to the control socket's dispatcher."""
+    def _serve_dashboard(self, control: ControlServer) -> Dashboard | None:
+        """The operator's page, a second door to the control socket's dispatcher — or None,
+        with a warning, where it cannot be served: the robot does not need a browser to run
+        (and a port another program holds is no reason for systemd to give up on it)."""
         from maggie_hw.service.dashboard import Dashboard  # aiohttp, only when it is on
         from maggie_hw.service.tokens import load_or_make
 
@@ -291,9 +295,14 @@ class Service:
         s = self.scenario
         about = {"scenario": s.name, "policy": self.agent.policy.name, "secure": s.secure,
                  "ideal": s.wellbeing_ideal, "saturation": {d.name: d.saturation for d in s.drives}}
-        dashboard = Dashboard(self.cfg.dashboard, load_or_make(self.cfg.state_dir, self.cfg.socket),
-                              control.dispatch, about, self.cfg.max_viewers)
-        dashboard.start_serving()
+        try:
+            dashboard = Dashboard(self.cfg.dashboard, load_or_make(self.cfg.state_dir, self.cfg.socket),
+                                  control.dispatch, about, self.cfg.max_viewers)
+            dashboard.start_serving()
+        except MaggieError as exc:
+            self._dashboard_error = str(exc)
+            print(f"maggied: warning: {exc}; running without the dashboard", file=sys.stderr, flush=True)
+            return None
         print(f"maggied: dashboard at {dashboard.url} (`maggie console dashboard-url` gives its "
               "address with the operator's token)", flush=True)
         return dashboard
@@ -590,8 +599,8 @@ class Service:
             return {"qtable": qtable_dump(self.agent)}
         if cmd == "dashboard":
             if self.dashboard is None:
-                raise ConfigError("the dashboard is off: a [maggied.dashboard] table in the "
-                                  "configuration turns it on")
+                raise ConfigError(self._dashboard_error or "the dashboard is off: a [maggied.dashboard] "
+                                  "table in the configuration turns it on")
             tokens = self.dashboard.tokens
             return {"dashboard": {"url": self.dashboard.url, "operator": tokens.operator,
                                   "viewer": tokens.viewer}}

@@ -50,6 +50,7 @@ MAX_VIEWERS = 32
 PUSH_EVERY_S = 0.25          # the sampler's period, wall seconds
 TRACE_SPAN_S = 3600.0        # Wb over the last robot hour
 TRACE_POINTS = 720           # at most this many points in it (one per 5 robot seconds)
+KEEPALIVE_S = 15.0           # a comment line when nothing changed for this long
 QUEUED = 8                   # messages a slow viewer may fall behind before it loses the oldest
 HEADERS = {
     "Content-Security-Policy": "default-src 'self'; img-src 'self' data:; frame-ancestors 'none'; "
@@ -265,9 +266,15 @@ class Dashboard:
             first = {"role": role, "about": self.about, "trace": list(self.trace.points),
                      "status": json.loads(self._last)["status"] if self._last else None}
             await response.write(_event(strict_dumps(first)))
-            while (message := await q.get()) is not None:
+            while True:
+                try:
+                    message = await asyncio.wait_for(q.get(), KEEPALIVE_S)
+                except TimeoutError:
+                    await response.write(b": nothing new\n\n")   # a comment: proxies keep the line
+                    continue
+                if message is None:
+                    return response
                 await response.write(_event(message))
-            return response
         except (ConnectionResetError, asyncio.CancelledError):
             raise
         finally:
