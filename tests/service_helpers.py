@@ -88,6 +88,18 @@ def durable_indices(lines: list[str]) -> list[int]:
     return [int(x.split()[1]) for x in lines if x.startswith("durable ")]
 
 
+def http_call(host: str, port: int, method: str, path: str, headers=None, body=None):
+    """One HTTP request on a connection of its own: (status, headers, body text)."""
+    import http.client
+    conn = http.client.HTTPConnection(host, port, timeout=30)
+    try:
+        conn.request(method, path, body=body, headers=headers or {})
+        r = conn.getresponse()
+        return r.status, dict(r.getheaders()), r.read().decode()
+    finally:
+        conn.close()
+
+
 def wait_until(predicate, timeout=60.0):
     """Poll ``predicate`` until it holds; the timeout is a ceiling for a stuck service, far
     above what any machine needs, never a window the test depends on."""

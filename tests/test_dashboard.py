@@ -23,7 +23,7 @@ from maggie_hw.service.dashboard import (
 )
 from maggie_hw.service.tokens import FILES, OPERATOR, VIEWER, Tokens, load_or_make
 
-from service_helpers import wait_until
+from service_helpers import http_call, wait_until
 
 OP, VW = "o" * 43, "v" * 43
 
@@ -66,13 +66,7 @@ def served():
 
 def call(dash, method, path, headers=None, body=None):
     host, port = dash.url.removeprefix("http://").rstrip("/").rsplit(":", 1)
-    conn = http.client.HTTPConnection(host, int(port), timeout=30)
-    try:
-        conn.request(method, path, body=body, headers=headers or {})
-        r = conn.getresponse()
-        return r.status, dict(r.getheaders()), r.read().decode()
-    finally:
-        conn.close()
+    return http_call(host, int(port), method, path, headers, body)
 
 
 def as_(token):

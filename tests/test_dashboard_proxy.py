@@ -23,7 +23,7 @@ from maggie_hw.service.config import Address
 from maggie_hw.service.dashboard import COOKIE, CSRF_HEADER, Dashboard
 from maggie_hw.service.tokens import Tokens
 
-from service_helpers import wait_until
+from service_helpers import http_call, wait_until
 
 SITE = Path(__file__).parent.parent / "systemd" / "maggie-dashboard.nginx"
 NGINX = shutil.which("nginx") or "/usr/sbin/nginx"
@@ -87,13 +87,7 @@ def proxied(tmp_path):
 
 
 def get(port, path, headers=None, method="GET", body=None):
-    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
-    try:
-        conn.request(method, path, body=body, headers=headers or {})
-        r = conn.getresponse()
-        return r.status, dict(r.getheaders()), r.read().decode()
-    finally:
-        conn.close()
+    return http_call("127.0.0.1", port, method, path, headers, body)
 
 
 def test_the_dashboard_behind_the_shipped_nginx_site(proxied):
