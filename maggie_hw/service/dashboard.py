@@ -228,10 +228,10 @@ class Dashboard:
                 raise web.HTTPUnauthorized(text="this token is not the dashboard's: `maggie console "
                                                 "dashboard-url` prints the address with the right one\n")
             # the token leaves the address bar (and the history) for a cookie scripts cannot read
-            response = web.HTTPSeeOther("/")
+            response = web.Response(status=303, headers={"Location": "/"})
             response.set_cookie(COOKIE, given, httponly=True, samesite="Strict", path="/",
                                 secure=self._scheme(request) == "https")
-            raise response
+            return response
         role, token = self._role(request)
         page = resources.files("maggie_hw.service").joinpath("static/dashboard.html").read_text()
         page = page.replace("{{csrf}}", self.tokens.csrf(token) if role == OPERATOR else "")
