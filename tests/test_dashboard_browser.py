@@ -32,6 +32,8 @@ if not os.path.exists(CHROMIUM):
                     pytrace=False)
     pytest.skip("no Chromium here (apt-get install chromium)", allow_module_level=True)
 playwright = pytest.importorskip("playwright.sync_api")
+# ceilings for a machine kept busy, never windows the test depends on
+playwright.expect.set_options(timeout=60_000)
 
 
 def robot_state(sock) -> dict:
@@ -61,7 +63,7 @@ def test_the_page_shows_the_robot_and_its_e_stop_stops_it(tmp_path):
                 page.goto(f"{url}?token={dash['operator']}")
                 assert page.url == url                    # the token left the address bar
                 state = page.locator("#state")
-                playwright.expect(state).to_have_text("running", timeout=60_000)
+                playwright.expect(state).to_have_text("running")
                 drives = page.locator("#drives")
                 first = drives.inner_text()
                 page.wait_for_function("t => document.querySelector('#drives').innerText !== t", arg=first)
