@@ -164,7 +164,10 @@ def test_a_sweep_killed_alone_leaves_no_worker_behind(tmp_path):
     assert wait_until(lambda: not any(running(w) for w in workers), timeout=30.0)
 
 
+@pytest.mark.slow
 def test_the_ray_backend_gives_the_local_rows(tmp_path):
+    """Ray started in the sweep's own process (--ray local); the cluster by address, in
+    ``make test``, is the README's steps below, whose rows are checked the same way."""
     pytest.importorskip("ray")
     from maggie_hw.sweep.backends import RayBackend
 
@@ -420,3 +423,6 @@ def test_the_readmes_cluster_steps_work_as_written(tmp_path):
     finally:
         subprocess.run([ray, "stop", "--force"], capture_output=True, timeout=120, env=env)
     assert any(re.search(r"16 runs in", d.stderr) for d in done)
+    # the cluster's rows are the local ones
+    local = grid_rows(spec, tmp_path / "local.csv", LocalBackend(2))
+    assert without_wall(read_table(spec.with_suffix(".results.csv")).rows) == without_wall(local)
