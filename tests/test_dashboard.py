@@ -290,6 +290,10 @@ def test_on_a_unix_socket_for_a_proxy_it_asks_the_same_token(tmp_path):
         assert get("").startswith(b"HTTP/1.1 401")
         reply = get(f"Authorization: Bearer {VW}\r\n")
         assert reply.startswith(b"HTTP/1.1 200") and b'"state": "running"' in reply
+        from maggie_hw.errors import MaggieError
+        with pytest.raises(MaggieError, match="another service answers on this socket"):
+            Dashboard(Address(unix=path), Tokens(OP, VW), robot.dispatch, {}).start_serving()
+        assert get("").startswith(b"HTTP/1.1 401")          # the first one still serves
     finally:
         dash.stop_serving()
 

@@ -40,6 +40,7 @@ from aiohttp import web
 from maggie_hw.errors import MaggieError
 from maggie_hw.jsontext import strict_dumps
 from maggie_hw.service.config import Address
+from maggie_hw.service.control import socket_is_served
 from maggie_hw.service.tokens import OPERATOR, Tokens
 
 COMMANDS = ("pause", "resume", "phase", "estop", "release", "save")
@@ -141,9 +142,10 @@ class Dashboard:
         await self._runner.setup()
         site: web.BaseSite
         if self.address.unix is not None:
-            with contextlib.suppress(FileNotFoundError):
-                if self.address.unix.is_socket():
-                    self.address.unix.unlink()      # a stale socket of a previous life
+            if self.address.unix.is_socket():
+                if socket_is_served(self.address.unix):
+                    raise MaggieError("another service answers on this socket")
+                self.address.unix.unlink()          # a stale socket of a previous life
             site = web.UnixSite(self._runner, str(self.address.unix))
             await site.start()
             self.address.unix.chmod(0o660)
