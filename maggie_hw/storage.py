@@ -31,15 +31,20 @@ def _umask() -> int:
     return 0o022
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
+def atomic_write_bytes(path: Path, data: bytes, mode: int | None = None, gid: int | None = None) -> None:
     """Write ``data`` to ``path`` via a temp file in the same directory, fsync, rename, fsync dir.
 
     The file gets the mode any new file would (0666 less the umask): a temp file is made 0600,
-    and tables written by ``maggie train -o`` for the service to read must not stay so."""
+    and tables written by ``maggie train -o`` for the service to read must not stay so. Or
+    ``mode`` and the group ``gid`` (where this process may give it), set before a byte is
+    written: a secret is never readable by more than it should be, not even for a moment."""
     directory = path.parent if str(path.parent) else Path(".")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
     try:
-        os.fchmod(fd, 0o666 & ~_umask())
+        os.fchmod(fd, 0o666 & ~_umask() if mode is None else mode)
+        if gid is not None:
+            with contextlib.suppress(PermissionError):
+                os.fchown(fd, -1, gid)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()

@@ -10,7 +10,7 @@ import threading
 
 import pytest
 
-from maggie_hw.errors import ConfigFileError
+from maggie_hw.errors import ConfigFileError, MaggieError
 from maggie_hw.service.config import Address, load_config, parse_address
 from maggie_hw.service.dashboard import (
     COOKIE,
@@ -216,6 +216,10 @@ def test_tokens_take_the_sockets_group_and_mode_are_kept_and_a_bad_one_is_remade
     assert "not a token; a new one is made" in capsys.readouterr().err
     assert again.role(again.operator) == OPERATOR and again.role(again.viewer) == VIEWER
     assert again.role(tokens.operator) is None and again.role("") is None
+    (tmp_path / FILES[VIEWER]).unlink()
+    os.mkfifo(tmp_path / FILES[VIEWER])                             # refused at once, not waited on
+    with pytest.raises(MaggieError, match="is a FIFO, not a regular file"):
+        load_or_make(tmp_path, sock)
 
 
 @pytest.mark.parametrize("text, expected", [
@@ -253,7 +257,6 @@ def test_the_dashboard_is_off_unless_its_table_is_there(tmp_path):
 
 
 def test_a_dashboard_that_cannot_listen_says_where_and_why():
-    from maggie_hw.errors import MaggieError
     first = Dashboard(Address("127.0.0.1", 0), Tokens(OP, VW), Robot().dispatch, {})
     first.start_serving()
     try:
@@ -290,7 +293,6 @@ def test_on_a_unix_socket_for_a_proxy_it_asks_the_same_token(tmp_path):
         assert get("").startswith(b"HTTP/1.1 401")
         reply = get(f"Authorization: Bearer {VW}\r\n")
         assert reply.startswith(b"HTTP/1.1 200") and b'"state": "running"' in reply
-        from maggie_hw.errors import MaggieError
         with pytest.raises(MaggieError, match="another service answers on this socket"):
             Dashboard(Address(unix=path), Tokens(OP, VW), robot.dispatch, {}).start_serving()
         assert get("").startswith(b"HTTP/1.1 401")          # the first one still serves

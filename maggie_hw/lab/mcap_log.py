@@ -25,7 +25,7 @@ from cantools.database import Database
 from mcap.writer import Writer
 
 from maggie_hw import __version__
-from maggie_hw.jsontext import finite
+from maggie_hw.jsontext import strict_dumps
 from maggie_hw.protocol import load_database
 
 FRAME_SCHEMA = {
@@ -71,7 +71,7 @@ class JsonMcap:
         cid = self.channel(topic, schema)
         self.writer.add_message(channel_id=cid, log_time=t_ns, publish_time=t_ns,
                                 sequence=self.counts[topic],
-                                data=json.dumps(finite(message), allow_nan=False).encode())
+                                data=strict_dumps(message).encode())
         self.counts[topic] += 1
 
     def close(self) -> None:

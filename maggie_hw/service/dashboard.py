@@ -277,8 +277,6 @@ class Dashboard:
                 if message is None:
                     return response
                 await response.write(_event(message))
-        except (ConnectionResetError, asyncio.CancelledError):
-            raise
         finally:
             self._queues.discard(q)
             self.viewers -= 1

@@ -14,7 +14,6 @@ another's.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import hmac
 import os
@@ -25,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from maggie_hw.errors import StateAccessError
-from maggie_hw.storage import FULL
+from maggie_hw.storage import FULL, atomic_write_bytes, read_bounded
 
 OPERATOR, VIEWER = "operator", "viewer"
 FILES = {OPERATOR: "dashboard.token", VIEWER: "dashboard-viewer.token"}
@@ -60,33 +59,18 @@ def load_or_make(state_dir: Path, like: Path) -> Tokens:
 
 
 def _token(path: Path, gid: int, mode: int) -> str:
-    try:
-        text = path.read_text(encoding="ascii", errors="replace").strip()
-    except FileNotFoundError:
-        text = None
-    except OSError as exc:
-        raise StateAccessError(f"{path}: cannot read the dashboard's token: {exc.strerror}") from None
+    # a FIFO or a device in its place is refused at once, not waited on
+    text = read_bounded(path, 1024, "a dashboard token").decode("ascii", "replace").strip() \
+        if os.path.lexists(path) else None
     if text is not None and TOKEN.fullmatch(text):
         return text
     if text is not None:
         print(f"maggied: {path}: not a token; a new one is made (the old address no longer works)",
               file=sys.stderr, flush=True)
     token = secrets.token_urlsafe(32)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, mode)
-        try:
-            os.fchmod(fd, mode)                       # whatever the umask
-            with contextlib.suppress(PermissionError):
-                os.fchown(fd, -1, gid)                # a group the service is not in stays its own
-            os.write(fd, (token + "\n").encode())
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
+        atomic_write_bytes(path, (token + "\n").encode(), mode=mode, gid=gid)
     except OSError as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
         raise StateAccessError(f"{path}: cannot write the dashboard's token: {exc.strerror}",
                                disk_full=exc.errno in FULL) from None
     return token
