@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 import maggie_hw
-from maggie_hw.cli import faithful_scale, main
+from maggie_hw.cli import main
+from maggie_hw.cli.run import faithful_scale
 from maggie_hw.errors import ConfigError, ScenarioError
 from maggie_hw.lab.buses import python_can_configuration
 from maggie_hw.planning.policies import simulate

@@ -1,0 +1,101 @@
+"""``maggie hardware-sim``: the lab's emulated boards, as a process of their own."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from maggie_hw.cli.options import _add_scenario, _time_scale
+from maggie_hw.errors import ConfigError
+
+
+def add_to(sub: argparse._SubParsersAction) -> None:
+    hw = sub.add_parser(
+        "hardware-sim", help="serve the lab's emulated boards (slcan on a pty, or any bus)",
+        description="Play the robot's hardware — base, battery board, IR board around the simulated "
+                    "lab — until stopped (Ctrl-C or SIGTERM). With --slcan an slcan USB-CAN adapter "
+                    "is emulated on a pseudo-terminal whose path is printed on stdout; the robot "
+                    "opens it with python-can's slcan interface; SIGUSR1 makes that adapter send "
+                    "one byte of line noise (0xFF), to try the robot's bus recovery (held until "
+                    "the robot has opened the channel, if it has not yet). Otherwise "
+                    "the boards sit on the configured python-can bus.")
+    _add_scenario(hw)
+    hw.add_argument("--slcan", action="store_true", help="emulate an slcan adapter on a pty")
+    hw.add_argument("-i", "--interface", help="python-can interface, without --slcan")
+    hw.add_argument("-c", "--channel", help="python-can channel, without --slcan")
+    hw.add_argument("--time-scale", type=_time_scale, default=1.0,
+                    help="robot seconds per wall second, the same as the robot's (default: 1)")
+    hw.add_argument("--seed", type=int, default=0,
+                    help="seed of the lab, for the CD's random ends (default: 0)")
+    hw.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+    import uuid
+
+    import can
+    import numpy as np
+
+    from maggie_hw.clock import Dispatcher, make_clock
+    from maggie_hw.lab.buses import open_configured_bus
+    from maggie_hw.loop.protocol import seeds_for
+    from maggie_hw.protocol import Codec
+    from maggie_hw.scenario import load_scenario
+    from maggie_hw.sim.hardware import LabHardware
+    from maggie_hw.sim.slcan_pty import SlcanPtyAdapter
+    from maggie_hw.sim.world import World
+    from maggie_hw.wiring import LAB_WIRING
+
+    if args.slcan and (args.interface or args.channel):
+        raise ConfigError("hardware-sim: --slcan emulates its own adapter on a pty; -i/-c name a "
+                          "python-can bus to serve instead: give one or the other")
+    scenario = load_scenario(args.scenario)
+    clock = make_clock(args.time_scale)
+    world_seed, _ = seeds_for(args.seed)
+    world = World(scenario, np.random.default_rng(world_seed))
+    stop = threading.Event()
+    noise = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    signal.signal(signal.SIGUSR1, lambda *_: noise.set())
+    buses: list[can.BusABC] = []
+    notifiers: list[Dispatcher] = []
+    adapter = None
+    try:
+        if args.slcan:
+            channel = f"maggie-hw-{uuid.uuid4().hex[:8]}"
+            board_bus = can.Bus(interface="virtual", channel=channel)
+            adapter_bus = can.Bus(interface="virtual", channel=channel)
+            buses += [board_bus, adapter_bus]
+            adapter = SlcanPtyAdapter(adapter_bus)
+            notifiers.append(clock.notifier(adapter_bus, [adapter]))
+            adapter.start_bridge()
+        else:
+            board_bus = open_configured_bus(args.interface, args.channel)
+            buses.append(board_bus)
+        hardware = LabHardware(board_bus, Codec(), clock, world, LAB_WIRING)
+        notifiers.append(clock.notifier(board_bus, [hardware.listener]))
+        hardware.start_hardware()
+        where = adapter.path if adapter else f"{board_bus.channel_info}"
+        print(where, flush=True)
+        print(f"maggie hardware-sim: lab boards on {where} (time scale {args.time_scale:g}); "
+              "Ctrl-C to stop", file=sys.stderr, flush=True)
+        while not stop.wait(0.05):
+            if noise.is_set() and adapter is not None:
+                noise.clear()
+                when = "sent to the robot" if adapter.line_noise() else \
+                    "held until the robot opens the channel"
+                print(f"maggie hardware-sim: one byte of line noise (0xFF) {when}",
+                      file=sys.stderr, flush=True)
+        hardware.stop_hardware()
+    finally:
+        for n in notifiers:
+            n.stop()
+        if adapter is not None:
+            adapter.stop_bridge()
+        for b in buses:
+            b.shutdown()
+    return 0
+

@@ -1,0 +1,35 @@
+"""``maggie report``: Table 3 from a decision log."""
+
+from __future__ import annotations
+
+import argparse
+
+from maggie_hw.ui.json_out import print_json
+
+
+def add_to(sub: argparse._SubParsersAction) -> None:
+    rp = sub.add_parser("report", help="Table 3 from a decision log",
+                        description="Sum a maggied decision log's exact per-step integrals per phase "
+                                    "and print the Table-3 summary (mean Wb, secure-area time, "
+                                    "depletions, decisions).")
+    rp.add_argument("log", help="decisions.sqlite of a maggied state directory")
+    rp.add_argument("--json", action="store_true", help="print exactly one JSON object")
+    rp.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.service.report import report_from_log
+    from maggie_hw.ui.tables import print_phase_table
+
+    log = DecisionLog(args.log, create=False)
+    try:
+        out = report_from_log(log)
+    finally:
+        log.close()
+    if args.json:
+        print_json(out)
+    else:
+        print_phase_table(out, title=f"{args.log}: scenario {out['scenario']}")
+    return 0
+

@@ -1,0 +1,211 @@
+"""``maggie run``: the experiment through drivers, machines and skills on a CAN bus."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+from maggie_hw.cli.options import _add_phases_and_output, _add_scenario, _phase_hours, _time_scale
+from maggie_hw.cli.worlds import _advance_in_robot_time, _check_initial_tables, _StepRecorder
+from maggie_hw.decision.policies import ALL_POLICIES, MODEL_BASED
+from maggie_hw.errors import ConfigError
+from maggie_hw.ui.json_out import print_json
+
+
+def add_to(sub: argparse._SubParsersAction) -> None:
+    run = sub.add_parser(
+        "run", help="run the experiment through drivers, machines and skills on a CAN bus",
+        description="The full robot stack — CAN drivers, object state machines, skills — runs the "
+                    "explore/exploit protocol. With --bus virtual (the default) the lab's boards are "
+                    "emulated in this process on a virtual bus; otherwise the bus comes from "
+                    "python-can's configuration (can.Bus(config_context='maggie'): can.conf, "
+                    "CAN_INTERFACE/CAN_CHANNEL), overridden by -i/-c/-b, e.g. "
+                    "'-i slcan -c /dev/pts/3' against 'maggie hardware-sim --slcan'. "
+                    "Prints the same table as simulate (--json: the same JSON, one policy).")
+    _add_scenario(run)
+    run.add_argument("--bus", choices=("virtual", "config"), default=None,
+                     help="virtual: emulated boards in this process; config: python-can's "
+                          "configuration (implied by -i/-c) [default: virtual]")
+    run.add_argument("-i", "--interface", help="python-can interface (slcan, socketcan, virtual, ...)")
+    run.add_argument("-c", "--channel", help="python-can channel (/dev/maggie-can, can0, ...)")
+    run.add_argument("-b", "--bitrate", type=int, help="bit rate, for interfaces that set it")
+    run.add_argument("--bus-option", action="append", default=[], metavar="KEY=VALUE",
+                     help="extra keyword for can.Bus, e.g. sleep_after_open=0 (repeatable)")
+    run.add_argument("--policy", choices=ALL_POLICIES, default="oql",
+                     help="(default: oql; model-based plans in a process of its own unless --lockstep)")
+    run.add_argument("--prior", metavar="NAME|FILE",
+                     help="virtual lab: what the robot is told of the world the emulated boards live "
+                          "in (--scenario); a scenario of its structure with other numbers")
+    run.add_argument("--lockstep", action="store_true",
+                     help="virtual lab: the robot stack and the emulated boards step together on one "
+                          "discrete-event clock, as fast as the CPU allows: the same run every time, "
+                          "and planning never keeps the world waiting (--time-scale sets bus time "
+                          "against robot time)")
+    _add_phases_and_output(run)
+    run.add_argument("--time-scale", type=_time_scale, default=None,
+                     help="robot seconds per wall second (default: 1000 on the virtual lab, 1 on "
+                          "a configured bus; give the same value to hardware-sim)")
+    run.add_argument("--seed", type=int, default=0,
+                     help="seed of the agent (and of the virtual lab) (default: 0)")
+    run.add_argument("--can-log", metavar="FILE",
+                     help="record every frame with can.Logger (.log, .asc, .blf, .csv, ...)")
+    run.add_argument("--decision-log", metavar="FILE",
+                     help="write every step to this SQLite decision log, as maggied does")
+    run.add_argument("--initial-tables", metavar="FILE.npz",
+                     help="start from these tables (from 'maggie train'; this scenario's structure)")
+    run.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import contextlib
+
+    import can
+
+    from maggie_hw.clock import Clock, ManualClock, ScaledClock, make_clock
+    from maggie_hw.lab.buses import (
+        describe_bus,
+        open_configured_bus,
+        open_robot_bus,
+        parse_bus_options,
+        python_can_configuration,
+    )
+    from maggie_hw.lab.frame_log import open_frame_log
+    from maggie_hw.lab.link import UP, LinkChange
+    from maggie_hw.lab.session import robot_on_bus
+    from maggie_hw.loop.compare import report
+    from maggie_hw.loop.protocol import run_protocol
+    from maggie_hw.planning.background import OnlinePlanning
+    from maggie_hw.planning.policies import policy_factory
+    from maggie_hw.scenario import load_scenario
+    from maggie_hw.scenario.structure import check_same_structure
+    from maggie_hw.ui.progress import RunProgress
+    from maggie_hw.ui.tables import print_phase_table
+
+    scenario = load_scenario(args.scenario)
+    prior = load_scenario(args.prior) if args.prior else None
+    if prior is not None:
+        check_same_structure(scenario, prior)
+    told = prior or scenario
+    if args.initial_tables:
+        _check_initial_tables(args.initial_tables, told, [args.policy])
+    named = {k: v for k, v in {"interface": args.interface, "channel": args.channel,
+                               "bitrate": args.bitrate}.items() if v}
+    if args.bus == "virtual" and named:
+        raise ConfigError("--bus virtual emulates its own boards; -i/-c/-b name a configured bus")
+    found, source = ({}, "") if args.bus == "virtual" or named else python_can_configuration()
+    configured = bool(named or found or args.bus == "config")
+    if configured and (prior is not None or args.lockstep):
+        raise ConfigError(f"{'--prior' if prior is not None else '--lockstep'} goes with the virtual lab: "
+                          "on a configured bus the world is the real one, in real time, and the robot "
+                          "is told --scenario")
+    scale = args.time_scale or (1.0 if configured else 1000.0)
+    # the bus first, always: nobody should believe they drive the robot while in the simulator
+    if configured:
+        which = describe_bus({**found, **named}) or "python-can's configuration"
+        origin = "the command line" if named else (source or "python-can's configuration")
+        print(f"maggie run: the robot's bus, {which} (from {origin}), time scale {scale:g}",
+              file=sys.stderr, flush=True)
+    else:
+        timing = "in lockstep (one discrete-event clock)" if args.lockstep else f"time scale {scale:g}"
+        told_of = "" if prior is None else f", the robot told {prior.name}"
+        print(f"maggie run: the emulated lab on an in-process virtual bus ({scenario.name}{told_of}), "
+              f"{timing} (no CAN interface is configured; -i/-c, CAN_INTERFACE/CAN_CHANNEL or can.conf "
+              "name a real one)", file=sys.stderr, flush=True)
+    clock: Clock = ManualClock(scale=scale) if args.lockstep else \
+        make_clock(scale) if configured else ScaledClock(scale)
+    hours = _phase_hours(args)
+    total_s = 3600.0 * sum((hours or {}).get(p, getattr(told.personality, p).hours)
+                           for p in ("explore", "exploit"))
+    options = parse_bus_options(args.bus_option)
+    start = time.perf_counter()
+    with contextlib.ExitStack() as stack:
+        named = {"interface": args.interface, "channel": args.channel, "bitrate": args.bitrate}
+        bus_options = {**options, **named} if configured else None
+        bus = open_robot_bus(stack, scenario, clock, args.seed, bus_options,
+                             receive_own_messages=True)
+        listeners: list[can.Listener] = []
+        if args.can_log:
+            # the notifier stops its listeners, the logger among them: no stop of our own
+            listeners.append(open_frame_log(args.can_log))
+        reopens = 0
+
+        def bus_changed(change: LinkChange) -> None:
+            nonlocal reopens
+            reopens += change.state == UP
+            print(f"maggie run: {change.message}", file=sys.stderr, flush=True)
+
+        # a configured bus is kept: reopened when its reads keep failing, as maggied does
+        reopen = (lambda: open_configured_bus(**bus_options)) if bus_options is not None else None
+        env = stack.enter_context(robot_on_bus(scenario, bus, clock, extra_listeners=listeners,
+                                               reopen=reopen, on_change=bus_changed))
+        progress = stack.enter_context(RunProgress(total_s, enabled=not args.quiet, label="robot-s"))
+        on_step = _advance_in_robot_time(progress, scenario, with_phase=True)
+        recorder = stack.enter_context(_StepRecorder(args.decision_log, scenario, args.policy)) \
+            if args.decision_log else None
+        online = None
+        if args.policy == MODEL_BASED and not args.lockstep:
+            # the world does not wait: planning in a process of its own, plans swapped in after a step
+            online = OnlinePlanning(args.initial_tables)
+            stack.callback(online.close)
+
+        def on_step_logged(step):
+            # boards of their own (another process, the robot) may keep another time; the
+            # virtual lab shares the robot's clock, where lateness is lag, warned about below
+            if configured and (problem := env.pace.problem(scale)) is not None:
+                raise ConfigError(f"{problem}: give hardware-sim and maggie run the same --time-scale")
+            on_step(step)
+            if recorder is not None:
+                recorder.record(step)
+            if online is not None:
+                online.swap()
+
+        policy = online.factory if online is not None else args.policy \
+            if args.initial_tables is None and args.policy != MODEL_BASED else \
+            policy_factory(args.policy, args.initial_tables)
+        result = run_protocol(scenario, policy, args.seed, env, hours=hours, on_step=on_step_logged,
+                              prior=prior)
+        drops = env.drivers.drops.snapshot()
+        lag = env.lag.report(scale)
+    wall = time.perf_counter() - start
+    out = report(scenario, {args.policy: [result]})
+    out["bus"] = "virtual" if not configured else describe_bus({**found, **named}) or "configured"
+    out["time_scale"] = scale
+    out["lockstep"] = args.lockstep
+    if prior is not None:
+        out["prior"] = prior.name
+    if online is not None:
+        out["plans_swapped_in"] = online.swaps
+    out["dropped_frames"] = drops
+    out["bus_reopens"] = reopens
+    out["lag"] = lag
+    if lag["distorting"]:
+        print(f"maggie run: warning: each skill ended {lag['robot_s']:.2f} robot-s late on average "
+              f"({100 * lag['fraction']:.1f} % of a skill; {lag['wall_ms']:.2f} ms of wall time for the "
+              f"decision, the update and the frames' round trip): at time scale {scale:g} the results "
+              f"are distorted; about {faithful_scale(scale, lag['fraction']):g} or less is faithful",
+              file=sys.stderr)
+    if args.json:
+        print_json(out)
+    else:
+        robot_h = sum(ph["hours"] for ph in out["results"][0]["phases"].values())
+        print_phase_table(out, title=f"scenario {scenario.name} on the {out['bus']} bus: "
+                                     f"{robot_h:.1f} robot-hours in {wall:.1f} s "
+                                     f"({'in lockstep' if args.lockstep else f'time scale {scale:g}'}); "
+                                     f"skills end {lag['robot_s']:.2f} robot-s late "
+                                     f"({100 * lag['fraction']:.2f} % of a skill); "
+                                     f"dropped frames: {drops or 'none'}"
+                                     + (f"; bus reopened {reopens} time{'s' * (reopens != 1)}"
+                                        if reopens else ""))
+    return 0
+
+
+def faithful_scale(scale: float, fraction: float) -> float:
+    """The time scale at which the same wall-time lag would be 1 % of a skill, rounded down."""
+    if fraction <= 0:
+        return scale
+    target = scale * 0.01 / fraction
+    magnitude = 10 ** math.floor(math.log10(target))
+    return math.floor(target / magnitude) * magnitude
+

@@ -1,0 +1,90 @@
+"""``maggie scenario``: validate and describe a scenario, or generate one."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from maggie_hw.errors import ConfigError
+
+if TYPE_CHECKING:
+    from maggie_hw.planning.estimate import Estimate
+    from maggie_hw.scenario import Scenario
+
+
+def add_to(sub: argparse._SubParsersAction) -> None:
+    sc = sub.add_parser("scenario", help="validate a scenario file and describe it, or generate one",
+                        description="maggie scenario [NAME|FILE]: load and validate a scenario; print "
+                                    "its objects, states and actions (exit status 2 with the file, "
+                                    "key and line on error). maggie scenario generate --family "
+                                    "distractors|docks --count N [-o FILE]: the lab plus N lamps that "
+                                    "matter to nothing, or N more docking stations that do, as "
+                                    "scenario TOML (stdout without -o).")
+    sc.add_argument("file", nargs="?", default="lab", metavar="NAME|FILE|generate")
+    sc.add_argument("--family", choices=("distractors", "docks"), help="with generate: what to add")
+    sc.add_argument("--count", type=int, help="with generate: how many objects to add")
+    sc.add_argument("-o", "--output", help="with generate: the file to write")
+    sc.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from maggie_hw.scenario import load_scenario
+
+    if args.file == "generate":
+        return _generate_scenario(args)
+    if args.family or args.count is not None or args.output:
+        raise ConfigError("--family, --count and -o go with 'maggie scenario generate'")
+    s = load_scenario(args.file)
+    print(f"scenario {s.name}: {s.description}  (digest {s.digest[:12]})")
+    for o in s.objects:
+        print(f"  object {o.name}: states {', '.join(o.states)} (starts {o.states[o.initial]})")
+        for g in o.actions:
+            a = s.actions[g]
+            v = a.variation
+            varies = (f" ±{v.spread:.0%} ({v.law})" if v.spread else "") + \
+                (f", fails by itself {v.failure_probability:.1%}" if v.failure_probability else "") + \
+                (f" (shown after {v.failure_s:g} s)" if v.failure_probability and v.failure_s is not None
+                 else "") + (f", its drain ±{v.rate_spread:.0%} from run to run" if v.rate_spread else "")
+            print(f"    action {a.name}: from {', '.join(o.states[x] for x in sorted(a.from_states))}, "
+                  f"{a.duration_s:g} s{varies}")
+    print("  drives: " + ", ".join(f"{d.name} -> {s.motivations[d.motivation]}" for d in s.drives))
+    for lv in s.levels:
+        r = lv.reading
+        if r is not None:
+            print(f"  level {lv.name}: read by a gauge every {r.period_s:g} s, noise {r.noise:g}"
+                  + (f", in steps of {r.resolution:g}" if r.resolution else ""))
+        if lv.fade_per_cycle:
+            print(f"  level {lv.name}: loses {lv.fade_per_cycle:.3%} of its capacity per refill")
+    base = {e.key: e.prior for e in _numbers(s)}
+    for d in s.drift:
+        changed = [k for k, v in ((e.key, e.prior) for e in _numbers(d.numbers)) if base.get(k) != v]
+        print(f"  from hour {d.at_s / 3600:g}: {len(changed)} numbers change ({', '.join(changed)})")
+    return 0
+
+
+def _numbers(s: Scenario) -> list[Estimate]:
+    """Every number of ``s`` the estimator knows, as its prior."""
+    from maggie_hw.planning.estimate import Estimator
+    return Estimator(s, 0.0).fit([]).items
+
+
+def _generate_scenario(args: argparse.Namespace) -> int:
+    from maggie_hw.scenario.families import generate
+    from maggie_hw.storage import atomic_write_bytes
+
+    if not args.family or args.count is None:
+        raise ConfigError("maggie scenario generate needs --family (distractors or docks) and --count N")
+    text = generate(args.family, args.count)
+    if args.output:
+        try:
+            atomic_write_bytes(Path(args.output), text.encode())
+        except OSError as exc:
+            raise ConfigError(f"{args.output}: cannot write: {exc.strerror}") from None
+        print(f"maggie scenario: wrote {args.output} (the lab and {args.count} {args.family})",
+              file=sys.stderr)
+    else:
+        sys.stdout.write(text)
+    return 0
+
