@@ -153,8 +153,8 @@ def test_foreign_journal(state, tmp_path):
     other.write_text(other.read_text() + "\n[personality.explore]\nhours = 5.0\n")
     before = files(d)
     done = run_to_end(other, "--hours", "0.4")
-    assert done.returncode == 2 and "written for scenario 'lab'" in done.stderr or \
-        "journal of scenario 'lab'" in done.stderr
+    assert done.returncode == 2, done.stderr
+    assert "written for scenario 'lab'" in done.stderr or "journal of scenario 'lab'" in done.stderr
     assert files(d) == before
 
 
