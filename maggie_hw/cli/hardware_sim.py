@@ -31,53 +31,42 @@ def add_to(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import contextlib
     import signal
     import threading
-    import uuid
 
     import can
-    import numpy as np
 
-    from maggie_hw.clock import Dispatcher, make_clock
+    from maggie_hw.clock import make_clock
     from maggie_hw.lab.buses import open_configured_bus
-    from maggie_hw.loop.protocol import seeds_for
-    from maggie_hw.protocol import Codec
+    from maggie_hw.lab.virtual import lab_boards, virtual_channel
     from maggie_hw.scenario import load_scenario
-    from maggie_hw.sim.hardware import LabHardware
     from maggie_hw.sim.slcan_pty import SlcanPtyAdapter
-    from maggie_hw.sim.world import World
-    from maggie_hw.wiring import LAB_WIRING
 
     if args.slcan and (args.interface or args.channel):
         raise ConfigError("hardware-sim: --slcan emulates its own adapter on a pty; -i/-c name a "
                           "python-can bus to serve instead: give one or the other")
     scenario = load_scenario(args.scenario)
     clock = make_clock(args.time_scale)
-    world_seed, _ = seeds_for(args.seed)
-    world = World(scenario, np.random.default_rng(world_seed))
     stop = threading.Event()
     noise = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     signal.signal(signal.SIGUSR1, lambda *_: noise.set())
-    buses: list[can.BusABC] = []
-    notifiers: list[Dispatcher] = []
-    adapter = None
-    try:
+    with contextlib.ExitStack() as stack:
+        adapter = None
         if args.slcan:
-            channel = f"maggie-hw-{uuid.uuid4().hex[:8]}"
-            board_bus = can.Bus(interface="virtual", channel=channel)
-            adapter_bus = can.Bus(interface="virtual", channel=channel)
-            buses += [board_bus, adapter_bus]
+            # the boards on a virtual channel; the adapter bridges its other end to a pty
+            channel = virtual_channel()
+            board_bus = stack.enter_context(can.Bus(interface="virtual", channel=channel))
+            adapter_bus = stack.enter_context(can.Bus(interface="virtual", channel=channel))
             adapter = SlcanPtyAdapter(adapter_bus)
-            notifiers.append(clock.notifier(adapter_bus, [adapter]))
+            stack.callback(adapter.stop_bridge)
+            stack.callback(clock.notifier(adapter_bus, [adapter]).stop)
             adapter.start_bridge()
         else:
-            board_bus = open_configured_bus(args.interface, args.channel)
-            buses.append(board_bus)
-        hardware = LabHardware(board_bus, Codec(), clock, world, LAB_WIRING)
-        notifiers.append(clock.notifier(board_bus, [hardware.listener]))
-        hardware.start_hardware()
+            board_bus = stack.enter_context(open_configured_bus(args.interface, args.channel))
+        stack.enter_context(lab_boards(board_bus, scenario, clock, args.seed))
         where = adapter.path if adapter else f"{board_bus.channel_info}"
         print(where, flush=True)
         print(f"maggie hardware-sim: lab boards on {where} (time scale {args.time_scale:g}); "
@@ -89,13 +78,4 @@ def run(args: argparse.Namespace) -> int:
                     "held until the robot opens the channel"
                 print(f"maggie hardware-sim: one byte of line noise (0xFF) {when}",
                       file=sys.stderr, flush=True)
-        hardware.stop_hardware()
-    finally:
-        for n in notifiers:
-            n.stop()
-        if adapter is not None:
-            adapter.stop_bridge()
-        for b in buses:
-            b.shutdown()
     return 0
-

@@ -66,14 +66,12 @@ def run(args: argparse.Namespace) -> int:
     from maggie_hw.clock import Clock, ManualClock, ScaledClock, make_clock
     from maggie_hw.lab.buses import (
         describe_bus,
-        open_configured_bus,
-        open_robot_bus,
         parse_bus_options,
         python_can_configuration,
     )
     from maggie_hw.lab.frame_log import open_frame_log
     from maggie_hw.lab.link import UP, LinkChange
-    from maggie_hw.lab.session import robot_on_bus
+    from maggie_hw.lab.session import assemble_robot
     from maggie_hw.loop.compare import report
     from maggie_hw.loop.protocol import run_protocol
     from maggie_hw.planning.background import OnlinePlanning
@@ -123,8 +121,6 @@ def run(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:
         named = {"interface": args.interface, "channel": args.channel, "bitrate": args.bitrate}
         bus_options = {**options, **named} if configured else None
-        bus = open_robot_bus(stack, scenario, clock, args.seed, bus_options,
-                             receive_own_messages=True)
         listeners: list[can.Listener] = []
         if args.can_log:
             # the notifier stops its listeners, the logger among them: no stop of our own
@@ -137,9 +133,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"maggie run: {change.message}", file=sys.stderr, flush=True)
 
         # a configured bus is kept: reopened when its reads keep failing, as maggied does
-        reopen = (lambda: open_configured_bus(**bus_options)) if bus_options is not None else None
-        env = stack.enter_context(robot_on_bus(scenario, bus, clock, extra_listeners=listeners,
-                                               reopen=reopen, on_change=bus_changed))
+        env = stack.enter_context(assemble_robot(
+            scenario, clock, args.seed, bus_options, keep_bus=configured, listeners=listeners,
+            on_change=bus_changed, receive_own_messages=True)).env
         progress = stack.enter_context(RunProgress(total_s, enabled=not args.quiet, label="robot-s"))
         on_step = _advance_in_robot_time(progress, scenario, with_phase=True)
         recorder = stack.enter_context(_StepRecorder(args.decision_log, scenario, args.policy)) \

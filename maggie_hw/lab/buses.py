@@ -17,10 +17,7 @@ from typing import Any
 
 import can
 
-from maggie_hw.clock import Clock
 from maggie_hw.errors import ConfigError, HardwareUnavailable
-from maggie_hw.lab.virtual import open_virtual_lab
-from maggie_hw.scenario.model import Scenario
 
 
 def parse_bus_options(options: Sequence[str]) -> dict[str, Any]:
@@ -98,20 +95,6 @@ def open_configured_bus(interface: str | None = None, channel: str | None = None
     except (can.CanError, OSError) as exc:
         # the configuration is fine, the device is not there (yet): worth trying again
         raise HardwareUnavailable(f"cannot open the CAN bus ({where}): {exc}") from None
-
-
-def open_robot_bus(stack: contextlib.ExitStack, scenario: Scenario, clock: Clock, seed: int,
-                   configured: dict[str, Any] | None, receive_own_messages: bool = False) -> can.BusABC:
-    """The robot's bus, shut down when ``stack`` closes: the configured bus (``configured``
-    holds its keyword arguments), or with None the robot's end of a fresh virtual lab whose
-    emulated boards ``stack`` also stops."""
-    if configured is None:
-        lab = stack.enter_context(open_virtual_lab(scenario, clock, seed,
-                                                   receive_own_messages=receive_own_messages))
-        return lab.robot_bus
-    bus = open_configured_bus(**configured)
-    stack.callback(shut_quietly, bus)
-    return bus
 
 
 def shut_quietly(bus: can.BusABC) -> None:

@@ -1,20 +1,25 @@
 """The robot's stack on a bus: drivers, their notifier and the robot adapter, then shut down.
 
-``robot_on_bus`` is handed a bus the caller opened (any ``can.BusABC``) and owns the one
-notifier of that bus; ``run_on_virtual_lab`` is one whole protocol run through the stack
-against the emulated lab.
+``assemble_robot`` is the one way the robot is put together — by ``maggie run``, ``maggied``
+and the tests' sessions alike: on the robot's end of a fresh virtual lab, or on the bus the
+configuration names, kept (reopened when its reads keep failing) where asked. ``robot_on_bus``
+is the same on a bus the caller opened (any ``can.BusABC``); ``run_on_virtual_lab`` is one
+whole protocol run through the stack against the emulated lab.
 """
 
 from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
 
 import can
 
 from maggie_hw.clock import Clock, ScaledClock
-from maggie_hw.lab.buses import open_robot_bus
+from maggie_hw.lab.buses import open_configured_bus, shut_quietly
 from maggie_hw.lab.link import BusLink, BusOpener, LinkChange
+from maggie_hw.lab.virtual import open_virtual_lab
 from maggie_hw.loop.protocol import RunResult, run_protocol
 from maggie_hw.loop.step import StepHook
 from maggie_hw.robot.env import RobotEnv
@@ -23,18 +28,61 @@ from maggie_hw.scenario.model import Scenario
 from maggie_hw.wiring import LAB_WIRING, Wiring
 
 
+@dataclass
+class Robot:
+    """The robot on its bus: the adapter the decisions use, and the link that keeps a bus
+    it may reopen (None when the bus is not kept)."""
+    env: RobotEnv
+    link: BusLink | None = None
+
+
+@contextlib.contextmanager
+def assemble_robot(world: Scenario, clock: Clock, seed: int, bus: dict[str, Any] | None, *,
+                   keep_bus: bool, wiring: Wiring = LAB_WIRING,
+                   listeners: list[can.Listener] | None = None,
+                   on_change: Callable[[LinkChange], None] | None = None,
+                   receive_own_messages: bool = False) -> Iterator[Robot]:
+    """The robot on the configured bus (``bus``: can.Bus's keyword arguments) or, with None,
+    on the robot's end of a fresh virtual lab whose emulated boards live in ``world`` (seeded
+    by ``seed``); everything is stopped and shut on the way out. ``keep_bus``: a BusLink
+    reopens the bus when its reads keep failing (``on_change`` hears each step of it)."""
+    with contextlib.ExitStack() as stack:
+        if bus is None:
+            lab = stack.enter_context(open_virtual_lab(world, clock, seed, wiring,
+                                                       receive_own_messages=receive_own_messages))
+            opened = lab.robot_bus
+
+            def reopen() -> can.BusABC:
+                return can.Bus(interface="virtual", channel=lab.channel,
+                               receive_own_messages=receive_own_messages)
+        else:
+            options = dict(bus)
+            opened = open_configured_bus(**options)
+            stack.callback(shut_quietly, opened)
+
+            def reopen() -> can.BusABC:
+                return open_configured_bus(**options)
+        yield stack.enter_context(_robot(world, opened, clock, wiring, listeners,
+                                         reopen if keep_bus else None, on_change))
+
+
 @contextlib.contextmanager
 def robot_on_bus(scenario: Scenario, bus: can.BusABC, clock: Clock, wiring: Wiring = LAB_WIRING,
-                 extra_listeners: list[can.Listener] | None = None,
-                 reopen: BusOpener | None = None,
-                 on_change: Callable[[LinkChange], None] | None = None) -> Iterator[RobotEnv]:
-    """The robot's drivers and adapter on ``bus`` (which the caller opened and will shut).
+                 extra_listeners: list[can.Listener] | None = None) -> Iterator[RobotEnv]:
+    """The robot's drivers and adapter on ``bus``, which the caller opened and will shut."""
+    with _robot(scenario, bus, clock, wiring, extra_listeners, None, None) as robot:
+        yield robot.env
 
-    With ``reopen`` the bus is kept by a :class:`~maggie_hw.lab.link.BusLink`: when its reads
-    keep failing (one byte of line noise wedges python-can's slcan reader) it is closed and
-    opened again with ``reopen``, polled as the robot pumps its events; ``on_change`` hears
-    each step of that. The link shuts a bus it takes down, and the last one (python-can's
-    shutdown is idempotent: the caller's shutdown of ``bus`` does no harm)."""
+
+@contextlib.contextmanager
+def _robot(scenario: Scenario, bus: can.BusABC, clock: Clock, wiring: Wiring,
+           extra_listeners: list[can.Listener] | None, reopen: BusOpener | None,
+           on_change: Callable[[LinkChange], None] | None) -> Iterator[Robot]:
+    """With ``reopen`` the bus is kept by a :class:`~maggie_hw.lab.link.BusLink`: when its
+    reads keep failing (one byte of line noise wedges python-can's slcan reader) it is closed
+    and opened again with ``reopen``, polled as the robot pumps its events. The link shuts a
+    bus it takes down, and the last one (python-can's shutdown is idempotent: the caller's
+    shutdown of ``bus`` does no harm)."""
     drivers = RobotDrivers(bus, clock)
     env = RobotEnv(scenario, drivers, clock, wiring)
     listeners = list(extra_listeners or [])
@@ -52,7 +100,7 @@ def robot_on_bus(scenario: Scenario, bus: can.BusABC, clock: Clock, wiring: Wiri
 
         env.on_pump = keep_bus
     try:
-        yield env
+        yield Robot(env, link)
     finally:
         env.close()
         if notifier is not None:
@@ -67,7 +115,5 @@ def run_on_virtual_lab(scenario: Scenario, policy: str, seed: int, hours: dict[s
     clock or a time scale."""
     if not isinstance(clock, Clock):
         clock = ScaledClock(clock)
-    with contextlib.ExitStack() as stack:
-        bus = open_robot_bus(stack, scenario, clock, seed, None)
-        env = stack.enter_context(robot_on_bus(scenario, bus, clock))
-        return run_protocol(scenario, policy, seed, env, hours=hours, on_step=on_step)
+    with assemble_robot(scenario, clock, seed, None, keep_bus=False) as robot:
+        return run_protocol(scenario, policy, seed, robot.env, hours=hours, on_step=on_step)

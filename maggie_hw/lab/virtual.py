@@ -32,30 +32,42 @@ class VirtualLab:
     hardware: LabHardware
 
 
+def virtual_channel() -> str:
+    """A fresh in-process channel's name. It ends in letters: frame loggers (BLF, ASC) read a
+    trailing number as the channel number, and a random hex tail of digits overflowed BLF's
+    16-bit channel field."""
+    return f"maggie-{uuid.uuid4().hex[:8]}-lab"
+
+
+@contextlib.contextmanager
+def lab_boards(bus: can.BusABC, scenario: Scenario, clock: Clock, seed: int,
+               wiring: Wiring = LAB_WIRING) -> Iterator[LabHardware]:
+    """The lab's emulated boards on ``bus`` (any bus: a virtual channel's end, the CAN side of
+    an emulated slcan adapter, a configured one), around a world seeded as ``maggie
+    simulate`` seeds it; started, then stopped on the way out. The bus stays the caller's."""
+    world_seed, _ = seeds_for(seed)
+    world = World(scenario, np.random.default_rng(world_seed))
+    hardware = LabHardware(bus, Codec(), clock, world, wiring)   # a world the boards cannot render raises
+    notifier = clock.notifier(bus, [hardware.listener])
+    hardware.start_hardware()
+    try:
+        yield hardware
+    finally:
+        hardware.stop_hardware()
+        notifier.stop()
+
+
 @contextlib.contextmanager
 def open_virtual_lab(scenario: Scenario, clock: Clock, seed: int, wiring: Wiring = LAB_WIRING,
                      receive_own_messages: bool = False) -> Iterator[VirtualLab]:
     """Open both ends of a fresh channel, then start the boards (so the robot's end hears
     their boot-up); on the way out stop them and shut both ends."""
-    # ends in letters: frame loggers (BLF, ASC) read a trailing number as the channel number,
-    # and a random hex tail of digits overflowed BLF's 16-bit channel field
-    channel = f"maggie-{uuid.uuid4().hex[:8]}-lab"
+    channel = virtual_channel()
     bus = can.Bus(interface="virtual", channel=channel)
     robot_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=receive_own_messages)
-    world_seed, _ = seeds_for(seed)
-    world = World(scenario, np.random.default_rng(world_seed))
     try:
-        hardware = LabHardware(bus, Codec(), clock, world, wiring)
-    except BaseException:                     # a world the boards cannot render, say
-        robot_bus.shutdown()
-        bus.shutdown()
-        raise
-    notifier = clock.notifier(bus, [hardware.listener])
-    hardware.start_hardware()
-    try:
-        yield VirtualLab(channel, bus, robot_bus, hardware)
+        with lab_boards(bus, scenario, clock, seed, wiring) as hardware:
+            yield VirtualLab(channel, bus, robot_bus, hardware)
     finally:
-        hardware.stop_hardware()
-        notifier.stop()
         robot_bus.shutdown()
         bus.shutdown()

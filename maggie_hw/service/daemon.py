@@ -31,7 +31,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import can
 import numpy as np
 
 from maggie_hw import __version__
@@ -50,13 +49,11 @@ from maggie_hw.errors import (
     StateFileError,
     StateWriteError,
 )
-from maggie_hw.lab.buses import open_configured_bus
 from maggie_hw.lab.link import UP, BusLink
-from maggie_hw.lab.virtual import open_virtual_lab
+from maggie_hw.lab.session import assemble_robot
 from maggie_hw.loop.step import Step, take_step
 from maggie_hw.planning.background import BackgroundPlanner, PlanReady
 from maggie_hw.robot.env import ResetCancelled, RobotEnv
-from maggie_hw.robot.stack import RobotDrivers
 from maggie_hw.scenario import load_scenario
 from maggie_hw.scenario.structure import check_same_structure
 from maggie_hw.service.config import ServiceConfig, load_config
@@ -67,7 +64,6 @@ from maggie_hw.service.journal import LearningStore
 from maggie_hw.service.lock import StateLock
 from maggie_hw.service.notify import SystemdNotifier
 from maggie_hw.storage import FULL
-from maggie_hw.wiring import LAB_WIRING
 
 if TYPE_CHECKING:
     from maggie_hw.service.dashboard import Dashboard
@@ -308,27 +304,15 @@ class Service:
         return dashboard
 
     def _open_robot(self, stack: contextlib.ExitStack) -> RobotEnv:
-        """The drivers on the robot's bus — kept by a BusLink that reopens it when its reads
-        keep failing — and the robot adapter over them."""
-        cfg, clock = self.cfg, make_clock(self.cfg.time_scale)
-        if cfg.hardware == "sim":
-            lab = stack.enter_context(open_virtual_lab(self.world, clock, cfg.seed))
-            bus, owns = lab.robot_bus, False
-
-            def reopen() -> can.BusABC:
-                return can.Bus(interface="virtual", channel=lab.channel)
-        else:
-            options = dict(cfg.bus)
-            bus, owns = open_configured_bus(**options), True
-
-            def reopen() -> can.BusABC:
-                return open_configured_bus(**options)
-        drivers = RobotDrivers(bus, clock)
-        self.link = BusLink(drivers, clock, reopen, owns_bus=owns)
-        stack.callback(self.link.close)
-        env = RobotEnv(self.world, drivers, clock, LAB_WIRING)     # the robot's body lives in it too
-        stack.callback(env.close)
-        return env
+        """The robot on its bus — kept by a BusLink that reopens it when its reads keep
+        failing, polled by ``_on_pump`` — in the world it lives in: with sim hardware the
+        emulated lab's (``world``), on the real robot the real one."""
+        cfg = self.cfg
+        robot = stack.enter_context(assemble_robot(
+            self.world, make_clock(cfg.time_scale), cfg.seed, None if cfg.hardware == "sim" else cfg.bus,
+            keep_bus=True))
+        self.link = robot.link
+        return robot.env
 
     def _loop(self, env: RobotEnv, agent: Agent, store: LearningStore, log: DecisionLog,
               obs: Observation) -> None:
