@@ -426,3 +426,24 @@ def test_the_readmes_cluster_steps_work_as_written(tmp_path):
     # the cluster's rows are the local ones
     local = grid_rows(spec, tmp_path / "local.csv", LocalBackend(2))
     assert without_wall(read_table(spec.with_suffix(".results.csv")).rows) == without_wall(local)
+
+
+def test_a_worker_forked_while_the_table_is_open_does_not_hold_its_lock(tmp_path):
+    """A sweep killed with its workers locked a resumed one out ("another sweep is writing this
+    results table") until the last worker had died: the forked workers held the lock too."""
+    path = tmp_path / "r.csv"
+    with ResultsTable(path, ["personality.gamma"]):
+        wake_r, wake_w = os.pipe()
+        ready_r, ready_w = os.pipe()
+        pid = os.fork()
+        if pid == 0:                                    # a worker: says it runs, waits until told
+            os.write(ready_w, b"r")
+            os.read(wake_r, 1)
+            os._exit(0)
+        assert os.read(ready_r, 1) == b"r"              # started, as a pool's workers are
+    try:                                                # the sweep is gone; its worker is not
+        with ResultsTable(path, ["personality.gamma"]) as again:
+            assert again.done == {}
+    finally:
+        os.write(wake_w, b"x")
+        os.waitpid(pid, 0)

@@ -177,6 +177,23 @@ def format_rows(keys: Sequence[str], run: dict[str, Any], values: Sequence[Any],
     return buf.getvalue().encode("utf-8")
 
 
+# The descriptors of the tables this process holds locked. A worker forked while a table is
+# open (the local backend's pool starts its workers on the first run) would hold the lock too:
+# a sweep killed with its workers would then lock a resumed sweep out until the last of them
+# had died. The workers close them as they start.
+_LOCKED: set[int] = set()
+
+
+def _forget_locks_in_child() -> None:
+    for fd in _LOCKED:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+    _LOCKED.clear()
+
+
+os.register_at_fork(after_in_child=_forget_locks_in_child)
+
+
 class ResultsTable:
     """The table a running sweep appends to: locked, its torn tail cut off, its whole runs known."""
 
@@ -203,6 +220,7 @@ class ResultsTable:
         except BaseException:
             os.close(self._fd)
             raise
+        _LOCKED.add(self._fd)
         return self
 
     def _load(self) -> None:
@@ -248,5 +266,6 @@ class ResultsTable:
 
     def __exit__(self, *exc: object) -> None:
         if self._fd >= 0:
+            _LOCKED.discard(self._fd)
             os.close(self._fd)
             self._fd = -1
