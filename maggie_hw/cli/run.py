@@ -15,7 +15,7 @@ from maggie_hw.ui.json_out import print_json
 
 
 def add_to(sub: argparse._SubParsersAction) -> None:
-    run = sub.add_parser(
+    p = sub.add_parser(
         "run", help="run the experiment through drivers, machines and skills on a CAN bus",
         description="The full robot stack — CAN drivers, object state machines, skills — runs the "
                     "explore/exploit protocol. With --bus virtual (the default) the lab's boards are "
@@ -24,38 +24,38 @@ def add_to(sub: argparse._SubParsersAction) -> None:
                     "CAN_INTERFACE/CAN_CHANNEL), overridden by -i/-c/-b, e.g. "
                     "'-i slcan -c /dev/pts/3' against 'maggie hardware-sim --slcan'. "
                     "Prints the same table as simulate (--json: the same JSON, one policy).")
-    _add_scenario(run)
-    run.add_argument("--bus", choices=("virtual", "config"), default=None,
+    _add_scenario(p)
+    p.add_argument("--bus", choices=("virtual", "config"), default=None,
                      help="virtual: emulated boards in this process; config: python-can's "
                           "configuration (implied by -i/-c) [default: virtual]")
-    run.add_argument("-i", "--interface", help="python-can interface (slcan, socketcan, virtual, ...)")
-    run.add_argument("-c", "--channel", help="python-can channel (/dev/maggie-can, can0, ...)")
-    run.add_argument("-b", "--bitrate", type=int, help="bit rate, for interfaces that set it")
-    run.add_argument("--bus-option", action="append", default=[], metavar="KEY=VALUE",
+    p.add_argument("-i", "--interface", help="python-can interface (slcan, socketcan, virtual, ...)")
+    p.add_argument("-c", "--channel", help="python-can channel (/dev/maggie-can, can0, ...)")
+    p.add_argument("-b", "--bitrate", type=int, help="bit rate, for interfaces that set it")
+    p.add_argument("--bus-option", action="append", default=[], metavar="KEY=VALUE",
                      help="extra keyword for can.Bus, e.g. sleep_after_open=0 (repeatable)")
-    run.add_argument("--policy", choices=ALL_POLICIES, default="oql",
+    p.add_argument("--policy", choices=ALL_POLICIES, default="oql",
                      help="(default: oql; model-based plans in a process of its own unless --lockstep)")
-    run.add_argument("--prior", metavar="NAME|FILE",
+    p.add_argument("--prior", metavar="NAME|FILE",
                      help="virtual lab: what the robot is told of the world the emulated boards live "
                           "in (--scenario); a scenario of its structure with other numbers")
-    run.add_argument("--lockstep", action="store_true",
+    p.add_argument("--lockstep", action="store_true",
                      help="virtual lab: the robot stack and the emulated boards step together on one "
                           "discrete-event clock, as fast as the CPU allows: the same run every time, "
                           "and planning never keeps the world waiting (--time-scale sets bus time "
                           "against robot time)")
-    _add_phases_and_output(run)
-    run.add_argument("--time-scale", type=_time_scale, default=None,
+    _add_phases_and_output(p)
+    p.add_argument("--time-scale", type=_time_scale, default=None,
                      help="robot seconds per wall second (default: 1000 on the virtual lab, 1 on "
                           "a configured bus; give the same value to hardware-sim)")
-    run.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=int, default=0,
                      help="seed of the agent (and of the virtual lab) (default: 0)")
-    run.add_argument("--can-log", metavar="FILE",
+    p.add_argument("--can-log", metavar="FILE",
                      help="record every frame with can.Logger (.log, .asc, .blf, .csv, ...)")
-    run.add_argument("--decision-log", metavar="FILE",
+    p.add_argument("--decision-log", metavar="FILE",
                      help="write every step to this SQLite decision log, as maggied does")
-    run.add_argument("--initial-tables", metavar="FILE.npz",
+    p.add_argument("--initial-tables", metavar="FILE.npz",
                      help="start from these tables (from 'maggie train'; this scenario's structure)")
-    run.set_defaults(func=run)
+    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
