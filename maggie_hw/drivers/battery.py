@@ -7,13 +7,15 @@ from __future__ import annotations
 
 from typing import Any
 
-from maggie_hw.drivers.board import BoardDriver
+from maggie_hw.drivers.board import BoardDriver, Handler
 from maggie_hw.drivers.events import BatteryStatus
 
 
 class BatteryDriver(BoardDriver):
     board = "BATTERY"
-    messages = ("BATTERY_Status",)
+
+    def handlers(self) -> dict[str, Handler]:
+        return {"BATTERY_Status": self._on_status}
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)

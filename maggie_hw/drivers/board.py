@@ -28,9 +28,11 @@ Sink = Callable[[Event], None]
 MISSING_PERIODS = 3
 
 
+Handler = Callable[[dict[str, Any], float], None]
+
+
 class BoardDriver(can.Listener):
     board: str = ""                      # DBC node name: BASE, BATTERY, IR
-    messages: tuple[str, ...] = ()       # the board's own frames this driver decodes
 
     def __init__(self, bus: can.BusABC, codec: Codec, clock: Clock, sink: Sink,
                  drops: DropCounter | None = None) -> None:
@@ -41,11 +43,11 @@ class BoardDriver(can.Listener):
         self.drops = drops or DropCounter()
         self.heartbeat_name = f"{self.board}_Heartbeat"
         self.period_s = codec.cycle_s(self.heartbeat_name)
-        self._handlers: dict[int, Callable[[dict[str, Any], float], None]] = {
-            codec.frame_id(self.heartbeat_name): self._on_heartbeat,
-            codec.frame_id(f"{self.board}_Emergency"): self._on_emergency}
-        for name in self.messages:
-            self._handlers[codec.frame_id(name)] = getattr(self, "_on_" + name.split("_", 1)[1].lower())
+        # every frame this driver reads, by DBC name, and who handles it: one table to grep
+        handlers: dict[str, Handler] = {self.heartbeat_name: self._on_heartbeat,
+                                        f"{self.board}_Emergency": self._on_emergency,
+                                        **self.handlers()}
+        self._handlers = {codec.frame_id(name): h for name, h in handlers.items()}
         self._lock = threading.Lock()
         self.health = ABSENT
         self.last_heartbeat: float | None = None
@@ -54,6 +56,11 @@ class BoardDriver(can.Listener):
         # Start the command sequence anywhere, so that the first command of a restarted
         # service cannot be mistaken for the last one the board answered before.
         self._seq = random.randrange(256)
+
+    def handlers(self) -> dict[str, Handler]:
+        """The board's own frames (beyond its heartbeat and emergency), by DBC name, and
+        their handlers."""
+        return {}
 
     # -- can.Listener -----------------------------------------------------------------
     def on_message_received(self, msg: can.Message) -> None:

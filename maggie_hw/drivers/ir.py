@@ -4,13 +4,15 @@ from __future__ import annotations
 
 from typing import Any
 
-from maggie_hw.drivers.board import BoardDriver
+from maggie_hw.drivers.board import BoardDriver, Handler
 from maggie_hw.drivers.events import IrAck, SoundLevel
 
 
 class IrDriver(BoardDriver):
     board = "IR"
-    messages = ("IR_Ack", "IR_Sound")
+
+    def handlers(self) -> dict[str, Handler]:
+        return {"IR_Ack": self._on_ack, "IR_Sound": self._on_sound}
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 from typing import Any
 
-from maggie_hw.drivers.board import BoardDriver
+from maggie_hw.drivers.board import BoardDriver, Handler
 from maggie_hw.drivers.events import BaseStatus
 
 
 class MobileBaseDriver(BoardDriver):
     board = "BASE"
-    messages = ("BASE_Status",)
+
+    def handlers(self) -> dict[str, Handler]:
+        return {"BASE_Status": self._on_status}
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
