@@ -27,7 +27,7 @@ import numpy as np
 from maggie_hw.decision.layout import Actions
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.policies import Policy
-from maggie_hw.loop.protocol import PolicyFactory, run_protocol
+from maggie_hw.loop.experiment import PolicyFactory, run_protocol
 from maggie_hw.loop.stats import mean_ci95
 from maggie_hw.scenario import load_scenario
 from maggie_hw.scenario.model import Scenario, StateVector

@@ -21,8 +21,8 @@ import time
 import tracemalloc
 
 from maggie_hw.decision.agent import Agent
+from maggie_hw.loop.experiment import policy_seed, seeds_for
 from maggie_hw.loop.outcomes import LEARNED_FROM
-from maggie_hw.loop.protocol import policy_seed, seeds_for
 from maggie_hw.planning.policies import policy_factory
 from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.scenario.families import generate

@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from maggie_hw.loop.protocol import seeds_for
+from maggie_hw.loop.experiment import seeds_for
 from maggie_hw.planning.policies import simulate
 from maggie_hw.scenario import load_scenario
 from maggie_hw.sim.world import World

@@ -52,8 +52,8 @@ from maggie_hw.decision.observation import Experience
 from maggie_hw.decision.policies import Policy
 from maggie_hw.lab.session import robot_on_bus
 from maggie_hw.lab.virtual import open_virtual_lab
+from maggie_hw.loop.experiment import PolicyFactory, run_protocol
 from maggie_hw.loop.metrics import PhaseMetrics
-from maggie_hw.loop.protocol import PolicyFactory, run_protocol
 from maggie_hw.loop.stats import mean_ci95
 from maggie_hw.planning.planner import SimPlanner, planned_over, try_plan
 from maggie_hw.planning.policies import policy_factory, save_policy, simulate

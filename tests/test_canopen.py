@@ -6,7 +6,7 @@ import can
 import canopen
 import pytest
 
-from maggie_hw.protocol import load_database
+from maggie_hw.codec import load_database
 
 from conftest import manual_lab
 

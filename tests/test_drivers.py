@@ -7,6 +7,7 @@ import can
 import pytest
 
 from maggie_hw.clock import ManualClock
+from maggie_hw.codec import Codec
 from maggie_hw.drivers.events import (
     ABSENT,
     FAULT,
@@ -19,7 +20,6 @@ from maggie_hw.drivers.events import (
     IrAck,
     SoundLevel,
 )
-from maggie_hw.protocol import Codec
 from maggie_hw.robot.stack import RobotDrivers
 
 codec = Codec()

@@ -11,8 +11,8 @@ import pytest
 
 from maggie_hw.clock import ScaledClock
 from maggie_hw.lab.session import robot_on_bus
+from maggie_hw.loop.experiment import run_protocol
 from maggie_hw.loop.outcomes import OUTCOMES, SUCCEEDED
-from maggie_hw.loop.protocol import run_protocol
 
 SCALE = 1000
 

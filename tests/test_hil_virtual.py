@@ -7,8 +7,8 @@ import json
 import can
 
 from maggie_hw.cli import main
+from maggie_hw.loop.experiment import run_protocol
 from maggie_hw.loop.outcomes import OUTCOMES, SUCCEEDED
-from maggie_hw.loop.protocol import run_protocol
 
 from conftest import hil
 

@@ -13,8 +13,8 @@ import pytest
 from mcap.reader import make_reader
 
 from maggie_hw.cli import main
+from maggie_hw.codec import Codec, load_database
 from maggie_hw.lab.mcap_log import CanMcapLog, frame_message
-from maggie_hw.protocol import Codec, load_database
 from maggie_hw.service.decision_log import DecisionLog
 from maggie_hw.service.export import OBJECTS, STEP_FIELDS, export
 from maggie_hw.service.journal import _line

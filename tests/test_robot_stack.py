@@ -9,11 +9,11 @@ an event, or at the latest 1 µs of bus time after it, when it looks again by it
 
 import pytest
 
+from maggie_hw.codec import load_database
+from maggie_hw.loop.experiment import run_protocol
 from maggie_hw.loop.outcomes import INFRASTRUCTURE
-from maggie_hw.loop.protocol import run_protocol
 from maggie_hw.loop.step import take_step
 from maggie_hw.planning.policies import policy_factory, simulate
-from maggie_hw.protocol import load_database
 from maggie_hw.robot.env import INACTIVE, SUPERVISION_SLACK_S
 from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.sim.world import FAILED_BY_ITSELF
@@ -131,7 +131,7 @@ def test_a_failure_of_the_robots_own_board_is_no_experience_of_the_world(lab):
     """A skill that failed because a board did not answer is the robot's own failure, not the
     world's: the step says so, and no policy learns from it (DESIGN §6)."""
     from maggie_hw.decision.agent import Agent
-    from maggie_hw.loop.protocol import seeds_for
+    from maggie_hw.loop.experiment import seeds_for
 
     class Forced:                                   # the robot's stack, asked for one move
         def __init__(self, env):
@@ -154,7 +154,7 @@ def test_a_step_begins_where_its_skill_began_not_where_it_was_decided(lab):
     clock) is no part of the skill: its experience and its log row begin at the skill's start,
     so the drives' growth over it is the growth per robot-second."""
     from maggie_hw.decision.agent import Agent
-    from maggie_hw.loop.protocol import seeds_for
+    from maggie_hw.loop.experiment import seeds_for
     from maggie_hw.service.decision_log import StepRows
 
     with manual_lab(lab, seed=2) as (env, hw):

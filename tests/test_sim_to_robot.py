@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from maggie_hw.cli import main
-from maggie_hw.loop.protocol import policy_seed
+from maggie_hw.loop.experiment import policy_seed
 from maggie_hw.planning.policies import policy_factory, simulate
 from maggie_hw.scenario import load_scenario
 from maggie_hw.service.decision_log import DecisionLog

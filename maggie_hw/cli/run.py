@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     from maggie_hw.lab.link import UP, LinkChange
     from maggie_hw.lab.session import assemble_robot
     from maggie_hw.loop.compare import report
-    from maggie_hw.loop.protocol import run_protocol
+    from maggie_hw.loop.experiment import run_protocol
     from maggie_hw.planning.background import OnlinePlanning
     from maggie_hw.planning.policies import policy_factory
     from maggie_hw.scenario import load_scenario

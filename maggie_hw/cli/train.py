@@ -33,7 +33,7 @@ def add_to(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from maggie_hw.loop.protocol import run_protocol
+    from maggie_hw.loop.experiment import run_protocol
     from maggie_hw.planning.policies import policy_factory, save_policy
     from maggie_hw.scenario import load_scenario
     from maggie_hw.scenario.structure import check_same_structure

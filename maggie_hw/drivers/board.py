@@ -21,8 +21,8 @@ from typing import Any
 import can
 
 from maggie_hw.clock import Clock
+from maggie_hw.codec import Codec, DropCounter, FrameRejected
 from maggie_hw.drivers.events import ABSENT, FAULT, LOST, READY, RESET, BoardHealth, BusFault, Event
-from maggie_hw.protocol import Codec, DropCounter, FrameRejected
 
 Sink = Callable[[Event], None]
 MISSING_PERIODS = 3

@@ -12,9 +12,9 @@ from __future__ import annotations
 import can
 
 from maggie_hw.clock import Clock
+from maggie_hw.codec import BAD_FRAME, UNKNOWN_ID, Codec, DropCounter
 from maggie_hw.drivers.board import Sink
 from maggie_hw.drivers.events import BusFault
-from maggie_hw.protocol import BAD_FRAME, UNKNOWN_ID, Codec, DropCounter
 
 FAILING_READS = 5
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import can
 
 from maggie_hw.clock import Clock, PeriodicTask
-from maggie_hw.protocol import Codec
+from maggie_hw.codec import Codec
 
 
 class PcHeartbeat:

@@ -25,8 +25,8 @@ from cantools.database import Database
 from mcap.writer import Writer
 
 from maggie_hw import __version__
+from maggie_hw.codec import load_database
 from maggie_hw.jsontext import strict_dumps
-from maggie_hw.protocol import load_database
 
 FRAME_SCHEMA = {
     "title": "maggie_hw.CanFrame", "type": "object",

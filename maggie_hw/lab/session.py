@@ -20,7 +20,7 @@ from maggie_hw.clock import Clock, ScaledClock
 from maggie_hw.lab.buses import open_configured_bus, shut_quietly
 from maggie_hw.lab.link import BusLink, BusOpener, LinkChange
 from maggie_hw.lab.virtual import open_virtual_lab
-from maggie_hw.loop.protocol import RunResult, run_protocol
+from maggie_hw.loop.experiment import RunResult, run_protocol
 from maggie_hw.loop.step import StepHook
 from maggie_hw.robot.env import RobotEnv
 from maggie_hw.robot.stack import RobotDrivers

@@ -16,8 +16,8 @@ import can
 import numpy as np
 
 from maggie_hw.clock import Clock
-from maggie_hw.loop.protocol import seeds_for
-from maggie_hw.protocol import Codec
+from maggie_hw.codec import Codec
+from maggie_hw.loop.experiment import seeds_for
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.sim.hardware import LabHardware
 from maggie_hw.sim.world import World

@@ -6,9 +6,9 @@ learned from lives in one place. Nothing here knows which world it is driving.
 """
 
 from maggie_hw.loop.environment import Environment, StepInfo
+from maggie_hw.loop.experiment import RunResult, run_phase, run_protocol, seeds_for
 from maggie_hw.loop.metrics import PhaseMetrics
 from maggie_hw.loop.outcomes import CANCELED, FAILED, LEARNED_FROM, REJECTED, SUCCEEDED
-from maggie_hw.loop.protocol import RunResult, run_phase, run_protocol, seeds_for
 from maggie_hw.loop.step import Step, StepHook, take_step
 
 __all__ = ["CANCELED", "FAILED", "LEARNED_FROM", "REJECTED", "SUCCEEDED", "Environment",

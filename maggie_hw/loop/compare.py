@@ -8,7 +8,7 @@ from typing import Any
 
 from maggie_hw.decision.schedule import PHASES
 from maggie_hw.loop.environment import Environment
-from maggie_hw.loop.protocol import PolicyFactory, RunResult, run_protocol
+from maggie_hw.loop.experiment import PolicyFactory, RunResult, run_protocol
 from maggie_hw.loop.stats import mean_ci95
 from maggie_hw.scenario.model import Scenario
 

@@ -17,7 +17,7 @@ from maggie_hw.decision.model_based import ModelBasedPolicy, load_plan, save_pla
 from maggie_hw.decision.policies import ALL_POLICIES, MODEL_BASED, Policy, make_policy
 from maggie_hw.decision.qtables import load_tables, save_tables
 from maggie_hw.errors import ConfigError
-from maggie_hw.loop.protocol import PolicyFactory, RunResult, run_protocol
+from maggie_hw.loop.experiment import PolicyFactory, RunResult, run_protocol
 from maggie_hw.loop.step import StepHook
 from maggie_hw.planning.planner import SimPlanner
 from maggie_hw.scenario.model import Scenario

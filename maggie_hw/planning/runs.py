@@ -14,7 +14,7 @@ from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 from maggie_hw.loop.compare import summarise
-from maggie_hw.loop.protocol import RunResult
+from maggie_hw.loop.experiment import RunResult
 from maggie_hw.planning.policies import simulate
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.scenario.structure import check_same_structure

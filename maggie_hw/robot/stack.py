@@ -11,10 +11,10 @@ import queue
 import can
 
 from maggie_hw.clock import Clock
+from maggie_hw.codec import Codec, DropCounter
 from maggie_hw.drivers import BatteryDriver, BusMonitor, IrDriver, MobileBaseDriver, PcHeartbeat
 from maggie_hw.drivers.board import BoardDriver
 from maggie_hw.drivers.events import Event
-from maggie_hw.protocol import Codec, DropCounter
 
 
 class RobotDrivers:

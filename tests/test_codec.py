@@ -7,7 +7,7 @@ import can
 import cantools
 import pytest
 
-from maggie_hw.protocol import OUT_OF_RANGE, UNKNOWN_ID, WRONG_LENGTH, Codec, FrameRejected, load_database
+from maggie_hw.codec import OUT_OF_RANGE, UNKNOWN_ID, WRONG_LENGTH, Codec, FrameRejected, load_database
 
 
 def test_dbc_has_every_node_and_message():
