@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import hmac
 import html
 import json
 import threading
@@ -293,7 +292,7 @@ class Dashboard:
             raise web.HTTPForbidden(text=f"a command from another origin ({origin}) is refused\n")
         if request.headers.get("Sec-Fetch-Site", "same-origin") not in ("same-origin", "none"):
             raise web.HTTPForbidden(text="a command from another site is refused\n")
-        if not _same(request.headers.get(CSRF_HEADER, ""), self.tokens.csrf(token)):
+        if not self.tokens.csrf_holds(token, request.headers.get(CSRF_HEADER, "")):
             raise web.HTTPForbidden(text=f"a command needs the page's CSRF token ({CSRF_HEADER})\n")
         body: dict[str, Any] = {}
         if request.can_read_body:
@@ -311,10 +310,6 @@ class Dashboard:
 
 async def _no_content(request: web.Request) -> web.Response:
     return web.Response(status=204)
-
-
-def _same(a: str, b: str) -> bool:
-    return hmac.compare_digest(a.encode(), b.encode())
 
 
 def _json(obj: dict[str, Any], status: int = 200) -> web.Response:

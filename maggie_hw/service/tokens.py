@@ -49,6 +49,11 @@ class Tokens:
     def csrf(token: str) -> str:
         return hmac.new(token.encode(), b"maggie-hw dashboard csrf", hashlib.sha256).hexdigest()
 
+    @classmethod
+    def csrf_holds(cls, token: str, given: str) -> bool:
+        """Whether ``given`` is the CSRF token of ``token``'s session (in constant time)."""
+        return hmac.compare_digest(given.encode(), cls.csrf(token).encode())
+
 
 def load_or_make(state_dir: Path, like: Path) -> Tokens:
     """The tokens of ``state_dir``, made with ``like``'s group and mode (the control socket's)
