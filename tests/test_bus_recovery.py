@@ -205,9 +205,10 @@ def test_line_noise_on_the_adapter_is_survived_by_the_service(tmp_path):
                 seen.append(st)
                 return st["bus"]["reopens"] >= 1 and st["state"] == "running"
             assert wait_until(recovered, timeout=120)
-            for st in seen:
-                if all(h != "ready" for h in st["boards"].values()):
-                    assert st["state"] != "running" and st["problem"], st
+            # whatever moments the polls caught: never "running" without its boards (the outage
+            # itself is forced, not caught, in the test after this one)
+            assert not [st for st in seen if st["state"] == "running"
+                        and any(h != "ready" for h in st["boards"].values())]
             assert d.terminate() == 0
             err = d.proc.stderr.read()
             assert "reads keep failing" in err and "bus reopened" in err

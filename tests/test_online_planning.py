@@ -15,7 +15,7 @@ from maggie_hw.cli import main
 from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.model_based import ModelBasedPolicy, empty_plan, load_plan
 from maggie_hw.decision.observation import Experience
-from maggie_hw.planning.background import BackgroundPlanner
+from maggie_hw.planning.background import BackgroundPlanner, OnlinePlanning
 from maggie_hw.planning.planner import SimPlanner
 from maggie_hw.planning.policies import simulate
 from maggie_hw.scenario import load_scenario
@@ -157,7 +157,39 @@ def test_maggie_run_plans_in_the_background_on_a_scaled_clock(capsys):
     assert main(["run", "--scenario", "lab_field", "--prior", "lab", "--policy", "model-based",
                  "--hours", "0.3", "--time-scale", "500", "--quiet", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["plans_swapped_in"] >= 0 and out["results"][0]["phases"]["explore"]["decisions"] > 0
+    assert out["results"][0]["phases"]["explore"]["decisions"] > 0
+    assert isinstance(out["plans_swapped_in"], int)     # how many: the next test, on no clock
+
+
+def test_maggie_runs_online_planning_swaps_each_plan_made_into_its_policy():
+    """What ``maggie run`` calls after every step: a plan the planning process has made goes
+    into the policy that asked (the plan the simulator's planner makes from the same records),
+    once; none is waited for."""
+    lab = load_scenario("lab")
+    records = lived("lab_field", "lab", 2.0)[:40]
+    seed = np.random.SeedSequence(5)
+    online = OnlinePlanning()
+    try:
+        policy = online.factory(lab, seed)
+        (_, planner), = online.made
+        first = policy.plan
+        online.swap()
+        assert online.swaps == 0 and policy.plan is first       # nothing asked, nothing swapped
+        planner.plan(records, policy.plan)                      # as policy.observe asks
+        deadline = time.monotonic() + 120                       # a ceiling for a stuck process
+        while planner.busy:
+            online.swap()
+            assert time.monotonic() < deadline and planner.failure is None
+            time.sleep(0.01)
+        online.swap()
+        assert online.swaps == 1 and policy.plan is not first
+        sync = SimPlanner(lab, np.random.SeedSequence(5).spawn(2)[0])   # factory's plan seed
+        expected = sync.plan(records, sync.plan([], None))
+        assert np.array_equal(policy.plan.q, expected.q) and policy.plan.index == expected.index
+        online.swap()
+        assert online.swaps == 1                                # each plan once
+    finally:
+        online.close()
 
 
 def test_prior_and_lockstep_go_with_the_virtual_lab(capsys):
