@@ -22,7 +22,7 @@ import numpy as np
 from maggie_hw.decision.model_based import ModelBasedPolicy
 from maggie_hw.loop.stats import mean_ci95
 from maggie_hw.planning.planner import SimPlanner
-from maggie_hw.planning.policies import simulate
+from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario
 from maggie_hw.ui.tables import plus_minus
 

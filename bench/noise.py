@@ -23,8 +23,8 @@ import argparse
 import time
 from typing import Any
 
-from maggie_hw.loop.compare import summarise
-from maggie_hw.planning.runs import run_all
+from maggie_hw.loop.summary import summarise
+from maggie_hw.runs.many import run_all
 from maggie_hw.scenario import load_scenario
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.ui.tables import plus_minus

@@ -21,13 +21,12 @@ import time
 import tracemalloc
 
 from maggie_hw.decision.agent import Agent
-from maggie_hw.loop.experiment import policy_seed, seeds_for
-from maggie_hw.loop.outcomes import LEARNED_FROM
-from maggie_hw.planning.policies import policy_factory
+from maggie_hw.runs.registry import policy_factory
 from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.scenario.families import generate
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.sim.env import SimEnv
+from maggie_hw.vocabulary import LEARNED_FROM, policy_seed, seeds_for
 
 LAB_OBJECTS = 3
 

@@ -18,10 +18,10 @@ import time
 
 import numpy as np
 
-from maggie_hw.loop.experiment import seeds_for
-from maggie_hw.planning.policies import simulate
+from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario
 from maggie_hw.sim.world import World
+from maggie_hw.vocabulary import seeds_for
 
 
 def timed_protocols(scenario, policy: str, seeds: list[int]) -> tuple[float, float, int, float]:

@@ -53,14 +53,15 @@ from maggie_hw.decision.policies import Policy
 from maggie_hw.lab.session import robot_on_bus
 from maggie_hw.lab.virtual import open_virtual_lab
 from maggie_hw.loop.experiment import PolicyFactory, run_protocol
-from maggie_hw.loop.metrics import PhaseMetrics
 from maggie_hw.loop.stats import mean_ci95
 from maggie_hw.planning.planner import SimPlanner, planned_over, try_plan
-from maggie_hw.planning.policies import policy_factory, save_policy, simulate
+from maggie_hw.runs.many import simulate
+from maggie_hw.runs.registry import policy_factory, save_policy
 from maggie_hw.scenario import load_scenario
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.sim.env import SimEnv
 from maggie_hw.ui.tables import plus_minus
+from maggie_hw.vocabulary import PhaseMetrics
 
 HOURS = 12
 

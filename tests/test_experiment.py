@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from maggie_hw.cli import main
-from maggie_hw.loop.outcomes import REJECTED
-from maggie_hw.planning.policies import simulate
+from maggie_hw.runs.many import simulate
 from maggie_hw.sim.env import SimEnv
+from maggie_hw.vocabulary import REJECTED
 
 FUN = 2
 

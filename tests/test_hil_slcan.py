@@ -12,7 +12,8 @@ import pytest
 from maggie_hw.clock import ScaledClock
 from maggie_hw.lab.session import robot_on_bus
 from maggie_hw.loop.experiment import run_protocol
-from maggie_hw.loop.outcomes import OUTCOMES, SUCCEEDED
+from maggie_hw.runs.registry import policy_factory
+from maggie_hw.vocabulary import OUTCOMES, SUCCEEDED
 
 SCALE = 1000
 
@@ -41,7 +42,7 @@ def test_learning_session_over_slcan_with_the_boards_in_another_process(lab, har
     bus = can.Bus(interface="slcan", channel=path, bitrate=1_000_000, sleep_after_open=0)
     try:
         with robot_on_bus(lab, bus, clock) as env:
-            result = run_protocol(lab, "oql", 0, env, hours={"explore": 1.0, "exploit": 0.0},
+            result = run_protocol(lab, policy_factory("oql"), 0, env, hours={"explore": 1.0, "exploit": 0.0},
                                   on_step=steps.append)
             drops = env.drivers.drops.snapshot()
     finally:

@@ -8,7 +8,8 @@ import can
 
 from maggie_hw.cli import main
 from maggie_hw.loop.experiment import run_protocol
-from maggie_hw.loop.outcomes import OUTCOMES, SUCCEEDED
+from maggie_hw.runs.registry import policy_factory
+from maggie_hw.vocabulary import OUTCOMES, SUCCEEDED
 
 from conftest import hil
 
@@ -16,7 +17,7 @@ from conftest import hil
 def test_time_scaled_learning_session(lab):
     steps = []
     with hil(lab, scale=1000, seed=0) as (env, hw):
-        result = run_protocol(lab, "oql", 0, env, hours={"explore": 1.0, "exploit": 0.5},
+        result = run_protocol(lab, policy_factory("oql"), 0, env, hours={"explore": 1.0, "exploit": 0.5},
                               on_step=steps.append)
         drops = env.drivers.drops.snapshot()
     assert result.phases["explore"].decisions > 30 and result.phases["exploit"].decisions > 10

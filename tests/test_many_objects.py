@@ -18,7 +18,7 @@ from maggie_hw.decision.selection import (
     temperature,
     temperature_array,
 )
-from maggie_hw.planning.policies import simulate
+from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.scenario.families import generate
 

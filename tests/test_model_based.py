@@ -13,7 +13,7 @@ from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.errors import ConfigError, ScenarioError
 from maggie_hw.planning.estimate import Estimator, _map_rate
 from maggie_hw.planning.planner import SimPlanner, moved, try_plan
-from maggie_hw.planning.policies import simulate
+from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.scenario.model import ModelBasedPersonality
 from maggie_hw.scenario.structure import check_same_structure

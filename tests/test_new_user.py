@@ -18,7 +18,7 @@ from maggie_hw.cli import main
 from maggie_hw.cli.run import faithful_scale
 from maggie_hw.errors import ConfigError, ScenarioError
 from maggie_hw.lab.buses import python_can_configuration
-from maggie_hw.planning.policies import simulate
+from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.service.config import load_config
 from maggie_hw.service.decision_log import DecisionLog
@@ -233,7 +233,7 @@ def test_progress_never_runs_past_its_total(capsys):
 def test_the_bar_counts_work_not_runs(lab):
     """A model-based robot-hour costs several of the paper's (it plans): the bar weighs a run
     by its hours and its policy, so it is not 'almost done' with the planner's runs ahead."""
-    from maggie_hw.planning.runs import RELATIVE_COST, all_tasks, curve_tasks, task_work
+    from maggie_hw.runs.many import RELATIVE_COST, all_tasks, curve_tasks, task_work
 
     tasks = all_tasks(lab, ["oql", "model-based"], [0, 1])
     work = [task_work(t) for t in tasks]

@@ -17,7 +17,7 @@ from maggie_hw.decision.model_based import ModelBasedPolicy, empty_plan, load_pl
 from maggie_hw.decision.observation import Experience
 from maggie_hw.planning.background import BackgroundPlanner, OnlinePlanning
 from maggie_hw.planning.planner import SimPlanner
-from maggie_hw.planning.policies import simulate
+from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario
 from maggie_hw.service.decision_log import DecisionLog
 from maggie_hw.service.journal import LearningStore

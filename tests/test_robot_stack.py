@@ -11,12 +11,13 @@ import pytest
 
 from maggie_hw.codec import load_database
 from maggie_hw.loop.experiment import run_protocol
-from maggie_hw.loop.outcomes import INFRASTRUCTURE
 from maggie_hw.loop.step import take_step
-from maggie_hw.planning.policies import policy_factory, simulate
 from maggie_hw.robot.env import INACTIVE, SUPERVISION_SLACK_S
+from maggie_hw.runs.many import simulate
+from maggie_hw.runs.registry import policy_factory
 from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.sim.world import FAILED_BY_ITSELF
+from maggie_hw.vocabulary import INFRASTRUCTURE
 
 from conftest import lab_variant, manual_lab
 
@@ -41,7 +42,8 @@ def compare_runs(scenario, policy, seed, hours, scale=100.0):
     sim_steps, can_steps = [], []
     sim = simulate(scenario, policy, seed, hours=hours, on_step=sim_steps.append)
     with manual_lab(scenario, seed, scale=scale) as (env, hw):
-        over_can = run_protocol(scenario, policy, seed, env, hours=hours, on_step=can_steps.append)
+        over_can = run_protocol(scenario, policy_factory(policy), seed, env, hours=hours,
+                                on_step=can_steps.append)
     return sim, sim_steps, over_can, can_steps
 
 
@@ -103,11 +105,10 @@ def test_in_the_real_lab_the_can_stack_and_the_simulator_are_the_same_robot(vari
     world = load_scenario("lab_real") if variant == "lab_real" else real_lab_variant(
         ("rate_per_minute = -1.5", "rate_per_minute = -6.0"), ("initial = 100.0", "initial = 5.0"))
     hours = {"explore": 0.5, "exploit": 0.5 if variant == "lab_real" else 0.0}
-    chosen = policy_factory(policy) if policy == "model-based" else policy
     sim_steps, can_steps = [], []
     simulate(world, policy, seed, hours=hours, on_step=sim_steps.append)
     with manual_lab(world, seed, scale=100.0) as (env, hw):
-        run_protocol(world, chosen, seed, env, hours=hours, on_step=can_steps.append)
+        run_protocol(world, policy_factory(policy), seed, env, hours=hours, on_step=can_steps.append)
     assert len(can_steps) == len(sim_steps) >= 10
     for s, c in zip(sim_steps, can_steps):
         assert (c.decision.action, c.status) == (s.decision.action, s.status)
@@ -131,7 +132,7 @@ def test_a_failure_of_the_robots_own_board_is_no_experience_of_the_world(lab):
     """A skill that failed because a board did not answer is the robot's own failure, not the
     world's: the step says so, and no policy learns from it (DESIGN §6)."""
     from maggie_hw.decision.agent import Agent
-    from maggie_hw.loop.experiment import seeds_for
+    from maggie_hw.vocabulary import seeds_for
 
     class Forced:                                   # the robot's stack, asked for one move
         def __init__(self, env):
@@ -154,8 +155,8 @@ def test_a_step_begins_where_its_skill_began_not_where_it_was_decided(lab):
     clock) is no part of the skill: its experience and its log row begin at the skill's start,
     so the drives' growth over it is the growth per robot-second."""
     from maggie_hw.decision.agent import Agent
-    from maggie_hw.loop.experiment import seeds_for
     from maggie_hw.service.decision_log import StepRows
+    from maggie_hw.vocabulary import seeds_for
 
     with manual_lab(lab, seed=2) as (env, hw):
         agent = Agent(lab, "oql", seeds_for(2)[1])
@@ -173,7 +174,7 @@ def test_a_step_begins_where_its_skill_began_not_where_it_was_decided(lab):
 def test_every_frame_on_the_wire_decodes_with_the_dbc(lab):
     frames = []
     with manual_lab(lab, seed=2, scale=10.0, sniff=frames) as (env, hw):
-        run_protocol(lab, "random", 2, env, hours={"explore": 0.25, "exploit": 0.0})
+        run_protocol(lab, policy_factory("random"), 2, env, hours={"explore": 0.25, "exploit": 0.0})
     db = load_database()
     names = set()
     for msg in frames:

@@ -15,7 +15,7 @@ from optuna.trial import TrialState
 from maggie_hw.cli import main
 from maggie_hw.errors import MaggieError
 from maggie_hw.loop.stats import mean_ci95
-from maggie_hw.planning.policies import simulate
+from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario, parse_scenario, scenario_text
 from maggie_hw.sweep.backends import Backend, LocalBackend
 from maggie_hw.sweep.execute import run_grid

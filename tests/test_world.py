@@ -7,10 +7,9 @@ import numpy as np
 import pytest
 
 from maggie_hw.errors import InfeasibleActionError
-from maggie_hw.loop.metrics import PhaseMetrics, secure_time
-from maggie_hw.loop.outcomes import FAILED, SUCCEEDED
 from maggie_hw.scenario import parse_scenario
 from maggie_hw.sim.world import World
+from maggie_hw.vocabulary import FAILED, SUCCEEDED, PhaseMetrics, secure_time
 
 BOREDOM, CALM, ENERGY = 0, 1, 2
 

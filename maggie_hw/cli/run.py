@@ -72,20 +72,17 @@ def run(args: argparse.Namespace) -> int:
     from maggie_hw.lab.frame_log import open_frame_log
     from maggie_hw.lab.link import UP, LinkChange
     from maggie_hw.lab.session import assemble_robot
-    from maggie_hw.loop.compare import report
     from maggie_hw.loop.experiment import run_protocol
+    from maggie_hw.loop.summary import report
     from maggie_hw.planning.background import OnlinePlanning
-    from maggie_hw.planning.policies import policy_factory
+    from maggie_hw.runs.registry import policy_factory
     from maggie_hw.scenario import load_scenario
-    from maggie_hw.scenario.structure import check_same_structure
     from maggie_hw.ui.progress import RunProgress
     from maggie_hw.ui.tables import print_phase_table
 
     scenario = load_scenario(args.scenario)
     prior = load_scenario(args.prior) if args.prior else None
-    if prior is not None:
-        check_same_structure(scenario, prior)
-    told = prior or scenario
+    told = prior or scenario            # checked against the world by the protocol
     if args.initial_tables:
         _check_initial_tables(args.initial_tables, told, [args.policy])
     named = {k: v for k, v in {"interface": args.interface, "channel": args.channel,
@@ -157,9 +154,7 @@ def run(args: argparse.Namespace) -> int:
             if online is not None:
                 online.swap()
 
-        policy = online.factory if online is not None else args.policy \
-            if args.initial_tables is None and args.policy != MODEL_BASED else \
-            policy_factory(args.policy, args.initial_tables)
+        policy = online.factory if online is not None else policy_factory(args.policy, args.initial_tables)
         result = run_protocol(scenario, policy, args.seed, env, hours=hours, on_step=on_step_logged,
                               prior=prior)
         drops = env.drivers.drops.snapshot()

@@ -60,8 +60,8 @@ def add_to(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from maggie_hw.loop.compare import report
-    from maggie_hw.planning.runs import all_tasks, run_all, task_work
+    from maggie_hw.loop.summary import report
+    from maggie_hw.runs.many import all_tasks, run_all, task_work
     from maggie_hw.scenario import load_scenario
     from maggie_hw.ui.progress import RunProgress
     from maggie_hw.ui.tables import print_phase_table
@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _simulate_logged(path: str, scenario, prior, policies, seeds, hours, initial_tables):
     """One run, every step in a decision log."""
-    from maggie_hw.planning.policies import simulate
+    from maggie_hw.runs.many import simulate
 
     if len(policies) != 1 or len(seeds) != 1:
         raise ConfigError(f"--decision-log records one run: give one --policy and --seeds 1 "
@@ -120,7 +120,7 @@ def _simulate_logged(path: str, scenario, prior, policies, seeds, hours, initial
 
 def _simulate_curve(args: argparse.Namespace, scenario, prior, policies, seeds, hours, start) -> int:
 
-    from maggie_hw.planning.runs import curve_tasks, learning_curve, task_work
+    from maggie_hw.runs.many import curve_tasks, learning_curve, task_work
     from maggie_hw.ui.curves import plot_curves, print_curve_table
     from maggie_hw.ui.progress import RunProgress
 

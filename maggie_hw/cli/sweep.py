@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         if getattr(args, option) is not None:
             raise ConfigError(f"{'a second file' if option == 'table' else '--' + option} goes with "
                               "'maggie sweep report RESULTS.csv'")
-    from maggie_hw.planning.runs import default_jobs
+    from maggie_hw.runs.many import default_jobs
     from maggie_hw.sweep.backends import Backend, LocalBackend, RayBackend
     from maggie_hw.sweep.execute import execute
     from maggie_hw.sweep.search import complete_trials, open_study, run_search, search_runs

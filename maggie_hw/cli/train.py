@@ -34,17 +34,14 @@ def add_to(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from maggie_hw.loop.experiment import run_protocol
-    from maggie_hw.planning.policies import policy_factory, save_policy
+    from maggie_hw.runs.registry import policy_factory, save_policy
     from maggie_hw.scenario import load_scenario
-    from maggie_hw.scenario.structure import check_same_structure
     from maggie_hw.sim.env import SimEnv
     from maggie_hw.ui.progress import RunProgress
 
     scenario = load_scenario(args.scenario)
     prior = load_scenario(args.prior) if args.prior else None
-    if prior is not None:
-        check_same_structure(scenario, prior)
-    told = prior or scenario
+    told = prior or scenario            # checked against the world by the protocol
     hours = told.personality.explore.hours if args.hours is None else args.hours
     start = time.perf_counter()
     with RunProgress(hours * 3600.0, enabled=not args.quiet, label="robot-s") as progress:

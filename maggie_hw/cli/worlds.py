@@ -12,7 +12,7 @@ def _check_initial_tables(path: str, told, policies) -> None:
     """Fail at once, in one line, when the tables cannot start these policies (before any run)."""
     import numpy as np
 
-    from maggie_hw.planning.policies import policy_factory
+    from maggie_hw.runs.registry import policy_factory
 
     for policy in policies:
         policy_factory(policy, path)(told, np.random.SeedSequence(0))

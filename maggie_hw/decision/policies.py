@@ -170,5 +170,5 @@ def make_policy(name: str, layout: ActionLayout, initial_q: float) -> Policy:
         return RandomPolicy()
     if name == MODEL_BASED:
         raise ConfigError(f"{MODEL_BASED!r} plans in the simulator: build it with "
-                          "maggie_hw.planning.policies.policy_factory")
+                          "maggie_hw.runs.registry.policy_factory")
     raise ConfigError(f"unknown policy {name!r} (expected one of {', '.join(ALL_POLICIES)})")

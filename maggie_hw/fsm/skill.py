@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from transitions import EventData, Machine
 
-from maggie_hw.loop.outcomes import CANCELED, FAILED, OUTCOMES, REJECTED, SUCCEEDED
+from maggie_hw.vocabulary import CANCELED, FAILED, OUTCOMES, REJECTED, SUCCEEDED
 
 PENDING, RUNNING = "pending", "running"
 STATES = [PENDING, RUNNING, *OUTCOMES]

@@ -24,6 +24,7 @@ from maggie_hw.loop.experiment import RunResult, run_protocol
 from maggie_hw.loop.step import StepHook
 from maggie_hw.robot.env import RobotEnv
 from maggie_hw.robot.stack import RobotDrivers
+from maggie_hw.runs.registry import policy_factory
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.wiring import LAB_WIRING, Wiring
 
@@ -116,4 +117,4 @@ def run_on_virtual_lab(scenario: Scenario, policy: str, seed: int, hours: dict[s
     if not isinstance(clock, Clock):
         clock = ScaledClock(clock)
     with assemble_robot(scenario, clock, seed, None, keep_bus=False) as robot:
-        return run_protocol(scenario, policy, seed, robot.env, hours=hours, on_step=on_step)
+        return run_protocol(scenario, policy_factory(policy), seed, robot.env, hours=hours, on_step=on_step)

@@ -17,10 +17,10 @@ import numpy as np
 
 from maggie_hw.clock import Clock
 from maggie_hw.codec import Codec
-from maggie_hw.loop.experiment import seeds_for
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.sim.hardware import LabHardware
 from maggie_hw.sim.world import World
+from maggie_hw.vocabulary import seeds_for
 from maggie_hw.wiring import LAB_WIRING, Wiring
 
 

@@ -11,11 +11,11 @@ from __future__ import annotations
 from typing import Any, Protocol, TypedDict
 
 from maggie_hw.decision.observation import Observation
-from maggie_hw.loop.metrics import PhaseMetrics
+from maggie_hw.vocabulary import PhaseMetrics
 
 
 class StepInfo(TypedDict, total=False):
-    status: str                # one of loop.outcomes.OUTCOMES
+    status: str                # one of vocabulary.OUTCOMES
     reason: str                # why it failed, was canceled or rejected ("" on success)
     started_s: float
     ended_s: float

@@ -18,9 +18,10 @@ from maggie_hw.decision.policies import Policy
 from maggie_hw.decision.schedule import PHASES
 from maggie_hw.errors import MaggieError
 from maggie_hw.loop.environment import Environment
-from maggie_hw.loop.metrics import PhaseMetrics
 from maggie_hw.loop.step import StepHook, take_step
 from maggie_hw.scenario.model import Scenario
+from maggie_hw.scenario.structure import check_same_structure
+from maggie_hw.vocabulary import PhaseMetrics, policy_seed, seeds_for
 
 STILL_DECISIONS = 10_000       # decisions in a row without robot time passing: a broken world
 
@@ -36,15 +37,13 @@ class RunResult:
     agent: Agent | None = None
 
 
-def seeds_for(seed: int) -> tuple[np.random.SeedSequence, np.random.Generator]:
-    """Independent streams for the world and the agent from one run seed."""
-    world_seq, agent_seq = np.random.SeedSequence(seed).spawn(2)
-    return world_seq, np.random.default_rng(agent_seq)
-
-
-def policy_seed(seed: int) -> np.random.SeedSequence:
-    """A third stream, the policy's own (a planner's samples), independent of the other two."""
-    return np.random.SeedSequence(seed).spawn(3)[2]
+def told_of(world: Scenario, prior: Scenario | None) -> Scenario:
+    """What the learner is told of ``world``: ``prior`` — which must have the world's objects,
+    states and actions, or no decision could be carried out — or the world itself."""
+    if prior is None or prior is world:
+        return world
+    check_same_structure(world, prior)
+    return prior
 
 
 def run_phase(env: Environment, agent: Agent, phase: str, hours: float, obs: Observation,
@@ -70,16 +69,17 @@ def run_phase(env: Environment, agent: Agent, phase: str, hours: float, obs: Obs
     return obs, metrics
 
 
-def run_protocol(scenario: Scenario, policy: str | PolicyFactory, seed: int, env: Environment,
+def run_protocol(world: Scenario, policy: PolicyFactory, seed: int, env: Environment,
                  hours: dict[str, float] | None = None, on_step: StepHook | None = None,
                  prior: Scenario | None = None) -> RunResult:
-    """Explore then exploit (hours from the personality unless given) on one seed of ``env``.
+    """Explore then exploit (hours from the personality unless given) on one seed of ``env``,
+    the world ``world`` is.
 
-    ``policy`` is one of the paper's by name, or a factory (``planning.policies``);
-    ``prior`` is what the learner is told of the world (default: ``scenario`` itself)."""
-    told = prior or scenario
+    ``policy`` makes the run's policy (``runs.registry.policy_factory`` by name); ``prior`` is
+    what the learner is told of the world (default: the world itself), checked here."""
+    told = told_of(world, prior)
     world_seed, agent_rng = seeds_for(seed)
-    agent = Agent(told, policy if isinstance(policy, str) else policy(told, policy_seed(seed)), agent_rng)
+    agent = Agent(told, policy(told, policy_seed(seed)), agent_rng)
     obs, _ = env.reset(seed=world_seed)
     rules = agent.rules
     result = RunResult(seed, agent.policy.name, agent=agent)

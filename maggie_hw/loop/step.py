@@ -2,7 +2,7 @@
 
 The agent chooses on the observation (dominant motivation, Boltzmann over Q, eqs 12-16);
 the environment runs the skill; the agent learns from it only if it ran, as experience of
-the world (eqs 9-11; ``loop.outcomes.learned_from``). The
+the world (eqs 9-11; ``vocabulary.learned_from``). The
 protocol runner and ``maggied`` both call :func:`take_step`, and add around it only what is
 theirs (phase ends, persistence, logging).
 """
@@ -16,7 +16,7 @@ from typing import Any
 from maggie_hw.decision.agent import Agent, Decision, LearningUpdate
 from maggie_hw.decision.observation import Observation
 from maggie_hw.loop.environment import Environment
-from maggie_hw.loop.outcomes import learned_from
+from maggie_hw.vocabulary import learned_from
 
 
 @dataclass

@@ -52,10 +52,10 @@ from typing import Any
 import numpy as np
 
 from maggie_hw.decision.observation import Experience
-from maggie_hw.loop.outcomes import FAILED, SUCCEEDED
 from maggie_hw.loop.stats import beta_interval, normal_tail, t975, t_tail
 from maggie_hw.planning.level_fit import LevelFit, LevelTrack, Regime
 from maggie_hw.scenario.model import ActionSpec, Reading, Scenario, Variation
+from maggie_hw.vocabulary import FAILED, SUCCEEDED
 
 EPS = 1e-6
 # an estimate on [since, until): (value, standard error, count), or None where nothing shows it

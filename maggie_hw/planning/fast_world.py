@@ -37,8 +37,8 @@ import numpy as np
 from numba import njit
 
 from maggie_hw.decision.abstraction import StateAbstraction
-from maggie_hw.loop.metrics import secure_time
 from maggie_hw.scenario.model import Condition, Scenario, Transition
+from maggie_hw.vocabulary import secure_time
 
 INF = math.inf
 EPS = 1e-9

@@ -47,9 +47,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from maggie_hw.decision.observation import Experience
-from maggie_hw.loop.outcomes import FAILED
 from maggie_hw.loop.stats import t975
 from maggie_hw.scenario.model import ActionSpec, Scenario
+from maggie_hw.vocabulary import FAILED
 
 MAX_SEGMENT_S = 1200.0          # robot-s: longer stretches are fitted as consecutive pieces
 TIME_TOLERANCE_S = 1e-9

@@ -41,12 +41,11 @@ from maggie_hw.drivers.events import READY, RESET, BatteryStatus, BoardHealth, B
 from maggie_hw.errors import HardwareUnavailable, MaggieError
 from maggie_hw.fsm.objects import ObjectMachines
 from maggie_hw.fsm.skill import SkillRun
-from maggie_hw.loop.metrics import PhaseMetrics
-from maggie_hw.loop.outcomes import FAILED, INFRASTRUCTURE, REJECTED, SUCCEEDED
 from maggie_hw.robot.perception import BoardPerception
 from maggie_hw.robot.skills import Skill, make_skill
 from maggie_hw.robot.stack import RobotDrivers
 from maggie_hw.scenario.model import ActionSpec, Scenario
+from maggie_hw.vocabulary import FAILED, INFRASTRUCTURE, REJECTED, SUCCEEDED, PhaseMetrics
 from maggie_hw.wiring import Wiring
 
 POLL_WALL_S = 0.02           # longest wall time between two looks at the queue

@@ -25,12 +25,12 @@ import tomli_w
 
 from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.errors import ConfigError
-from maggie_hw.loop.outcomes import LEARNED_FROM
 from maggie_hw.planning.estimate import Estimate, Estimator
 from maggie_hw.scenario import parse_scenario
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.service.decision_log import DecisionLog
 from maggie_hw.storage import atomic_write_bytes
+from maggie_hw.vocabulary import LEARNED_FROM
 
 MIN_COUNT = 5           # measurements a number needs before it replaces the prior's
 MAX_SPREAD = 0.5        # ... and its 95 % interval within this fraction of its value

@@ -30,9 +30,9 @@ from maggie_hw.decision.motivation import MotivationModel
 from maggie_hw.decision.observation import kept_readings
 from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
-from maggie_hw.loop.outcomes import INFRASTRUCTURE
 from maggie_hw.loop.step import Step
 from maggie_hw.scenario.model import Scenario
+from maggie_hw.vocabulary import INFRASTRUCTURE
 
 SCHEMA_VERSION = 3
 LOST_UPDATE = " [its learning update was lost in a crash: not in the journal]"

@@ -13,10 +13,9 @@ import numpy as np
 
 from maggie_hw.decision.observation import Observation
 from maggie_hw.errors import InfeasibleActionError
-from maggie_hw.loop.metrics import PhaseMetrics
-from maggie_hw.loop.outcomes import REJECTED
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.sim.world import World
+from maggie_hw.vocabulary import REJECTED, PhaseMetrics
 
 
 class SimEnv:

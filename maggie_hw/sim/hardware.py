@@ -40,10 +40,9 @@ import numpy as np
 from maggie_hw.clock import Clock, PeriodicTask, Ticker
 from maggie_hw.codec import Codec, FrameRejected
 from maggie_hw.errors import ConfigError, InfeasibleActionError
-from maggie_hw.loop.metrics import PhaseMetrics
-from maggie_hw.loop.outcomes import FAILED
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.sim.world import FAILED_BY_ITSELF, Activity, World
+from maggie_hw.vocabulary import FAILED, PhaseMetrics
 from maggie_hw.wiring import BoundWiring, IrCode, Wait, Wiring
 
 WATCHDOG_S = 0.5

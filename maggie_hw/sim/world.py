@@ -36,10 +36,9 @@ from maggie_hw.decision.drives import Drives
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.errors import InfeasibleActionError
-from maggie_hw.loop.metrics import PhaseMetrics
-from maggie_hw.loop.outcomes import CANCELED, FAILED, SUCCEEDED
 from maggie_hw.scenario.model import ActionSpec, LevelSpec, Scenario, Transition, Variation
 from maggie_hw.sim.gauge import TIME_TOLERANCE_S, Gauge
+from maggie_hw.vocabulary import CANCELED, FAILED, SUCCEEDED, PhaseMetrics
 
 EPS = 1e-9
 INF = math.inf

@@ -21,7 +21,7 @@ from typing import Any
 
 from maggie_hw.errors import ConfigError
 from maggie_hw.planning.background import end_with_parent
-from maggie_hw.planning.policies import simulate
+from maggie_hw.runs.many import simulate
 from maggie_hw.scenario.loader import parse_scenario
 from maggie_hw.sweep.spec import RunTask
 

@@ -1,38 +1,15 @@
-"""Many runs of the protocol over seeds and policies, summarised as Table 3 with CIs."""
+"""Many runs of the protocol summarised as Table 3: per phase, means with 95 % CIs."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 from maggie_hw.decision.schedule import PHASES
-from maggie_hw.loop.environment import Environment
-from maggie_hw.loop.experiment import PolicyFactory, RunResult, run_protocol
+from maggie_hw.loop.experiment import RunResult
 from maggie_hw.loop.stats import mean_ci95
 from maggie_hw.scenario.model import Scenario
-
-Progress = Callable[[str, int], None]
-EnvFactory = Callable[[Scenario], Environment]
-
-
-def run_many(scenario: Scenario, make_env: EnvFactory,
-             policies: Sequence[str] | Mapping[str, str | PolicyFactory], seeds: Sequence[int],
-             hours: dict[str, float] | None = None, progress: Progress | None = None,
-             prior: Scenario | None = None) -> dict[str, list[RunResult]]:
-    """Every policy on the same seeds, each run in a fresh ``make_env(scenario)``;
-    ``policies`` names the paper's, or maps report names to factories;
-    ``progress(policy, seed)`` after each run."""
-    named = policies if isinstance(policies, Mapping) else {p: p for p in policies}
-    out: dict[str, list[RunResult]] = {}
-    for name, policy in named.items():
-        runs = out[name] = []
-        for seed in seeds:
-            runs.append(run_protocol(scenario, policy, seed, make_env(scenario), hours=hours, prior=prior))
-            if progress is not None:
-                progress(name, seed)
-    return out
-
 
 NAN = float("nan")
 

@@ -1,8 +1,8 @@
-"""Every policy by name, ready for the protocol runner: the paper's four and ``model-based``.
+"""Every policy by name, ready for the protocol runner: the paper's four and ``model-based`` —
+the one place a name becomes a policy.
 
 The paper's policies are tables the decision package builds alone; ``model-based`` needs a
-planner that runs the simulator, which is why the factories live here, above ``sim`` —
-and so does ``simulate``, one protocol run on the fast simulator by policy name.
+planner that runs the simulator, which is why the registry lives here, above ``planning``.
 """
 
 from __future__ import annotations
@@ -17,12 +17,9 @@ from maggie_hw.decision.model_based import ModelBasedPolicy, load_plan, save_pla
 from maggie_hw.decision.policies import ALL_POLICIES, MODEL_BASED, Policy, make_policy
 from maggie_hw.decision.qtables import load_tables, save_tables
 from maggie_hw.errors import ConfigError
-from maggie_hw.loop.experiment import PolicyFactory, RunResult, run_protocol
-from maggie_hw.loop.step import StepHook
+from maggie_hw.loop.experiment import PolicyFactory
 from maggie_hw.planning.planner import SimPlanner
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.scenario.structure import check_same_structure
-from maggie_hw.sim.env import SimEnv
 
 
 def policy_factory(name: str, initial_tables: str | Path | None = None) -> PolicyFactory:
@@ -59,14 +56,3 @@ def save_policy(policy: Policy, scenario: Scenario, path: str | Path,
         save_tables(policy.tables, path, extra)
     else:
         raise ConfigError(f"{policy.name!r} learns nothing: there is no table to write")
-
-
-def simulate(scenario: Scenario, policy: str, seed: int, hours: dict[str, float] | None = None,
-             on_step: StepHook | None = None, prior: Scenario | None = None,
-             initial_tables: str | Path | None = None) -> RunResult:
-    """One run of the protocol on a fresh simulated ``scenario``, the learner told ``prior``
-    and started from ``initial_tables``."""
-    if prior is not None:
-        check_same_structure(scenario, prior)
-    return run_protocol(scenario, policy_factory(policy, initial_tables), seed, SimEnv(scenario),
-                        hours=hours, on_step=on_step, prior=prior)

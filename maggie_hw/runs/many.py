@@ -1,9 +1,10 @@
-"""Many protocol runs on the fast simulator, by policy name, on all the cores asked for.
+"""Protocol runs on the fast simulator by policy name: one (``simulate``), or many on all the
+cores asked for.
 
-``run_all`` is ``loop.compare.run_many`` for every policy (``model-based`` included), the
-runs spread over ``jobs`` processes; the results are the same, run for run, whatever the
-number of processes (each run is seeded by its own seed alone). ``learning_curve`` is the
-exploit phase's figures against the hours explored before it.
+``run_all`` runs every policy on the same seeds, spread over ``jobs`` processes; the results
+are the same, run for run, whatever the number of processes (each run is seeded by its own
+seed alone). ``learning_curve`` is the exploit phase's figures against the hours explored
+before it. The protocol checks that a prior has the world's structure (``loop.experiment``).
 """
 
 from __future__ import annotations
@@ -11,15 +12,17 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 from typing import Any
 
-from maggie_hw.loop.compare import summarise
-from maggie_hw.loop.experiment import RunResult
-from maggie_hw.planning.policies import simulate
+from maggie_hw.loop.experiment import RunResult, run_protocol
+from maggie_hw.loop.step import StepHook
+from maggie_hw.loop.summary import summarise
+from maggie_hw.runs.registry import policy_factory
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.scenario.structure import check_same_structure
+from maggie_hw.sim.env import SimEnv
 
-Progress = Callable[[str, int, float], None]         # policy, seed, the run's work
+RunDone = Callable[[str, int, float], None]          # policy, seed, the run's work
 # world, prior, policy, seed, hours, initial tables
 Task = tuple[Scenario, Scenario | None, str, int, dict[str, float] | None, str | None]
 
@@ -37,7 +40,7 @@ def task_work(task: Task) -> float:
     return max(robot_h, 1e-3) * RELATIVE_COST.get(policy, 1.0)
 
 
-def _reporting(progress: Progress) -> Callable[[Task], None]:
+def _reporting(progress: RunDone) -> Callable[[Task], None]:
     return lambda t: progress(t[2], t[3], task_work(t))
 
 
@@ -55,6 +58,15 @@ def curve_tasks(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int
     xh = (prior or scenario).personality.exploit.hours if exploit_hours is None else exploit_hours
     return [(scenario, prior, p, s, {"explore": h, "exploit": xh}, initial_tables)
             for p in policies for h in explore_hours for s in seeds]
+
+
+def simulate(world: Scenario, policy: str, seed: int, hours: dict[str, float] | None = None,
+             on_step: StepHook | None = None, prior: Scenario | None = None,
+             initial_tables: str | Path | None = None) -> RunResult:
+    """One run of the protocol on a fresh simulated ``world``, the learner told ``prior``
+    and started from ``initial_tables``."""
+    return run_protocol(world, policy_factory(policy, initial_tables), seed, SimEnv(world),
+                        hours=hours, on_step=on_step, prior=prior)
 
 
 def _run(task: Task) -> RunResult:
@@ -89,12 +101,9 @@ def run_tasks(tasks: Sequence[Task], jobs: int,
 
 def run_all(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
             hours: dict[str, float] | None = None, prior: Scenario | None = None, jobs: int = 1,
-            progress: Progress | None = None,
+            progress: RunDone | None = None,
             initial_tables: str | None = None) -> dict[str, list[RunResult]]:
-    """Every policy on the same seeds (as ``loop.compare.run_many``), each run started from
-    ``initial_tables`` if given."""
-    if prior is not None:
-        check_same_structure(scenario, prior)
+    """Every policy on the same seeds, each run started from ``initial_tables`` if given."""
     tasks = all_tasks(scenario, policies, seeds, hours, prior, initial_tables)
     done = run_tasks(tasks, jobs, None if progress is None else _reporting(progress))
     out: dict[str, list[RunResult]] = {p: [] for p in policies}
@@ -106,10 +115,8 @@ def run_all(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
 def learning_curve(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
                    explore_hours: Sequence[float], exploit_hours: float | None = None,
                    prior: Scenario | None = None, jobs: int = 1,
-                   progress: Progress | None = None, initial_tables: str | None = None) -> dict[str, Any]:
+                   progress: RunDone | None = None, initial_tables: str | None = None) -> dict[str, Any]:
     """The exploit phase's secure fraction (and Wb, depletions) after each length of exploring."""
-    if prior is not None:
-        check_same_structure(scenario, prior)
     told = prior or scenario
     xh = told.personality.exploit.hours if exploit_hours is None else exploit_hours
     tasks = curve_tasks(scenario, policies, seeds, explore_hours, xh, prior, initial_tables)
