@@ -37,6 +37,9 @@ T = TypeVar("T")
 Tick = Callable[[], float]
 
 
+NOTIFIER_WAIT_S = 0.05       # wall seconds; twenty idle wake-ups a second cost nothing
+
+
 class PeriodicTask(Protocol):
     """What :meth:`Clock.send_periodic` returns (python-can's cyclic task, or the manual one)."""
 
@@ -94,8 +97,11 @@ class Clock(ABC):
         return bus.send_periodic(msg, period_s, store_task=False)
 
     def notifier(self, bus: can.BusABC, listeners: Iterable[can.Listener]) -> Dispatcher:
-        """Dispatch what ``bus`` receives to ``listeners`` (a ``can.Notifier``)."""
-        return can.Notifier(bus, list(listeners))
+        """Dispatch what ``bus`` receives to ``listeners`` (a ``can.Notifier``). Its reader
+        waits at most ``NOTIFIER_WAIT_S`` for a frame before it looks whether it is stopped:
+        python-can's default of a second is a second of every close (a bus's ``recv`` is not
+        woken by its shutdown)."""
+        return can.Notifier(bus, list(listeners), timeout=NOTIFIER_WAIT_S)
 
     def start_ticker(self, name: str, tick: Tick, max_wait_bus_s: float) -> Ticker:
         """Run ``tick`` on a thread of its own, again after the robot seconds it returns but

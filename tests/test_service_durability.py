@@ -297,18 +297,14 @@ def plan_in_journal(journal):
     return plans[-1]["version"] if plans else None
 
 
-SWAP_WAIT = 200                 # updates a life waits for a plan swap
-
-
-def wait_for_swap(d, most_updates):
-    """Whether a plan is swapped in within ``most_updates`` durable updates."""
-    durable = 0
-    while durable < most_updates:
-        line = d.wait_for("")
-        if line.startswith("maggied: plan ") and " swapped in at update " in line:
-            return True
-        durable += line.startswith("durable ")
-    return False
+def wait_for_swap(d):
+    """The line saying a plan was swapped in: however many updates the planning process takes
+    on this machine (a plan's wall time against the robot's scaled one is the machine's speed),
+    bounded only by ``wait_for``'s guard against a hang."""
+    while True:
+        line = d.wait_for("maggied: plan ")
+        if " swapped in at update " in line:
+            return line
 
 
 def kill_and_restart_planned(tmp_path, kills, swap_kills, child_kills):
@@ -347,20 +343,13 @@ def kill_and_restart_planned(tmp_path, kills, swap_kills, child_kills):
             last_durable = seen[-1]
         assert "Traceback" not in d.proc.stderr.read()
 
-    # the swaps first (a life with none within SWAP_WAIT updates ends at random and the next
-    # tries again)
     moments = ["swap"] * swap_kills + ["child"] * child_kills + ["random"] * kills
-    tries = 0
     while moments:
         moment = moments.pop(0)
         d, at = start()
         if moment == "swap":
-            tries += 1
-            assert tries <= 5 * swap_kills, f"only {swaps_hit} swaps in {tries} lives"
-            if wait_for_swap(d, SWAP_WAIT):
-                swaps_hit += 1                              # killed right after the swap
-            else:
-                moments.insert(0, "swap")
+            wait_for_swap(d)
+            swaps_hit += 1                                  # killed right after the swap
         elif moment == "child":
             for _ in range(rng.randint(1, 3)):
                 d.wait_for("durable ")

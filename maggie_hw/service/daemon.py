@@ -54,7 +54,6 @@ from maggie_hw.lab.buses import open_configured_bus
 from maggie_hw.lab.link import UP, BusLink
 from maggie_hw.lab.virtual import open_virtual_lab
 from maggie_hw.loop.step import Step, take_step
-from maggie_hw.planning.background import BackgroundPlanner, PlanReady
 from maggie_hw.robot.env import ResetCancelled, RobotEnv
 from maggie_hw.robot.stack import RobotDrivers
 from maggie_hw.scenario import load_scenario
@@ -70,6 +69,7 @@ from maggie_hw.storage import FULL
 from maggie_hw.wiring import LAB_WIRING
 
 if TYPE_CHECKING:
+    from maggie_hw.planning.background import BackgroundPlanner, PlanReady
     from maggie_hw.service.dashboard import Dashboard
 
 DECISION_LOG = "decisions.sqlite"
@@ -181,6 +181,8 @@ class Service:
         no plan until the journal (or the first plan made) gives it one."""
         if self.cfg.policy != MODEL_BASED:
             return self.cfg.policy
+        # imported here: the planner's numerics (numba, scipy) are half a second of every start
+        from maggie_hw.planning.background import BackgroundPlanner
         self.planner = BackgroundPlanner(self.scenario, np.random.SeedSequence([self.cfg.seed, 7]))
         return ModelBasedPolicy(self.scenario, self.planner, np.random.default_rng(0),
                                 plan=empty_plan(len(self.planner.planned_actions)))
