@@ -1,0 +1,170 @@
+"""The operator's requests, from the control socket's threads (and the dashboard's, which
+sends the same lines): answered at once where a flag or a copy will do — the status, pause,
+resume, the e-stop, the Q-values — or handed to the decision loop, which alone touches the
+learning state and carries them out between two pumps (phase, save, load) while the asking
+thread waits for its reply.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
+
+from maggie_hw.decision.agent import Agent
+from maggie_hw.decision.qtables import ObjectQTables
+from maggie_hw.errors import ConfigError, MaggieError
+from maggie_hw.service.journal import LearningStore
+
+if TYPE_CHECKING:
+    from maggie_hw.service.dashboard import Dashboard
+
+LOOP_WAIT_S = 10.0          # wall seconds a request waits for the loop to take it
+
+
+@dataclass
+class LoopRequest:
+    name: str
+    arg: Any
+    done: threading.Event = field(default_factory=threading.Event)
+    reply: dict[str, Any] = field(default_factory=dict)
+
+
+class LoopRequests:
+    """Requests waiting for the decision loop, and their replies."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._waiting: list[LoopRequest] = []
+
+    def ask(self, name: str, arg: Any) -> dict[str, Any]:
+        """From a socket's thread: the loop's reply, or a MaggieError (its error, or none in time)."""
+        request = LoopRequest(name, arg)
+        with self._lock:
+            self._waiting.append(request)
+        if not request.done.wait(LOOP_WAIT_S):
+            raise MaggieError(f"the decision loop did not take the {name} request in time")
+        if "error" in request.reply:
+            raise MaggieError(request.reply["error"])
+        return request.reply
+
+    def take(self) -> list[LoopRequest]:
+        """From the loop: every request waiting (each answered with ``done.set()`` once done)."""
+        with self._lock:
+            taken, self._waiting = self._waiting, []
+        return taken
+
+
+def carry_out(request: LoopRequest, agent: Agent, store: LearningStore) -> None:
+    """In the loop: one request done, its reply (or its error) in ``request.reply``."""
+    reply = request.reply
+    try:
+        if request.name == "phase":
+            agent.set_phase(request.arg)
+            store.snapshot(phase=request.arg)
+            reply["phase"] = request.arg
+        elif request.name == "save":
+            store.snapshot()
+            reply["saved"] = str(store.snapshot_path)
+            reply["updates"] = store.progress.updates
+        elif request.name == "load":
+            # checked whole first; then copied, journaled and only then applied
+            source, fd = request.arg
+            try:
+                data, scratch = store.check_load(source, fd)
+            finally:
+                if fd is not None:
+                    os.close(fd)
+            kept = store.load(data, scratch, str(source))
+            print(f"maggied: tables loaded from {source} at update {store.progress.updates} "
+                  f"(kept as {kept})", file=sys.stderr, flush=True)
+            reply.update(tables_loaded(store) or {})
+    except MaggieError as exc:
+        reply["error"] = str(exc)
+
+
+def tables_loaded(store: LearningStore) -> dict[str, Any] | None:
+    """The last tables loaded (``console load`` or ``initial_tables``), over restarts."""
+    last = store.last_load
+    return None if last is None else {"file": last["source"], "kept_as": last["file"], "at": last["at"]}
+
+
+class Operated(Protocol):
+    """What of the service a request reaches."""
+
+    agent: Agent
+    paused: threading.Event
+    loop_requests: LoopRequests
+    dashboard: Dashboard | None
+    dashboard_error: str
+
+    def status_now(self) -> dict[str, Any]: ...
+    def engage_estop(self) -> None: ...
+    def release_estop(self) -> None: ...
+
+
+def dispatch(service: Operated, req: dict[str, Any]) -> dict[str, Any]:
+    """One request's reply (``ControlServer`` has checked it is an object with a ``cmd``);
+    a ConfigError or MaggieError is the reply's error."""
+    cmd = req["cmd"]
+    if cmd == "status":
+        return {"status": service.status_now()}
+    if cmd == "pause":
+        service.paused.set()
+        return {"paused": True}
+    if cmd == "resume":
+        service.paused.clear()
+        return {"paused": False}
+    if cmd == "estop":
+        service.engage_estop()
+        return {"estop": True}
+    if cmd == "release":
+        service.release_estop()
+        return {"estop": False}
+    if cmd == "qtable":
+        return {"qtable": qtable_dump(service.agent)}
+    if cmd == "dashboard":
+        dashboard = service.dashboard
+        if dashboard is None:
+            raise ConfigError(service.dashboard_error or "the dashboard is off: a [maggied.dashboard] "
+                              "table in the configuration turns it on")
+        tokens = dashboard.tokens
+        return {"dashboard": {"url": dashboard.url, "operator": tokens.operator, "viewer": tokens.viewer}}
+    if cmd == "phase":
+        phase = req.get("phase")
+        if phase not in ("explore", "exploit"):
+            raise ConfigError(f'"phase" must be "explore" or "exploit", got {phase!r}')
+        return service.loop_requests.ask("phase", phase)
+    if cmd == "save":
+        return service.loop_requests.ask("save", None)
+    if cmd == "load":
+        path = req.get("path")
+        if not isinstance(path, str) or not path:
+            raise ConfigError(f'"path" must name a tables file, got {path!r}')
+        # the file the console opened and passed, if it did: the service reads what the
+        # operator can, wherever it is (ProtectHome, PrivateTmp hide ~ and /tmp from it)
+        fd = os.dup(req["fd"]) if isinstance(req.get("fd"), int) else None
+        return service.loop_requests.ask("load", (Path(path), fd))
+    raise ConfigError(f"unknown command {cmd!r}")
+
+
+def qtable_dump(agent: Agent) -> dict[str, Any]:
+    """Q-values of every feasible (inner, object state, action), by name."""
+    tables = agent.policy.tables
+    s = agent.scenario
+    if not isinstance(tables, ObjectQTables):
+        return {"kind": getattr(tables, "kind", None), "note": "only object tables are dumped by name"}
+    out: dict[str, Any] = {}
+    for oi, obj in enumerate(s.objects):
+        per_inner = {}
+        for ii, inner in enumerate(s.inner_states):
+            per_state = {}
+            for si, state in enumerate(obj.states):
+                per_state[state] = {s.actions[obj.actions[a]].name: float(tables.tables[oi][ii, si, a])
+                                    for a in agent.layout.local_feasible[oi][si]}
+            per_inner[inner] = per_state
+        out[obj.name] = per_inner
+    return out
