@@ -102,7 +102,7 @@ class Done:
 @pytest.fixture
 def maggied(capsys):
     """``maggied ARGS`` in this process (its signal handlers put back afterwards)."""
-    from maggie_hw.service.daemon import main
+    from maggie_hw.service.maggied import main
 
     saved = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
 

@@ -27,7 +27,7 @@ def write_config(directory: Path, **overrides) -> Path:
 class Daemon:
     def __init__(self, config: Path, *extra: str, env: dict | None = None, preexec_fn=None) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "maggie_hw.service.daemon", "--config", str(config), *extra],
+            [sys.executable, "-m", "maggie_hw.service.maggied", "--config", str(config), *extra],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
             env={**os.environ, **(env or {})}, preexec_fn=preexec_fn)
         self.lines: queue.SimpleQueue[str] = queue.SimpleQueue()
@@ -80,7 +80,7 @@ class Daemon:
 
 
 def run_to_end(config: Path, *extra: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "maggie_hw.service.daemon", "--config",
+    return subprocess.run([sys.executable, "-m", "maggie_hw.service.maggied", "--config",
                            str(config), *extra], capture_output=True, text=True, timeout=timeout)
 
 

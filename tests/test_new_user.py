@@ -384,7 +384,7 @@ def test_options_that_conflict_are_refused_not_ignored(capsys, no_can_config, tm
     """``--compare --policy oql`` ran all five; ``hardware-sim --slcan -i socketcan`` ignored
     ``-i``; ``maggied --hardware can`` with no bus said ``Unknown interface type "None"``."""
     from maggie_hw.cli import main
-    from maggie_hw.service.daemon import main as maggied
+    from maggie_hw.service.maggied import main as maggied
     assert main(["simulate", "--compare", "--policy", "oql", "--hours", "0.1"]) == 2
     assert "give --compare or --policy, not both" in capsys.readouterr().err
     assert main(["hardware-sim", "--slcan", "-i", "socketcan"]) == 2
@@ -402,7 +402,7 @@ def command_usages() -> str:
     import argparse
 
     from maggie_hw.cli import build_parser
-    from maggie_hw.service.daemon import build_parser as daemon_parser
+    from maggie_hw.service.maggied import build_parser as daemon_parser
     out: list[str] = []
 
     def walk(parser):

@@ -12,44 +12,31 @@ written (disk full: tried again every second, resumed when it can be), while its
 being reopened, and while any board is not ready. One service per state directory (an
 exclusive lock), one per socket (a live socket is never taken over).
 
-Exit status: 0 stopped when told; 2 a configuration or state problem that a restart cannot
-fix (one line on stderr says which file and what); 75 (EX_TEMPFAIL) the hardware cannot be
-reached now, or the disk is full at start — the unit restarts on that, never on 2.
+The command (its options and exit status) is ``service.maggied``.
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import math
-import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from maggie_hw import __version__
-from maggie_hw.clock import make_clock, time_scale_problem
+from maggie_hw.clock import make_clock
 from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.model_based import ModelBasedPolicy
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.policies import MODEL_BASED
-from maggie_hw.errors import (
-    ConfigError,
-    HardwareUnavailable,
-    MaggieError,
-    StateAccessError,
-    StateFileError,
-)
+from maggie_hw.errors import ConfigError, MaggieError
 from maggie_hw.lab.link import BusLink
 from maggie_hw.lab.session import assemble_robot
 from maggie_hw.loop.experiment import told_of
 from maggie_hw.loop.step import take_step
 from maggie_hw.robot.env import ResetCancelled, RobotEnv
 from maggie_hw.scenario import load_scenario
-from maggie_hw.service.config import ServiceConfig, load_config
+from maggie_hw.service.config import ServiceConfig
 from maggie_hw.service.control import ControlServer
 from maggie_hw.service.decision_log import StepRows
 from maggie_hw.service.estop import EstopServer, estop_socket_path
@@ -60,6 +47,7 @@ from maggie_hw.service.pending import PendingWrites
 from maggie_hw.service.plan_swaps import PlanSwaps, has_plan
 from maggie_hw.service.requests import LoopRequests, carry_out, dispatch, tables_loaded
 from maggie_hw.service.state_dir import OpenState, open_state
+from maggie_hw.service.status import robot_status, systemd_line
 
 if TYPE_CHECKING:
     from maggie_hw.service.dashboard import Dashboard
@@ -67,9 +55,6 @@ if TYPE_CHECKING:
 STATUS_EVERY_S = 0.25
 HOLD_WALL_S = 0.05           # wall time of one pump while holding
 BOARDS_TIMEOUT_S = 10.0      # for the boards to answer at start
-RUNNING_AT_MOST = 0.99        # the progress a running skill may show
-EXIT_USAGE = 2
-EXIT_TEMPFAIL = 75           # sysexits.h EX_TEMPFAIL: try again later
 FIRST_PLAN = "making the first plan"
 
 
@@ -155,7 +140,7 @@ class Service:
                 self._start_planning(env)
                 obs = env.observation()
                 self._publish(obs)
-                self.notifier.ready(self._status_line())
+                self.notifier.ready(systemd_line(self.status_now()))
                 print("maggied: ready", flush=True)
                 self._loop(env, agent, store, pending, obs)
                 pending.finish()
@@ -281,29 +266,11 @@ class Service:
             self._publish(self.env.observation())
 
     def _publish(self, obs: Observation) -> None:
-        env, agent, s = self._robot(), self.agent, self.prior
+        env = self._robot()
         self._last_status = time.monotonic()
-        mots = agent.motivation.motivations(obs.drives, obs.states)
-        run, skill = env.current, env.current_skill
-        skill_info = None
-        if run is not None and skill is not None:
-            d = skill.spec.duration_s
-            # a skill still running is not done, whatever its nominal length says (a charge
-            # goes on until the battery is full)
-            progress = min(RUNNING_AT_MOST, (env.clock.now() - skill.started) / d) if d > 0 else None
-            skill_info = {"action": run.action, "state": run.state, "progress": progress}
         status = {
-            "state": self._state(),
-            "phase": agent.phase, "updates": agent.updates, "robot_s": obs.time_s,
-            "drives": {d.name: v for d, v in zip(s.drives, obs.drives)},
-            "motivations": dict(zip(s.motivations, mots)),
-            "drive_motivation": {d.name: s.motivations[d.motivation] for d in s.drives},
-            "dominant": s.inner_states[agent.inner_state(obs)],
-            "states": s.state_names(obs.states), "skill": skill_info,
-            "wellbeing": agent.wellbeing.value(obs.drives), "secure": s.secure,
-            "estop": env.estop.is_set(), "paused": self.paused.is_set(), "boards": dict(env.health),
-            "dropped_frames": env.drivers.drops.snapshot(),
-            "lag": env.lag.report(env.clock.scale),
+            "state": self._state(), **robot_status(env, self.agent, obs),
+            "paused": self.paused.is_set(),
             "problem": self._problem(),
             "bus": None if self.link is None else self.link.report(),
             "tables_loaded": tables_loaded(self.store),
@@ -311,7 +278,7 @@ class Service:
         }
         with self._status_lock:
             self._status = status
-        self.notifier.status(self._status_line())
+        self.notifier.status(systemd_line(status))
 
     def _state(self) -> str:
         """estop; making the first plan; disk full (or state not writable), bus down, waiting
@@ -331,13 +298,6 @@ class Service:
         """What keeps the service from running, in words (None when nothing does)."""
         found = self._holds_now()
         return found[0].problem if found else None
-
-    def _status_line(self) -> str:
-        st = self._status
-        skill = (st.get("skill") or {}).get("action", "-")
-        line = (f"{st.get('phase', '?')}: dominant {st.get('dominant', '?')}, skill {skill}, "
-                f"Wb {st.get('wellbeing', float('nan')):.2f}, {st.get('updates', 0)} updates")
-        return f"{st['state']}: {st['problem']}; {line}" if st.get("problem") else line
 
     def _robot(self) -> RobotEnv:
         if self.env is None:
@@ -363,79 +323,3 @@ class Service:
     def release_estop(self) -> None:
         self._robot().release_estop()
         self._estop_early.clear()
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="maggied",
-        description="Maggie's decision service: runs perceive -> select -> skill -> learn forever, "
-                    "keeping every completed learning update on disk. Under systemd it notifies "
-                    "READY, WATCHDOG and STATUS. SIGTERM stops it cleanly.")
-    p.add_argument("--config", help="TOML configuration (see maggie_hw/service/config.py; "
-                                    "default /etc/maggie/maggied.toml if it exists)")
-    p.add_argument("--hardware", choices=("can", "sim"),
-                   help="sim: emulated boards in this process; can: the configured bus")
-    p.add_argument("--state-dir", help="journal, snapshot and decision log directory")
-    p.add_argument("--socket", help="control socket path")
-    p.add_argument("--time-scale", type=float,
-                   help="robot seconds per wall second (sim only; > 0, at most 100000)")
-    p.add_argument("--fresh", action="store_true",
-                   help="start learning from scratch: the existing state files are renamed aside")
-    p.add_argument("--hours", type=float,
-                   help="stop after this many robot hours from now, on a fresh or a resumed state "
-                        "(default: never)")
-    p.add_argument("--print-updates", action="store_true",
-                   help="print 'durable N' on stdout once update N is on disk")
-    p.add_argument("--version", action="version", version=f"maggied {__version__}")
-    return p
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        path = args.config
-        if path is None and Path("/etc/maggie/maggied.toml").exists():
-            path = "/etc/maggie/maggied.toml"
-        cfg = load_config(path)
-        for key in ("hardware", "state_dir", "socket", "time_scale"):
-            value = getattr(args, key)
-            if value is not None:
-                setattr(cfg, key, Path(value) if key in ("state_dir", "socket") else value)
-        if args.time_scale is not None and (problem := time_scale_problem(args.time_scale)):
-            raise ConfigError(f"--time-scale: {problem}")
-        if args.hours is not None and not (args.hours > 0 and math.isfinite(args.hours)):
-            raise ConfigError(f"--hours: expected a finite number > 0, got {args.hours!r}")
-        if cfg.time_scale != 1.0 and cfg.hardware != "sim":
-            raise ConfigError(f"{cfg.source}: time_scale {cfg.time_scale:g} needs the simulated "
-                              "hardware; the real robot runs in real time")
-        service = Service(cfg, fresh=args.fresh, hours=args.hours, print_updates=args.print_updates)
-
-        def on_term(signum, frame):
-            service.stop.set()
-            if service.env is not None:
-                service.env.request_cancel("service stopping")
-
-        signal.signal(signal.SIGTERM, on_term)
-        signal.signal(signal.SIGINT, on_term)
-        return service.run()
-    except StateFileError as exc:
-        print(f"maggied: error: {exc}\nmaggied: nothing was overwritten; to start learning from "
-              "scratch run with --fresh (the old files are kept aside)", file=sys.stderr)
-        return EXIT_USAGE
-    except HardwareUnavailable as exc:
-        print(f"maggied: error: {exc} (exit {EXIT_TEMPFAIL}: worth trying again)", file=sys.stderr)
-        return EXIT_TEMPFAIL
-    except StateAccessError as exc:
-        if not exc.disk_full:
-            print(f"maggied: error: {exc}", file=sys.stderr)
-            return EXIT_USAGE
-        print(f"maggied: error: {exc} (exit {EXIT_TEMPFAIL}: the disk is full; worth trying again "
-              "once space is freed)", file=sys.stderr)
-        return EXIT_TEMPFAIL
-    except MaggieError as exc:
-        print(f"maggied: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-
-
-if __name__ == "__main__":
-    sys.exit(main())

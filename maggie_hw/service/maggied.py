@@ -1,0 +1,101 @@
+"""``maggied``, the command: its options over the configuration file, SIGTERM and SIGINT as a
+clean stop, and the exit status systemd acts on.
+
+Exit status: 0 stopped when told; 2 a configuration or state problem that a restart cannot
+fix (one line on stderr says which file and what); 75 (EX_TEMPFAIL) the hardware cannot be
+reached now, or the disk is full at start — the unit restarts on that, never on 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from maggie_hw import __version__
+from maggie_hw.clock import time_scale_problem
+from maggie_hw.errors import ConfigError, HardwareUnavailable, MaggieError, StateAccessError, StateFileError
+from maggie_hw.service.config import load_config
+from maggie_hw.service.daemon import Service
+
+EXIT_USAGE = 2
+EXIT_TEMPFAIL = 75           # sysexits.h EX_TEMPFAIL: try again later
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="maggied",
+        description="Maggie's decision service: runs perceive -> select -> skill -> learn forever, "
+                    "keeping every completed learning update on disk. Under systemd it notifies "
+                    "READY, WATCHDOG and STATUS. SIGTERM stops it cleanly.")
+    p.add_argument("--config", help="TOML configuration (see maggie_hw/service/config.py; "
+                                    "default /etc/maggie/maggied.toml if it exists)")
+    p.add_argument("--hardware", choices=("can", "sim"),
+                   help="sim: emulated boards in this process; can: the configured bus")
+    p.add_argument("--state-dir", help="journal, snapshot and decision log directory")
+    p.add_argument("--socket", help="control socket path")
+    p.add_argument("--time-scale", type=float,
+                   help="robot seconds per wall second (sim only; > 0, at most 100000)")
+    p.add_argument("--fresh", action="store_true",
+                   help="start learning from scratch: the existing state files are renamed aside")
+    p.add_argument("--hours", type=float,
+                   help="stop after this many robot hours from now, on a fresh or a resumed state "
+                        "(default: never)")
+    p.add_argument("--print-updates", action="store_true",
+                   help="print 'durable N' on stdout once update N is on disk")
+    p.add_argument("--version", action="version", version=f"maggied {__version__}")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        path = args.config
+        if path is None and Path("/etc/maggie/maggied.toml").exists():
+            path = "/etc/maggie/maggied.toml"
+        cfg = load_config(path)
+        for key in ("hardware", "state_dir", "socket", "time_scale"):
+            value = getattr(args, key)
+            if value is not None:
+                setattr(cfg, key, Path(value) if key in ("state_dir", "socket") else value)
+        if args.time_scale is not None and (problem := time_scale_problem(args.time_scale)):
+            raise ConfigError(f"--time-scale: {problem}")
+        if args.hours is not None and not (args.hours > 0 and math.isfinite(args.hours)):
+            raise ConfigError(f"--hours: expected a finite number > 0, got {args.hours!r}")
+        if cfg.time_scale != 1.0 and cfg.hardware != "sim":
+            raise ConfigError(f"{cfg.source}: time_scale {cfg.time_scale:g} needs the simulated "
+                              "hardware; the real robot runs in real time")
+        service = Service(cfg, fresh=args.fresh, hours=args.hours, print_updates=args.print_updates)
+
+        def on_term(signum, frame):
+            service.stop.set()
+            if service.env is not None:
+                service.env.request_cancel("service stopping")
+
+        signal.signal(signal.SIGTERM, on_term)
+        signal.signal(signal.SIGINT, on_term)
+        return service.run()
+    except StateFileError as exc:
+        print(f"maggied: error: {exc}\nmaggied: nothing was overwritten; to start learning from "
+              "scratch run with --fresh (the old files are kept aside)", file=sys.stderr)
+        return EXIT_USAGE
+    except HardwareUnavailable as exc:
+        print(f"maggied: error: {exc} (exit {EXIT_TEMPFAIL}: worth trying again)", file=sys.stderr)
+        return EXIT_TEMPFAIL
+    except StateAccessError as exc:
+        if not exc.disk_full:
+            print(f"maggied: error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        print(f"maggied: error: {exc} (exit {EXIT_TEMPFAIL}: the disk is full; worth trying again "
+              "once space is freed)", file=sys.stderr)
+        return EXIT_TEMPFAIL
+    except MaggieError as exc:
+        print(f"maggied: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

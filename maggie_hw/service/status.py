@@ -1,0 +1,50 @@
+"""What the service's status says of the robot, and its one line for systemd and the console.
+
+The status is a plain dict (the control socket's ``status`` reply, the dashboard's stream):
+the robot's side here — drives, motivations and the dominant one, object states, the skill
+running and how far, wellbeing, the boards, dropped frames, lag — and the service's own
+(its state, holds, bus, plans) added by the service.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from maggie_hw.decision.agent import Agent
+from maggie_hw.decision.observation import Observation
+from maggie_hw.robot.env import RobotEnv
+
+RUNNING_AT_MOST = 0.99        # the progress a running skill may show
+
+
+def robot_status(env: RobotEnv, agent: Agent, obs: Observation) -> dict[str, Any]:
+    s = agent.scenario
+    mots = agent.motivation.motivations(obs.drives, obs.states)
+    run, skill = env.current, env.current_skill
+    skill_info = None
+    if run is not None and skill is not None:
+        d = skill.spec.duration_s
+        # a skill still running is not done, whatever its nominal length says (a charge goes
+        # on until the battery is full)
+        progress = min(RUNNING_AT_MOST, (env.clock.now() - skill.started) / d) if d > 0 else None
+        skill_info = {"action": run.action, "state": run.state, "progress": progress}
+    return {
+        "phase": agent.phase, "updates": agent.updates, "robot_s": obs.time_s,
+        "drives": {d.name: v for d, v in zip(s.drives, obs.drives)},
+        "motivations": dict(zip(s.motivations, mots)),
+        "drive_motivation": {d.name: s.motivations[d.motivation] for d in s.drives},
+        "dominant": s.inner_states[agent.inner_state(obs)],
+        "states": s.state_names(obs.states), "skill": skill_info,
+        "wellbeing": agent.wellbeing.value(obs.drives), "secure": s.secure,
+        "estop": env.estop.is_set(), "boards": dict(env.health),
+        "dropped_frames": env.drivers.drops.snapshot(),
+        "lag": env.lag.report(env.clock.scale),
+    }
+
+
+def systemd_line(st: dict[str, Any]) -> str:
+    """The line systemd shows as the unit's STATUS."""
+    skill = (st.get("skill") or {}).get("action", "-")
+    line = (f"{st.get('phase', '?')}: dominant {st.get('dominant', '?')}, skill {skill}, "
+            f"Wb {st.get('wellbeing', float('nan')):.2f}, {st.get('updates', 0)} updates")
+    return f"{st['state']}: {st['problem']}; {line}" if st.get("problem") else line
