@@ -41,8 +41,11 @@ def test_generated_families_validate_and_load_from_a_file(tmp_path, capsys):
     go = docks.actions[docks.action_index("go_to_player")]
     unplugged = {(t.obj, t.to) for t in go.collateral}
     assert all((docks.object_index(f"dock{k}"), 0) in unplugged for k in range(1, 13))
-    assert main(["scenario", "generate", "--family", "docks"]) == 2
+    with pytest.raises(SystemExit) as missing:               # argparse: --count is required
+        main(["scenario", "generate", "--family", "docks"])
+    assert missing.value.code == 2 and "--count" in capsys.readouterr().err
     assert main(["scenario", "generate", "--family", "docks", "--count", "-3"]) == 2
+    assert "count -3: expected a whole number" in capsys.readouterr().err
 
 
 def random_states(layout, rng):

@@ -417,6 +417,31 @@ def command_usages() -> str:
     return "\n".join(out)
 
 
+def test_the_commands_with_steps_have_real_subcommands_and_a_default_step(capsys):
+    """``maggie sweep`` and ``maggie scenario`` are parsers with steps of their own (run |
+    report, show | generate); the bare forms the README shows still mean the first."""
+    import argparse
+
+    from maggie_hw.cli import build_parser, with_default_step
+
+    def helps(parser):                                # every --help renders (a bare % did not)
+        yield parser.format_help()
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub in dict.fromkeys(action.choices.values()):
+                    yield from helps(sub)
+    assert all(helps(build_parser()))
+    assert with_default_step(["sweep", "s.toml"]) == ["sweep", "run", "s.toml"]
+    assert with_default_step(["sweep", "report", "r.csv"]) == ["sweep", "report", "r.csv"]
+    assert with_default_step(["scenario"]) == ["scenario", "show"]
+    assert with_default_step(["scenario", "generate", "--count", "1"]) == ["scenario", "generate", "--count", "1"]
+    assert with_default_step(["scenario", "-h"]) == ["scenario", "-h"]
+    assert with_default_step(["--print-completion", "bash"]) == ["--print-completion", "bash"]
+    with pytest.raises(SystemExit) as refused:                          # a run's option, refused
+        main(["sweep", "report", "r.csv", "--jobs", "2"])
+    assert refused.value.code == 2 and "unrecognized arguments: --jobs 2" in capsys.readouterr().err
+
+
 def test_the_readme_lists_every_option_of_every_command(monkeypatch):
     """Options were in ``--help`` and nowhere in the README (``run --bus config``, ``console
     --interval``, ``calibrate --name``, ``--scenario`` on hardware-sim, plot and diagrams)."""

@@ -37,6 +37,9 @@ from maggie_hw.errors import MaggieError
 # in the order ``maggie --help`` lists them
 COMMANDS = (simulate, train, run, hardware_sim, report, export, calibrate, plot, console, diagrams,
             sweep, scenario)
+# commands with steps of their own, and the step a bare ``maggie sweep SPEC.toml`` or
+# ``maggie scenario FILE`` means
+DEFAULT_STEP = {"sweep": ("run", {"run", "report"}), "scenario": ("show", {"show", "generate"})}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -68,9 +71,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_PIPE
 
 
+def with_default_step(argv: Sequence[str]) -> list[str]:
+    """``argv`` with the default step put in where a command that has steps is given none."""
+    out = list(argv)
+    at = next((i for i, a in enumerate(out) if not a.startswith("-")), None)
+    if at is None or at > 0 and out[at - 1] == "--print-completion" or out[at] not in DEFAULT_STEP:
+        return out
+    default, steps = DEFAULT_STEP[out[at]]
+    following = out[at + 1] if at + 1 < len(out) else None
+    if following not in steps and following not in ("-h", "--help"):
+        out.insert(at + 1, default)
+    return out
+
+
 def _run(argv: Sequence[str] | None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(with_default_step(sys.argv[1:] if argv is None else argv))
     try:
         return args.func(args)
     except MaggieError as exc:

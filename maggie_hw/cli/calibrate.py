@@ -5,9 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from maggie_hw.cli.options import _positive_float, _positive_int
+from maggie_hw.cli.options import _positive_float, _positive_int, show
 from maggie_hw.errors import ConfigError
-from maggie_hw.ui.json_out import print_json
 
 
 def add_to(sub: argparse._SubParsersAction) -> None:
@@ -56,17 +55,16 @@ def run(args: argparse.Namespace) -> int:
     if args.output:
         out = Path(args.output)
         cal.write(out, cal.calibrated_toml(text, prior, results, args.name))
-    if args.json:
-        print_json({"log": args.log, "prior": prior.name, "steps": len(records),
-                    "output": str(out) if out else None,
-                    "numbers": [{"key": c.estimate.key, "unit": c.estimate.unit, "prior": c.estimate.prior,
-                                 "measured": c.estimate.measured, "ci95": c.estimate.ci,
-                                 "count": c.estimate.count, "used": c.used, "why": c.why}
-                                for c in results]})
-    else:
+
+    def table() -> None:
         print_calibration(results, f"{args.log}: {len(records)} steps, prior {prior.name}")
         used = sum(c.used for c in results)
         where = f"; wrote {out}" if out else " (-o FILE writes the calibrated scenario)"
         print(f"{used} of {len(results)} numbers measured well enough to replace the prior's{where}")
-    return 0
+    return show({"log": args.log, "prior": prior.name, "steps": len(records),
+                    "output": str(out) if out else None,
+                    "numbers": [{"key": c.estimate.key, "unit": c.estimate.unit, "prior": c.estimate.prior,
+                                 "measured": c.estimate.measured, "ci95": c.estimate.ci,
+                                 "count": c.estimate.count, "used": c.used, "why": c.why}
+                                for c in results]}, args.json, table)
 

@@ -7,8 +7,8 @@ import sys
 import time
 from pathlib import Path
 
+from maggie_hw.cli.options import show
 from maggie_hw.errors import ConfigError
-from maggie_hw.ui.json_out import print_json
 
 
 def add_to(sub: argparse._SubParsersAction) -> None:
@@ -46,12 +46,11 @@ def run(args: argparse.Namespace) -> int:
     if sys.stderr.isatty():
         print(file=sys.stderr)
     size = out.stat().st_size
-    if args.json:
-        print_json({"out": str(out), "bytes": size, "seconds": seconds, "channels": counts})
-        return 0
-    print(f"{out}: {sum(counts.values()):,} messages on {len(counts)} channels, "
-          f"{size / 1e6:.2f} MB, in {seconds:.1f} s")
-    for topic, n in counts.items():
-        print(f"  {topic:<28} {n:>9,}")
-    return 0
+
+    def table() -> None:
+        print(f"{out}: {sum(counts.values()):,} messages on {len(counts)} channels, "
+              f"{size / 1e6:.2f} MB, in {seconds:.1f} s")
+        for topic, n in counts.items():
+            print(f"  {topic:<28} {n:>9,}")
+    return show({"out": str(out), "bytes": size, "seconds": seconds, "channels": counts}, args.json, table)
 

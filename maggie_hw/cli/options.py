@@ -1,10 +1,13 @@
-"""The options several commands share, and their checks."""
+"""The options several commands share, their checks, and how a command shows its result."""
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
+from typing import Any
 
 from maggie_hw.decision.policies import ALL_POLICIES
+from maggie_hw.ui.json_out import print_json
 
 
 def _add_scenario(p: argparse.ArgumentParser) -> None:
@@ -87,3 +90,13 @@ def _hours_list(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(f"expected positive hours like 0.5,1,6, got {text!r}")
     return values
 
+
+
+def show(out: Any, as_json: bool, table: Callable[[], None]) -> int:
+    """A command's result on stdout: strict JSON for another program (``--json``), or what
+    ``table`` prints for a person. The command's exit status: 0."""
+    if as_json:
+        print_json(out)
+    else:
+        table()
+    return 0

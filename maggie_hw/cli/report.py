@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from maggie_hw.ui.json_out import print_json
+from maggie_hw.cli.options import show
 
 
 def add_to(sub: argparse._SubParsersAction) -> None:
@@ -27,9 +27,6 @@ def run(args: argparse.Namespace) -> int:
         out = report_from_log(log)
     finally:
         log.close()
-    if args.json:
-        print_json(out)
-    else:
-        print_phase_table(out, title=f"{args.log}: scenario {out['scenario']}")
-    return 0
+    title = f"{args.log}: scenario {out['scenario']}"
+    return show(out, args.json, lambda: print_phase_table(out, title=title))
 

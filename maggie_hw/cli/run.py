@@ -7,11 +7,10 @@ import math
 import sys
 import time
 
-from maggie_hw.cli.options import _add_phases_and_output, _add_scenario, _phase_hours, _time_scale
+from maggie_hw.cli.options import _add_phases_and_output, _add_scenario, _phase_hours, _time_scale, show
 from maggie_hw.cli.worlds import _advance_in_robot_time, _check_initial_tables, _StepRecorder
 from maggie_hw.decision.policies import ALL_POLICIES, MODEL_BASED
 from maggie_hw.errors import ConfigError
-from maggie_hw.ui.json_out import print_json
 
 
 def add_to(sub: argparse._SubParsersAction) -> None:
@@ -177,9 +176,8 @@ def run(args: argparse.Namespace) -> int:
               f"decision, the update and the frames' round trip): at time scale {scale:g} the results "
               f"are distorted; about {faithful_scale(scale, lag['fraction']):g} or less is faithful",
               file=sys.stderr)
-    if args.json:
-        print_json(out)
-    else:
+
+    def table() -> None:
         robot_h = sum(ph["hours"] for ph in out["results"][0]["phases"].values())
         print_phase_table(out, title=f"scenario {scenario.name} on the {out['bus']} bus: "
                                      f"{robot_h:.1f} robot-hours in {wall:.1f} s "
@@ -189,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
                                      f"dropped frames: {drops or 'none'}"
                                      + (f"; bus reopened {reopens} time{'s' * (reopens != 1)}"
                                         if reopens else ""))
-    return 0
+    return show(out, args.json, table)
 
 
 def faithful_scale(scale: float, fraction: float) -> float:

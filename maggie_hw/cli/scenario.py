@@ -16,26 +16,30 @@ if TYPE_CHECKING:
 
 def add_to(sub: argparse._SubParsersAction) -> None:
     sc = sub.add_parser("scenario", help="validate a scenario file and describe it, or generate one",
-                        description="maggie scenario [NAME|FILE]: load and validate a scenario; print "
-                                    "its objects, states and actions (exit status 2 with the file, "
-                                    "key and line on error). maggie scenario generate --family "
-                                    "distractors|docks --count N [-o FILE]: the lab plus N lamps that "
-                                    "matter to nothing, or N more docking stations that do, as "
-                                    "scenario TOML (stdout without -o).")
-    sc.add_argument("file", nargs="?", default="lab", metavar="NAME|FILE|generate")
-    sc.add_argument("--family", choices=("distractors", "docks"), help="with generate: what to add")
-    sc.add_argument("--count", type=int, help="with generate: how many objects to add")
-    sc.add_argument("-o", "--output", help="with generate: the file to write")
-    sc.set_defaults(func=run)
+                        description="maggie scenario [NAME|FILE] ('maggie scenario show'): load and "
+                                    "validate a scenario; print its objects, states and actions (exit "
+                                    "status 2 with the file, key and line on error). maggie scenario "
+                                    "generate: a family of scenarios as TOML.")
+    steps = sc.add_subparsers(dest="scenario_command", required=True, metavar="show|generate")
+    sh = steps.add_parser("show", help="validate a scenario and describe it (the default)",
+                          description="Load and validate a scenario; print its objects, states and "
+                                      "actions, drives, gauges and drifts.")
+    sh.add_argument("file", nargs="?", default="lab", metavar="NAME|FILE",
+                    help="a bundled scenario's name or a scenario file (default: lab)")
+    sh.set_defaults(func=run)
+    ge = steps.add_parser("generate", help="the lab plus N objects, as scenario TOML",
+                          description="The lab plus N lamps that matter to nothing (distractors), or "
+                                      "N more docking stations that do (docks), as scenario TOML "
+                                      "(stdout without -o).")
+    ge.add_argument("--family", choices=("distractors", "docks"), required=True, help="what to add")
+    ge.add_argument("--count", type=int, required=True, help="how many objects to add")
+    ge.add_argument("-o", "--output", help="the file to write")
+    ge.set_defaults(func=generate)
 
 
 def run(args: argparse.Namespace) -> int:
     from maggie_hw.scenario import load_scenario
 
-    if args.file == "generate":
-        return _generate_scenario(args)
-    if args.family or args.count is not None or args.output:
-        raise ConfigError("--family, --count and -o go with 'maggie scenario generate'")
     s = load_scenario(args.file)
     print(f"scenario {s.name}: {s.description}  (digest {s.digest[:12]})")
     for o in s.objects:
@@ -70,12 +74,10 @@ def _numbers(s: Scenario) -> list[Estimate]:
     return Estimator(s, 0.0).fit([]).items
 
 
-def _generate_scenario(args: argparse.Namespace) -> int:
+def generate(args: argparse.Namespace) -> int:
     from maggie_hw.scenario.families import generate
     from maggie_hw.storage import atomic_write_bytes
 
-    if not args.family or args.count is None:
-        raise ConfigError("maggie scenario generate needs --family (distractors or docks) and --count N")
     text = generate(args.family, args.count)
     if args.output:
         try:

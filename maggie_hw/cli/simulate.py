@@ -13,11 +13,11 @@ from maggie_hw.cli.options import (
     _phase_hours,
     _policy_list,
     _positive_int,
+    show,
 )
 from maggie_hw.cli.worlds import _check_initial_tables, _StepRecorder
 from maggie_hw.decision.policies import ALL_POLICIES
 from maggie_hw.errors import ConfigError
-from maggie_hw.ui.json_out import print_json
 
 
 def add_to(sub: argparse._SubParsersAction) -> None:
@@ -95,14 +95,13 @@ def run(args: argparse.Namespace) -> int:
     out = report(scenario, results)
     if prior is not None:
         out["prior"] = prior.name
-    if args.json:
-        print_json(out)
-    else:
+
+    def table() -> None:
         robot_h = sum(ph["hours"] for r in out["results"] for ph in r["phases"].values()) * len(seeds)
         told = "" if prior is None else f" (the learner told {prior.name})"
         print_phase_table(out, title=f"scenario {scenario.name}{told}: {len(seeds)} seeds per policy, "
                                      f"{robot_h:,.0f} robot-hours in {wall:.1f} s")
-    return 0
+    return show(out, args.json, table)
 
 
 def _simulate_logged(path: str, scenario, prior, policies, seeds, hours, initial_tables):
@@ -135,14 +134,13 @@ def _simulate_curve(args: argparse.Namespace, scenario, prior, policies, seeds, 
     wall = time.perf_counter() - start
     if args.plot:
         out["plot"] = str(plot_curves(out, Path(args.plot)))
-    if args.json:
-        print_json(out)
-    else:
+
+    def table() -> None:
         told = "" if prior is None else f" (the learner told {prior.name})"
         print_curve_table(out, f"scenario {scenario.name}{told}: secure area % in the "
                                f"{out['exploit_hours']:g} h exploit phase after exploring H hours, "
                                f"{len(seeds)} seeds ({wall:.0f} s)")
         if args.plot:
             print(f"plot: {out['plot']}")
-    return 0
+    return show(out, args.json, table)
 

@@ -14,21 +14,23 @@ from maggie_hw.errors import ConfigError
 def add_to(sub: argparse._SubParsersAction) -> None:
     sw = sub.add_parser(
         "sweep", help="run many personalities x scenarios x seeds, on every core or a Ray cluster",
-        description="'maggie sweep SPEC.toml' runs every run of a sweep spec (its [grid]: every "
-                    "combination of the values given for scenario keys, for each scenario, policy "
-                    "and seed) or searches its [search] ranges with Optuna for the setting that "
-                    "scores best on its metric, then judges the best on held-out seeds against the "
-                    "scenario as written. Results go to one CSV table, a run's rows written as it "
-                    "finishes: a sweep stopped at any moment resumes without redoing a finished "
-                    "run. 'maggie sweep report RESULTS.csv' summarises a table (mean ± 95 % CI "
-                    "over seeds per setting) and, with --plots, draws the metric over each key "
-                    "and a heatmap over two. See the README for the spec's format.")
-    sw.add_argument("target", metavar="SPEC.toml|report", help="a sweep spec, or 'report'")
-    sw.add_argument("table", nargs="?", metavar="RESULTS.csv", help="with report: the results table")
-    sw.add_argument("-o", "--output", metavar="RESULTS.csv",
+        description="'maggie sweep SPEC.toml' ('maggie sweep run SPEC.toml') runs every run of a "
+                    "sweep spec (its [grid]: every combination of the values given for scenario "
+                    "keys, for each scenario, policy and seed) or searches its [search] ranges with "
+                    "Optuna for the setting that scores best on its metric, then judges the best on "
+                    "held-out seeds against the scenario as written. Results go to one CSV table, a "
+                    "run's rows written as it finishes: a sweep stopped at any moment resumes without "
+                    "redoing a finished run. 'maggie sweep report RESULTS.csv' summarises a table "
+                    "(mean ± 95 % CI over seeds per setting) and, with --plots, draws the metric over "
+                    "each key and a heatmap over two. See the README for the spec's format.")
+    steps = sw.add_subparsers(dest="sweep_command", required=True, metavar="run|report")
+    ru = steps.add_parser("run", help="run or resume a sweep spec (the default: maggie sweep SPEC.toml)",
+                          description="Run, or resume, every run of a sweep spec.")
+    ru.add_argument("spec", metavar="SPEC.toml", help="the sweep spec")
+    ru.add_argument("-o", "--output", metavar="RESULTS.csv",
                     help="the results table to write or resume (default: next to the spec, "
                          "SPEC.results.csv)")
-    where = sw.add_mutually_exclusive_group()
+    where = ru.add_mutually_exclusive_group()
     where.add_argument("--jobs", type=_positive_int, default=None,
                        help="local worker processes (default: every core here; the rows do not "
                             "depend on it)")
@@ -36,27 +38,26 @@ def add_to(sub: argparse._SubParsersAction) -> None:
                        help="run as Ray tasks: 'auto' joins the cluster this machine knows of (else "
                             "starts one here), 'local' starts one here, or a cluster's address "
                             "(needs the 'ray' extra)")
-    sw.add_argument("--storage", metavar="FILE.db",
+    ru.add_argument("--storage", metavar="FILE.db",
                     help="with [search]: the Optuna study's SQLite storage (default: SPEC.optuna.db)")
-    sw.add_argument("--metric", default=None, metavar="PHASE.FIGURE",
-                    help="with report: what to summarise (default: exploit.secure_fraction; figures: "
+    ru.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    ru.set_defaults(func=run)
+    rp = steps.add_parser("report", help="mean ± 95 %% CI per setting of a results table, and plots",
+                          description="Summarise a results table: mean ± 95 % CI over seeds per "
+                                      "setting, best first; with --plots, the metric over each key "
+                                      "and a heatmap over two.")
+    rp.add_argument("table", metavar="RESULTS.csv", help="the results table")
+    rp.add_argument("--metric", default=None, metavar="PHASE.FIGURE",
+                    help="what to summarise (default: exploit.secure_fraction; figures: "
                          "secure_fraction, wellbeing_mean, depletions, decisions)")
-    sw.add_argument("--plots", metavar="DIR", help="with report: write the PNGs into DIR")
-    sw.add_argument("--heatmap", metavar="KEY,KEY", help="with report: the two keys of the heatmap "
-                                                           "(default: the first two that vary)")
-    sw.add_argument("--top", type=_positive_int, default=None,
-                    help="with report: only the N best settings")
-    sw.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    sw.set_defaults(func=run)
+    rp.add_argument("--plots", metavar="DIR", help="write the PNGs into DIR")
+    rp.add_argument("--heatmap", metavar="KEY,KEY", help="the two keys of the heatmap "
+                                                         "(default: the first two that vary)")
+    rp.add_argument("--top", type=_positive_int, default=None, help="only the N best settings")
+    rp.set_defaults(func=report)
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.target == "report":
-        return _sweep_report(args)
-    for option in ("metric", "plots", "heatmap", "top", "table"):
-        if getattr(args, option) is not None:
-            raise ConfigError(f"{'a second file' if option == 'table' else '--' + option} goes with "
-                              "'maggie sweep report RESULTS.csv'")
     from maggie_hw.runs.many import default_jobs
     from maggie_hw.sweep.backends import Backend, LocalBackend, RayBackend
     from maggie_hw.sweep.execute import execute
@@ -65,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     from maggie_hw.sweep.table import ResultsTable
     from maggie_hw.ui.progress import RunProgress
 
-    spec_path = Path(args.target)
+    spec_path = Path(args.spec)
     spec = load_spec(spec_path)
     output = Path(args.output) if args.output else spec_path.with_suffix(".results.csv")
     if spec.search is None and args.storage:
@@ -134,17 +135,12 @@ def _print_search(spec, result) -> None:
     sys.stdout.write(tomli_w.dumps(nest(result.best_params)))
 
 
-def _sweep_report(args: argparse.Namespace) -> int:
+def report(args: argparse.Namespace) -> int:
     from maggie_hw.sweep.spec import DEFAULT_METRIC
     from maggie_hw.sweep.summary import check_metric, lower_is_better, settings, varied
     from maggie_hw.sweep.table import read_table
     from maggie_hw.ui.sweep_report import plot_heatmap, plot_over_key, print_settings
 
-    if args.table is None:
-        raise ConfigError("maggie sweep report needs the results table: maggie sweep report RESULTS.csv")
-    for option in ("output", "jobs", "ray", "storage"):
-        if getattr(args, option) is not None:
-            raise ConfigError(f"--{option} goes with 'maggie sweep SPEC.toml', not with report")
     metric = args.metric or DEFAULT_METRIC
     check_metric(metric)
     table = read_table(args.table)
