@@ -59,6 +59,11 @@ class InfeasibleActionError(MaggieError):
     """An action was asked for in a state where the scenario does not allow it."""
 
 
+class ImpossibleTransition(MaggieError):
+    """An object machine was asked to move where the scenario says no change of the world
+    leads: the scenario misses a change the world made, or a sensor misread."""
+
+
 class ConfigError(MaggieError):
     """A command-line option or configuration value is not acceptable."""
 

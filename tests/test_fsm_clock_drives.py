@@ -24,6 +24,25 @@ def test_object_machines_come_from_the_scenario(lab, glass):
     assert [x.state for x in g.models] == ["on_table", "standing"]
 
 
+def test_an_object_machine_allows_only_the_changes_its_scenario_makes(lab, glass):
+    """Declared from the scenario's changes of the world: the glass goes on_table -> held_empty
+    (grasp) -> held_full (fill) -> held_empty (drink), and back on the table from either; never
+    from the table straight to full. In the lab every move is some change (its machines forbid
+    nothing: each of the player's three states is reached from the other two)."""
+    from maggie_hw.errors import ImpossibleTransition
+    from maggie_hw.fsm.objects import world_moves
+
+    assert world_moves(glass)[0] == {(0, 1), (1, 2), (2, 1), (1, 0), (2, 0)}
+    g = ObjectMachines(glass)
+    with pytest.raises(ImpossibleTransition, match="glass: on_table -> held_full is no change"):
+        g.perceive(0, "held_full")
+    assert g.models[0].state == "on_table" and g.changes == 0
+    assert g.perceive(0, "held_empty") and g.perceive(0, "held_full") and g.perceive(0, "on_table")
+    g.sync_index(0, 2)                                  # where the sensors say, no transition
+    assert g.models[0].state == "held_full" and g.changes == 4
+    assert all(len(m) == n * (n - 1) for m, n in zip(world_moves(lab), (3, 2, 2)))
+
+
 def test_skill_lifecycle_effects_only_on_success():
     calls = []
     run = SkillRun("dance", on_success=lambda: calls.append(1))

@@ -434,7 +434,8 @@ def test_the_commands_with_steps_have_real_subcommands_and_a_default_step(capsys
     assert with_default_step(["sweep", "s.toml"]) == ["sweep", "run", "s.toml"]
     assert with_default_step(["sweep", "report", "r.csv"]) == ["sweep", "report", "r.csv"]
     assert with_default_step(["scenario"]) == ["scenario", "show"]
-    assert with_default_step(["scenario", "generate", "--count", "1"]) == ["scenario", "generate", "--count", "1"]
+    generate = ["scenario", "generate", "--count", "1"]
+    assert with_default_step(generate) == generate
     assert with_default_step(["scenario", "-h"]) == ["scenario", "-h"]
     assert with_default_step(["--print-completion", "bash"]) == ["--print-completion", "bash"]
     with pytest.raises(SystemExit) as refused:                          # a run's option, refused

@@ -1,21 +1,29 @@
 """One ``transitions`` machine per scenario object: the robot's state relative to it.
 
-The machines are built from the scenario (its objects and states), never from code that
-knows the lab. They move only on perception (``perceive_<state>`` triggers, fired by the
-robot's perception from driver events), so a collateral change is something the robot
-*observed* on the bus, never something assumed from the action it ran. One thread — the
-control loop — owns them.
+The machines are declared from the scenario's own changes of the world — each action's
+outcomes, its collateral changes, a level's depletion, the spontaneous events, in the
+scenario as written and in each of its drifts — never from code that knows the lab. A move
+no change leads to raises ``ImpossibleTransition``: the machines are what the scenario claims
+the world can do, checked against what the robot perceives. They move only on perception
+(``perceive_<state>`` triggers, fired by the robot's perception from driver events), so a
+collateral change is something the robot *observed* on the bus, never something assumed from
+the action it ran; ``sync`` puts a machine where the sensors say without a transition (the
+robot's perception does, and counts it, when the world did what the scenario did not say).
+One thread — the control loop — owns them.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from enum import Enum
 from typing import Any
 
-from transitions import Machine, State
+from transitions import Machine, MachineError, State
 
-from maggie_hw.scenario.model import Scenario, StateVector
+from maggie_hw.errors import ImpossibleTransition
+from maggie_hw.scenario.model import Scenario, StateVector, Transition
+
+Move = tuple[int, int]          # (from state, to state) of one object
 
 
 class ObjectState:
@@ -32,6 +40,29 @@ def perceive_trigger(state: str) -> str:
     return f"perceive_{state}"
 
 
+def world_moves(scenario: Scenario) -> list[set[Move]]:
+    """Per object, every (from, to) some change of the world makes: an action's outcome (from
+    the states it runs in), a collateral change, a depletion, an event — of the scenario and of
+    each world it drifts to."""
+    moves: list[set[Move]] = [set() for _ in scenario.objects]
+
+    def add(changes: Iterable[Transition]) -> None:
+        for t in changes:
+            n = len(scenario.objects[t.obj].states)
+            moves[t.obj].update((s, t.to) for s in (t.from_states or range(n)) if s != t.to)
+
+    for world in (scenario, *(d.numbers for d in scenario.drift)):
+        for a in world.actions:
+            moves[a.obj].update((s, o.state) for o in a.outcomes for s in a.from_states if s != o.state)
+            add(a.collateral)
+        for lv in world.levels:
+            if lv.depletion is not None:
+                add(lv.depletion.transitions)
+        for ev in world.events:
+            add(ev.transitions)
+    return moves
+
+
 class ObjectMachines:
     def __init__(self, scenario: Scenario, machine_cls: type[Machine] = Machine,
                  **machine_kwargs: Any) -> None:
@@ -39,30 +70,42 @@ class ObjectMachines:
         self.scenario = scenario
         self.models: list[ObjectState] = []
         self.machines: list[Machine] = []
-        for obj in scenario.objects:
+        for obj, moves in zip(scenario.objects, world_moves(scenario)):
             model = ObjectState(obj.name)
             machine = machine_cls(model=model, states=list(obj.states), initial=obj.states[obj.initial],
                                   auto_transitions=False, ignore_invalid_triggers=False, **machine_kwargs)
-            for target in obj.states:
-                others: list[str | Enum | State] = [s for s in obj.states if s != target]
-                if others:
-                    machine.add_transition(perceive_trigger(target), others, target)
+            for to, target in enumerate(obj.states):
+                sources: list[str | Enum | State] = [obj.states[s] for s in range(len(obj.states))
+                                                     if (s, to) in moves]
+                if sources:
+                    machine.add_transition(perceive_trigger(target), sources, target)
             self.models.append(model)
             self.machines.append(machine)
         self.changes = 0
 
     def perceive(self, obj: int, state: str) -> bool:
-        """Move object ``obj`` to ``state`` if it is elsewhere; True when it moved."""
+        """Move object ``obj`` to ``state`` if it is elsewhere; True when it moved. Raises
+        ImpossibleTransition where no change of the world leads there from where it is."""
         model = self.models[obj]
         if model.state == state:
             return False
-        model.trigger(perceive_trigger(state))
+        try:
+            model.trigger(perceive_trigger(state))
+        except (MachineError, AttributeError):      # no such transition, from here or at all
+            raise ImpossibleTransition(
+                f"{model.name}: {model.state} -> {state} is no change of the world in scenario "
+                f"{self.scenario.name}") from None
         self.changes += 1
         return True
 
     def perceive_index(self, obj: int, state: int) -> bool:
         """``perceive`` by state index."""
         return self.perceive(obj, self.scenario.objects[obj].states[state])
+
+    def sync_index(self, obj: int, state: int) -> None:
+        """Object ``obj`` in ``state`` without a transition: where the sensors say it is."""
+        self.machines[obj].set_state(self.scenario.objects[obj].states[state], model=self.models[obj])
+        self.changes += 1
 
     def state_vector(self) -> StateVector:
         return tuple(o.states.index(m.state) for o, m in zip(self.scenario.objects, self.models))

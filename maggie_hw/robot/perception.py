@@ -30,6 +30,7 @@ class BoardPerception:
         self._depletion = level.depletion
         self.plugged = machines.state_vector()[wiring.dock] == wiring.plugged
         self.cutoff = False
+        self.unexpected: list[str] = []      # moves no change of the scenario's world makes
 
     @property
     def battery(self) -> float:
