@@ -40,7 +40,7 @@ def test_unit_has_what_the_service_needs():
     # the documentation it names is this project's README, installed where the README says
     doc = unit_sections(UNIT)["Unit"]["Documentation"]
     assert doc == "file:///usr/share/doc/maggie-hw/README.md"
-    assert "README.md /usr/share/doc/maggie-hw/README.md" in (ROOT / "README.md").read_text()
+    assert "README.md /usr/share/doc/maggie-hw/README.md" in (ROOT / "docs" / "service.md").read_text()
 
 
 def test_systemd_analyze_verify(tmp_path):

@@ -443,11 +443,26 @@ def test_the_commands_with_steps_have_real_subcommands_and_a_default_step(capsys
     assert refused.value.code == 2 and "unrecognized arguments: --jobs 2" in capsys.readouterr().err
 
 
+def test_every_module_names_its_tests():
+    """A unit test is found from its module: docs/testing.md lists every module of the
+    package with the test files that hold it, and every file it names is there."""
+    import re
+    page = (ROOT / "docs" / "testing.md").read_text()
+    rows = page.split("<!-- modules:begin -->\n", 1)[1].split("<!-- modules:end -->", 1)[0]
+    listed = dict(re.findall(r"^\| `([^`]+)` \| (.+) \|$", rows, flags=re.M))
+    package = ROOT / "maggie_hw"
+    modules = {str(m.relative_to(package)) for m in package.rglob("*.py")
+               if m.name not in ("__init__.py", "__main__.py") and "__pycache__" not in m.parts}
+    assert set(listed) == modules
+    named = {t for tests in listed.values() for t in re.findall(r"`([^`]+)`", tests)}
+    assert named and all((ROOT / "tests" / t).is_file() for t in named)
+
+
 def test_the_readme_lists_every_option_of_every_command(monkeypatch):
     """Options were in ``--help`` and nowhere in the README (``run --bus config``, ``console
     --interval``, ``calibrate --name``, ``--scenario`` on hardware-sim, plot and diagrams)."""
     monkeypatch.setenv("COLUMNS", "100")
-    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    readme = (Path(__file__).parent.parent / "docs" / "commands.md").read_text()
     shown = readme.split("<!-- usage:begin -->\n```\n", 1)[1].split("\n```\n<!-- usage:end -->", 1)[0]
     assert shown == command_usages()
 

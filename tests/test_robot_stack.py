@@ -130,7 +130,7 @@ def test_in_the_real_lab_the_can_stack_and_the_simulator_are_the_same_robot(vari
 
 def test_a_failure_of_the_robots_own_board_is_no_experience_of_the_world(lab):
     """A skill that failed because a board did not answer is the robot's own failure, not the
-    world's: the step says so, and no policy learns from it (DESIGN §6)."""
+    world's: the step says so, and no policy learns from it (maggie_hw/vocabulary.py, outcomes)."""
     from maggie_hw.decision.agent import Agent
     from maggie_hw.vocabulary import seeds_for
 

@@ -1,4 +1,4 @@
-"""Scenario files: the bundled lab as DESIGN.md states it, and clear validation errors."""
+"""Scenario files: the bundled lab as the README's model in brief states it, and clear validation errors."""
 
 import pytest
 

@@ -400,7 +400,7 @@ def test_the_readmes_cluster_steps_work_as_written(tmp_path):
     ray = shutil.which("ray", path=str(Path(sys.executable).parent))
     if ray is None:
         pytest.skip("Ray is not installed")
-    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    readme = (Path(__file__).parent.parent / "docs" / "sweeps.md").read_text()
     steps = readme.split("<!-- ray-cluster:begin -->\n```sh\n", 1)[1].split("```", 1)[0]
     commands = [line.split("#", 1)[0].strip() for line in steps.splitlines()]
     commands = [c for c in commands if c and not c.startswith("pip ")]

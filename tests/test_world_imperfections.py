@@ -1,4 +1,4 @@
-"""The world's imperfections (DESIGN §6): variation and failures by themselves, a gauge that
+"""The world's imperfections (docs/results.md): variation and failures by themselves, a gauge that
 reads a level with noise and a resolution, an `until` that ends on the gauge, a battery that
 fades, numbers that drift — each against numbers worked by hand, and an exact world left
 exactly as it was."""

@@ -68,7 +68,8 @@ class ObjectQTables:
         self.version += 1
 
     def best(self, obj: int, inner: int, state: int) -> float:
-        """max_a Q_obj(inner, state, a) over the feasible actions; 0 with none (DESIGN §2)."""
+        """max_a Q_obj(inner, state, a) over the feasible actions; 0 with none (the README's
+        model in brief)."""
         feasible = self.layout.local_feasible[obj][state]
         if not feasible:
             return 0.0

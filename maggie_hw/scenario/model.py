@@ -8,7 +8,7 @@ downstream works with integer indices so the hot loops never look names up.
 
 A *state vector* is a tuple of one state index per object, in ``Scenario.objects`` order.
 
-A world is not exact (DESIGN §6): an action's run varies and may fail by itself
+A world is not exact (docs/results.md, "The real world"): an action's run varies and may fail by itself
 (:class:`Variation`), a level's board reports it with noise and a resolution
 (:class:`Reading`), a battery fades per charge cycle, and the world's numbers may change at
 given hours (:class:`DriftSpec`). All of it is off unless the file says so.

@@ -15,7 +15,7 @@ it has an ``until``, it keeps running until the level reaches the target. It suc
 depletion's ``unless`` does not hold fails it, applies the rescue and holds the robot
 inactive for ``inactive_s``. Drive effects are applied on success only.
 
-A world that is not exact (DESIGN §6) renders its imperfections from its own seed, in one
+A world that is not exact (docs/results.md) renders its imperfections from its own seed, in one
 place for both paths: an action's run draws its variation when it begins (from a stream of
 its own, so an action the boards never run — a wait — does not shift another's draws); a
 level with a ``reading`` is reported by a :class:`~maggie_hw.sim.gauge.Gauge`, whose samples
