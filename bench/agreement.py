@@ -20,8 +20,8 @@ import argparse
 import math
 import time
 
+from maggie_hw.assembly.session import run_on_virtual_lab
 from maggie_hw.clock import ManualClock
-from maggie_hw.lab.session import run_on_virtual_lab
 from maggie_hw.loop.stats import mean_ci95
 from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario

@@ -23,8 +23,8 @@ import numpy as np
 from maggie_hw.clock import RealClock
 from maggie_hw.codec import Codec
 from maggie_hw.decision.agent import Agent
+from maggie_hw.robot.board_drivers import RobotDrivers
 from maggie_hw.robot.env import RobotEnv
-from maggie_hw.robot.stack import RobotDrivers
 from maggie_hw.scenario import load_scenario
 from maggie_hw.wiring import LAB_WIRING
 

@@ -46,12 +46,12 @@ from pathlib import Path
 import numpy as np
 from best_fixed import strong
 
+from maggie_hw.assembly.session import robot_on_bus
+from maggie_hw.assembly.virtual import open_virtual_lab
 from maggie_hw.clock import ManualClock
 from maggie_hw.decision.model_based import ModelBasedPolicy, Plan, load_plan, save_plan
 from maggie_hw.decision.observation import Experience
 from maggie_hw.decision.policies import Policy
-from maggie_hw.lab.session import robot_on_bus
-from maggie_hw.lab.virtual import open_virtual_lab
 from maggie_hw.loop.experiment import PolicyFactory, run_protocol
 from maggie_hw.loop.stats import mean_ci95
 from maggie_hw.planning.planner import SimPlanner, planned_over, try_plan

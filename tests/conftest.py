@@ -48,9 +48,9 @@ import contextlib  # noqa: E402
 
 import can  # noqa: E402
 
+from maggie_hw.assembly.session import robot_on_bus  # noqa: E402
+from maggie_hw.assembly.virtual import open_virtual_lab  # noqa: E402
 from maggie_hw.clock import Clock, ManualClock, ScaledClock  # noqa: E402
-from maggie_hw.lab.session import robot_on_bus  # noqa: E402
-from maggie_hw.lab.virtual import open_virtual_lab  # noqa: E402
 
 
 @contextlib.contextmanager

@@ -11,13 +11,13 @@ import sys
 import can
 import pytest
 
+from maggie_hw.assembly.link import DOWN, FIRST_BACKOFF_S, UP, BusLink
+from maggie_hw.assembly.virtual import open_virtual_lab
 from maggie_hw.clock import ManualClock
 from maggie_hw.drivers.monitor import FAILING_READS
 from maggie_hw.errors import HardwareUnavailable
-from maggie_hw.lab.link import DOWN, FIRST_BACKOFF_S, UP, BusLink
-from maggie_hw.lab.virtual import open_virtual_lab
+from maggie_hw.robot.board_drivers import RobotDrivers
 from maggie_hw.robot.env import RobotEnv
-from maggie_hw.robot.stack import RobotDrivers
 from maggie_hw.service.control import request
 from maggie_hw.sim.slcan_pty import MAX_LINE, SlcanPtyAdapter
 from maggie_hw.wiring import LAB_WIRING

@@ -72,8 +72,8 @@ def test_the_boards_obey_nmt_commands_from_a_canopen_master(lab):
     """The boards reported NMT states but ignored NMT commands (after STOPPED the heartbeat
     still said OPERATIONAL). A CANopen master — the ``canopen`` library connected to the bus
     itself — stops, starts, sends to pre-operational and resets them, as CiA 301 slaves."""
+    from maggie_hw.assembly.virtual import open_virtual_lab
     from maggie_hw.clock import ScaledClock
-    from maggie_hw.lab.virtual import open_virtual_lab
 
     with open_virtual_lab(lab, ScaledClock(1.0), seed=1) as virtual:
         network = canopen.Network()

@@ -20,7 +20,7 @@ from maggie_hw.drivers.events import (
     IrAck,
     SoundLevel,
 )
-from maggie_hw.robot.stack import RobotDrivers
+from maggie_hw.robot.board_drivers import RobotDrivers
 
 codec = Codec()
 

@@ -4,9 +4,9 @@ emulated boards refuse imperfections they cannot render."""
 
 import pytest
 
+from maggie_hw.assembly.virtual import open_virtual_lab
 from maggie_hw.clock import ManualClock
 from maggie_hw.errors import ConfigError, ScenarioError
-from maggie_hw.lab.virtual import open_virtual_lab
 from maggie_hw.scenario import parse_scenario
 from maggie_hw.wiring import LAB_WIRING
 

@@ -9,8 +9,8 @@ import sys
 import can
 import pytest
 
+from maggie_hw.assembly.session import robot_on_bus
 from maggie_hw.clock import ScaledClock
-from maggie_hw.lab.session import robot_on_bus
 from maggie_hw.loop.experiment import run_protocol
 from maggie_hw.runs.registry import policy_factory
 from maggie_hw.vocabulary import OUTCOMES, SUCCEEDED

@@ -12,12 +12,12 @@ import can
 import pytest
 from mcap.reader import make_reader
 
+from maggie_hw.assembly.mcap_log import CanMcapLog, frame_message
 from maggie_hw.cli import main
 from maggie_hw.codec import Codec, load_database
-from maggie_hw.lab.mcap_log import CanMcapLog, frame_message
 from maggie_hw.service.decision_log import DecisionLog
 from maggie_hw.service.export import OBJECTS, STEP_FIELDS, export
-from maggie_hw.service.journal import _line
+from maggie_hw.service.journal_file import journal_line
 
 
 def read_mcap(path):
@@ -83,8 +83,8 @@ def test_plans_and_loads_come_from_the_journal_beside_the_log(run, tmp_path):
     load = {"kind": "load", "at": 5, "file": "loaded-0001.npz", "source": "/tmp/t.npz", "sha256": "cd" * 32,
             "phase_after": "explore", "explore_s": 10.0, "robot_s": 2000.0}
     update = {"index": 0, "action": 1}
-    (tmp_path / "journal.jsonl").write_bytes(_line({"format": "x"}) + _line(update) + _line(plan)
-                                             + _line(load) + b"0000 torn")
+    lines = [journal_line(entry) for entry in ({"format": "x"}, update, plan, load)]
+    (tmp_path / "journal.jsonl").write_bytes(b"".join(lines) + b"0000 torn")
     export(log, tmp_path / "run.mcap")
     got, _, _, _ = read_mcap(tmp_path / "run.mcap")
     (t, p), = got["/maggie/plans"]

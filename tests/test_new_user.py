@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 import maggie_hw
+from maggie_hw.assembly.buses import python_can_configuration
 from maggie_hw.cli import main
 from maggie_hw.cli.run import faithful_scale
 from maggie_hw.errors import ConfigError, ScenarioError
-from maggie_hw.lab.buses import python_can_configuration
 from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.service.config import load_config
@@ -90,8 +90,8 @@ def test_the_virtual_lab_channel_is_never_read_as_a_channel_number():
     and a lab channel ending in hex digits (one run in ten) broke the log and the robot."""
     from can.util import channel2int
 
+    from maggie_hw.assembly.virtual import open_virtual_lab
     from maggie_hw.clock import ScaledClock
-    from maggie_hw.lab.virtual import open_virtual_lab
     from maggie_hw.scenario import load_scenario
 
     for seed in range(20):

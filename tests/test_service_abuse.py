@@ -563,7 +563,7 @@ class FullOnCreate:
 def test_a_fresh_state_on_a_full_disk_is_worth_a_retry(tmp_path, monkeypatch, capsys):
     """It exited 2, and with RestartPreventExitStatus=2 systemd never tried again once space
     was freed. A full disk at start is 75 (the unit restarts), in one line."""
-    from maggie_hw.service import daemon
+    from maggie_hw.service import maggied as daemon
     config = write_config(tmp_path)
     with monkeypatch.context() as m:
         m.setattr(journal, "append_all", enospc)               # the journal's header

@@ -37,9 +37,9 @@ def run(args: argparse.Namespace) -> int:
 
     import can
 
+    from maggie_hw.assembly.buses import open_configured_bus
+    from maggie_hw.assembly.virtual import lab_boards, virtual_channel
     from maggie_hw.clock import make_clock
-    from maggie_hw.lab.buses import open_configured_bus
-    from maggie_hw.lab.virtual import lab_boards, virtual_channel
     from maggie_hw.scenario import load_scenario
     from maggie_hw.sim.slcan_pty import SlcanPtyAdapter
 

@@ -62,15 +62,15 @@ def run(args: argparse.Namespace) -> int:
 
     import can
 
-    from maggie_hw.clock import Clock, ManualClock, ScaledClock, make_clock
-    from maggie_hw.lab.buses import (
+    from maggie_hw.assembly.buses import (
         describe_bus,
         parse_bus_options,
         python_can_configuration,
     )
-    from maggie_hw.lab.frame_log import open_frame_log
-    from maggie_hw.lab.link import UP, LinkChange
-    from maggie_hw.lab.session import assemble_robot
+    from maggie_hw.assembly.frame_log import open_frame_log
+    from maggie_hw.assembly.link import UP, LinkChange
+    from maggie_hw.assembly.session import assemble_robot
+    from maggie_hw.clock import Clock, ManualClock, ScaledClock, make_clock
     from maggie_hw.loop.experiment import run_protocol
     from maggie_hw.loop.summary import report
     from maggie_hw.planning.background import OnlinePlanning

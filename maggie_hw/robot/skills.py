@@ -12,8 +12,8 @@ from __future__ import annotations
 import math
 
 from maggie_hw.drivers.events import BaseStatus, Event, IrAck
+from maggie_hw.robot.board_drivers import RobotDrivers
 from maggie_hw.robot.perception import BoardPerception
-from maggie_hw.robot.stack import RobotDrivers
 from maggie_hw.scenario.model import ActionSpec
 from maggie_hw.vocabulary import FAILED, SUCCEEDED
 from maggie_hw.wiring import Charge, Dance, GoTo, IrCode, SkillKind, Wait

@@ -24,14 +24,14 @@ import time
 from typing import TYPE_CHECKING, Any
 
 from maggie_hw import __version__
+from maggie_hw.assembly.link import BusLink
+from maggie_hw.assembly.session import assemble_robot
 from maggie_hw.clock import make_clock
 from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.model_based import ModelBasedPolicy
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.policies import MODEL_BASED
 from maggie_hw.errors import ConfigError, MaggieError
-from maggie_hw.lab.link import BusLink
-from maggie_hw.lab.session import assemble_robot
 from maggie_hw.loop.experiment import told_of
 from maggie_hw.loop.step import take_step
 from maggie_hw.robot.env import ResetCancelled, RobotEnv

@@ -16,7 +16,7 @@ from its messages):
     /maggie/loads         the tables loaded — from the journal beside the log, when it is there
 
 A frame log (any format python-can reads: .asc, .blf, .csv, .db, .log, .trc) becomes the
-``/can/*`` channels of ``maggie_hw.lab.mcap_log``. The file's ``clocks`` record says which
+``/can/*`` channels of ``maggie_hw.assembly.mcap_log``. The file's ``clocks`` record says which
 clock each channel's log time is.
 """
 
@@ -29,10 +29,11 @@ from typing import Any
 
 import can
 
+from maggie_hw.assembly.mcap_log import CAN_CLOCK, CanFrames, JsonMcap, ns
 from maggie_hw.errors import ConfigError, MaggieError
-from maggie_hw.lab.mcap_log import CAN_CLOCK, CanFrames, JsonMcap, ns
 from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.journal import JOURNAL, marks_in
+from maggie_hw.service.journal import JOURNAL
+from maggie_hw.service.journal_file import marks_in
 
 ROBOT_CLOCK = ("log_time of /maggie/* is robot time: seconds since the robot's first start, over "
                "all the service's lives (the decision log's time_s), in ns")
@@ -59,7 +60,7 @@ LOAD = {"title": "maggie_hw.Load", "type": "object", "properties": {
     "at": COUNT, "file": TEXT, "source": TEXT, "sha256": TEXT}}
 FRAMES_EVERY = 10_000       # progress is told every this many frames
 
-Progress = Callable[[int], None]
+ReadCount = Callable[[int], None]
 
 
 def is_decision_log(path: Path) -> bool:
@@ -76,7 +77,7 @@ def is_decision_log(path: Path) -> bool:
         return False
 
 
-def export(source: Path, out: Path, progress: Progress | None = None) -> dict[str, int]:
+def export(source: Path, out: Path, progress: ReadCount | None = None) -> dict[str, int]:
     """Write ``source`` to ``out`` as MCAP; the messages on each channel. Nothing is left at
     ``out`` if it fails (written beside it, then renamed)."""
     if not source.is_file():
@@ -102,7 +103,7 @@ def export(source: Path, out: Path, progress: Progress | None = None) -> dict[st
     return dict(mcap.counts)
 
 
-def _steps(mcap: JsonMcap, source: Path, progress: Progress | None) -> None:
+def _steps(mcap: JsonMcap, source: Path, progress: ReadCount | None) -> None:
     log = DecisionLog(source, create=False)
     schemas: dict[str, dict[str, Any]] = {}
     try:
@@ -131,7 +132,7 @@ def _steps(mcap: JsonMcap, source: Path, progress: Progress | None) -> None:
                 mcap.write("/maggie/loads", LOAD, ns(e["robot_s"]), {k: e.get(k) for k in LOAD["properties"]})
 
 
-def _frames(mcap: JsonMcap, source: Path, progress: Progress | None) -> None:
+def _frames(mcap: JsonMcap, source: Path, progress: ReadCount | None) -> None:
     try:
         reader = can.LogReader(str(source))
     except (ValueError, OSError, ImportError, NotImplementedError) as exc:

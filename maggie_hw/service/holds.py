@@ -12,9 +12,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from maggie_hw.assembly.link import UP, BusLink
 from maggie_hw.drivers.events import READY
 from maggie_hw.errors import StateWriteError
-from maggie_hw.lab.link import UP, BusLink
 
 DISK_FULL, NOT_WRITABLE = "disk full", "state not writable"
 BUS_DOWN, WAITING_FOR_BOARDS = "bus down", "waiting for boards"

@@ -38,10 +38,8 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import json
 import os
 import sys
-import zlib
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -51,96 +49,35 @@ from maggie_hw.decision.agent import Agent, LearningUpdate
 from maggie_hw.decision.model_based import Plan, save_plan
 from maggie_hw.decision.qtables import MAX_TABLES_BYTES
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
-from maggie_hw.service.learned import KeptPlan, kept
+from maggie_hw.service.journal_file import (
+    FORMAT,
+    MARKS,
+    VERSION,
+    Journal,
+    append_all,
+    journal_line,
+    read_journal,
+    updates_in,
+    write_failure,
+)
+from maggie_hw.service.learned import LearnedPlan, learned_of
 from maggie_hw.storage import FULL, atomic_write_bytes, fsync_dir, read_bounded, read_bounded_fd
 
 JOURNAL = "journal.jsonl"
 SNAPSHOT = "qtables.npz"
 LOADED = "loaded-{:04d}.npz"
 PLANNED = "plan-{:06d}.npz"
-FORMAT = "maggie-hw-journal"
-VERSION = 1
 TEMP_PREFIXES = (f".{SNAPSHOT}.", ".plan-", ".loaded-")     # storage.atomic_write_bytes's temp files
 
 
-def _line(obj: dict[str, Any]) -> bytes:
-    text = json.dumps(obj, separators=(",", ":"), sort_keys=True)
-    return f"{zlib.crc32(text.encode()):08x} {text}\n".encode()
-
-
-def _parse(raw: bytes, path: Path, number: int) -> dict[str, Any]:
-    entry = _try_parse(raw)
-    if isinstance(entry, str):
-        raise StateFileError(f"{path}:{number}: corrupt journal line ({entry})")
-    return entry
-
-
-def _try_parse(raw: bytes) -> dict[str, Any] | str:
-    """The line's object, or why it is not one."""
-    try:
-        text = raw.decode()
-        crc, body = text.split(" ", 1)
-        if int(crc, 16) != zlib.crc32(body.encode()):
-            return "checksum mismatch"
-        obj = json.loads(body)
-    except (UnicodeDecodeError, ValueError) as exc:
-        return str(exc)
-    return obj if isinstance(obj, dict) else "not an object"
-
-
-MARKS = ("load", "plan")       # journal entries that are not learning updates
-
-
-def marks_in(path: Path) -> list[dict[str, Any]]:
-    """The plan and load lines of the journal at ``path``, in order, up to its first line that
-    does not read (a torn tail): for a recording of the run, not for resuming it."""
-    out = []
-    for raw in path.read_bytes().split(b"\n")[1:]:
-        entry = _try_parse(raw)
-        if isinstance(entry, str):
-            break
-        if entry.get("kind") in MARKS:
-            out.append(entry)
-    return out
-
-
-def updates_in(entries: list[dict[str, Any]]) -> int:
-    """Learning updates among journal entries (loads and plans are entries too, not updates)."""
-    return sum(1 for e in entries if e.get("kind") not in MARKS)
-
-
-def append_all(fd: int, data: bytes) -> None:
-    """Write all of ``data`` to ``fd`` (opened to append) and fsync it: the one place the
-    journal reaches the disk."""
-    view = memoryview(data)
-    while view:
-        view = view[os.write(fd, view):]
-    os.fsync(fd)
-
-
-def write_failure(path: Path, what: str, exc: OSError) -> StateWriteError:
-    full = exc.errno in FULL
-    return StateWriteError(f"{path}: cannot write {what}: {exc.strerror or exc}", disk_full=full)
-
-
 @dataclass
-class Progress:
+class LearningProgress:
     """What a restart resumes besides the tables."""
 
     updates: int = 0
     phase: str = "explore"
     explore_s: float = 0.0        # robot time spent exploring so far (the phase schedule)
     robot_s: float = 0.0          # robot time the service has run, over all its lives
-
-
-@dataclass
-class _Journal:
-    """A journal as read, checked, not yet repaired."""
-
-    entries: list[dict[str, Any]]
-    lines: list[bytes]            # every complete line, newline included, header first
-    repair: str = ""              # "", "newline" (put it back) or "cut" (drop a torn tail)
-    torn: int = 0                 # bytes of the torn tail
 
 
 class LearningStore:
@@ -154,8 +91,8 @@ class LearningStore:
         self._size = 0                          # bytes of the journal known to be on disk
         self._sha = hashlib.sha256()            # of those bytes
         self.pending: bytes | None = None       # a journal line not yet on disk
-        self._pending_progress: Progress | None = None
-        self.progress = Progress()
+        self._pending_progress: LearningProgress | None = None
+        self.progress = LearningProgress()
         self.replayed = 0
         self.loads = 0                          # tables loaded over this state's life
         self._lines = 0                         # journal lines after the header, on disk
@@ -189,11 +126,11 @@ class LearningStore:
             fsync_dir(self.dir)
         return moved
 
-    def open(self) -> Progress:
+    def open(self) -> LearningProgress:
         """Check the journal and the snapshot, load and replay, and only then repair a torn
         tail and open the journal for appending."""
         agent = self.agent
-        self.kept = kept(agent)
+        self.kept = learned_of(agent)
         journal = self._read_journal()
         entries = journal.entries if journal else []
         snap_lines, from_snapshot = self._open_snapshot(journal, entries)
@@ -217,7 +154,7 @@ class LearningStore:
             self._replay_plan(in_use)
         if entries and (len(entries) > snap_lines or not from_snapshot):
             last = entries[-1]
-            self.progress = Progress(updates_in(entries), last["phase_after"], last["explore_s"],
+            self.progress = LearningProgress(updates_in(entries), last["phase_after"], last["explore_s"],
                                      last["robot_s"])
         self.loads = sum(1 for e in entries if e.get("kind") == "load")
         self.plans = sum(1 for e in entries if e.get("kind") == "plan")
@@ -228,7 +165,7 @@ class LearningStore:
         self._open_for_append(journal)
         return self.progress
 
-    def _open_snapshot(self, journal: _Journal | None, entries: list[dict[str, Any]]) -> tuple[int, bool]:
+    def _open_snapshot(self, journal: Journal | None, entries: list[dict[str, Any]]) -> tuple[int, bool]:
         """Load the snapshot if there is one that belongs to this journal: (journal entries it
         covers, whether it was used). Its tables must be those it was written with, bound to
         the digest of the journal prefix it covers; a plan's snapshot that cannot be used is
@@ -268,7 +205,7 @@ class LearningStore:
             raise StateFileError(f"{self.snapshot_path}: its tables are not those it was written "
                                  f"with (their digest differs from the one bound to the journal "
                                  f"{self.journal_path}): another run's tables under this run's header")
-        self.progress = Progress(snap_updates, head.get("phase", "explore"),
+        self.progress = LearningProgress(snap_updates, head.get("phase", "explore"),
                                  float(head.get("explore_s", 0.0)), float(head.get("robot_s", 0.0)))
         return snap_lines, True
 
@@ -287,64 +224,8 @@ class LearningStore:
         if kind in MARKS and self.kept.kind == "plan":
             self.last_plan = entry
 
-    def _read_journal(self) -> _Journal | None:
-        path = self.journal_path
-        try:
-            data = path.read_bytes()
-        except FileNotFoundError:
-            return None
-        except IsADirectoryError:
-            raise StateAccessError(f"{path}: is a directory, not a journal") from None
-        except OSError as exc:
-            raise StateAccessError(f"{path}: cannot read the journal: {exc.strerror}") from None
-        if not data and not self.snapshot_path.exists():
-            # created, and the header never written (a crash, a full disk): nothing was ever
-            # recorded in it
-            print(f"maggied: {path}: empty (its header was never written); starting it afresh",
-                  file=sys.stderr)
-            return None
-        lines = data.split(b"\n")
-        tail = lines.pop()                       # b"" when the file ends with its newline
-        full = [raw + b"\n" for raw in lines]
-        journal = _Journal([], full)
-        if tail:
-            if isinstance(_try_parse(tail), dict):
-                full.append(tail + b"\n")         # complete but for its newline
-                lines.append(tail)
-                journal.repair = "newline"
-            else:
-                journal.repair, journal.torn = "cut", len(tail)
-        if not lines:
-            raise StateFileError(f"{path}: empty journal (no header)")
-        header = _parse(lines[0], path, 1)
-        expected = self.header()
-        if header.get("format") != FORMAT:
-            raise StateFileError(f"{path}:1: not a maggie-hw journal")
-        if header.get("version") != VERSION:
-            raise StateFileError(f"{path}:1: journal version {header.get('version')!r}, "
-                                 f"this software writes version {VERSION}")
-        if header.get("scenario_digest") != expected["scenario_digest"]:
-            raise StateFileError(f"{path}:1: journal of scenario {header.get('scenario')!r} "
-                                 f"(digest {str(header.get('scenario_digest'))[:12]}), not of "
-                                 f"{expected['scenario']!r} (digest {expected['scenario_digest'][:12]})")
-        if header.get("policy") != expected["policy"]:
-            raise StateFileError(f"{path}:1: journal of policy {header.get('policy')!r}, "
-                                 f"the service runs {expected['policy']!r}")
-        updates = 0
-        for n, raw in enumerate(lines[1:], start=2):
-            entry = _parse(raw, path, n)
-            if entry.get("kind") in MARKS:
-                if entry.get("at") != updates or not isinstance(entry.get("file"), str) \
-                        or "/" in entry["file"]:
-                    raise StateFileError(f"{path}:{n}: a {entry['kind']} at update {entry.get('at')!r} "
-                                         f"of {entry.get('file')!r} where {updates} was expected")
-            elif entry.get("index") != updates:
-                raise StateFileError(f"{path}:{n}: update {entry.get('index')!r} where "
-                                     f"{updates} was expected")
-            else:
-                updates += 1
-            journal.entries.append(entry)
-        return journal
+    def _read_journal(self) -> Journal | None:
+        return read_journal(self.journal_path, self.header(), self.snapshot_path.exists())
 
     def _kept_file(self, e: dict[str, Any], what: str) -> tuple[Path, bytes]:
         """The file a load or a plan line names and its bytes, checked against its SHA-256."""
@@ -395,7 +276,7 @@ class LearningStore:
         entry = {"kind": "load", "at": p.updates, "file": name, "source": source,
                  "sha256": hashlib.sha256(data).hexdigest(), "phase_after": p.phase,
                  "explore_s": p.explore_s, "robot_s": p.robot_s}
-        self._write(_line(entry))
+        self._write(journal_line(entry))
         self.loads += 1
         self._lines += 1
         self.kept.apply(scratch)
@@ -412,7 +293,7 @@ class LearningStore:
                                   "pending; no plan before it is written", disk_full=False)
         name = PLANNED.format(self.plans + 1)
         kept = self.kept
-        assert isinstance(kept, KeptPlan)
+        assert isinstance(kept, LearnedPlan)
         plan.version = self.plans + 1
         try:
             save_plan(plan, kept.scenario, kept.actions, self.dir / name)
@@ -424,7 +305,7 @@ class LearningStore:
                  "version": plan.version, "made_from": made_from, "seconds": seconds,
                  "estimates": estimates, "phase_after": p.phase, "explore_s": p.explore_s,
                  "robot_s": p.robot_s}
-        self._write(_line(entry))
+        self._write(journal_line(entry))
         self.plans += 1
         self._lines += 1
         kept.apply(plan)
@@ -444,7 +325,7 @@ class LearningStore:
                 path.unlink()
                 print(f"maggied: {path}: removed, a write a crash interrupted", file=sys.stderr)
 
-    def _open_for_append(self, journal: _Journal | None) -> None:
+    def _open_for_append(self, journal: Journal | None) -> None:
         path = self.journal_path
         try:
             fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o640)
@@ -454,7 +335,7 @@ class LearningStore:
         self._fd = fd
         if journal is None:
             try:
-                self._write(_line(self.header()))
+                self._write(journal_line(self.header()))
                 fsync_dir(self.dir)
             except StateWriteError as exc:
                 self.close()
@@ -487,8 +368,8 @@ class LearningStore:
         entry = asdict(update)
         entry.update(phase_after=phase_after, explore_s=explore_s, robot_s=robot_s,
                      **self.kept.step_extra(update.index))
-        self.pending = _line(entry)
-        self._pending_progress = Progress(update.index + 1, phase_after, explore_s, robot_s)
+        self.pending = journal_line(entry)
+        self._pending_progress = LearningProgress(update.index + 1, phase_after, explore_s, robot_s)
         self.retry()
 
     def retry(self) -> None:

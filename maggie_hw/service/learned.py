@@ -4,9 +4,9 @@ The journal (:mod:`maggie_hw.service.journal`) is the same for every policy — 
 line per learning step, loads, snapshots covering a prefix — and it asks one of these how to
 save, check, replay and replace what the policy holds:
 
-- :class:`KeptTables` for the paper's learners: a snapshot is the Q-tables; a step's line is
+- :class:`LearnedTables` for the paper's learners: a snapshot is the Q-tables; a step's line is
   replayed through the policy's own update and must give the logged values bit for bit.
-- :class:`KeptPlan` for ``model-based``: a snapshot is the plan in use; a step's line carries
+- :class:`LearnedPlan` for ``model-based``: a snapshot is the plan in use; a step's line carries
   the experience record (what the estimator is fitted to), so a restart remembers every skill
   the robot lived through; and a plan the planning process made is a line of its own, swapped
   in between two skills, its file kept beside the journal — a restart puts the same plan in
@@ -32,7 +32,7 @@ from maggie_hw.decision.qtables import arrays_digest, load_tables, save_tables
 from maggie_hw.errors import StateFileError
 
 
-class KeptTables:
+class LearnedTables:
     kind = "tables"
 
     def __init__(self, agent: Agent) -> None:
@@ -108,7 +108,7 @@ def experience_from(d: dict[str, Any]) -> Experience:
                       bool(d["depleted"]), readings, bool(d.get("follows", False)))
 
 
-class KeptPlan:
+class LearnedPlan:
     kind = "plan"
 
     def __init__(self, agent: Agent) -> None:
@@ -166,5 +166,5 @@ class KeptPlan:
             adopt(checked)
 
 
-def kept(agent: Agent) -> KeptTables | KeptPlan:
-    return KeptPlan(agent) if isinstance(agent.policy, ModelBasedPolicy) else KeptTables(agent)
+def learned_of(agent: Agent) -> LearnedTables | LearnedPlan:
+    return LearnedPlan(agent) if isinstance(agent.policy, ModelBasedPolicy) else LearnedTables(agent)

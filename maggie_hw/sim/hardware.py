@@ -1,6 +1,6 @@
 """The lab's boards, emulated on a CAN bus around the very same ``World`` as the fast simulator.
 
-``LabHardware`` plays the base, the battery acquisition board and the IR board: it answers
+``EmulatedBoards`` plays the base, the battery acquisition board and the IR board: it answers
 the robot PC's commands by starting the world's actions (which action a go-to target, the
 dance or an IR code starts comes from the wiring, the same record the robot's skills are
 built from), advances the world with the clock, and reports what the world is in as status
@@ -77,7 +77,7 @@ class Faults:
     faulty: set[str] = field(default_factory=set)         # boards whose heartbeat reports a fault
 
 
-class LabHardware:
+class EmulatedBoards:
     """The three boards of the lab on ``bus``, around ``world``. Attach ``listener`` to the
     bus's notifier, then ``start_hardware()``; ``stop_hardware()`` ends the physics ticker
     and the heartbeats."""
@@ -469,7 +469,7 @@ def _check_renderable(wiring: BoundWiring, scenario: Scenario) -> None:
 class _CommandListener(can.Listener):
     """Decodes what the PC sends; anything else on the bus is not the boards' business."""
 
-    def __init__(self, hw: LabHardware) -> None:
+    def __init__(self, hw: EmulatedBoards) -> None:
         self.hw = hw
         self.ids = {hw.codec.frame_id(n): n
                     for n in ("PC_Heartbeat", "NMT_Command", "BASE_Command", "IR_Send")}

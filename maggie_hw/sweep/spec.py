@@ -86,7 +86,7 @@ class SearchSpec:
 
 
 @dataclass(frozen=True)
-class World:
+class SpecScenario:
     """A scenario as the spec names it, with its text (runs parse it with their overrides)."""
 
     name: str
@@ -99,8 +99,8 @@ class RunTask:
     """Everything one run needs, and nothing else: it travels to a worker process or a Ray node."""
 
     run_id: str
-    world: World
-    prior: World | None
+    world: SpecScenario
+    prior: SpecScenario | None
     policy: str
     seed: int
     hours: dict[str, float]
@@ -113,8 +113,8 @@ class SweepSpec:
     source: str
     text: str
     name: str
-    worlds: tuple[World, ...]
-    prior: World | None
+    worlds: tuple[SpecScenario, ...]
+    prior: SpecScenario | None
     policies: tuple[str, ...]
     seeds: tuple[int, ...]
     hours: dict[str, float] | None
@@ -154,7 +154,7 @@ class SweepSpec:
                                            tuple(point) if keys else ()))
         return out
 
-    def refused(self, keys: tuple[str, ...], point: tuple[Any, ...], world: World,
+    def refused(self, keys: tuple[str, ...], point: tuple[Any, ...], world: SpecScenario,
                 exc: ScenarioError) -> ConfigFileError:
         """A point whose values the scenario refuses together (each alone was fine): at the
         spec's line of the first key, with the values and the scenario's own complaint."""
@@ -163,7 +163,7 @@ class SweepSpec:
         return checker.fail(self.override_source().prefix + keys[0],  # type: ignore[return-value]
                             f"with {where}, scenario {world.name!r} is not valid: {exc}")
 
-    def build(self, world: World, overrides: dict[str, Any]) -> Scenario:
+    def build(self, world: SpecScenario, overrides: dict[str, Any]) -> Scenario:
         return parse_scenario(world.text, world.source, overrides=overrides or None,
                               overrides_source=self.override_source())
 
@@ -261,13 +261,13 @@ class _Reader(TomlChecker):
             raise self.fail(f"sweep.{name}", f"expected a non-empty list of names, got {value!r}")
         return value
 
-    def world(self, spec: str, key: str) -> World:
+    def world(self, spec: str, key: str) -> SpecScenario:
         named = spec if not spec.endswith(".toml") or Path(spec).is_absolute() else str(self.base / spec)
         try:
             text, source = scenario_text(named)
         except ScenarioError as exc:          # a missing or unreadable scenario file: this line's
             raise self.fail(key, str(exc)) from None
-        return World(spec, text, source)
+        return SpecScenario(spec, text, source)
 
     def seed_list(self, value: Any, key: str) -> tuple[int, ...]:
         if isinstance(value, int) and not isinstance(value, bool) and value >= 1:

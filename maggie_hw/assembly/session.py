@@ -16,14 +16,14 @@ from typing import Any
 
 import can
 
+from maggie_hw.assembly.buses import open_configured_bus, shut_quietly
+from maggie_hw.assembly.link import BusLink, BusOpener, LinkChange
+from maggie_hw.assembly.virtual import open_virtual_lab
 from maggie_hw.clock import Clock, ScaledClock
-from maggie_hw.lab.buses import open_configured_bus, shut_quietly
-from maggie_hw.lab.link import BusLink, BusOpener, LinkChange
-from maggie_hw.lab.virtual import open_virtual_lab
 from maggie_hw.loop.experiment import RunResult, run_protocol
 from maggie_hw.loop.step import StepHook
+from maggie_hw.robot.board_drivers import RobotDrivers
 from maggie_hw.robot.env import RobotEnv
-from maggie_hw.robot.stack import RobotDrivers
 from maggie_hw.runs.registry import policy_factory
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.wiring import LAB_WIRING, Wiring
@@ -79,7 +79,7 @@ def robot_on_bus(scenario: Scenario, bus: can.BusABC, clock: Clock, wiring: Wiri
 def _robot(scenario: Scenario, bus: can.BusABC, clock: Clock, wiring: Wiring,
            extra_listeners: list[can.Listener] | None, reopen: BusOpener | None,
            on_change: Callable[[LinkChange], None] | None) -> Iterator[Robot]:
-    """With ``reopen`` the bus is kept by a :class:`~maggie_hw.lab.link.BusLink`: when its
+    """With ``reopen`` the bus is kept by a :class:`~maggie_hw.assembly.link.BusLink`: when its
     reads keep failing (one byte of line noise wedges python-can's slcan reader) it is closed
     and opened again with ``reopen``, polled as the robot pumps its events. The link shuts a
     bus it takes down, and the last one (python-can's shutdown is idempotent: the caller's

@@ -18,7 +18,7 @@ import numpy as np
 from maggie_hw.clock import Clock
 from maggie_hw.codec import Codec
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.sim.hardware import LabHardware
+from maggie_hw.sim.hardware import EmulatedBoards
 from maggie_hw.sim.world import World
 from maggie_hw.vocabulary import seeds_for
 from maggie_hw.wiring import LAB_WIRING, Wiring
@@ -29,7 +29,7 @@ class VirtualLab:
     channel: str
     bus: can.BusABC                # the boards' end
     robot_bus: can.BusABC          # the robot's end, for its drivers
-    hardware: LabHardware
+    hardware: EmulatedBoards
 
 
 def virtual_channel() -> str:
@@ -41,13 +41,13 @@ def virtual_channel() -> str:
 
 @contextlib.contextmanager
 def lab_boards(bus: can.BusABC, scenario: Scenario, clock: Clock, seed: int,
-               wiring: Wiring = LAB_WIRING) -> Iterator[LabHardware]:
+               wiring: Wiring = LAB_WIRING) -> Iterator[EmulatedBoards]:
     """The lab's emulated boards on ``bus`` (any bus: a virtual channel's end, the CAN side of
     an emulated slcan adapter, a configured one), around a world seeded as ``maggie
     simulate`` seeds it; started, then stopped on the way out. The bus stays the caller's."""
     world_seed, _ = seeds_for(seed)
     world = World(scenario, np.random.default_rng(world_seed))
-    hardware = LabHardware(bus, Codec(), clock, world, wiring)   # a world the boards cannot render raises
+    hardware = EmulatedBoards(bus, Codec(), clock, world, wiring)   # a world the boards cannot render raises
     notifier = clock.notifier(bus, [hardware.listener])
     hardware.start_hardware()
     try:

@@ -21,7 +21,7 @@ import can
 
 from maggie_hw.clock import Clock, Dispatcher
 from maggie_hw.errors import MaggieError
-from maggie_hw.robot.stack import RobotDrivers
+from maggie_hw.robot.board_drivers import RobotDrivers
 
 FIRST_BACKOFF_S = 0.5
 MAX_BACKOFF_S = 30.0

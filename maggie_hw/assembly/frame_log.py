@@ -44,7 +44,7 @@ def open_frame_log(path: str) -> GuardedLog:
     ConfigError if it cannot be."""
     try:
         if path.endswith(".mcap"):
-            from maggie_hw.lab.mcap_log import CanMcapLog
+            from maggie_hw.assembly.mcap_log import CanMcapLog
             return GuardedLog(CanMcapLog(path), path)
         return GuardedLog(can.Logger(path), path)
     except (ValueError, OSError, ImportError, NotImplementedError) as exc:
