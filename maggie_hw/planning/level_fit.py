@@ -42,46 +42,19 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from maggie_hw.decision.observation import Experience
-from maggie_hw.loop.stats import t975
+from maggie_hw.planning.level_solve import BAND, RateFit, Rows, Segment, fit_rates, rows_of
 from maggie_hw.scenario.model import ActionSpec, Scenario
 from maggie_hw.vocabulary import FAILED
 
 MAX_SEGMENT_S = 1200.0          # robot-s: longer stretches are fitted as consecutive pieces
 TIME_TOLERANCE_S = 1e-9
-EXACT = 1e-7                    # a reading noise below this (x the level's span): an exact world
-MIN_CLUSTERS = 5                # segments a regime needs before its interval is clustered
 
 Regime = tuple                  # ("action", a) | ("rule", ri) | ("default",)
-
-
-@dataclass
-class Segment:
-    """One stretch of the level's course: its regime intervals and its readings."""
-
-    start: float
-    intervals: list[tuple[float, float, int]] = field(default_factory=list)   # (from, to, column)
-    t: list[float] = field(default_factory=list)
-    y: list[float] = field(default_factory=list)
-
-    def span(self) -> float:
-        return (self.intervals[-1][1] if self.intervals else self.start) - self.start
-
-
-@dataclass(frozen=True)
-class RateFit:
-    """A regime's rate (per second) as fitted: with the prior, from the data alone, its
-    95 % interval (of ``value``), its standard error, and how many segments showed it."""
-
-    value: float
-    measured: float | None
-    se: float | None
-    ci: tuple[float, float] | None
-    count: int
 
 
 @dataclass(frozen=True)
@@ -106,7 +79,7 @@ class LevelTrack:
         self.columns: dict[Regime, int] = {}
         self.prior_rate: list[float] = []
         self.closed: list[Segment] = []
-        self._stack: tuple[int, _Rows] = (0, _rows([], 0))     # the closed segments' rows, stacked
+        self._stack: tuple[int, Rows] = (0, rows_of([], 0))     # the closed segments' rows, stacked
         self._starts: list[float] = []                         # ... and where each began
         self.open: Segment | None = None
         self._states: tuple[int, ...] | None = None     # where the open segment's course is
@@ -267,7 +240,7 @@ class LevelTrack:
         return BAND * (noise or 0.0) + self.resolution / 2
 
     # -- fitting ------------------------------------------------------------------------------
-    def rows(self, since: float = -math.inf, until: float = math.inf) -> tuple[_Rows, np.ndarray] | None:
+    def rows(self, since: float = -math.inf, until: float = math.inf) -> tuple[Rows, np.ndarray] | None:
         """The rows of the segments that began in [since, until) and each one's first reading
         (None if there are none). The closed segments' rows are stacked once, as they close:
         every estimate fits a window of them, and a closed segment never changes."""
@@ -277,7 +250,7 @@ class LevelTrack:
             missing = columns - closed.design.shape[1]
             closed = replace(closed, design=np.pad(closed.design, ((0, 0), (0, missing))))
         if done < len(self.closed):
-            closed = _Rows.joined([closed, _rows(self.closed[done:], columns)])
+            closed = Rows.joined([closed, rows_of(self.closed[done:], columns)])
         self._stack = (len(self.closed), closed)
         i = bisect.bisect_left(self._starts, since - 1e-6)
         j = bisect.bisect_left(self._starts, until)
@@ -288,17 +261,17 @@ class LevelTrack:
             return None
         lo = int(closed.first[i]) if i < closed.segments else len(closed.t)
         hi = int(closed.first[j]) if j < closed.segments else len(closed.t)
-        parts = [_Rows(closed.t[lo:hi], closed.y[lo:hi], closed.design[lo:hi], closed.seg[lo:hi] - i,
+        parts = [Rows(closed.t[lo:hi], closed.y[lo:hi], closed.design[lo:hi], closed.seg[lo:hi] - i,
                        closed.first[i:j] - lo, closed.reading[lo:hi])]
         if tail is not None:
-            parts.append(_rows([tail], columns))
-        rows = parts[0] if len(parts) == 1 else _Rows.joined(parts)
+            parts.append(rows_of([tail], columns))
+        rows = parts[0] if len(parts) == 1 else Rows.joined(parts)
         return rows, np.array([s.y[0] for s in segs] + ([tail.y[0]] if tail is not None else []))
 
     def fit(self, strength: float, since: float = -math.inf, until: float = math.inf) -> LevelFit:
         """The rates from the segments that began in [since, until), the prior counted as
         ``strength`` segments' worth of information."""
-        fitted = _fit(self.rows(since, until), self, strength)
+        fitted = fit_rates(self.rows(since, until), self, strength)
         by_col = {col: regime for regime, col in self.columns.items()}
         rates: dict[Regime, RateFit] = {}
         if fitted is not None:
@@ -317,258 +290,3 @@ class LevelTrack:
         return LevelFit(rates, None if fitted is None else fitted.noise,
                         None if fitted is None else fitted.noise_ci,
                         0 if fitted is None else fitted.n, spreads)
-
-
-@dataclass
-class _Rows:
-    """Every segment's readings and regime changes ("knots"), stacked in time order."""
-
-    t: np.ndarray
-    y: np.ndarray                          # nan at a knot
-    design: np.ndarray                     # (rows, columns): time in each regime since the start
-    seg: np.ndarray                        # the segment of each row
-    first: np.ndarray                      # the row each segment starts at
-    reading: np.ndarray                    # a reading (not a knot)
-
-    @property
-    def segments(self) -> int:
-        return len(self.first)
-
-    @staticmethod
-    def joined(parts: Sequence[_Rows]) -> _Rows:
-        """Rows of consecutive groups of segments, as one."""
-        offsets = np.cumsum([0] + [len(p.t) for p in parts[:-1]])
-        seg_offsets = np.cumsum([0] + [p.segments for p in parts[:-1]])
-        return _Rows(np.concatenate([p.t for p in parts]), np.concatenate([p.y for p in parts]),
-                     np.concatenate([p.design for p in parts]),
-                     np.concatenate([p.seg + k for p, k in zip(parts, seg_offsets)]),
-                     np.concatenate([p.first + o for p, o in zip(parts, offsets)]),
-                     np.concatenate([p.reading for p in parts]))
-
-
-def _design(seg: Segment, t: np.ndarray, columns: int) -> np.ndarray:
-    """T_g(t): the time spent in each regime since the segment began, at each time ``t``."""
-    out = np.zeros((len(t), columns))
-    for a, b, col in seg.intervals:
-        out[:, col] += np.clip(t, a, b) - a
-    return out
-
-
-def _segment_rows(seg: Segment, columns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One segment's rows: its times, its readings (nan at a knot), its design."""
-    knots = sorted({b for _, b, _ in seg.intervals} | {a for a, _, _ in seg.intervals})
-    t = np.concatenate([np.asarray(seg.t, dtype=float), np.asarray(knots, dtype=float)])
-    y = np.concatenate([np.asarray(seg.y, dtype=float), np.full(len(knots), np.nan)])
-    order = np.argsort(t, kind="stable")
-    t, y = t[order], y[order]
-    return t, y, _design(seg, t, columns)
-
-
-def _rows(segs: Sequence[Segment], columns: int) -> _Rows:
-    if not segs:
-        return _Rows(np.zeros(0), np.zeros(0), np.zeros((0, columns)), np.zeros(0, dtype=np.int64),
-                     np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
-    parts = [_segment_rows(seg, columns) for seg in segs]
-    lengths = np.array([len(t) for t, _, _ in parts], dtype=np.int64)
-    y = np.concatenate([y for _, y, _ in parts])
-    return _Rows(np.concatenate([t for t, _, _ in parts]), y, np.concatenate([d for _, _, d in parts]),
-                 np.repeat(np.arange(len(parts)), lengths), np.cumsum(lengths) - lengths, ~np.isnan(y))
-
-
-@dataclass
-class _Solved:
-    rates: dict[int, RateFit]
-    noise: float | None
-    noise_ci: tuple[float, float] | None
-    n: int
-
-
-BAND = 3.0              # readings whose level is predicted this many noise sds from a bound: left out
-OUTLIER = 5.0           # ... and those this many off the course
-ROUNDS = 8
-
-
-def _fit(stacked: tuple[_Rows, np.ndarray] | None, track: LevelTrack, strength: float) -> _Solved | None:
-    """The rates, by the level's clipped course: in each segment the level starts at its own
-    c and moves by the regimes' rates, but it cannot pass the top — a rising regime holds it
-    there, and it leaves the top exactly where a falling one begins (from then on its course
-    is known from the top, no c needed). A reading is used only where the course is
-    predicted well inside the bounds (``BAND`` noise sds, the resolution's half step): which
-    readings are used depends on the course, never on their own noise, so the bounds'
-    clipping does not bias the fit. Iterated until the course is stable."""
-    ncol = len(track.prior_rate)
-    if stacked is None or ncol == 0:
-        return None
-    rows, first_y = stacked
-    lo, hi = track.lo, track.hi
-    values = np.unique(rows.y[rows.reading])
-    steps = np.diff(values)
-    steps = steps[steps > 1e-9]
-    # the readings' own step, where they show one (a gauge's 0.1 %), or the prior's
-    resolution = max(track.resolution, float(steps.min()) if len(steps) >= 20 else 0.0)
-    nseg = rows.segments
-    b = np.asarray(track.prior_rate, dtype=float)
-    c = first_y.astype(float)
-    sigma = track.prior_noise
-    y = rows.y
-    reading = rows.reading
-    censored = reading & ((y >= hi - 1e-9) | (y <= lo + 1e-9))
-    used = np.zeros(len(y), dtype=bool)
-    shown = np.zeros(0, dtype=np.int64)
-    for _ in range(ROUNDS):
-        course, anchor = _course(rows, b, c, hi)
-        deff = rows.design - np.where(anchor[:, None] >= 0, rows.design[np.maximum(anchor, 0)], 0.0)
-        if sigma > 0:                    # clipping would bias what is kept: keep away from it
-            band = BAND * sigma + resolution / 2 + 1e-9
-            take = reading & ~censored & (course < hi - band) & (course > lo + band)
-        else:                            # exact: a reading at a bound is the level itself
-            take = reading & (course <= hi + 1e-9) & (course >= lo - 1e-9)
-        if sigma > 0 and used.any():
-            take &= np.abs(y - course) <= OUTLIER * sigma + resolution
-        free = take & (anchor < 0)
-        fixed = take & (anchor >= 0)
-        x, z, group = _stack(deff, y, rows.seg, free, fixed, hi, nseg)
-        info = (x ** 2).sum(axis=0)
-        shown = np.flatnonzero(info > 1e-12)
-        if not len(shown) or len(z) < 2:
-            return _Solved({}, None, None, 0)
-        new_b = b.copy()
-        new_b[shown] = _lstsq(x[:, shown].T @ x[:, shown], x[:, shown].T @ z)
-        # each segment's start level: the mean of its free readings less their course
-        in_seg = np.bincount(rows.seg[free], minlength=nseg)
-        level = np.bincount(rows.seg[free], weights=y[free] - rows.design[free] @ new_b, minlength=nseg)
-        c = np.where(in_seg > 0, level / np.maximum(in_seg, 1), c)
-        resid = y - _course(rows, new_b, c, hi)[0]
-        new_sigma = _noise(resid, take, rows.seg)
-        stable = np.array_equal(take, used) and np.allclose(new_b, b, rtol=1e-10, atol=1e-14)
-        b, used = new_b, take
-        sigma = new_sigma if new_sigma > EXACT * (hi - lo) else 0.0
-        if stable:
-            break
-    measured = b.copy()
-    course, anchor = _course(rows, b, c, hi)
-    deff = rows.design - np.where(anchor[:, None] >= 0, rows.design[np.maximum(anchor, 0)], 0.0)
-    free, fixed = used & (anchor < 0), used & (anchor >= 0)
-    x, z, group = _stack(deff, y, rows.seg, free, fixed, hi, nseg)
-    xs = x[:, shown]
-    a = xs.T @ xs
-    # the prior, counted as `strength` segments' worth of each regime's information
-    count = np.array([np.unique(group[np.abs(xs[:, k]) > 1e-12]).size for k in range(len(shown))])
-    lam = np.diag(strength * np.diag(a) / np.maximum(count, 1))
-    post = a + lam
-    value = b.copy()
-    value[shown] = _lstsq(post, xs.T @ z + lam @ b[shown])
-    resid = z - xs @ value[shown]
-    inv = np.linalg.pinv(post)
-    n = len(z)
-    dof = max(n - len(shown) - np.unique(rows.seg[free]).size, 1)
-    model = inv * sigma ** 2
-    clustered = _jackknife(xs, z, group, nseg, post, lam @ b[shown])
-    rates: dict[int, RateFit] = {}
-    for k, col in enumerate(shown):
-        var = float(model[k, k])
-        if count[k] >= MIN_CLUSTERS:
-            var = max(var, float(clustered[k, k]))
-        se = math.sqrt(max(var, 0.0))
-        h = t975(max(int(count[k]) - 1, 1) if count[k] >= MIN_CLUSTERS else dof) * se
-        v = float(value[col])
-        rates[int(col)] = RateFit(v, float(measured[col]), se, (v - h, v + h), int(count[k]))
-    noise_ci = _noise_interval(y - course, used, rows.seg, sigma)
-    return _Solved(rates, sigma, noise_ci, int(used.sum()))
-
-
-def _jackknife(x: np.ndarray, z: np.ndarray, group: np.ndarray, nseg: int, post: np.ndarray,
-               prior_rhs: np.ndarray) -> np.ndarray:
-    """The covariance of the rates by leaving out one segment at a time (the jackknife over
-    segments): unlike the sandwich it is not fooled when a few long segments — one charge
-    from empty — carry most of a rate's information, or when a drain that differs from run
-    to run makes a segment's readings move together."""
-    k = x.shape[1]
-    present = np.unique(group)
-    if len(present) < 2 or k == 0:
-        return np.zeros((k, k))
-    # each segment's share of the normal equations, one weighted count per entry
-    parts = np.empty((nseg, k, k))
-    for i in range(k):
-        for j in range(i, k):
-            parts[:, i, j] = parts[:, j, i] = np.bincount(group, weights=x[:, i] * x[:, j], minlength=nseg)
-    rhs = np.stack([np.bincount(group, weights=x[:, i] * z, minlength=nseg) for i in range(k)], axis=1)
-    total = x.T @ z + prior_rhs
-    left = post[None, :, :] - parts[present]
-    left += np.eye(k)[None] * 1e-12 * max(float(np.abs(post).max()), 1e-300)
-    loo = np.linalg.solve(left, (total[None, :] - rhs[present])[:, :, None])[:, :, 0]
-    dev = loo - loo.mean(axis=0)
-    s = len(present)
-    return (s - 1) / s * dev.T @ dev
-
-
-def _course(rows: _Rows, b: np.ndarray, c: np.ndarray, hi: float) -> tuple[np.ndarray, np.ndarray]:
-    """The predicted level at every row, held at the top ``hi`` (the excess over it removed
-    as it accumulates: a reflection), and for each row the row at which it last left the
-    top (-1: not since its segment began)."""
-    u = c[rows.seg] + rows.design @ b
-    excess = u - hi
-    # the running maximum of the excess within each segment: lift each segment above the last
-    lift = np.zeros(rows.segments)
-    span = np.abs(excess).max() + 1.0 if len(excess) else 1.0
-    lift[:] = np.arange(rows.segments) * 4 * span
-    lifted = excess + lift[rows.seg]
-    running = np.maximum.accumulate(lifted) - lift[rows.seg]
-    held = np.maximum(running, 0.0)
-    course = u - held
-    idx = np.arange(len(u))
-    peak = np.where((lifted >= np.maximum.accumulate(lifted) - 1e-12) & (excess > -1e-12), idx, -1)
-    last = np.maximum.accumulate(peak)
-    anchor = np.where((held > 0) & (last >= rows.first[rows.seg]), last, -1)
-    return course, anchor
-
-
-def _stack(deff: np.ndarray, y: np.ndarray, seg: np.ndarray, free: np.ndarray, fixed: np.ndarray,
-           hi: float, nseg: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The least-squares rows: readings with their segment's own start level less their
-    segment's means (within), readings whose course runs from the top as they are."""
-    xf, yf, gf = deff[free], y[free], seg[free]
-    counts = np.bincount(gf, minlength=nseg).astype(float)
-    counts = np.where(counts > 0, counts, 1.0)
-    ym = np.bincount(gf, weights=yf, minlength=nseg) / counts
-    xm = np.stack([np.bincount(gf, weights=xf[:, k], minlength=nseg) for k in range(deff.shape[1])],
-                  axis=1) / counts[:, None] if deff.shape[1] else np.zeros((nseg, 0))
-    x = np.concatenate([xf - xm[gf], deff[fixed]])
-    z = np.concatenate([yf - ym[gf], y[fixed] - hi])
-    return x, z, np.concatenate([gf, seg[fixed]])
-
-
-def _noise(resid: np.ndarray, used: np.ndarray, seg: np.ndarray) -> float:
-    """The readings' error, from consecutive used readings of a segment (their difference
-    cancels a course that is slightly off); from the residuals themselves if too few."""
-    idx = np.flatnonzero(used)
-    if len(idx) < 2:
-        return 0.0
-    same = seg[idx[1:]] == seg[idx[:-1]]
-    d = (resid[idx[1:]] - resid[idx[:-1]])[same]
-    if len(d) < 10:
-        d = resid[idx] * math.sqrt(2.0)
-    mad = 1.4826 * float(np.median(np.abs(d - np.median(d))))
-    d = d[np.abs(d) <= OUTLIER * mad + 1e-12]      # the outliers' part is left to the screening
-    return float(np.sqrt(np.mean(d ** 2) / 2.0)) if len(d) else 0.0
-
-
-def _noise_interval(resid: np.ndarray, used: np.ndarray, seg: np.ndarray,
-                    sigma: float) -> tuple[float, float] | None:
-    """95 % interval of ``sigma``: from the spread of the squared differences of
-    non-overlapping pairs of consecutive readings (their kurtosis taken as it is: a
-    reading's rounding is not normal)."""
-    idx = np.flatnonzero(used)
-    if sigma <= 0 or len(idx) < 8:
-        return None
-    same = np.flatnonzero(seg[idx[1:]] == seg[idx[:-1]])[::2]
-    d2 = (resid[idx[same + 1]] - resid[idx[same]]) ** 2 / 2.0
-    d2 = d2[d2 <= (OUTLIER * sigma) ** 2]
-    if len(d2) < 4:
-        return None
-    rel = float(np.std(d2, ddof=1)) / max(float(np.mean(d2)), 1e-300) / math.sqrt(len(d2)) / 2.0
-    return sigma * max(1.0 - 1.96 * rel, 0.0), sigma * (1.0 + 1.96 * rel)
-
-
-def _lstsq(a: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    return np.linalg.lstsq(a, rhs, rcond=None)[0]
