@@ -12,45 +12,39 @@ sample the gauge takes — the world's own readings, so both paths read alike; i
 tells a new sample from a repetition). The battery's cut-off is on while the robot, run
 flat, sits out its time at the dock.
 
-What the world makes vary the boards render as they would: a navigation that takes longer,
-one that fails by itself (the base reports it failed), a code the player misses (the IR
-board emitted it; nothing happens). A wait is the robot's own timer, and a play or a stop
-lasts the robot's own time for hearing the music change: variation the boards cannot render
-there is refused when the boards are built. The physics runs as a ticker of the clock: on a real
-or scaled clock a thread waking at least every millisecond, on a manual clock an event at
-the exact moment of the next change (the world's next breakpoint, the next reading, the
-next periodic frame, the watchdog's deadline), so a manual-clock run is exact.
+What the world makes vary the boards render as they would (``sim.board_io``). The physics
+runs as a ticker of the clock: on a real or scaled clock a thread waking at least every
+millisecond, on a manual clock an event at the exact moment of the next change (the world's
+next breakpoint, the next reading, the next periodic frame, the watchdog's deadline), so a
+manual-clock run is exact.
 
 The base stops its motors when the PC's heartbeat is missing for 0.5 s (bus time) and
-refuses to move without one. Faults can be injected while it runs: silence a board,
-refuse or ignore commands, fail the next navigation, stall charging, send garbage frames.
+refuses to move without one. Faults can be injected while it runs (``Faults``).
 """
 
 from __future__ import annotations
 
 import contextlib
-import math
 import threading
-from dataclasses import dataclass, field
 from typing import Any
 
 import can
 import numpy as np
 
 from maggie_hw.clock import Clock, PeriodicTask, Ticker
-from maggie_hw.codec import Codec, FrameRejected
-from maggie_hw.errors import ConfigError, InfeasibleActionError
+from maggie_hw.codec import Codec
+from maggie_hw.errors import InfeasibleActionError
 from maggie_hw.scenario.model import Scenario
+from maggie_hw.sim import board_io
+from maggie_hw.sim.board_io import Faults
 from maggie_hw.sim.world import FAILED_BY_ITSELF, Activity, World
 from maggie_hw.vocabulary import FAILED, PhaseMetrics
-from maggie_hw.wiring import BoundWiring, IrCode, Wait, Wiring
+from maggie_hw.wiring import Wiring
 
 WATCHDOG_S = 0.5
 STATUS_PERIOD_S = 0.1
 TICK_S = 0.001                    # longest wall time between physics steps (real, scaled clocks)
 MIN_TICK_S = 1e-9                 # robot time: the shortest step to a next change
-READING = 0.01                    # resolution of BATTERY_Status.Level, %
-READING_SLACK = 1e-11             # %: a level this close under a reading's step reads as the step
 MUSIC_DB, QUIET_DB = 68.0, 38.0
 BOARDS = ("BASE", "BATTERY", "IR")
 OPERATIONAL = "operational"
@@ -58,23 +52,6 @@ OPERATIONAL = "operational"
 NMT_STATES = {"start": OPERATIONAL, "stop": "stopped", "pre_operational": "pre_operational"}
 GENERIC_ERROR = 0x1000            # CiA 301 emergency error code
 AT_DOCK, ELSEWHERE = "at_dock", "elsewhere"     # BASE_Status.Location besides the player's
-
-
-def battery_reading(level: float) -> float:
-    """What the battery board reports for ``level``: floored to its 0.01 % resolution."""
-    return math.floor((level + READING_SLACK) * 100.0) / 100.0
-
-
-@dataclass
-class Faults:
-    """Injected faults; set fields while the hardware runs."""
-
-    silent: set[str] = field(default_factory=set)         # boards that send nothing at all
-    refuse: set[str] = field(default_factory=set)         # boards that refuse every command
-    deaf: set[str] = field(default_factory=set)           # boards that ignore commands, still beating
-    fail_next_navigation: bool = False
-    stall_charging: bool = False
-    faulty: set[str] = field(default_factory=set)         # boards whose heartbeat reports a fault
 
 
 class EmulatedBoards:
@@ -90,7 +67,7 @@ class EmulatedBoards:
         self.world = world
         self.scenario: Scenario = world.scenario
         self.wiring = w = wiring.bind(world.scenario)
-        _check_renderable(w, world.scenario)
+        board_io.check_renderable(w, world.scenario)
         self.faults = Faults()
         self.rng = rng or np.random.default_rng()
         self._near = {w.player_near_quiet, w.player_near_playing}
@@ -111,7 +88,7 @@ class EmulatedBoards:
         self._gauged = self._battery in world.gauges
         self._read_level: float | None = None       # the last floored reading (no gauge)
         self._samples = 0                            # ... and how many it has changed
-        self._listener = _CommandListener(self)
+        self._listener = board_io.CommandListener(self.codec, self.on_command)
         # CiA 301: node id = heartbeat id - 0x700; the NMT state each board is in
         self.node_ids = {b: self.codec.frame_id(f"{b}_Heartbeat") - 0x700 for b in BOARDS}
         self.nmt = dict.fromkeys(BOARDS, OPERATIONAL)
@@ -188,21 +165,7 @@ class EmulatedBoards:
 
     def send_garbage(self, n: int) -> None:
         """``n`` frames the robot must count and drop: unknown ids, wrong lengths, bad values."""
-        for i in range(n):
-            kind = i % 4
-            if kind == 0:
-                msg = can.Message(arbitration_id=int(self.rng.integers(0x300, 0x400)),   # no frame of ours
-                                  data=bytes(self.rng.integers(0, 256, 8, dtype=np.uint8)),
-                                  is_extended_id=False)
-            elif kind == 1:
-                msg = can.Message(arbitration_id=self.codec.frame_id("BATTERY_Status"),
-                                  data=bytes(3), is_extended_id=False)
-            elif kind == 2:       # level 655.35 %
-                msg = can.Message(arbitration_id=self.codec.frame_id("BATTERY_Status"),
-                                  data=b"\xff\xff" + bytes(6), is_extended_id=False)
-            else:                 # an undefined navigation state
-                msg = can.Message(arbitration_id=self.codec.frame_id("BASE_Status"),
-                                  data=bytes([200, 0, 0, 0]), is_extended_id=False)
+        for msg in board_io.garbage_frames(self.codec, self.rng, n):
             self._send(msg)
 
     # -- commands (the notifier's thread) ------------------------------------------------
@@ -349,11 +312,11 @@ class EmulatedBoards:
         else:
             level = world.levels[self._battery]
             rate = world.level_rates()[self._battery]
-            reading = battery_reading(level)
+            reading = board_io.battery_reading(level)
             if rate < 0:               # the reading steps down once the level is below it
-                due = min(due, (level - reading + 2 * READING_SLACK) / -rate)
+                due = min(due, (level - reading + 2 * board_io.READING_SLACK) / -rate)
             elif rate > 0:             # ... and up once it is (nearly) at the next step
-                due = min(due, (reading + READING - READING_SLACK - level) / rate)
+                due = min(due, (reading + board_io.READING - board_io.READING_SLACK - level) / rate)
         for name, (_, sent) in self._sent.items():
             if name.split("_", 1)[0] not in self.faults.silent:      # BASE_Status: the base's
                 due = min(due, (sent + STATUS_PERIOD_S - bus_now) * scale)
@@ -415,7 +378,7 @@ class EmulatedBoards:
         if self._gauged:
             sample, level = world.latest_reading(self._battery)
         else:
-            level = battery_reading(world.levels[self._battery])
+            level = board_io.battery_reading(world.levels[self._battery])
             if level != self._read_level:
                 self._read_level, self._samples = level, self._samples + 1
             sample = self._samples
@@ -435,54 +398,3 @@ class EmulatedBoards:
     def _send(self, msg: can.Message) -> None:
         with contextlib.suppress(can.CanError):  # a real board would retry; the robot notices
             self.bus.send(msg)
-
-
-def _check_renderable(wiring: BoundWiring, scenario: Scenario) -> None:
-    """Refuse what the boards cannot render: a wait varying (it is the robot's own timer), a
-    play or a stop whose length varies or drifts (its length is the robot's time for hearing
-    the music change); a code the player misses is fine."""
-    worlds = [scenario, *(d.numbers for d in scenario.drift)]
-    for a in scenario.actions:
-        kind = wiring.skills[a.index]
-        if not isinstance(kind, (Wait, IrCode)):
-            continue
-        for numbers in worlds:
-            b = numbers.actions[a.index]
-            v = b.variation
-            varies = v.any if isinstance(kind, Wait) else (v.spread > 0 or v.rate_spread > 0)
-            if varies or b.duration_s != a.duration_s:
-                if isinstance(kind, Wait):
-                    why = "is a wait, the robot's own timer: the boards cannot make it vary or drift"
-                else:
-                    why = ("lasts the robot's own time for hearing the music change: the boards cannot "
-                           "make it vary or drift (a code the player misses they can: "
-                           "variation.failure_probability)")
-                raise ConfigError(f"scenario {scenario.name!r}: {a.name!r} {why}")
-            if isinstance(kind, IrCode) and v.failure_probability > 0 and \
-                    v.failure_s != b.duration_s + kind.patience_s:
-                raise ConfigError(
-                    f"scenario {scenario.name!r}: {a.name!r}: the robot notices a code the player "
-                    f"missed at its deadline, {kind.patience_s:g} s after its {b.duration_s:g} s: "
-                    f"variation.failure_s must be {b.duration_s + kind.patience_s:g}")
-
-
-class _CommandListener(can.Listener):
-    """Decodes what the PC sends; anything else on the bus is not the boards' business."""
-
-    def __init__(self, hw: EmulatedBoards) -> None:
-        self.hw = hw
-        self.ids = {hw.codec.frame_id(n): n
-                    for n in ("PC_Heartbeat", "NMT_Command", "BASE_Command", "IR_Send")}
-
-    def on_message_received(self, msg: can.Message) -> None:
-        name = self.ids.get(msg.arbitration_id)
-        if name is None:
-            return
-        try:
-            _, values = self.hw.codec.decode(msg)
-        except FrameRejected:
-            return
-        self.hw.on_command(name, values)
-
-    def on_error(self, exc: Exception) -> None:
-        pass
