@@ -32,8 +32,8 @@ import can
 from maggie_hw.assembly.mcap_log import CAN_CLOCK, CanFrames, JsonMcap, ns
 from maggie_hw.errors import ConfigError, MaggieError
 from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.journal import JOURNAL
 from maggie_hw.service.journal_file import marks_in
+from maggie_hw.service.state_files import JOURNAL
 
 ROBOT_CLOCK = ("log_time of /maggie/* is robot time: seconds since the robot's first start, over "
                "all the service's lives (the decision log's time_s), in ns")

@@ -5,17 +5,10 @@ starts; a snapshot (the Q-tables as ``.npz``, written atomically: temp file, fsy
 fsync of the directory) lets a restart skip replaying the whole history. On start the
 snapshot is loaded and every later journal entry is replayed through the policy's own
 update — each replayed value must equal the one logged, so the tables after a restart are
-exactly those of replaying every completed update.
-
-Line format: ``<crc32 hex> <json>\\n``. The first line is a header naming the scenario
-(digest), the policy and the format version. The last line is judged by its CRC: a line
-whose CRC holds is complete even if a crash took its newline (the newline is put back); one
-whose CRC fails is a write a crash interrupted — that update never completed — and is cut
-off with a notice. Any other damage is an error naming the file and line, and nothing is
-repaired or cut until the header, every line and the snapshot have all been checked.
-
-A snapshot records the SHA-256 of the journal prefix it covers (header and its updates), so
-tables of another run under this run's header are refused, not silently resumed.
+exactly those of replaying every completed update. (The lines' format is ``journal_file``'s,
+the state directory's other files ``state_files``'.) A snapshot records the SHA-256 of the
+journal prefix it covers (header and its updates), so tables of another run under this
+run's header are refused, not silently resumed.
 
 Tables loaded into the service (``initial_tables``, ``maggie console load``) are a journal
 line too: the file is first copied into the state directory (``loaded-NNNN.npz``, checked,
@@ -49,25 +42,12 @@ from maggie_hw.decision.agent import Agent, LearningUpdate
 from maggie_hw.decision.model_based import Plan, save_plan
 from maggie_hw.decision.qtables import MAX_TABLES_BYTES
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
-from maggie_hw.service.journal_file import (
-    FORMAT,
-    MARKS,
-    VERSION,
-    Journal,
-    append_all,
-    journal_line,
-    read_journal,
-    updates_in,
-    write_failure,
-)
+from maggie_hw.service import journal_file as jf
+from maggie_hw.service import state_files as files
+from maggie_hw.service.journal_file import Journal, append_all
 from maggie_hw.service.learned import LearnedPlan, learned_of
+from maggie_hw.service.state_files import JOURNAL, SNAPSHOT
 from maggie_hw.storage import FULL, atomic_write_bytes, fsync_dir, read_bounded, read_bounded_fd
-
-JOURNAL = "journal.jsonl"
-SNAPSHOT = "qtables.npz"
-LOADED = "loaded-{:04d}.npz"
-PLANNED = "plan-{:06d}.npz"
-TEMP_PREFIXES = (f".{SNAPSHOT}.", ".plan-", ".loaded-")     # storage.atomic_write_bytes's temp files
 
 
 @dataclass
@@ -106,25 +86,15 @@ class LearningStore:
     # -- opening ------------------------------------------------------------------------
     def header(self) -> dict[str, Any]:
         s = self.agent.scenario
-        return {"kind": "header", "format": FORMAT, "version": VERSION, "scenario": s.name,
+        return {"kind": "header", "format": jf.FORMAT, "version": jf.VERSION, "scenario": s.name,
                 "scenario_digest": s.digest, "policy": self.agent.policy.name}
 
     def exists(self) -> bool:
         return self.journal_path.exists() or self.snapshot_path.exists()
 
     def set_aside(self, stamp: str) -> list[Path]:
-        """Move existing state files out of the way (``--fresh``): renamed, never deleted —
-        the plans and tables the old journal names go with it."""
-        moved = []
-        kept_files = sorted([*self.dir.glob("plan-*.npz"), *self.dir.glob("loaded-*.npz")])
-        for p in (self.journal_path, self.snapshot_path, *kept_files):
-            if p.exists():
-                target = p.with_name(f"{p.name}.old-{stamp}")
-                p.rename(target)
-                moved.append(target)
-        if moved:
-            fsync_dir(self.dir)
-        return moved
+        """Move existing state files out of the way (``--fresh``)."""
+        return files.set_aside(self.dir, stamp)
 
     def open(self) -> LearningProgress:
         """Check the journal and the snapshot, load and replay, and only then repair a torn
@@ -136,13 +106,13 @@ class LearningStore:
         snap_lines, from_snapshot = self._open_snapshot(journal, entries)
         planned = self.kept.kind == "plan"
         for entry in entries[:snap_lines]:
-            if entry.get("kind") not in MARKS:
+            if entry.get("kind") not in jf.MARKS:
                 self.kept.covered(entry)
             self._note_mark(entry)
         in_use = None                   # model-based: the last plan or load after the snapshot
         for entry in entries[snap_lines:]:
             kind = entry.get("kind")
-            if kind in MARKS and planned:
+            if kind in jf.MARKS and planned:
                 in_use = entry          # only the last one decides the plan in use
             elif kind == "load":
                 self._replay_load(entry)
@@ -154,14 +124,14 @@ class LearningStore:
             self._replay_plan(in_use)
         if entries and (len(entries) > snap_lines or not from_snapshot):
             last = entries[-1]
-            self.progress = LearningProgress(updates_in(entries), last["phase_after"], last["explore_s"],
-                                     last["robot_s"])
+            self.progress = LearningProgress(jf.updates_in(entries), last["phase_after"],
+                                             last["explore_s"], last["robot_s"])
         self.loads = sum(1 for e in entries if e.get("kind") == "load")
         self.plans = sum(1 for e in entries if e.get("kind") == "plan")
         self._lines = len(entries)
         agent.updates = self.progress.updates
         agent.set_phase(self.progress.phase)
-        self._clean_orphans()
+        files.clean_orphans(self.dir, self.plans, self.loads)
         self._open_for_append(journal)
         return self.progress
 
@@ -185,9 +155,9 @@ class LearningStore:
                                  f"the service runs {agent.policy.name!r}")
         snap_updates = int(head.get("updates", 0))
         snap_lines = int(head.get("journal_lines", snap_updates))       # entries it covers
-        if snap_updates > updates_in(entries) or snap_lines > len(entries):
+        if snap_updates > jf.updates_in(entries) or snap_lines > len(entries):
             raise StateFileError(f"{self.snapshot_path}: holds {snap_updates} updates but the "
-                                 f"journal {self.journal_path} only {updates_in(entries)}")
+                                 f"journal {self.journal_path} only {jf.updates_in(entries)}")
         covered = b"".join(journal.lines[:1 + snap_lines]) if journal else b""
         digest, binding = head.get("journal_sha256"), head.get("tables_sha256")
         if digest is None or binding is None:
@@ -221,11 +191,11 @@ class LearningStore:
         kind = entry.get("kind")
         if kind == "load":
             self.last_load = entry
-        if kind in MARKS and self.kept.kind == "plan":
+        if kind in jf.MARKS and self.kept.kind == "plan":
             self.last_plan = entry
 
     def _read_journal(self) -> Journal | None:
-        return read_journal(self.journal_path, self.header(), self.snapshot_path.exists())
+        return jf.read_journal(self.journal_path, self.header(), self.snapshot_path.exists())
 
     def _kept_file(self, e: dict[str, Any], what: str) -> tuple[Path, bytes]:
         """The file a load or a plan line names and its bytes, checked against its SHA-256."""
@@ -267,16 +237,16 @@ class LearningStore:
         if self.pending is not None:
             raise StateWriteError(f"{self.journal_path}: update {self.progress.updates} is still "
                                   "pending; no load before it is written", disk_full=False)
-        name = LOADED.format(self.loads + 1)
+        name = files.LOADED.format(self.loads + 1)
         try:
             atomic_write_bytes(self.dir / name, data)
         except OSError as exc:
-            raise write_failure(self.dir / name, "the loaded tables", exc) from None
+            raise jf.write_failure(self.dir / name, "the loaded tables", exc) from None
         p = self.progress
         entry = {"kind": "load", "at": p.updates, "file": name, "source": source,
                  "sha256": hashlib.sha256(data).hexdigest(), "phase_after": p.phase,
                  "explore_s": p.explore_s, "robot_s": p.robot_s}
-        self._write(journal_line(entry))
+        self._write(jf.journal_line(entry))
         self.loads += 1
         self._lines += 1
         self.kept.apply(scratch)
@@ -291,7 +261,7 @@ class LearningStore:
         if self.pending is not None:
             raise StateWriteError(f"{self.journal_path}: update {self.progress.updates} is still "
                                   "pending; no plan before it is written", disk_full=False)
-        name = PLANNED.format(self.plans + 1)
+        name = files.PLANNED.format(self.plans + 1)
         kept = self.kept
         assert isinstance(kept, LearnedPlan)
         plan.version = self.plans + 1
@@ -299,31 +269,18 @@ class LearningStore:
             save_plan(plan, kept.scenario, kept.actions, self.dir / name)
             data = (self.dir / name).read_bytes()
         except OSError as exc:
-            raise write_failure(self.dir / name, "the plan", exc) from None
+            raise jf.write_failure(self.dir / name, "the plan", exc) from None
         p = self.progress
         entry = {"kind": "plan", "at": p.updates, "file": name, "sha256": hashlib.sha256(data).hexdigest(),
                  "version": plan.version, "made_from": made_from, "seconds": seconds,
                  "estimates": estimates, "phase_after": p.phase, "explore_s": p.explore_s,
                  "robot_s": p.robot_s}
-        self._write(journal_line(entry))
+        self._write(jf.journal_line(entry))
         self.plans += 1
         self._lines += 1
         kept.apply(plan)
         self._note_mark(entry)
         return entry
-
-    def _clean_orphans(self) -> None:
-        """Files a kill left behind (we hold the directory's lock): temp files of snapshots,
-        plans and loads whose write it interrupted, and plan or loaded files written whose
-        journal line never was (the next one of that number is written afresh)."""
-        unused = [self.dir / PLANNED.format(n) for n in range(self.plans + 1, self.plans + 3)]
-        unused += [self.dir / LOADED.format(n) for n in range(self.loads + 1, self.loads + 3)]
-        for path in [*self.dir.glob(".*.tmp"), *unused]:
-            if not (path.name.startswith(TEMP_PREFIXES) or path in unused) or not path.is_file():
-                continue
-            with contextlib.suppress(OSError):
-                path.unlink()
-                print(f"maggied: {path}: removed, a write a crash interrupted", file=sys.stderr)
 
     def _open_for_append(self, journal: Journal | None) -> None:
         path = self.journal_path
@@ -335,7 +292,7 @@ class LearningStore:
         self._fd = fd
         if journal is None:
             try:
-                self._write(journal_line(self.header()))
+                self._write(jf.journal_line(self.header()))
                 fsync_dir(self.dir)
             except StateWriteError as exc:
                 self.close()
@@ -368,7 +325,7 @@ class LearningStore:
         entry = asdict(update)
         entry.update(phase_after=phase_after, explore_s=explore_s, robot_s=robot_s,
                      **self.kept.step_extra(update.index))
-        self.pending = journal_line(entry)
+        self.pending = jf.journal_line(entry)
         self._pending_progress = LearningProgress(update.index + 1, phase_after, explore_s, robot_s)
         self.retry()
 
@@ -392,7 +349,7 @@ class LearningStore:
             append_all(fd, data)
         except OSError as exc:
             self._truncate(self._size)
-            raise write_failure(self.journal_path, "the journal", exc) from None
+            raise jf.write_failure(self.journal_path, "the journal", exc) from None
         self._size += len(data)
         self._sha.update(data)
 
@@ -417,16 +374,8 @@ class LearningStore:
                 "explore_s": p.explore_s, "robot_s": p.robot_s, "journal_lines": self._lines,
                 "journal_sha256": digest, "tables_sha256": self.kept.digest(digest)})
         except OSError as exc:
-            raise write_failure(self.snapshot_path, "the snapshot", exc) from None
-        self._prune_plans()
-
-    def _prune_plans(self) -> None:
-        """Plan files the snapshot has made unneeded: every one before the last swapped in
-        (a restart replays only the lines after the snapshot, and holds the last plan)."""
-        for old in range(self._oldest_plan, self.plans):
-            with contextlib.suppress(OSError):
-                (self.dir / PLANNED.format(old)).unlink()
-        self._oldest_plan = max(self._oldest_plan, self.plans)
+            raise jf.write_failure(self.snapshot_path, "the snapshot", exc) from None
+        self._oldest_plan = files.prune_plans(self.dir, self._oldest_plan, self.plans)
 
     def try_snapshot(self, **changes: Any) -> bool:
         """A snapshot; one that cannot be written is a warning: the journal holds it all and

@@ -1,7 +1,14 @@
 """The journal's file, line by line: a header, then one line per learning update, load or
-plan, each ``CRC32 JSON`` so a torn or altered line is found; read and checked whole before
-anything is replayed, and reached by the disk in one place (``append_all``). What the lines
-mean — replaying them into a learner — is ``journal.LearningStore``'s.
+plan; read and checked whole before anything is replayed, and reached by the disk in one
+place (``append_all``). What the lines mean — replaying them into a learner — is
+``journal.LearningStore``'s.
+
+Line format: ``<crc32 hex> <json>\\n``. The first line is a header naming the scenario
+(digest), the policy and the format version. The last line is judged by its CRC: a line
+whose CRC holds is complete even if a crash took its newline (the newline is put back); one
+whose CRC fails is a write a crash interrupted — that update never completed — and is cut
+off with a notice. Any other damage is an error naming the file and line, and nothing is
+repaired or cut until the header, every line and the snapshot have all been checked.
 """
 
 from __future__ import annotations

@@ -1,0 +1,57 @@
+"""The files of a state directory besides the journal's lines: their names, what ``--fresh``
+sets aside, what a kill leaves behind, and the plan files a snapshot makes unneeded. The
+service holds the directory's lock whenever these run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from pathlib import Path
+
+from maggie_hw.storage import fsync_dir
+
+JOURNAL = "journal.jsonl"
+SNAPSHOT = "qtables.npz"
+LOADED = "loaded-{:04d}.npz"
+PLANNED = "plan-{:06d}.npz"
+TEMP_PREFIXES = (f".{SNAPSHOT}.", ".plan-", ".loaded-")     # storage.atomic_write_bytes's temp files
+
+
+def set_aside(state_dir: Path, stamp: str) -> list[Path]:
+    """Move existing state files out of the way (``--fresh``): renamed, never deleted — the
+    plans and tables the old journal names go with it."""
+    moved = []
+    kept_files = sorted([*state_dir.glob("plan-*.npz"), *state_dir.glob("loaded-*.npz")])
+    for p in (state_dir / JOURNAL, state_dir / SNAPSHOT, *kept_files):
+        if p.exists():
+            target = p.with_name(f"{p.name}.old-{stamp}")
+            p.rename(target)
+            moved.append(target)
+    if moved:
+        fsync_dir(state_dir)
+    return moved
+
+
+def clean_orphans(state_dir: Path, plans: int, loads: int) -> None:
+    """Files a kill left behind: temp files of snapshots, plans and loads whose write it
+    interrupted, and plan or loaded files written whose journal line never was (after the
+    ``plans``-th plan and the ``loads``-th load: the next one of that number is written
+    afresh)."""
+    unused = [state_dir / PLANNED.format(n) for n in range(plans + 1, plans + 3)]
+    unused += [state_dir / LOADED.format(n) for n in range(loads + 1, loads + 3)]
+    for path in [*state_dir.glob(".*.tmp"), *unused]:
+        if not (path.name.startswith(TEMP_PREFIXES) or path in unused) or not path.is_file():
+            continue
+        with contextlib.suppress(OSError):
+            path.unlink()
+            print(f"maggied: {path}: removed, a write a crash interrupted", file=sys.stderr)
+
+
+def prune_plans(state_dir: Path, oldest: int, newest: int) -> int:
+    """Plan files a snapshot has made unneeded, ``oldest`` up to ``newest`` (not it): a restart
+    replays only the lines after the snapshot, and holds the last plan. The oldest kept now."""
+    for old in range(oldest, newest):
+        with contextlib.suppress(OSError):
+            (state_dir / PLANNED.format(old)).unlink()
+    return max(oldest, newest)
