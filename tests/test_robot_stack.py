@@ -16,7 +16,7 @@ from maggie_hw.robot.env import INACTIVE, SUPERVISION_SLACK_S
 from maggie_hw.runs.many import simulate
 from maggie_hw.runs.registry import policy_factory
 from maggie_hw.scenario import load_scenario, parse_scenario
-from maggie_hw.sim.world import FAILED_BY_ITSELF
+from maggie_hw.sim.activity import FAILED_BY_ITSELF
 from maggie_hw.vocabulary import INFRASTRUCTURE
 
 from conftest import lab_variant, manual_lab

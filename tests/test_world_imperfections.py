@@ -12,8 +12,9 @@ from maggie_hw.errors import ScenarioError
 from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.scenario.model import Reading, Variation
+from maggie_hw.sim.activity import FAILED_BY_ITSELF, duration_factor
 from maggie_hw.sim.gauge import Z_MAX, Gauge
-from maggie_hw.sim.world import FAILED_BY_ITSELF, World, duration_factor
+from maggie_hw.sim.world import World
 from maggie_hw.vocabulary import FAILED, SUCCEEDED
 
 from conftest import lab_text

@@ -19,7 +19,7 @@ next breakpoint, the next reading, the next periodic frame, the watchdog's deadl
 manual-clock run is exact.
 
 The base stops its motors when the PC's heartbeat is missing for 0.5 s (bus time) and
-refuses to move without one. Faults can be injected while it runs (``Faults``).
+refuses to move without one. Faults can be injected while it runs (``board_io.Faults``).
 """
 
 from __future__ import annotations
@@ -36,8 +36,8 @@ from maggie_hw.codec import Codec
 from maggie_hw.errors import InfeasibleActionError
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.sim import board_io
-from maggie_hw.sim.board_io import Faults
-from maggie_hw.sim.world import FAILED_BY_ITSELF, Activity, World
+from maggie_hw.sim.activity import FAILED_BY_ITSELF, Activity
+from maggie_hw.sim.world import World
 from maggie_hw.vocabulary import FAILED, PhaseMetrics
 from maggie_hw.wiring import Wiring
 
@@ -68,7 +68,7 @@ class EmulatedBoards:
         self.scenario: Scenario = world.scenario
         self.wiring = w = wiring.bind(world.scenario)
         board_io.check_renderable(w, world.scenario)
-        self.faults = Faults()
+        self.faults = board_io.Faults()
         self.rng = rng or np.random.default_rng()
         self._near = {w.player_near_quiet, w.player_near_playing}
         self._battery = w.battery

@@ -15,20 +15,18 @@ it has an ``until``, it keeps running until the level reaches the target. It suc
 depletion's ``unless`` does not hold fails it, applies the rescue and holds the robot
 inactive for ``inactive_s``. Drive effects are applied on success only.
 
-A world that is not exact (docs/results.md) renders its imperfections from its own seed, in one
-place for both paths: an action's run draws its variation when it begins (from a stream of
-its own, so an action the boards never run — a wait — does not shift another's draws); a
-level with a ``reading`` is reported by a :class:`~maggie_hw.sim.gauge.Gauge`, whose samples
-the fast adapter's observations and the emulated battery board read alike; an ``until`` on
-such a level ends at the first sample that reads the target, as the robot's skill does; a
-fading level counts its cycles; a drift swaps the world's numbers at its hour. The world
-keeps the truth (its levels, the metrics); the robot is handed readings.
+A world that is not exact (docs/results.md) renders its imperfections from its own seed,
+in one place for both paths: an action's run draws its variation when it begins (a stream of
+its own per action, so a wait the boards never run does not shift another's draws); a level
+with a ``reading`` is read through a gauge (``sim.readings``), by the fast adapter and the
+emulated battery board alike, and an ``until`` on it ends at the first sample that reads the
+target, as the robot's skill does; a fading level counts its cycles; a drift swaps the
+world's numbers at its hour. The world keeps the truth; the robot is handed readings.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -36,77 +34,16 @@ from maggie_hw.decision.drives import Drives
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.errors import InfeasibleActionError
-from maggie_hw.scenario.model import ActionSpec, LevelSpec, Scenario, Transition, Variation
-from maggie_hw.sim.gauge import TIME_TOLERANCE_S, Gauge
+from maggie_hw.scenario.model import Scenario, Transition
+from maggie_hw.sim import activity as draw
+from maggie_hw.sim.activity import FAILED_BY_ITSELF, ActionResult, Activity, Inactivity, WorldEvent
+from maggie_hw.sim.gauge import Gauge
+from maggie_hw.sim.readings import LevelReadings
 from maggie_hw.vocabulary import CANCELED, FAILED, SUCCEEDED, PhaseMetrics
 
 EPS = 1e-9
 INF = math.inf
 MAX_PIECES = 1_000_000         # breakpoints in one advance before the world gives up
-MAX_SCAN = 1_000_000           # gauge periods looked ahead for an `until` before calling it stuck
-FAILED_BY_ITSELF = "failed by itself"
-
-
-def duration_factor(rng: np.random.Generator, v: Variation) -> float:
-    """One run's factor on its timed part: mean 1, coefficient of variation ``v.spread``."""
-    if v.law == "uniform":
-        return 1.0 + math.sqrt(3.0) * v.spread * (2.0 * float(rng.random()) - 1.0)
-    return spread_factor(rng, v.spread)
-
-
-def spread_factor(rng: np.random.Generator, cv: float) -> float:
-    """A lognormal factor of mean 1 and coefficient of variation ``cv``."""
-    s2 = math.log1p(cv * cv)
-    return math.exp(math.sqrt(s2) * float(rng.standard_normal()) - s2 / 2)
-
-
-@dataclass
-class Activity:
-    """An action the world is running for the robot, and where it is in its timeline.
-
-    ``stage`` runs "timed" -> ("until") -> "done", or to "inactive" -> "done" on depletion.
-    """
-
-    action: ActionSpec
-    started_s: float
-    stage: str
-    stage_end_s: float              # end of the "timed" or "inactive" stage
-    status: str | None = None       # succeeded / failed / canceled, once known
-    reason: str = ""
-    success_pending: bool = True    # succeeds_if held at the end of the timed part
-    ended_s: float = INF
-    fails: bool = False             # this run fails by itself at the end of its timed part
-    rate_factor: float = 1.0        # this run's factor on the action's own level rates
-
-
-@dataclass
-class Inactivity:
-    """The robot carried to the dock after a depletion between actions: nothing can start
-    before ``stage_end_s``. ``stage`` runs "inactive" -> "done"."""
-
-    started_s: float
-    stage_end_s: float
-    reason: str
-    stage: str = "inactive"
-    status: str = FAILED
-    ended_s: float = INF
-
-
-@dataclass
-class WorldEvent:
-    time_s: float
-    name: str
-    detail: str = ""
-
-
-@dataclass
-class ActionResult:
-    action: int
-    status: str
-    reason: str
-    started_s: float
-    ended_s: float
-    events: list[WorldEvent] = field(default_factory=list)
 
 
 class World:
@@ -139,16 +76,13 @@ class World:
         self.cycles = [0] * len(s.levels)          # times each level was refilled to its maximum
         self.gauges: dict[int, Gauge] = {}
         self._action_rngs: list[np.random.Generator] = []
-        self._trace: list[tuple[float, tuple[float, ...], tuple[float, ...]]] = []
-        self._keep_from = 0.0
-        self._scan: tuple[tuple[int, float, float, float], int, float | None] | None = None
         if s.imperfect:                      # its own streams: an exact world draws nothing more
             own = rng.spawn(1)[0]
             key = int(own.integers(2 ** 63))
             self.gauges = {i: Gauge(lv.reading, lv, key + i) for i, lv in enumerate(s.levels)
                            if lv.reading is not None}
             self._action_rngs = own.spawn(len(s.actions))
-        self._longest_period = max((g.period for g in self.gauges.values()), default=0.0)
+        self.readings = LevelReadings(self.gauges)
         self._fading = any(lv.fade_per_cycle > 0 for numbers in [s, *(d.numbers for d in s.drift)]
                            for lv in numbers.levels)
         self._schedule_events()
@@ -168,35 +102,19 @@ class World:
         return Observation(tuple(self.states), self.drives.values(read), self.t, read)
 
     # -- what the boards read ------------------------------------------------------------
-    def read_levels(self) -> tuple[float, ...]:
-        """Every level as the robot reads it now: a gauge's latest sample, else the truth."""
-        return tuple(self.latest_reading(i)[1] if i in self.gauges else x
-                     for i, x in enumerate(self.levels))
-
     def latest_reading(self, level: int) -> tuple[int, float]:
         """(sample number, reading) of the last sample of ``level``'s gauge taken by now."""
-        g = self.gauges[level]
-        k = g.latest(self.t)
-        return k, g.reading(k, self._truth_at(level, g.time(k)))
+        return self.readings.latest(level, self.t, self._levels, self.levels)
 
     def readings_between(self, a: float, b: float) -> list[tuple[int, float, float]]:
         """(level, time, reading) of every gauge sample in (a, b], and the last one taken by
         ``a``: what the robot read while an action ran from ``a`` to ``b``, in time order."""
-        out = []
-        for i, g in self.gauges.items():
-            for k in [g.latest(a)] + g.between(a, b):
-                tk = g.time(k)
-                out.append((i, tk, g.reading(k, self._truth_at(i, tk))))
-        out.sort(key=lambda r: (r[1], r[0]))
-        return out
+        return self.readings.between(a, b, self._levels, self.levels)
 
-    def _truth_at(self, level: int, t: float) -> float:
-        """The true level at a recent time ``t`` (at most now), from the pieces kept."""
-        lv = self._levels[level]
-        for start, levels, rates in reversed(self._trace):
-            if start <= t + TIME_TOLERANCE_S:
-                return _line(levels[level], rates[level], t - start, lv.minimum, lv.maximum)
-        return self.levels[level] if not self._trace else self._trace[0][1][level]
+    def read_levels(self) -> tuple[float, ...]:
+        """Every level as the robot reads it now: a gauge's latest sample, else the truth."""
+        return tuple(self.latest_reading(i)[1] if i in self.gauges else x
+                     for i, x in enumerate(self.levels))
 
     def _read(self, level: int) -> float:
         """The level as the robot reads it (what an ``until`` on it waits for)."""
@@ -232,15 +150,15 @@ class World:
         else:                                # this run's own: drawn in the same order every run
             rng = self._action_rngs[action]
             fails = v.failure_probability > 0 and float(rng.random()) < v.failure_probability
-            factor = duration_factor(rng, v) if v.spread > 0 else 1.0
-            rate_factor = spread_factor(rng, v.rate_spread) if v.rate_spread > 0 else 1.0
+            factor = draw.duration_factor(rng, v) if v.spread > 0 else 1.0
+            rate_factor = draw.spread_factor(rng, v.rate_spread) if v.rate_spread > 0 else 1.0
             timed = spec.duration_s * factor
             if fails and v.failure_s is not None:
                 timed = v.failure_s                  # how long until its failure shows
             self.activity = Activity(spec, self.t, "timed", self.t + timed, fails=fails,
                                      rate_factor=rate_factor)
         self.log = []
-        self._keep_from = self.t - 2.0 * self._longest_period
+        self.readings.keep_from_now(self.t)
         if self.activity.fails:              # nothing of it happens: only its time and rates
             self._schedule_events()
         else:
@@ -343,7 +261,8 @@ class World:
             tgt = act.action.until
             r = rates[tgt.level]
             if tgt.level in self.gauges:
-                due = self._first_reading_at_least(tgt.level, tgt.at_least, r, h)
+                due = self.readings.first_at_least(tgt.level, tgt.at_least, r, h, self.t,
+                                                   self.levels[tgt.level], self._levels[tgt.level])
                 if due == INF and h == INF:
                     return h, True, rates, []
                 h = min(h, due)
@@ -374,7 +293,7 @@ class World:
         levels = self.levels
         w0 = self.wellbeing_now()
         if self.gauges:
-            self._remember_piece(t, rates)
+            self.readings.remember(t, levels, rates)
         before = list(levels) if self._fading else levels
         for i, lv in enumerate(self._levels):
             levels[i] = min(max(levels[i] + rates[i] * h, lv.minimum), lv.maximum)
@@ -387,55 +306,6 @@ class World:
         self.t = t + h
         self.metrics.add_piece(w0, self.wellbeing_now(), h, self.wellbeing.secure)
         self._breakpoint()
-
-    def _remember_piece(self, t: float, rates: list[float]) -> None:
-        trace = self._trace
-        trace.append((t, tuple(self.levels), tuple(rates)))
-        if len(trace) > 64:                      # keep what a reading or an action's readings need
-            keep = min(self._keep_from, t - 2.0 * self._longest_period)
-            drop = 0
-            while drop < len(trace) - 1 and trace[drop + 1][0] <= keep:
-                drop += 1
-            del trace[:drop]
-
-    def _first_reading_at_least(self, level: int, target: float, rate: float, h: float) -> float:
-        """Time from now to the first gauge sample after now that reads at least ``target``,
-        if within ``h`` (inf otherwise), the level moving at ``rate`` meanwhile.
-
-        The samples scanned are remembered for the level's course (the line it moves on):
-        the next piece of the same charge goes on from where this scan stopped."""
-        g, lv = self.gauges[level], self._levels[level]
-        t, x = self.t, self.levels[level]
-        line = (level, target, rate, x - rate * t)
-        cached = self._scan
-        k = -1
-        if cached is not None and cached[0][:3] == line[:3] and abs(cached[0][3] - line[3]) <= 1e-9:
-            k, found = cached[1], cached[2]
-            if found is not None:
-                if found > t + TIME_TOLERANCE_S:
-                    return found - t
-                k += 1                               # that sample is behind us
-        return self._rescan(line, g, lv, h, k)
-
-    def _rescan(self, line: tuple[int, float, float, float], g: Gauge, lv: LevelSpec, h: float,
-                k: int = -1) -> float:
-        level, target, rate, _ = line
-        t, x = self.t, self.levels[level]
-        lowest = g.lowest_truth_reading(target)
-        if x >= lowest:
-            start = t
-        elif rate > 0 and lv.maximum >= lowest:
-            start = t + (lowest - x) / rate          # before this no sample can read it
-        else:
-            return INF
-        k = max(k, g.latest(t) + 1, g.latest(start) + 1)
-        until = t + min(h, MAX_SCAN * g.period)
-        k, found = g.first_reading_at_least(k, until, t, x, rate, target)
-        if not found:
-            self._scan = (line, k, None)             # nothing before k: go on from there
-            return INF
-        self._scan = (line, k, g.time(k))
-        return g.time(k) - t
 
     def _breakpoint(self) -> None:
         """Handle whatever happens at the current time."""
@@ -525,8 +395,3 @@ class World:
                     self.event_due[i] = self.t + float(self.rng.exponential(ev.mean_s))
             else:
                 self.event_due[i] = INF
-
-
-def _line(x: float, rate: float, dt: float, lo: float, hi: float) -> float:
-    """A level ``dt`` after it was ``x``, moving at ``rate`` within [lo, hi]."""
-    return min(max(x + rate * dt, lo), hi)
