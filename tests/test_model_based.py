@@ -11,7 +11,8 @@ from maggie_hw.cli import main
 from maggie_hw.decision.abstraction import StateAbstraction
 from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.errors import ConfigError, ScenarioError
-from maggie_hw.planning.estimate import Estimator, _map_rate
+from maggie_hw.planning.estimate import Estimator
+from maggie_hw.planning.estimates import map_rate
 from maggie_hw.planning.planner import SimPlanner, moved, try_plan
 from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario, parse_scenario
@@ -99,10 +100,10 @@ def test_drive_growth_saturation_and_satisfaction_time(lab):
 
 def test_an_event_mean_from_interval_censored_exposures():
     # seen in 3 of 10 exposures of 60 s: the MLE solves sum tau e^-l tau / (1 - e^-l tau) = 7 x 60
-    lam = _map_rate([60.0] * 3, [60.0] * 7, 1.0, 0.0)
+    lam = map_rate([60.0] * 3, [60.0] * 7, 1.0, 0.0)
     assert lam == pytest.approx(-math.log(0.7) / 60.0, rel=1e-9)          # P(no event) = 7 / 10
     # with a Gamma(n0 + 1, n0 x prior mean) prior and nothing seen, the prior's rate
-    assert _map_rate([], [], 3.0, 2.0 * 1200.0) == pytest.approx(1 / 1200.0, rel=1e-9)
+    assert map_rate([], [], 3.0, 2.0 * 1200.0) == pytest.approx(1 / 1200.0, rel=1e-9)
 
 
 def test_a_charge_shows_its_timed_part_and_the_charging_rate(lab):

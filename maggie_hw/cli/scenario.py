@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 from maggie_hw.errors import ConfigError
 
 if TYPE_CHECKING:
-    from maggie_hw.planning.estimate import Estimate
+    from maggie_hw.planning.estimates import Estimate
     from maggie_hw.scenario import Scenario
 
 

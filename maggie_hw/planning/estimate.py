@@ -44,308 +44,36 @@ earliest of them. The planner replans as soon as an estimate leaves its interval
 from __future__ import annotations
 
 import math
-from collections import deque
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from maggie_hw.decision.observation import Experience
-from maggie_hw.loop.stats import beta_interval, normal_tail, t975, t_tail
-from maggie_hw.planning.level_fit import LevelFit, LevelTrack, Regime
+from maggie_hw.loop.stats import beta_interval, t975
+from maggie_hw.planning.estimates import Estimate, Estimates, Summary, mean_se
+from maggie_hw.planning.level_fit import LevelFit, Regime
+from maggie_hw.planning.number_estimates import NumberEstimates
 from maggie_hw.scenario.model import ActionSpec, Reading, Scenario, Variation
-from maggie_hw.vocabulary import FAILED, SUCCEEDED
 
 EPS = 1e-6
-# an estimate on [since, until): (value, standard error, count), or None where nothing shows it
-Summary = Callable[[float, float], "tuple[float, float, int] | None"]
-MIN_CHANGE_SAMPLES = 5          # measurements each side before a noisy number is tested for change
 NOTICEABLE_NOISE = 1e-6         # x the level's span: a reading noise that is there at all
 NOTICEABLE_SPREAD = 0.01        # a coefficient of variation worth planning with
 EXACT_SPREAD = 1e-9             # ... and one that is only the rounding of equal lengths
-GAPS_KEPT = 2000                # the latest times between readings: the gauge's period, as seen
-CHANGE_POINTS = 12              # where in its window a change is looked for
 
 
-@dataclass(frozen=True)
-class Estimate:
-    key: str                         # the scenario file's key, e.g. drives.boredom.growth_per_minute
-    unit: str
-    prior: float
-    value: float                     # the prior and the measurements combined
-    measured: float | None           # from the measurements alone
-    count: int
-    ci: tuple[float, float] | None   # 95 % interval of ``value``
-    note: str = ""
-
-
-@dataclass(frozen=True)
-class Change:
-    """A number found to have changed: when, which, the two estimates (value, standard
-    error, count) of its last window and of what came before, and where it forgets from.
-    ``key`` "world": several numbers changed at once, and every number forgets."""
-
-    time_s: float
-    key: str
-    recent: tuple[float, float, int]
-    old: tuple[float, float, int]
-    since_s: float = -math.inf
-
-
-@dataclass
-class Estimates:
-    items: list[Estimate]
-    scenario: Scenario               # the prior with every estimated number put in
-    draw: Callable[[np.random.Generator], Scenario] | None = None   # ... or drawn from its interval
-
-    def by_key(self) -> dict[str, Estimate]:
-        return {e.key: e for e in self.items}
-
-    def values(self) -> dict[str, float]:
-        return {e.key: e.value for e in self.items}
-
-
-def _apply(states: Sequence[int], transitions: Sequence) -> list[int]:
-    out = list(states)
-    for tr in transitions:
-        tr.apply(out)
-    return out
-
-
-def _mean_se(xs: Sequence[float]) -> tuple[float, float, int]:
-    """(mean, its standard error — inf for one value: unknown —, count)."""
-    n = len(xs)
-    m = sum(xs) / n
-    if n < 2:
-        return m, math.inf, n
-    s = math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1))
-    return m, s / math.sqrt(n), n
-
-
-def _separation(a: tuple[float, float, int], b: tuple[float, float, int]) -> float:
-    """How clearly two estimates differ: their gap in standard errors (inf when exact)."""
-    gap = abs(a[0] - b[0])
-    se = math.hypot(a[1], b[1])
-    if math.isinf(se):
-        return 0.0
-    return gap / se if se > 0 else (math.inf if gap > 1e-9 * max(1.0, abs(a[0])) else 0.0)
-
-
-def differs(a: tuple[float, float, int], b: tuple[float, float, int], z: float) -> bool:
-    """Whether two estimates (value, standard error, count) disagree as rarely as a normal
-    deviate beyond ``z`` would: by Welch's t, so that a few noisy measurements are not
-    taken for a change; exact ones (no error) by more than rounding."""
-    (va, sa, na), (vb, sb, nb) = a, b
-    gap = abs(va - vb)
-    if gap <= 1e-9 * max(1.0, abs(va), abs(vb)) or math.isinf(sa) or math.isinf(sb):
-        return False
-    if sa == 0 and sb == 0:
-        return True
-    if min(na, nb) < MIN_CHANGE_SAMPLES:
-        return False
-    va2, vb2 = sa * sa, sb * sb
-    df = (va2 + vb2) ** 2 / (va2 * va2 / (na - 1) + vb2 * vb2 / (nb - 1))
-    return t_tail(gap / math.sqrt(va2 + vb2), df) < normal_tail(z)
-
-
-class Estimator:
+class Estimator(NumberEstimates):
     """Fits ``prior``'s numbers to experience. ``add`` sorts each record into the samples of
-    the numbers it shows (once: the cost of an estimate does not grow with a long life);
-    ``estimates`` combines them with the prior. ``fit`` does both for a whole history."""
-
-    def __init__(self, prior: Scenario, strength: float | None = None,
-                 horizon_h: float | None = None) -> None:
-        self.prior = prior
-        settings = prior.personality.model_based
-        self.n0 = settings.prior_strength if strength is None else strength
-        # a level's rates from the last hours of readings only: each estimate refits them, and
-        # a robot that lives for weeks must not plan slower every day (0: all, as calibrate)
-        self.horizon_s = (settings.readings_horizon_h if horizon_h is None else horizon_h) * 3600.0
-        self.change_z = settings.change_z
-        self.window_s = settings.change_window_h * 3600.0
-        self.together = settings.change_together
-        self.world_since = -math.inf             # a change of the whole world: all forget
-        self.records = 0
-        self.now = 0.0
-        self._durations: dict[int, list[tuple[float, float]]] = {}
-        self._runs: dict[int, list[tuple[float, bool]]] = {}     # action -> (t, failed by itself)
-        self._failing: dict[int, list[tuple[float, float]]] = {}  # action -> (t, length) of those
-        self._until: dict[int, list[tuple[float, int, float, float]]] = {}
-        self._plateau: dict[int, list[tuple[float, float]]] = {}
-        self._growth: dict[int, list[tuple[float, float, float, float]]] = {}
-        self._episodes: dict[int, list[tuple[float, float, float]]] = {}
-        self._since_satisfied: dict[int, float] = {}
-        self._hits: dict[int, list[tuple[float, float]]] = {}
-        self._misses: dict[int, list[tuple[float, float]]] = {}
-        self._tracks = [LevelTrack(prior, i) for i in range(len(prior.levels))]
-        self._gaps: dict[int, deque[float]] = {}                 # level -> time between readings
-        self.since: dict[str, float] = {}                        # number -> forgotten before
-        self.changes: list[Change] = []                          # the changes seen, in order
+    the numbers it shows (``samples.Samples``: once, so the cost of an estimate does not grow
+    with a long life); ``estimates`` combines them with the prior, each number as
+    ``number_estimates`` estimates one. ``fit`` does both for a whole history."""
 
     def fit(self, experience: Sequence[Experience]) -> Estimates:
         fresh = Estimator(self.prior, self.n0, self.horizon_s / 3600.0)
         for e in experience:
             fresh.add(e)
         return fresh.estimates()
-
-    # -- sorting one record ---------------------------------------------------------------
-    def add(self, e: Experience) -> None:
-        self.records += 1
-        s = self.prior
-        a = s.actions[e.action]
-        t1 = e.after.time_s
-        self.now = max(self.now, t1)
-        for di in range(len(s.drives)):                 # satisfaction episodes: in time order
-            d = e.after.drives[di]
-            if di in self._since_satisfied and d > EPS:
-                if not self._satisfied(e, di):
-                    self._episodes.setdefault(di, []).append(
-                        (t1, e.after.time_s - self._since_satisfied[di], d))
-                del self._since_satisfied[di]
-            if self._satisfied(e, di):
-                self._since_satisfied[di] = e.after.time_s
-        dt = e.after.time_s - e.before.time_s
-        during = self._during(e)
-        for li, track in enumerate(self._tracks):
-            timed = None
-            if a.until is not None and a.until.level == li:
-                timed = self._longest_timed_part(a)
-            track.add(e, during, timed)
-            times = sorted(t for lv, t, _ in e.readings if lv == li)
-            self._gaps.setdefault(li, deque(maxlen=GAPS_KEPT)).extend(
-                b - c for b, c in zip(times[1:], times) if b > c)
-        if dt <= 0 or e.depleted:
-            return
-        by_itself = self._failed_by_itself(a, e)
-        if by_itself:                    # it may take its own time to show: not a duration
-            self._failing.setdefault(a.index, []).append((t1, dt))
-        elif a.until is None:
-            self._durations.setdefault(a.index, []).append((t1, dt))
-        elif e.status == SUCCEEDED:
-            self._until.setdefault(a.index, []).extend((t1, *run) for run in self._until_run(a, e))
-        self._runs.setdefault(a.index, []).append((t1, by_itself))
-        for di, drive in enumerate(s.drives):
-            if drive.sensed is not None:
-                continue
-            d0, d1 = e.before.drives[di], e.after.drives[di]
-            if self._satisfied(e, di) or d0 <= EPS:
-                continue
-            if abs(d1 - d0) < 1e-9:
-                self._plateau.setdefault(di, []).append((t1, d1))
-            elif d1 > d0:
-                self._growth.setdefault(di, []).append((t1, d1 - d0, dt, d1))
-        nothing = e.status == FAILED and tuple(e.after.states) == tuple(e.before.states)
-        for ei, ev in enumerate(s.events):
-            if nothing or not ev.while_.holds(during) or not ev.while_.holds(self._outcome(a, during)):
-                # not exposed, or the skill itself ends the condition; or it failed with
-                # nothing changed: by itself (no exposure) or by the event (a hit), unseen which
-                continue
-            (self._misses if ev.while_.holds(e.after.states) else self._hits).setdefault(
-                ei, []).append((t1, dt))
-
-    def _failed_by_itself(self, a: ActionSpec, e: Experience) -> bool:
-        """A failure nothing explains: not its success condition (the music that stopped
-        during a dance changed the world); nothing at all happened, or the condition holds."""
-        if e.status != FAILED:
-            return False
-        return tuple(e.after.states) == tuple(e.before.states) or a.succeeds_if.holds(e.after.states)
-
-    def _longest_timed_part(self, a: ActionSpec) -> float:
-        """An upper bound of the timed part of an ``until`` action: past it, its level is
-        surely under the rule of the states it ends in."""
-        spread = max(a.variation.spread, self._spread_of(a.index))
-        return a.duration_s * (1.0 + 4.0 * spread) * 1.5 + 5.0
-
-    def _spread_of(self, action: int) -> float:
-        xs = [x for _, x in self._durations.get(action, [])]
-        if len(xs) < 3:
-            return 0.0
-        m, se, n = _mean_se(xs)
-        return se * math.sqrt(n) / m if m > 0 else 0.0
-
-    # -- which numbers changed -------------------------------------------------------------
-    def _window(self, key: str) -> float:
-        return max(self.since.get(key, -math.inf), self.world_since)
-
-    def _check_change(self, key: str, summarise: Summary) -> None:
-        """Compare the last window with what came before it (since the last change); on a
-        change, forget from the point in the window that splits the two most clearly."""
-        if self.change_z <= 0:
-            return
-        cut = self.now - self.window_s
-        since = self._window(key)
-        if cut <= since:
-            return
-        recent, old = summarise(cut, math.inf), summarise(since, cut)
-        if recent is None or old is None or not differs(recent, old, self.change_z):
-            return
-        best, best_gap = cut, _separation(recent, old)
-        for k in range(1, CHANGE_POINTS):                   # where in the window did it change?
-            at = cut + self.window_s * k / CHANGE_POINTS
-            after, before = summarise(at, math.inf), summarise(since, at)
-            if after is not None and before is not None and after[2] >= 2:
-                gap = _separation(after, before)
-                if gap > best_gap:
-                    best, best_gap, recent, old = at, gap, after, before
-        self.since[key] = best
-        self.changes.append(Change(self.now, key, recent, old, best))
-
-    def _world_changed(self) -> bool:
-        """Several numbers changed within one window (the robot was moved, not a part that
-        wore): from the earliest of them on, every number forgets what came before — also the
-        slow ones, a CD's mean seen to end a few times an hour, that no test could find soon."""
-        if self.together <= 0:
-            return False
-        recent = [c for c in self.changes if c.key != "world" and c.time_s >= self.now - self.window_s
-                  and c.since_s > self.world_since]
-        if len({c.key for c in recent}) < self.together:
-            return False
-        self.world_since = min(c.since_s for c in recent)
-        self.changes.append(Change(self.now, "world", (0.0, 0.0, 0), (0.0, 0.0, 0), self.world_since))
-        return True
-
-    # -- the estimate of one number -----------------------------------------------------
-    def _mean(self, key: str, unit: str, prior: float, samples: Sequence[tuple[float, float]],
-              note: str = "", change: bool = True) -> Estimate:
-        if change:
-            self._check_change(key, lambda a, b: self._summary([x for t, x in samples if a <= t < b]))
-        xs = [x for t, x in samples if t >= self._window(key)]
-        n, n0 = len(xs), self.n0
-        if not n:
-            return Estimate(key, unit, prior, prior, None, 0, None, note)
-        m = sum(xs) / n
-        value = (n0 * prior + m * n) / (n0 + n)
-        ci = None
-        if n >= 2:
-            sd = math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1))
-            h = t975(n - 1) * sd / math.sqrt(n0 + n)
-            ci = (value - h, value + h)
-        return Estimate(key, unit, prior, value, m, n, ci, note)
-
-    @staticmethod
-    def _summary(xs: Sequence[float]) -> tuple[float, float, int] | None:
-        return _mean_se(xs) if xs else None
-
-    def _growth_rate(self, key: str, prior_per_s: float,
-                     pieces: Sequence[tuple[float, float, float]]) -> Estimate:
-        """A rate from (time, change, duration) pieces, time-weighted; reported per minute.
-        Its interval is the weighted mean's (each piece's rate weighted by its duration)."""
-        def summary(a: float, b: float) -> tuple[float, float, int] | None:
-            chosen = [(dx, dt) for t, dx, dt in pieces if a <= t < b]
-            return _ratio(chosen)[:3] if chosen else None
-        self._check_change(key, summary)
-        chosen = [(dx, dt) for t, dx, dt in pieces if t >= self._window(key)]
-        if not chosen:
-            return Estimate(key, "/min", prior_per_s * 60, prior_per_s * 60, None, 0, None)
-        measured, se, n, total = _ratio(chosen)
-        pseudo = self.n0 * total / n
-        value = (pseudo * prior_per_s + measured * total) / (pseudo + total)
-        ci = None
-        if n >= 2:
-            h = t975(n - 1) * se * total / (pseudo + total)
-            ci = (60 * (value - h), 60 * (value + h))
-        return Estimate(key, "/min", prior_per_s * 60, value * 60, measured * 60, n, ci)
 
     # -- combining them ---------------------------------------------------------------------
     def estimates(self) -> Estimates:
@@ -474,7 +202,7 @@ class Estimator:
             def f(a: float, b: float) -> tuple[float, float, int] | None:
                 if not exact:
                     slopes = track.run_slopes(regime, a, b, track.band(fit.noise))
-                    return _mean_se(slopes) if slopes else None
+                    return mean_se(slopes) if slopes else None
                 got = windowed(a, b).rates.get(regime)
                 return None if got is None or got.measured is None else (got.measured, 0.0, got.count)
             return f
@@ -542,7 +270,7 @@ class Estimator:
             xs = [x for t, x in self._durations.get(a.index, [])
                   if t >= self._window(f"{akey}.duration_s")]
             if len(xs) >= 3:
-                m, se, n = _mean_se(xs)
+                m, se, n = mean_se(xs)
                 cv = se * math.sqrt(n) / m if m > 0 else 0.0
                 cv = cv if cv > EXACT_SPREAD else 0.0       # lengths equal but for their rounding
                 k = 1.96 / math.sqrt(2 * (n - 1))
@@ -575,33 +303,7 @@ class Estimator:
                          rate_spread=rate_spread if rate_spread > NOTICEABLE_SPREAD else 0.0,
                          failure_s=failure_s)
 
-    # -- which experience shows what --------------------------------------------------------
-    def _during(self, e: Experience) -> list[int]:
-        """The object states while the skill ran: after its collateral transitions."""
-        return _apply(e.before.states, self.prior.actions[e.action].collateral)
-
-    @staticmethod
-    def _outcome(a: ActionSpec, during: list[int]) -> list[int]:
-        out = list(during)
-        for branch in a.outcomes:
-            if branch.when.holds(out):
-                out[a.obj] = branch.state
-                break
-        return out
-
-    def _until_run(self, a: ActionSpec, e: Experience) -> list[tuple[int, float, float]]:
-        """(rule index of the rest, level still to gain, total length) of a success of an
-        action that runs until a level target; none when its timed part met the target."""
-        until = a.until
-        assert until is not None
-        li = until.level
-        if not e.before.levels or e.before.levels[li] + dict(a.level_rates).get(li, 0.0) * a.duration_s \
-                >= until.at_least:
-            return []
-        lv = self.prior.levels[li]
-        ri = next((k for k, r in enumerate(lv.rates) if r.when.holds(e.after.states)), -1)
-        return [(ri, until.at_least - e.before.levels[li], e.after.time_s - e.before.time_s)]
-
+    # -- numbers from runs' slopes and timed parts --------------------------------------------
     def _from_slope(self, key: str, prior: float, runs: list[tuple[float, float]]) -> Estimate:
         x = np.array([g for g, _ in runs])
         y = np.array([t for _, t in runs])
@@ -642,38 +344,6 @@ class Estimator:
                 out.append((t, (total - gain / r_rest) / (1 - r_a / r_rest)))
         return out
 
-    def _satisfied(self, e: Experience, di: int) -> bool:
-        return e.status == SUCCEEDED and di in self.prior.actions[e.action].satisfies
-
-    def _event(self, key: str, prior_mean: float, hit: list[tuple[float, float]],
-               miss: list[tuple[float, float]]) -> Estimate:
-        """MAP of the rate of a memoryless event from interval-censored exposures."""
-        def summary(a: float, b: float) -> tuple[float, float, int] | None:
-            h = sum(1 for t, _ in hit if a <= t < b)
-            exposure = sum(x for t, x in hit + miss if a <= t < b)
-            if exposure <= 0:
-                return None
-            return h / exposure, math.sqrt(max(h, 1)) / exposure, h
-        self._check_change(key, summary)
-        since = self._window(key)
-        hits = [x for t, x in hit if t >= since]
-        misses = [x for t, x in miss if t >= since]
-        n0 = self.n0
-        # Gamma(n0 + 1, n0 x prior mean): its mode is the prior's rate, as if n0 events had
-        # been seen in n0 prior means of exposure
-        shape, rate = n0 + 1.0, n0 * prior_mean
-        lam = _map_rate(hits, misses, shape, rate)
-        value = 1.0 / lam
-        measured = ci = None
-        if hits:
-            measured = 1.0 / _map_rate(hits, misses, 1.0, 0.0)
-            info = _fisher(hits, lam) + (shape - 1) / lam ** 2
-            if info > 0:
-                se = 1.0 / (lam * math.sqrt(info))          # of log lambda, at the estimate
-                ci = (value * math.exp(-1.96 * se), value * math.exp(1.96 * se))
-        return Estimate(key, "s", prior_mean, value, measured, len(hits) + len(misses), ci,
-                        f"{len(hits)} seen in {sum(hits) + sum(misses):.0f} s of exposure")
-
     # -- the estimated scenario ---------------------------------------------------------------
     def _scenario(self, durations, variation, action_rates, level_default, level_rules, readings,
                   growth, saturation, satisfaction, event_means) -> Scenario:
@@ -699,48 +369,3 @@ class Estimator:
         return replace(s, actions=tuple(actions), drives=drives, levels=levels, events=events, drift=())
 
 
-def _ratio(pieces: Sequence[tuple[float, float]]) -> tuple[float, float, int, float]:
-    """(sum dx / sum dt, its standard error as a dt-weighted mean of the pieces' rates, n,
-    sum dt)."""
-    total = sum(dt for _, dt in pieces)
-    mean = sum(dx for dx, _ in pieces) / total
-    n = len(pieces)
-    if n < 2:
-        return mean, 0.0, n, total
-    var = sum(dt * dt * (dx / dt - mean) ** 2 for dx, dt in pieces) * n / (n - 1)
-    return mean, math.sqrt(var) / total, n, total
-
-
-def _score(hit: Sequence[float], miss_total: float, shape: float, rate: float) -> Callable[[float], float]:
-    h = np.asarray(hit, dtype=float)
-
-    def g(lam: float) -> float:
-        """Derivative of the log posterior in lambda (decreasing)."""
-        x = lam * h
-        return float(np.sum(h * np.exp(-x) / -np.expm1(-x))) - miss_total + (shape - 1) / lam - rate
-    return g
-
-
-def _map_rate(hit: Sequence[float], miss: Sequence[float], shape: float, rate: float) -> float:
-    """The posterior mode of an exponential rate, given exposures that ended in the event
-    (``hit``, each bracketed by its skill) or not (``miss``), and a Gamma(shape, rate) prior."""
-    miss_total = float(sum(miss))
-    if not hit and shape <= 1:
-        return 1.0 / max(miss_total, 1.0)            # never seen: not faster than once per exposure
-    g = _score(hit, miss_total, shape, rate)
-    lo, hi = 1e-12, 1e3
-    for _ in range(200):                               # bisection in log space
-        mid = math.sqrt(lo * hi)
-        if g(mid) > 0:
-            lo = mid
-        else:
-            hi = mid
-        if hi / lo < 1 + 1e-10:
-            break
-    return math.sqrt(lo * hi)
-
-
-def _fisher(hit: Sequence[float], lam: float) -> float:
-    h = np.asarray(hit, dtype=float)
-    x = lam * h
-    return float(np.sum(h * h * np.exp(-x) / np.expm1(-x) ** 2))

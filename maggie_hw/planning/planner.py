@@ -52,7 +52,8 @@ from maggie_hw.decision.model_based import Plan
 from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.errors import ConfigError
 from maggie_hw.planning import fast_world
-from maggie_hw.planning.estimate import Estimates, Estimator
+from maggie_hw.planning.estimate import Estimator
+from maggie_hw.planning.estimates import Estimates
 from maggie_hw.planning.semi_markov import (
     DENSE_STATES,
     MAX_REACHED_STATES,

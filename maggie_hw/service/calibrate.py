@@ -25,7 +25,8 @@ import tomli_w
 
 from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.errors import ConfigError
-from maggie_hw.planning.estimate import Estimate, Estimator
+from maggie_hw.planning.estimate import Estimator
+from maggie_hw.planning.estimates import Estimate
 from maggie_hw.scenario import parse_scenario
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.service.decision_log import DecisionLog
