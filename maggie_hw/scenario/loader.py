@@ -13,46 +13,32 @@ import hashlib
 import json
 import math
 import re
-from collections.abc import Callable
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from maggie_hw.errors import ConfigFileError, FileError, ScenarioError
+from maggie_hw.errors import ConfigFileError, ScenarioError
+from maggie_hw.scenario.body_sections import BodySections
 from maggie_hw.scenario.model import (
     DURATION_LAWS,
     NO_VARIATION,
     ActionSpec,
     Condition,
-    DepletionSpec,
     DriftSpec,
-    DriveSpec,
-    EventSpec,
-    ExploitPersonality,
-    ExplorePersonality,
-    LevelRate,
-    LevelSpec,
     LevelTarget,
-    ModelBasedPersonality,
     ObjectSpec,
     Outcome,
-    Personality,
-    Reading,
     Scenario,
-    SensedSpec,
-    StimulusSpec,
-    Transition,
     Variation,
 )
 from maggie_hw.scenario.perceivable import broken_promise
+from maggie_hw.scenario.personality_section import read_personality
 from maggie_hw.scenario.structure import structure
-from maggie_hw.tomlfile import TomlChecker, key_parts, parse_toml, read_toml
+from maggie_hw.tomlfile import TomlChecker, parse_toml, read_toml
 
 DEFAULT_SCENARIO = "lab"
 # s: faster spontaneous events are not a robot's world, and would make the simulator crawl
-MIN_EVENT_MEAN_S = 1.0
-MIN_READING_PERIOD_S = 0.05     # s: a board that reports faster is not read reading by reading
 # what a drift may change: the world's numbers, never the robot's personality or structure
 DRIFT_ROOTS = ("levels", "objects", "events", "drives")
 _PATH = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
@@ -127,78 +113,15 @@ def parse_scenario(text: str, source: str = "<string>", personality: dict[str, A
     return _Builder(raw, text, source, over).build()
 
 
-class _Builder(TomlChecker):
+class _Builder(BodySections):
     """Walks the raw TOML tree once, checking each key as it is read."""
 
-    def __init__(self, raw: dict[str, Any], text: str, source: str,
-                 overrides: tuple[dict[str, Any], str, TomlChecker] | None = None) -> None:
-        super().__init__(text, source, ScenarioError)
-        self.text = text
-        self.raw = raw
-        self.overrides = overrides
-        self.object_names: list[str] = []
-        self.object_states: list[tuple[str, ...]] = []
-        self.drive_names: list[str] = []
-        self.level_names: list[str] = []
 
-    def fail(self, key: str, message: str) -> FileError:
-        """An error in a key that an override set is the override's, at its own line."""
-        if self.overrides is not None:
-            table, prefix, checker = self.overrides
-            node: Any = table
-            for part in key_parts(key):
-                node = node.get(part) if isinstance(node, dict) and isinstance(part, str) else None
-            if node is not None:
-                return checker.fail(prefix + key, message)
-        return super().fail(key, message)
 
-    def object_ref(self, name: Any, key: str) -> int:
-        return self.one_of(name, self.object_names, key, "object")
 
-    def state_ref(self, obj: int, name: Any, key: str) -> int:
-        return self.one_of(name, list(self.object_states[obj]),
-                           key, f"state of object '{self.object_names[obj]}'")
 
-    def state_list(self, obj: int, value: Any, key: str) -> frozenset[int]:
-        items = [value] if isinstance(value, str) else value
-        if not isinstance(items, list) or not items:
-            raise self.fail(key, f"expected a state name or a non-empty list of them, got {value!r}")
-        return frozenset(self.state_ref(obj, v, key) for v in items)
 
-    def condition(self, value: Any, key: str) -> Condition:
-        if value is None:
-            return Condition()
-        if not isinstance(value, dict):
-            raise self.fail(key, "expected a table of object = state(s), e.g. { music = \"listening\" }")
-        terms = []
-        for name, states in value.items():
-            obj = self.object_ref(name, f"{key}.{name}")
-            terms.append((obj, self.state_list(obj, states, f"{key}.{name}")))
-        return Condition(tuple(terms))
 
-    def transitions(self, value: Any, key: str) -> tuple[Transition, ...]:
-        if value is None:
-            return ()
-        if not isinstance(value, dict):
-            raise self.fail(key, "expected a table of object = state, "
-                                 "or object = { from = [...], to = state }")
-        out = []
-        for name, target in value.items():
-            k = f"{key}.{name}"
-            obj = self.object_ref(name, k)
-            if isinstance(target, dict):
-                self.only(target, k, {"from", "to"})
-                if "to" not in target:
-                    raise self.fail(k, "missing 'to' (the state to set)")
-                out.append(Transition(obj, self.state_ref(obj, target["to"], k + ".to"),
-                                      self.state_list(obj, target.get("from"), k + ".from")
-                                      if "from" in target else None))
-            else:
-                out.append(Transition(obj, self.state_ref(obj, target, k)))
-        return tuple(out)
-
-    def level_ref(self, name: Any, key: str) -> int:
-        return self.one_of(name, self.level_names, key, "level")
 
     # -- the sections ----------------------------------------------------------------
     def build(self) -> Scenario:
@@ -250,7 +173,7 @@ class _Builder(TomlChecker):
         stimuli = self.stimuli(raw.get("stimuli", []), motivations)
         levels = self.levels(levels_raw)
         events = self.events(raw.get("events", []))
-        personality = self.personality(self.table(raw, "personality", "personality", required=False))
+        personality = read_personality(self, self.table(raw, "personality", "personality", required=False))
 
         for a in actions:
             for d in a.satisfies:
@@ -331,43 +254,6 @@ class _Builder(TomlChecker):
         if isinstance(node.get(last), (dict, list)):
             raise self.fail(key, f"{path!r}: names a table, not a number")
         node[last] = value
-
-    def drives(self, table: dict[str, Any], motivations: list[str]) -> list[DriveSpec]:
-        if not table:
-            raise self.fail("drives", "expected at least one drive")
-        out = []
-        for dname, d in table.items():
-            key = f"drives.{dname}"
-            self.ident(dname, key)
-            if not isinstance(d, dict):
-                raise self.fail(key, "expected a table")
-            self.only(d, key, {"motivation", "weight", "saturation", "growth_per_minute",
-                               "satisfaction_s", "sensed", "initial"})
-            motivation = self.one_of(d.get("motivation"), motivations, key + ".motivation",
-                                     "motivation (from motivations.order)")
-            saturation = self.number(d, "saturation", key, positive=True)
-            sensed = None
-            if "sensed" in d:
-                s = d["sensed"]
-                if not isinstance(s, dict):
-                    raise self.fail(key + ".sensed", "expected { level = ..., gain = ..., reference = ... }")
-                self.only(s, key + ".sensed", {"level", "gain", "reference"})
-                sensed = SensedSpec(self.level_ref(s.get("level"), key + ".sensed.level"),
-                                    self.number(s, "gain", key + ".sensed", positive=True),
-                                    self.number(s, "reference", key + ".sensed"))
-                if "growth_per_minute" in d:
-                    raise self.fail(key + ".growth_per_minute", "a sensed drive does not grow by itself")
-                growth = 0.0
-            else:
-                growth = self.number(d, "growth_per_minute", key, minimum=0.0) / 60.0
-            out.append(DriveSpec(
-                name=dname, motivation=motivation,
-                weight=self.number(d, "weight", key, minimum=0.0),
-                saturation=saturation, growth_per_s=growth,
-                satisfaction_s=self.number(d, "satisfaction_s", key, default=0.0, minimum=0.0),
-                sensed=sensed,
-                initial=self.number(d, "initial", key, default=0.0, minimum=0.0)))
-        return out
 
     def objects(self, table: dict[str, Any]) -> tuple[list[ActionSpec], list[ObjectSpec]]:
         actions: list[ActionSpec] = []
@@ -475,160 +361,6 @@ class _Builder(TomlChecker):
                          failure_s=self.number(v, "failure_s", key, minimum=0.0)
                          if "failure_s" in v else None)
 
-    def stimuli(self, items: Any, motivations: list[str]) -> list[StimulusSpec]:
-        if not isinstance(items, list):
-            raise self.fail("stimuli", "expected an array of [[stimuli]] tables")
-        out = []
-        for i, s in enumerate(items):
-            key = f"stimuli[{i}]"
-            if not isinstance(s, dict):
-                raise self.fail(key, "expected a table")
-            self.only(s, key, {"motivation", "when", "value"})
-            out.append(StimulusSpec(
-                self.one_of(s.get("motivation"), motivations, key + ".motivation", "motivation"),
-                self.condition(s.get("when"), key + ".when"),
-                self.number(s, "value", key)))
-        return out
 
-    def levels(self, table: dict[str, Any]) -> list[LevelSpec]:
-        out = []
-        for lname, lv in table.items():
-            key = f"levels.{lname}"
-            if not isinstance(lv, dict):
-                raise self.fail(key, "expected a table")
-            self.only(lv, key, {"initial", "min", "max", "rate_per_minute", "rates", "depletion",
-                                "reading", "fade_per_cycle"})
-            lo = self.number(lv, "min", key)
-            hi = self.number(lv, "max", key)
-            if hi <= lo:
-                raise self.fail(key + ".max", f"expected max > min ({lo:g}), got {hi:g}")
-            initial = self.number(lv, "initial", key)
-            if not lo <= initial <= hi:
-                raise self.fail(key + ".initial", f"expected a value in [{lo:g}, {hi:g}], got {initial:g}")
-            rates = []
-            rates_raw = lv.get("rates", [])
-            if not isinstance(rates_raw, list):
-                raise self.fail(key + ".rates", "expected a list of { when = {...}, rate_per_minute = ... }")
-            for i, r in enumerate(rates_raw):
-                rkey = f"{key}.rates[{i}]"
-                if not isinstance(r, dict):
-                    raise self.fail(rkey, "expected a table")
-                self.only(r, rkey, {"when", "rate_per_minute"})
-                rates.append(LevelRate(self.condition(r.get("when"), rkey + ".when"),
-                                       self.number(r, "rate_per_minute", rkey) / 60.0))
-            depletion = None
-            if "depletion" in lv:
-                d = lv["depletion"]
-                dkey = key + ".depletion"
-                if not isinstance(d, dict):
-                    raise self.fail(dkey, "expected a table")
-                self.only(d, dkey, {"unless", "set", "inactive_s"})
-                depletion = DepletionSpec(self.condition(d.get("unless"), dkey + ".unless"),
-                                          self.transitions(d.get("set"), dkey + ".set"),
-                                          self.number(d, "inactive_s", dkey, default=0.0, minimum=0.0))
-            reading = None
-            if "reading" in lv:
-                r = self.table(lv, "reading", key + ".reading")
-                rkey = key + ".reading"
-                self.only(r, rkey, {"noise", "resolution", "period_s"})
-                reading = Reading(noise=self.number(r, "noise", rkey, default=0.0, minimum=0.0),
-                                  resolution=self.number(r, "resolution", rkey, default=0.0, minimum=0.0,
-                                                         maximum=(hi - lo) / 2),
-                                  period_s=self.number(r, "period_s", rkey, default=Reading.period_s,
-                                                       minimum=MIN_READING_PERIOD_S))
-            out.append(LevelSpec(lname, initial, lo, hi,
-                                 self.number(lv, "rate_per_minute", key, default=0.0) / 60.0,
-                                 tuple(rates), depletion, reading,
-                                 self.number(lv, "fade_per_cycle", key, default=0.0, minimum=0.0,
-                                             maximum=0.5)))
-        return out
 
-    def events(self, items: Any) -> list[EventSpec]:
-        if not isinstance(items, list):
-            raise self.fail("events", "expected an array of [[events]] tables")
-        out = []
-        for i, e in enumerate(items):
-            key = f"events[{i}]"
-            if not isinstance(e, dict):
-                raise self.fail(key, "expected a table")
-            self.only(e, key, {"name", "while", "mean_s", "set"})
-            out.append(EventSpec(self.ident(e.get("name"), key + ".name"),
-                                 self.condition(e.get("while"), key + ".while"),
-                                 self.number(e, "mean_s", key, minimum=MIN_EVENT_MEAN_S),
-                                 self.transitions(e.get("set"), key + ".set")))
-        return out
 
-    def personality(self, p: dict[str, Any]) -> Personality:
-        self.only(p, "personality", {"gamma", "initial_q", "temperature_floor", "explore", "exploit",
-                                     "model_based"})
-        gamma = self.number(p, "gamma", "personality", default=Personality.gamma, minimum=0.0)
-        if gamma >= 1.0:
-            raise self.fail("personality.gamma", f"expected 0 <= gamma < 1, got {gamma:g}")
-
-        def section(name: str, cls: type, check: Callable[[str, dict[str, Any]], dict[str, Any]]) -> Any:
-            t = self.table(p, name, f"personality.{name}", required=False)
-            self.only(t, f"personality.{name}", {f.name for f in fields(cls)})
-            return cls(**check(f"personality.{name}", t))
-
-        def explore(key: str, t: dict[str, Any]) -> dict[str, Any]:
-            d = ExplorePersonality()
-            out = dict(hours=self.number(t, "hours", key, default=d.hours, minimum=0.0),
-                       delta=self.number(t, "delta", key, default=d.delta, positive=True),
-                       alpha=self.number(t, "alpha", key, default=d.alpha, positive=True),
-                       alpha_hold_updates=self.integer(t, "alpha_hold_updates", key, d.alpha_hold_updates),
-                       alpha_final=self.number(t, "alpha_final", key, default=d.alpha_final, positive=True),
-                       alpha_final_update=self.integer(t, "alpha_final_update", key, d.alpha_final_update))
-            if out["alpha"] > 1 or out["alpha_final"] > 1:
-                raise self.fail(key + ".alpha", "learning rates must be in (0, 1]")
-            if out["alpha_final_update"] < out["alpha_hold_updates"]:
-                raise self.fail(key + ".alpha_final_update", "must be >= alpha_hold_updates")
-            return out
-
-        def exploit(key: str, t: dict[str, Any]) -> dict[str, Any]:
-            d = ExploitPersonality()
-            out = dict(hours=self.number(t, "hours", key, default=d.hours, minimum=0.0),
-                       alpha=self.number(t, "alpha", key, default=d.alpha, minimum=0.0),
-                       temperature=self.number(t, "temperature", key, default=d.temperature, positive=True))
-            if out["alpha"] > 1:
-                raise self.fail(key + ".alpha", "learning rates must be in [0, 1]")
-            return out
-
-        def model_based(key: str, t: dict[str, Any]) -> dict[str, Any]:
-            d = ModelBasedPersonality()
-            out = dict(
-                replan_every=self.integer(t, "replan_every", key, d.replan_every, minimum=1),
-                replan_tolerance=self.number(t, "replan_tolerance", key, default=d.replan_tolerance,
-                                             minimum=0.0),
-                prior_strength=self.number(t, "prior_strength", key, default=d.prior_strength,
-                                           positive=True),
-                explore_tries=self.integer(t, "explore_tries", key, d.explore_tries),
-                plan_rounds=self.integer(t, "plan_rounds", key, d.plan_rounds, minimum=1),
-                plan_decisions=self.integer(t, "plan_decisions", key, d.plan_decisions, minimum=100),
-                plan_decisions_per_action=self.integer(t, "plan_decisions_per_action", key,
-                                                       d.plan_decisions_per_action, minimum=0),
-                plan_epsilon=self.number(t, "plan_epsilon", key, default=d.plan_epsilon, minimum=0.0,
-                                         maximum=1.0),
-                plan_check_hours=self.number(t, "plan_check_hours", key, default=d.plan_check_hours,
-                                             minimum=0.0),
-                plan_check_runs=self.integer(t, "plan_check_runs", key, d.plan_check_runs),
-                half_lives_h=self.numbers(t, "half_lives_h", key, d.half_lives_h, positive=True),
-                wellbeing_weight=self.number(t, "wellbeing_weight", key, default=d.wellbeing_weight,
-                                             minimum=0.0),
-                level_bins=self.integer(t, "level_bins", key, d.level_bins, minimum=1),
-                change_z=self.number(t, "change_z", key, default=d.change_z, minimum=0.0),
-                change_window_h=self.number(t, "change_window_h", key, default=d.change_window_h,
-                                            positive=True),
-                change_together=self.integer(t, "change_together", key, d.change_together),
-                plan_worlds=self.integer(t, "plan_worlds", key, d.plan_worlds, minimum=1),
-                readings_horizon_h=self.number(t, "readings_horizon_h", key, default=d.readings_horizon_h,
-                                               minimum=0.0))
-            return out
-
-        return Personality(
-            gamma=gamma,
-            initial_q=self.number(p, "initial_q", "personality", default=Personality.initial_q),
-            temperature_floor=self.number(p, "temperature_floor", "personality",
-                                          default=Personality.temperature_floor, positive=True),
-            explore=section("explore", ExplorePersonality, explore),
-            exploit=section("exploit", ExploitPersonality, exploit),
-            model_based=section("model_based", ModelBasedPersonality, model_based))
