@@ -8,7 +8,7 @@ import sys
 import time
 
 from maggie_hw.cli.options import _add_phases_and_output, _add_scenario, _phase_hours, _time_scale, show
-from maggie_hw.cli.worlds import _advance_in_robot_time, _check_initial_tables, _StepRecorder
+from maggie_hw.cli.worlds import _advance_in_robot_time, _check_initial_tables, _StepRecorder, world_and_prior
 from maggie_hw.decision.policies import ALL_POLICIES, MODEL_BASED
 from maggie_hw.errors import ConfigError
 
@@ -75,13 +75,11 @@ def run(args: argparse.Namespace) -> int:
     from maggie_hw.loop.summary import report
     from maggie_hw.planning.background import OnlinePlanning
     from maggie_hw.runs.registry import policy_factory
-    from maggie_hw.scenario import load_scenario
     from maggie_hw.ui.progress import RunProgress
     from maggie_hw.ui.tables import print_phase_table
 
-    scenario = load_scenario(args.scenario)
-    prior = load_scenario(args.prior) if args.prior else None
-    told = prior or scenario            # checked against the world by the protocol
+    world, prior = world_and_prior(args)
+    told = prior or world               # checked against the world by the protocol
     if args.initial_tables:
         _check_initial_tables(args.initial_tables, told, [args.policy])
     named = {k: v for k, v in {"interface": args.interface, "channel": args.channel,
@@ -103,8 +101,8 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr, flush=True)
     else:
         timing = "in lockstep (one discrete-event clock)" if args.lockstep else f"time scale {scale:g}"
-        told_of = "" if prior is None else f", the robot told {prior.name}"
-        print(f"maggie run: the emulated lab on an in-process virtual bus ({scenario.name}{told_of}), "
+        told_note = "" if prior is None else f", the robot told {prior.name}"
+        print(f"maggie run: the emulated lab on an in-process virtual bus ({world.name}{told_note}), "
               f"{timing} (no CAN interface is configured; -i/-c, CAN_INTERFACE/CAN_CHANNEL or can.conf "
               "name a real one)", file=sys.stderr, flush=True)
     clock: Clock = ManualClock(scale=scale) if args.lockstep else \
@@ -130,11 +128,11 @@ def run(args: argparse.Namespace) -> int:
 
         # a configured bus is kept: reopened when its reads keep failing, as maggied does
         env = stack.enter_context(assemble_robot(
-            scenario, clock, args.seed, bus_options, keep_bus=configured, listeners=listeners,
+            world, clock, args.seed, bus_options, keep_bus=configured, listeners=listeners,
             on_change=bus_changed, receive_own_messages=True)).env
         progress = stack.enter_context(RunProgress(total_s, enabled=not args.quiet, label="robot-s"))
-        on_step = _advance_in_robot_time(progress, scenario, with_phase=True)
-        recorder = stack.enter_context(_StepRecorder(args.decision_log, scenario, args.policy)) \
+        on_step = _advance_in_robot_time(progress, world, with_phase=True)
+        recorder = stack.enter_context(_StepRecorder(args.decision_log, world, args.policy)) \
             if args.decision_log else None
         online = None
         if args.policy == MODEL_BASED and not args.lockstep:
@@ -154,12 +152,12 @@ def run(args: argparse.Namespace) -> int:
                 online.swap()
 
         policy = online.factory if online is not None else policy_factory(args.policy, args.initial_tables)
-        result = run_protocol(scenario, policy, args.seed, env, hours=hours, on_step=on_step_logged,
+        result = run_protocol(world, policy, args.seed, env, hours=hours, on_step=on_step_logged,
                               prior=prior)
         drops = env.drivers.drops.snapshot()
         lag = env.lag.report(scale)
     wall = time.perf_counter() - start
-    out = report(scenario, {args.policy: [result]})
+    out = report(world, {args.policy: [result]})
     out["bus"] = "virtual" if not configured else describe_bus({**found, **named}) or "configured"
     out["time_scale"] = scale
     out["lockstep"] = args.lockstep
@@ -179,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
 
     def table() -> None:
         robot_h = sum(ph["hours"] for ph in out["results"][0]["phases"].values())
-        print_phase_table(out, title=f"scenario {scenario.name} on the {out['bus']} bus: "
+        print_phase_table(out, title=f"scenario {world.name} on the {out['bus']} bus: "
                                      f"{robot_h:.1f} robot-hours in {wall:.1f} s "
                                      f"({'in lockstep' if args.lockstep else f'time scale {scale:g}'}); "
                                      f"skills end {lag['robot_s']:.2f} robot-s late "

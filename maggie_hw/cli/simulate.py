@@ -15,7 +15,7 @@ from maggie_hw.cli.options import (
     _positive_int,
     show,
 )
-from maggie_hw.cli.worlds import _check_initial_tables, _StepRecorder
+from maggie_hw.cli.worlds import _check_initial_tables, _StepRecorder, world_and_prior
 from maggie_hw.decision.policies import ALL_POLICIES
 from maggie_hw.errors import ConfigError
 
@@ -62,12 +62,10 @@ def add_to(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from maggie_hw.loop.summary import report
     from maggie_hw.runs.many import all_tasks, run_all, task_work
-    from maggie_hw.scenario import load_scenario
     from maggie_hw.ui.progress import RunProgress
     from maggie_hw.ui.tables import print_phase_table
 
-    scenario = load_scenario(args.scenario)
-    prior = load_scenario(args.prior) if args.prior else None
+    world, prior = world_and_prior(args)
     if args.compare and args.policy is not None:
         raise ConfigError("--compare runs every policy: give --compare or --policy, not both")
     policies = list(ALL_POLICIES) if args.compare else args.policy or ["oql"]
@@ -76,48 +74,48 @@ def run(args: argparse.Namespace) -> int:
     if args.plot and not args.curve:
         raise ConfigError("--plot draws learning curves: give --curve too")
     if args.initial_tables:
-        _check_initial_tables(args.initial_tables, prior or scenario, policies)
+        _check_initial_tables(args.initial_tables, prior or world, policies)
     start = time.perf_counter()
     if args.curve:
         if args.decision_log:
             raise ConfigError("--decision-log records one run: not with --curve")
-        return _simulate_curve(args, scenario, prior, policies, seeds, hours, start)
+        return _simulate_curve(args, world, prior, policies, seeds, hours, start)
     if args.decision_log:
-        results = _simulate_logged(args.decision_log, scenario, prior, policies, seeds, hours,
+        results = _simulate_logged(args.decision_log, world, prior, policies, seeds, hours,
                                    args.initial_tables)
     else:
-        work = sum(task_work(t) for t in all_tasks(scenario, policies, seeds, hours, prior))
+        work = sum(task_work(t) for t in all_tasks(world, policies, seeds, hours, prior))
         with RunProgress(work, enabled=not args.quiet, label="work") as progress:
-            results = run_all(scenario, policies, seeds, hours=hours, prior=prior, jobs=args.jobs,
+            results = run_all(world, policies, seeds, hours=hours, prior=prior, jobs=args.jobs,
                               progress=lambda policy, seed, w: progress.advance(f"{policy} seed {seed}", w),
                               initial_tables=args.initial_tables)
     wall = time.perf_counter() - start
-    out = report(scenario, results)
+    out = report(world, results)
     if prior is not None:
         out["prior"] = prior.name
 
     def table() -> None:
         robot_h = sum(ph["hours"] for r in out["results"] for ph in r["phases"].values()) * len(seeds)
         told = "" if prior is None else f" (the learner told {prior.name})"
-        print_phase_table(out, title=f"scenario {scenario.name}{told}: {len(seeds)} seeds per policy, "
+        print_phase_table(out, title=f"scenario {world.name}{told}: {len(seeds)} seeds per policy, "
                                      f"{robot_h:,.0f} robot-hours in {wall:.1f} s")
     return show(out, args.json, table)
 
 
-def _simulate_logged(path: str, scenario, prior, policies, seeds, hours, initial_tables):
+def _simulate_logged(path: str, world, prior, policies, seeds, hours, initial_tables):
     """One run, every step in a decision log."""
     from maggie_hw.runs.many import simulate
 
     if len(policies) != 1 or len(seeds) != 1:
         raise ConfigError(f"--decision-log records one run: give one --policy and --seeds 1 "
                           f"(got {len(policies)} policies x {len(seeds)} seeds)")
-    with _StepRecorder(path, scenario, policies[0]) as recorder:
-        result = simulate(scenario, policies[0], seeds[0], hours=hours, prior=prior,
+    with _StepRecorder(path, world, policies[0]) as recorder:
+        result = simulate(world, policies[0], seeds[0], hours=hours, prior=prior,
                           on_step=recorder.record, initial_tables=initial_tables)
     return {policies[0]: [result]}
 
 
-def _simulate_curve(args: argparse.Namespace, scenario, prior, policies, seeds, hours, start) -> int:
+def _simulate_curve(args: argparse.Namespace, world, prior, policies, seeds, hours, start) -> int:
 
     from maggie_hw.runs.many import curve_tasks, learning_curve, task_work
     from maggie_hw.ui.curves import plot_curves, print_curve_table
@@ -126,9 +124,9 @@ def _simulate_curve(args: argparse.Namespace, scenario, prior, policies, seeds, 
     if hours and "explore" in hours and args.explore_hours is not None:
         raise ConfigError("--curve sets the explore hours itself (--curve-hours); give --exploit-hours only")
     exploit = (hours or {}).get("exploit")
-    work = sum(task_work(t) for t in curve_tasks(scenario, policies, seeds, args.curve_hours, exploit, prior))
+    work = sum(task_work(t) for t in curve_tasks(world, policies, seeds, args.curve_hours, exploit, prior))
     with RunProgress(work, enabled=not args.quiet, label="work") as progress:
-        out = learning_curve(scenario, policies, seeds, args.curve_hours, exploit, prior, args.jobs,
+        out = learning_curve(world, policies, seeds, args.curve_hours, exploit, prior, args.jobs,
                              progress=lambda policy, seed, w: progress.advance(f"{policy} seed {seed}", w),
                              initial_tables=args.initial_tables)
     wall = time.perf_counter() - start
@@ -137,7 +135,7 @@ def _simulate_curve(args: argparse.Namespace, scenario, prior, policies, seeds, 
 
     def table() -> None:
         told = "" if prior is None else f" (the learner told {prior.name})"
-        print_curve_table(out, f"scenario {scenario.name}{told}: secure area % in the "
+        print_curve_table(out, f"scenario {world.name}{told}: secure area % in the "
                                f"{out['exploit_hours']:g} h exploit phase after exploring H hours, "
                                f"{len(seeds)} seeds ({wall:.0f} s)")
         if args.plot:

@@ -6,7 +6,7 @@ import argparse
 import time
 
 from maggie_hw.cli.options import _add_scenario, _non_negative
-from maggie_hw.cli.worlds import _advance_in_robot_time
+from maggie_hw.cli.worlds import _advance_in_robot_time, world_and_prior
 
 
 def add_to(sub: argparse._SubParsersAction) -> None:
@@ -35,28 +35,26 @@ def add_to(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from maggie_hw.loop.experiment import run_protocol
     from maggie_hw.runs.registry import policy_factory, save_policy
-    from maggie_hw.scenario import load_scenario
     from maggie_hw.sim.env import SimEnv
     from maggie_hw.ui.progress import RunProgress
 
-    scenario = load_scenario(args.scenario)
-    prior = load_scenario(args.prior) if args.prior else None
-    told = prior or scenario            # checked against the world by the protocol
+    world, prior = world_and_prior(args)
+    told = prior or world               # checked against the world by the protocol
     hours = told.personality.explore.hours if args.hours is None else args.hours
     start = time.perf_counter()
     with RunProgress(hours * 3600.0, enabled=not args.quiet, label="robot-s") as progress:
-        on_step = _advance_in_robot_time(progress, scenario, with_phase=False)
-        result = run_protocol(scenario, policy_factory(args.policy), args.seed, SimEnv(scenario),
+        on_step = _advance_in_robot_time(progress, world, with_phase=False)
+        result = run_protocol(world, policy_factory(args.policy), args.seed, SimEnv(world),
                               hours={"explore": hours, "exploit": 0.0}, on_step=on_step, prior=prior)
     assert result.agent is not None
     explore = result.phases["explore"]
     save_policy(result.agent.policy, told, args.output,
-                extra={"trained": {"policy": args.policy, "world": scenario.name, "told": told.name,
+                extra={"trained": {"policy": args.policy, "world": world.name, "told": told.name,
                                    "hours": hours, "seed": args.seed, "secure_fraction":
                                    explore.secure_fraction if explore.decisions else None}})
     secure = f", {100 * explore.secure_fraction:.1f} % secure" if explore.decisions else ""
     told_note = "" if prior is None else f" (told {told.name})"
-    print(f"maggie train: {args.policy} on {scenario.name}{told_note}, {hours:g} robot-hours explored "
+    print(f"maggie train: {args.policy} on {world.name}{told_note}, {hours:g} robot-hours explored "
           f"in {time.perf_counter() - start:.2f} s"
           + f" ({explore.decisions} decisions{secure}); wrote {args.output}")
     return 0

@@ -1,11 +1,19 @@
-"""What ``simulate``, ``train`` and ``run`` share: the initial tables checked against the world
-the learner is told, progress in robot time, a decision log of one run."""
+"""What ``simulate``, ``train`` and ``run`` share: the world and the prior loaded, the initial
+tables checked against what the learner is told, progress in robot time, a decision log of
+one run."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from maggie_hw.errors import ConfigError
+
+
+def world_and_prior(args) -> tuple:
+    """``--scenario`` (the world) and ``--prior`` (what the learner is told of it, if given),
+    loaded and validated; the protocol checks that the prior has the world's structure."""
+    from maggie_hw.scenario import load_scenario
+    return load_scenario(args.scenario), (load_scenario(args.prior) if args.prior else None)
 
 
 def _check_initial_tables(path: str, told, policies) -> None:

@@ -24,6 +24,11 @@ holds it to the Python world on the same actions.
 
 Everything is seeded: the same seed gives the same samples and the same checks, on every
 run and in every process (numba's generator, seeded at each call).
+
+One module on purpose, longer than the others: numba's cache does not notice a change in
+another file that a compiled function uses (a documented limitation of ``cache=True``; the
+constants are frozen in), so the packed layout, its kernels and what calls them stay
+together — split, an edited constant could leave a stale kernel compiled against the old one.
 """
 
 from __future__ import annotations

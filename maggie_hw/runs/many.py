@@ -33,8 +33,8 @@ RELATIVE_COST = {"model-based": 7.0}
 
 def task_work(task: Task) -> float:
     """A run's work: its robot-hours times its policy's relative cost."""
-    scenario, prior, policy, _, hours, _ = task
-    told = (prior or scenario).personality
+    world, prior, policy, _, hours, _ = task
+    told = (prior or world).personality
     h = hours or {}
     robot_h = h.get("explore", told.explore.hours) + h.get("exploit", told.exploit.hours)
     return max(robot_h, 1e-3) * RELATIVE_COST.get(policy, 1.0)
@@ -44,19 +44,19 @@ def _reporting(progress: RunDone) -> Callable[[Task], None]:
     return lambda t: progress(t[2], t[3], task_work(t))
 
 
-def all_tasks(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
+def all_tasks(world: Scenario, policies: Sequence[str], seeds: Sequence[int],
               hours: dict[str, float] | None = None, prior: Scenario | None = None,
               initial_tables: str | None = None) -> list[Task]:
     """The runs of ``run_all``, in order."""
-    return [(scenario, prior, p, s, hours, initial_tables) for p in policies for s in seeds]
+    return [(world, prior, p, s, hours, initial_tables) for p in policies for s in seeds]
 
 
-def curve_tasks(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
+def curve_tasks(world: Scenario, policies: Sequence[str], seeds: Sequence[int],
                 explore_hours: Sequence[float], exploit_hours: float | None = None,
                 prior: Scenario | None = None, initial_tables: str | None = None) -> list[Task]:
     """The runs of ``learning_curve``, in order."""
-    xh = (prior or scenario).personality.exploit.hours if exploit_hours is None else exploit_hours
-    return [(scenario, prior, p, s, {"explore": h, "exploit": xh}, initial_tables)
+    xh = (prior or world).personality.exploit.hours if exploit_hours is None else exploit_hours
+    return [(world, prior, p, s, {"explore": h, "exploit": xh}, initial_tables)
             for p in policies for h in explore_hours for s in seeds]
 
 
@@ -70,8 +70,8 @@ def simulate(world: Scenario, policy: str, seed: int, hours: dict[str, float] | 
 
 
 def _run(task: Task) -> RunResult:
-    scenario, prior, policy, seed, hours, initial = task
-    result = simulate(scenario, policy, seed, hours=hours, prior=prior, initial_tables=initial)
+    world, prior, policy, seed, hours, initial = task
+    result = simulate(world, policy, seed, hours=hours, prior=prior, initial_tables=initial)
     result.agent = None                      # the tables stay in the worker: only figures travel
     return result
 
@@ -99,12 +99,12 @@ def run_tasks(tasks: Sequence[Task], jobs: int,
         return results
 
 
-def run_all(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
+def run_all(world: Scenario, policies: Sequence[str], seeds: Sequence[int],
             hours: dict[str, float] | None = None, prior: Scenario | None = None, jobs: int = 1,
             progress: RunDone | None = None,
             initial_tables: str | None = None) -> dict[str, list[RunResult]]:
     """Every policy on the same seeds, each run started from ``initial_tables`` if given."""
-    tasks = all_tasks(scenario, policies, seeds, hours, prior, initial_tables)
+    tasks = all_tasks(world, policies, seeds, hours, prior, initial_tables)
     done = run_tasks(tasks, jobs, None if progress is None else _reporting(progress))
     out: dict[str, list[RunResult]] = {p: [] for p in policies}
     for t, r in zip(tasks, done):
@@ -112,14 +112,14 @@ def run_all(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
     return out
 
 
-def learning_curve(scenario: Scenario, policies: Sequence[str], seeds: Sequence[int],
+def learning_curve(world: Scenario, policies: Sequence[str], seeds: Sequence[int],
                    explore_hours: Sequence[float], exploit_hours: float | None = None,
                    prior: Scenario | None = None, jobs: int = 1,
                    progress: RunDone | None = None, initial_tables: str | None = None) -> dict[str, Any]:
     """The exploit phase's secure fraction (and Wb, depletions) after each length of exploring."""
-    told = prior or scenario
+    told = prior or world
     xh = told.personality.exploit.hours if exploit_hours is None else exploit_hours
-    tasks = curve_tasks(scenario, policies, seeds, explore_hours, xh, prior, initial_tables)
+    tasks = curve_tasks(world, policies, seeds, explore_hours, xh, prior, initial_tables)
     done = run_tasks(tasks, jobs, None if progress is None else _reporting(progress))
     by: dict[tuple[str, float], list[RunResult]] = {}
     for t, r in zip(tasks, done):
@@ -135,5 +135,5 @@ def learning_curve(scenario: Scenario, policies: Sequence[str], seeds: Sequence[
                 "secure_fraction", "secure_fraction_ci95", "wellbeing_mean", "wellbeing_ci95",
                 "depletions")}, "explore_secure_fraction": phases["explore"]["secure_fraction"]})
         curves.append({"policy": p, "points": points})
-    return {"scenario": scenario.name, "prior": told.name, "seeds": len(seeds), "exploit_hours": xh,
+    return {"scenario": world.name, "prior": told.name, "seeds": len(seeds), "exploit_hours": xh,
             "curves": curves}
