@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test bench clean
+.PHONY: run test bench bytecode clean
 
 $(STAMP): pyproject.toml
 	@echo "maggie-hw: installing into $(VENV) (once; about a minute)..."
@@ -16,12 +16,18 @@ $(STAMP): pyproject.toml
 		print(f'maggie-hw: the planner compiled its world ({compile_now():.0f} s, once)')"
 	@touch $(STAMP)
 
-run: $(STAMP)
+# The package's bytecode, written once: an editable install is not compiled by pip, and where
+# PYTHONDONTWRITEBYTECODE is set every process (each maggied, each maggie command) would
+# compile the package anew as it starts. Only what changed since is compiled again.
+bytecode: $(STAMP)
+	@$(BIN)/python -m compileall -q maggie_hw
+
+run: bytecode
 	$(BIN)/maggie simulate --compare
 	$(BIN)/maggie run --hours 1 --lockstep
 
 # The layering contract, lint and types first (seconds), then the suite.
-test: $(STAMP)
+test: bytecode
 	$(BIN)/lint-imports --no-cache
 	$(BIN)/ruff check .
 	$(BIN)/mypy

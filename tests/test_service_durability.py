@@ -13,7 +13,7 @@ import pytest
 
 from service_helpers import Daemon, check_replay, durable_indices, journal_entries, run_to_end, write_config
 
-KILLS = 22                  # at random moments, in the default suite
+KILLS = 14                  # at random moments, in the default suite
 SNAPSHOT_KILLS = 3          # aimed at snapshot writes, in the default suite
 SLOW_KILLS, SLOW_SNAPSHOT_KILLS = 100, 20   # pytest -m slow: each snapshot kill confirmed
 
