@@ -11,7 +11,7 @@ import pytest
 from maggie_hw.cli import main
 from maggie_hw.service.control import request
 
-from service_helpers import Daemon, journal_entries, run_to_end, wait_until, write_config
+from service_helpers import Daemon, run_to_end, wait_until, write_config
 
 
 def ask(path, payload):
@@ -199,15 +199,31 @@ def test_torn_journal_tail_is_dropped_with_notice(tmp_path):
 
 def test_hours_count_from_the_start_of_this_run_not_of_the_state(tmp_path):
     """On a resumed state ``--hours 0.2`` stopped at once: it counted the state's total robot
-    hours. It counts this run's."""
-    config = write_config(tmp_path)
-    journal = tmp_path / "state" / "journal.jsonl"
-    ends = []
+    hours. It counts this run's: each of two runs of ``--hours 0.3`` on one state decides
+    through most of its own 0.3 h, the second after the first's, over the service's lives.
+
+    Read from the decision log, a row per step learned from or not (a journal line is an
+    update only: on a loaded machine a time-scaled run's last skills may fail for the robot's
+    own reasons, which nothing learns from). The bound is half the run, not all of it: the
+    wall time before the first decision and after the last, times the time scale, is robot
+    time no skill ran in; with the defect the second run decided nothing."""
+    from maggie_hw.service.decision_log import DecisionLog
+    config = write_config(tmp_path, time_scale="500")
+    spans, seen = [], 0
     for _ in range(2):
         done = run_to_end(config, "--hours", "0.3")
         assert done.returncode == 0, done.stderr
-        ends.append(journal_entries(journal)[-1]["robot_s"])
-    assert ends[0] >= 0.25 * 3600 and ends[1] - ends[0] >= 0.25 * 3600, ends
+        log = DecisionLog(tmp_path / "state" / "decisions.sqlite", create=False)
+        try:
+            rows = list(log.rows())[seen:]
+        finally:
+            log.close()
+        seen += len(rows)
+        assert rows, "this run decided nothing"
+        spans.append((rows[0]["time_s"], rows[-1]["time_s"] + rows[-1]["duration_s"]))
+    (start1, end1), (start2, end2) = spans
+    assert end1 - start1 >= 0.15 * 3600 and end2 - start2 >= 0.15 * 3600, spans
+    assert start2 >= end1 - 1e-6, spans                 # robot time goes on over the lives
 
 
 def test_watch_into_a_pipe_writes_a_line_per_update_not_per_look(tmp_path, capsys):
