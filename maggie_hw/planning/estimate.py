@@ -55,9 +55,9 @@ from maggie_hw.loop.stats import beta_interval, t975
 from maggie_hw.planning.estimates import Estimate, Estimates, Summary, mean_se
 from maggie_hw.planning.level_fit import LevelFit, Regime
 from maggie_hw.planning.number_estimates import NumberEstimates
+from maggie_hw.planning.samples import EPS
 from maggie_hw.scenario.model import ActionSpec, Reading, Scenario, Variation
 
-EPS = 1e-6
 NOTICEABLE_NOISE = 1e-6         # x the level's span: a reading noise that is there at all
 NOTICEABLE_SPREAD = 0.01        # a coefficient of variation worth planning with
 EXACT_SPREAD = 1e-9             # ... and one that is only the rounding of equal lengths

@@ -268,10 +268,11 @@ class Service:
     def _publish(self, obs: Observation) -> None:
         env = self._robot()
         self._last_status = time.monotonic()
+        found = self._holds_now()
         status = {
-            "state": self._state(), **robot_status(env, self.agent, obs),
+            "state": self._state(found), **robot_status(env, self.agent, obs),
             "paused": self.paused.is_set(),
-            "problem": self._problem(),
+            "problem": self._problem(found),
             "bus": None if self.link is None else self.link.report(),
             "tables_loaded": tables_loaded(self.store),
             "model": None if self.plans is None else self.plans.status(self.store),
@@ -280,7 +281,7 @@ class Service:
             self._status = status
         self.notifier.status(systemd_line(status))
 
-    def _state(self) -> str:
+    def _state(self, found: list[Hold] | None = None) -> str:
         """estop; making the first plan; disk full (or state not writable), bus down, waiting
         for boards — holds the service keeps by itself; pausing until the running skill has
         ended, then paused; running. Never running while a board is not ready."""
@@ -288,15 +289,15 @@ class Service:
             return "estop"
         if self._first_plan:
             return FIRST_PLAN
-        if (hold := first_stop(self._holds_now())) is not None:
+        if (hold := first_stop(self._holds_now() if found is None else found)) is not None:
             return hold.state
         if self.paused.is_set():
             return "paused" if self._holding else "pausing"
         return "running"
 
-    def _problem(self) -> str | None:
+    def _problem(self, found: list[Hold] | None = None) -> str | None:
         """What keeps the service from running, in words (None when nothing does)."""
-        found = self._holds_now()
+        found = self._holds_now() if found is None else found
         return found[0].problem if found else None
 
     def _robot(self) -> RobotEnv:

@@ -21,12 +21,10 @@ from maggie_hw.decision.policies import Policy
 from maggie_hw.errors import StateWriteError
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.service.journal import LearningStore
+from maggie_hw.service.pending import RETRY_WALL_S  # a plan is a state write too
 
 if TYPE_CHECKING:
     from maggie_hw.planning.background import BackgroundPlanner, PlanReady
-
-RETRY_WALL_S = 1.0           # between tries of a plan write that failed
-
 
 def has_plan(policy: Policy) -> bool:
     """Not model-based, or model-based with a plan in use (not the empty one of a start)."""
