@@ -241,3 +241,37 @@ def test_watch_into_a_pipe_writes_a_line_per_update_not_per_look(tmp_path, capsy
         assert d.terminate() == 0
     seen = [(st["updates"], st["state"], st["problem"]) for st in lines]
     assert len(seen) == 3 and len(set(seen)) == 3, seen
+
+
+def test_robot_time_goes_on_over_three_lives_in_the_status_the_log_and_the_journal(tmp_path):
+    """``status.robot_s`` counted each life from 0 while the decision log and the journal
+    counted all lives: after a restart nothing an operator saw matched the logs. Over three
+    lives the status, the log's rows and the journal's lines speak one time: a status taken
+    once update N is durable is at or after the end of update N's step (and the next life's
+    first step starts at or after the last one's end), and each life starts where the last
+    one ended."""
+    from maggie_hw.service.decision_log import DecisionLog
+    from service_helpers import journal_entries
+    config = write_config(tmp_path, time_scale="500")
+    sock, state = tmp_path / "ctl.sock", tmp_path / "state"
+    seen = []                                    # (durable update, status robot_s) per life
+    for _ in range(3):
+        d = Daemon(config, "--print-updates")
+        d.wait_for("maggied: ready")
+        n = int(d.wait_for("durable ").split()[1])
+        seen.append((n, status(sock)["robot_s"]))
+        assert d.terminate() == 0
+    log = DecisionLog(state / "decisions.sqlite", create=False)
+    try:
+        rows = {r["update_index"]: r for r in log.rows() if r["update_index"] is not None}
+        ends = [r["time_s"] + r["duration_s"] for r in log.rows()]
+        starts = [r["time_s"] for r in log.rows()]
+    finally:
+        log.close()
+    assert all(b >= a - 1e-6 for a, b in zip(ends, starts[1:])), "a step starts before the last ended"
+    for n, robot_s in seen:
+        end = rows[n]["time_s"] + rows[n]["duration_s"]
+        assert robot_s >= end - 1e-6, (n, robot_s, end)
+    assert seen[2][1] > seen[1][1] > seen[0][1]
+    journal = [e["robot_s"] for e in journal_entries(state / "journal.jsonl")]
+    assert journal == sorted(journal) and journal[-1] <= ends[-1] + 1e-6

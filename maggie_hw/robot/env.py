@@ -76,6 +76,7 @@ class RobotEnv:
         self.health = {name: board.health for name, board in drivers.boards.items()}
         self.faults: deque[BusFault] = deque(maxlen=100)      # the latest bus faults
         self._t0 = clock.now()
+        self._origin = 0.0                       # robot time at _t0: where the last life ended
         self._t_drives = 0.0
         self._lost: set[str] = set()
         self._depletion = scenario.levels[self.wiring.battery].depletion
@@ -99,10 +100,17 @@ class RobotEnv:
     # -- the environment interface --------------------------------------------------------
     @property
     def time_s(self) -> float:
-        return self.clock.now() - self._t0
+        """Robot time: from ``reset``'s ``start_s`` (the service's robot lives on from where
+        its last life ended), in the clock's seconds."""
+        return self._origin + self.clock.now() - self._t0
 
-    def reset(self, seed: Any = None, timeout_s: float = 5.0) -> tuple[Observation, dict[str, Any]]:
-        """Wait for every board to be ready and for their first status; start the drives at 0.
+    def _robot_time(self, clock_t: float) -> float:
+        return self._origin + clock_t - self._t0
+
+    def reset(self, seed: Any = None, timeout_s: float = 5.0,
+              start_s: float = 0.0) -> tuple[Observation, dict[str, Any]]:
+        """Wait for every board to be ready and for their first status; start the drives at 0
+        and robot time at ``start_s`` (a service resuming its state: where its last life ended).
 
         ``seed`` is accepted for the interface's sake: the robot's world is not seeded.
         ``timeout_s`` is bus (wall) time; ``request_cancel`` (from any thread) ends the wait
@@ -119,7 +127,7 @@ class RobotEnv:
                 raise BoardsNotReady(f"boards not ready after {timeout_s:.1f} s: {boards}")
             self.pump(self.clock.scale * POLL_WALL_S)
         self._t0 = self.clock.now()
-        self._t_drives = 0.0
+        self._origin = self._t_drives = start_s
         self.drives.reset()
         self.metrics = PhaseMetrics()
         self.inactive_until = -math.inf
@@ -142,7 +150,7 @@ class RobotEnv:
         before = self.observation()
         battery = self.wiring.battery
         self._readings = [] if self._sample is None else \
-            [(battery, self._sample[1] - self._t0, self._sample[2])]
+            [(battery, self._robot_time(self._sample[1]), self._sample[2])]
         run = SkillRun(spec.name, on_success=lambda: self._satisfy(spec.satisfies))
         self.current = run
         started = self.time_s
@@ -324,7 +332,7 @@ class RobotEnv:
             when = self.clock.now() - max(self.clock.bus_now() - ev.t, 0.0) * self.clock.scale
             self._sample = (ev.counter, when, ev.level)
             if self._readings is not None:
-                self._readings.append((self.wiring.battery, when - self._t0, ev.level))
+                self._readings.append((self.wiring.battery, self._robot_time(when), ev.level))
         if self._rescue_pending and self._rescued():
             self._rescue_pending = False
             self.inactive_until = self.time_s + self._inactive_s

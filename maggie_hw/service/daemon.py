@@ -133,7 +133,7 @@ class Service:
                 if self.stop.is_set():
                     env.request_cancel("service stopping")
                 try:
-                    obs, _ = env.reset(timeout_s=BOARDS_TIMEOUT_S)
+                    obs, _ = env.reset(timeout_s=BOARDS_TIMEOUT_S, start_s=state.robot_s)
                 except ResetCancelled:
                     print("maggied: stopped before the boards were ready", flush=True)
                     return 0
@@ -204,7 +204,6 @@ class Service:
     def _loop(self, env: RobotEnv, agent: Agent, store: LearningStore, pending: PendingWrites,
               obs: Observation) -> None:
         explore_h = self.prior.personality.explore.hours
-        start_robot = store.progress.robot_s - env.time_s
         began = env.time_s                  # --hours counts from here, not from the state's start
         while not self.stop.is_set():
             if self.stop_after_s is not None and env.time_s - began >= self.stop_after_s:
@@ -220,10 +219,10 @@ class Service:
             step = take_step(env, agent, obs)
             phase, update = step.phase, step.update
             explore_s = store.progress.explore_s + (step.info["duration_s"] if phase == "explore" else 0.0)
-            robot_s = start_robot + env.time_s
+            robot_s = env.time_s
             if self.cfg.auto_exploit and phase == "explore" and explore_s >= explore_h * 3600.0:
                 agent.set_phase("exploit")
-            row = self._rows.row(step, start_robot + step.start.time_s)
+            row = self._rows.row(step, step.start.time_s)
             if update is not None:
                 pending.add(row, (update, agent.phase, explore_s, robot_s))
             else:

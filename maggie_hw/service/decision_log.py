@@ -210,6 +210,11 @@ class DecisionLog:
                                    disk_full=_primary(exc) == "SQLITE_FULL") from None
         return cur.rowcount
 
+    def end_s(self) -> float:
+        """Robot time at the end of the last step logged (0 for none)."""
+        row = self.db.execute("SELECT time_s + duration_s FROM steps ORDER BY id DESC LIMIT 1").fetchone()
+        return 0.0 if row is None else float(row[0])
+
     def rows(self) -> Iterator[dict[str, Any]]:
         cur = self.db.execute("SELECT * FROM steps ORDER BY id")
         names = [d[0] for d in cur.description]

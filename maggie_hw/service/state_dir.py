@@ -35,6 +35,7 @@ class OpenState:
     agent: Agent
     store: LearningStore
     log: DecisionLog
+    robot_s: float = 0.0        # where the robot's time goes on from: the last life's end
 
 
 def prepare_state_dir(state_dir: Path) -> None:
@@ -59,7 +60,9 @@ def open_state(cfg: ServiceConfig, prior: Scenario, policy: str | Policy, fresh:
     lock = StateLock(state_dir)
     lock.acquire()
     try:
-        return OpenState(lock, *_open_locked(cfg, state_dir, prior, policy, fresh, print_updates))
+        agent, store, log = _open_locked(cfg, state_dir, prior, policy, fresh, print_updates)
+        # the journal's last word, or the decision log's last step where a kill came after it
+        return OpenState(lock, agent, store, log, max(store.progress.robot_s, log.end_s()))
     except BaseException:
         lock.release()           # (a process ends anyway; a caller in-process not)
         raise
