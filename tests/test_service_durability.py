@@ -175,6 +175,39 @@ def test_fresh_flag_keeps_the_old_state_aside(state):
     assert len(kept) == 1 and kept[0].read_bytes() == b"garbage\n"
 
 
+def test_fresh_sets_the_old_decision_log_aside_too(state, tmp_path):
+    """``--fresh`` kept the old decision log: the new run's rows were appended to it with robot
+    time from 0 again, its metadata still named the old scenario, the old rows were marked
+    lost in a crash there never was, and report mixed the two runs. Now the old log is set
+    aside whole (its WAL files with it, still openable) and the new one holds the new run."""
+    from maggie_hw.service.decision_log import DecisionLog
+    config, d = state
+    before = DecisionLog(d / "decisions.sqlite", create=False)
+    try:
+        old_rows = list(before.rows())
+    finally:
+        before.close()
+    other = write_config(tmp_path, scenario='"lab_field"')
+    done = run_to_end(other, "--hours", "0.1", "--fresh")
+    assert done.returncode == 0, done.stderr
+    aside = [p for p in d.iterdir() if p.name.startswith("decisions.sqlite.old-")
+             and not p.name.endswith(("-wal", "-shm"))]
+    assert len(aside) == 1 and "decisions.sqlite.old-" in done.stderr
+    kept = DecisionLog(aside[0], create=False)
+    try:
+        assert list(kept.rows()) == old_rows and kept.scenario == "lab"    # untouched: no row marked lost
+    finally:
+        kept.close()
+    new = DecisionLog(d / "decisions.sqlite", create=False)
+    try:
+        rows = list(new.rows())
+        assert rows and rows[0]["id"] == 1 and rows[0]["time_s"] < old_rows[-1]["time_s"]
+        assert all("lost in a crash" not in r["reason"] for r in rows)
+        assert new.scenario == "lab_field"
+    finally:
+        new.close()
+
+
 def test_a_complete_last_line_without_its_newline_is_kept(lab, state, maggied):
     """Its CRC holds: the update completed, only the newline is missing. With the snapshot
     covering it, dropping it would leave a journal shorter than the snapshot, for good."""

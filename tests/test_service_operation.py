@@ -251,6 +251,7 @@ def test_robot_time_goes_on_over_three_lives_in_the_status_the_log_and_the_journ
     first step starts at or after the last one's end), and each life starts where the last
     one ended."""
     from maggie_hw.service.decision_log import DecisionLog
+
     from service_helpers import journal_entries
     config = write_config(tmp_path, time_scale="500")
     sock, state = tmp_path / "ctl.sock", tmp_path / "state"

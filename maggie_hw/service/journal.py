@@ -89,13 +89,6 @@ class LearningStore:
         return {"kind": "header", "format": jf.FORMAT, "version": jf.VERSION, "scenario": s.name,
                 "scenario_digest": s.digest, "policy": self.agent.policy.name}
 
-    def exists(self) -> bool:
-        return self.journal_path.exists() or self.snapshot_path.exists()
-
-    def set_aside(self, stamp: str) -> list[Path]:
-        """Move existing state files out of the way (``--fresh``)."""
-        return files.set_aside(self.dir, stamp)
-
     def open(self) -> LearningProgress:
         """Check the journal and the snapshot, load and replay, and only then repair a torn
         tail and open the journal for appending."""

@@ -24,9 +24,8 @@ from maggie_hw.service.config import ServiceConfig
 from maggie_hw.service.decision_log import DecisionLog
 from maggie_hw.service.journal import LearningStore
 from maggie_hw.service.lock import StateLock
+from maggie_hw.service.state_files import DECISION_LOG, run_files, set_aside
 from maggie_hw.storage import FULL
-
-DECISION_LOG = "decisions.sqlite"
 
 
 @dataclass
@@ -74,9 +73,9 @@ def _open_locked(cfg: ServiceConfig, state_dir: Path, prior: Scenario, policy: s
     store = LearningStore(state_dir, probe, cfg.snapshot_every)
     if print_updates:
         store.on_durable = lambda index: print(f"durable {index}", flush=True)
-    if fresh and store.exists():
+    if fresh and run_files(state_dir):
         try:
-            moved = store.set_aside(time.strftime("%Y%m%dT%H%M%S"))
+            moved = set_aside(state_dir, time.strftime("%Y%m%dT%H%M%S"))
         except OSError as exc:
             raise StateAccessError(f"{state_dir}: cannot set the old state aside: "
                                    f"{exc.strerror}") from None

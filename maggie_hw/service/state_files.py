@@ -13,21 +13,33 @@ from maggie_hw.storage import fsync_dir
 
 JOURNAL = "journal.jsonl"
 SNAPSHOT = "qtables.npz"
+DECISION_LOG = "decisions.sqlite"
+SQLITE_SIDES = ("-wal", "-shm")            # SQLite's files beside a database in WAL mode
 LOADED = "loaded-{:04d}.npz"
 PLANNED = "plan-{:06d}.npz"
 TEMP_PREFIXES = (f".{SNAPSHOT}.", ".plan-", ".loaded-")     # storage.atomic_write_bytes's temp files
 
 
+def run_files(state_dir: Path) -> list[Path]:
+    """Every file of the run a state directory holds: the journal and its snapshot, the plans
+    and tables it names, the decision log (with SQLite's files beside it)."""
+    named = sorted([*state_dir.glob("plan-*.npz"), *state_dir.glob("loaded-*.npz")])
+    logs = [state_dir / DECISION_LOG]
+    logs += [log.with_name(log.name + side) for log in logs for side in SQLITE_SIDES]
+    return [p for p in (state_dir / JOURNAL, state_dir / SNAPSHOT, *named, *logs) if p.exists()]
+
+
 def set_aside(state_dir: Path, stamp: str) -> list[Path]:
-    """Move existing state files out of the way (``--fresh``): renamed, never deleted — the
-    plans and tables the old journal names go with it."""
+    """Move the run's files out of the way (``--fresh``): renamed, never deleted — the plans
+    and tables the old journal names and the old decision log go with it. A decision log's
+    WAL files keep its name before their suffix, so the log set aside still opens whole."""
     moved = []
-    kept_files = sorted([*state_dir.glob("plan-*.npz"), *state_dir.glob("loaded-*.npz")])
-    for p in (state_dir / JOURNAL, state_dir / SNAPSHOT, *kept_files):
-        if p.exists():
-            target = p.with_name(f"{p.name}.old-{stamp}")
-            p.rename(target)
-            moved.append(target)
+    for p in run_files(state_dir):
+        base, side = next(((p.name[:-len(s)], s) for s in SQLITE_SIDES if p.name.endswith(s)),
+                          (p.name, ""))
+        target = p.with_name(f"{base}.old-{stamp}{side}")
+        p.rename(target)
+        moved.append(target)
     if moved:
         fsync_dir(state_dir)
     return moved
