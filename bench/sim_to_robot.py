@@ -38,10 +38,10 @@ import importlib.util
 import multiprocessing
 import tempfile
 import time
-from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from best_fixed import strong
@@ -72,9 +72,18 @@ class FixedPlanner:
     def __init__(self, world: Scenario) -> None:
         self.planned_objects, self.planned_actions = planned_over(world)
 
-    def plan(self, experience: Sequence[Experience], previous: Plan | None) -> Plan:
+    def observe(self, record: Experience) -> None:
+        """What the world shows changes nothing of this plan."""
+
+    def plan(self, previous: Plan | None) -> Plan:
         assert previous is not None
         return previous
+
+    def state(self) -> dict[str, Any]:
+        return {}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Nothing to know."""
 
 
 def fixed_policy(path: Path) -> PolicyFactory:

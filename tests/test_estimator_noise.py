@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from record_helpers import lived_run
 
 from maggie_hw.decision.observation import Experience, Observation, kept_readings
 from maggie_hw.loop.stats import beta_interval, normal_tail, t_tail
@@ -304,8 +305,7 @@ def test_a_level_is_fitted_over_the_last_hours_of_readings_only():
     plan slower every day): in the exact lab the rates are the same, from fewer stretches;
     calibrate, which runs once over a whole log, reads every reading."""
     lab = load_scenario("lab")
-    run = simulate(lab, "model-based", 0, hours={"explore": 3.0, "exploit": 0.0})
-    experience = run.agent.policy.experience
+    experience = lived_run("lab", "lab", {"explore": 3.0, "exploit": 0.0}, seed=0)[1]
     key = "levels.battery.rate_per_minute"
     whole = Estimator(lab, 0.0, horizon_h=0.0).fit(experience).by_key()[key]
     last = Estimator(lab, 0.0, horizon_h=1.0).fit(experience).by_key()[key]

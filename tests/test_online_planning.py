@@ -9,32 +9,40 @@ import time
 from pathlib import Path
 
 import numpy as np
+from record_helpers import lived
 
 from maggie_hw import __version__
 from maggie_hw.cli import main
 from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.model_based import ModelBasedPolicy, empty_plan, load_plan
-from maggie_hw.decision.observation import Experience
+from maggie_hw.decision.observation import experience_entry, experience_from
 from maggie_hw.planning.background import BackgroundPlanner, OnlinePlanning
+from maggie_hw.planning.estimate import Estimator
 from maggie_hw.planning.planner import SimPlanner
-from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario
 from maggie_hw.service.decision_log import DecisionLog
 from maggie_hw.service.journal import LearningStore
-from maggie_hw.service.learned import experience_entry, experience_from
 
 from service_helpers import Daemon, children_of, journal_entries, running, wait_until, write_config
 
 
-def lived(world: str, told: str, hours: float, seed: int = 3) -> list[Experience]:
-    """The experience records of ``hours`` of model-based exploring ``world``, told ``told``."""
-    records: list[Experience] = []
-    result = simulate(load_scenario(world), "model-based", seed, hours={"explore": hours, "exploit": 0},
-                      prior=load_scenario(told))
-    assert result.agent is not None and isinstance(result.agent.policy, ModelBasedPolicy)
-    records = result.agent.policy.experience
-    assert len(records) > 40
-    return records
+def samples_of(planner_state: dict) -> dict:
+    """What an estimator holds of the records a planner state stands for (not the changes
+    found, which depend on when it estimated)."""
+    est = Estimator(load_scenario("lab"))
+    est.restore(planner_state["estimator"])
+    for entry in planner_state["after"]:
+        est.add(experience_from(entry))
+    state = est.state()
+    return {k: state[k] for k in ("records", "now", "samples", "tracks", "gaps", "since_satisfied")}
+
+
+def replayed(scenario, updates: list[dict]) -> dict:
+    """The state of a planner that observed every update's record, in order."""
+    planner = SimPlanner(scenario, np.random.SeedSequence(0))
+    for u in updates:
+        planner.observe(experience_from(u["experience"]))
+    return planner.state()
 
 
 def test_an_experience_record_survives_the_journal_exactly():
@@ -53,9 +61,14 @@ def test_the_background_planner_makes_the_plans_the_simulator_would():
     background = BackgroundPlanner(lab, seed)
     try:
         current = sync_plan = None
+        seen = 0
         for upto in (0, 5, 10, 20, 40):
-            sync_plan = sync.plan(records[:upto], sync_plan)
-            in_use = background.plan(records[:upto], current)
+            for record in records[seen:upto]:
+                sync.observe(record)
+                background.observe(record)
+            seen = upto
+            sync_plan = sync.plan(sync_plan)
+            in_use = background.plan(current)
             assert in_use is (current if current is not None else in_use)
             deadline = time.monotonic() + 120                # a ceiling for a stuck process
             while background.busy:
@@ -110,8 +123,9 @@ def test_a_plan_swapped_into_the_running_service_survives_a_sigkill(tmp_path, ca
     plan, _ = load_plan(lab, planner.planned_actions, kept)
     assert np.array_equal(policy.plan.q, plan.q) and policy.plan.index == plan.index
     updates = [e for e in lines if e.get("kind") not in ("plan", "load")]
-    assert len(policy.experience) == progress.updates == len(updates)
-    assert [experience_entry(r) for r in policy.experience] == [u["experience"] for u in updates]
+    assert policy.records == progress.updates == len(updates)
+    assert experience_entry(policy.last) == updates[-1]["experience"]
+    assert samples_of(planner.state()) == samples_of(replayed(lab, updates))
     assert store.last_plan == last
     # the restart resumes there, says so, and plans on from every skill lived
     d = Daemon(config, "--hours", "2")
@@ -175,7 +189,9 @@ def test_maggie_runs_online_planning_swaps_each_plan_made_into_its_policy():
         first = policy.plan
         online.swap()
         assert online.swaps == 0 and policy.plan is first       # nothing asked, nothing swapped
-        planner.plan(records, policy.plan)                      # as policy.observe asks
+        for record in records:
+            planner.observe(record)
+        planner.plan(policy.plan)                               # as policy.observe asks
         deadline = time.monotonic() + 120                       # a ceiling for a stuck process
         while planner.busy:
             online.swap()
@@ -184,7 +200,10 @@ def test_maggie_runs_online_planning_swaps_each_plan_made_into_its_policy():
         online.swap()
         assert online.swaps == 1 and policy.plan is not first
         sync = SimPlanner(lab, np.random.SeedSequence(5).spawn(2)[0])   # factory's plan seed
-        expected = sync.plan(records, sync.plan([], None))
+        first_sync = sync.plan(None)
+        for record in records:
+            sync.observe(record)
+        expected = sync.plan(first_sync)
         assert np.array_equal(policy.plan.q, expected.q) and policy.plan.index == expected.index
         online.swap()
         assert online.swaps == 1                                # each plan once
@@ -232,13 +251,16 @@ def planning_processes(pid: int) -> list[int]:
 def test_a_planning_process_killed_while_idle_is_replaced():
     """Killed between two requests, the pool is broken when the next request comes: that
     request used to raise BrokenProcessPool out of the service's loop. It goes to a new
-    process, with every record, and the plans are those the simulator would make."""
+    process, which starts from the robot's estimator as it is then, and the plans are those
+    the simulator would make."""
     lab = load_scenario("lab")
     records = lived("lab_field", "lab", 2.0)
     seed = np.random.SeedSequence(11)
     background = BackgroundPlanner(lab, seed)
     try:
-        first = background.first_plan(records[:10])
+        for record in records[:10]:
+            background.observe(record)
+        first = background.first_plan()
         assert first is not None
         for child in planning_processes(os.getpid()):
             os.kill(child, signal.SIGKILL)
@@ -246,7 +268,9 @@ def test_a_planning_process_killed_while_idle_is_replaced():
         # asked with no plan in use, so that a plan is made whatever the estimates did
         # (the pool, broken, refuses the request; or takes it and fails it: either way a
         # new process gets it)
-        assert background.plan(records[:20], None).index == {}   # no BrokenProcessPool here
+        for record in records[10:20]:
+            background.observe(record)
+        assert background.plan(None).index == {}                # no BrokenProcessPool here
         deadline = time.monotonic() + 120                    # a ceiling for a stuck process
         ready = None
         while ready is None:
@@ -254,8 +278,10 @@ def test_a_planning_process_killed_while_idle_is_replaced():
             assert time.monotonic() < deadline, background.failure
             time.sleep(0.01)
         assert background.failure is None and ready.made_from == 20
-        # the new process was sent every record: its plan is the one of a planner fed them all
+        # the new process knew every record: its plan is the one of a planner fed them all
         sync = SimPlanner(lab, seed)
-        assert np.array_equal(ready.plan.q, sync.plan(records[:20], None).q)
+        for record in records[:20]:
+            sync.observe(record)
+        assert np.array_equal(ready.plan.q, sync.plan(None).q)
     finally:
         background.close()

@@ -110,9 +110,8 @@ def test_a_schema_1_log_is_upgraded_in_place_and_its_old_rows_are_skipped(field_
 def test_a_log_keeps_what_the_gauge_read_and_calibrate_reads_it_back(tmp_path):
     """Schema 3: each step's readings (as offsets from its start) and whether it was
     experience of the world; the records calibrate rebuilds are the ones the learner had."""
-    from maggie_hw.decision.observation import kept_readings
+    from maggie_hw.decision.observation import experience_entry, experience_from, kept_readings
     from maggie_hw.service.calibrate import read_log
-    from maggie_hw.service.learned import experience_entry, experience_from
     from maggie_hw.vocabulary import learned_from
 
     log = tmp_path / "real.sqlite"

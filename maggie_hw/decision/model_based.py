@@ -10,8 +10,9 @@ each action for the time the robot will spend in the secure area. This policy on
     choose   explore phase: an action tried fewer than ``explore_tries`` times, if one is
              feasible (exploration by counts, not by a temperature); otherwise, and always
              when exploiting, the plan's best feasible action in the current planning state
-    observe  every skill that ran is kept as experience; after 5, 10, ... of them and then
-             every ``replan_every`` the planner is asked for a new plan from all of it
+    observe  every skill that ran is handed to the planner, which keeps what it shows of the
+             world's numbers; after 5, 10, ... of them and then every ``replan_every`` the
+             planner is asked for a new plan from all it knows
 
 Only what can matter is planned over and chosen from: the planner names the objects
 (``scenario.structure.relevant_objects``) and the actions its plans value. An action of an
@@ -88,6 +89,12 @@ def load_plan(scenario: Scenario, actions: Sequence[int], path: str | Path,
     may differ: a plan made on the prior starts a robot in the world), and its header;
     ``data``: the file's bytes, if already read."""
     header, arrays = read_tables_file(path, PLAN_KIND, scenario, numbers_may_differ=True, data=data)
+    return plan_of(scenario, actions, path, arrays), header
+
+
+def plan_of(scenario: Scenario, actions: Sequence[int], path: str | Path,
+            arrays: dict[str, np.ndarray]) -> Plan:
+    """The plan the arrays of a plan file at ``path`` hold (``plan_arrays``'), checked."""
     names = [scenario.actions[a].name for a in actions]
     try:
         keys = [int(k) for k in arrays["plan_keys"].tolist()]
@@ -100,7 +107,7 @@ def load_plan(scenario: Scenario, actions: Sequence[int], path: str | Path,
     if q.shape != (len(keys), len(names)) or np.isnan(q).any() or np.isposinf(q).any():
         raise StateFileError(f"{path}: plan values of shape {q.shape} or not numbers; expected "
                              f"({len(keys)}, {len(names)})")
-    return Plan(q, {k: i for i, k in enumerate(keys)}, version=0), header
+    return Plan(q, {k: i for i, k in enumerate(keys)}, version=0)
 
 
 def empty_plan(actions: int) -> Plan:
@@ -113,8 +120,20 @@ class Planner(Protocol):
     planned_objects: tuple[int, ...]    # the objects its planning states are made of
     planned_actions: tuple[int, ...]    # the actions its plans value, in column order
 
-    def plan(self, experience: Sequence[Experience], previous: Plan | None) -> Plan:
-        """A plan from the experience so far (``previous`` may be returned unchanged)."""
+    def observe(self, record: Experience) -> None:
+        """One more skill the robot lived, sorted into what the planner knows of the world."""
+        ...
+
+    def plan(self, previous: Plan | None) -> Plan:
+        """A plan from every skill observed so far (``previous`` may be returned unchanged)."""
+        ...
+
+    def state(self) -> dict[str, Any]:
+        """What it knows of the world, JSON-ready (a robot's snapshot keeps it)."""
+        ...
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Know what ``state`` (of ``state()``) says, as if it had observed every skill again."""
         ...
 
 
@@ -140,13 +159,14 @@ class ModelBasedPolicy(Policy):
                                             objects=planner.planned_objects)
         self.planner = planner
         self.rng = rng
-        self.experience: list[Experience] = []
+        self.records = 0                    # skills observed over the robot's life
+        self.last: Experience | None = None  # the latest of them (its journal line carries it)
         self.tries = np.zeros(len(scenario.actions), dtype=np.int64)
         # column of each action in the plans (-1: not planned over, never chosen)
         self.column = np.full(len(scenario.actions), -1, dtype=np.int64)
         self.column[list(planner.planned_actions)] = np.arange(len(planner.planned_actions))
         # the prior's plan, unless one is given (made in the simulator beforehand)
-        self.plan = planner.plan(self.experience, None) if plan is None else plan
+        self.plan = planner.plan(None) if plan is None else plan
 
     # -- acting ---------------------------------------------------------------------------
     def values(self, inner: int, states: tuple[int, ...], feasible: Sequence[int]) -> list[float]:
@@ -176,13 +196,29 @@ class ModelBasedPolicy(Policy):
     # -- learning -------------------------------------------------------------------------
     def observe(self, record: Experience) -> None:
         self.remember(record)
-        if replan_due(len(self.experience), self.settings.replan_every):
-            self.plan = self.planner.plan(self.experience, self.plan)
+        if replan_due(self.records, self.settings.replan_every):
+            self.plan = self.planner.plan(self.plan)
 
     def remember(self, record: Experience) -> None:
-        """Keep ``record`` without planning (a service replaying its journal)."""
-        self.experience.append(record)
+        """Keep ``record`` without planning (a service replaying its journal): the planner
+        sorts it into what it knows; the policy counts it."""
+        self.records += 1
         self.tries[record.action] += 1
+        self.last = record
+        self.planner.observe(record)
+
+    def memory(self) -> dict[str, Any]:
+        """What the policy has learned besides its plan, JSON-ready: its counts and what its
+        planner knows of the world (a robot's snapshot keeps it)."""
+        return {"records": self.records, "tries": self.tries.tolist(), "planner": self.planner.state()}
+
+    def recall(self, memory: dict[str, Any]) -> None:
+        """Hold what ``memory`` (of ``memory()``) says."""
+        tries = np.asarray(memory["tries"], dtype=np.int64)
+        if tries.shape != self.tries.shape:
+            raise ValueError(f"counts of {len(tries)} actions, the scenario has {len(self.tries)}")
+        self.records, self.tries = int(memory["records"]), tries
+        self.planner.restore(memory["planner"])
 
     def learn(self, action: int, inner: int, states: tuple[int, ...], reward: float,
               inner_next: int, states_next: tuple[int, ...], alpha: float,

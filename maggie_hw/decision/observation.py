@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from maggie_hw.scenario.model import StateVector
 
@@ -60,3 +61,29 @@ def kept_readings(readings: Sequence[Reading]) -> tuple[Reading, ...]:
             out.extend(rs[round(i * (n - 1) / (MAX_READINGS - 1))] for i in range(MAX_READINGS))
     out.sort(key=lambda r: (r[1], r[0]))
     return tuple(out)
+
+
+def _observation(o: Observation) -> dict[str, Any]:
+    return {"states": list(o.states), "drives": list(o.drives), "time_s": o.time_s,
+            "levels": list(o.levels)}
+
+
+def _from(d: dict[str, Any]) -> Observation:
+    return Observation(tuple(int(x) for x in d["states"]), tuple(float(x) for x in d["drives"]),
+                       float(d["time_s"]), tuple(float(x) for x in d["levels"]))
+
+
+def experience_entry(e: Experience) -> dict[str, Any]:
+    """An experience record as a journal field (floats as JSON keeps them: exactly)."""
+    entry = {"action": e.action, "before": _observation(e.before), "after": _observation(e.after),
+             "status": e.status, "depleted": e.depleted, "follows": e.follows}
+    if e.readings:
+        entry["readings"] = [list(r) for r in e.readings]
+    return entry
+
+
+def experience_from(d: dict[str, Any]) -> Experience:
+    """The record of a journal field (a line written before readings were kept has none)."""
+    readings = tuple((int(li), float(t), float(y)) for li, t, y in d.get("readings", ()))
+    return Experience(int(d["action"]), _from(d["before"]), _from(d["after"]), str(d["status"]),
+                      bool(d["depleted"]), readings, bool(d.get("follows", False)))

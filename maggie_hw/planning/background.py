@@ -4,20 +4,24 @@ On the fast simulator planning is synchronous: robot time stands still while the
 works. On the robot it cannot: a plan takes seconds of CPU, and the control loop must go on
 pumping the bus and feeding the watchdog. So the service's policy is given this planner:
 
-    plan(experience, current)   returns ``current`` at once; the experience so far is handed
-                                to the planning process (the part it has not seen yet), unless
-                                a plan is already being made, in which case the newest
-                                experience goes with the next request
-    poll()                      between two skills: the plan that was made, if one is ready
-                                (None while planning, or when no estimate moved enough to
-                                plan again); a new request starts if experience is waiting
+    observe(record)     puts the skill in the outbox for the planning process
+    plan(current)       returns ``current`` at once; the outbox goes to the planning process
+                        with a request for a plan, unless a plan is already being made, in
+                        which case it goes with the next request
+    poll()              between two skills: the plan that was made, if one is ready (None
+                        while planning, or when no estimate moved enough to plan again); a new
+                        request starts if skills are waiting
 
-The planning process keeps a :class:`~maggie_hw.planning.planner.SimPlanner` for the robot's
-whole life, fed every record once, so the plans are those the same experience would give on
-the simulator; which record a plan was made from depends on how fast the planner is, which is
-why the robot's service journals each plan it swaps in (the plan itself, a file) rather than
-the requests. A planning process that dies — while planning or while idle — is reported and
-replaced, and the request goes to the new one with every record.
+The planning process keeps a :class:`~maggie_hw.planning.planner.SimPlanner` fed every
+record once, so the plans are those the same experience would give on the simulator; which
+record a plan was made from depends on how fast the planner is, which is why the robot's
+service journals each plan it swaps in (the plan itself, a file) rather than the requests.
+
+What the robot knows of the world is the planning process's estimator: each plan comes back
+with its state, and ``state()`` is that state with the records observed since — what a
+snapshot of the robot keeps, so that a restart (or a new planning process, when one dies
+while planning or while idle: it is reported and replaced) starts from there and is handed
+only those records, never the robot's whole life again.
 """
 
 from __future__ import annotations
@@ -37,8 +41,9 @@ from typing import Any
 import numpy as np
 
 from maggie_hw.decision.model_based import ModelBasedPolicy, Plan, empty_plan, load_plan
-from maggie_hw.decision.observation import Experience
+from maggie_hw.decision.observation import Experience, experience_entry, experience_from
 from maggie_hw.errors import MaggieError
+from maggie_hw.planning.estimate import Estimator
 from maggie_hw.planning.estimates import Estimates
 from maggie_hw.planning.planner import SimPlanner, planned_over
 from maggie_hw.scenario.model import Scenario
@@ -70,18 +75,18 @@ def estimates_summary(estimates: Estimates | None) -> list[dict[str, Any]]:
 
 # -- in the planning process ------------------------------------------------------------------
 _planner: SimPlanner | None = None
-_experience: list[Experience] = []
 
 
 ORPHAN_CHECK_S = 1.0
 MAX_DEATHS = 3          # planning processes dying one after another before the first plan: give up
 
 
-def _start(prior: Scenario, seed: np.random.SeedSequence, parent: int) -> None:
+def _start(prior: Scenario, seed: np.random.SeedSequence, parent: int, known: dict[str, Any]) -> None:
+    """The planning process's planner, knowing what the robot knew (``known``: an estimator's state)."""
     global _planner
     end_with_parent(parent)
     _planner = SimPlanner(prior, seed)
-    _experience.clear()
+    _planner.restore({"estimator": known, "after": []})
 
 
 def end_with_parent(parent: int) -> None:
@@ -101,15 +106,20 @@ def end_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="orphan-check").start()
 
 
-def _plan(records: Sequence[Experience], current: Plan | None) -> tuple[Plan | None, int, float,
-                                                                          list[dict[str, Any]]]:
+Made = tuple["Plan | None", int, float, list[dict[str, Any]], dict[str, Any]]
+
+
+def _plan(records: Sequence[Experience], current: Plan | None) -> Made:
+    """(the plan made, or None if no estimate moved; the records it was made from; CPU
+    seconds; the estimates; the estimator's state after it)."""
     assert _planner is not None
     start = time.process_time()
-    _experience.extend(records)
-    plan = _planner.plan(_experience, current)
+    for record in records:
+        _planner.observe(record)
+    plan = _planner.plan(current)
     seconds = time.process_time() - start
-    return (None if plan is current else plan), len(_experience), seconds, \
-        estimates_summary(_planner.estimates)
+    return (None if plan is current else plan), _planner.estimator.records, seconds, \
+        estimates_summary(_planner.estimates), _planner.estimator.state()
 
 
 # -- in the robot's process -------------------------------------------------------------------
@@ -119,12 +129,13 @@ class BackgroundPlanner:
     def __init__(self, prior: Scenario, seed: np.random.SeedSequence) -> None:
         self.prior, self.seed = prior, seed
         self.planned_objects, self.planned_actions = planned_over(prior)
+        self._known = Estimator(prior).state()  # the planning process's estimator, last heard of
+        self._after: list[Experience] = []      # the records observed since then
+        self._outbox: list[Experience] = []     # ... and of those, the ones not yet sent
         self._pool: ProcessPoolExecutor | None = None
-        self._job: Future[tuple[Plan | None, int, float, list[dict[str, Any]]]] | None = None
-        self._experience: Sequence[Experience] = ()
+        self._job: Future[Made] | None = None
         self._current: Plan | None = None
-        self._asked = 0                 # records a plan was asked for
-        self._sent = 0                  # records the planning process has
+        self._waiting = False                   # a plan was asked for while one was being made
         self.estimates: list[dict[str, Any]] = []
         self.failure: str | None = None     # why the last request failed, if it did
         self.deaths = 0                     # planning processes that died since the last plan
@@ -133,12 +144,30 @@ class BackgroundPlanner:
     def busy(self) -> bool:
         return self._job is not None
 
-    def plan(self, experience: Sequence[Experience], previous: Plan | None) -> Plan:
-        """Ask for a plan from ``experience``; returns the plan in use (an empty one at first)."""
-        self._experience, self._asked = experience, len(experience)
+    def observe(self, record: Experience) -> None:
+        self._after.append(record)
+        self._outbox.append(record)
+
+    def state(self) -> dict[str, Any]:
+        """The planning process's estimator as it last said, and every record observed since."""
+        return {"estimator": self._known, "after": [experience_entry(r) for r in self._after]}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Know what ``state`` says (a service resuming its snapshot); a planning process that
+        is already running is replaced by one that knows it too."""
+        self._known = dict(state["estimator"])
+        self._after = [experience_from(r) for r in state["after"]]
+        self._outbox = list(self._after)
+        if self._pool is not None:
+            self._restart()
+
+    def plan(self, previous: Plan | None) -> Plan:
+        """Ask for a plan from everything observed; returns the plan in use (an empty one at first)."""
         self._current = previous if previous is not None and previous.index else None
         if previous is None or not self._job:
             self._submit()
+        else:
+            self._waiting = True
         return previous if previous is not None else empty_plan(len(self.planned_actions))
 
     def poll(self) -> PlanReady | None:
@@ -148,8 +177,10 @@ class BackgroundPlanner:
             return None
         self._job = None
         try:
-            plan, made_from, seconds, self.estimates = job.result()
+            plan, made_from, seconds, self.estimates, known = job.result()
             self.failure, self.deaths = None, 0
+            del self._after[:made_from - self._known["records"]]     # the estimator has them now
+            self._known = known
         except BrokenProcessPool as exc:
             self.failure = f"the planning process died ({exc}); a new one is started"
             self.deaths += 1
@@ -159,17 +190,16 @@ class BackgroundPlanner:
         except Exception as exc:  # the planner's own error: the robot goes on with its plan
             self.failure = f"planning failed: {exc}"
             return None
-        if self._asked > self._sent:
+        if self._waiting:
             self._submit()
         return None if plan is None else PlanReady(plan, made_from, seconds, self.estimates)
 
-    def first_plan(self, experience: Sequence[Experience] = (),
-                   wait: Callable[[], None] = lambda: time.sleep(0.02),
+    def first_plan(self, wait: Callable[[], None] = lambda: time.sleep(0.02),
                    stop: Callable[[], bool] = lambda: False) -> PlanReady | None:
-        """The plan of the prior's numbers (and of ``experience``), waited for with ``wait``
-        (a service pumps its bus and watchdog meanwhile): for a robot that has no plan yet.
-        None if ``stop`` says so first."""
-        self.plan(experience, None)
+        """The plan of the prior's numbers (and of what was observed), waited for with
+        ``wait`` (a service pumps its bus and watchdog meanwhile): for a robot that has no plan
+        yet. None if ``stop`` says so first."""
+        self.plan(None)
         while not stop():
             ready = self.poll()
             if ready is not None:
@@ -185,16 +215,19 @@ class BackgroundPlanner:
         self._current = plan if plan.index else None
 
     def _submit(self) -> None:
-        """Hand the planning process the records it has not seen and ask for a plan. A process
+        """Hand the planning process the records it has not had and ask for a plan. A process
         that died while idle (killed, out of memory) is found here — its pool refuses the
-        request — and replaced: the new one is sent every record."""
+        request — and replaced: the new one starts from the estimator's state last heard of,
+        and is handed every record observed since."""
+        self._waiting = False
         for _ in range(2):
             if self._pool is None:
                 # spawn: a fresh interpreter, never a fork of a process with threads running
                 self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
                                                  initializer=_start,
-                                                 initargs=(self.prior, self.seed, os.getpid()))
-            records = list(self._experience[self._sent:self._asked])
+                                                 initargs=(self.prior, self.seed, os.getpid(), self._known))
+                self._outbox = list(self._after)
+            records, self._outbox = self._outbox, []
             try:
                 self._job = self._pool.submit(_plan, records, self._current)
             except BrokenProcessPool as exc:
@@ -202,13 +235,11 @@ class BackgroundPlanner:
                 self.deaths += 1
                 self._restart()
                 continue
-            self._sent = self._asked
             return
         self._job = None                    # tried again at the next request
 
     def _restart(self) -> None:
-        self.close()
-        self._sent = 0                  # a new process knows nothing: send it everything
+        self.close()                    # a new process starts from what was last heard of
 
     def close(self) -> None:
         """Stop planning now: a plan being made is dropped (the process is ended, not waited for)."""

@@ -70,7 +70,7 @@ class Estimator(NumberEstimates):
     ``number_estimates`` estimates one. ``fit`` does both for a whole history."""
 
     def fit(self, experience: Sequence[Experience]) -> Estimates:
-        fresh = Estimator(self.prior, self.n0, self.horizon_s / 3600.0)
+        fresh = Estimator(self.prior, self.n0, self.horizon_s / 3600.0, self.memory_s / 3600.0)
         for e in experience:
             fresh.add(e)
         return fresh.estimates()

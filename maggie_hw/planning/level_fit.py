@@ -43,6 +43,7 @@ import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -55,6 +56,20 @@ MAX_SEGMENT_S = 1200.0          # robot-s: longer stretches are fitted as consec
 TIME_TOLERANCE_S = 1e-9
 
 Regime = tuple                  # ("action", a) | ("rule", ri) | ("default",)
+
+
+def _regime(x: list[Any]) -> Regime:
+    return (str(x[0]), *(int(v) for v in x[1:]))
+
+
+def _segment_state(seg: Segment) -> dict[str, Any]:
+    return {"start": seg.start, "intervals": [list(i) for i in seg.intervals], "t": list(seg.t),
+            "y": list(seg.y)}
+
+
+def _segment(x: dict[str, Any]) -> Segment:
+    return Segment(float(x["start"]), [(float(a), float(b), int(c)) for a, b, c in x["intervals"]],
+                   [float(v) for v in x["t"]], [float(v) for v in x["y"]])
 
 
 @dataclass(frozen=True)
@@ -88,6 +103,44 @@ class LevelTrack:
         self._rule_objects = set()
         for r in lv.rates:
             self._rule_objects |= {obj for obj, _ in r.when.terms}
+
+    # -- what it holds, for a snapshot ----------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        """What this track holds, JSON-ready (floats kept exactly): the regimes met, the
+        segments closed and the one open, each run's own rate."""
+        return {"columns": [[list(r), c] for r, c in self.columns.items()],
+                "closed": [_segment_state(seg) for seg in self.closed],
+                "open": None if self.open is None else _segment_state(self.open),
+                "states": None if self._states is None else list(self._states),
+                "runs": [[list(r), [list(x) for x in runs]] for r, runs in self._runs.items()]}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Hold what ``state`` (of ``state()``) says, as if every record had been filed here."""
+        self.columns, self.prior_rate = {}, []
+        for regime, col in sorted(state["columns"], key=lambda rc: rc[1]):
+            assert self.column(_regime(regime)) == col
+        self.closed = [_segment(x) for x in state["closed"]]
+        self._starts = [seg.start for seg in self.closed]
+        self._stack = (0, rows_of([], 0))
+        self.open = None if state["open"] is None else _segment(state["open"])
+        self._states = None if state["states"] is None else tuple(int(x) for x in state["states"])
+        self._runs = {_regime(r): [tuple(float(v) for v in x) for x in runs]   # type: ignore[misc]
+                      for r, runs in state["runs"]}
+
+    def forget_before(self, t: float) -> None:
+        """Drop the segments that began, and the runs that ended, before ``t``: a long life's
+        readings are not all kept (the fits look back ``readings_horizon_h``, the tests for
+        change a window before that)."""
+        k = bisect.bisect_left(self._starts, t)
+        if k:
+            del self.closed[:k]
+            del self._starts[:k]
+            done, stacked = self._stack
+            self._stack = (done - k, stacked.of_segments(k, stacked.segments)) if done >= k \
+                else (0, rows_of([], 0))
+        for regime, runs in self._runs.items():
+            if runs and runs[0][0] < t:
+                self._runs[regime] = [r for r in runs if r[0] >= t]
 
     # -- regimes ------------------------------------------------------------------------
     def column(self, regime: Regime) -> int:
@@ -259,10 +312,7 @@ class LevelTrack:
                              and since - 1e-6 <= self.open.start < until) else None
         if not segs and tail is None:
             return None
-        lo = int(closed.first[i]) if i < closed.segments else len(closed.t)
-        hi = int(closed.first[j]) if j < closed.segments else len(closed.t)
-        parts = [Rows(closed.t[lo:hi], closed.y[lo:hi], closed.design[lo:hi], closed.seg[lo:hi] - i,
-                       closed.first[i:j] - lo, closed.reading[lo:hi])]
+        parts = [closed.of_segments(i, j)]
         if tail is not None:
             parts.append(rows_of([tail], columns))
         rows = parts[0] if len(parts) == 1 else Rows.joined(parts)

@@ -64,6 +64,13 @@ class Rows:
     def segments(self) -> int:
         return len(self.first)
 
+    def of_segments(self, i: int, j: int) -> Rows:
+        """The rows of segments ``i`` to ``j`` (not ``j``), numbered from 0."""
+        lo = int(self.first[i]) if i < self.segments else len(self.t)
+        hi = int(self.first[j]) if j < self.segments else len(self.t)
+        return Rows(self.t[lo:hi], self.y[lo:hi], self.design[lo:hi], self.seg[lo:hi] - i,
+                    self.first[i:j] - lo, self.reading[lo:hi])
+
     @staticmethod
     def joined(parts: Sequence[Rows]) -> Rows:
         """Rows of consecutive groups of segments, as one."""

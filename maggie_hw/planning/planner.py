@@ -43,13 +43,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
 from maggie_hw.decision.abstraction import StateAbstraction
 from maggie_hw.decision.layout import ActionLayout
 from maggie_hw.decision.model_based import Plan
-from maggie_hw.decision.observation import Experience, Observation
+from maggie_hw.decision.observation import Experience, Observation, experience_from
 from maggie_hw.errors import ConfigError
 from maggie_hw.planning import fast_world
 from maggie_hw.planning.estimate import Estimator
@@ -92,10 +93,21 @@ class SimPlanner:
         self.plans = 0
         self.seconds = 0.0              # wall time spent estimating and planning, for the benchmark
 
-    def plan(self, experience: Sequence[Experience], previous: Plan | None) -> Plan:
+    def observe(self, record: Experience) -> None:
+        self.estimator.add(record)
+
+    def state(self) -> dict[str, Any]:
+        """The estimator's state (and no record after it: each is sorted in as observed)."""
+        return {"estimator": self.estimator.state(), "after": []}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """The estimator as ``state`` says, with the records observed after it sorted in."""
+        self.estimator.restore(state["estimator"])
+        for entry in state["after"]:
+            self.observe(experience_from(entry))
+
+    def plan(self, previous: Plan | None) -> Plan:
         start = time.perf_counter()
-        for record in experience[self.estimator.records:]:      # only what is new since last time
-            self.estimator.add(record)
         estimates = self.estimator.estimates()
         self.estimates = estimates
         values = {e.key: (e.value, e.ci) for e in estimates.items}
@@ -112,7 +124,8 @@ class SimPlanner:
         self.seconds += time.perf_counter() - start
         self._planned_on = values
         self.plans += 1
-        plan.version, plan.made_at, plan.notes = self.plans, len(experience), {"checked_secure": secure}
+        plan.version, plan.made_at = self.plans, self.estimator.records
+        plan.notes = {"checked_secure": secure}
         return plan
 
     def planning_world(self, estimated: Scenario) -> Scenario:

@@ -3,6 +3,12 @@ it comes (once: the cost of an estimate does not grow with a long life): each ac
 lengths and runs that failed by themselves, the drives' growth, plateaus and satisfaction
 episodes, the events' exposures, each level's readings (``level_fit.LevelTrack``).
 ``estimate.Estimator`` combines them with the prior.
+
+What is kept is bounded in time, so that neither a robot's memory nor its state grows with its
+age: measurements older than ``memory_h`` are forgotten, a level's readings older than its
+fits and tests for change look (``readings_horizon_h`` and a ``change_window_h`` before it).
+``state`` is all of it, JSON-ready and exact: a robot's snapshot keeps it, and ``restore``
+gives an estimator that goes on exactly as the one it was taken from.
 """
 
 from __future__ import annotations
@@ -10,6 +16,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Sequence
+from typing import Any
 
 from maggie_hw.decision.observation import Experience
 from maggie_hw.planning.estimates import Change, mean_se
@@ -19,6 +26,15 @@ from maggie_hw.vocabulary import FAILED, SUCCEEDED
 
 EPS = 1e-6
 GAPS_KEPT = 2000                # the latest times between readings: the gauge's period, as seen
+CHANGES_KEPT = 200              # the latest changes found
+FORGET_EVERY = 64               # records between two looks for what is too old to keep
+# the measurements by number, each a list of tuples whose first item is the robot time they end
+SAMPLE_LISTS = ("_durations", "_runs", "_failing", "_until", "_plateau", "_growth", "_episodes",
+                "_hits", "_misses")
+
+
+def _triple(x: Sequence[Any]) -> tuple[float, float, int]:
+    return float(x[0]), float(x[1]), int(x[2])
 
 
 def _apply(states: Sequence[int], transitions: Sequence) -> list[int]:
@@ -32,7 +48,7 @@ class Samples:
     """The measurements of ``prior``'s numbers so far: ``add`` sorts one record into them."""
 
     def __init__(self, prior: Scenario, strength: float | None = None,
-                 horizon_h: float | None = None) -> None:
+                 horizon_h: float | None = None, memory_h: float | None = None) -> None:
         self.prior = prior
         settings = prior.personality.model_based
         self.n0 = settings.prior_strength if strength is None else strength
@@ -42,6 +58,9 @@ class Samples:
         self.change_z = settings.change_z
         self.window_s = settings.change_window_h * 3600.0
         self.together = settings.change_together
+        # measurements kept (0: all); a level's readings kept for its fits and tests of change
+        self.memory_s = (settings.memory_h if memory_h is None else memory_h) * 3600.0
+        self.readings_kept_s = self.horizon_s + self.window_s if self.horizon_s > 0 else 0.0
         self.world_since = -math.inf             # a change of the whole world: all forget
         self.records = 0
         self.now = 0.0
@@ -60,12 +79,56 @@ class Samples:
         self.since: dict[str, float] = {}                        # number -> forgotten before
         self.changes: list[Change] = []                          # the changes seen, in order
 
+    # -- what is kept ------------------------------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        """Everything this holds, JSON-ready (Python's JSON keeps every float exactly)."""
+        return {"records": self.records, "now": self.now, "world_since": self.world_since,
+                "since": dict(self.since),
+                "changes": [[c.time_s, c.key, list(c.recent), list(c.old), c.since_s] for c in self.changes],
+                "since_satisfied": [[k, v] for k, v in self._since_satisfied.items()],
+                "gaps": [[k, list(v)] for k, v in self._gaps.items()],
+                "samples": {name: [[k, [list(x) for x in v]] for k, v in getattr(self, name).items()]
+                            for name in SAMPLE_LISTS},
+                "tracks": [track.state() for track in self._tracks]}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Hold what ``state`` (of ``state()``, for this prior) says."""
+        self.records, self.now = int(state["records"]), float(state["now"])
+        self.world_since = float(state["world_since"])
+        self.since = {str(k): float(v) for k, v in state["since"].items()}
+        self.changes = [Change(float(t), str(k), _triple(r), _triple(o), float(since))
+                        for t, k, r, o, since in state["changes"]]
+        self._since_satisfied = {int(k): float(v) for k, v in state["since_satisfied"]}
+        self._gaps = {int(k): deque((float(x) for x in v), maxlen=GAPS_KEPT) for k, v in state["gaps"]}
+        for name in SAMPLE_LISTS:
+            setattr(self, name, {int(k): [tuple(x) for x in v] for k, v in state["samples"][name]})
+        if len(state["tracks"]) != len(self._tracks):
+            raise ValueError(f"{len(state['tracks'])} levels, the scenario has {len(self._tracks)}")
+        for track, kept in zip(self._tracks, state["tracks"]):
+            track.restore(kept)
+
+    def _forget(self) -> None:
+        """Drop what is older than it is kept for (every ``FORGET_EVERY`` records)."""
+        if self.memory_s > 0:
+            cut = self.now - self.memory_s
+            for name in SAMPLE_LISTS:
+                for values in getattr(self, name).values():
+                    if values and values[0][0] < cut:
+                        values[:] = [v for v in values if v[0] >= cut]
+        if self.readings_kept_s > 0:
+            for track in self._tracks:
+                track.forget_before(self.now - self.readings_kept_s)
+        del self.changes[:-CHANGES_KEPT]
+
+    # -- sorting one record --------------------------------------------------------------------
     def add(self, e: Experience) -> None:
         self.records += 1
         s = self.prior
         a = s.actions[e.action]
         t1 = e.after.time_s
         self.now = max(self.now, t1)
+        if self.records % FORGET_EVERY == 0:
+            self._forget()
         for di in range(len(s.drives)):                 # satisfaction episodes: in time order
             d = e.after.drives[di]
             if di in self._since_satisfied and d > EPS:

@@ -251,6 +251,9 @@ class ModelBasedPersonality:
                                         # a world whose numbers are drawn from their intervals
     readings_horizon_h: float = 12.0    # a level's rates are fitted over this many robot-hours
                                         # of readings at most (0: all of them)
+    memory_h: float = 168.0             # robot-hours of measurements the estimator keeps (older
+                                        # ones are forgotten: what a robot's state carries stays
+                                        # small however long it lives; 0: all of them)
 
 
 @dataclass(frozen=True)

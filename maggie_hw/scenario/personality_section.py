@@ -84,7 +84,8 @@ def read_personality(check: TomlChecker, p: dict[str, Any]) -> Personality:
             change_together=check.integer(t, "change_together", key, d.change_together),
             plan_worlds=check.integer(t, "plan_worlds", key, d.plan_worlds, minimum=1),
             readings_horizon_h=check.number(t, "readings_horizon_h", key, default=d.readings_horizon_h,
-                                           minimum=0.0))
+                                           minimum=0.0),
+            memory_h=check.number(t, "memory_h", key, default=d.memory_h, minimum=0.0))
         return out
 
     return Personality(

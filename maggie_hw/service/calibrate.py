@@ -122,7 +122,7 @@ def calibrate(prior: Scenario, records: Sequence[Experience], min_count: int = M
     """Every number the estimator knows, judged. The prior counts for nothing here (strength
     0: a number derived from another, like a satisfaction time from the drive's growth, is
     derived from the measured one); what replaces a number is what was measured."""
-    estimates = Estimator(prior, strength=0.0, horizon_h=0.0).fit(records)   # the whole log
+    estimates = Estimator(prior, strength=0.0, horizon_h=0.0, memory_h=0.0).fit(records)   # the whole log
     return [judge(e, min_count, max_spread) for e in estimates.items]
 
 

@@ -172,12 +172,13 @@ class LearningStore:
                                  float(head.get("explore_s", 0.0)), float(head.get("robot_s", 0.0)))
         return snap_lines, True
 
-    def _rebuild(self, why: str) -> None:
-        """model-based: the plan in use cannot be read back; the service makes one again from
-        every experience record the journal holds (nothing lived is lost)."""
+    def _rebuild(self, why: str, plan_only: bool = False) -> None:
+        """model-based: the plan in use cannot be read back (``plan_only``: its file; else the
+        snapshot); the service makes one again from what the experience records the journal
+        holds showed (nothing lived is lost)."""
         print(f"maggied: {why}; the plan is rebuilt from the journal's experience records",
               file=sys.stderr, flush=True)
-        self.kept.reset()
+        self.kept.reset(plan_only)
 
     def _note_mark(self, entry: dict[str, Any]) -> None:
         """The status's memory of the last load and of the plan in use, over restarts."""
@@ -210,7 +211,7 @@ class LearningStore:
         try:
             self.kept.apply(self.kept.check(*self._kept_file(e, what)))
         except StateFileError as exc:
-            self._rebuild(str(exc))
+            self._rebuild(str(exc), plan_only=True)
 
     # -- loading tables into the running service -----------------------------------------------
     def check_load(self, source: Path, fd: int | None = None) -> tuple[bytes, Any]:

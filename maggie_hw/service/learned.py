@@ -15,20 +15,31 @@ save, check, replay and replace what the policy holds:
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.model_based import (
+    PLAN_KIND,
     ModelBasedPolicy,
     Plan,
     empty_plan,
     load_plan,
     plan_arrays,
-    save_plan,
+    plan_of,
 )
-from maggie_hw.decision.observation import Experience, Observation
-from maggie_hw.decision.qtables import arrays_digest, load_tables, save_tables
+from maggie_hw.decision.observation import Experience, experience_entry, experience_from
+from maggie_hw.decision.qtables import (
+    arrays_digest,
+    file_header,
+    load_tables,
+    read_tables_file,
+    save_tables,
+    write_tables_file,
+)
 from maggie_hw.errors import StateFileError
 
 
@@ -41,7 +52,7 @@ class LearnedTables:
         self.agent = agent
         self.tables = agent.policy.tables
 
-    def reset(self) -> None:
+    def reset(self, plan_only: bool = False) -> None:
         self.tables.fill(self.agent.personality.initial_q)
 
     def load_snapshot(self, path: Path) -> dict[str, Any]:
@@ -82,32 +93,6 @@ class LearnedTables:
         self.tables.set_arrays(checked.arrays())
 
 
-def _observation(o: Observation) -> dict[str, Any]:
-    return {"states": list(o.states), "drives": list(o.drives), "time_s": o.time_s,
-            "levels": list(o.levels)}
-
-
-def _from(d: dict[str, Any]) -> Observation:
-    return Observation(tuple(int(x) for x in d["states"]), tuple(float(x) for x in d["drives"]),
-                       float(d["time_s"]), tuple(float(x) for x in d["levels"]))
-
-
-def experience_entry(e: Experience) -> dict[str, Any]:
-    """An experience record as a journal field (floats as JSON keeps them: exactly)."""
-    entry = {"action": e.action, "before": _observation(e.before), "after": _observation(e.after),
-             "status": e.status, "depleted": e.depleted, "follows": e.follows}
-    if e.readings:
-        entry["readings"] = [list(r) for r in e.readings]
-    return entry
-
-
-def experience_from(d: dict[str, Any]) -> Experience:
-    """The record of a journal field (a line written before readings were kept has none)."""
-    readings = tuple((int(li), float(t), float(y)) for li, t, y in d.get("readings", ()))
-    return Experience(int(d["action"]), _from(d["before"]), _from(d["after"]), str(d["status"]),
-                      bool(d["depleted"]), readings, bool(d.get("follows", False)))
-
-
 class LearnedPlan:
     kind = "plan"
 
@@ -118,31 +103,66 @@ class LearnedPlan:
         self.policy = policy
         self.scenario = agent.scenario
         self.actions = policy.planner.planned_actions
+        self._blank = policy.memory()           # what a policy that lived nothing remembers
+        self.recalled = False                   # the snapshot gave back what the journal's steps showed
 
-    def reset(self) -> None:
-        """No plan: the service makes one from the experience the journal gives back."""
+    def reset(self, plan_only: bool = False) -> None:
+        """No plan and — unless ``plan_only`` — nothing remembered: the service makes a plan
+        from the experience the journal gives back."""
         self.apply(empty_plan(len(self.actions)))
+        if not plan_only:
+            self.policy.recall(self._blank)
+            self.recalled = False
 
     def load_snapshot(self, path: Path) -> dict[str, Any]:
-        plan, header = load_plan(self.scenario, self.actions, path)
+        """The plan in use and — in a snapshot that keeps it — what the policy remembers of
+        every step it covers (its counts, the estimator's samples): a restart then replays
+        only the journal's steps after it."""
+        header, arrays = read_tables_file(path, PLAN_KIND, self.scenario, numbers_may_differ=True)
+        plan = plan_of(self.scenario, self.actions, path, arrays)
+        memory = None
+        if "memory" in arrays:
+            try:
+                memory = json.loads(arrays["memory"].tobytes().decode())
+            except (ValueError, UnicodeDecodeError) as exc:
+                raise StateFileError(f"{path}: what the policy remembers does not read ({exc})") from None
         plan.version = int(header.get("plan_version", 0))
         self.apply(plan)
+        if memory is not None:
+            try:
+                self.policy.recall(memory)
+            except (KeyError, TypeError, ValueError) as exc:
+                self.reset()
+                raise StateFileError(f"{path}: what the policy remembers is not of this scenario "
+                                     f"({type(exc).__name__}: {exc})") from None
+        self.recalled = memory is not None
         return header
 
+    def _arrays(self) -> dict[str, np.ndarray]:
+        memory = json.dumps(self.policy.memory(), separators=(",", ":")).encode()
+        return {**plan_arrays(self.policy.plan, self.scenario, self.actions),
+                "memory": np.frombuffer(memory, dtype=np.uint8)}
+
     def save_snapshot(self, path: Path, extra: dict[str, Any]) -> None:
-        save_plan(self.policy.plan, self.scenario, self.actions, path, extra)
+        header = file_header(self.scenario, PLAN_KIND, {"plan_version": self.policy.plan.version, **extra})
+        write_tables_file(path, header, self._arrays())
 
     def digest(self, bound_to: str) -> str:
-        """Of the plan in use, bound to a journal digest (the snapshot's binding)."""
-        return arrays_digest(plan_arrays(self.policy.plan, self.scenario, self.actions), bound_to)
+        """Of the plan in use and what the policy remembers, bound to a journal digest (the
+        snapshot's binding)."""
+        return arrays_digest(self._arrays(), bound_to)
 
     def step_extra(self, index: int) -> dict[str, Any]:
-        """The experience record of update ``index`` (one per update, in order)."""
-        return {"experience": experience_entry(self.policy.experience[index])}
+        """The experience record of update ``index`` (one per update, in order: the latest)."""
+        last = self.policy.last
+        assert last is not None and self.policy.records == index + 1, (self.policy.records, index)
+        return {"experience": experience_entry(last)}
 
     def covered(self, entry: dict[str, Any]) -> None:
-        """A step the snapshot holds the plan after: its experience is still remembered."""
-        self.policy.remember(self._record(entry))
+        """A step the snapshot holds the plan after: what it showed is remembered (already, if
+        the snapshot kept it)."""
+        if not self.recalled:
+            self.policy.remember(self._record(entry))
 
     def replay(self, entry: dict[str, Any], journal: Path) -> None:
         self.policy.remember(self._record(entry))

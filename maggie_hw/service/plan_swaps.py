@@ -57,11 +57,11 @@ class PlanSwaps:
         """Hand the planning process what the robot has lived through; with no plan yet (a
         fresh state), wait for the first with ``wait`` (the bus and the watchdog pumped)."""
         if policy.plan.index:
-            self.planner.plan(policy.experience, policy.plan)
+            self.planner.plan(policy.plan)
             return
         print("maggied: model-based: making the first plan, from the scenario's numbers"
-              + (f" and {len(policy.experience)} skills lived" if policy.experience else ""), flush=True)
-        self.ready = self.planner.first_plan(policy.experience, wait, stop)
+              + (f" and {policy.records} skills lived" if policy.records else ""), flush=True)
+        self.ready = self.planner.first_plan(wait, stop)
         self.swap(policy, store)
 
     def swap(self, policy: ModelBasedPolicy, store: LearningStore) -> None:
