@@ -123,11 +123,21 @@ def journal_entries(path: Path) -> list[dict]:
     return out
 
 
+def durable_updates(journal: Path) -> int:
+    """The updates a journal's live segment ends at (its first update, as its header says,
+    and the updates in it)."""
+    header = json.loads(journal.read_bytes().split(b"\n")[0].decode().split(" ", 1)[1])
+    first = header["progress"]["updates"] if header.get("segment") else 0
+    return first + sum(e.get("kind") not in ("load", "plan") for e in journal_entries(journal))
+
+
 def check_replay(scenario, state_dir: Path) -> list[dict]:
-    """The journal's updates are 0, 1, 2 ...; replayed from the initial tables — and, at each
-    load the journal records, from the tables it kept — they give the logged values bit for
-    bit and the snapshot's tables; every update has exactly one row in the decision log.
-    Returns the update entries."""
+    """The journal's updates are N, N+1, N+2 ... over every segment still kept (N = 0 when the
+    first is there), each segment's header naming the bytes of the one before and its base;
+    replayed from the oldest kept segment's base (the initial tables for the first) — and, at
+    each load the journal records, from the tables it kept — they give the logged values bit
+    for bit and the snapshot's tables; every update has exactly one row in the decision logs
+    still kept (all of them where none was removed). Returns the update entries."""
     import hashlib
 
     import numpy as np
@@ -135,17 +145,32 @@ def check_replay(scenario, state_dir: Path) -> list[dict]:
     from maggie_hw.decision.layout import ActionLayout
     from maggie_hw.decision.learning import oql_update
     from maggie_hw.decision.qtables import ObjectQTables, load_tables
-    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.service.log_set import LogSet
+    from maggie_hw.service.segments import journal_set
 
-    lines = journal_entries(state_dir / "journal.jsonl")
-    entries = [e for e in lines if e.get("kind") != "load"]
-    assert [e["index"] for e in entries] == list(range(len(entries)))
+    kept = journal_set(state_dir)
     replay = ObjectQTables(ActionLayout(scenario), scenario.personality.initial_q)
+    first = json.loads(kept[0].read_bytes().split(b"\n")[0].decode().split(" ", 1)[1])
+    start = 0
+    if first.get("segment"):
+        base = state_dir / first["base"]["file"]
+        assert hashlib.sha256(base.read_bytes()).hexdigest() == first["base"]["sha256"]
+        load_tables(replay, base)
+        start = first["progress"]["updates"]
+    lines: list[dict] = []
+    for before, segment in zip([None, *kept], kept):
+        header = json.loads(segment.read_bytes().split(b"\n")[0].decode().split(" ", 1)[1])
+        if before is not None:
+            assert header["follows_sha256"] == hashlib.sha256(before.read_bytes()).hexdigest()
+            assert header["progress"]["updates"] == start + sum(e.get("kind") != "load" for e in lines)
+        lines += journal_entries(segment)
+    entries = [e for e in lines if e.get("kind") != "load"]
+    assert [e["index"] for e in entries] == list(range(start, start + len(entries)))
     for e in lines:
         if e.get("kind") == "load":
-            kept = state_dir / e["file"]
-            assert hashlib.sha256(kept.read_bytes()).hexdigest() == e["sha256"]
-            load_tables(replay, kept, numbers_may_differ=True)
+            table = state_dir / e["file"]
+            assert hashlib.sha256(table.read_bytes()).hexdigest() == e["sha256"]
+            load_tables(replay, table, numbers_may_differ=True)
             continue
         before, after = oql_update(replay, e["action"], e["inner"], tuple(e["states"]), e["reward"],
                                    e["inner_next"], tuple(e["states_next"]), e["alpha"],
@@ -153,14 +178,15 @@ def check_replay(scenario, state_dir: Path) -> list[dict]:
         assert (before, after) == (e["q_before"], e["q_after"])
     saved = ObjectQTables(ActionLayout(scenario), 1.0)
     header = load_tables(saved, state_dir / "qtables.npz")
-    if header.get("journal_lines", header["updates"]) == len(lines):
+    live = journal_entries(state_dir / "journal.jsonl")
+    if header.get("journal_lines", header["updates"]) == len(live):
         assert all(np.array_equal(a, b) for a, b in zip(replay.tables, saved.tables))
-    log = DecisionLog(state_dir / "decisions.sqlite", create=False)
-    try:
+    with LogSet([state_dir], say=False) as log:
         indices = [r["update_index"] for r in log.rows() if r["update_index"] is not None]
-    finally:
-        log.close()
-    assert sorted(indices) == list(range(len(entries)))
+    if indices and indices[0] <= start:
+        assert sorted(i for i in indices if i >= start) == list(range(start, start + len(entries)))
+    else:                    # the oldest rows were removed: every update after them has its row
+        assert sorted(indices) == list(range(indices[0] if indices else 0, start + len(entries)))
     return entries
 
 

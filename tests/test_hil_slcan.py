@@ -18,10 +18,9 @@ from maggie_hw.vocabulary import OUTCOMES, SUCCEEDED
 SCALE = 1000
 
 
-@pytest.fixture
-def hardware_process():
+def boards(scale: float):
     proc = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "--slcan",
-                             "--time-scale", str(SCALE), "--seed", "0"],
+                             "--time-scale", str(scale), "--seed", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         path = proc.stdout.readline().strip()
@@ -31,6 +30,19 @@ def hardware_process():
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=30)
+
+
+@pytest.fixture
+def hardware_process():
+    yield from boards(SCALE)
+
+
+FAITHFUL = 100              # maggie run checks the boards keep its pace: a scale a loaded machine keeps
+
+
+@pytest.fixture
+def faithful_boards():
+    yield from boards(FAITHFUL)
 
 
 def test_learning_session_over_slcan_with_the_boards_in_another_process(lab, hardware_process):
@@ -53,3 +65,46 @@ def test_learning_session_over_slcan_with_the_boards_in_another_process(lab, har
     assert drops == {}
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=30) == 0                      # it stops cleanly when told
+
+
+def test_a_frame_log_over_slcan_holds_both_directions_at_robot_time(faithful_boards, tmp_path, capsys):
+    """``--can-log`` over a real adapter held only the frames received: no BASE_Command, IR_Send
+    or PC heartbeat (an IR_Ack answered a command the log did not have). Over slcan to the
+    boards in their process, the log read back by python-can holds both directions, sent ones
+    marked, every frame the DBC knows decoded by cantools; and it is at robot time: every
+    skill that drives the base has its BASE_Command within its step of the decision log, and
+    every IR_Ack comes after an IR_Send."""
+    from maggie_hw.cli import main
+    from maggie_hw.codec import load_database
+    from maggie_hw.service.decision_log import DecisionLog
+
+    proc, path = faithful_boards
+    frames, steps = tmp_path / "frames.log", tmp_path / "steps.sqlite"
+    assert main(["run", "-i", "slcan", "-c", path, "-b", "1000000", "--time-scale", str(FAITHFUL),
+                 "--hours", "0.1", "--quiet", "--json", "--can-log", str(frames),
+                 "--decision-log", str(steps)]) == 0, capsys.readouterr().err
+    db = load_database()
+    read = list(can.LogReader(str(frames)))
+    names = {m.frame_id: m.name for m in db.messages}
+    sent = {names.get(f.arbitration_id) for f in read if not f.is_rx}
+    received = {names.get(f.arbitration_id) for f in read if f.is_rx}
+    assert {"PC_Heartbeat", "BASE_Command"} <= sent and not sent & {"BATTERY_Status", "IR_Ack"}
+    assert {"BATTERY_Status", "BASE_Status", "BASE_Heartbeat", "IR_Ack"} <= received
+    for f in read:
+        if f.arbitration_id in names:
+            db.decode_message(f.arbitration_id, f.data)            # cantools reads each of them
+    log = DecisionLog(steps, create=False)
+    try:
+        rows = list(log.rows())
+    finally:
+        log.close()
+    commands = [f.timestamp for f in read if names.get(f.arbitration_id) == "BASE_Command"]
+    driving = [r for r in rows if r["action"] in ("go_to_player", "charge") and r["status"] != "rejected"]
+    assert driving
+    for r in driving:                                # its command, sent within its own step
+        assert any(r["time_s"] - 1e-6 <= t <= r["time_s"] + r["duration_s"] for t in commands), r
+    times = [f.timestamp for f in read]
+    assert rows[-1]["time_s"] <= times[-1] and times[0] <= rows[0]["time_s"]
+    first_send = min((f.timestamp for f in read if names.get(f.arbitration_id) == "IR_Send"), default=None)
+    acks = [f.timestamp for f in read if names.get(f.arbitration_id) == "IR_Ack"]
+    assert first_send is not None and all(t >= first_send for t in acks)

@@ -44,7 +44,7 @@ def run(tmp_path_factory):
 
 
 def test_every_decision_log_row_comes_back_from_its_messages(run, tmp_path):
-    counts = export(run / "decisions.sqlite", tmp_path / "steps.mcap")
+    counts = export([run / "decisions.sqlite"], tmp_path / "steps.mcap")
     got, schemas, meta, listed = read_mcap(tmp_path / "steps.mcap")
     log = DecisionLog(run / "decisions.sqlite", create=False)
     try:
@@ -56,7 +56,8 @@ def test_every_decision_log_row_comes_back_from_its_messages(run, tmp_path):
     starts = {row["id"]: row["time_s"] for row in rows}
     for t, m in got["/maggie/readings"]:
         readings[m["step"]].append([m["level"], m["after_s"], m["reading"]])
-        assert t == round((starts[m["step"]] + m["after_s"]) * 1e9)      # at the reading's own time
+        assert m["time_s"] == starts[m["step"]] + m["after_s"]
+        assert t == max(round(m["time_s"] * 1e9), 0)               # at the reading's own time
     for i, row in enumerate(rows):
         t, step = got["/maggie/step"][i]
         rebuilt = dict(step)
@@ -85,7 +86,7 @@ def test_plans_and_loads_come_from_the_journal_beside_the_log(run, tmp_path):
     update = {"index": 0, "action": 1}
     lines = [journal_line(entry) for entry in ({"format": "x"}, update, plan, load)]
     (tmp_path / "journal.jsonl").write_bytes(b"".join(lines) + b"0000 torn")
-    export(log, tmp_path / "run.mcap")
+    export([log], tmp_path / "run.mcap")
     got, _, _, _ = read_mcap(tmp_path / "run.mcap")
     (t, p), = got["/maggie/plans"]
     assert t == 1234_500_000_000 and p == {k: plan[k] for k in p} and p["estimates"] == plan["estimates"]
@@ -143,7 +144,7 @@ def test_a_python_can_frame_log_exports_frame_for_frame(tmp_path):
     with can.Logger(str(asc)) as logger:
         for f in frames:
             logger.on_message_received(f)
-    counts = export(asc, tmp_path / "frames.mcap")
+    counts = export([asc], tmp_path / "frames.mcap")
     got, _, _, _ = read_mcap(tmp_path / "frames.mcap")
     back = list(can.LogReader(str(asc)))
     assert counts == {"/can/frames": 5, "/can/BASE_Heartbeat": 5}
@@ -179,3 +180,53 @@ def test_export_prints_its_channels(run, tmp_path):
     assert r.returncode == 0, r.stderr
     said = json.loads(r.stdout)
     assert said["channels"] == read_mcap(out)[3] and said["bytes"] == out.stat().st_size
+
+
+def test_a_lockstep_runs_frames_are_both_directions_at_robot_time(run):
+    """In lockstep the frames carried wall time (0.21 s for 360 robot-s) and only what the
+    robot received: now each has its robot time, the sent ones marked, and a skill's command
+    is within its step of the decision log."""
+    got, _, meta, _ = read_mcap(run / "frames.mcap")
+    db = load_database()
+    command = db.get_message_by_name("BASE_Command").frame_id
+    raw = [m for _, m in got["/can/frames"]]
+    assert {m["is_rx"] for m in raw} == {True, False} and "robot time" in meta["clocks"]["can"]
+    assert all((t == max(round(m["robot_s"] * 1e9), 0)) for t, m in got["/can/frames"])
+    sent = [m["robot_s"] for m in raw if not m["is_rx"] and m["arbitration_id"] == command]
+    log = DecisionLog(run / "decisions.sqlite", create=False)
+    try:
+        rows = [r for r in log.rows() if r["action"] == "go_to_player" and r["status"] != "rejected"]
+    finally:
+        log.close()
+    assert rows
+    for r in rows:
+        assert any(r["time_s"] - 1e-9 <= t <= r["time_s"] + r["duration_s"] for t in sent), r
+
+
+def test_a_time_scaled_runs_log_and_one_read_before_robot_time_export(tmp_path, capsys):
+    """A first reading taken before robot time 0 made a negative MCAP time: 'struct.error:
+    argument out of range' for any time-scaled or slcan log. Both export: a time-scaled run's
+    log, and a log whose first step's reading came 2 s before robot time 0 (at 0 in the file,
+    its own time in the message)."""
+    steps = tmp_path / "scaled.sqlite"
+    assert main(["run", "--hours", "0.05", "--time-scale", "1000", "--quiet", "--json",
+                 "--decision-log", str(steps)]) == 0
+    capsys.readouterr()
+    assert main(["export", str(steps), "--json"]) == 0
+    with _log(steps) as log:
+        rows = list(log.rows())
+    assert json.loads(capsys.readouterr().out)["channels"]["/maggie/step"] == len(rows)
+    early = tmp_path / "early.sqlite"
+    made = DecisionLog(early, "lab", policy="oql")
+    made.record({**{k: v for k, v in rows[0].items() if k != "id"}, "time_s": 0.0,
+                 "readings": [["battery", -2.0, 99.5], ["battery", 1.0, 99.4]]})
+    made.close()
+    counts = export([early], tmp_path / "early.mcap")
+    got, _, _, _ = read_mcap(tmp_path / "early.mcap")
+    assert counts["/maggie/readings"] == 2
+    assert [(t, m["time_s"]) for t, m in got["/maggie/readings"]] == [(0, -2.0), (10**9, 1.0)]
+
+
+def _log(path):
+    import contextlib
+    return contextlib.closing(DecisionLog(path, create=False))

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from maggie_hw.service import control, journal, learned
+from maggie_hw.service import control, journal, journal_file, learned
 from maggie_hw.service.config import ServiceConfig
 from maggie_hw.service.control import ControlServer, read_reply, request
 from maggie_hw.service.daemon import Service
@@ -412,7 +412,7 @@ class Full:
         self.on = threading.Event()
         self.tries = 0
 
-    def append_all(self, fd, data, real=journal.append_all):
+    def append_all(self, fd, data, real=journal_file.append_all):
         if self.on.is_set():
             self.tries += 1
             os.write(fd, data[: len(data) // 2])
@@ -437,7 +437,7 @@ def rows(state_dir):
 
 def test_disk_full_on_the_journal_holds_then_resumes(lab, tmp_path, monkeypatch, capsys):
     full = Full()
-    monkeypatch.setattr(journal, "append_all", full.append_all)
+    monkeypatch.setattr(journal_file, "append_all", full.append_all)
     monkeypatch.setattr(learned, "save_tables", full.save_tables)
     state_dir, path = tmp_path / "state", tmp_path / "state" / "journal.jsonl"
     svc = InProcessService(tmp_path)
@@ -461,7 +461,7 @@ def test_disk_full_on_the_journal_holds_then_resumes(lab, tmp_path, monkeypatch,
 
 def test_disk_full_at_stop_loses_nothing_durable(lab, tmp_path, monkeypatch, capsys):
     full = Full()
-    monkeypatch.setattr(journal, "append_all", full.append_all)
+    monkeypatch.setattr(journal_file, "append_all", full.append_all)
     monkeypatch.setattr(learned, "save_tables", full.save_tables)
     path = tmp_path / "state" / "journal.jsonl"
     svc = InProcessService(tmp_path)
@@ -566,7 +566,7 @@ def test_a_fresh_state_on_a_full_disk_is_worth_a_retry(tmp_path, monkeypatch, ca
     from maggie_hw.service import maggied as daemon
     config = write_config(tmp_path)
     with monkeypatch.context() as m:
-        m.setattr(journal, "append_all", enospc)               # the journal's header
+        m.setattr(journal_file, "append_all", enospc)               # the journal's header
         assert daemon.main(["--config", str(config), "--hours", "0.1"]) == 75
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "No space left" in err[0] and "once space is freed" in err[0]

@@ -11,15 +11,29 @@ import zlib
 import numpy as np
 import pytest
 
-from service_helpers import Daemon, check_replay, durable_indices, journal_entries, run_to_end, write_config
+from service_helpers import (
+    Daemon,
+    check_replay,
+    durable_indices,
+    durable_updates,
+    journal_entries,
+    run_to_end,
+    write_config,
+)
 
 KILLS = 14                  # at random moments, in the default suite
 SNAPSHOT_KILLS = 3          # aimed at snapshot writes, in the default suite
 SLOW_KILLS, SLOW_SNAPSHOT_KILLS = 100, 20   # pytest -m slow: each snapshot kill confirmed
 
 
+def live_segment(journal):
+    return json.loads(journal.read_bytes().split(b"\n")[0].decode().split(" ", 1)[1]).get("segment", 0)
+
+
 def orphans(state_dir):
-    return sorted(state_dir.glob(".qtables.npz.*.tmp"))
+    """The temp files of a snapshot, of a segment's base and of the next segment's header."""
+    return sorted([*state_dir.glob(".qtables.npz.*.tmp"), *state_dir.glob(".base-*.tmp"),
+                   *state_dir.glob(".journal.jsonl.next-*.tmp")])
 
 
 def kill_during_snapshot(d, state_dir, ceiling_s=0.2):
@@ -38,6 +52,8 @@ def kill_and_restart(lab, tmp_path, kills, snapshot_kills, require_snapshot_hits
     writes — each restart resuming where the durable updates end; then a clean end and the
     replay check. Returns (resumed points, snapshot kills that landed mid-write)."""
     config = write_config(tmp_path, snapshot_every="7")
+    # journal segments of a few KB and decision logs of ten: kills land in rotations too
+    config.write_text(config.read_text() + "\n[maggied.retention]\nmax_mb = 0.25\n")
     state_dir = tmp_path / "state"
     journal = state_dir / "journal.jsonl"
     rng = random.Random(20261213)
@@ -53,7 +69,7 @@ def kill_and_restart(lab, tmp_path, kills, snapshot_kills, require_snapshot_hits
         # nothing that was reported durable before the kill is missing after it
         assert at >= last_durable + 1, (at, last_durable)
         if journal.exists():
-            assert at == len(journal_entries(journal))
+            assert at == durable_updates(journal)
         resumed.append(at)
         d.wait_for("maggied: ready")
         assert not orphans(state_dir)            # a snapshot a kill interrupted is cleaned up
@@ -90,7 +106,9 @@ def kill_and_restart(lab, tmp_path, kills, snapshot_kills, require_snapshot_hits
     d.wait_for("durable ")
     assert d.terminate() == 0
     entries = check_replay(lab, state_dir)
-    assert len(entries) >= waited + 1 and resumed == sorted(resumed) and resumed[-1] > resumed[1]
+    assert live_segment(journal) >= 1                       # the journal was cut, under the kills
+    # (the oldest segments may be gone by retention: the count is the last update's index)
+    assert entries[-1]["index"] + 1 >= waited + 1 and resumed == sorted(resumed) and resumed[-1] > resumed[1]
     # the schedule resumed too: alpha follows the update count across every restart
     from maggie_hw.decision.schedule import explore_alpha
     for e in entries:
@@ -325,9 +343,14 @@ SLOW_PLANNED = (100, 20, 10)                                # pytest -m slow: th
 
 
 def plan_in_journal(journal):
-    """The version of the last plan line of a journal (None before any), as a restart sees it."""
-    plans = [e for e in journal_entries(journal) if e.get("kind") == "plan"] if journal.exists() else []
-    return plans[-1]["version"] if plans else None
+    """The version of the last plan line of a journal (None before any), as a restart sees it:
+    its live segment's last, or the one its header carries from the segments before."""
+    if not journal.exists():
+        return None
+    plans = [e for e in journal_entries(journal) if e.get("kind") == "plan"]
+    header = json.loads(journal.read_bytes().split(b"\n")[0].decode().split(" ", 1)[1])
+    carried = header.get("last_plan")
+    return plans[-1]["version"] if plans else carried["version"] if carried else None
 
 
 def wait_for_swap(d):
@@ -348,7 +371,8 @@ def kill_and_restart_planned(tmp_path, kills, swap_kills, child_kills):
     config = write_config(tmp_path, policy='"model-based"', time_scale="500", snapshot_every="7")
     # a plan at every chance (every 10 decisions, whatever moved): swaps to aim at, all along
     config.write_text(config.read_text() + "[personality.model_based]\nreplan_every = 10\n"
-                      "replan_tolerance = 0.0\n")
+                      "replan_tolerance = 0.0\n"
+                      "[maggied.retention]\nmax_mb = 1.0\n")    # segments of 20 KB: rotations too
     state_dir = tmp_path / "state"
     journal = state_dir / "journal.jsonl"
     rng = random.Random(20261217)
@@ -403,9 +427,11 @@ def kill_and_restart_planned(tmp_path, kills, swap_kills, child_kills):
     assert d.terminate() == 0
     entries = journal_entries(journal)
     updates = [e for e in entries if e.get("kind") is None]
-    assert [e["index"] for e in updates] == list(range(len(updates)))
-    assert all("experience" in e for e in updates) and len(updates) > last_durable
-    return lives, swaps_hit, children_hit, len(updates)
+    total = durable_updates(journal)
+    assert [e["index"] for e in updates] == list(range(total - len(updates), total))
+    assert all("experience" in e for e in updates) and total > last_durable
+    assert live_segment(journal) >= 1                       # the journal was cut, under the kills
+    return lives, swaps_hit, children_hit, total
 
 
 def test_model_based_sigkills_and_a_killed_planning_process_lose_nothing(tmp_path):

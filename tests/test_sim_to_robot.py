@@ -81,7 +81,9 @@ def test_calibrate_refuses_a_log_of_another_world_and_a_missing_one(field_log, t
     assert json.loads(capsys.readouterr().out)["prior"] == "lab_field"
 
 
-def test_a_schema_1_log_is_upgraded_in_place_and_its_old_rows_are_skipped(field_log, tmp_path, capsys):
+def test_a_schema_1_log_is_read_as_it_is_and_its_old_rows_are_skipped(field_log, tmp_path, capsys):
+    """A reader reads an older log with the columns it lacks at their defaults, and never
+    writes it (it may be the service's, in use); the service upgrades its own in place."""
     old = tmp_path / "old.sqlite"
     db = sqlite3.connect(old)
     db.executescript(
@@ -98,13 +100,16 @@ def test_a_schema_1_log_is_upgraded_in_place_and_its_old_rows_are_skipped(field_
                " 'remain', 'succeeded', '', 0, 20, 20, 200, 10, 0, NULL, NULL, NULL, NULL, NULL)")
     db.commit()
     db.close()
+    before = old.read_bytes()
     log = DecisionLog(old, create=False)
     rows = list(log.rows())
     log.close()
     assert rows[0]["levels"] == {} and rows[0]["readings"] == [] and rows[0]["action"] == "remain"
-    assert sqlite3.connect(old).execute("SELECT value FROM meta WHERE key='schema'").fetchone() == ("3",)
+    assert old.read_bytes() == before                       # read, not written
     assert main(["calibrate", str(old)]) == 2
     assert "no step with level readings" in capsys.readouterr().err
+    DecisionLog(old, "lab", policy="oql").close()            # the service's own: upgraded in place
+    assert sqlite3.connect(old).execute("SELECT value FROM meta WHERE key='schema'").fetchone() == ("3",)
 
 
 def test_a_log_keeps_what_the_gauge_read_and_calibrate_reads_it_back(tmp_path):

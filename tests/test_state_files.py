@@ -283,8 +283,8 @@ def test_the_plots_rebuild_the_tables_the_service_held_loads_included(lab, tmp_p
     from maggie_hw.decision.layout import ActionLayout
     from maggie_hw.decision.qtables import ObjectQTables, load_tables
     from maggie_hw.service.control import request
-    from maggie_hw.service.decision_log import DecisionLog
-    from maggie_hw.service.plots import loads_beside, tables_from_log
+    from maggie_hw.service.log_set import LogSet
+    from maggie_hw.service.plots import tables_from_log
 
     from service_helpers import wait_until
     source = tables_file(lab, tmp_path / "mine.npz", 4.0)
@@ -299,13 +299,11 @@ def test_the_plots_rebuild_the_tables_the_service_held_loads_included(lab, tmp_p
     state = tmp_path / "state"
     live = ObjectQTables(ActionLayout(lab), 1.0)
     load_tables(live, state / "qtables.npz")
-    log = DecisionLog(state / "decisions.sqlite", create=False)
-    try:
-        loads = loads_beside(log.path)
-        rebuilt = tables_from_log(log, lab, loads)
-        updates_only = tables_from_log(log, lab)
-    finally:
-        log.close()
+    with LogSet([state]) as log:
+        rows = list(log.rows())
+        loads = [e for e in log.marks() if e["kind"] == "load"]
+    rebuilt = tables_from_log(rows, lab, loads, state)
+    updates_only = tables_from_log(rows, lab)
     assert len(loads) == 1
     assert all(np.array_equal(a, b) for a, b in zip(rebuilt.tables, live.tables))
     assert not all(np.array_equal(a, b) for a, b in zip(updates_only.tables, live.tables))

@@ -9,10 +9,9 @@ cantools (raw values scaled to physical units; choices left as numbers, so every
 a number a plot can take). A frame the DBC does not know, or of the wrong length, is on
 ``/can/frames`` only.
 
-Clocks, as the file's ``clocks`` metadata record states: a frame's log time is its
-timestamp as python-can gives it (``msg.timestamp``: the bus's clock, seconds since the
-epoch on the virtual and slcan interfaces, the adapter's own on some hardware), in
-nanoseconds.
+Clocks, as the file's ``clocks`` metadata record states: in a run's own frame log a frame's
+log time is robot time (``frame_log``), its python-can timestamp kept in the message; a frame
+log exported afterwards is at its timestamps as the log gives them.
 """
 
 from __future__ import annotations
@@ -25,6 +24,7 @@ from cantools.database import Database
 from mcap.writer import Writer
 
 from maggie_hw import __version__
+from maggie_hw.assembly.frame_log import RobotTimed
 from maggie_hw.codec import load_database
 from maggie_hw.jsontext import strict_dumps
 
@@ -36,14 +36,26 @@ FRAME_SCHEMA = {
         "is_remote_frame": {"type": "boolean"}, "is_error_frame": {"type": "boolean"},
         "dlc": {"type": "integer"}, "data": {"type": "string", "description": "the payload, hex"},
         "channel": {"type": ["string", "integer", "null"]}, "is_rx": {"type": "boolean"},
+        "robot_s": {"type": ["number", "null"], "description": "robot time (a run's own frame log)"},
     },
 }
-CAN_CLOCK = ("log_time of /can/* is the frame's timestamp as python-can gives it (the bus's "
-             "clock: seconds since the epoch on the virtual and slcan interfaces), in ns")
+CAN_CLOCK = ("log_time of /can/* is the frame's timestamp as the log gives it (robot time in a log "
+             "of maggie run --can-log; else the bus's clock, seconds since the epoch on the virtual "
+             "and slcan interfaces), in ns; a time before 0 at 0")
+RUN_CLOCK = ("log_time of /can/* is robot time (the decision log's time_s) in ns, a frame before "
+             "robot time 0 (while the robot waited for its boards) at 0; each frame's robot_s is "
+             "its robot time, its timestamp python-can's (the bus's clock); is_rx false: the robot "
+             "sent it")
 
 
 def ns(seconds: float) -> int:
     return round(seconds * 1e9)
+
+
+def at(seconds: float) -> int:
+    """A message's log time: ``seconds`` in ns, what came before 0 at 0 (MCAP's times are
+    unsigned; the message carries its own time)."""
+    return max(ns(seconds), 0)
 
 
 class JsonMcap:
@@ -79,11 +91,11 @@ class JsonMcap:
         self.file.close()
 
 
-def frame_message(msg: can.Message) -> dict[str, Any]:
+def frame_message(msg: can.Message, robot_s: float | None = None) -> dict[str, Any]:
     return {"timestamp": msg.timestamp, "arbitration_id": msg.arbitration_id,
             "is_extended_id": msg.is_extended_id, "is_remote_frame": msg.is_remote_frame,
             "is_error_frame": msg.is_error_frame, "dlc": msg.dlc, "data": bytes(msg.data).hex(),
-            "channel": msg.channel, "is_rx": msg.is_rx}
+            "channel": msg.channel, "is_rx": msg.is_rx, "robot_s": robot_s}
 
 
 class CanFrames:
@@ -103,9 +115,10 @@ class CanFrames:
                 for s in m.signals}}
         return self._schemas[name]
 
-    def add(self, msg: can.Message) -> None:
-        t = ns(msg.timestamp)
-        self.out.write("/can/frames", FRAME_SCHEMA, t, frame_message(msg))
+    def add(self, msg: can.Message, robot_s: float | None = None) -> None:
+        """One frame, at ``robot_s`` (robot time) if given, else at its timestamp."""
+        t = at(msg.timestamp if robot_s is None else robot_s)
+        self.out.write("/can/frames", FRAME_SCHEMA, t, frame_message(msg, robot_s))
         m = None if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id \
             else self._by_id.get(msg.arbitration_id)
         if m is None or len(msg.data) != m.length:
@@ -119,15 +132,15 @@ class CanFrames:
         self.out.write(f"/can/{m.name}", self.schema(m.name), t, dict(signals))
 
 
-class CanMcapLog(can.Listener):
-    """``--can-log run.mcap``: every frame of a run, raw and decoded (see the module)."""
+class CanMcapLog(RobotTimed):
+    """``--can-log run.mcap``: every frame of a run, raw and decoded, at robot time (see the module)."""
 
     def __init__(self, path: str) -> None:
-        self.mcap = JsonMcap(path, {"can": CAN_CLOCK}, {"what": "the frames of a run"})
+        self.mcap = JsonMcap(path, {"can": RUN_CLOCK}, {"what": "the frames of a run"})
         self.frames = CanFrames(self.mcap)
 
-    def on_message_received(self, msg: can.Message) -> None:
-        self.frames.add(msg)
+    def log(self, msg: can.Message, robot_s: float | None) -> None:
+        self.frames.add(msg, robot_s)
 
     def stop(self) -> None:
         self.mcap.close()

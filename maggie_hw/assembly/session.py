@@ -17,6 +17,7 @@ from typing import Any
 import can
 
 from maggie_hw.assembly.buses import open_configured_bus, shut_quietly
+from maggie_hw.assembly.frame_log import Sent, SentToo
 from maggie_hw.assembly.link import BusLink, BusOpener, LinkChange
 from maggie_hw.assembly.virtual import open_virtual_lab
 from maggie_hw.clock import Clock, ScaledClock
@@ -42,28 +43,33 @@ def assemble_robot(world: Scenario, clock: Clock, seed: int, bus: dict[str, Any]
                    keep_bus: bool, wiring: Wiring = LAB_WIRING,
                    listeners: list[can.Listener] | None = None,
                    on_change: Callable[[LinkChange], None] | None = None,
-                   receive_own_messages: bool = False) -> Iterator[Robot]:
+                   sent_to: Sent | None = None) -> Iterator[Robot]:
     """The robot on the configured bus (``bus``: can.Bus's keyword arguments) or, with None,
     on the robot's end of a fresh virtual lab whose emulated boards live in ``world`` (seeded
     by ``seed``); everything is stopped and shut on the way out. ``keep_bus``: a BusLink
-    reopens the bus when its reads keep failing (``on_change`` hears each step of it)."""
+    reopens the bus when its reads keep failing (``on_change`` hears each step of it).
+    ``sent_to``: told every frame the robot sends (a frame log), on any interface."""
     with contextlib.ExitStack() as stack:
         if bus is None:
-            lab = stack.enter_context(open_virtual_lab(world, clock, seed, wiring,
-                                                       receive_own_messages=receive_own_messages))
+            lab = stack.enter_context(open_virtual_lab(world, clock, seed, wiring))
             opened = lab.robot_bus
 
-            def reopen() -> can.BusABC:
-                return can.Bus(interface="virtual", channel=lab.channel,
-                               receive_own_messages=receive_own_messages)
+            def open_again() -> can.BusABC:
+                return can.Bus(interface="virtual", channel=lab.channel)
         else:
             options = dict(bus)
             opened = open_configured_bus(**options)
             stack.callback(shut_quietly, opened)
 
-            def reopen() -> can.BusABC:
+            def open_again() -> can.BusABC:
                 return open_configured_bus(**options)
-        yield stack.enter_context(_robot(world, opened, clock, wiring, listeners,
+
+        def telling(b: can.BusABC) -> can.BusABC:
+            return b if sent_to is None else SentToo(b, sent_to, clock.now)
+
+        def reopen() -> can.BusABC:
+            return telling(open_again())
+        yield stack.enter_context(_robot(world, telling(opened), clock, wiring, listeners,
                                          reopen if keep_bus else None, on_change))
 
 

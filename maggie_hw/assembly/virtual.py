@@ -58,13 +58,13 @@ def lab_boards(bus: can.BusABC, scenario: Scenario, clock: Clock, seed: int,
 
 
 @contextlib.contextmanager
-def open_virtual_lab(scenario: Scenario, clock: Clock, seed: int, wiring: Wiring = LAB_WIRING,
-                     receive_own_messages: bool = False) -> Iterator[VirtualLab]:
+def open_virtual_lab(scenario: Scenario, clock: Clock, seed: int,
+                     wiring: Wiring = LAB_WIRING) -> Iterator[VirtualLab]:
     """Open both ends of a fresh channel, then start the boards (so the robot's end hears
     their boot-up); on the way out stop them and shut both ends."""
     channel = virtual_channel()
     bus = can.Bus(interface="virtual", channel=channel)
-    robot_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=receive_own_messages)
+    robot_bus = can.Bus(interface="virtual", channel=channel)
     try:
         with lab_boards(bus, scenario, clock, seed, wiring) as hardware:
             yield VirtualLab(channel, bus, robot_bus, hardware)

@@ -18,7 +18,8 @@ def add_to(sub: argparse._SubParsersAction) -> None:
                                      "each with its count and 95 % interval, and write the prior "
                                      "scenario with the numbers measured well enough replaced "
                                      "(the rest kept, and why). Prints prior against measured.")
-    cal.add_argument("log", help="the decision log (SQLite)")
+    cal.add_argument("log", nargs="+", help="decision logs or maggied state directories (read as one; a "
+                                           "state directory with its rotated logs)")
     cal.add_argument("--scenario", metavar="NAME|FILE", default=None,
                      help="the prior: the scenario the robot ran (default: the log's, if bundled)")
     cal.add_argument("-o", "--output", metavar="FILE.toml", help="write the calibrated scenario here")
@@ -35,16 +36,15 @@ def run(args: argparse.Namespace) -> int:
 
     from maggie_hw.scenario import bundled_scenarios, parse_scenario, scenario_text
     from maggie_hw.service import calibrate as cal
-    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.service.log_set import LogSet
     from maggie_hw.ui.tables import print_calibration
 
     spec = args.scenario
     if spec is None:
-        log = DecisionLog(args.log, create=False)
-        name = log.scenario
-        log.close()
+        with LogSet(args.log, say=False) as log:
+            name, where = log.scenario, log.path
         if name not in bundled_scenarios():
-            raise ConfigError(f"{args.log}: a log of scenario {name!r}, which is not bundled: give "
+            raise ConfigError(f"{where}: a log of scenario {name!r}, which is not bundled: give "
                               "the scenario file the robot ran with --scenario")
         spec = name
     text, source = scenario_text(spec)
@@ -57,11 +57,12 @@ def run(args: argparse.Namespace) -> int:
         cal.write(out, cal.calibrated_toml(text, prior, results, args.name))
 
     def table() -> None:
-        print_calibration(results, f"{args.log}: {len(records)} steps, prior {prior.name}")
+        print_calibration(results, f"{' '.join(args.log)}: {len(records)} steps, prior {prior.name}")
         used = sum(c.used for c in results)
         where = f"; wrote {out}" if out else " (-o FILE writes the calibrated scenario)"
         print(f"{used} of {len(results)} numbers measured well enough to replace the prior's{where}")
-    return show({"log": args.log, "prior": prior.name, "steps": len(records),
+    return show({"log": args.log[0] if len(args.log) == 1 else args.log, "prior": prior.name,
+                 "steps": len(records),
                     "output": str(out) if out else None,
                     "numbers": [{"key": c.estimate.key, "unit": c.estimate.unit, "prior": c.estimate.prior,
                                  "measured": c.estimate.measured, "ci95": c.estimate.ci,

@@ -21,8 +21,11 @@ def add_to(sub: argparse._SubParsersAction) -> None:
                                     "it. A frame log python-can reads (.asc, .blf, .log, .trc ...) "
                                     "becomes /can/frames and one decoded channel per DBC message. "
                                     "Each channel's clock is stated in the file's 'clocks' record.")
-    ex.add_argument("source", help="decisions.sqlite, or a python-can frame log")
-    ex.add_argument("-o", "--out", help="the MCAP file (default: SOURCE with the suffix .mcap)")
+    ex.add_argument("source", nargs="+", help="decision logs or maggied state directories (read as one: "
+                                              "a state directory with its rotated logs), or one "
+                                              "python-can frame log")
+    ex.add_argument("-o", "--out", help="the MCAP file (default: SOURCE with the suffix .mcap; for a "
+                                        "state directory or several logs, decisions.mcap here)")
     ex.add_argument("--json", action="store_true", help="print exactly one JSON object")
     ex.set_defaults(func=run)
 
@@ -30,18 +33,20 @@ def add_to(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from maggie_hw.service.export import export
 
-    source = Path(args.source)
-    out = Path(args.out) if args.out else source.with_suffix(".mcap")
+    sources = [Path(s) for s in args.source]
+    one = sources[0]
+    out = Path(args.out) if args.out else Path("decisions.mcap") if len(sources) > 1 or one.is_dir() \
+        else one.with_suffix(".mcap")
     if out.suffix != ".mcap":
         raise ConfigError(f"-o {out}: an MCAP file's name ends in .mcap")
-    if out.resolve() == source.resolve():
-        raise ConfigError(f"-o {out}: is the source itself")
+    if any(out.resolve() == s.resolve() for s in sources):
+        raise ConfigError(f"-o {out}: is a source itself")
     start = time.perf_counter()
 
     def told(n: int) -> None:
         print(f"\rmaggie export: {n:,} read", end="", file=sys.stderr, flush=True)
 
-    counts = export(source, out, told if sys.stderr.isatty() else None)
+    counts = export(sources, out, told if sys.stderr.isatty() else None)
     seconds = time.perf_counter() - start
     if sys.stderr.isatty():
         print(file=sys.stderr)

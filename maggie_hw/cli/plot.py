@@ -13,7 +13,8 @@ def add_to(sub: argparse._SubParsersAction) -> None:
                         description="Write the paper's Fig 4/5 (Q-values per object state for each "
                                     "dominant motivation), wellbeing over time with the secure area "
                                     "shaded, and drives over time.")
-    pl.add_argument("log", help="decisions.sqlite of a maggied state directory")
+    pl.add_argument("log", nargs="+", help="decision logs or maggied state directories (read as one; "
+                                          "a state directory with its rotated logs)")
     pl.add_argument("--scenario", metavar="NAME|FILE", default=None,
                     help="the log's scenario as a file, when it is not a bundled one (default: the "
                          "one the log names; another scenario is refused)")
@@ -24,18 +25,14 @@ def add_to(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
 
     from maggie_hw.scenario import load_scenario
-    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.service.log_set import LogSet
     from maggie_hw.service.plots import plot_all
 
-    log = DecisionLog(args.log, create=False)
-    try:
+    with LogSet(args.log) as log:
         scenario = load_scenario(args.scenario or log.scenario or "lab")
         if log.scenario and scenario.name != log.scenario:
-            raise ConfigError(f"{args.log}: a log of scenario {log.scenario!r}, not of {scenario.name!r}: "
+            raise ConfigError(f"{log.path}: a log of scenario {log.scenario!r}, not of {scenario.name!r}: "
                               "leave --scenario out (or give the file of that scenario)")
         for path in plot_all(log, scenario, Path(args.out_dir)):
             print(path)
-    finally:
-        log.close()
     return 0
-

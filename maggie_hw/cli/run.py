@@ -49,7 +49,8 @@ def add_to(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0,
                      help="seed of the agent (and of the virtual lab) (default: 0)")
     p.add_argument("--can-log", metavar="FILE",
-                     help="record every frame with can.Logger (.log, .asc, .blf, .csv, ...)")
+                     help="record every frame received and sent, at robot time: with can.Logger "
+                          "(.log, .asc, .blf, .trc mark the sent ones; .csv cannot) or as .mcap")
     p.add_argument("--decision-log", metavar="FILE",
                      help="write every step to this SQLite decision log, as maggied does")
     p.add_argument("--initial-tables", metavar="FILE.npz",
@@ -116,9 +117,11 @@ def run(args: argparse.Namespace) -> int:
         named = {"interface": args.interface, "channel": args.channel, "bitrate": args.bitrate}
         bus_options = {**options, **named} if configured else None
         listeners: list[can.Listener] = []
+        frame_log = None
         if args.can_log:
             # the notifier stops its listeners, the logger among them: no stop of our own
-            listeners.append(open_frame_log(args.can_log))
+            frame_log = open_frame_log(args.can_log, clock.now)
+            listeners.append(frame_log)
         reopens = 0
 
         def bus_changed(change: LinkChange) -> None:
@@ -129,7 +132,9 @@ def run(args: argparse.Namespace) -> int:
         # a configured bus is kept: reopened when its reads keep failing, as maggied does
         env = stack.enter_context(assemble_robot(
             world, clock, args.seed, bus_options, keep_bus=configured, listeners=listeners,
-            on_change=bus_changed, receive_own_messages=True)).env
+            on_change=bus_changed, sent_to=None if frame_log is None else frame_log.sent)).env
+        if frame_log is not None:
+            frame_log.bind(env.robot_time_at)
         progress = stack.enter_context(RunProgress(total_s, enabled=not args.quiet, label="robot-s"))
         on_step = _advance_in_robot_time(progress, world, with_phase=True)
         recorder = stack.enter_context(_StepRecorder(args.decision_log, world, args.policy)) \

@@ -77,6 +77,7 @@ class RobotEnv:
         self.faults: deque[BusFault] = deque(maxlen=100)      # the latest bus faults
         self._t0 = clock.now()
         self._origin = 0.0                       # robot time at _t0: where the last life ended
+        self.started = False                     # robot time has begun (reset: the boards ready)
         self._t_drives = 0.0
         self._lost: set[str] = set()
         self._depletion = scenario.levels[self.wiring.battery].depletion
@@ -107,6 +108,11 @@ class RobotEnv:
     def _robot_time(self, clock_t: float) -> float:
         return self._origin + clock_t - self._t0
 
+    def robot_time_at(self, clock_t: float) -> float | None:
+        """Robot time at the clock's time ``clock_t`` (any thread); None before ``reset`` has
+        begun robot time: it begins when the boards are ready."""
+        return self._robot_time(clock_t) if self.started else None
+
     def reset(self, seed: Any = None, timeout_s: float = 5.0,
               start_s: float = 0.0) -> tuple[Observation, dict[str, Any]]:
         """Wait for every board to be ready and for their first status; start the drives at 0
@@ -126,8 +132,9 @@ class RobotEnv:
                 boards = ", ".join(f"{b} {h}" for b, h in self.health.items())
                 raise BoardsNotReady(f"boards not ready after {timeout_s:.1f} s: {boards}")
             self.pump(self.clock.scale * POLL_WALL_S)
-        self._t0 = self.clock.now()
         self._origin = self._t_drives = start_s
+        self._t0 = self.clock.now()
+        self.started = True
         self.drives.reset()
         self.metrics = PhaseMetrics()
         self.inactive_until = -math.inf

@@ -29,7 +29,7 @@ from maggie_hw.planning.estimate import Estimator
 from maggie_hw.planning.estimates import Estimate
 from maggie_hw.scenario import parse_scenario
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.service.decision_log import DecisionLog
+from maggie_hw.service.log_set import LogSet
 from maggie_hw.storage import atomic_write_bytes
 from maggie_hw.vocabulary import LEARNED_FROM
 
@@ -84,15 +84,14 @@ def experience_of(rows: Iterable[dict[str, Any]], scenario: Scenario, source: st
     return out
 
 
-def read_log(path: str | Path, scenario: Scenario) -> list[Experience]:
-    log = DecisionLog(path, create=False)
-    try:                   # any scenario of the same structure may be the prior: rows must fit it
-        records = experience_of(log.rows(), scenario, str(path))
-    finally:
-        log.close()
+def read_log(paths: str | Path | Sequence[str | Path], scenario: Scenario) -> list[Experience]:
+    """The experience records of decision logs (a state directory's with its rotated ones)."""
+    given = [paths] if isinstance(paths, (str, Path)) else list(paths)
+    with LogSet(given) as log:     # any scenario of the same structure may be the prior: rows must fit it
+        records = experience_of(log.rows(), scenario, str(log.path))
     if not records:
-        raise ConfigError(f"{path}: no step with level readings to calibrate from (a log written "
-                          "before schema 2 has none)")
+        raise ConfigError(f"{' '.join(map(str, given))}: no step with level readings to calibrate "
+                          "from (a log written before schema 2 has none)")
     return records
 
 

@@ -19,6 +19,10 @@
     address = "127.0.0.1:8321"        # host:port (loopback by default), or unix:PATH for a proxy
     max_viewers = 32                  # live pages at a time
 
+    [maggied.retention]               # how much of its past the state directory keeps
+    max_mb = 500                      # its files, at most (service.retention says what goes)
+    keep_days = 0                     # also remove what ended this many robot-days ago (0: never)
+
     [maggied.bus]                     # keyword arguments of can.Bus(config_context="maggie")
     interface = "slcan"
     channel = "/dev/maggie-can"
@@ -41,13 +45,15 @@ from typing import Any
 from maggie_hw.clock import MAX_TIME_SCALE
 from maggie_hw.decision.policies import LEARNING_POLICIES, MODEL_BASED
 from maggie_hw.errors import ConfigFileError
+from maggie_hw.service.retention import Retention
 from maggie_hw.tomlfile import TomlChecker, read_toml
 
 HARDWARE = ("can", "sim")
 SERVICE_POLICIES = (*LEARNING_POLICIES, MODEL_BASED)
 KEYS = {"scenario", "policy", "hardware", "state_dir", "socket", "time_scale", "snapshot_every",
-        "seed", "auto_exploit", "bus", "initial_tables", "world", "dashboard"}
+        "seed", "auto_exploit", "bus", "initial_tables", "world", "dashboard", "retention"}
 DASHBOARD_KEYS = {"address", "max_viewers"}
+RETENTION_KEYS = {"max_mb", "keep_days"}
 
 
 @dataclass
@@ -70,6 +76,7 @@ class ServiceConfig:
     bus: dict[str, Any] = field(default_factory=dict)
     dashboard: Address | None = None      # where the dashboard listens; None: it is off
     max_viewers: int = 32
+    retention: Retention = field(default_factory=Retention)
     personality: dict[str, Any] = field(default_factory=dict)
 
 
@@ -131,6 +138,14 @@ def load_config(path: str | Path | None) -> ServiceConfig:
         except ValueError as exc:
             raise check.fail(f"{key}.dashboard.address", str(exc)) from None
         viewers = check.integer(dash, "max_viewers", f"{key}.dashboard", d.max_viewers, minimum=1)
+    retention = d.retention
+    if "retention" in m:
+        rkey = f"{key}.retention"
+        kept = check.table(m, "retention", rkey)
+        check.only(kept, rkey, RETENTION_KEYS)
+        retention = Retention(
+            max_mb=check.number(kept, "max_mb", rkey, default=retention.max_mb, positive=True),
+            keep_days=check.number(kept, "keep_days", rkey, default=retention.keep_days, minimum=0.0))
     return ServiceConfig(
         source=str(path), text=text,
         scenario=str(base / scenario) if scenario.endswith(".toml") else scenario,
@@ -144,7 +159,7 @@ def load_config(path: str | Path | None) -> ServiceConfig:
         auto_exploit=check.boolean(m, "auto_exploit", key, d.auto_exploit),
         initial_tables=a_path("initial_tables", Path()) if "initial_tables" in m else None,
         world=None if world is None else str(base / world) if world.endswith(".toml") else world,
-        bus=bus_table(check, m, f"{key}.bus"), dashboard=address, max_viewers=viewers,
+        bus=bus_table(check, m, f"{key}.bus"), dashboard=address, max_viewers=viewers, retention=retention,
         personality=check.table(raw, "personality", "personality", required=False))
 
 

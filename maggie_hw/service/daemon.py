@@ -46,6 +46,7 @@ from maggie_hw.service.notify import SystemdNotifier
 from maggie_hw.service.pending import PendingWrites
 from maggie_hw.service.plan_swaps import PlanSwaps, has_plan
 from maggie_hw.service.requests import LoopRequests, carry_out, dispatch, tables_loaded
+from maggie_hw.service.retention import Upkeep
 from maggie_hw.service.state_dir import OpenState, open_state
 from maggie_hw.service.status import robot_status, systemd_line
 
@@ -105,6 +106,8 @@ class Service:
         state = self._open_state()
         agent, store, log = self.agent, self.store, self.log = state.agent, state.store, state.log
         pending = self.pending = PendingWrites(store, log)
+        self.upkeep = Upkeep(self.cfg.state_dir, self.cfg.retention, store.segment)
+        self.upkeep.prune(state.robot_s)
         print(f"maggied {__version__}: scenario {self.prior.name}, policy {agent.policy.name}, "
               f"resumed at update {store.progress.updates} ({store.replayed} replayed from the journal), "
               f"phase {agent.phase}{'' if self.plans is None else self.plans.in_use(agent.policy, store)}",
@@ -232,6 +235,8 @@ class Service:
                     store.try_snapshot(phase=agent.phase)
             if not pending.write():
                 self._publish(env.observation())        # the status says so at once
+            else:
+                self.upkeep.after_step(pending.log, store.segment, store.progress.updates, env.time_s)
             obs = step.after
             self._publish(obs)
 

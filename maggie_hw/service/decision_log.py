@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
@@ -29,9 +30,11 @@ from typing import Any
 from maggie_hw.decision.motivation import MotivationModel
 from maggie_hw.decision.observation import kept_readings
 from maggie_hw.decision.wellbeing import Wellbeing
-from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
+from maggie_hw.errors import MaggieError, StateAccessError, StateFileError, StateWriteError
 from maggie_hw.loop.step import Step
 from maggie_hw.scenario.model import Scenario
+from maggie_hw.service.state_files import SQLITE_SIDES
+from maggie_hw.storage import FULL, fsync_dir
 from maggie_hw.vocabulary import INFRASTRUCTURE
 
 SCHEMA_VERSION = 3
@@ -126,33 +129,59 @@ class StepRows:
         return row
 
 
+# what a row of an older schema, read as it is, has for the columns added since
+DEFAULTS = {"levels": "{}", "levels_after": "{}", "readings": "[]", "world": 1}
+JSON_COLUMNS = ("drives", "drives_after", "motivations", "states", "states_after", "levels",
+                "levels_after", "readings")
+
+
 class DecisionLog:
+    """A decision log: the service's, written (``create``: made if missing, an older schema
+    upgraded in place), or anyone's, read (``create=False``: opened read-only — a reader never
+    writes the robot's log, not even to upgrade it, and reads it while the service writes it).
+
+    Steps are numbered over a rotated set: a log that continues another (``continues``: the
+    rotated log's last id and where its last step ended) numbers its first step after it."""
+
     def __init__(self, path: str | Path, scenario_name: str = "", create: bool = True,
-                 policy: str = "") -> None:
+                 policy: str = "", continues: tuple[int, float] | None = None) -> None:
         self.path = Path(path)
-        if not create and not self.path.exists():
+        self.readonly = not create
+        self._closed = False                    # a rotation could not begin it again yet
+        self._again: tuple[str, str, tuple[int, float] | None] = ("", "", None)
+        if not create and not self.path.is_file():
             raise StateFileError(f"{self.path}: no such decision log")
         try:
-            self.db = sqlite3.connect(self.path)
-            self.db.execute("PRAGMA journal_mode=WAL")
-            self.db.execute("PRAGMA synchronous=NORMAL")
-            self.db.executescript(SCHEMA)
+            if create:
+                self.db = sqlite3.connect(self.path)
+                self.db.execute("PRAGMA journal_mode=WAL")
+                self.db.execute("PRAGMA synchronous=NORMAL")
+                self.db.executescript(SCHEMA)
+            else:
+                self.db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
             row = self.db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
+            self.db.execute("SELECT 1 FROM steps LIMIT 1").fetchall()
         except sqlite3.Error as exc:
-            if _is_access(exc):
+            if create and _is_access(exc):
                 raise StateAccessError(f"{self.path}: cannot use the decision log: {exc}",
                                        disk_full=_primary(exc) == "SQLITE_FULL") from None
-            raise StateFileError(f"{self.path}: not a decision log ({exc})") from None
+            what = "not a maggie-hw decision log" if "no such table" in str(exc) else "not a decision log"
+            raise StateFileError(f"{self.path}: {what} ({exc})") from None
         if row is None:
             if not create:
                 raise StateFileError(f"{self.path}: not a maggie-hw decision log")
-            self.db.execute("INSERT INTO meta VALUES ('schema', ?), ('scenario', ?), ('policy', ?)",
-                            (str(SCHEMA_VERSION), scenario_name, policy))
+            first, at = (0, 0.0) if continues is None else continues
+            self.db.execute("INSERT INTO meta VALUES ('schema', ?), ('scenario', ?), ('policy', ?), "
+                            "('last_id_before', ?), ('continues_at_s', ?)",
+                            (str(SCHEMA_VERSION), scenario_name, policy, str(first), repr(at)))
             self.db.commit()
-        elif row[0] in {str(v) for v in UPGRADES}:
+        elif row[0] in {str(v) for v in UPGRADES} and create:
             self._upgrade_from(int(row[0]))
-        elif row[0] != str(SCHEMA_VERSION):
+        elif row[0] not in {str(v) for v in (*UPGRADES, SCHEMA_VERSION)}:
             raise StateFileError(f"{self.path}: decision log schema {row[0]}, expected {SCHEMA_VERSION}")
+        last = self.db.execute("SELECT MAX(id) FROM steps").fetchone()[0]
+        before = self._meta("last_id_before")
+        self.next_id = 1 + (last if last is not None else int(before) if before.isdigit() else 0)
 
     def _upgrade_from(self, version: int) -> None:
         """An older schema -> this one: the columns added since, empty for the rows there."""
@@ -185,7 +214,10 @@ class DecisionLog:
 
     def record(self, row: dict[str, Any]) -> None:
         """Add one step's row, committed; StateWriteError (and no row) if it cannot be."""
-        values = {k: (json.dumps(v) if isinstance(v, (dict, list)) else v) for k, v in row.items()}
+        if self._closed:
+            self._reopen()
+        values = {"id": self.next_id,
+                  **{k: (json.dumps(v) if isinstance(v, (dict, list)) else v) for k, v in row.items()}}
         cols = ", ".join(values)
         marks = ", ".join("?" for _ in values)
         try:
@@ -196,6 +228,7 @@ class DecisionLog:
                 self.db.rollback()
             raise StateWriteError(f"{self.path}: cannot write the decision log: {exc}",
                                   disk_full=_primary(exc) == "SQLITE_FULL") from None
+        self.next_id += 1
 
     def forget_updates_from(self, durable: int) -> int:
         """Mark the rows of updates ``durable`` and later (not in the journal); how many."""
@@ -210,20 +243,85 @@ class DecisionLog:
                                    disk_full=_primary(exc) == "SQLITE_FULL") from None
         return cur.rowcount
 
+    def size(self) -> int:
+        """Bytes of the log as a database (its write-ahead log's pages included)."""
+        count = self.db.execute("PRAGMA page_count").fetchone()[0]
+        return int(count) * int(self.db.execute("PRAGMA page_size").fetchone()[0])
+
+    def start_s(self) -> float:
+        """Robot time at the start of the first step logged (where it goes on from, for none)."""
+        row = self.db.execute("SELECT time_s FROM steps ORDER BY id LIMIT 1").fetchone()
+        return self.end_s() if row is None else float(row[0])
+
     def end_s(self) -> float:
-        """Robot time at the end of the last step logged (0 for none)."""
+        """Robot time at the end of the last step logged (where the log it continues ended,
+        for one with no step yet; 0 for none)."""
         row = self.db.execute("SELECT time_s + duration_s FROM steps ORDER BY id DESC LIMIT 1").fetchone()
-        return 0.0 if row is None else float(row[0])
+        if row is not None:
+            return float(row[0])
+        at = self._meta("continues_at_s")
+        return float(at) if at else 0.0
 
     def rows(self) -> Iterator[dict[str, Any]]:
-        cur = self.db.execute("SELECT * FROM steps ORDER BY id")
-        names = [d[0] for d in cur.description]
-        for r in cur:
-            row = dict(zip(names, r))
-            for k in ("drives", "drives_after", "motivations", "states", "states_after", "levels",
-                      "levels_after", "readings"):
-                row[k] = json.loads(row[k])
-            yield row
+        try:
+            cur = self.db.execute("SELECT * FROM steps ORDER BY id")
+            names = [d[0] for d in cur.description]
+            for r in cur:
+                row = {**DEFAULTS, **dict(zip(names, r))}
+                for k in JSON_COLUMNS:
+                    row[k] = json.loads(row[k])
+                yield row
+        except sqlite3.Error as exc:
+            raise StateFileError(f"{self.path}: the decision log does not read ({exc})") from None
+        except ValueError as exc:
+            raise StateFileError(f"{self.path}: a step that does not read ({exc})") from None
+
+    def rotate(self, to: Path) -> bool:
+        """The log, its write-ahead log put in (a plain SQLite file from then on), renamed
+        ``to``; this log begins again, empty, at its name, numbering its steps on from the last
+        one. False (nothing done) while a reader keeps the write-ahead log in use;
+        StateWriteError (the log left as it was) if it cannot be done."""
+        try:
+            # a rotated log is a plain file: readers open it without the WAL's files beside it
+            mode = self.db.execute("PRAGMA journal_mode=DELETE").fetchone()[0]
+        except sqlite3.Error as exc:
+            if _primary(exc) in ("SQLITE_BUSY", "SQLITE_LOCKED"):
+                return False
+            raise StateWriteError(f"{self.path}: cannot rotate the decision log: {exc}",
+                                  disk_full=_primary(exc) == "SQLITE_FULL") from None
+        if mode != "delete":                            # a reader holds it: not now
+            return False
+        last_id, at = self.next_id - 1, self.end_s()
+        scenario, policy = self.scenario, self.policy
+        self.close()
+        rotated = False
+        try:
+            os.replace(self.path, to)                   # the commit: what is left is empty
+            rotated = True
+            for side in SQLITE_SIDES:
+                with contextlib.suppress(FileNotFoundError):
+                    self.path.with_name(self.path.name + side).unlink()
+            fsync_dir(self.path.parent)
+        except OSError as exc:
+            if not rotated:
+                raise StateWriteError(f"{self.path}: cannot rotate the decision log to {to.name}: "
+                                      f"{exc.strerror or exc}", disk_full=exc.errno in FULL) from None
+        finally:
+            self._again = (scenario, policy, (last_id, at) if rotated else None)
+            self._reopen()
+        return True
+
+    def _reopen(self) -> None:
+        """The log begun again after a rotation; where that fails (a full disk), tried again at
+        the next write, which fails meanwhile (the service holds)."""
+        scenario, policy, continues = self._again
+        try:
+            again = DecisionLog(self.path, scenario, policy=policy, continues=continues)
+        except MaggieError as exc:
+            self._closed = True
+            raise StateWriteError(f"{self.path}: cannot begin the decision log again: {exc}",
+                                  disk_full=getattr(exc, "disk_full", False)) from None
+        self.db, self.next_id, self._closed = again.db, again.next_id, False
 
     def close(self) -> None:
         self.db.close()

@@ -23,20 +23,20 @@ clock each channel's log time is.
 from __future__ import annotations
 
 import sqlite3
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import can
 
-from maggie_hw.assembly.mcap_log import CAN_CLOCK, CanFrames, JsonMcap, ns
+from maggie_hw.assembly.mcap_log import CAN_CLOCK, CanFrames, JsonMcap, at
 from maggie_hw.errors import ConfigError, MaggieError
-from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.journal_file import marks_in
-from maggie_hw.service.state_files import JOURNAL
+from maggie_hw.service.log_set import LogSet
 
 ROBOT_CLOCK = ("log_time of /maggie/* is robot time: seconds since the robot's first start, over "
-               "all the service's lives (the decision log's time_s), in ns")
+               "all the service's lives (the decision log's time_s), in ns; what came before robot "
+               "time 0 (the gauge's last reading before the first skill) is at 0, its own time in "
+               "the message (time_s)")
 OBJECTS = ("drives", "drives_after", "motivations", "levels", "levels_after", "states", "states_after")
 NUMBER, TEXT, COUNT = {"type": "number"}, {"type": "string"}, {"type": "integer"}
 STEP_FIELDS = {
@@ -49,7 +49,7 @@ STEP_FIELDS = {
 }
 STEP = {"title": "maggie_hw.Step", "type": "object", "properties": STEP_FIELDS}
 READING = {"title": "maggie_hw.Reading", "type": "object", "properties": {
-    "step": COUNT, "level": TEXT, "after_s": NUMBER, "reading": NUMBER}}
+    "step": COUNT, "level": TEXT, "time_s": NUMBER, "after_s": NUMBER, "reading": NUMBER}}
 ESTIMATE = {"type": "object", "properties": {
     "key": TEXT, "unit": TEXT, "prior": NUMBER, "value": NUMBER, "count": COUNT,
     "ci95": {"type": ["array", "null"], "items": NUMBER}}}
@@ -77,23 +77,33 @@ def is_decision_log(path: Path) -> bool:
         return False
 
 
-def export(source: Path, out: Path, progress: ReadCount | None = None) -> dict[str, int]:
-    """Write ``source`` to ``out`` as MCAP; the messages on each channel. Nothing is left at
+def export(sources: Sequence[Path], out: Path, progress: ReadCount | None = None) -> dict[str, int]:
+    """Write ``sources`` to ``out`` as MCAP — decision logs and state directories (read as one
+    set, ``log_set``), or one frame log; the messages on each channel. Nothing is left at
     ``out`` if it fails (written beside it, then renamed)."""
-    if not source.is_file():
-        raise ConfigError(f"{source}: no such file")
+    logs = [s for s in sources if s.is_dir() or is_decision_log(s)]
+    if logs and len(logs) < len(sources):
+        frames = next(s for s in sources if s not in logs)
+        raise ConfigError(f"{frames}: not a decision log; a frame log is exported alone")
+    if not logs:
+        if len(sources) > 1:
+            raise ConfigError(f"{sources[1]}: one frame log at a time")
+        if not sources[0].is_file():
+            raise ConfigError(f"{sources[0]}: no such file")
     tmp = out.with_name(f".{out.name}.part")
     try:
         f = open(tmp, "wb")                                       # noqa: SIM115 (JsonMcap closes it)
     except OSError as exc:
         raise ConfigError(f"{out}: cannot write here: {exc.strerror}") from None
     try:
-        if is_decision_log(source):
-            mcap = JsonMcap(f, {"maggie": ROBOT_CLOCK}, {"source": str(source), "what": "decision log"})
-            _steps(mcap, source, progress)
+        if logs:
+            with LogSet(logs) as log:
+                mcap = JsonMcap(f, {"maggie": ROBOT_CLOCK}, {
+                    "source": " ".join(map(str, log.paths)), "what": "decision log"})
+                _steps(mcap, log, progress)
         else:
-            mcap = JsonMcap(f, {"can": CAN_CLOCK}, {"source": str(source), "what": "frame log"})
-            _frames(mcap, source, progress)
+            mcap = JsonMcap(f, {"can": CAN_CLOCK}, {"source": str(sources[0]), "what": "frame log"})
+            _frames(mcap, sources[0], progress)
         mcap.close()
         tmp.replace(out)
     except BaseException:
@@ -103,33 +113,28 @@ def export(source: Path, out: Path, progress: ReadCount | None = None) -> dict[s
     return dict(mcap.counts)
 
 
-def _steps(mcap: JsonMcap, source: Path, progress: ReadCount | None) -> None:
-    log = DecisionLog(source, create=False)
+def _steps(mcap: JsonMcap, log: LogSet, progress: ReadCount | None) -> None:
     schemas: dict[str, dict[str, Any]] = {}
-    try:
-        for n, row in enumerate(log.rows(), 1):
-            t = ns(row["time_s"])
-            mcap.write("/maggie/step", STEP, t, {k: row[k] for k in STEP_FIELDS})
-            for col in OBJECTS:
-                if col not in schemas:
-                    kind = TEXT if col.startswith("states") else NUMBER
-                    schemas[col] = {"title": f"maggie_hw.{col}", "type": "object",
-                                    "properties": {k: kind for k in row[col]}}
-                mcap.write(f"/maggie/{col}", schemas[col], t, row[col])
-            for level, after_s, reading in row["readings"]:
-                mcap.write("/maggie/readings", READING, ns(row["time_s"] + after_s),
-                           {"step": row["id"], "level": level, "after_s": after_s, "reading": reading})
-            if progress is not None and n % 1000 == 0:
-                progress(n)
-    finally:
-        log.close()
-    journal = source.parent / JOURNAL
-    if journal.is_file():
-        for e in marks_in(journal):
-            if e.get("kind") == "plan":
-                mcap.write("/maggie/plans", PLAN, ns(e["robot_s"]), {k: e.get(k) for k in PLAN["properties"]})
-            else:
-                mcap.write("/maggie/loads", LOAD, ns(e["robot_s"]), {k: e.get(k) for k in LOAD["properties"]})
+    for n, row in enumerate(log.rows(), 1):
+        t = at(row["time_s"])
+        mcap.write("/maggie/step", STEP, t, {k: row[k] for k in STEP_FIELDS})
+        for col in OBJECTS:
+            if col not in schemas:
+                kind = TEXT if col.startswith("states") else NUMBER
+                schemas[col] = {"title": f"maggie_hw.{col}", "type": "object",
+                                "properties": {k: kind for k in row[col]}}
+            mcap.write(f"/maggie/{col}", schemas[col], t, row[col])
+        for level, after_s, reading in row["readings"]:
+            when = row["time_s"] + after_s
+            mcap.write("/maggie/readings", READING, at(when), {
+                "step": row["id"], "level": level, "time_s": when, "after_s": after_s, "reading": reading})
+        if progress is not None and n % 1000 == 0:
+            progress(n)
+    for e in log.marks():
+        if e.get("kind") == "plan":
+            mcap.write("/maggie/plans", PLAN, at(e["robot_s"]), {k: e.get(k) for k in PLAN["properties"]})
+        else:
+            mcap.write("/maggie/loads", LOAD, at(e["robot_s"]), {k: e.get(k) for k in LOAD["properties"]})
 
 
 def _frames(mcap: JsonMcap, source: Path, progress: ReadCount | None) -> None:

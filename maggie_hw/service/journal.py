@@ -29,9 +29,7 @@ until :meth:`LearningStore.retry` writes it. No pickle anywhere.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
-import os
 import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -41,13 +39,14 @@ from typing import Any
 from maggie_hw.decision.agent import Agent, LearningUpdate
 from maggie_hw.decision.model_based import Plan, save_plan
 from maggie_hw.decision.qtables import MAX_TABLES_BYTES
-from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
+from maggie_hw.errors import StateFileError, StateWriteError
 from maggie_hw.service import journal_file as jf
+from maggie_hw.service import segments
 from maggie_hw.service import state_files as files
-from maggie_hw.service.journal_file import Journal, append_all
+from maggie_hw.service.journal_file import Journal
 from maggie_hw.service.learned import LearnedPlan, learned_of
 from maggie_hw.service.state_files import JOURNAL, SNAPSHOT
-from maggie_hw.storage import FULL, atomic_write_bytes, fsync_dir, read_bounded, read_bounded_fd
+from maggie_hw.storage import atomic_write_bytes, read_bounded, read_bounded_fd
 
 
 @dataclass
@@ -61,15 +60,18 @@ class LearningProgress:
 
 
 class LearningStore:
-    def __init__(self, state_dir: Path, agent: Agent, snapshot_every: int = 100) -> None:
+    def __init__(self, state_dir: Path, agent: Agent, snapshot_every: int = 100,
+                 segment_bytes: int = 0) -> None:
         self.dir = Path(state_dir)
         self.agent = agent
         self.snapshot_every = snapshot_every
+        self.segment_bytes = segment_bytes      # a segment this long is closed at a snapshot (0: never)
+        self.segment = 0                        # the live segment's number
+        self._first = 0                         # the update it begins at
         self.journal_path = self.dir / JOURNAL
         self.snapshot_path = self.dir / SNAPSHOT
-        self._fd: int | None = None
-        self._size = 0                          # bytes of the journal known to be on disk
-        self._sha = hashlib.sha256()            # of those bytes
+        self.file = jf.JournalFile(self.journal_path)
+        self._base: tuple[str, str] | None = None    # the live segment's base: file, SHA-256
         self.pending: bytes | None = None       # a journal line not yet on disk
         self._pending_progress: LearningProgress | None = None
         self.progress = LearningProgress()
@@ -90,12 +92,14 @@ class LearningStore:
                 "scenario_digest": s.digest, "policy": self.agent.policy.name}
 
     def open(self) -> LearningProgress:
-        """Check the journal and the snapshot, load and replay, and only then repair a torn
-        tail and open the journal for appending."""
+        """Check the journal's live segment and the snapshot (or the segment's base), load and
+        replay, and only then repair a torn tail and open the journal for appending."""
         agent = self.agent
         self.kept = learned_of(agent)
         journal = self._read_journal()
         entries = journal.entries if journal else []
+        if journal is not None and journal.header.get("segment"):
+            self._begin_segment(journal.header)
         snap_lines, from_snapshot = self._open_snapshot(journal, entries)
         planned = self.kept.kind == "plan"
         for entry in entries[:snap_lines]:
@@ -117,40 +121,78 @@ class LearningStore:
             self._replay_plan(in_use)
         if entries and (len(entries) > snap_lines or not from_snapshot):
             last = entries[-1]
-            self.progress = LearningProgress(jf.updates_in(entries), last["phase_after"],
+            self.progress = LearningProgress(self._first + jf.updates_in(entries), last["phase_after"],
                                              last["explore_s"], last["robot_s"])
-        self.loads = sum(1 for e in entries if e.get("kind") == "load")
-        self.plans = sum(1 for e in entries if e.get("kind") == "plan")
+        self.loads += sum(1 for e in entries if e.get("kind") == "load")
+        self.plans += sum(1 for e in entries if e.get("kind") == "plan")
         self._lines = len(entries)
         agent.updates = self.progress.updates
         agent.set_phase(self.progress.phase)
         files.clean_orphans(self.dir, self.plans, self.loads)
-        self._open_for_append(journal)
+        segments.clean_rotation(self.dir, self.segment)
+        self.file.open(journal, self.header())
         return self.progress
 
+    def _begin_segment(self, header: dict[str, Any]) -> None:
+        """Where the live segment begins: its number, update count, progress, and the plans
+        and loads before it (what its header carries)."""
+        try:
+            self.segment = int(header["segment"])
+            self.progress = LearningProgress(**header["progress"])
+            self._first = self.progress.updates
+            self.plans, self.loads = int(header["plans"]), int(header["loads"])
+            self.last_plan, self.last_load = header["last_plan"], header["last_load"]
+            self._base = header["base"]["file"], str(header["base"]["sha256"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise StateFileError(f"{self.journal_path}:1: a segment's header that does not read "
+                                 f"({type(exc).__name__}: {exc})") from None
+        if self._base[0] != segments.BASE.format(self.segment):
+            raise StateFileError(f"{self.journal_path}:1: segment {self.segment} begins from "
+                                 f"{self._base[0]!r}, expected {segments.BASE.format(self.segment)!r}")
+
+    def _load_base(self) -> None:
+        """What had been learned when the live segment began, from its base (its SHA-256 as
+        the header says)."""
+        assert self._base is not None
+        name, sha = self._base
+        path = self.dir / name
+        data = read_bounded(path, MAX_TABLES_BYTES, "the base of the journal's live segment")
+        if hashlib.sha256(data).hexdigest() != sha:
+            raise StateFileError(f"{path}: not the base the journal's live segment {self.journal_path} "
+                                 "begins from (its SHA-256 differs)")
+        self.kept.load_snapshot(path)
+
     def _open_snapshot(self, journal: Journal | None, entries: list[dict[str, Any]]) -> tuple[int, bool]:
-        """Load the snapshot if there is one that belongs to this journal: (journal entries it
-        covers, whether it was used). Its tables must be those it was written with, bound to
-        the digest of the journal prefix it covers; a plan's snapshot that cannot be used is
-        rebuilt from the journal (every experience record is there), tables never are."""
+        """Load the snapshot if there is one that belongs to the live segment: (its entries it
+        covers, whether it was used) — else, in a segment after the first, the segment's
+        base. A snapshot's tables must be those it was written with, bound to the digest of
+        the segment's prefix it covers; a plan's snapshot that cannot be used is rebuilt from
+        the journal (the segment's experience records, from its base), tables never are."""
         agent = self.agent
         if not self.snapshot_path.exists():
-            return 0, False
+            return self._from_base()
         try:
             head = self.kept.load_snapshot(self.snapshot_path)
         except StateFileError as exc:
             if self.kept.kind != "plan":
                 raise
             self._rebuild(f"{exc}")
-            return 0, False
+            return self._from_base()
         if head.get("policy") != agent.policy.name:
             raise StateFileError(f"{self.snapshot_path}: tables of policy {head.get('policy')!r}, "
                                  f"the service runs {agent.policy.name!r}")
+        segment = int(head.get("segment", 0))
+        if segment < self.segment:              # a kill came between a rotation and its snapshot
+            return self._from_base()
+        if segment > self.segment:
+            raise StateFileError(f"{self.snapshot_path}: of segment {segment} of a journal whose live "
+                                 f"segment {self.journal_path} is {self.segment}: another run's snapshot")
         snap_updates = int(head.get("updates", 0))
         snap_lines = int(head.get("journal_lines", snap_updates))       # entries it covers
-        if snap_updates > jf.updates_in(entries) or snap_lines > len(entries):
+        updates = self._first + jf.updates_in(entries)
+        if snap_updates > updates or snap_lines > len(entries):
             raise StateFileError(f"{self.snapshot_path}: holds {snap_updates} updates but the "
-                                 f"journal {self.journal_path} only {jf.updates_in(entries)}")
+                                 f"journal {self.journal_path} only {updates}")
         covered = b"".join(journal.lines[:1 + snap_lines]) if journal else b""
         digest, binding = head.get("journal_sha256"), head.get("tables_sha256")
         if digest is None or binding is None:
@@ -159,7 +201,7 @@ class LearningStore:
             print(f"maggied: {self.snapshot_path}: no journal or tables digest (an older snapshot); "
                   "what it holds is rebuilt from the journal", file=sys.stderr)
             self.kept.reset()
-            return 0, False
+            return self._from_base()
         if digest != hashlib.sha256(covered).hexdigest():
             raise StateFileError(f"{self.snapshot_path}: its tables are not those of the journal "
                                  f"{self.journal_path} (the digest of its first {snap_updates} "
@@ -171,6 +213,13 @@ class LearningStore:
         self.progress = LearningProgress(snap_updates, head.get("phase", "explore"),
                                  float(head.get("explore_s", 0.0)), float(head.get("robot_s", 0.0)))
         return snap_lines, True
+
+    def _from_base(self) -> tuple[int, bool]:
+        """No snapshot of the live segment: in a segment after the first, its base (the header
+        gave the progress); in the first, the initial tables."""
+        if self.segment:
+            self._load_base()
+        return 0, False
 
     def _rebuild(self, why: str, plan_only: bool = False) -> None:
         """model-based: the plan in use cannot be read back (``plan_only``: its file; else the
@@ -240,7 +289,7 @@ class LearningStore:
         entry = {"kind": "load", "at": p.updates, "file": name, "source": source,
                  "sha256": hashlib.sha256(data).hexdigest(), "phase_after": p.phase,
                  "explore_s": p.explore_s, "robot_s": p.robot_s}
-        self._write(jf.journal_line(entry))
+        self.file.write(jf.journal_line(entry))
         self.loads += 1
         self._lines += 1
         self.kept.apply(scratch)
@@ -269,45 +318,12 @@ class LearningStore:
                  "version": plan.version, "made_from": made_from, "seconds": seconds,
                  "estimates": estimates, "phase_after": p.phase, "explore_s": p.explore_s,
                  "robot_s": p.robot_s}
-        self._write(jf.journal_line(entry))
+        self.file.write(jf.journal_line(entry))
         self.plans += 1
         self._lines += 1
         kept.apply(plan)
         self._note_mark(entry)
         return entry
-
-    def _open_for_append(self, journal: Journal | None) -> None:
-        path = self.journal_path
-        try:
-            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o640)
-        except OSError as exc:
-            raise StateAccessError(f"{path}: cannot open the journal for writing: {exc.strerror}",
-                                   disk_full=exc.errno in FULL) from None
-        self._fd = fd
-        if journal is None:
-            try:
-                self._write(jf.journal_line(self.header()))
-                fsync_dir(self.dir)
-            except StateWriteError as exc:
-                self.close()
-                with contextlib.suppress(OSError):
-                    path.unlink()           # it holds nothing: the next start begins it again
-                raise StateAccessError(str(exc), disk_full=exc.disk_full) from None
-            return
-        good = b"".join(journal.lines)
-        if journal.repair == "cut":
-            print(f"maggied: {path}: the last line was cut short by a crash; that update never "
-                  f"completed and is dropped ({journal.torn} bytes)", file=sys.stderr)
-            self._truncate(len(good))
-        self._size = len(good) - (1 if journal.repair == "newline" else 0)
-        self._sha = hashlib.sha256(good[:self._size])
-        if journal.repair == "newline":
-            print(f"maggied: {path}: the last line lacked its newline (its checksum holds: the "
-                  "update is kept)", file=sys.stderr)
-            try:
-                self._write(b"\n")
-            except StateWriteError as exc:
-                raise StateAccessError(str(exc), disk_full=exc.disk_full) from None
 
     # -- writing ------------------------------------------------------------------------
     def append(self, update: LearningUpdate, phase_after: str, explore_s: float, robot_s: float) -> None:
@@ -327,7 +343,7 @@ class LearningStore:
         """Write the pending update, if any (raises StateWriteError if it still cannot be)."""
         if self.pending is None or self._pending_progress is None:
             return
-        self._write(self.pending)
+        self.file.write(self.pending)
         self._lines += 1
         self.pending = None
         self.progress, self._pending_progress = self._pending_progress, None
@@ -335,21 +351,6 @@ class LearningStore:
             self.on_durable(self.progress.updates - 1)
         if self.snapshot_every and self.progress.updates % self.snapshot_every == 0:
             self.try_snapshot()
-
-    def _write(self, data: bytes) -> None:
-        """Append ``data`` and fsync; on failure cut the journal back to what it was."""
-        fd = self._descriptor()
-        try:
-            append_all(fd, data)
-        except OSError as exc:
-            self._truncate(self._size)
-            raise jf.write_failure(self.journal_path, "the journal", exc) from None
-        self._size += len(data)
-        self._sha.update(data)
-
-    def _truncate(self, size: int) -> None:
-        with contextlib.suppress(OSError):
-            os.truncate(self.journal_path, size)
 
     def snapshot(self, **changes: Any) -> None:
         """Write the tables and the progress (with ``changes``, e.g. a new phase) atomically.
@@ -360,16 +361,47 @@ class LearningStore:
                 setattr(self._pending_progress, key, value)
         if self.pending is not None:
             return
-        p = self.progress
-        digest = self._sha.hexdigest()
+        digest = self.file.sha.hexdigest()
         try:
             self.kept.save_snapshot(self.snapshot_path, {
-                "policy": self.agent.policy.name, "updates": p.updates, "phase": p.phase,
-                "explore_s": p.explore_s, "robot_s": p.robot_s, "journal_lines": self._lines,
+                **self._progress_head(), "segment": self.segment, "journal_lines": self._lines,
                 "journal_sha256": digest, "tables_sha256": self.kept.digest(digest)})
         except OSError as exc:
             raise jf.write_failure(self.snapshot_path, "the snapshot", exc) from None
         self._oldest_plan = files.prune_plans(self.dir, self._oldest_plan, self.plans)
+        if self.segment_bytes and self.file.size >= self.segment_bytes:
+            self._rotate()
+
+    def _progress_head(self) -> dict[str, Any]:
+        p = self.progress
+        return {"policy": self.agent.policy.name, "updates": p.updates, "phase": p.phase,
+                "explore_s": p.explore_s, "robot_s": p.robot_s}
+
+    def _rotate(self) -> None:
+        """Close the live segment and begin the next (``segments``: its base, the archive name,
+        the new header over the live name — the commit), then its snapshot. One that cannot be
+        done is a warning: the live segment goes on, and the next snapshot tries again."""
+        k = self.segment + 1
+        base = self.dir / segments.BASE.format(k)
+        try:
+            self.kept.save_snapshot(base, {**self._progress_head(), "segment": k})
+            base_sha = hashlib.sha256(base.read_bytes()).hexdigest()
+            segments.link_archive(self.dir, self.segment)
+        except OSError as exc:
+            print(f"maggied: the journal's segment {self.segment} is not closed: cannot write "
+                  f"{base}: {exc.strerror or exc}; it goes on", file=sys.stderr, flush=True)
+            return
+        try:
+            self.file.replace(jf.journal_line(segments.segment_header(
+                self.header(), k, self.file.sha.hexdigest(), base_sha,
+                {"progress": asdict(self.progress), "plans": self.plans, "loads": self.loads,
+                 "last_plan": self.last_plan, "last_load": self.last_load})))
+        except StateWriteError as exc:
+            print(f"maggied: the journal's segment {self.segment} is not closed: {exc}; it goes on",
+                  file=sys.stderr, flush=True)
+            return
+        self.segment, self._first, self._lines = k, self.progress.updates, 0
+        self.snapshot()
 
     def try_snapshot(self, **changes: Any) -> bool:
         """A snapshot; one that cannot be written is a warning: the journal holds it all and
@@ -382,13 +414,5 @@ class LearningStore:
                   file=sys.stderr, flush=True)
             return False
 
-    def _descriptor(self) -> int:
-        if self._fd is None:
-            raise StateFileError(f"{self.journal_path}: the journal is not open")
-        return self._fd
-
     def close(self) -> None:
-        if self._fd is not None:
-            with contextlib.suppress(OSError):
-                os.close(self._fd)
-            self._fd = None
+        self.file.close()

@@ -13,6 +13,8 @@ repaired or cut until the header, every line and the snapshot have all been chec
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
 import os
 import sys
@@ -22,10 +24,12 @@ from pathlib import Path
 from typing import Any
 
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
-from maggie_hw.storage import FULL
+from maggie_hw.storage import FULL, fsync_dir
 
+NEXT_PREFIX = ".journal.jsonl.next-"       # the temp file a rotation writes the next segment in
 FORMAT = "maggie-hw-journal"
-VERSION = 1
+VERSION = 2                     # 2: segments; a journal of version 1 is a first segment
+READS = (1, 2)
 
 
 def journal_line(obj: dict[str, Any]) -> bytes:
@@ -88,10 +92,22 @@ def write_failure(path: Path, what: str, exc: OSError) -> StateWriteError:
     return StateWriteError(f"{path}: cannot write {what}: {exc.strerror or exc}", disk_full=full)
 
 
+def first_update(header: dict[str, Any], path: Path) -> int:
+    """The update a segment's first line is (0 in a first segment)."""
+    if not header.get("segment"):
+        return 0
+    try:
+        updates = int(header["progress"]["updates"])
+    except (KeyError, TypeError, ValueError):
+        raise StateFileError(f"{path}:1: a segment's header without its progress") from None
+    return updates
+
+
 @dataclass
 class Journal:
     """A journal as read, checked, not yet repaired."""
 
+    header: dict[str, Any]
     entries: list[dict[str, Any]]
     lines: list[bytes]            # every complete line, newline included, header first
     repair: str = ""              # "", "newline" (put it back) or "cut" (drop a torn tail)
@@ -119,7 +135,7 @@ def read_journal(path: Path, expected: dict[str, Any], snapshot_exists: bool) ->
     lines = data.split(b"\n")
     tail = lines.pop()                       # b"" when the file ends with its newline
     full = [raw + b"\n" for raw in lines]
-    journal = Journal([], full)
+    journal = Journal({}, [], full)
     if tail:
         if isinstance(try_parse(tail), dict):
             full.append(tail + b"\n")         # complete but for its newline
@@ -129,12 +145,12 @@ def read_journal(path: Path, expected: dict[str, Any], snapshot_exists: bool) ->
             journal.repair, journal.torn = "cut", len(tail)
     if not lines:
         raise StateFileError(f"{path}: empty journal (no header)")
-    header = parse_line(lines[0], path, 1)
+    header = journal.header = parse_line(lines[0], path, 1)
     if header.get("format") != FORMAT:
         raise StateFileError(f"{path}:1: not a maggie-hw journal")
-    if header.get("version") != VERSION:
+    if header.get("version") not in READS:
         raise StateFileError(f"{path}:1: journal version {header.get('version')!r}, "
-                             f"this software writes version {VERSION}")
+                             f"this software reads versions {', '.join(map(str, READS))}")
     if header.get("scenario_digest") != expected["scenario_digest"]:
         raise StateFileError(f"{path}:1: journal of scenario {header.get('scenario')!r} "
                              f"(digest {str(header.get('scenario_digest'))[:12]}), not of "
@@ -142,7 +158,7 @@ def read_journal(path: Path, expected: dict[str, Any], snapshot_exists: bool) ->
     if header.get("policy") != expected["policy"]:
         raise StateFileError(f"{path}:1: journal of policy {header.get('policy')!r}, "
                              f"the service runs {expected['policy']!r}")
-    updates = 0
+    updates = first_update(header, path)
     for n, raw in enumerate(lines[1:], start=2):
         entry = parse_line(raw, path, n)
         if entry.get("kind") in MARKS:
@@ -157,3 +173,95 @@ def read_journal(path: Path, expected: dict[str, Any], snapshot_exists: bool) ->
             updates += 1
         journal.entries.append(entry)
     return journal
+
+
+class JournalFile:
+    """The live segment's file, opened to append: what is on disk of it (its size and SHA-256),
+    each write whole or cut back, a torn tail repaired, and — at a rotation — replaced by the
+    next segment's first line in one rename, the descriptor opened before the rename so that
+    nothing can fail after it."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._fd: int | None = None
+        self.size = 0                           # bytes known to be on disk
+        self.sha = hashlib.sha256()             # of those bytes
+
+    def open(self, journal: Journal | None, header: dict[str, Any]) -> None:
+        """Open for appending: a new journal begun with ``header``, or ``journal`` (as read)
+        with a torn tail cut off or a lost newline put back."""
+        path = self.path
+        self._fd = self._open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+        if journal is None:
+            try:
+                self.write(journal_line(header))
+                fsync_dir(path.parent)
+            except StateWriteError as exc:
+                self.close()
+                with contextlib.suppress(OSError):
+                    path.unlink()           # it holds nothing: the next start begins it again
+                raise StateAccessError(str(exc), disk_full=exc.disk_full) from None
+            return
+        good = b"".join(journal.lines)
+        if journal.repair == "cut":
+            print(f"maggied: {path}: the last line was cut short by a crash; that update never "
+                  f"completed and is dropped ({journal.torn} bytes)", file=sys.stderr)
+            self._truncate(len(good))
+        self.size = len(good) - (1 if journal.repair == "newline" else 0)
+        self.sha = hashlib.sha256(good[:self.size])
+        if journal.repair == "newline":
+            print(f"maggied: {path}: the last line lacked its newline (its checksum holds: the "
+                  "update is kept)", file=sys.stderr)
+            try:
+                self.write(b"\n")
+            except StateWriteError as exc:
+                raise StateAccessError(str(exc), disk_full=exc.disk_full) from None
+
+    def _open(self, path: Path, flags: int) -> int:
+        try:
+            return os.open(path, flags, 0o640)
+        except OSError as exc:
+            raise StateAccessError(f"{path}: cannot open the journal for writing: {exc.strerror}",
+                                   disk_full=exc.errno in FULL) from None
+
+    def write(self, data: bytes) -> None:
+        """Append ``data`` and fsync; on failure cut the file back to what it was."""
+        if self._fd is None:
+            raise StateFileError(f"{self.path}: the journal is not open")
+        try:
+            append_all(self._fd, data)
+        except OSError as exc:
+            self._truncate(self.size)
+            raise write_failure(self.path, "the journal", exc) from None
+        self.size += len(data)
+        self.sha.update(data)
+
+    def replace(self, first_line: bytes) -> None:
+        """Begin the next segment: ``first_line`` in a temp file beside the live one, fsynced,
+        renamed over it (the commit); the old segment's bytes stay with their other name."""
+        tmp = self.path.with_name(f"{NEXT_PREFIX}{os.getpid()}.tmp")
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        fd = self._open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND)
+        try:
+            append_all(fd, first_line)
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            os.close(fd)
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            raise write_failure(self.path, "the journal's next segment", exc) from None
+        with contextlib.suppress(OSError):
+            fsync_dir(self.path.parent)
+        self.close()
+        self._fd, self.size, self.sha = fd, len(first_line), hashlib.sha256(first_line)
+
+    def _truncate(self, size: int) -> None:
+        with contextlib.suppress(OSError):
+            os.truncate(self.path, size)
+
+    def close(self) -> None:
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self._fd)
+            self._fd = None

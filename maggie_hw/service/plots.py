@@ -1,16 +1,17 @@
 """Figures from a decision log (matplotlib): the paper's Fig 4/5, wellbeing and drives.
 
 The Q-values are rebuilt from the updates the log's rows carry (every update's new value),
-and — for a log in a maggied state directory — from the tables loaded into the service
+and — for the logs of a maggied state directory — from the tables loaded into the service
 (``console load``, ``initial_tables``: the journal's load lines and the files they keep), each
-applied at the update it was loaded at and marked on the timelines.
+applied at the update it was loaded at and marked on the timelines; where the first updates
+were rotated away, from the snapshot on.
 """
 
 from __future__ import annotations
 
 import contextlib
-import json
-from collections.abc import Callable, Sequence
+import sys
+from collections.abc import Callable, Iterable, Sequence
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -25,40 +26,34 @@ from maggie_hw.decision.layout import ActionLayout  # noqa: E402
 from maggie_hw.decision.qtables import ObjectQTables, load_tables  # noqa: E402
 from maggie_hw.errors import StateFileError  # noqa: E402
 from maggie_hw.scenario.model import Scenario  # noqa: E402
-from maggie_hw.service.decision_log import DecisionLog  # noqa: E402
+from maggie_hw.service.log_set import LogSet  # noqa: E402
+from maggie_hw.service.state_files import SNAPSHOT  # noqa: E402
 
 
-def loads_beside(log_path: Path) -> list[dict[str, Any]]:
-    """The loads of the journal beside a decision log (none when there is no journal)."""
-    journal = log_path.parent / "journal.jsonl"
-    out = []
-    try:
-        lines = journal.read_bytes().split(b"\n")[1:]
-    except OSError:
-        return []
-    for raw in lines:
-        with contextlib.suppress(ValueError, UnicodeDecodeError, IndexError):   # a torn tail
-            entry = json.loads(raw.decode().split(" ", 1)[1])
-            if isinstance(entry, dict) and entry.get("kind") == "load":
-                out.append(entry)
-    return out
-
-
-def tables_from_log(log: DecisionLog, scenario: Scenario,
-                    loads: list[dict[str, Any]] | None = None) -> ObjectQTables:
-    """The tables after every update of the log, and every load (``loads_beside``) at its
-    update: what the service held."""
+def tables_from_log(rows: Iterable[dict[str, Any]], scenario: Scenario,
+                    loads: Sequence[dict[str, Any]] = (), tables_dir: Path | None = None,
+                    since: tuple[ObjectQTables, int] | None = None) -> ObjectQTables:
+    """The tables after every update of ``rows``, and every load (the journal's load lines,
+    their files in ``tables_dir``) at its update: what the service held. ``since``: the tables
+    it held at an update (its snapshot) — where the log's first updates were rotated away —
+    from which the later rows and loads go on."""
     tables = ObjectQTables(ActionLayout(scenario), scenario.personality.initial_q)
-    pending = sorted(loads or [], key=lambda e: e["at"])
+    start = 0
+    if since is not None:
+        tables.set_arrays(since[0].arrays())
+        start = since[1]
+    pending = sorted((e for e in loads if e["at"] >= start), key=lambda e: e["at"])
 
     def load_until(index: float) -> None:
         while pending and pending[0]["at"] <= index:
             entry = pending.pop(0)
+            if tables_dir is None:
+                continue
             with contextlib.suppress(StateFileError):     # a plan (model-based): no tables
-                load_tables(tables, log.path.parent / entry["file"], numbers_may_differ=True)
+                load_tables(tables, tables_dir / entry["file"], numbers_may_differ=True)
 
-    for row in log.rows():
-        if row["update_index"] is None:
+    for row in rows:
+        if row["update_index"] is None or row["update_index"] < start:
             continue
         load_until(row["update_index"])
         spec = scenario.actions[scenario.action_index(row["action"])]
@@ -67,6 +62,19 @@ def tables_from_log(log: DecisionLog, scenario: Scenario,
                                 obj.states.index(row["q_state"]), spec.local] = row["q_after"]
     load_until(float("inf"))
     return tables
+
+
+def snapshot_tables(state_dir: Path | None, scenario: Scenario) -> tuple[ObjectQTables, int] | None:
+    """The Q-tables a state directory's snapshot holds and the update they are at (None where
+    there are none: no state directory, no snapshot, or a policy of another kind)."""
+    if state_dir is None:
+        return None
+    tables = ObjectQTables(ActionLayout(scenario), scenario.personality.initial_q)
+    try:
+        header = load_tables(tables, state_dir / SNAPSHOT)
+    except StateFileError:
+        return None
+    return tables, int(header.get("updates", 0))
 
 
 def plot_qvalues(tables: ObjectQTables, scenario: Scenario, inner: str, path: Path) -> Path:
@@ -172,8 +180,6 @@ def _timeline(fig: Any, ax: Any, ylabel: str, title: str) -> Any:
     return fig
 
 
-def plot_wellbeing(log: DecisionLog, scenario: Scenario, path: Path, loads: Sequence[float] = ()) -> Path:
-    return _save(wellbeing_figure(list(log.rows()), scenario, log.policy, loads), path)
 
 
 def wellbeing_figure(rows: list[dict[str, Any]], scenario: Scenario, policy: str,
@@ -188,8 +194,6 @@ def wellbeing_figure(rows: list[dict[str, Any]], scenario: Scenario, policy: str
                                     f"{policy or 'policy unrecorded'})")
 
 
-def plot_drives(log: DecisionLog, scenario: Scenario, path: Path, loads: Sequence[float] = ()) -> Path:
-    return _save(drives_figure(list(log.rows()), scenario, loads), path)
 
 
 def drives_figure(rows: list[dict[str, Any]], scenario: Scenario, loads: Sequence[float] = ()) -> Any:
@@ -206,13 +210,22 @@ def _drive(column: str, name: str, row: dict[str, Any]) -> float:
     return float(row[column][name])
 
 
-def plot_all(log: DecisionLog, scenario: Scenario, out_dir: Path) -> list[Path]:
+def plot_all(log: LogSet, scenario: Scenario, out_dir: Path) -> list[Path]:
+    """Every figure of a set of logs. Where the set's first updates were rotated away, the
+    Q-values go on from the state directory's snapshot (the tables the service held), or —
+    with none — are those the log's own updates show, said on stderr."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    loads = loads_beside(log.path)
-    tables = tables_from_log(log, scenario, loads)
+    rows = list(log.rows())
+    loads = [e for e in log.marks() if e.get("kind") == "load"]
+    first = next((r["update_index"] for r in rows if r["update_index"] is not None), 0)
+    since = snapshot_tables(log.state_dir, scenario) if first else None
+    if first and since is None:
+        print(f"maggie plot: the log's first update is {first} (the earlier ones are not in it): "
+              "the Q-values are those its own updates show", file=sys.stderr)
+    tables = tables_from_log(rows, scenario, loads, log.state_dir, since)
     paths = [plot_qvalues(tables, scenario, inner, out_dir / f"qvalues_{inner}.png")
              for inner in scenario.motivations]
     at = [float(e.get("robot_s", 0.0)) for e in loads]
-    paths.append(plot_wellbeing(log, scenario, out_dir / "wellbeing.png", at))
-    paths.append(plot_drives(log, scenario, out_dir / "drives.png", at))
+    paths.append(_save(wellbeing_figure(rows, scenario, log.policy, at), out_dir / "wellbeing.png"))
+    paths.append(_save(drives_figure(rows, scenario, at), out_dir / "drives.png"))
     return paths

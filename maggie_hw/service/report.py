@@ -5,10 +5,10 @@ from __future__ import annotations
 from typing import Any
 
 from maggie_hw.decision.schedule import PHASES
-from maggie_hw.service.decision_log import DecisionLog
+from maggie_hw.service.log_set import LogSet
 
 
-def phases_from_log(log: DecisionLog) -> dict[str, dict[str, Any]]:
+def phases_from_log(log: LogSet) -> dict[str, dict[str, Any]]:
     acc = {p: {"duration": 0.0, "wb": 0.0, "secure": 0.0, "depletions": 0, "decisions": 0}
            for p in PHASES}
     for row in log.rows():
@@ -31,7 +31,7 @@ def phases_from_log(log: DecisionLog) -> dict[str, dict[str, Any]]:
     return out
 
 
-def report_from_log(log: DecisionLog) -> dict[str, Any]:
+def report_from_log(log: LogSet) -> dict[str, Any]:
     """The JSON shape of ``maggie simulate --json``, one run: the log's."""
     return {"scenario": log.scenario, "seeds": 1,
             "results": [{"policy": log.policy or "unrecorded", "phases": phases_from_log(log)}]}

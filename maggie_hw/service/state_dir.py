@@ -24,6 +24,7 @@ from maggie_hw.service.config import ServiceConfig
 from maggie_hw.service.decision_log import DecisionLog
 from maggie_hw.service.journal import LearningStore
 from maggie_hw.service.lock import StateLock
+from maggie_hw.service.retention import rotated_logs
 from maggie_hw.service.state_files import DECISION_LOG, run_files, set_aside
 from maggie_hw.storage import FULL
 
@@ -51,6 +52,19 @@ def prepare_state_dir(state_dir: Path) -> None:
         raise StateAccessError(f"{state_dir}: is not a directory (the state directory must be one)")
 
 
+def continues(state_dir: Path) -> tuple[int, float] | None:
+    """Where a decision log begun anew goes on from: the last rotated log's last step (a kill
+    came between a rotation and the log begun again), if there is one."""
+    rotated = rotated_logs(state_dir)
+    if (state_dir / DECISION_LOG).exists() or not rotated:
+        return None
+    last = DecisionLog(rotated[-1][1], create=False)
+    try:
+        return last.next_id - 1, last.end_s()
+    finally:
+        last.close()
+
+
 def open_state(cfg: ServiceConfig, prior: Scenario, policy: str | Policy, fresh: bool,
                print_updates: bool) -> OpenState:
     """The state of ``cfg.state_dir``, locked (released again if opening it fails)."""
@@ -70,7 +84,7 @@ def open_state(cfg: ServiceConfig, prior: Scenario, policy: str | Policy, fresh:
 def _open_locked(cfg: ServiceConfig, state_dir: Path, prior: Scenario, policy: str | Policy,
                  fresh: bool, print_updates: bool) -> tuple[Agent, LearningStore, DecisionLog]:
     probe = Agent(prior, policy, np.random.default_rng(0))
-    store = LearningStore(state_dir, probe, cfg.snapshot_every)
+    store = LearningStore(state_dir, probe, cfg.snapshot_every, cfg.retention.segment_bytes)
     if print_updates:
         store.on_durable = lambda index: print(f"durable {index}", flush=True)
     if fresh and run_files(state_dir):
@@ -97,7 +111,8 @@ def _open_locked(cfg: ServiceConfig, state_dir: Path, prior: Scenario, policy: s
     probe.rng = np.random.default_rng([cfg.seed, progress.updates])
     if isinstance(probe.policy, ModelBasedPolicy):
         probe.policy.rng = np.random.default_rng([cfg.seed, progress.updates, 1])
-    log = DecisionLog(state_dir / DECISION_LOG, prior.name, policy=probe.policy.name)
+    log = DecisionLog(state_dir / DECISION_LOG, prior.name, policy=probe.policy.name,
+                      continues=continues(state_dir))
     lost = log.forget_updates_from(progress.updates)
     if lost:
         print(f"maggied: {log.path}: {lost} step(s) whose update a crash kept from the journal "

@@ -17,16 +17,20 @@ DECISION_LOG = "decisions.sqlite"
 SQLITE_SIDES = ("-wal", "-shm")            # SQLite's files beside a database in WAL mode
 LOADED = "loaded-{:04d}.npz"
 PLANNED = "plan-{:06d}.npz"
-TEMP_PREFIXES = (f".{SNAPSHOT}.", ".plan-", ".loaded-")     # storage.atomic_write_bytes's temp files
+# the temp files of storage.atomic_write_bytes, and of a rotation's next segment (journal_file)
+TEMP_PREFIXES = (f".{SNAPSHOT}.", ".plan-", ".loaded-", ".base-", f".{JOURNAL}.next-")
 
 
 def run_files(state_dir: Path) -> list[Path]:
-    """Every file of the run a state directory holds: the journal and its snapshot, the plans
-    and tables it names, the decision log (with SQLite's files beside it)."""
-    named = sorted([*state_dir.glob("plan-*.npz"), *state_dir.glob("loaded-*.npz")])
-    logs = [state_dir / DECISION_LOG]
+    """Every file of the run a state directory holds: the journal (its segments and their
+    bases) and its snapshot, the plans and tables it names, the decision log and its rotated
+    pieces (with SQLite's files beside them)."""
+    numbered = ("journal-[0-9]*.jsonl", "base-[0-9]*.npz", "plan-*.npz", "loaded-*.npz")
+    named = sorted(p for pattern in numbered for p in state_dir.glob(pattern))
+    logs = [*sorted(state_dir.glob("decisions-[0-9]*.sqlite")), state_dir / DECISION_LOG]
     logs += [log.with_name(log.name + side) for log in logs for side in SQLITE_SIDES]
-    return [p for p in (state_dir / JOURNAL, state_dir / SNAPSHOT, *named, *logs) if p.exists()]
+    return [p for p in (state_dir / JOURNAL, state_dir / SNAPSHOT, *named, *logs)
+            if p.exists() and ".old-" not in p.name]
 
 
 def set_aside(state_dir: Path, stamp: str) -> list[Path]:

@@ -1,0 +1,204 @@
+"""How much of its past a robot's state directory keeps: ``[maggied.retention]``.
+
+    [maggied.retention]
+    max_mb = 500          # the state directory's files, at most (the journal's live segment,
+                          # its base and the snapshot, the live decision log and the plans in
+                          # use are never removed; the rest goes, oldest first, to stay within)
+    keep_days = 0         # also remove what ended more than this many robot-days ago (0: only
+                          # the size bound)
+
+The journal is cut into segments of ``max_mb`` / 50 and the decision log rotated at
+``max_mb`` / 25 (``decisions.sqlite`` → ``decisions-NNNNNN.sqlite``), so that what is never
+removed stays a small part of the bound. What is removed, oldest first: an archived segment
+of the journal with its base and the tables it loaded, a rotated decision log — what
+learning needs is in the live segment's base and the snapshot, never in what is removed.
+Files ``--fresh`` set aside (``*.old-*``) are the operator's: neither counted nor removed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sqlite3
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from maggie_hw.errors import StateWriteError
+from maggie_hw.service import segments
+from maggie_hw.service.decision_log import DecisionLog
+from maggie_hw.service.journal_file import marks_in, try_parse
+from maggie_hw.service.state_files import JOURNAL, SQLITE_SIDES
+
+MB = 1_000_000
+DAY_S = 86400.0
+ROTATED_LOG = "decisions-{:06d}.sqlite"
+
+
+@dataclass(frozen=True)
+class Retention:
+    max_mb: float = 500.0
+    keep_days: float = 0.0
+
+    @property
+    def segment_bytes(self) -> int:
+        """The journal's live segment is closed at a snapshot once it is this long."""
+        return max(int(self.max_mb * MB / 50), 4096)
+
+    @property
+    def log_bytes(self) -> int:
+        """The live decision log is rotated between two steps once it is this long."""
+        return max(int(self.max_mb * MB / 25), 8192)
+
+
+@dataclass
+class Unit:
+    """Files removed together, and the robot time their record ends at."""
+
+    end_s: float
+    paths: list[Path]
+
+    @property
+    def size(self) -> int:
+        return sum(_size(p) for p in self.paths)
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
+def state_size(state_dir: Path) -> int:
+    """Bytes of the state directory's files, but for those ``--fresh`` set aside."""
+    return sum(_size(p) for p in state_dir.iterdir() if p.is_file() and ".old-" not in p.name)
+
+
+def rotated_logs(state_dir: Path) -> list[tuple[int, Path]]:
+    out = []
+    for p in state_dir.glob("decisions-*.sqlite"):
+        stem = p.name[len("decisions-"):-len(".sqlite")]
+        if stem.isdigit() and len(stem) == 6:
+            out.append((int(stem), p))
+    return sorted(out)
+
+
+def log_end_s(path: Path) -> float:
+    """Robot time at the end of a decision log's last step (-inf where it cannot be read)."""
+    try:
+        with contextlib.closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True)) as db:
+            row = db.execute("SELECT MAX(time_s + duration_s) FROM steps").fetchone()
+    except sqlite3.Error:
+        return -float("inf")
+    return -float("inf") if row is None or row[0] is None else float(row[0])
+
+
+def _segment_start_s(path: Path) -> float | None:
+    """The robot time a segment after the first begins at (its header's progress)."""
+    try:
+        with open(path, "rb") as f:
+            head = try_parse(f.readline().rstrip(b"\n"))
+    except OSError:
+        return None
+    if isinstance(head, str) or not head.get("segment"):
+        return None
+    with contextlib.suppress(KeyError, TypeError, ValueError):
+        return float(head["progress"]["robot_s"])
+    return None
+
+
+def units(state_dir: Path) -> list[Unit]:
+    """What may be removed, oldest first: each archived segment (with its base and the tables
+    its loads kept), each rotated decision log."""
+    out = []
+    archives = segments.numbered(state_dir, "journal")
+    following = [p for _, p in archives[1:]] + [state_dir / JOURNAL]
+    for (n, path), after in zip(archives, following):
+        end = _segment_start_s(after)
+        paths = [path, state_dir / segments.BASE.format(n)]
+        with contextlib.suppress(OSError):
+            paths += [state_dir / e["file"] for e in marks_in(path) if e.get("kind") == "load"]
+        out.append(Unit(-float("inf") if end is None else end, [p for p in paths if p.exists()]))
+    for _, path in rotated_logs(state_dir):
+        sides = [path.with_name(path.name + side) for side in SQLITE_SIDES]
+        out.append(Unit(log_end_s(path), [path, *[p for p in sides if p.exists()]]))
+    return sorted(out, key=lambda u: u.end_s)
+
+
+class Pruner:
+    """Keeps a state directory within its retention (one per service: it says once when what
+    it must keep is already over the bound)."""
+
+    def __init__(self, state_dir: Path, retention: Retention) -> None:
+        self.dir, self.retention = state_dir, retention
+        self._said_over = False
+
+    def prune(self, now_s: float) -> list[Path]:
+        """Remove, oldest first, what is past ``keep_days`` (robot time ``now_s``) or over
+        ``max_mb``; the files removed."""
+        r = self.retention
+        bound = r.max_mb * MB
+        total = state_size(self.dir)
+        removed: list[Path] = []
+        for unit in units(self.dir):
+            old = r.keep_days > 0 and unit.end_s < now_s - r.keep_days * DAY_S
+            if not old and total <= bound:
+                break
+            total -= unit.size
+            for path in unit.paths:
+                with contextlib.suppress(FileNotFoundError):
+                    path.unlink()
+                    removed.append(path)
+        if total > bound and not self._said_over:
+            self._said_over = True
+            print(f"maggied: warning: {self.dir} holds {total / MB:.1f} MB in files it cannot do "
+                  f"without (the journal's live segment, its base and snapshot, the live decision "
+                  f"log, the plan in use): more than max_mb = {r.max_mb:g}; raise it",
+                  file=sys.stderr, flush=True)
+        return removed
+
+
+def rotated_name(state_dir: Path) -> Path:
+    """The name the live decision log is rotated to: the next number."""
+    logs = rotated_logs(state_dir)
+    return state_dir / ROTATED_LOG.format((logs[-1][0] if logs else 0) + 1)
+
+
+class Upkeep:
+    """Between two skills: the live decision log rotated once it is long enough, and — whenever
+    the journal or the log was cut — the state kept within its retention. Each cut and each
+    removal is a line on stdout; a rotation that cannot be done, one on stderr (it is tried
+    again after the next step)."""
+
+    def __init__(self, state_dir: Path, retention: Retention, segment: int) -> None:
+        self.dir, self.retention = state_dir, retention
+        self.pruner = Pruner(state_dir, retention)
+        self._segment = segment
+        self._failed = ""
+
+    def after_step(self, log: DecisionLog, segment: int, updates: int, now_s: float) -> None:
+        cut = segment != self._segment
+        if cut:
+            print(f"maggied: the journal's segment {segment} begins at update {updates}", flush=True)
+        self._segment = segment
+        if log.size() >= self.retention.log_bytes:
+            to = rotated_name(self.dir)
+            try:
+                if log.rotate(to):
+                    cut = True
+                    self._failed = ""
+                    print(f"maggied: {log.path.name} rotated to {to.name}", flush=True)
+            except StateWriteError as exc:
+                if str(exc) != self._failed:
+                    print(f"maggied: warning: {exc}; tried again after the next step", file=sys.stderr,
+                          flush=True)
+                self._failed = str(exc)
+        if cut:
+            self.prune(now_s)
+
+    def prune(self, now_s: float) -> None:
+        removed = self.pruner.prune(now_s)
+        if removed:
+            print(f"maggied: retention (max_mb {self.retention.max_mb:g}"
+                  + (f", keep_days {self.retention.keep_days:g}" if self.retention.keep_days else "")
+                  + f"): removed {', '.join(p.name for p in removed)}", flush=True)

@@ -1,0 +1,90 @@
+"""The journal in segments: a robot that lives for a year starts from where its last segment
+begins, never from its first day.
+
+A state directory's journal is cut as it grows (``[maggied.retention]``): the live segment is
+``journal.jsonl``; the ones before it are ``journal-NNNNNN.jsonl`` (archived, kept while the
+retention allows); segment N >= 1 begins from ``base-NNNNNN.npz``, what had been learned when
+it began (the tables, or the plan and what the policy remembers — written like a snapshot).
+A segment's header names its base with the base's SHA-256, the SHA-256 of the whole segment
+before it (the chain), and what the service resumes besides the tables: the progress (update
+count, phase, explore time, robot time), how many plans and loads came before, and the last
+of each. A start reads the live segment and the snapshot (or, where the snapshot is of an
+earlier segment, the base): what it costs does not grow with the robot's age.
+
+Rotation is three steps, each one safe to be killed after:
+
+    1. the next segment's base, written atomically (temp file, fsync, rename);
+    2. the live segment given its archive name too (a hard link: one file, two names);
+    3. the next segment's header written to a temp file, fsynced and renamed over
+       ``journal.jsonl`` — the commit; the archive keeps the old segment's bytes.
+
+What a kill between them leaves is found at the next start (``clean_rotation``): an archive
+that is the live file under a second name (2 without 3), a base no header names (1 without
+3) — each removed with a line. Nothing reported durable is in a file that is removed: every
+update is in the live segment, or in an archived one and in the base after it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+from maggie_hw.service.state_files import JOURNAL
+
+SEGMENT = "journal-{:06d}.jsonl"
+BASE = "base-{:06d}.npz"
+_NUMBERED = re.compile(r"^(journal|base)-(\d{6})\.(jsonl|npz)$")
+
+
+def numbered(state_dir: Path, kind: str) -> list[tuple[int, Path]]:
+    """The archived segments (``kind`` "journal") or bases ("base") of a state directory, by number."""
+    out = []
+    for p in state_dir.glob(f"{kind}-*"):
+        m = _NUMBERED.match(p.name)
+        if m and m.group(1) == kind:
+            out.append((int(m.group(2)), p))
+    return sorted(out)
+
+
+def journal_set(state_dir: Path) -> list[Path]:
+    """Every segment of the journal still there, oldest first (the live one last)."""
+    live = state_dir / JOURNAL
+    return [p for _, p in numbered(state_dir, "journal")] + ([live] if live.exists() else [])
+
+
+def segment_header(header: dict[str, Any], segment: int, follows_sha256: str, base_sha256: str,
+                   carried: dict[str, Any]) -> dict[str, Any]:
+    """The header of segment ``segment``: the journal's own (``header``), where the segment
+    begins, and what is carried over (progress, plans, loads, the last of each)."""
+    return {**header, "segment": segment, "follows_sha256": follows_sha256,
+            "base": {"file": BASE.format(segment), "sha256": base_sha256}, **carried}
+
+
+def link_archive(state_dir: Path, segment: int) -> Path:
+    """Step 2: the live segment under its archive name too (a second name of the same file; one
+    a kill left is taken as it is)."""
+    live, archive = state_dir / JOURNAL, state_dir / SEGMENT.format(segment)
+    if archive.exists() and os.path.samefile(live, archive):
+        return archive
+    with contextlib.suppress(FileNotFoundError):
+        archive.unlink()                # not this segment: a name left by another run's files
+    os.link(live, archive)
+    return archive
+
+
+def clean_rotation(state_dir: Path, segment: int) -> None:
+    """What a kill during a rotation left, removed with a line: the live segment's archive
+    name (the rotation did not commit), and bases after this segment's (never named)."""
+    live = state_dir / JOURNAL
+    leftovers = [p for n, p in numbered(state_dir, "base") if n > segment]
+    leftovers += [p for _, p in numbered(state_dir, "journal")
+                  if live.exists() and os.path.samefile(live, p)]
+    for path in leftovers:
+        with contextlib.suppress(OSError):
+            path.unlink()
+            print(f"maggied: {path}: removed, a rotation of the journal a crash interrupted",
+                  file=sys.stderr)

@@ -1,0 +1,247 @@
+"""A robot that lives for a year: the journal in segments, a start that reads only the last
+one, a state kept within its retention, and every log of the service's own read back — by
+report, plot, export and calibrate — as a rotated set."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from maggie_hw.cli import main
+from maggie_hw.decision.agent import Agent
+from maggie_hw.decision.model_based import ModelBasedPolicy
+from maggie_hw.loop.step import take_step
+from maggie_hw.planning.planner import SimPlanner
+from maggie_hw.scenario import load_scenario
+from maggie_hw.service import segments
+from maggie_hw.service.decision_log import DecisionLog
+from maggie_hw.service.journal import LearningStore
+from maggie_hw.service.log_set import LogSet
+from maggie_hw.service.retention import rotated_logs, state_size
+from maggie_hw.sim.env import SimEnv
+
+from service_helpers import Daemon, check_replay, run_to_end, write_config
+
+
+def agent_for(world, policy: str, seed: int = 0) -> Agent:
+    if policy != "model-based":
+        return Agent(world, policy, np.random.default_rng(seed))
+    planner = SimPlanner(world, np.random.SeedSequence([seed, 7]))
+    return Agent(world, ModelBasedPolicy(world, planner, np.random.default_rng(seed)),
+                 np.random.default_rng(seed))
+
+
+def live(world, policy: str, state: Path, steps: int, segment_bytes: int, snapshot_every: int = 10,
+         lives: int = 1) -> Agent:
+    """``steps`` skills of ``policy`` in the simulated ``world``, each update made durable by a
+    LearningStore in ``state`` (journal cut at ``segment_bytes``), over ``lives`` openings of
+    the store (each one resumes the last); the agent as it is at the end."""
+    state.mkdir(parents=True, exist_ok=True)
+    env = SimEnv(world)
+    obs, _ = env.reset(3)
+    agent = None
+    for life in range(lives):
+        agent = agent_for(world, policy, life)
+        store = LearningStore(state, agent, snapshot_every, segment_bytes)
+        store.open()
+        try:
+            for _ in range(steps // lives):
+                step = take_step(env, agent, obs)
+                if step.update is not None:
+                    store.append(step.update, agent.phase, env.time_s, env.time_s)
+                obs = step.after
+            store.snapshot()
+        finally:
+            store.close()
+    assert agent is not None
+    return agent
+
+
+def reopened(world, policy: str, state: Path) -> tuple[Agent, LearningStore]:
+    agent = agent_for(world, policy, 99)
+    store = LearningStore(state, agent)
+    store.open()
+    store.close()
+    return agent, store
+
+
+def learned(agent: Agent) -> object:
+    """What an agent has learned, comparable exactly: its tables, or its plan and memory."""
+    policy = agent.policy
+    if isinstance(policy, ModelBasedPolicy):
+        return (policy.plan.q.tolist(), sorted(policy.plan.index.items()), policy.records,
+                policy.tries.tolist(), json.dumps(policy.memory()["planner"], sort_keys=True))
+    return [t.tolist() for t in policy.tables.arrays().values()]
+
+
+@pytest.mark.parametrize("policy", ["oql", "model-based"])
+def test_a_restart_after_rotation_resumes_exactly_what_one_without_resumes(policy, tmp_path):
+    """The same skills made durable twice: by a store whose journal is cut every few KB (over
+    three lives), and by one never cut. Reopened, both give back the same tables — or the same
+    plan, counts and estimator state — as the agent that lived it; the cut one read only its
+    live segment and its snapshot, whose update count and progress its header carries."""
+    world = load_scenario("lab_real" if policy == "model-based" else "lab")
+    steps, cut_at = (150, 40_000) if policy == "model-based" else (300, 6_000)
+    lived = live(world, policy, tmp_path / "cut", steps, cut_at, lives=3)
+    whole = live(world, policy, tmp_path / "whole", steps, 0, lives=3)
+    assert learned(lived) == learned(whole)
+    kept = segments.journal_set(tmp_path / "cut")
+    assert len(kept) >= 4 and len(segments.journal_set(tmp_path / "whole")) == 1
+    for d in ("cut", "whole"):
+        again, store = reopened(world, policy, tmp_path / d)
+        assert learned(again) == learned(lived), d
+        assert store.progress.updates == lived.updates
+    _, store = reopened(world, policy, tmp_path / "cut")
+    assert store.segment == len(kept) - 1 and store.replayed == 0       # nothing but the live segment
+    # the chain: each segment's header names the previous segment's bytes and its own base
+    for before, after in zip(kept, kept[1:]):
+        import hashlib
+        header = journal_entries_with_header(after)[0]
+        assert header["follows_sha256"] == hashlib.sha256(before.read_bytes()).hexdigest()
+        base = tmp_path / "cut" / header["base"]["file"]
+        assert header["base"]["sha256"] == hashlib.sha256(base.read_bytes()).hexdigest()
+
+
+def journal_entries_with_header(path: Path) -> list[dict]:
+    return [json.loads(line.split(" ", 1)[1]) for line in path.read_text().splitlines()]
+
+
+def test_a_kill_inside_a_rotation_is_found_and_cleaned_at_the_next_start(lab, tmp_path):
+    """The three steps of a rotation, each one the last before a kill: a base no header names,
+    then the live segment under its archive name too. The next start removes each, says so,
+    and resumes exactly; a rotation then goes through."""
+    state = tmp_path / "state"
+    agent = live(lab, "oql", state, 120, 0)
+    tables = learned(agent)
+    store = LearningStore(state, agent_for(lab, "oql"), 10, 0)
+    store.open()
+    store.kept.save_snapshot(state / segments.BASE.format(1), {"segment": 1})     # step 1 only
+    segments.link_archive(state, 0)                                                 # step 2
+    store.close()
+    again, store = reopened(lab, "oql", state)
+    assert learned(again) == tables
+    assert not (state / segments.BASE.format(1)).exists()
+    assert not (state / segments.SEGMENT.format(0)).exists()
+    assert segments.journal_set(state) == [state / "journal.jsonl"]
+    # and a rotation after it goes through
+    live(lab, "oql", state, 60, 2_000)
+    assert len(segments.journal_set(state)) > 1
+
+
+def test_the_service_keeps_its_state_within_max_mb_and_reads_back_its_own_rotated_logs(lab, tmp_path, capsys):
+    """maggied time-scaled with max_mb = 0.2: its journal cut into segments and its decision
+    log rotated, the oldest of both removed. The state never holds more than the bound (what
+    it cannot do without is far less); restarted, it resumes at the journal's update and
+    numbers its steps on; report, plot, export and calibrate read the state directory — the
+    rotated logs and the live one — as one log whose steps are numbered 1, 2, 3 ... over the
+    pieces kept, and report counts exactly the rows the pieces hold."""
+    config = write_config(tmp_path, time_scale="3000", snapshot_every="5")
+    config.write_text(config.read_text() + "\n[maggied.retention]\nmax_mb = 0.2\n")
+    state = tmp_path / "state"
+    sizes = []
+    for _ in range(2):
+        d = Daemon(config, "--hours", "6")
+        first = d.wait_for("maggied ")
+        d.wait_for("maggied: ready")
+        while True:
+            line = d.wait_for("maggied: ")
+            if line.startswith("maggied: retention"):
+                sizes.append(state_size(state))
+            if line.startswith("maggied: stopped"):
+                break
+        assert d.proc.wait(timeout=20) == 0
+        assert "Traceback" not in d.proc.stderr.read()
+    assert "resumed at update 0 " not in first
+    assert sizes and max(sizes) <= 0.2e6, sizes
+    live_header = journal_entries_with_header(state / "journal.jsonl")[0]
+    assert len(rotated_logs(state)) >= 2 and live_header["segment"] >= 2
+    assert any(line.startswith("maggied: decisions.sqlite rotated to decisions-") for line in d.seen)
+    assert any(line.startswith("maggied: the journal's segment ") for line in d.seen)
+    with LogSet([state]) as log:
+        rows = list(log.rows())
+        first_id = rows[0]["id"]
+    assert [r["id"] for r in rows] == list(range(first_id, first_id + len(rows)))
+    assert first_id > 1                                       # the oldest were removed
+    times = [r["time_s"] for r in rows]
+    assert times == sorted(times)
+    capsys.readouterr()
+    assert main(["report", str(state), "--json"]) == 0
+    said = json.loads(capsys.readouterr().out)
+    assert sum(p["decisions"] for p in said["results"][0]["phases"].values()) == len(rows)
+    assert main(["export", str(state), "-o", str(tmp_path / "all.mcap"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["channels"]["/maggie/step"] == len(rows)
+    assert main(["plot", str(state / "decisions.sqlite"), "-o", str(tmp_path / "plots")]) == 0
+    assert (tmp_path / "plots" / "wellbeing.png").exists()
+    capsys.readouterr()
+    assert main(["calibrate", str(state), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["steps"] > 0
+    check_replay(lab, state)
+
+
+def test_logs_of_two_robots_are_not_read_as_one(tmp_path, capsys):
+    a, b = tmp_path / "a.sqlite", tmp_path / "b.sqlite"
+    DecisionLog(a, "lab", policy="oql").close()
+    DecisionLog(b, "lab_field", policy="oql").close()
+    assert main(["report", str(a), str(b)]) == 2
+    err = capsys.readouterr().err
+    assert "not one robot's logs" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_decision_log_a_reader_opens_is_never_written(tmp_path):
+    """Readers opened the log read-write (and upgraded an older one in place, while the
+    service might be writing it): a log read by report is byte for byte what it was."""
+    log = tmp_path / "decisions.sqlite"
+    DecisionLog(log, "lab", policy="oql").close()
+    before = log.read_bytes()
+    with LogSet([log]) as read:
+        assert list(read.rows()) == []
+    assert log.read_bytes() == before
+    with pytest.raises(sqlite3.OperationalError), LogSet([log]) as read:
+        read.logs[0].db.execute("INSERT INTO meta VALUES ('x', 'y')")
+
+
+def test_fresh_sets_aside_the_segments_and_rotated_logs_too(tmp_path):
+    config = write_config(tmp_path, time_scale="3000", snapshot_every="5")
+    config.write_text(config.read_text() + "\n[maggied.retention]\nmax_mb = 0.5\n")
+    assert run_to_end(config, "--hours", "3").returncode == 0
+    state = tmp_path / "state"
+    assert len(segments.journal_set(state)) >= 2 and rotated_logs(state)
+    before = sorted(p.name for p in state.iterdir() if p.name.startswith(("journal", "base-", "decisions")))
+    done = run_to_end(config, "--hours", "0.1", "--fresh")
+    assert done.returncode == 0, done.stderr
+    assert "resumed at update 0 " in done.stdout
+    aside = {p.name.split(".old-")[0] + p.name.split(".old-")[1][15:] for p in state.iterdir()
+             if ".old-" in p.name}                       # the name, less its .old-<stamp>
+    assert set(before) <= aside, set(before) - aside
+    with LogSet([state], say=False) as log:
+        assert next(log.rows())["id"] == 1                 # the new run's own steps only
+
+
+def test_the_services_log_exports_and_reports_while_the_service_writes_it(tmp_path, capsys):
+    """``maggie export /var/lib/maggie/decisions.sqlite``, the example the docs give, failed on
+    maggied's own log; and a reader opened the log read-write under the running service. Read
+    while the service writes it — its WAL in use — export and report work and agree, and the
+    service goes on writing."""
+    config = write_config(tmp_path, time_scale="500")
+    state = tmp_path / "state"
+    d = Daemon(config, "--print-updates")
+    try:
+        d.wait_for("maggied: ready")
+        for _ in range(4):
+            d.wait_for("durable ")
+        capsys.readouterr()
+        assert main(["export", str(state / "decisions.sqlite"), "-o", str(tmp_path / "live.mcap"),
+                     "--json"]) == 0
+        exported = json.loads(capsys.readouterr().out)["channels"]["/maggie/step"]
+        assert main(["report", str(state / "decisions.sqlite"), "--json"]) == 0
+        reported = json.loads(capsys.readouterr().out)["results"][0]["phases"]
+        assert exported >= 4 and exported <= sum(p["decisions"] for p in reported.values())
+        n = int(d.wait_for("durable ").split()[1])
+        assert n >= 4
+    finally:
+        assert d.terminate() == 0
+    assert "Traceback" not in d.proc.stderr.read()
