@@ -13,7 +13,8 @@ import pytest
 
 from maggie_hw.cli import main
 from maggie_hw.decision.agent import Agent
-from maggie_hw.decision.model_based import ModelBasedPolicy
+from maggie_hw.decision.model_based import PLAN_KIND, ModelBasedPolicy
+from maggie_hw.decision.qtables import read_tables_file
 from maggie_hw.loop.step import take_step
 from maggie_hw.planning.planner import SimPlanner
 from maggie_hw.scenario import load_scenario
@@ -24,7 +25,7 @@ from maggie_hw.service.log_set import LogSet
 from maggie_hw.service.retention import rotated_logs, state_size
 from maggie_hw.sim.env import SimEnv
 
-from service_helpers import Daemon, check_replay, run_to_end, write_config
+from service_helpers import Daemon, check_replay, journal_entries, run_to_end, write_config
 
 
 def agent_for(world, policy: str, seed: int = 0) -> Agent:
@@ -36,7 +37,7 @@ def agent_for(world, policy: str, seed: int = 0) -> Agent:
 
 
 def live(world, policy: str, state: Path, steps: int, segment_bytes: int, snapshot_every: int = 10,
-         lives: int = 1) -> Agent:
+         lives: int = 1, stop_snapshot: bool = True) -> Agent:
     """``steps`` skills of ``policy`` in the simulated ``world``, each update made durable by a
     LearningStore in ``state`` (journal cut at ``segment_bytes``), over ``lives`` openings of
     the store (each one resumes the last); the agent as it is at the end."""
@@ -54,7 +55,8 @@ def live(world, policy: str, state: Path, steps: int, segment_bytes: int, snapsh
                 if step.update is not None:
                     store.append(step.update, agent.phase, env.time_s, env.time_s)
                 obs = step.after
-            store.snapshot()
+            if stop_snapshot:
+                store.snapshot()
         finally:
             store.close()
     assert agent is not None
@@ -245,3 +247,24 @@ def test_the_services_log_exports_and_reports_while_the_service_writes_it(tmp_pa
     finally:
         assert d.terminate() == 0
     assert "Traceback" not in d.proc.stderr.read()
+
+
+@pytest.mark.parametrize("policy", ["oql", "model-based"])
+def test_a_start_parses_only_the_lines_after_the_snapshot(policy, tmp_path, monkeypatch):
+    """A start parsed every line of the live segment (0.7 s for 5 MB of model-based's
+    experience records, on a loaded machine) although the snapshot already held what they
+    taught. It checks every line's checksum and parses only the header and the lines after
+    the snapshot — here, after a few more updates than the last snapshot covers."""
+    from maggie_hw.service import journal_file
+    world = load_scenario("lab_real" if policy == "model-based" else "lab")
+    state = tmp_path / "state"
+    lived = live(world, policy, state, 60, 0, snapshot_every=25, stop_snapshot=False)
+    parsed = []
+    real = journal_file.parse_line
+    monkeypatch.setattr(journal_file, "parse_line", lambda raw, path, n: parsed.append(n) or real(raw, path, n))
+    again, store = reopened(world, policy, state)
+    assert learned(again) == learned(lived)
+    lines = len(journal_entries(state / "journal.jsonl"))
+    covered = read_tables_file(state / "qtables.npz", PLAN_KIND if policy == "model-based" else "object",
+                               world, numbers_may_differ=True)[0]["journal_lines"]
+    assert parsed == [1, *range(2 + covered, 2 + lines)] and 0 < lines - covered < lines // 2, (parsed, lines)

@@ -93,21 +93,35 @@ class LearningStore:
 
     def open(self) -> LearningProgress:
         """Check the journal's live segment and the snapshot (or the segment's base), load and
-        replay, and only then repair a torn tail and open the journal for appending."""
+        replay, and only then repair a torn tail and open the journal for appending. The lines
+        a snapshot covers (bound to it by their digest) are parsed only where what they hold is
+        not in the snapshot: a start parses the journal's tail since it."""
         agent = self.agent
         self.kept = learned_of(agent)
         journal = self._read_journal()
-        entries = journal.entries if journal else []
         if journal is not None and journal.header.get("segment"):
             self._begin_segment(journal.header)
-        snap_lines, from_snapshot = self._open_snapshot(journal, entries)
+        snap_lines, from_snapshot, marks = self._open_snapshot(journal)
         planned = self.kept.kind == "plan"
-        for entry in entries[:snap_lines]:
+        covered: list[dict[str, Any]] = []
+        entries: list[dict[str, Any]] = []
+        if journal is None:
+            pass
+        elif marks is not None and self.kept.recalled:
+            covered, entries = [], journal.entries(snap_lines, self.progress.updates)
+            self.plans, self.loads = int(marks["plans"]), int(marks["loads"])
+            self.last_plan, self.last_load = marks["last_plan"], marks["last_load"]
+        else:
+            every = journal.entries()
+            covered, entries = every[:snap_lines], every[snap_lines:]
+        for entry in covered:
             if entry.get("kind") not in jf.MARKS:
                 self.kept.covered(entry)
             self._note_mark(entry)
+        self.loads += sum(1 for e in covered if e.get("kind") == "load")
+        self.plans += sum(1 for e in covered if e.get("kind") == "plan")
         in_use = None                   # model-based: the last plan or load after the snapshot
-        for entry in entries[snap_lines:]:
+        for entry in entries:
             kind = entry.get("kind")
             if kind in jf.MARKS and planned:
                 in_use = entry          # only the last one decides the plan in use
@@ -119,13 +133,14 @@ class LearningStore:
             self._note_mark(entry)
         if in_use is not None:
             self._replay_plan(in_use)
-        if entries and (len(entries) > snap_lines or not from_snapshot):
-            last = entries[-1]
-            self.progress = LearningProgress(self._first + jf.updates_in(entries), last["phase_after"],
+        if entries or (journal is not None and journal.count and not from_snapshot):
+            last = (covered + entries)[-1]
+            first = self.progress.updates if from_snapshot else self._first + jf.updates_in(covered)
+            self.progress = LearningProgress(first + jf.updates_in(entries), last["phase_after"],
                                              last["explore_s"], last["robot_s"])
         self.loads += sum(1 for e in entries if e.get("kind") == "load")
         self.plans += sum(1 for e in entries if e.get("kind") == "plan")
-        self._lines = len(entries)
+        self._lines = 0 if journal is None else journal.count
         agent.updates = self.progress.updates
         agent.set_phase(self.progress.phase)
         files.clean_orphans(self.dir, self.plans, self.loads)
@@ -162,9 +177,10 @@ class LearningStore:
                                  "begins from (its SHA-256 differs)")
         self.kept.load_snapshot(path)
 
-    def _open_snapshot(self, journal: Journal | None, entries: list[dict[str, Any]]) -> tuple[int, bool]:
+    def _open_snapshot(self, journal: Journal | None) -> tuple[int, bool, dict[str, Any] | None]:
         """Load the snapshot if there is one that belongs to the live segment: (its entries it
-        covers, whether it was used) — else, in a segment after the first, the segment's
+        covers, whether it was used, the plans and loads it says came before — None in an
+        older snapshot, which does not) — else, in a segment after the first, the segment's
         base. A snapshot's tables must be those it was written with, bound to the digest of
         the segment's prefix it covers; a plan's snapshot that cannot be used is rebuilt from
         the journal (the segment's experience records, from its base), tables never are."""
@@ -189,10 +205,11 @@ class LearningStore:
                                  f"segment {self.journal_path} is {self.segment}: another run's snapshot")
         snap_updates = int(head.get("updates", 0))
         snap_lines = int(head.get("journal_lines", snap_updates))       # entries it covers
-        updates = self._first + jf.updates_in(entries)
-        if snap_updates > updates or snap_lines > len(entries):
-            raise StateFileError(f"{self.snapshot_path}: holds {snap_updates} updates but the "
-                                 f"journal {self.journal_path} only {updates}")
+        lines = journal.count if journal else 0
+        if snap_updates < self._first or snap_lines > lines:
+            raise StateFileError(f"{self.snapshot_path}: holds {snap_updates} updates in "
+                                 f"{snap_lines} lines but the journal {self.journal_path} has "
+                                 f"only {lines} lines")
         covered = b"".join(journal.lines[:1 + snap_lines]) if journal else b""
         digest, binding = head.get("journal_sha256"), head.get("tables_sha256")
         if digest is None or binding is None:
@@ -212,14 +229,14 @@ class LearningStore:
                                  f"{self.journal_path}): another run's tables under this run's header")
         self.progress = LearningProgress(snap_updates, head.get("phase", "explore"),
                                  float(head.get("explore_s", 0.0)), float(head.get("robot_s", 0.0)))
-        return snap_lines, True
+        return snap_lines, True, head.get("marks")
 
-    def _from_base(self) -> tuple[int, bool]:
+    def _from_base(self) -> tuple[int, bool, None]:
         """No snapshot of the live segment: in a segment after the first, its base (the header
         gave the progress); in the first, the initial tables."""
         if self.segment:
             self._load_base()
-        return 0, False
+        return 0, False, None
 
     def _rebuild(self, why: str, plan_only: bool = False) -> None:
         """model-based: the plan in use cannot be read back (``plan_only``: its file; else the
@@ -365,12 +382,19 @@ class LearningStore:
         try:
             self.kept.save_snapshot(self.snapshot_path, {
                 **self._progress_head(), "segment": self.segment, "journal_lines": self._lines,
-                "journal_sha256": digest, "tables_sha256": self.kept.digest(digest)})
+                "journal_sha256": digest, "tables_sha256": self.kept.digest(digest),
+                "marks": self._marks()})
         except OSError as exc:
             raise jf.write_failure(self.snapshot_path, "the snapshot", exc) from None
         self._oldest_plan = files.prune_plans(self.dir, self._oldest_plan, self.plans)
         if self.segment_bytes and self.file.size >= self.segment_bytes:
             self._rotate()
+
+    def _marks(self) -> dict[str, Any]:
+        """The plans and loads so far and the last of each: what a start needs of the lines a
+        snapshot or a base covers (carried, so that they need not be read again)."""
+        return {"plans": self.plans, "loads": self.loads, "last_plan": self.last_plan,
+                "last_load": self.last_load}
 
     def _progress_head(self) -> dict[str, Any]:
         p = self.progress
@@ -394,8 +418,7 @@ class LearningStore:
         try:
             self.file.replace(jf.journal_line(segments.segment_header(
                 self.header(), k, self.file.sha.hexdigest(), base_sha,
-                {"progress": asdict(self.progress), "plans": self.plans, "loads": self.loads,
-                 "last_plan": self.last_plan, "last_load": self.last_load})))
+                {"progress": asdict(self.progress), **self._marks()})))
         except StateWriteError as exc:
             print(f"maggied: the journal's segment {self.segment} is not closed: {exc}; it goes on",
                   file=sys.stderr, flush=True)

@@ -105,19 +105,56 @@ def first_update(header: dict[str, Any], path: Path) -> int:
 
 @dataclass
 class Journal:
-    """A journal as read, checked, not yet repaired."""
+    """A journal as read, every line's checksum checked, not yet repaired. Its lines are
+    parsed where a start needs them (``entries``): those a snapshot covers are bound to it by
+    their digest and need not be read again, so that a start does not parse a segment whole."""
 
+    path: Path
     header: dict[str, Any]
-    entries: list[dict[str, Any]]
     lines: list[bytes]            # every complete line, newline included, header first
     repair: str = ""              # "", "newline" (put it back) or "cut" (drop a torn tail)
     torn: int = 0                 # bytes of the torn tail
 
+    @property
+    def count(self) -> int:
+        """Entries after the header."""
+        return len(self.lines) - 1
+
+    def entries(self, start: int = 0, updates: int | None = None) -> list[dict[str, Any]]:
+        """The entries from the ``start``-th on, parsed and checked: each update's index and
+        each mark's ``at`` follow on from ``updates`` (the segment's first, for ``start`` 0)."""
+        path = self.path
+        if updates is None:
+            updates = first_update(self.header, path)
+        out = []
+        for n, raw in enumerate(self.lines[1 + start:], start=2 + start):
+            entry = parse_line(raw.rstrip(b"\n"), path, n)
+            if entry.get("kind") in MARKS:
+                if entry.get("at") != updates or not isinstance(entry.get("file"), str) \
+                        or "/" in entry["file"]:
+                    raise StateFileError(f"{path}:{n}: a {entry['kind']} at update {entry.get('at')!r} "
+                                         f"of {entry.get('file')!r} where {updates} was expected")
+            elif entry.get("index") != updates:
+                raise StateFileError(f"{path}:{n}: update {entry.get('index')!r} where "
+                                     f"{updates} was expected")
+            else:
+                updates += 1
+            out.append(entry)
+        return out
+
+
+def crc_holds(raw: bytes) -> bool:
+    crc, sep, body = raw.partition(b" ")
+    try:
+        return bool(sep) and int(crc, 16) == zlib.crc32(body)
+    except ValueError:
+        return False
+
 
 def read_journal(path: Path, expected: dict[str, Any], snapshot_exists: bool) -> Journal | None:
-    """The journal at ``path`` read and checked against the header this service writes
-    (``expected``), not yet repaired; None if there is none, or an empty one a crash left
-    before its header (and no snapshot: nothing was ever recorded)."""
+    """The journal at ``path`` read — its header checked against the one this service writes
+    (``expected``), every line's checksum — not yet repaired; None if there is none, or an
+    empty one a crash left before its header (and no snapshot: nothing was ever recorded)."""
     try:
         data = path.read_bytes()
     except FileNotFoundError:
@@ -135,7 +172,7 @@ def read_journal(path: Path, expected: dict[str, Any], snapshot_exists: bool) ->
     lines = data.split(b"\n")
     tail = lines.pop()                       # b"" when the file ends with its newline
     full = [raw + b"\n" for raw in lines]
-    journal = Journal({}, [], full)
+    journal = Journal(path, {}, full)
     if tail:
         if isinstance(try_parse(tail), dict):
             full.append(tail + b"\n")         # complete but for its newline
@@ -158,20 +195,9 @@ def read_journal(path: Path, expected: dict[str, Any], snapshot_exists: bool) ->
     if header.get("policy") != expected["policy"]:
         raise StateFileError(f"{path}:1: journal of policy {header.get('policy')!r}, "
                              f"the service runs {expected['policy']!r}")
-    updates = first_update(header, path)
     for n, raw in enumerate(lines[1:], start=2):
-        entry = parse_line(raw, path, n)
-        if entry.get("kind") in MARKS:
-            if entry.get("at") != updates or not isinstance(entry.get("file"), str) \
-                    or "/" in entry["file"]:
-                raise StateFileError(f"{path}:{n}: a {entry['kind']} at update {entry.get('at')!r} "
-                                     f"of {entry.get('file')!r} where {updates} was expected")
-        elif entry.get("index") != updates:
-            raise StateFileError(f"{path}:{n}: update {entry.get('index')!r} where "
-                                 f"{updates} was expected")
-        else:
-            updates += 1
-        journal.entries.append(entry)
+        if not crc_holds(raw):
+            raise StateFileError(f"{path}:{n}: corrupt journal line ({try_parse(raw)})")
     return journal
 
 

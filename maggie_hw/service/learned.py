@@ -45,6 +45,7 @@ from maggie_hw.errors import StateFileError
 
 class LearnedTables:
     kind = "tables"
+    recalled = True             # a snapshot holds all that the steps it covers taught
 
     def __init__(self, agent: Agent) -> None:
         if agent.policy.tables is None:
