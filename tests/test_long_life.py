@@ -261,7 +261,8 @@ def test_a_start_parses_only_the_lines_after_the_snapshot(policy, tmp_path, monk
     lived = live(world, policy, state, 60, 0, snapshot_every=25, stop_snapshot=False)
     parsed = []
     real = journal_file.parse_line
-    monkeypatch.setattr(journal_file, "parse_line", lambda raw, path, n: parsed.append(n) or real(raw, path, n))
+    monkeypatch.setattr(journal_file, "parse_line",
+                        lambda raw, path, n: parsed.append(n) or real(raw, path, n))
     again, store = reopened(world, policy, state)
     assert learned(again) == learned(lived)
     lines = len(journal_entries(state / "journal.jsonl"))
