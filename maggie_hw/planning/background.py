@@ -81,12 +81,10 @@ ORPHAN_CHECK_S = 1.0
 MAX_DEATHS = 3          # planning processes dying one after another before the first plan: give up
 
 
-def _start(prior: Scenario, seed: np.random.SeedSequence, parent: int, known: dict[str, Any]) -> None:
-    """The planning process's planner, knowing what the robot knew (``known``: an estimator's state)."""
+def _start(prior: Scenario, seed: np.random.SeedSequence, parent: int) -> None:
     global _planner
     end_with_parent(parent)
     _planner = SimPlanner(prior, seed)
-    _planner.restore({"estimator": known, "after": []})
 
 
 def end_with_parent(parent: int) -> None:
@@ -109,10 +107,14 @@ def end_with_parent(parent: int) -> None:
 Made = tuple["Plan | None", int, float, list[dict[str, Any]], dict[str, Any]]
 
 
-def _plan(records: Sequence[Experience], current: Plan | None) -> Made:
+def _plan(records: Sequence[Experience], current: Plan | None, known: dict[str, Any] | None = None) -> Made:
     """(the plan made, or None if no estimate moved; the records it was made from; CPU
-    seconds; the estimates; the estimator's state after it)."""
+    seconds; the estimates; the estimator's state after it). ``known``: with a new process's
+    first request, what the robot knew (an estimator's state) — sent with the request, not
+    with the process's start, whose arguments the robot would wait to hand over."""
     assert _planner is not None
+    if known is not None:
+        _planner.restore({"estimator": known, "after": []})
     start = time.process_time()
     for record in records:
         _planner.observe(record)
@@ -221,15 +223,16 @@ class BackgroundPlanner:
         and is handed every record observed since."""
         self._waiting = False
         for _ in range(2):
+            known = None
             if self._pool is None:
                 # spawn: a fresh interpreter, never a fork of a process with threads running
                 self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
                                                  initializer=_start,
-                                                 initargs=(self.prior, self.seed, os.getpid(), self._known))
-                self._outbox = list(self._after)
+                                                 initargs=(self.prior, self.seed, os.getpid()))
+                self._outbox, known = list(self._after), self._known
             records, self._outbox = self._outbox, []
             try:
-                self._job = self._pool.submit(_plan, records, self._current)
+                self._job = self._pool.submit(_plan, records, self._current, known)
             except BrokenProcessPool as exc:
                 self.failure = f"the planning process died while idle ({exc}); a new one is started"
                 self.deaths += 1
