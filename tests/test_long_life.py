@@ -269,3 +269,27 @@ def test_a_start_parses_only_the_lines_after_the_snapshot(policy, tmp_path, monk
     covered = read_tables_file(state / "qtables.npz", PLAN_KIND if policy == "model-based" else "object",
                                world, numbers_may_differ=True)[0]["journal_lines"]
     assert parsed == [1, *range(2 + covered, 2 + lines)] and 0 < lines - covered < lines // 2, (parsed, lines)
+
+
+def test_an_archived_segment_goes_with_its_base_and_the_tables_it_loaded_only(tmp_path):
+    """What retention removes together, read from the segments' headers alone (no segment is
+    parsed whole: that was most of a restart at 500 h): an archive, its base, and the tables
+    loaded while it was live — never those the live segment loaded."""
+    from maggie_hw.service.journal_file import journal_line
+    from maggie_hw.service.retention import units
+
+    def segment(name, number, loads, robot_s):
+        head = {"kind": "header"} if number == 0 else {
+            "kind": "header", "segment": number, "loads": loads, "progress": {"robot_s": robot_s}}
+        (tmp_path / name).write_bytes(journal_line(head))
+
+    segment("journal-000000.jsonl", 0, 0, 0.0)
+    segment("journal-000001.jsonl", 1, 2, 100.0)
+    segment("journal.jsonl", 2, 3, 200.0)
+    for n in (1, 2):
+        (tmp_path / f"base-00000{n}.npz").write_bytes(b"x")
+    for k in range(1, 5):
+        (tmp_path / f"loaded-{k:04d}.npz").write_bytes(b"x")
+    got = [(u.end_s, sorted(p.name for p in u.paths)) for u in units(tmp_path)]
+    assert got == [(100.0, ["journal-000000.jsonl", "loaded-0001.npz", "loaded-0002.npz"]),
+                   (200.0, ["base-000001.npz", "journal-000001.jsonl", "loaded-0003.npz"])]

@@ -38,6 +38,7 @@ from maggie_hw.storage import FULL, fsync_dir
 from maggie_hw.vocabulary import INFRASTRUCTURE
 
 SCHEMA_VERSION = 3
+BUSY_MS = 5000                  # sqlite3's own wait for a lock (its default timeout)
 LOST_UPDATE = " [its learning update was lost in a crash: not in the journal]"
 # SQLite's codes for "the file is fine, it cannot be used here": no corruption among them
 ACCESS_ERRORS = {"SQLITE_READONLY", "SQLITE_CANTOPEN", "SQLITE_FULL", "SQLITE_IOERR", "SQLITE_PERM",
@@ -282,8 +283,14 @@ class DecisionLog:
         one. False (nothing done) while a reader keeps the write-ahead log in use;
         StateWriteError (the log left as it was) if it cannot be done."""
         try:
-            # a rotated log is a plain file: readers open it without the WAL's files beside it
-            mode = self.db.execute("PRAGMA journal_mode=DELETE").fetchone()[0]
+            # a rotated log is a plain file: readers open it without the WAL's files beside it;
+            # a reader in the middle of a read keeps it from changing: not now, and at once
+            # (the loop does not wait on a reader)
+            self.db.execute("PRAGMA busy_timeout = 0")
+            try:
+                mode = self.db.execute("PRAGMA journal_mode=DELETE").fetchone()[0]
+            finally:
+                self.db.execute(f"PRAGMA busy_timeout = {BUSY_MS}")
         except sqlite3.Error as exc:
             if _primary(exc) in ("SQLITE_BUSY", "SQLITE_LOCKED"):
                 return False

@@ -103,15 +103,13 @@ class LearningStore:
             self._begin_segment(journal.header)
         snap_lines, from_snapshot, marks = self._open_snapshot(journal)
         planned = self.kept.kind == "plan"
-        covered: list[dict[str, Any]] = []
-        entries: list[dict[str, Any]] = []
-        if journal is None:
-            pass
-        elif marks is not None and self.kept.recalled:
-            covered, entries = [], journal.entries(snap_lines, self.progress.updates)
+        covered: list[dict[str, Any]] = []         # the lines the snapshot covers, where parsed
+        entries: list[dict[str, Any]] = []         # the lines after it
+        if journal is not None and marks is not None and self.kept.recalled:
+            entries = journal.entries(snap_lines, self.progress.updates)
             self.plans, self.loads = int(marks["plans"]), int(marks["loads"])
             self.last_plan, self.last_load = marks["last_plan"], marks["last_load"]
-        else:
+        elif journal is not None:                  # an older snapshot: what they taught is not in it
             every = journal.entries()
             covered, entries = every[:snap_lines], every[snap_lines:]
         for entry in covered:

@@ -26,8 +26,8 @@ from pathlib import Path
 from maggie_hw.errors import StateWriteError
 from maggie_hw.service import segments
 from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.journal_file import marks_in, try_parse
-from maggie_hw.service.state_files import JOURNAL, SQLITE_SIDES
+from maggie_hw.service.journal_file import try_parse
+from maggie_hw.service.state_files import JOURNAL, LOADED, SQLITE_SIDES
 
 MB = 1_000_000
 DAY_S = 86400.0
@@ -87,14 +87,15 @@ def log_end_s(path: Path) -> float:
     """Robot time at the end of a decision log's last step (-inf where it cannot be read)."""
     try:
         with contextlib.closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True)) as db:
-            row = db.execute("SELECT MAX(time_s + duration_s) FROM steps").fetchone()
+            row = db.execute("SELECT time_s + duration_s FROM steps ORDER BY id DESC LIMIT 1").fetchone()
     except sqlite3.Error:
         return -float("inf")
     return -float("inf") if row is None or row[0] is None else float(row[0])
 
 
-def _segment_start_s(path: Path) -> float | None:
-    """The robot time a segment after the first begins at (its header's progress)."""
+def _carried(path: Path) -> tuple[float, int] | None:
+    """Where a segment after the first begins, as its header says: (robot time, tables loaded
+    before it); None for a first segment or one whose header does not read."""
     try:
         with open(path, "rb") as f:
             head = try_parse(f.readline().rstrip(b"\n"))
@@ -103,22 +104,24 @@ def _segment_start_s(path: Path) -> float | None:
     if isinstance(head, str) or not head.get("segment"):
         return None
     with contextlib.suppress(KeyError, TypeError, ValueError):
-        return float(head["progress"]["robot_s"])
+        return float(head["progress"]["robot_s"]), int(head["loads"])
     return None
 
 
 def units(state_dir: Path) -> list[Unit]:
     """What may be removed, oldest first: each archived segment (with its base and the tables
-    its loads kept), each rotated decision log."""
+    its loads kept: those numbered between the loads before it and before the next, as their
+    headers say — no segment is read whole), each rotated decision log."""
     out = []
     archives = segments.numbered(state_dir, "journal")
     following = [p for _, p in archives[1:]] + [state_dir / JOURNAL]
     for (n, path), after in zip(archives, following):
-        end = _segment_start_s(after)
+        begins, ends = _carried(path), _carried(after)
         paths = [path, state_dir / segments.BASE.format(n)]
-        with contextlib.suppress(OSError):
-            paths += [state_dir / e["file"] for e in marks_in(path) if e.get("kind") == "load"]
-        out.append(Unit(-float("inf") if end is None else end, [p for p in paths if p.exists()]))
+        if ends is not None:
+            paths += [state_dir / LOADED.format(k) for k in range(1 + (begins[1] if begins else 0),
+                                                                     1 + ends[1])]
+        out.append(Unit(-float("inf") if ends is None else ends[0], [p for p in paths if p.exists()]))
     for _, path in rotated_logs(state_dir):
         sides = [path.with_name(path.name + side) for side in SQLITE_SIDES]
         out.append(Unit(log_end_s(path), [path, *[p for p in sides if p.exists()]]))
@@ -131,7 +134,7 @@ class Pruner:
 
     def __init__(self, state_dir: Path, retention: Retention) -> None:
         self.dir, self.retention = state_dir, retention
-        self._said_over = False
+        self._said_over = self._said_cannot = False
 
     def prune(self, now_s: float) -> list[Path]:
         """Remove, oldest first, what is past ``keep_days`` (robot time ``now_s``) or over
@@ -146,9 +149,16 @@ class Pruner:
                 break
             total -= unit.size
             for path in unit.paths:
-                with contextlib.suppress(FileNotFoundError):
+                try:
                     path.unlink()
                     removed.append(path)
+                except FileNotFoundError:
+                    pass
+                except OSError as exc:              # not ours to remove (its mode, a read-only disk)
+                    if not self._said_cannot:
+                        self._said_cannot = True
+                        print(f"maggied: warning: {path}: cannot be removed by the retention: "
+                              f"{exc.strerror or exc}", file=sys.stderr, flush=True)
         if total > bound and not self._said_over:
             self._said_over = True
             print(f"maggied: warning: {self.dir} holds {total / MB:.1f} MB in files it cannot do "
