@@ -2,9 +2,11 @@
 a second process behind an emulated slcan adapter on a pty; the robot opens the pty with
 python-can's own slcan interface."""
 
+import json
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import can
 import pytest
@@ -18,9 +20,9 @@ from maggie_hw.vocabulary import OUTCOMES, SUCCEEDED
 SCALE = 1000
 
 
-def boards(scale: float):
+def boards(scale: float, *extra: str):
     proc = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "--slcan",
-                             "--time-scale", str(scale), "--seed", "0"],
+                             "--time-scale", str(scale), "--seed", "0", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         path = proc.stdout.readline().strip()
@@ -43,6 +45,13 @@ FAITHFUL = 100              # maggie run checks the boards keep its pace: a scal
 @pytest.fixture
 def faithful_boards():
     yield from boards(FAITHFUL)
+
+
+@pytest.fixture
+def boards_of_another_world():
+    """The boards in a lab where going to the player starts the music (the robot is told the lab)."""
+    yield from boards(FAITHFUL, "--scenario", str(Path(__file__).parent / "scenarios" /
+                                                  "lab_music_on_arrival.toml"))
 
 
 def test_learning_session_over_slcan_with_the_boards_in_another_process(lab, hardware_process):
@@ -108,3 +117,25 @@ def test_a_frame_log_over_slcan_holds_both_directions_at_robot_time(faithful_boa
     first_send = min((f.timestamp for f in read if names.get(f.arbitration_id) == "IR_Send"), default=None)
     acks = [f.timestamp for f in read if names.get(f.arbitration_id) == "IR_Ack"]
     assert first_send is not None and all(t >= first_send for t in acks)
+
+
+def test_a_world_that_does_what_the_scenario_forbids_is_said_out_loud(boards_of_another_world, capsys):
+    """The robot's perception kept the moves its scenario says cannot happen and nothing showed
+    them: a robot whose scenario is wrong learned on, and the operator never heard. Against
+    boards in a world where going to the player starts the music, the robot told the lab:
+    the move (music not_listening -> listening during go_to_player, which only play makes in
+    the lab) is said on stderr the first time, counted in the run's account, and the run
+    goes on to its end."""
+    from maggie_hw.cli import main
+
+    proc, path = boards_of_another_world
+    assert main(["run", "-i", "slcan", "-c", path, "-b", "1000000", "--time-scale", str(FAITHFUL),
+                 "--hours", "0.15", "--seed", "2", "--quiet", "--json"]) == 0
+    captured = capsys.readouterr()
+    out = json.loads(captured.out)
+    surprises = {(u["object"], u["from"], u["to"], u["during"]): u["count"] for u in out["unexpected"]}
+    arrivals = surprises.get(("music", "not_listening", "listening", "go_to_player"))
+    assert arrivals is not None and arrivals >= 1, (surprises, captured.err)
+    said = [line for line in captured.err.splitlines() if "says it cannot" in line]
+    assert len([x for x in said if "music not_listening -> listening during go_to_player" in x]) == 1
+    assert out["results"][0]["phases"]["exploit"]["decisions"] > 0          # it went on

@@ -276,3 +276,41 @@ def test_robot_time_goes_on_over_three_lives_in_the_status_the_log_and_the_journ
     assert seen[2][1] > seen[1][1] > seen[0][1]
     journal = [e["robot_s"] for e in journal_entries(state / "journal.jsonl")]
     assert journal == sorted(journal) and journal[-1] <= ends[-1] + 1e-6
+
+
+def test_the_service_says_out_loud_what_the_world_did_that_its_scenario_forbids(tmp_path, capsys,
+                                                                                 monkeypatch):
+    """The service's boards in a world where going to the player starts the music, the robot
+    told the lab (the configuration refuses such a world: here the emulated boards are put in
+    it by hand, as a real robot's world would be). The move is said on stderr once, counted in
+    the status (the console's and the dashboard's) with when it was first seen, and each step
+    that saw it carries it in the decision log; the robot goes on."""
+    from pathlib import Path
+
+    from test_service_abuse import InProcessService
+
+    from maggie_hw.assembly import session
+    from maggie_hw.scenario import load_scenario
+    from maggie_hw.service.log_set import LogSet
+
+    other = load_scenario(str(Path(__file__).parent / "scenarios" / "lab_music_on_arrival.toml"))
+    real = session.open_virtual_lab
+    monkeypatch.setattr(session, "open_virtual_lab",
+                        lambda world, clock, seed, wiring: real(other, clock, seed, wiring))
+    svc = InProcessService(tmp_path)
+    key = ("music", "not_listening", "listening", "go_to_player")
+    try:
+        assert wait_until(lambda: any((u["object"], u["from"], u["to"], u["during"]) == key
+                                      for u in status(svc.socket)["unexpected"]), timeout=120)
+        seen = next(u for u in status(svc.socket)["unexpected"] if u["object"] == "music")
+        assert seen["count"] >= 1 and seen["first_s"] > 0
+        at = status(svc.socket)["updates"]
+        assert wait_until(lambda: status(svc.socket)["updates"] >= at + 3)        # it goes on
+    finally:
+        assert svc.stop() == 0
+    err = capsys.readouterr().err
+    assert err.count("says it cannot: music not_listening -> listening during go_to_player") == 1
+    with LogSet([tmp_path / "state"], say=False) as log:
+        marked = [r for r in log.rows() if r["unexpected"]]
+    assert marked and all(m == list(key) for r in marked for m in r["unexpected"])
+    assert {r["action"] for r in marked} == {"go_to_player"}

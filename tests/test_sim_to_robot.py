@@ -109,7 +109,7 @@ def test_a_schema_1_log_is_read_as_it_is_and_its_old_rows_are_skipped(field_log,
     assert main(["calibrate", str(old)]) == 2
     assert "no step with level readings" in capsys.readouterr().err
     DecisionLog(old, "lab", policy="oql").close()            # the service's own: upgraded in place
-    assert sqlite3.connect(old).execute("SELECT value FROM meta WHERE key='schema'").fetchone() == ("3",)
+    assert sqlite3.connect(old).execute("SELECT value FROM meta WHERE key='schema'").fetchone() == ("4",)
 
 
 def test_a_log_keeps_what_the_gauge_read_and_calibrate_reads_it_back(tmp_path):
@@ -126,7 +126,7 @@ def test_a_log_keeps_what_the_gauge_read_and_calibrate_reads_it_back(tmp_path):
     steps = []
     simulate(world, "random", 0, hours={"explore": 1.0, "exploit": 0.0}, prior=lab, on_step=steps.append)
     learned = [s for s in steps if learned_from(s.info)]
-    records = read_log(log, lab)
+    records = read_log(log, lab).records
     assert len(records) == len(learned) > 50
     for k, (r, s) in enumerate(zip(records, learned)):
         want = kept_readings(s.info["readings"])
@@ -273,3 +273,25 @@ def test_maggie_run_starts_from_trained_tables_over_can(trained, capsys):
     assert out["results"][0]["phases"]["explore"]["decisions"] > 0
     assert main(["run", "--initial-tables", str(trained / "mb.npz"), "--hours", "0.05", "--quiet"]) == 2
     assert "expected 'object'" in capsys.readouterr().err
+
+
+def test_calibrate_lists_the_changes_the_robots_estimator_finds(tmp_path, capsys):
+    """calibrate did not say what changed in the world, though the estimator knows: over a
+    log of lab_drift (another room from hour 24: a dance of 90 s, drains half as steep again),
+    estimating as the robot does, it lists the changes it found — which number, when, its
+    value before and after — after the drift, and a line says so in the table."""
+    log = tmp_path / "drift.sqlite"
+    assert main(["simulate", "--scenario", "lab_drift", "--policy", "random", "--seeds", "1",
+                 "--explore-hours", "40", "--exploit-hours", "0", "--quiet", "--json",
+                 "--decision-log", str(log)]) == 0
+    capsys.readouterr()
+    assert main(["calibrate", str(log), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    found = {c["key"]: c for c in out["changes"]}
+    dance = found.get("objects.music.actions.dance.duration_s")
+    assert dance is not None and dance["found_s"] >= 24 * 3600 and dance["before"] < 70 < dance["after"]
+    assert all(c["found_s"] >= 24 * 3600 - 2 * 3600 for c in out["changes"]), out["changes"]
+    assert out["unexpected"] == []
+    assert main(["calibrate", str(log)]) == 0
+    table = capsys.readouterr().out
+    assert "changes of the world's numbers found" in table and "dance.duration_s" in table

@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     from maggie_hw.scenario import bundled_scenarios, parse_scenario, scenario_text
     from maggie_hw.service import calibrate as cal
     from maggie_hw.service.log_set import LogSet
-    from maggie_hw.ui.tables import print_calibration
+    from maggie_hw.ui.tables import print_calibration, print_changes, print_surprises
 
     spec = args.scenario
     if spec is None:
@@ -49,8 +49,10 @@ def run(args: argparse.Namespace) -> int:
         spec = name
     text, source = scenario_text(spec)
     prior = parse_scenario(text, source=source)
-    records = cal.read_log(args.log, prior)
+    read = cal.read_log(args.log, prior)
+    records = read.records
     results = cal.calibrate(prior, records, args.min_count, args.max_spread)
+    changes = cal.changes_found(prior, records)
     out = None
     if args.output:
         out = Path(args.output)
@@ -61,11 +63,14 @@ def run(args: argparse.Namespace) -> int:
         used = sum(c.used for c in results)
         where = f"; wrote {out}" if out else " (-o FILE writes the calibrated scenario)"
         print(f"{used} of {len(results)} numbers measured well enough to replace the prior's{where}")
+        print_surprises(read.unexpected, prior.name)
+        print_changes(changes)
     return show({"log": args.log[0] if len(args.log) == 1 else args.log, "prior": prior.name,
                  "steps": len(records),
                     "output": str(out) if out else None,
                     "numbers": [{"key": c.estimate.key, "unit": c.estimate.unit, "prior": c.estimate.prior,
                                  "measured": c.estimate.measured, "ci95": c.estimate.ci,
                                  "count": c.estimate.count, "used": c.used, "why": c.why}
-                                for c in results]}, args.json, table)
+                                for c in results],
+                 "unexpected": read.unexpected, "changes": changes}, args.json, table)
 

@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     from maggie_hw.planning.background import OnlinePlanning
     from maggie_hw.runs.registry import policy_factory
     from maggie_hw.ui.progress import RunProgress
-    from maggie_hw.ui.tables import print_phase_table
+    from maggie_hw.ui.tables import print_phase_table, print_surprises
 
     world, prior = world_and_prior(args)
     told = prior or world               # checked against the world by the protocol
@@ -151,6 +151,9 @@ def run(args: argparse.Namespace) -> int:
             if configured and (problem := env.pace.problem(scale)) is not None:
                 raise ConfigError(f"{problem}: give hardware-sim and maggie run the same --time-scale")
             on_step(step)
+            for surprise in env.surprises.take_new():
+                print(f"maggie run: the world did what the scenario says it cannot: {surprise}",
+                      file=sys.stderr, flush=True)
             if recorder is not None:
                 recorder.record(step)
             if online is not None:
@@ -161,6 +164,7 @@ def run(args: argparse.Namespace) -> int:
                               prior=prior)
         drops = env.drivers.drops.snapshot()
         lag = env.lag.report(scale)
+        unexpected = env.surprises.report()
     wall = time.perf_counter() - start
     out = report(world, {args.policy: [result]})
     out["bus"] = "virtual" if not configured else describe_bus({**found, **named}) or "configured"
@@ -171,6 +175,7 @@ def run(args: argparse.Namespace) -> int:
     if online is not None:
         out["plans_swapped_in"] = online.swaps
     out["dropped_frames"] = drops
+    out["unexpected"] = unexpected
     out["bus_reopens"] = reopens
     out["lag"] = lag
     if lag["distorting"]:
@@ -190,6 +195,8 @@ def run(args: argparse.Namespace) -> int:
                                      f"dropped frames: {drops or 'none'}"
                                      + (f"; bus reopened {reopens} time{'s' * (reopens != 1)}"
                                         if reopens else ""))
+        if unexpected:
+            print_surprises(unexpected, told.name)
     return show(out, args.json, table)
 
 

@@ -40,26 +40,41 @@ def perceive_trigger(state: str) -> str:
     return f"perceive_{state}"
 
 
+def _add(scenario: Scenario, moves: list[set[Move]], changes: Iterable[Transition]) -> None:
+    for t in changes:
+        n = len(scenario.objects[t.obj].states)
+        moves[t.obj].update((s, t.to) for s in (t.from_states or range(n)) if s != t.to)
+
+
+def moves_during(scenario: Scenario) -> dict[int | None, list[set[Move]]]:
+    """Per action (None: no skill running), per object, every (from, to) a change of the world
+    can make while it runs: the action's own outcome (from the states it runs in) and its
+    collateral changes, and what happens by itself — a depletion, an event — in the scenario
+    and in each world it drifts to. A move outside them is the world doing what the scenario
+    says it cannot."""
+    spontaneous: list[set[Move]] = [set() for _ in scenario.objects]
+    own: dict[int | None, list[set[Move]]] = {None: [set() for _ in scenario.objects]}
+    for world in (scenario, *(d.numbers for d in scenario.drift)):
+        for a in world.actions:
+            moves = own.setdefault(a.index, [set() for _ in scenario.objects])
+            moves[a.obj].update((s, o.state) for o in a.outcomes for s in a.from_states if s != o.state)
+            _add(scenario, moves, a.collateral)
+        for lv in world.levels:
+            if lv.depletion is not None:
+                _add(scenario, spontaneous, lv.depletion.transitions)
+        for ev in world.events:
+            _add(scenario, spontaneous, ev.transitions)
+    return {a: [m | s for m, s in zip(moves, spontaneous)] for a, moves in own.items()}
+
+
 def world_moves(scenario: Scenario) -> list[set[Move]]:
     """Per object, every (from, to) some change of the world makes: an action's outcome (from
     the states it runs in), a collateral change, a depletion, an event — of the scenario and of
     each world it drifts to."""
     moves: list[set[Move]] = [set() for _ in scenario.objects]
-
-    def add(changes: Iterable[Transition]) -> None:
-        for t in changes:
-            n = len(scenario.objects[t.obj].states)
-            moves[t.obj].update((s, t.to) for s in (t.from_states or range(n)) if s != t.to)
-
-    for world in (scenario, *(d.numbers for d in scenario.drift)):
-        for a in world.actions:
-            moves[a.obj].update((s, o.state) for o in a.outcomes for s in a.from_states if s != o.state)
-            add(a.collateral)
-        for lv in world.levels:
-            if lv.depletion is not None:
-                add(lv.depletion.transitions)
-        for ev in world.events:
-            add(ev.transitions)
+    for during in moves_during(scenario).values():
+        for obj, m in enumerate(during):
+            moves[obj] |= m
     return moves
 
 

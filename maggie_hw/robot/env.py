@@ -44,6 +44,7 @@ from maggie_hw.fsm.skill import SkillRun
 from maggie_hw.robot.board_drivers import RobotDrivers
 from maggie_hw.robot.perception import BoardPerception
 from maggie_hw.robot.skills import Skill, make_skill
+from maggie_hw.robot.surprises import Surprise, Surprises
 from maggie_hw.robot.timing import Lag, Pace
 from maggie_hw.scenario.model import ActionSpec, Scenario
 from maggie_hw.vocabulary import FAILED, INFRASTRUCTURE, REJECTED, SUCCEEDED, PhaseMetrics
@@ -96,6 +97,9 @@ class RobotEnv:
         self.pace = Pace()
         self._reset_seen: set[str] = set()     # boards that restarted during the running skill
         self._sample: tuple[int, float, float] | None = None    # last (counter, clock time, reading)
+        self.surprises = Surprises(scenario)    # moves the scenario says the world cannot make
+        self._surprised: list[Surprise] = []    # ... since the last step ended
+        self._last_action: int | None = None
         self._readings: list[tuple[int, float, float]] | None = None   # during a skill: what it read
 
     # -- the environment interface --------------------------------------------------------
@@ -256,12 +260,21 @@ class RobotEnv:
         info = {"status": run.state, "reason": run.reason, "started_s": started,
                 "ended_s": self.time_s, "effects_applied": run.effects_applied,
                 "readings": tuple(self._readings or ()), INFRASTRUCTURE: infrastructure, "start": before,
+                "unexpected": self._take_surprised(),
                 **self.metrics.since(mark)}
         self._readings = None
+        self._last_action = spec.index
         if self._depleted_unreported:
             info["depleted"] = True
             self._depleted_unreported = False
         return after, reward, False, False, info
+
+    def _take_surprised(self) -> list[list[str]]:
+        """The surprises since the last step ended (the step's own, and any between the two),
+        as the decision log keeps them: [object, from, to, during]."""
+        out = [[s.object, s.from_state, s.to_state, s.during] for s in self._surprised]
+        self._surprised = []
+        return out
 
     def wait(self, robot_s: float) -> None:
         """Let ``robot_s`` of robot time pass, handling every event on the way (no skill)."""
@@ -332,8 +345,13 @@ class RobotEnv:
             return
         if isinstance(ev, Wakeup):
             return
+        before = self.machines.state_vector()
         if self.perception.on_event(ev):
             self._on_depletion()
+        after = self.machines.state_vector()
+        if after != before and self.started:
+            running = self.current_skill.spec.index if self.current_skill is not None else None
+            self._surprised += self.surprises.check(before, after, running, self._last_action, self.time_s)
         if isinstance(ev, BatteryStatus) and (self._sample is None or ev.counter != self._sample[0]):
             # a new sample of the gauge, at the (clock's) robot time it was received
             when = self.clock.now() - max(self.clock.bus_now() - ev.t, 0.0) * self.clock.scale

@@ -11,6 +11,7 @@ Everything here is observed on the bus; nothing is assumed from the action run.
 from __future__ import annotations
 
 from maggie_hw.drivers.events import BaseStatus, BatteryStatus, Event, SoundLevel
+from maggie_hw.errors import ImpossibleTransition
 from maggie_hw.fsm.objects import ObjectMachines
 from maggie_hw.wiring import BoundWiring
 
@@ -30,7 +31,6 @@ class BoardPerception:
         self._depletion = level.depletion
         self.plugged = machines.state_vector()[wiring.dock] == wiring.plugged
         self.cutoff = False
-        self.unexpected: list[str] = []      # moves no change of the scenario's world makes
 
     @property
     def battery(self) -> float:
@@ -59,10 +59,18 @@ class BoardPerception:
         return depleted
 
     def _update(self) -> None:
-        m, w = self.machines, self.wiring
+        w = self.wiring
         if self.location == w.wiring.near_player:
-            m.perceive_index(w.player, w.player_near_playing if self.playing else w.player_near_quiet)
+            self._perceive(w.player, w.player_near_playing if self.playing else w.player_near_quiet)
         else:
-            m.perceive_index(w.player, w.player_far)
-        m.perceive_index(w.music, w.music_on if self.playing else w.music_off)
-        m.perceive_index(w.dock, w.plugged if self.plugged else w.unplugged)
+            self._perceive(w.player, w.player_far)
+        self._perceive(w.music, w.music_on if self.playing else w.music_off)
+        self._perceive(w.dock, w.plugged if self.plugged else w.unplugged)
+
+    def _perceive(self, obj: int, state: int) -> None:
+        """The machine where the boards say: by its transition, or — a move no change of the
+        scenario's world makes — put there (the robot's surprises count it)."""
+        try:
+            self.machines.perceive_index(obj, state)
+        except ImpossibleTransition:
+            self.machines.sync_index(obj, state)

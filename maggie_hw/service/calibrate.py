@@ -14,9 +14,10 @@ states, actions, wiring) and is validated before it is written.
 
 from __future__ import annotations
 
+import math
 import re
 import tomllib
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -84,15 +85,34 @@ def experience_of(rows: Iterable[dict[str, Any]], scenario: Scenario, source: st
     return out
 
 
-def read_log(paths: str | Path | Sequence[str | Path], scenario: Scenario) -> list[Experience]:
-    """The experience records of decision logs (a state directory's with its rotated ones)."""
+@dataclass
+class LogRead:
+    """What a calibration reads of decision logs: the experience records, and the moves the
+    world made that the scenario says it cannot, counted by kind."""
+
+    records: list[Experience]
+    unexpected: list[dict[str, Any]]
+
+
+def read_log(paths: str | Path | Sequence[str | Path], scenario: Scenario) -> LogRead:
+    """The experience records of decision logs (a state directory's with its rotated ones),
+    and their surprises."""
     given = [paths] if isinstance(paths, (str, Path)) else list(paths)
+    seen: dict[tuple[str, ...], list[Any]] = {}
+
+    def counted(rows: Iterable[dict[str, Any]]) -> Iterator[dict[str, Any]]:
+        for row in rows:
+            for move in row.get("unexpected", []):
+                kind = seen.setdefault(tuple(move), [0, row["time_s"]])
+                kind[0] += 1
+            yield row
     with LogSet(given) as log:     # any scenario of the same structure may be the prior: rows must fit it
-        records = experience_of(log.rows(), scenario, str(log.path))
+        records = experience_of(counted(log.rows()), scenario, str(log.path))
     if not records:
         raise ConfigError(f"{' '.join(map(str, given))}: no step with level readings to calibrate "
                           "from (a log written before schema 2 has none)")
-    return records
+    return LogRead(records, [{"object": o, "from": a, "to": b, "during": d, "count": n, "first_s": t}
+                             for (o, a, b, d), (n, t) in seen.items()])
 
 
 def judge(est: Estimate, min_count: int = MIN_COUNT, max_spread: float = MAX_SPREAD) -> Calibrated:
@@ -114,6 +134,20 @@ def judge(est: Estimate, min_count: int = MIN_COUNT, max_spread: float = MAX_SPR
         return Calibrated(est, False, f"{counted}; interval ±{half:.3g} wider than {max_spread:.0%} "
                                       "of it, and the prior within it: kept")
     return Calibrated(est, True, counted)
+
+
+def changes_found(prior: Scenario, records: Sequence[Experience]) -> list[dict[str, Any]]:
+    """The changes of the world's numbers the robot's own estimator finds over the records,
+    estimating as the robot does (every ``replan_every`` of them): which number, when it was
+    found, from when it is forgotten, and its value before and after (JSON-ready)."""
+    est = Estimator(prior)
+    every = prior.personality.model_based.replan_every
+    for k, record in enumerate(records, 1):
+        est.add(record)
+        if k % every == 0 or k == len(records):
+            est.estimates()
+    return [{"key": c.key, "found_s": c.time_s, "since_s": c.since_s if math.isfinite(c.since_s) else None,
+             "before": c.old[0], "after": c.recent[0]} for c in est.changes]
 
 
 def calibrate(prior: Scenario, records: Sequence[Experience], min_count: int = MIN_COUNT,

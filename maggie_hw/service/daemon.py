@@ -256,6 +256,11 @@ class Service:
     # -- status (loop thread) -----------------------------------------------------------------
     def _on_pump(self) -> None:
         self.notifier.watchdog()
+        if self.env is not None:
+            for surprise in self.env.surprises.take_new():
+                print(f"maggied: the world did what the scenario says it cannot: {surprise} (at robot "
+                      f"time {self.env.time_s:.0f} s; counted in the status and the decision log)",
+                      file=sys.stderr, flush=True)
         if self.link is not None and (change := self.link.poll()) is not None:
             print(f"maggied: {change.message}", file=sys.stderr, flush=True)
             self._last_status = 0.0                     # the status shows it at once

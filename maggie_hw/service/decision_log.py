@@ -13,8 +13,10 @@ file: starting afresh would not help.
 Schema 2 adds the levels (the battery) before and after each step, which ``maggie
 calibrate`` needs; schema 3 the readings the boards reported while the step ran (level,
 seconds after the step began, reading) and whether it was experience of the world (not a
-failure of the robot's own boards). An older log is upgraded in place on opening (its old
-rows have no levels, ``{}``, and no readings, ``[]``).
+failure of the robot's own boards); schema 4 the moves the world made that the scenario says
+it cannot (``robot.surprises``). The service upgrades an older log of its own in place on
+opening (its old rows have no levels, ``{}``, no readings and no surprises, ``[]``); a reader
+reads it as it is, with those defaults.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from maggie_hw.service.state_files import SQLITE_SIDES
 from maggie_hw.storage import FULL, fsync_dir
 from maggie_hw.vocabulary import INFRASTRUCTURE
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 BUSY_MS = 5000                  # sqlite3's own wait for a lock (its default timeout)
 LOST_UPDATE = " [its learning update was lost in a crash: not in the journal]"
 # SQLite's codes for "the file is fine, it cannot be used here": no corruption among them
@@ -80,12 +82,15 @@ CREATE TABLE IF NOT EXISTS steps (
     levels TEXT NOT NULL DEFAULT '{}',        -- JSON {level: value} before the step (schema 2)
     levels_after TEXT NOT NULL DEFAULT '{}',
     readings TEXT NOT NULL DEFAULT '[]',      -- JSON [[level, s after the start, reading]] (schema 3)
-    world INTEGER NOT NULL DEFAULT 1          -- experience of the world (not the robot's own failure)
+    world INTEGER NOT NULL DEFAULT 1,         -- experience of the world (not the robot's own failure)
+    unexpected TEXT NOT NULL DEFAULT '[]'     -- JSON [[object, from, to, during]] seen since the last
+                                              -- step: moves the scenario says cannot happen (schema 4)
 );
 """
 # the columns each schema added, to bring an older log up to date
 UPGRADES = {1: (("levels", "TEXT NOT NULL DEFAULT '{}'"), ("levels_after", "TEXT NOT NULL DEFAULT '{}'")),
-            2: (("readings", "TEXT NOT NULL DEFAULT '[]'"), ("world", "INTEGER NOT NULL DEFAULT 1"))}
+            2: (("readings", "TEXT NOT NULL DEFAULT '[]'"), ("world", "INTEGER NOT NULL DEFAULT 1")),
+            3: (("unexpected", "TEXT NOT NULL DEFAULT '[]'"),)}
 
 
 class StepRows:
@@ -120,6 +125,7 @@ class StepRows:
             "readings": [[s.levels[li].name, tr - obs.time_s, y]          # those the learner kept
                          for li, tr, y in kept_readings(info.get("readings", ()))],
             "world": int(not info.get(INFRASTRUCTURE, False)),
+            "unexpected": info.get("unexpected", []),
             "update_index": None, "q_object": None, "q_inner": None, "q_state": None, "q_after": None,
         }
         if update is not None:
@@ -131,9 +137,9 @@ class StepRows:
 
 
 # what a row of an older schema, read as it is, has for the columns added since
-DEFAULTS = {"levels": "{}", "levels_after": "{}", "readings": "[]", "world": 1}
+DEFAULTS = {"levels": "{}", "levels_after": "{}", "readings": "[]", "world": 1, "unexpected": "[]"}
 JSON_COLUMNS = ("drives", "drives_after", "motivations", "states", "states_after", "levels",
-                "levels_after", "readings")
+                "levels_after", "readings", "unexpected")
 
 
 class DecisionLog:

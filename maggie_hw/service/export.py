@@ -44,6 +44,8 @@ STEP_FIELDS = {
     "action": TEXT, "status": TEXT, "reason": TEXT, "reward": NUMBER, "wellbeing": NUMBER,
     "wellbeing_after": NUMBER, "wb_integral": NUMBER, "secure_s": NUMBER, "depleted": COUNT,
     "world": COUNT, "update_index": {"type": ["integer", "null"]},
+    "unexpected": {"type": "array", "items": {"type": "array", "items": TEXT},
+                   "description": "[object, from, to, during]: moves the scenario says cannot happen"},
     "q_object": {"type": ["string", "null"]}, "q_inner": {"type": ["string", "null"]},
     "q_state": {"type": ["string", "null"]}, "q_after": {"type": ["number", "null"]},
 }

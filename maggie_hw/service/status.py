@@ -2,7 +2,8 @@
 
 The status is a plain dict (the control socket's ``status`` reply, the dashboard's stream):
 the robot's side here — drives, motivations and the dominant one, object states, the skill
-running and how far, wellbeing, the boards, dropped frames, lag — and the service's own
+running and how far, wellbeing, the boards, dropped frames, lag, the moves the world made
+that the scenario says it cannot — and the service's own
 (its state, holds, bus, plans) added by the service.
 """
 
@@ -38,6 +39,7 @@ def robot_status(env: RobotEnv, agent: Agent, obs: Observation) -> dict[str, Any
         "wellbeing": agent.wellbeing.value(obs.drives), "secure": s.secure,
         "estop": env.estop.is_set(), "boards": dict(env.health),
         "dropped_frames": env.drivers.drops.snapshot(),
+        "unexpected": env.surprises.report(),
         "lag": env.lag.report(env.clock.scale),
     }
 

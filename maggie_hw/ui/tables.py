@@ -49,6 +49,37 @@ def print_phase_table(report: dict[str, Any], title: str | None = None) -> None:
     print_markdown(phase_table(report), title)
 
 
+def print_surprises(unexpected: Sequence[dict[str, Any]], scenario: str) -> None:
+    """The moves the world made that the scenario says it cannot, by kind (none: one line)."""
+    if not unexpected:
+        print(f"no move the world made is one scenario {scenario} says it cannot")
+        return
+    table = Table(box=box.MARKDOWN)
+    for name in ("object", "from", "to", "during", "times", "first at robot-s"):
+        table.add_column(name)
+    for u in unexpected:
+        table.add_row(u["object"], u["from"], u["to"], u["during"], str(u["count"]), f"{u['first_s']:.0f}")
+    print_markdown(table, f"the world did what scenario {scenario} says it cannot", width=120)
+
+
+def print_changes(changes: Sequence[dict[str, Any]]) -> None:
+    """The changes of the world's numbers the robot's estimator finds (none: one line)."""
+    if not changes:
+        print("no change of the world's numbers found (as the robot's estimator tests them)")
+        return
+    table = Table(box=box.MARKDOWN)
+    for name, justify in (("number", "left"), ("found at robot-s", "right"), ("forgotten before", "right"),
+                          ("before", "right"), ("after", "right")):
+        table.add_column(name, justify=justify)  # type: ignore[arg-type]
+    for c in changes:
+        since = "" if c["since_s"] is None else f"{c['since_s']:.0f}"
+        world = c["key"] == "world"
+        table.add_row(c["key"], f"{c['found_s']:.0f}", since, "" if world else f"{c['before']:.4g}",
+                      "" if world else f"{c['after']:.4g}")
+    print_markdown(table, "changes of the world's numbers found, as the robot's estimator tests them "
+                          "(rates per second; 'world': several at once, the robot was moved)", width=160)
+
+
 def print_calibration(results: Sequence[Any], title: str) -> None:
     """Prior against measured, one row per number (``service.calibrate.Calibrated``)."""
     table = Table(box=box.MARKDOWN)

@@ -77,6 +77,10 @@ function render(st) {
   $("skill").textContent = sk ? `${sk.action} — ${sk.state}` : "no skill running";
   $("skill-progress").style.width = (sk && sk.progress !== null ? 100 * sk.progress : 0) + "%";
   table("objects", null, Object.entries(st.states || {}));
+  const surprises = st.unexpected || [];
+  $("surprises-note").hidden = !surprises.length;
+  table("surprises", surprises.length ? ["object", "from", "to", "during", "times"] : null,
+    surprises.map((u) => [u.object, u.from, u.to, u.during, u.count]));
   const bus = st.bus ? [["bus", `${st.bus.state}${st.bus.reopens ? `, reopened ${st.bus.reopens}×` : ""}`]] : [];
   table("boards", null, [...Object.entries(st.boards || {}), ...bus]);
   $("problem").textContent = st.problem || "";
