@@ -115,10 +115,11 @@ def main() -> int:
         for r in (kept, whole):
             mean, half = r.exploit_secure(a.every)
             size = state_size(r.dir / "state") / 1e6
+            year = (f"held within max_mb = {a.max_mb:g} at any age" if r is kept else
+                    f"growing: about {size * YEAR_H / lived:.0f} MB after a robot-year")
             print(f"{r.name}: exploit secure {100 * mean:.1f} ± {100 * half:.1f} % (blocks of 100 h "
-                  f"after the first life); state {size:.1f} MB after {lived:g} h, about "
-                  f"{size * YEAR_H / lived:.0f} MB a robot-year at this rate"
-                  + (f" (held within {a.max_mb:g})" if r is kept else ""), flush=True)
+                  f"of the logs kept, after the first life); state {size:.1f} MB after {lived:g} h, "
+                  f"{year}", flush=True)
         firsts, lasts = kept.restarts[1:3], kept.restarts[-2:]
         print(f"retention: restart {sum(firsts) / len(firsts):.2f} s at {2 * a.every:g} h, "
               f"{sum(lasts) / len(lasts):.2f} s at {lived:g} h; without: "
