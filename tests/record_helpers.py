@@ -18,13 +18,14 @@ def lived_run(world: str, told: str, hours: dict[str, float], seed: int = 3,
 
     def recording(scenario, seed_seq):
         made = make(scenario, seed_seq)
-        assert isinstance(made, ModelBasedPolicy)
-        remember = made.remember
+        # model-based remembers every record it observes (and replays them so); others observe
+        name = "remember" if isinstance(made, ModelBasedPolicy) else "observe"
+        inner = getattr(made, name)
 
         def keep(record: Experience) -> None:
             records.append(record)
-            remember(record)
-        made.remember = keep                    # type: ignore[method-assign]
+            inner(record)
+        setattr(made, name, keep)
         return made
 
     w = load_scenario(world)

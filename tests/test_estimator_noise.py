@@ -313,3 +313,24 @@ def test_a_level_is_fitted_over_the_last_hours_of_readings_only():
     assert 0 < last.count < whole.count
     default = Estimator(lab, 0.0).fit(experience).by_key()[key]     # 12 h: all of these 3 h
     assert default.count == whole.count
+
+
+def test_the_cds_mean_from_sixteen_oql_runs_of_the_lab_is_the_lab_s():
+    """Event means were counted by whole steps: a CD that ended 10 s into a 40-minute charge
+    was 40 minutes of exposure, and 16 oql simulator logs of the lab gave 1,394 s for the
+    lab's 1,200. Timed where each change was seen (the simulated world's own log), the 16
+    runs pooled give the CD's mean within 5 % — every end an exact event."""
+    from maggie_hw.planning.estimates import map_rate
+
+    lab = load_scenario("lab")
+    censored, exact, misses = [], [], []
+    for seed in range(16):
+        est = Estimator(lab, strength=0.0, horizon_h=0.0, memory_h=0.0)
+        for record in lived_run("lab", "lab", {"explore": 6.0, "exploit": 6.0}, seed, "oql")[1]:
+            est.add(record)
+        censored += [x for _, x in est._hits.get(0, [])]
+        exact += [x for _, x in est._exact.get(0, [])]
+        misses += [x for _, x in est._misses.get(0, [])]
+    assert not censored and len(exact) > 200
+    mean = 1.0 / map_rate(censored, misses, 1.0, 0.0, exact)
+    assert abs(mean - 1200.0) < 0.05 * 1200.0, mean

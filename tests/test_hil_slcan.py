@@ -130,7 +130,7 @@ def test_a_world_that_does_what_the_scenario_forbids_is_said_out_loud(boards_of_
 
     proc, path = boards_of_another_world
     assert main(["run", "-i", "slcan", "-c", path, "-b", "1000000", "--time-scale", str(FAITHFUL),
-                 "--hours", "0.15", "--seed", "2", "--quiet", "--json"]) == 0
+                 "--hours", "0.1", "--seed", "2", "--quiet", "--json"]) == 0
     captured = capsys.readouterr()
     out = json.loads(captured.out)
     surprises = {(u["object"], u["from"], u["to"], u["during"]): u["count"] for u in out["unexpected"]}

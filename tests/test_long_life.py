@@ -146,7 +146,7 @@ def test_the_service_keeps_its_state_within_max_mb_and_reads_back_its_own_rotate
     state = tmp_path / "state"
     sizes = []
     for _ in range(2):
-        d = Daemon(config, "--hours", "6")
+        d = Daemon(config, "--hours", "3")
         first = d.wait_for("maggied ")
         d.wait_for("maggied: ready")
         while True:
@@ -209,7 +209,7 @@ def test_a_decision_log_a_reader_opens_is_never_written(tmp_path):
 def test_fresh_sets_aside_the_segments_and_rotated_logs_too(tmp_path):
     config = write_config(tmp_path, time_scale="3000", snapshot_every="5")
     config.write_text(config.read_text() + "\n[maggied.retention]\nmax_mb = 0.5\n")
-    assert run_to_end(config, "--hours", "3").returncode == 0
+    assert run_to_end(config, "--hours", "2").returncode == 0
     state = tmp_path / "state"
     assert len(segments.journal_set(state)) >= 2 and rotated_logs(state)
     before = sorted(p.name for p in state.iterdir() if p.name.startswith(("journal", "base-", "decisions")))

@@ -106,6 +106,52 @@ def test_an_event_mean_from_interval_censored_exposures():
     assert map_rate([], [], 3.0, 2.0 * 1200.0) == pytest.approx(1 / 1200.0, rel=1e-9)
 
 
+def test_an_event_is_timed_where_its_change_was_seen_and_its_exposure_runs_on(lab):
+    """A CD that ended 10 s into a 60 s dance counted a whole step's exposure, bracketed;
+    with the changes seen (``moves``), it is an exact event after its own exposure, and the
+    exposure runs on between records that follow one another (the robot's own time between
+    two skills is exposure too). By hand, the lab's CD (music listening):
+
+      idle 0..10 near_on, listening           censored after 10 s
+      dance 10..70, the CD ends at 20         exact, after 10 s
+      play 70..75: the music starts at 70     censored after 5 s
+      (1 s between two skills, still playing)
+      stop 76..81: its collateral ends it     censored at 76, after 75..76: 1 s; no event
+
+    so 1 event in 10 + 10 + 5 + 1 = 26 s of exposure; the stop's own ending is no event."""
+    P, M = 0, 1                             # objects: player, music (and the dock)
+    NEAR_ON, NEAR_OFF, LISTENING, QUIET, UNPLUGGED = 2, 1, 0, 1, 0
+    s_on = (NEAR_ON, LISTENING, UNPLUGGED)
+    s_off = (NEAR_OFF, QUIET, UNPLUGGED)
+    records = [
+        Experience(lab.action_index("idle"), obs(0, s_on), obs(10, s_on), "succeeded", False, moves=()),
+        Experience(lab.action_index("dance"), obs(10, s_on), obs(70, s_off), "failed", False, follows=True,
+                   moves=((M, QUIET, 20.0), (P, NEAR_OFF, 20.0))),
+        Experience(lab.action_index("play"), obs(70, s_off), obs(75, s_on), "succeeded", False, follows=True,
+                   moves=((M, LISTENING, 70.0), (P, NEAR_ON, 70.0))),
+        Experience(lab.action_index("stop"), obs(76, s_on), obs(81, s_off), "succeeded", False, follows=True,
+                   moves=((M, QUIET, 76.0), (P, NEAR_OFF, 76.0))),
+    ]
+    est = Estimator(lab, strength=0.0, horizon_h=0.0, memory_h=0.0)
+    for r in records:
+        est.add(r)
+    assert est._exact[0] == [(20.0, 10.0)] and not est._hits.get(0)
+    assert est._misses[0] == [(10.0, 10.0), (75.0, 5.0), (76.0, 1.0)]
+    mean = est.estimates().by_key()["events[0].mean_s"]
+    assert mean.measured == pytest.approx(26.0) and "1 seen in 26 s of exposure, 1 of them when" in mean.note
+    # the same records without their changes: bracketed by the decision points, as before
+    blind = Estimator(lab, strength=0.0, horizon_h=0.0, memory_h=0.0)
+    for r in records:
+        blind.add(Experience(r.action, r.before, r.after, r.status, r.depleted, follows=r.follows))
+    assert blind._hits[0] == [(70.0, 60.0)] and not blind._exact.get(0)
+
+
+def test_an_exact_event_rate_is_the_events_over_the_exposure():
+    # 4 seen in 1000 s: 4 / 1000; with a Gamma(shape 3, rate 2400) prior: (4 + 2) / (1000 + 2400)
+    assert map_rate([], [600.0], 1.0, 0.0, [100.0] * 4) == pytest.approx(4 / 1000.0)
+    assert map_rate([], [600.0], 3.0, 2400.0, [100.0] * 4) == pytest.approx(6 / 3400.0)
+
+
 def test_a_charge_shows_its_timed_part_and_the_charging_rate(lab):
     # charges from 3 levels: total = 30 s (1 - (-3)/2) + (100 - L0) / (2/60): 75 + 30 x gain
     records = [rec(lab, "charge", 0, 75 + 30 * (100 - b0), NEAR_OFF_UNPLUGGED, FAR_OFF_PLUGGED, b0=b0)

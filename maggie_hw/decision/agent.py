@@ -131,9 +131,11 @@ class Agent:
         follows = self._learned_at == self._decisions - 1    # nothing unrecorded ran between
         self._learned_at = self._decisions
         began = info.get("start", before)                    # the world when the skill began
+        moves = info.get("moves")
         self.policy.observe(Experience(action, began, after, str(info.get("status", "")),
                                        bool(info.get("depleted", False)),
-                                       kept_readings(info.get("readings", ())), follows))
+                                       kept_readings(info.get("readings", ())), follows,
+                                       None if moves is None else tuple(moves)))
         inner = self.inner_state(before)
         inner_next = self.inner_state(after)
         explore_updates = self.updates if self.rule.fixed_alpha is None else 0

@@ -23,6 +23,7 @@ class Observation:
 
 
 Reading = tuple[int, float, float]     # (level, robot time, what its board read)
+Move = tuple[int, int, float]          # (object, the state it went to, robot time it was seen)
 MAX_READINGS = 256                     # per level and skill: a long charge is thinned evenly
 
 
@@ -34,7 +35,10 @@ class Experience:
     it was taken, with the last one taken before it began (empty where the robot only read
     the levels at the decision points). ``follows``: it began where the previous record
     ended — no skill ran between them that is not a record (one canceled, say), so the
-    levels' course runs on from one to the next."""
+    levels' course runs on from one to the next. ``moves``: each change of an object's state
+    seen since the previous record ended, at the time it was seen (the robot's perception,
+    the simulated world's own log), in order; None where it is not known (a record kept
+    before they were), and the estimator then knows a change only between two decisions."""
 
     action: int
     before: Observation
@@ -43,6 +47,7 @@ class Experience:
     depleted: bool
     readings: tuple[Reading, ...] = ()
     follows: bool = False
+    moves: tuple[Move, ...] | None = None
 
 
 def kept_readings(readings: Sequence[Reading]) -> tuple[Reading, ...]:
@@ -79,11 +84,14 @@ def experience_entry(e: Experience) -> dict[str, Any]:
              "status": e.status, "depleted": e.depleted, "follows": e.follows}
     if e.readings:
         entry["readings"] = [list(r) for r in e.readings]
+    if e.moves is not None:
+        entry["moves"] = [list(m) for m in e.moves]
     return entry
 
 
 def experience_from(d: dict[str, Any]) -> Experience:
     """The record of a journal field (a line written before readings were kept has none)."""
     readings = tuple((int(li), float(t), float(y)) for li, t, y in d.get("readings", ()))
+    moves = None if d.get("moves") is None else tuple((int(o), int(to), float(t)) for o, to, t in d["moves"])
     return Experience(int(d["action"]), _from(d["before"]), _from(d["after"]), str(d["status"]),
-                      bool(d["depleted"]), readings, bool(d.get("follows", False)))
+                      bool(d["depleted"]), readings, bool(d.get("follows", False)), moves)

@@ -21,8 +21,10 @@ level rates             every reading, through the level's course across      on
 drive growth            drive change / time where the drive grew freely       per time
 drive saturation        a drive that stayed put above 0 over a skill          mean
 satisfaction time       time from a satisfaction to the drive growing again   mean
-event mean              how often the event's condition ended while it held   MAP, Gamma
-                        (interval-censored: the decision points bracket it)   prior
+event mean              how often the event's condition ended while it held:  MAP, Gamma
+                        at the time the change was seen (exact), or where     prior
+                        only the decision points bracket it (interval-
+                        censored); the exposure runs on across records
 charge-like actions     (``until`` a level) the total length less the time    mean
                         the level's rate gives for the rest: their timed part
 ======================  ====================================================  ==============
@@ -160,7 +162,7 @@ class Estimator(NumberEstimates):
                 placed.append((est, satisfaction, di, 1.0))
         for ei, ev in enumerate(s.events):
             est = self._event(f"events[{ei}].mean_s", ev.mean_s, self._hits.get(ei, []),
-                              self._misses.get(ei, []))
+                              self._exact.get(ei, []), self._misses.get(ei, []))
             items.append(est)
             event_means[ei] = est.value
             placed.append((est, event_means, ei, 1.0))

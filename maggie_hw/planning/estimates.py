@@ -105,23 +105,29 @@ def ratio(pieces: Sequence[tuple[float, float]]) -> tuple[float, float, int, flo
     return mean, math.sqrt(var) / total, n, total
 
 
-def score(hit: Sequence[float], miss_total: float, shape: float, rate: float) -> Callable[[float], float]:
+def score(hit: Sequence[float], miss_total: float, shape: float, rate: float,
+          exact: int = 0) -> Callable[[float], float]:
     h = np.asarray(hit, dtype=float)
 
     def g(lam: float) -> float:
         """Derivative of the log posterior in lambda (decreasing)."""
         x = lam * h
-        return float(np.sum(h * np.exp(-x) / -np.expm1(-x))) - miss_total + (shape - 1) / lam - rate
+        return float(np.sum(h * np.exp(-x) / -np.expm1(-x))) + exact / lam - miss_total \
+            + (shape - 1) / lam - rate
     return g
 
 
-def map_rate(hit: Sequence[float], miss: Sequence[float], shape: float, rate: float) -> float:
-    """The posterior mode of an exponential rate, given exposures that ended in the event
-    (``hit``, each bracketed by its skill) or not (``miss``), and a Gamma(shape, rate) prior."""
-    miss_total = float(sum(miss))
-    if not hit and shape <= 1:
+def map_rate(hit: Sequence[float], miss: Sequence[float], shape: float, rate: float,
+             exact: Sequence[float] = ()) -> float:
+    """The posterior mode of an exponential rate, given exposures that ended in the event —
+    bracketed by its skill (``hit``) or at a time seen (``exact``) — or not (``miss``), and a
+    Gamma(shape, rate) prior."""
+    miss_total = float(sum(miss)) + float(sum(exact))
+    if not hit and not exact and shape <= 1:
         return 1.0 / max(miss_total, 1.0)            # never seen: not faster than once per exposure
-    g = score(hit, miss_total, shape, rate)
+    if not hit:                                      # every one timed: the closed form
+        return (len(exact) + shape - 1) / max(miss_total + rate, 1e-9)
+    g = score(hit, miss_total, shape, rate, len(exact))
     lo, hi = 1e-12, 1e3
     for _ in range(200):                               # bisection in log space
         mid = math.sqrt(lo * hi)

@@ -112,30 +112,36 @@ class NumberEstimates(Samples):
         return Estimate(key, "/min", prior_per_s * 60, value * 60, measured * 60, n, ci)
 
     def _event(self, key: str, prior_mean: float, hit: list[tuple[float, float]],
-               miss: list[tuple[float, float]]) -> Estimate:
-        """MAP of the rate of a memoryless event from interval-censored exposures."""
+               exact: list[tuple[float, float]], miss: list[tuple[float, float]]) -> Estimate:
+        """MAP of the rate of a memoryless event from its exposures: ended by it when it was
+        seen (``exact``), ended by it somewhere between two decisions (``hit``,
+        interval-censored), not ended by it (``miss``, censored)."""
         def summary(a: float, b: float) -> tuple[float, float, int] | None:
-            h = sum(1 for t, _ in hit if a <= t < b)
-            exposure = sum(x for t, x in hit + miss if a <= t < b)
+            h = sum(1 for t, _ in hit + exact if a <= t < b)
+            exposure = sum(x for t, x in hit + exact + miss if a <= t < b)
             if exposure <= 0:
                 return None
             return h / exposure, math.sqrt(max(h, 1)) / exposure, h
         self._check_change(key, summary)
         since = self._window(key)
         hits = [x for t, x in hit if t >= since]
+        exacts = [x for t, x in exact if t >= since]
         misses = [x for t, x in miss if t >= since]
         n0 = self.n0
         # Gamma(n0 + 1, n0 x prior mean): its mode is the prior's rate, as if n0 events had
         # been seen in n0 prior means of exposure
         shape, rate = n0 + 1.0, n0 * prior_mean
-        lam = map_rate(hits, misses, shape, rate)
+        lam = map_rate(hits, misses, shape, rate, exacts)
         value = 1.0 / lam
         measured = ci = None
-        if hits:
-            measured = 1.0 / map_rate(hits, misses, 1.0, 0.0)
-            info = fisher(hits, lam) + (shape - 1) / lam ** 2
+        seen = len(hits) + len(exacts)
+        if seen:
+            measured = 1.0 / map_rate(hits, misses, 1.0, 0.0, exacts)
+            info = fisher(hits, lam) + len(exacts) / lam ** 2 + (shape - 1) / lam ** 2
             if info > 0:
                 se = 1.0 / (lam * math.sqrt(info))          # of log lambda, at the estimate
                 ci = (value * math.exp(-1.96 * se), value * math.exp(1.96 * se))
-        return Estimate(key, "s", prior_mean, value, measured, len(hits) + len(misses), ci,
-                        f"{len(hits)} seen in {sum(hits) + sum(misses):.0f} s of exposure")
+        exposure = sum(hits) + sum(exacts) + sum(misses)
+        timed = f", {len(exacts)} of them when they were seen" if exacts else ""
+        return Estimate(key, "s", prior_mean, value, measured, len(hits) + len(exacts) + len(misses), ci,
+                        f"{seen} seen in {exposure:.0f} s of exposure{timed}")

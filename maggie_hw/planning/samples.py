@@ -30,7 +30,13 @@ CHANGES_KEPT = 200              # the latest changes found
 FORGET_EVERY = 64               # records between two looks for what is too old to keep
 # the measurements by number, each a list of tuples whose first item is the robot time they end
 SAMPLE_LISTS = ("_durations", "_runs", "_failing", "_until", "_plateau", "_growth", "_episodes",
-                "_hits", "_misses")
+                "_hits", "_exact", "_misses")
+
+
+def own_moves(a: ActionSpec) -> set[tuple[int, int]]:
+    """The (object, state) changes action ``a`` makes itself: its outcomes and collateral."""
+    out = {(a.obj, o.state) for o in a.outcomes}
+    return out | {(tr.obj, tr.to) for tr in a.collateral}
 
 
 def _triple(x: Sequence[Any]) -> tuple[float, float, int]:
@@ -72,8 +78,15 @@ class Samples:
         self._growth: dict[int, list[tuple[float, float, float, float]]] = {}
         self._episodes: dict[int, list[tuple[float, float, float]]] = {}
         self._since_satisfied: dict[int, float] = {}
+        # an event's exposures: ended by it between two decisions (interval-censored), ended by
+        # it when it was seen (exact), not ended by it (censored)
         self._hits: dict[int, list[tuple[float, float]]] = {}
+        self._exact: dict[int, list[tuple[float, float]]] = {}
         self._misses: dict[int, list[tuple[float, float]]] = {}
+        # where the last record ended: its time, object states and action (an exposure runs on
+        # across records that follow one another)
+        self._last: tuple[float, tuple[int, ...], int] | None = None
+        self._own = [own_moves(a) for a in prior.actions]
         self._tracks = [LevelTrack(prior, i) for i in range(len(prior.levels))]
         self._gaps: dict[int, deque[float]] = {}                 # level -> time between readings
         self.since: dict[str, float] = {}                        # number -> forgotten before
@@ -89,7 +102,8 @@ class Samples:
                 "gaps": [[k, list(v)] for k, v in self._gaps.items()],
                 "samples": {name: [[k, [list(x) for x in v]] for k, v in getattr(self, name).items()]
                             for name in SAMPLE_LISTS},
-                "tracks": [track.state() for track in self._tracks]}
+                "tracks": [track.state() for track in self._tracks],
+                "last": None if self._last is None else [self._last[0], list(self._last[1]), self._last[2]]}
 
     def restore(self, state: dict[str, Any]) -> None:
         """Hold what ``state`` (of ``state()``, for this prior) says."""
@@ -106,6 +120,8 @@ class Samples:
             raise ValueError(f"{len(state['tracks'])} levels, the scenario has {len(self._tracks)}")
         for track, kept in zip(self._tracks, state["tracks"]):
             track.restore(kept)
+        last = state.get("last")
+        self._last = None if last is None else (float(last[0]), tuple(int(x) for x in last[1]), int(last[2]))
 
     def _forget(self) -> None:
         """Drop what is older than it is kept for (every ``FORGET_EVERY`` records)."""
@@ -140,6 +156,8 @@ class Samples:
                 self._since_satisfied[di] = e.after.time_s
         dt = e.after.time_s - e.before.time_s
         during = self._during(e)
+        if e.moves is None or dt <= 0 or e.depleted:
+            self._last = None if e.depleted else (t1, tuple(e.after.states), e.action)
         for li, track in enumerate(self._tracks):
             timed = None
             if a.until is not None and a.until.level == li:
@@ -168,6 +186,9 @@ class Samples:
                 self._plateau.setdefault(di, []).append((t1, d1))
             elif d1 > d0:
                 self._growth.setdefault(di, []).append((t1, d1 - d0, dt, d1))
+        if e.moves is not None:
+            self._exposed_as_seen(e)
+            return
         nothing = e.status == FAILED and tuple(e.after.states) == tuple(e.before.states)
         for ei, ev in enumerate(s.events):
             if nothing or not ev.while_.holds(during) or not ev.while_.holds(self._outcome(a, during)):
@@ -176,6 +197,36 @@ class Samples:
                 continue
             (self._misses if ev.while_.holds(e.after.states) else self._hits).setdefault(
                 ei, []).append((t1, dt))
+
+    def _exposed_as_seen(self, e: Experience) -> None:
+        """Each event's exposure through a record whose changes were seen as they came: from
+        where its condition held (the last record's end, when this one follows it) to the
+        change that ended it — the event's own, seen then (an exact time), or the skill's own
+        or another's (censored there) — or to the record's end (censored)."""
+        s = self.prior
+        t0, t1 = e.before.time_s, e.after.time_s
+        last = self._last if e.follows else None
+        start, states, before = (last[0], last[1], last[2]) if last is not None and last[0] <= t0 + EPS \
+            else (t0, tuple(e.before.states), None)
+        moves = sorted((m for m in e.moves or () if m[2] >= start - EPS), key=lambda m: m[2])
+        for ei, ev in enumerate(s.events):
+            cond = ev.while_
+            makes = {(tr.obj, tr.to) for tr in ev.transitions}
+            cur = list(states)
+            held = start if cond.holds(cur) else None
+            for obj, to, t in moves:
+                cur[obj] = to
+                if held is not None and not cond.holds(cur):
+                    own = self._own[e.action] if t >= t0 - EPS else \
+                        (self._own[before] if before is not None else set())
+                    kept = self._exact if (obj, to) in makes and (obj, to) not in own else self._misses
+                    kept.setdefault(ei, []).append((t, t - held))
+                    held = None
+                elif held is None and cond.holds(cur):
+                    held = t
+            if held is not None and t1 > held:
+                self._misses.setdefault(ei, []).append((t1, t1 - held))
+        self._last = (t1, tuple(e.after.states), e.action)
 
     def _failed_by_itself(self, a: ActionSpec, e: Experience) -> bool:
         """A failure nothing explains: not its success condition (the music that stopped

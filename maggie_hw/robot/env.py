@@ -99,6 +99,7 @@ class RobotEnv:
         self._sample: tuple[int, float, float] | None = None    # last (counter, clock time, reading)
         self.surprises = Surprises(scenario)    # moves the scenario says the world cannot make
         self._surprised: list[Surprise] = []    # ... since the last step ended
+        self._moves: list[tuple[int, int, float]] = []  # the object states seen to change since then
         self._last_action: int | None = None
         self._readings: list[tuple[int, float, float]] | None = None   # during a skill: what it read
 
@@ -260,7 +261,7 @@ class RobotEnv:
         info = {"status": run.state, "reason": run.reason, "started_s": started,
                 "ended_s": self.time_s, "effects_applied": run.effects_applied,
                 "readings": tuple(self._readings or ()), INFRASTRUCTURE: infrastructure, "start": before,
-                "unexpected": self._take_surprised(),
+                "unexpected": self._take_surprised(), "moves": self._take_moves(),
                 **self.metrics.since(mark)}
         self._readings = None
         self._last_action = spec.index
@@ -268,6 +269,12 @@ class RobotEnv:
             info["depleted"] = True
             self._depleted_unreported = False
         return after, reward, False, False, info
+
+    def _take_moves(self) -> tuple[tuple[int, int, float], ...]:
+        """The changes of the object states seen since the last step ended, at the robot time
+        each was seen: (object, state, time)."""
+        moves, self._moves = tuple(self._moves), []
+        return moves
 
     def _take_surprised(self) -> list[list[str]]:
         """The surprises since the last step ended (the step's own, and any between the two),
@@ -350,8 +357,10 @@ class RobotEnv:
             self._on_depletion()
         after = self.machines.state_vector()
         if after != before and self.started:
+            t = self.time_s
             running = self.current_skill.spec.index if self.current_skill is not None else None
-            self._surprised += self.surprises.check(before, after, running, self._last_action, self.time_s)
+            self._surprised += self.surprises.check(before, after, running, self._last_action, t)
+            self._moves += [(obj, b, t) for obj, (a, b) in enumerate(zip(before, after)) if a != b]
         if isinstance(ev, BatteryStatus) and (self._sample is None or ev.counter != self._sample[0]):
             # a new sample of the gauge, at the (clock's) robot time it was received
             when = self.clock.now() - max(self.clock.bus_now() - ev.t, 0.0) * self.clock.scale

@@ -76,11 +76,14 @@ def experience_of(rows: Iterable[dict[str, Any]], scenario: Scenario, source: st
                                 tuple(float(row["levels_after"][n]) for n in levels))
             readings = tuple((levels.index(name), start + float(dt), float(y))
                              for name, dt, y in row.get("readings", []))
+            moves = None if row.get("moves") is None else tuple(
+                (scenario.object_index(o), scenario.state_index(o, st), start + float(dt))
+                for o, st, dt in row["moves"])
         except (KeyError, ValueError, TypeError) as exc:
             raise ConfigError(f"{source}: step {row.get('id', '?')} does not fit scenario "
                               f"{scenario.name!r} ({exc})") from None
         out.append(Experience(action, before, after, str(row["status"]), bool(row["depleted"]),
-                              readings, follows))
+                              readings, follows, moves))
         follows = True
     return out
 

@@ -14,7 +14,8 @@ Schema 2 adds the levels (the battery) before and after each step, which ``maggi
 calibrate`` needs; schema 3 the readings the boards reported while the step ran (level,
 seconds after the step began, reading) and whether it was experience of the world (not a
 failure of the robot's own boards); schema 4 the moves the world made that the scenario says
-it cannot (``robot.surprises``). The service upgrades an older log of its own in place on
+it cannot (``robot.surprises``) and each change of an object's state seen, at its time
+(what the estimator times an event by). The service upgrades an older log of its own in place on
 opening (its old rows have no levels, ``{}``, no readings and no surprises, ``[]``); a reader
 reads it as it is, with those defaults.
 """
@@ -83,14 +84,16 @@ CREATE TABLE IF NOT EXISTS steps (
     levels_after TEXT NOT NULL DEFAULT '{}',
     readings TEXT NOT NULL DEFAULT '[]',      -- JSON [[level, s after the start, reading]] (schema 3)
     world INTEGER NOT NULL DEFAULT 1,         -- experience of the world (not the robot's own failure)
-    unexpected TEXT NOT NULL DEFAULT '[]'     -- JSON [[object, from, to, during]] seen since the last
+    unexpected TEXT NOT NULL DEFAULT '[]',    -- JSON [[object, from, to, during]] seen since the last
                                               -- step: moves the scenario says cannot happen (schema 4)
+    moves TEXT                                -- JSON [[object, state, s after the start]]: each change
+                                              -- seen since the last step (NULL: not known; schema 4)
 );
 """
 # the columns each schema added, to bring an older log up to date
 UPGRADES = {1: (("levels", "TEXT NOT NULL DEFAULT '{}'"), ("levels_after", "TEXT NOT NULL DEFAULT '{}'")),
             2: (("readings", "TEXT NOT NULL DEFAULT '[]'"), ("world", "INTEGER NOT NULL DEFAULT 1")),
-            3: (("unexpected", "TEXT NOT NULL DEFAULT '[]'"),)}
+            3: (("unexpected", "TEXT NOT NULL DEFAULT '[]'"), ("moves", "TEXT"))}
 
 
 class StepRows:
@@ -126,6 +129,8 @@ class StepRows:
                          for li, tr, y in kept_readings(info.get("readings", ()))],
             "world": int(not info.get(INFRASTRUCTURE, False)),
             "unexpected": info.get("unexpected", []),
+            "moves": None if info.get("moves") is None else [
+                [s.objects[o].name, s.objects[o].states[to], t - obs.time_s] for o, to, t in info["moves"]],
             "update_index": None, "q_object": None, "q_inner": None, "q_state": None, "q_after": None,
         }
         if update is not None:
@@ -137,9 +142,10 @@ class StepRows:
 
 
 # what a row of an older schema, read as it is, has for the columns added since
-DEFAULTS = {"levels": "{}", "levels_after": "{}", "readings": "[]", "world": 1, "unexpected": "[]"}
+DEFAULTS = {"levels": "{}", "levels_after": "{}", "readings": "[]", "world": 1, "unexpected": "[]",
+            "moves": None}
 JSON_COLUMNS = ("drives", "drives_after", "motivations", "states", "states_after", "levels",
-                "levels_after", "readings", "unexpected")
+                "levels_after", "readings", "unexpected", "moves")
 
 
 class DecisionLog:
@@ -276,7 +282,7 @@ class DecisionLog:
             for r in cur:
                 row = {**DEFAULTS, **dict(zip(names, r))}
                 for k in JSON_COLUMNS:
-                    row[k] = json.loads(row[k])
+                    row[k] = None if row[k] is None else json.loads(row[k])
                 yield row
         except sqlite3.Error as exc:
             raise StateFileError(f"{self.path}: the decision log does not read ({exc})") from None

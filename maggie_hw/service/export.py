@@ -46,6 +46,8 @@ STEP_FIELDS = {
     "world": COUNT, "update_index": {"type": ["integer", "null"]},
     "unexpected": {"type": "array", "items": {"type": "array", "items": TEXT},
                    "description": "[object, from, to, during]: moves the scenario says cannot happen"},
+    "moves": {"type": ["array", "null"], "items": {"type": "array"},
+              "description": "[object, state, s after the step's start]: each change seen"},
     "q_object": {"type": ["string", "null"]}, "q_inner": {"type": ["string", "null"]},
     "q_state": {"type": ["string", "null"]}, "q_after": {"type": ["number", "null"]},
 }

@@ -76,3 +76,4 @@ class ActionResult:
     started_s: float
     ended_s: float
     events: list[WorldEvent] = field(default_factory=list)
+    moves: list[tuple[int, int, float]] = field(default_factory=list)   # (object, to, time)

@@ -44,7 +44,8 @@ class SimEnv:
         reward = world.wellbeing.reward(before, obs.drives)
         info: dict[str, Any] = {
             "status": result.status, "reason": result.reason, "started_s": result.started_s,
-            "ended_s": result.ended_s, "events": result.events, **world.metrics.since(mark)}
+            "ended_s": result.ended_s, "events": result.events, "moves": tuple(result.moves),
+            **world.metrics.since(mark)}
         if world.gauges:                     # what the boards read while it ran
             info["readings"] = tuple(world.readings_between(result.started_s, result.ended_s))
         return obs, reward, False, False, info

@@ -72,6 +72,7 @@ class World:
         self.activity: Activity | Inactivity | None = None
         self.metrics = PhaseMetrics()
         self.log: list[WorldEvent] = []      # what happened since the current action began
+        self.moves: list[tuple[int, int, float]] = []   # ... and each object state it changed
         self.capacity = [1.0] * len(s.levels)      # what is left of each fading level's capacity
         self.cycles = [0] * len(s.levels)          # times each level was refilled to its maximum
         self.gauges: dict[int, Gauge] = {}
@@ -158,6 +159,7 @@ class World:
             self.activity = Activity(spec, self.t, "timed", self.t + timed, fails=fails,
                                      rate_factor=rate_factor)
         self.log = []
+        self.moves = []
         self.readings.keep_from_now(self.t)
         if self.activity.fails:              # nothing of it happens: only its time and rates
             self._schedule_events()
@@ -178,7 +180,7 @@ class World:
         act = self.take_finished()
         assert act is not None and act.status is not None
         return ActionResult(action, act.status, act.reason, act.started_s, act.ended_s,
-                            list(self.log))
+                            list(self.log), list(self.moves))
 
     @property
     def finished(self) -> bool:
@@ -341,6 +343,8 @@ class World:
             act.success_pending = spec.succeeds_if.holds(self.states)
             for branch in spec.outcomes:
                 if branch.when.holds(self.states):
+                    if self.states[spec.obj] != branch.state:
+                        self.moves.append((spec.obj, branch.state, t))
                     self.states[spec.obj] = branch.state
                     break
             self._schedule_events()
@@ -384,7 +388,10 @@ class World:
 
     def _apply(self, transitions: tuple[Transition, ...]) -> None:
         for tr in transitions:
+            was = self.states[tr.obj]
             tr.apply(self.states)
+            if self.states[tr.obj] != was:
+                self.moves.append((tr.obj, self.states[tr.obj], self.t))
         self._schedule_events()
 
     def _schedule_events(self) -> None:
