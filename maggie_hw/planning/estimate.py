@@ -130,11 +130,15 @@ class Estimator(NumberEstimates):
         for a in s.actions:
             akey = f"objects.{s.objects[a.obj].name}.actions.{a.name}"
             if a.until is None:
-                est = self._mean(f"{akey}.duration_s", "s", a.duration_s, self._durations.get(a.index, []))
+                est = self._mean(f"{akey}.duration_s", "s", a.duration_s, self._durations.get(a.index, []),
+                                 "as the robot lived them, its own lag included")
             else:
                 parts = self._timed_parts(a, self._until.get(a.index, []), level_rules, level_default)
                 est = self._mean(f"{akey}.duration_s", "s", a.duration_s, parts,
                                  "the timed part: total length less the rest at the level's rate")
+                # its own drain is the prior's (not seen apart): the estimate may be off by what
+                # that is off by, which no interval of these lengths can tell
+                est = replace(est, ci=None)
             items.append(est)
             durations[a.index] = est.value
             placed.append((est, durations, a.index, 1.0))

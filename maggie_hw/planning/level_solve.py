@@ -144,7 +144,9 @@ def fit_rates(stacked: tuple[Rows, np.ndarray] | None, track: LevelTrack, streng
     # the readings' own step, where they show one (a gauge's 0.1 %), or the prior's
     resolution = max(track.resolution, float(steps.min()) if len(steps) >= 20 else 0.0)
     nseg = rows.segments
-    b = np.asarray(track.prior_rate, dtype=float)
+    # the rates, and last the readings' offset where their course runs from the top: a reading
+    # there is the level encoded (0.01 % steps, truncated or rounded), not the level itself
+    b = np.append(np.asarray(track.prior_rate, dtype=float), 0.0)
     c = first_y.astype(float)
     sigma = track.prior_noise
     y = rows.y
@@ -154,7 +156,7 @@ def fit_rates(stacked: tuple[Rows, np.ndarray] | None, track: LevelTrack, streng
     shown = np.zeros(0, dtype=np.int64)
     for _ in range(ROUNDS):
         course, anchor = _course(rows, b, c, hi)
-        deff = rows.design - np.where(anchor[:, None] >= 0, rows.design[np.maximum(anchor, 0)], 0.0)
+        deff = _from_anchor(rows, anchor)
         if sigma > 0:                    # clipping would bias what is kept: keep away from it
             band = BAND * sigma + resolution / 2 + 1e-9
             take = reading & ~censored & (course < hi - band) & (course > lo + band)
@@ -166,6 +168,7 @@ def fit_rates(stacked: tuple[Rows, np.ndarray] | None, track: LevelTrack, streng
         fixed = take & (anchor >= 0)
         x, z, group = _stack(deff, y, rows.seg, free, fixed, hi, nseg)
         info = (x ** 2).sum(axis=0)
+        info[ncol] *= np.abs(x[:, :ncol]).sum() > 0          # an offset only beside some rate
         shown = np.flatnonzero(info > 1e-12)
         if not len(shown) or len(z) < 2:
             return Solved({}, None, None, 0)
@@ -173,7 +176,8 @@ def fit_rates(stacked: tuple[Rows, np.ndarray] | None, track: LevelTrack, streng
         new_b[shown] = _lstsq(x[:, shown].T @ x[:, shown], x[:, shown].T @ z)
         # each segment's start level: the mean of its free readings less their course
         in_seg = np.bincount(rows.seg[free], minlength=nseg)
-        level = np.bincount(rows.seg[free], weights=y[free] - rows.design[free] @ new_b, minlength=nseg)
+        level = np.bincount(rows.seg[free], weights=y[free] - rows.design[free] @ new_b[:ncol],
+                            minlength=nseg)
         c = np.where(in_seg > 0, level / np.maximum(in_seg, 1), c)
         resid = y - _course(rows, new_b, c, hi)[0]
         new_sigma = _noise(resid, take, rows.seg)
@@ -184,14 +188,14 @@ def fit_rates(stacked: tuple[Rows, np.ndarray] | None, track: LevelTrack, streng
             break
     measured = b.copy()
     course, anchor = _course(rows, b, c, hi)
-    deff = rows.design - np.where(anchor[:, None] >= 0, rows.design[np.maximum(anchor, 0)], 0.0)
+    deff = _from_anchor(rows, anchor)
     free, fixed = used & (anchor < 0), used & (anchor >= 0)
     x, z, group = _stack(deff, y, rows.seg, free, fixed, hi, nseg)
     xs = x[:, shown]
     a = xs.T @ xs
     # the prior, counted as `strength` segments' worth of each regime's information
     count = np.array([np.unique(group[np.abs(xs[:, k]) > 1e-12]).size for k in range(len(shown))])
-    lam = np.diag(strength * np.diag(a) / np.maximum(count, 1))
+    lam = np.diag(np.where(shown < ncol, strength * np.diag(a) / np.maximum(count, 1), 0.0))
     post = a + lam
     value = b.copy()
     value[shown] = _lstsq(post, xs.T @ z + lam @ b[shown])
@@ -201,17 +205,38 @@ def fit_rates(stacked: tuple[Rows, np.ndarray] | None, track: LevelTrack, streng
     dof = max(n - len(shown) - np.unique(rows.seg[free]).size, 1)
     model = inv * sigma ** 2
     clustered = _jackknife(xs, z, group, nseg, post, lam @ b[shown])
+    # a reading is the level encoded in steps of `resolution`; where nothing else moves it (no
+    # noise beyond the steps' own) an encoded step comes late or early by up to one step
+    # whichever way the level moves: over the time a segment spends in a regime, a rate is off
+    # by up to a step over that time — for every segment alike. (With noise the steps fall
+    # anywhere and are part of it.)
+    systematic = resolution > 0 and sigma ** 2 <= resolution ** 2 / 12.0 * 1.5
+    ends = np.append(rows.first[1:], len(rows.t)) - 1
+    spent = rows.design[ends[np.unique(rows.seg[used])]] if used.any() else np.zeros((0, ncol))
+    per_segment = spent.sum(axis=0) / np.maximum((spent > 1e-9).sum(axis=0), 1)
     rates: dict[int, RateFit] = {}
     for k, col in enumerate(shown):
+        if col == ncol:
+            continue                                  # the offset: no rate
         var = float(model[k, k])
         if count[k] >= MIN_CLUSTERS:
             var = max(var, float(clustered[k, k]))
         se = math.sqrt(max(var, 0.0))
         h = t975(max(int(count[k]) - 1, 1) if count[k] >= MIN_CLUSTERS else dof) * se
+        if systematic and per_segment[col] > 0:
+            h += resolution / per_segment[col]
         v = float(value[col])
         rates[int(col)] = RateFit(v, float(measured[col]), se, (v - h, v + h), int(count[k]))
     noise_ci = _noise_interval(y - course, used, rows.seg, sigma)
-    return Solved(rates, sigma, noise_ci, int(used.sum()))
+    # the reading's own noise is what the encoding's rounding does not explain (a step of q
+    # adds q^2/12 of variance): an exact level read in 0.01 % steps has none
+    rounding = resolution ** 2 / 12.0
+
+    def beyond(x: float) -> float:
+        return math.sqrt(max(x * x - rounding, 0.0))
+    if noise_ci is not None:
+        noise_ci = (beyond(noise_ci[0]), beyond(noise_ci[1]))
+    return Solved(rates, beyond(sigma), noise_ci, int(used.sum()))
 
 
 def _jackknife(x: np.ndarray, z: np.ndarray, group: np.ndarray, nseg: int, post: np.ndarray,
@@ -239,11 +264,19 @@ def _jackknife(x: np.ndarray, z: np.ndarray, group: np.ndarray, nseg: int, post:
     return (s - 1) / s * dev.T @ dev
 
 
+def _from_anchor(rows: Rows, anchor: np.ndarray) -> np.ndarray:
+    """The design from where each row's course last left the top (its own where it did not),
+    and a column of ones for the rows that run from the top: the readings' offset there."""
+    deff = rows.design - np.where(anchor[:, None] >= 0, rows.design[np.maximum(anchor, 0)], 0.0)
+    return np.concatenate([deff, (anchor >= 0).astype(float)[:, None]], axis=1)
+
+
 def _course(rows: Rows, b: np.ndarray, c: np.ndarray, hi: float) -> tuple[np.ndarray, np.ndarray]:
     """The predicted level at every row, held at the top ``hi`` (the excess over it removed
     as it accumulates: a reflection), and for each row the row at which it last left the
-    top (-1: not since its segment began)."""
-    u = c[rows.seg] + rows.design @ b
+    top (-1: not since its segment began). ``b``: the rates, then the readings' offset on a
+    course from the top, added to the rows that run from it."""
+    u = c[rows.seg] + rows.design @ b[:-1]
     excess = u - hi
     # the running maximum of the excess within each segment: lift each segment above the last
     lift = np.zeros(rows.segments)
@@ -257,7 +290,7 @@ def _course(rows: Rows, b: np.ndarray, c: np.ndarray, hi: float) -> tuple[np.nda
     peak = np.where((lifted >= np.maximum.accumulate(lifted) - 1e-12) & (excess > -1e-12), idx, -1)
     last = np.maximum.accumulate(peak)
     anchor = np.where((held > 0) & (last >= rows.first[rows.seg]), last, -1)
-    return course, anchor
+    return course + np.where(anchor >= 0, b[-1], 0.0), anchor
 
 
 def _stack(deff: np.ndarray, y: np.ndarray, seg: np.ndarray, free: np.ndarray, fixed: np.ndarray,

@@ -101,6 +101,7 @@ class RobotEnv:
         self._surprised: list[Surprise] = []    # ... since the last step ended
         self._moves: list[tuple[int, int, float]] = []  # the object states seen to change since then
         self._last_action: int | None = None
+        self._satisfied_now: tuple[int, ...] = ()     # a success's drives, satisfied as it ends
         self._readings: list[tuple[int, float, float]] | None = None   # during a skill: what it read
 
     # -- the environment interface --------------------------------------------------------
@@ -147,10 +148,14 @@ class RobotEnv:
         return self.observation(), {}
 
     def observation(self) -> Observation:
-        self._advance_drives()
+        """What the robot perceives now: its drives advanced to the very time it is stamped
+        with (one look at the clock: a scaled one moves between two)."""
+        return self._observe(self._advance_drives())
+
+    def _observe(self, t: float) -> Observation:
+        """The observation at ``t``, the time the drives were just advanced to."""
         levels = self.perception.levels()
-        return Observation(self.machines.state_vector(), self.drives.values(levels), self.time_s,
-                           tuple(levels))
+        return Observation(self.machines.state_vector(), self.drives.values(levels), t, tuple(levels))
 
     def take_metrics(self) -> PhaseMetrics:
         self._advance_drives()
@@ -159,14 +164,15 @@ class RobotEnv:
 
     def step(self, action: int) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         spec = self.scenario.actions[action]
+        # the skill's span, its drives' change and its metrics all begin at one instant: a
+        # scaled clock's time between two looks would make a short skill's growth look faster
         before = self.observation()
+        started, mark = before.time_s, self.metrics.mark()
         battery = self.wiring.battery
         self._readings = [] if self._sample is None else \
             [(battery, self._robot_time(self._sample[1]), self._sample[2])]
-        run = SkillRun(spec.name, on_success=lambda: self._satisfy(spec.satisfies))
+        run = SkillRun(spec.name, on_success=lambda: self._satisfy_at_end(spec.satisfies))
         self.current = run
-        started = self.time_s
-        mark = self._metrics_mark()
         if self.time_s < self.inactive_until:
             self._sit_out()                             # carried to the dock: inactive
             run.refuse(reason=INACTIVE)
@@ -248,7 +254,13 @@ class RobotEnv:
     def _end(self, run: SkillRun, spec: ActionSpec, before: Observation, started: float,
              mark: PhaseMetrics, infrastructure: bool = False, on_boards: bool = False
              ) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
-        after = self.observation()
+        # the drive effects of a success at the very instant the step ends: what the robot's
+        # experience says of a satisfaction (when it began) is then exactly when it did
+        t = self._advance_drives()
+        for d in self._satisfied_now:
+            self.drives.satisfy(d, t)
+        self._satisfied_now = ()
+        after = self._observe(t)
         if spec.until is None and spec.duration_s > 0 and run.state in (SUCCEEDED, FAILED):
             took = after.time_s - started
             if on_boards:                   # a wait is the robot's own timer: it tells nothing
@@ -259,7 +271,7 @@ class RobotEnv:
         reward = 0.0 if run.state == REJECTED else self.wellbeing.reward(before.drives, after.drives)
         self.current = None
         info = {"status": run.state, "reason": run.reason, "started_s": started,
-                "ended_s": self.time_s, "effects_applied": run.effects_applied,
+                "ended_s": after.time_s, "effects_applied": run.effects_applied,
                 "readings": tuple(self._readings or ()), INFRASTRUCTURE: infrastructure, "start": before,
                 "unexpected": self._take_surprised(), "moves": self._take_moves(),
                 **self.metrics.since(mark)}
@@ -304,16 +316,12 @@ class RobotEnv:
     def _supervision_due(self) -> float:
         return min((b.lost_due() for b in self.drivers.boards.values()), default=math.inf)
 
-    def _metrics_mark(self) -> PhaseMetrics:
-        self._advance_drives()
-        return self.metrics.mark()
+    def _satisfy_at_end(self, drives: tuple[int, ...]) -> None:
+        """The skill succeeded: its drives are satisfied as the step ends (``_end``)."""
+        self._satisfied_now = drives
 
-    def _satisfy(self, drives: tuple[int, ...]) -> None:
-        self._advance_drives()
-        for d in drives:
-            self.drives.satisfy(d, self._t_drives)
-
-    def _advance_drives(self) -> None:
+    def _advance_drives(self) -> float:
+        """The drives and the metrics grown to now; the robot time they are at."""
         t = self.time_s
         if t > self._t_drives:
             secure = self.wellbeing.secure
@@ -321,6 +329,7 @@ class RobotEnv:
             self.drives.advance(self._t_drives, t, self.perception.levels(),
                                 lambda d0, d1, h: self.metrics.add_piece(value(d0), value(d1), h, secure))
             self._t_drives = t
+        return self._t_drives
 
     def pump(self, robot_timeout: float, skill: Skill | None = None) -> None:
         """Wait for one event (at most ``robot_timeout``), then handle everything queued."""

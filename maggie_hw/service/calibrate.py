@@ -124,10 +124,10 @@ def judge(est: Estimate, min_count: int = MIN_COUNT, max_spread: float = MAX_SPR
         return Calibrated(est, False, note if note.startswith("kept") else f"{note}: kept")
     if est.count < min_count:
         return Calibrated(est, False, f"{est.count} measurements (< {min_count}): kept")
-    if est.ci is None:
-        return Calibrated(est, False, "no interval: kept")
     if est.note.startswith("the timed part"):
         return Calibrated(est, False, "its drive's drain and its length are not seen apart: kept")
+    if est.ci is None:
+        return Calibrated(est, False, "no interval: kept")
     lo, hi = est.ci
     half = (hi - lo) / 2
     counted = f"{est.count} measurements" + (f" ({est.note})" if est.note else "")
