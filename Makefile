@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test bench bytecode clean
+.PHONY: run test bench results results-all bytecode clean
 
 $(STAMP): pyproject.toml
 	@echo "maggie-hw: installing into $(VENV) (once; about a minute)..."
@@ -37,6 +37,13 @@ bench: $(STAMP)
 	$(BIN)/python bench/sim_speed.py
 	$(BIN)/python bench/can_stack.py
 	$(BIN)/python bench/agreement.py
+
+# The simulator's tables in docs/, printed afresh into them (tests check the fast ones).
+results: bytecode
+	$(BIN)/python bench/results.py
+
+results-all: bytecode
+	$(BIN)/python bench/results.py --all
 
 clean:
 	rm -rf $(VENV) build *.egg-info

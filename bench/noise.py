@@ -27,7 +27,7 @@ from maggie_hw.loop.summary import summarise
 from maggie_hw.runs.many import run_all
 from maggie_hw.scenario import load_scenario
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.ui.tables import plus_minus
+from maggie_hw.ui.tables import within
 
 
 def noisy_lab(sigma: float, spread: float) -> Scenario:
@@ -71,7 +71,7 @@ def main() -> None:
             row = []
             for sigma in sigmas:
                 m = cells[(sigma, spread)][pol]
-                cell = plus_minus(m["secure_fraction"], m["secure_fraction_ci95"], 100.0, 1)
+                cell = within(m["secure_fraction"], m["secure_fraction_interval"], 100.0)
                 if m["depletions"] > 0:
                     cell += f" ({m['depletions']:.2f} dep.)"
                 row.append(cell)

@@ -170,13 +170,13 @@ class TomlChecker:
         if value is None:
             raise self.fail(full, "missing (expected a number)")
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise self.fail(full, f"expected a finite number, got {value!r}")
+            raise self.fail(full, f"expected a finite number, {got(value)}")
         if positive and value <= 0:
-            raise self.fail(full, f"expected a number > 0, got {value!r}")
+            raise self.fail(full, f"expected a number > 0, {got(value)}")
         if minimum is not None and value < minimum:
-            raise self.fail(full, f"expected a number >= {minimum:g}, got {value!r}")
+            raise self.fail(full, f"expected a number >= {minimum:g}, {got(value)}")
         if maximum is not None and value > maximum:
-            raise self.fail(full, f"expected a number <= {maximum:g}, got {value!r}")
+            raise self.fail(full, f"expected a number <= {maximum:g}, {got(value)}")
         return float(value)
 
     def numbers(self, table: dict[str, Any], name: str, key: str, default: tuple[float, ...],
@@ -185,28 +185,28 @@ class TomlChecker:
         full = f"{key}.{name}" if key else name
         value = table.get(name, list(default))
         if not isinstance(value, list) or not value:
-            raise self.fail(full, f"expected a non-empty list of numbers, got {value!r}")
+            raise self.fail(full, f"expected a non-empty list of numbers, {got(value)}")
         return tuple(self.number({name: v}, name, key, positive=positive) for v in value)
 
     def integer(self, table: dict[str, Any], name: str, key: str, default: int, minimum: int = 0) -> int:
         full = f"{key}.{name}" if key else name
         value = table.get(name, default)
         if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-            raise self.fail(full, f"expected a whole number >= {minimum}, got {value!r}")
+            raise self.fail(full, f"expected a whole number >= {minimum}, {got(value)}")
         return value
 
     def boolean(self, table: dict[str, Any], name: str, key: str, default: bool) -> bool:
         full = f"{key}.{name}" if key else name
         value = table.get(name, default)
         if not isinstance(value, bool):
-            raise self.fail(full, f"expected true or false, got {value!r}")
+            raise self.fail(full, f"expected true or false, {got(value)}")
         return value
 
     def string(self, table: dict[str, Any], name: str, key: str, default: str | None = None) -> str:
         full = f"{key}.{name}" if key else name
         value = table.get(name, default)
         if not isinstance(value, str):
-            raise self.fail(full, f"expected a string, got {value!r}")
+            raise self.fail(full, f"expected a string, {got(value)}")
         return value
 
     def choice(self, table: dict[str, Any], name: str, key: str, choices: tuple[str, ...] | list[str],
@@ -214,15 +214,34 @@ class TomlChecker:
         full = f"{key}.{name}" if key else name
         value = table.get(name, default)
         if value not in choices:
-            raise self.fail(full, f"expected one of {', '.join(choices)}, got {value!r}")
+            raise self.fail(full, f"expected one of {', '.join(choices)}, {got(value)}")
         return str(value)
 
     def ident(self, value: Any, key: str) -> str:
         if not isinstance(value, str) or not _NAME.match(value):
-            raise self.fail(key, f"expected a lower-case name (a-z, 0-9, _), got {value!r}")
+            raise self.fail(key, f"expected a lower-case name (a-z, 0-9, _), {got(value)}")
         return value
 
     def one_of(self, value: Any, choices: list[str], key: str, what: str) -> int:
         if not isinstance(value, str) or value not in choices:
-            raise self.fail(key, f"unknown {what} {value!r} (expected one of {', '.join(choices)})")
+            raise self.fail(key, f"unknown {what}: {toml_value(value)} "
+                                 f"(expected one of {', '.join(choices)})")
         return choices.index(value)
+
+
+def toml_value(value: Any) -> str:
+    """``value`` as TOML writes it (``true``, ``"opn"``, ``[1, 2]``), not as Python does."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{k} = {toml_value(v)}" for k, v in value.items()) + " }"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    return repr(value)
+
+
+def got(value: Any) -> str:
+    """What an error says it found: the value in TOML's words, or that the key is missing."""
+    return "the key is missing" if value is None else f"got {toml_value(value)}"

@@ -14,6 +14,13 @@ import zlib
 from pathlib import Path
 
 
+def resumed_at(first_line: str) -> int:
+    """The update a start line says the service resumed at (0 for a new state)."""
+    if "a new state" in first_line:
+        return 0
+    return int(first_line.split("resumed at update ")[1].split()[0])
+
+
 def write_config(directory: Path, **overrides) -> Path:
     values = {"hardware": '"sim"', "time_scale": "2000", "state_dir": '"state"',
               "socket": '"ctl.sock"', "snapshot_every": "7", "seed": "5"}

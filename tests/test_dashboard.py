@@ -69,12 +69,16 @@ def call(dash, method, path, headers=None, body=None):
     return http_call(host, int(port), method, path, headers, body)
 
 
-def as_(token):
-    return {"Cookie": f"{COOKIE}={token}"}
+def port_of(dash) -> int:
+    return int(dash.url.removeprefix("http://").rstrip("/").rsplit(":", 1)[1])
+
+
+def as_(dash, token):
+    return {"Cookie": f"{COOKIE}_{port_of(dash)}={token}"}
 
 
 def post(dash, cmd, token=OP, csrf=None, body=b"{}", **headers):
-    h = {**as_(token), "Content-Type": "application/json", **headers}
+    h = {**as_(dash, token), "Content-Type": "application/json", **headers}
     if csrf is not False:
         h[CSRF_HEADER] = Tokens.csrf(token) if csrf is None else csrf
     return call(dash, "POST", f"/api/{cmd}", h, body)
@@ -95,14 +99,23 @@ def test_the_token_in_the_address_becomes_a_cookie_scripts_cannot_read(served):
     status, headers, _ = call(dash, "GET", f"/?token={OP}")
     assert status == 303 and headers["Location"] == "/"
     cookie = headers["Set-Cookie"]
-    assert cookie.startswith(f"{COOKIE}={OP};") and "HttpOnly" in cookie and "SameSite=Strict" in cookie
-    status, headers, page = call(dash, "GET", "/", as_(OP))
+    # the cookie is this dashboard's: its name carries the port (cookies are not bound to one)
+    assert cookie.startswith(f"{COOKIE}_{port_of(dash)}={OP};") and "HttpOnly" in cookie
+    assert "SameSite=Strict" in cookie and "Path=/" in cookie and "Secure" not in cookie
+    assert call(dash, "GET", "/", {"Cookie": f"{COOKIE}={OP}"})[0] == 401   # another port's name
+    status, headers, page = call(dash, "GET", "/", as_(dash, OP))
     assert status == 200 and f'content="{Tokens.csrf(OP)}"' in page and 'content="operator"' in page
     assert "frame-ancestors 'none'" in headers["Content-Security-Policy"]
-    status, _, page = call(dash, "GET", "/", as_(VW))           # a viewer's page has no CSRF token
+    status, _, page = call(dash, "GET", "/", as_(dash, VW))           # a viewer's page has no CSRF token
     assert status == 200 and '<meta name="csrf" content="">' in page and 'content="viewer"' in page
-    assert call(dash, "GET", "/static/dashboard.js", as_(VW))[0] == 200
-    assert call(dash, "GET", "/static/../tokens.py", as_(OP))[0] == 404
+    assert call(dash, "GET", "/static/dashboard.js", as_(dash, VW))[0] == 200
+    # aiohttp normalises ../ before the handler; the encoded forms reach it, and only the
+    # page's own files are served (dashboard.html sits beside them, it is not one)
+    for probe in ("/static/../tokens.py", "/static/..%2Ftokens.py", "/static/%2e%2e%2ftokens.py",
+                  "/static/..%2F..%2Fservice%2Ftokens.py", "/static/dashboard.html",
+                  "/static/%2Fetc%2Fpasswd"):
+        status, _, body = call(dash, "GET", probe, as_(dash, OP))
+        assert status == 404 and "def " not in body and "root:" not in body, probe
 
 
 def test_a_command_needs_the_operator_the_csrf_token_and_this_origin(served):
@@ -144,7 +157,7 @@ def read_event(response) -> dict:
 def open_stream(dash, token=OP):
     host, port = dash.url.removeprefix("http://").rstrip("/").rsplit(":", 1)
     conn = http.client.HTTPConnection(host, int(port), timeout=30)
-    conn.request("GET", "/api/stream", headers=as_(token))
+    conn.request("GET", "/api/stream", headers=as_(dash, token))
     return conn, conn.getresponse()
 
 
@@ -165,23 +178,28 @@ def test_the_stream_pushes_the_status_and_the_wb_trace(served):
         conn.close()
 
 
-def test_viewers_are_bounded_and_a_slot_comes_back_when_one_leaves(served):
+def test_viewers_are_bounded_the_last_slot_is_the_operators_and_comes_back(served):
+    """With every slot taken by viewers the operator's page could not get in; the last slot
+    (of 2 here) is kept for an operator, and a refusal says when to try again."""
     dash, _ = served
-    first = open_stream(dash)
-    second = open_stream(dash, VW)
+    viewer = open_stream(dash, VW)
+    streams = [viewer]
     try:
-        for _, r in (first, second):
-            assert r.status == 200 and read_event(r)["about"]
-        status, _, text = call(dash, "GET", "/api/stream", as_(OP))
-        assert status == 503 and "2 viewers" in text
-        first[0].close()
+        assert viewer[1].status == 200 and read_event(viewer[1])["about"]
+        status, headers, text = call(dash, "GET", "/api/stream", as_(dash, VW))
+        assert status == 503 and "1 viewers" in text and headers["Retry-After"].isdigit()
+        operator = open_stream(dash)                                # the slot kept for it
+        streams.append(operator)
+        assert operator[1].status == 200 and read_event(operator[1])["role"] == OPERATOR
+        assert call(dash, "GET", "/api/stream", as_(dash, OP))[0] == 503   # now all are taken
+        viewer[0].close()
         assert wait_until(lambda: dash.viewers == 1, timeout=30)
-        third = open_stream(dash)
-        assert third[1].status == 200
-        third[0].close()
+        again = open_stream(dash, VW)
+        streams.append(again)
+        assert again[1].status == 200
     finally:
-        first[0].close()
-        second[0].close()
+        for conn, _ in streams:
+            conn.close()
 
 
 def test_the_trace_keeps_the_last_hour_at_a_bounded_resolution():
@@ -210,6 +228,10 @@ def test_tokens_take_the_sockets_group_and_mode_are_kept_and_a_bad_one_is_remade
         assert st.st_mode & 0o777 == 0o660 and st.st_gid == os.stat(sock).st_gid
     assert tokens.operator != tokens.viewer and len(tokens.operator) >= 43
     assert load_or_make(tmp_path, sock) == tokens                     # kept over restarts
+    os.chmod(tmp_path / FILES[OPERATOR], 0o644)                       # opened up by hand
+    assert load_or_make(tmp_path, sock) == tokens
+    assert os.stat(tmp_path / FILES[OPERATOR]).st_mode & 0o777 == 0o660
+    assert "was mode 0644" in capsys.readouterr().err
     (tmp_path / FILES[OPERATOR]).write_text("")                       # cut short by a crash
     again = load_or_make(tmp_path, sock)
     assert again.viewer == tokens.viewer and again.operator not in ("", tokens.operator)
@@ -275,7 +297,7 @@ def test_on_a_unix_socket_for_a_proxy_it_asks_the_same_token(tmp_path):
     path_stale = so.socket(so.AF_UNIX, so.SOCK_STREAM)
     path_stale.bind(str(path))                          # a stale socket of a previous life
     path_stale.close()
-    dash = Dashboard(Address(unix=path), Tokens(OP, VW), robot.dispatch, {})
+    dash = Dashboard(Address(unix=path), Tokens(OP, VW), robot.dispatch, {}, hosts=("robot",))
     dash.start_serving()
     try:
         assert dash.url == f"unix:{path}" and os.stat(path).st_mode & 0o777 == 0o660
@@ -345,3 +367,93 @@ def test_the_console_prints_the_address_with_a_token_and_says_when_it_is_off(tmp
         finally:
             assert d.terminate() == 0
     taken.close()
+
+
+# -- what a connection may cost -----------------------------------------------------------------
+@pytest.fixture
+def bounded(monkeypatch):
+    """A dashboard of 8 connections at most, whose refusals are counted and their lines kept."""
+    from maggie_hw.service import dashboard as module
+    from maggie_hw.service.doors import Refusals
+
+    monkeypatch.setattr(module, "HEAD_TIMEOUT_S", 0.5)
+    lines = []
+    refusals = Refusals("dashboard", write=lines.append)
+    robot = Robot()
+    dash = Dashboard(Address("127.0.0.1", 0), Tokens(OP, VW), robot.dispatch, {"scenario": "lab"},
+                     max_connections=8, refusals=refusals)
+    dash.start_serving()
+    try:
+        yield dash, refusals, lines
+    finally:
+        dash.stop_serving()
+
+
+def raw_connection(dash, data: bytes = b""):
+    import socket as so
+    s = so.create_connection(("127.0.0.1", port_of(dash)), timeout=30)
+    if data:
+        s.sendall(data)
+    return s
+
+
+def test_connections_beyond_the_cap_are_refused_and_half_requests_cut_off(bounded):
+    """4,200 connections each sending half a request took every descriptor the unit allows:
+    the service could not write its snapshot. Connections are capped (below the descriptor
+    limit: ``doors.budget``) and one that does not finish its request head is cut off."""
+    dash, refusals, lines = bounded
+    held = [raw_connection(dash, b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n") for _ in range(8)]
+    try:
+        assert wait_until(lambda: len(dash.connections) == 8)
+        extra = raw_connection(dash)
+        assert extra.recv(100).startswith(b"HTTP/1.1 503")         # told, and closed
+        assert extra.recv(100) == b""
+        extra.close()
+        for s in held:                                             # the half requests: cut off
+            s.settimeout(30)
+            assert s.recv(100) == b""
+        assert wait_until(lambda: not dash.connections)
+        assert call(dash, "GET", "/api/status", as_(dash, OP))[0] == 200   # and it serves again
+    finally:
+        for s in held:
+            s.close()
+    assert refusals.counts == {"a connection": 1, "a slow client": 8}
+    assert len(lines) == 2                                         # one line per kind
+
+
+def test_a_flood_of_bad_requests_is_one_line_per_kind_never_a_traceback(bounded, capfd):
+    """Each malformed request wrote an 11-line traceback (500 of them, 5,500 lines) and each
+    closed event stream 24: journald's rate limit then drops the service's own lines."""
+    dash, refusals, lines = bounded
+    for _ in range(20):                        # not HTTP at all: aiohttp says nothing of it
+        with raw_connection(dash, b"GARBAGE\x00\x01 / HTTP/9\r\n\r\n") as s:
+            s.recv(1000)
+    for _ in range(100):                       # HTTP, malformed: aiohttp logs a traceback
+        with raw_connection(dash, b"GET / HTTP/1.1\r\nHost: x\r\nContent-Length: abc\r\n\r\n") as s:
+            assert s.recv(1000).startswith(b"HTTP/1.0 400")
+    for _ in range(5):
+        conn, r = open_stream(dash, VW)
+        read_event(r)
+        conn.close()                                               # the viewer goes away
+    assert wait_until(lambda: dash.viewers == 0)
+    status, _, text = post(dash, "phase", body=b'{"phase": ' + b"[" * 2000 + b"]" * 2000 + b"}")
+    assert status == 400 and "nested deeper" in text               # was a 500 (RecursionError)
+    assert refusals.counts["a malformed request"] == 100
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and err.count("\n") <= 2, err[:2000]
+    assert len(lines) <= 3 and all(line.count("\n") == 0 for line in lines)
+
+
+@pytest.mark.parametrize("host, expected", [("127.0.0.1", 200), ("localhost", 200), ("[::1]", 200),
+                                            ("rebound.example", 421), ("robot.lab", 200)])
+def test_a_host_that_is_not_this_robots_is_refused(host, expected):
+    """A page on a name that resolves to the robot (DNS rebinding) could send it the browser's
+    requests; names not the robot's own are refused unless configured (``hosts``)."""
+    robot = Robot()
+    dash = Dashboard(Address("127.0.0.1", 0), Tokens(OP, VW), robot.dispatch, {}, hosts=("robot.lab",))
+    dash.start_serving()
+    try:
+        status, _, _ = call(dash, "GET", "/api/status", {**as_(dash, OP), "Host": f"{host}:{port_of(dash)}"})
+    finally:
+        dash.stop_serving()
+    assert status == expected

@@ -109,3 +109,79 @@ def test_the_page_shows_the_robot_and_its_e_stop_stops_it(tmp_path):
                 browser.close()
     finally:
         assert d.terminate() == 0
+
+
+def test_the_page_comes_back_after_a_refusal_and_fails_loudly_when_the_robot_is_gone():
+    """With every stream slot taken the page tried once, said "retrying" and stayed blank; with
+    the service down its E-STOP said "TypeError: Failed to fetch" in small grey text over the
+    stale values, and "connection lost" wore the e-stop's red. Now: it reconnects with backoff,
+    greys what it shows with its age, and a command that fails is a banner; E-STOP stays on
+    screen, large and apart from Release."""
+    import http.client
+    import json
+    import threading
+
+    from maggie_hw.service.config import Address
+    from maggie_hw.service.dashboard import COOKIE, Dashboard
+    from maggie_hw.service.tokens import Tokens
+
+    op, vw = "o" * 43, "v" * 43
+    lock = threading.Lock()
+    said = []
+
+    def dispatch(line: bytes) -> dict:
+        req = json.loads(line)
+        if req["cmd"] == "status":
+            return {"ok": True, "status": {"state": "running", "robot_s": 100.0, "wellbeing": 15.0,
+                                           "secure": 12.0, "estop": False, "phase": "explore",
+                                           "updates": 3, "drives": {"boredom": 1.0}}}
+        with lock:
+            said.append(req["cmd"])
+        return {"ok": True}
+
+    dash = Dashboard(Address("127.0.0.1", 0), Tokens(op, vw), dispatch, {"scenario": "lab"}, max_viewers=1)
+    dash.start_serving()
+    port = int(dash.url.rstrip("/").rsplit(":", 1)[1])
+    held = http.client.HTTPConnection("127.0.0.1", port, timeout=30)     # the only slot, taken
+    held.request("GET", "/api/stream", headers={"Cookie": f"{COOKIE}_{port}={vw}"})
+    assert held.getresponse().status == 200
+    stopped = False
+    try:
+        with playwright.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+            try:
+                page = browser.new_page(viewport={"width": 390, "height": 844})
+                page.goto(f"{dash.url}?token={op}")
+                connection = page.locator("#connection")
+                playwright.expect(connection).to_contain_text("connection lost")
+                colour = "e => getComputedStyle(e).backgroundColor"
+                assert page.locator("#state").evaluate(colour) != page.locator("#estop").evaluate(colour)
+                held.close()                                              # the slot frees
+                playwright.expect(page.locator("#state")).to_have_text("running")
+                playwright.expect(connection).to_be_hidden()
+
+                # on a phone, scrolled to the bottom: E-STOP on screen, a thumb's size, not by Release
+                page.evaluate("window.scrollTo(0, document.body.scrollHeight)")
+                stop = page.locator("#estop").bounding_box()
+                release = page.locator("button[data-cmd=release]").bounding_box()
+                assert stop is not None and stop["y"] >= 0 and stop["y"] + stop["height"] <= 844
+                assert stop["height"] >= 48 and stop["width"] >= 160
+                assert release is None or release["y"] >= stop["y"] + stop["height"] + 8 or \
+                    release["y"] + release["height"] <= stop["y"] - 8
+
+                page.evaluate("window.scrollTo(0, 0)")
+                dash.stop_serving()                                       # the robot is gone
+                stopped = True
+                playwright.expect(connection).to_contain_text("connection lost")
+                playwright.expect(connection).to_contain_text("s old")
+                assert page.evaluate("document.body.classList.contains('stale')")
+                page.click("#estop")
+                alert = page.locator("#alert")
+                playwright.expect(alert).to_be_visible()
+                playwright.expect(alert).to_contain_text("E-STOP FAILED")
+            finally:
+                browser.close()
+    finally:
+        held.close()
+        if not stopped:
+            dash.stop_serving()

@@ -57,18 +57,21 @@ def proxied(tmp_path):
             commands.append(req)
         return {"ok": True, req["cmd"]: True}
 
-    dash = Dashboard(Address(unix=sock), Tokens(OP, "w" * 43), dispatch, {"scenario": "lab"})
+    dash = Dashboard(Address(unix=sock), Tokens(OP, "w" * 43), dispatch, {"scenario": "lab"},
+                     hosts=("robot.lab",))
     dash.start_serving()
     port = free_port()
     site = SITE.read_text().replace("unix:/run/maggie/dashboard.sock", f"unix:{sock}") \
-        .replace("listen 8321;", f"listen 127.0.0.1:{port};")
-    assert f"unix:{sock}" in site and f"127.0.0.1:{port}" in site
+        .replace("listen 8321;", f"listen 127.0.0.1:{port};") \
+        .replace("/var/log/nginx/access.log", str(tmp_path / "access.log"))
+    assert f"unix:{sock}" in site and f"127.0.0.1:{port}" in site and "access.log" in site
     temp = "".join(f"{kind}_temp_path {tmp_path}/{kind};\n" for kind in
                    ("client_body", "proxy", "fastcgi", "uwsgi", "scgi"))
     (tmp_path / "nginx.conf").write_text(
         f"daemon off; user root; worker_processes 1; pid {tmp_path}/nginx.pid;\n"
         f"error_log {tmp_path}/error.log;\nevents {{}}\n"
-        f"http {{\naccess_log off;\n{temp}{site}\n}}\n")
+        # Debian's own: every request logged in the combined format, at the http level
+        f"http {{\naccess_log {tmp_path}/access-default.log;\n{temp}{site}\n}}\n")
     nginx = subprocess.Popen([NGINX, "-c", str(tmp_path / "nginx.conf"), "-p", str(tmp_path)],
                              stderr=subprocess.PIPE, text=True)
     try:
@@ -93,8 +96,8 @@ def get(port, path, headers=None, method="GET", body=None):
 def test_the_dashboard_behind_the_shipped_nginx_site(proxied):
     port, state, lock, commands = proxied
     status, headers, _ = get(port, f"/?token={OP}")
-    assert status == 303 and headers["Set-Cookie"].startswith(f"{COOKIE}={OP};")
-    cookie = {"Cookie": f"{COOKIE}={OP}"}
+    assert status == 303 and headers["Set-Cookie"].startswith(f"{COOKIE}_{port}={OP};")
+    cookie = {"Cookie": f"{COOKIE}_{port}={OP}"}
     status, _, page = get(port, "/", cookie)
     assert status == 200 and Tokens.csrf(OP) in page
 
@@ -126,5 +129,38 @@ def test_the_dashboard_behind_the_shipped_nginx_site(proxied):
     status, _, text = get(port, "/api/estop", {**command, "Origin": here}, "POST", "{}")
     assert status == 200 and json.loads(text)["ok"] and commands == [{"cmd": "estop"}]
     # the proxy's own body limit, and the service's behind it
-    assert get(port, "/api/pause", {**command, "Origin": here}, "POST", "{" + " " * 8000 + "}")[0] == 413
+    status, _, text = get(port, "/api/pause", {**command, "Origin": here}, "POST", "{" + " " * 8000 + "}")
+    assert status == 413 and "nginx" in text.lower()           # nginx's own limit, before the service
     assert commands == [{"cmd": "estop"}]
+    # and the stream unbuffered by the site itself, not only by the service's header
+    stream_block = SITE.read_text().split("location = /api/stream", 1)[1].split("}", 1)[0]
+    assert "proxy_buffering off;" in stream_block and "proxy_read_timeout 1h;" in stream_block
+
+
+def test_the_token_never_reaches_nginxs_log_and_behind_tls_the_cookie_is_secure(proxied, tmp_path):
+    """Debian's nginx logs every request line (``access_log`` at the http level, which group
+    adm reads): the first visit's ``/?token=`` was in it. The shipped site logs the path
+    without its query. Behind TLS (the proxy says https) the cookie is Secure and
+    ``__Host-``-named, which no other site on the host can set."""
+    port, *_ = proxied
+    assert get(port, f"/?token={OP}")[0] == 303
+    assert get(port, "/api/status", {"Cookie": f"{COOKIE}_{port}={OP}"})[0] == 200
+    nginx_log = (tmp_path / "access.log").read_text()
+    assert '"GET / HTTP/1.1" 303' in nginx_log and '"GET /api/status HTTP/1.1" 200' in nginx_log
+    assert OP not in nginx_log and "token" not in nginx_log
+    default_log = tmp_path / "access-default.log"                  # the http level's, unused
+    assert not default_log.exists() or OP not in default_log.read_text()
+
+    conn = http.client.HTTPConnection("localhost")
+    conn.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    conn.sock.settimeout(30)
+    conn.sock.connect(str(tmp_path / "dashboard.sock"))
+    try:
+        conn.request("GET", f"/?token={OP}", headers={"Host": "robot.lab:8443", "X-Forwarded-Proto": "https"})
+        r = conn.getresponse()
+        cookie = r.getheader("Set-Cookie")
+    finally:
+        conn.close()
+    assert r.status == 303
+    assert cookie.startswith(f"__Host-{COOKIE}_8443={OP};") and "Secure" in cookie and "Path=/" in cookie
+    assert "Domain" not in cookie and "HttpOnly" in cookie

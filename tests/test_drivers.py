@@ -12,6 +12,7 @@ from maggie_hw.drivers.events import (
     ABSENT,
     FAULT,
     LOST,
+    NOT_READY,
     READY,
     RESET,
     BaseStatus,
@@ -140,6 +141,22 @@ def test_heartbeat_supervision(rig):
     assert [(e.state, e.detail) for e in ev] == [(FAULT, "emergency 0x1000, error register 0x01"),
                                                  (READY, "the fault is over")]
     assert all(isinstance(e, BoardHealth) for e in ev)
+
+
+def test_a_board_told_to_stop_is_not_ready_not_at_fault(rig):
+    """An NMT-stopped board showed as ``BASE fault``; it was told to stop, and its driver
+    knows it: not ready, with its node state, and ready again when started."""
+    clock, bus, d = rig
+    base = d.boards["BASE"]
+    hb(d, "BASE")
+    hb(d, "BASE", "stopped")
+    assert base.health == NOT_READY and not base.ready
+    hb(d, "BASE", "pre_operational")
+    assert base.health == NOT_READY
+    hb(d, "BASE")
+    assert base.health == READY
+    assert [(e.state, e.detail) for e in drain(d)] == [
+        (READY, ""), (NOT_READY, "node state stopped"), (READY, "")]
 
 
 def test_pc_heartbeat_is_periodic_in_bus_time():

@@ -268,7 +268,11 @@ def test_calibrating_on_twenty_real_lab_logs_covers_each_true_number_and_its_own
     """The acceptance of the estimator: over 20 seeds of 6 h of the real lab (a noisy gauge,
     navigations that vary and fail, drains that differ from run to run, a fading battery),
     each true number lies inside the 95 % interval calibrate reports in at least 18, and
-    each estimate always lies inside its own interval."""
+    each estimate always lies inside its own interval. And the intervals mean something: a
+    number whose truth is not 0 has its mean half-width within three times the spread of its
+    estimates from seed to seed, and no bias beyond a quarter of that half-width (an
+    interval made 50 times wider, or a failure count left out, passed the coverage alone:
+    14 of 31 numbers were covered trivially, by a truth of 0 or no width)."""
     world, prior = load_scenario("lab_real"), load_scenario("lab")
     truth = {e.key: e.prior for e in Estimator(world, 0.0).fit([]).items}
     r = world.levels[0].reading
@@ -278,6 +282,8 @@ def test_calibrating_on_twenty_real_lab_logs_covers_each_true_number_and_its_own
         truth[f"{key}.failure_probability"] = a.variation.failure_probability
         truth[f"{key}.spread"] = a.variation.spread
     inside: dict[str, list[bool]] = {}
+    errors: dict[str, list[float]] = {}
+    halves: dict[str, list[float]] = {}
     for seed in range(20):
         steps = []
         simulate(world, "random", seed, hours={"explore": 6.0, "exploit": 0.0}, on_step=steps.append,
@@ -296,8 +302,19 @@ def test_calibrating_on_twenty_real_lab_logs_covers_each_true_number_and_its_own
             assert e.ci[0] - 1e-9 <= e.value <= e.ci[1] + 1e-9, e
             if e.key in truth and not e.note.startswith("the timed part"):
                 inside.setdefault(e.key, []).append(e.ci[0] - 1e-9 <= truth[e.key] <= e.ci[1] + 1e-9)
+                if truth[e.key] != 0:
+                    errors.setdefault(e.key, []).append((e.value - truth[e.key]) / abs(truth[e.key]))
+                    halves.setdefault(e.key, []).append((e.ci[1] - e.ci[0]) / 2 / abs(truth[e.key]))
     missed = {k: v.count(False) for k, v in inside.items() if v.count(False) > len(v) - 18}
     assert len(inside) >= 25 and missed == {}, missed
+    measured = [k for k in errors if len(errors[k]) >= 10 and max(halves[k]) > 0]
+    assert len(measured) >= 12, measured                          # not covered by being 0
+    for key in measured:
+        spread = math.sqrt(sum(x * x for x in errors[key]) / len(errors[key]))
+        half = sum(halves[key]) / len(halves[key])
+        assert half <= 3 * max(spread, 0.01), (key, "too wide", half, spread)
+        bias = sum(errors[key]) / len(errors[key])
+        assert abs(bias) <= max(0.25 * half, 0.002), (key, "biased", errors[key])
 
 
 def test_a_level_is_fitted_over_the_last_hours_of_readings_only():

@@ -113,3 +113,19 @@ def test_simulate_table_and_errors(capsys, tmp_path):
     assert "no such scenario file" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["simulate", "--policy", "greedy"])
+
+
+def test_a_fractions_interval_stays_within_what_fractions_can_be():
+    """Student's t gave ``79.4 ± 47.0 %`` and a ``secure_fraction_ci95`` of 1.06 on a few runs:
+    a fraction's interval is a bootstrap over the runs, inside what they showed (so inside
+    0..1), around their mean; the same runs give the same interval."""
+    from maggie_hw.loop.stats import fraction_interval
+    few = [0.999, 0.41, 0.97]
+    lo, hi = fraction_interval(few)
+    assert 0.41 <= lo < sum(few) / 3 < hi <= 0.999
+    assert fraction_interval(few) == (lo, hi)
+    assert fraction_interval([0.5, 0.5, 0.5]) == (0.5, 0.5)
+    assert fraction_interval([0.3]) is None
+    many = [1.0] * 19 + [0.0]                    # the t interval reaches past 1: this one not
+    lo, hi = fraction_interval(many)
+    assert 0.0 <= lo < 0.95 < hi <= 1.0

@@ -68,28 +68,53 @@ def test_without_chance_the_compiled_world_is_the_python_world():
     np.testing.assert_allclose(got_out[:, 2], out[:, 2], rtol=1e-9, atol=1e-6)   # integral of Wb
 
 
+def bootstrap_se(x: np.ndarray, statistic, rng: np.random.Generator, b: int = 300) -> float:
+    """The standard error of ``statistic(x)``, by resampling ``x`` (the lengths are skewed: the
+    normal theory's error of a standard deviation is too narrow for them)."""
+    return float(np.std([statistic(x[rng.integers(len(x), size=len(x))]) for _ in range(b)], ddof=1))
+
+
 @pytest.mark.parametrize("name", ["lab", "lab_real", "lab_elsewhere"])
 def test_with_chance_the_two_worlds_agree_within_their_sampling_error(name):
-    """The same random feasible actions, many times over: the mean length of each action
-    and the secure fraction agree within five standard errors (lab_real: variation, failures
-    by themselves, drains that differ from run to run, fading; the CD ends at random)."""
+    """The same random feasible actions, many times over: for each action its mean length,
+    the spread of its lengths and how often it fails, and the secure fraction, agree within
+    five standard errors (lab_real: variation, failures by themselves, drains that differ
+    from run to run, fading; the CD ends at random). The means alone passed with the spread
+    or the failures by themselves left out of the compiled world."""
     scenario, planner = planner_world(name)
     fast = fast_world.FastWorld(scenario, planner.abstraction)
     lengths: dict[str, list[list[float]]] = {"python": [], "compiled": []}
+    fails: dict[str, list[np.ndarray]] = {"python": [], "compiled": []}
+    same: list[np.ndarray] = []          # steps begun in the same planning state in both worlds
     secure: dict[str, list[float]] = {"python": [], "compiled": []}
     for seed in range(12):
-        actions, _, out, _, _ = python_replay(scenario, planner, 100 + seed, 400)
-        _, got, _ = fast.replay(seed, actions)
-        for which, o in (("python", out), ("compiled", got)):
+        actions, keys, out, status, _ = python_replay(scenario, planner, 100 + seed, 400)
+        got_keys, got, got_status = fast.replay(seed, actions)
+        same.append((keys[:-1] == got_keys[:-1]).reshape(len(actions), -1).all(axis=1))
+        for which, o, st in (("python", out, status), ("compiled", got, got_status)):
             lengths[which].append(np.diff(o[:, 0]).tolist())
+            fails[which].append(np.asarray(st))
             secure[which].append(o[-1, 1] / o[-1, 0])
         lengths.setdefault("actions", []).append(actions)
     acts = np.concatenate(lengths["actions"])
+    rng = np.random.default_rng(0)
     for a in np.unique(acts):
+        what = scenario.actions[a].name
         py = np.concatenate(lengths["python"])[acts == a]
         co = np.concatenate(lengths["compiled"])[acts == a]
         se = np.sqrt(py.var(ddof=1) / len(py) + co.var(ddof=1) / len(co)) + 1e-9
-        assert abs(py.mean() - co.mean()) <= 5 * se + 1e-6, (scenario.actions[a].name, py.mean(), co.mean())
+        assert abs(py.mean() - co.mean()) <= 5 * se + 1e-6, (what, py.mean(), co.mean())
+        sd = lambda x: float(x.std(ddof=1))                          # noqa: E731
+        se_sd = np.hypot(bootstrap_se(py, sd, rng), bootstrap_se(co, sd, rng)) + 1e-6
+        assert abs(sd(py) - sd(co)) <= 5 * se_sd, (what, "spread", sd(py), sd(co))
+        # how often it fails, where it began in the same state (a CD that ended in one world
+        # and not the other makes the same dance fail in one of them)
+        here = (acts == a) & np.concatenate(same)
+        fp = np.concatenate(fails["python"])[here].mean()
+        fc = np.concatenate(fails["compiled"])[here].mean()
+        pooled = (fp + fc) / 2
+        se_f = np.sqrt(pooled * (1 - pooled) * 2 / max(here.sum(), 1)) + 1e-9
+        assert abs(fp - fc) <= 5 * se_f + 1e-9, (what, "failures", fp, fc)
     py, co = np.array(secure["python"]), np.array(secure["compiled"])
     se = np.sqrt(py.var(ddof=1) / len(py) + co.var(ddof=1) / len(co)) + 1e-9
     assert abs(py.mean() - co.mean()) <= 5 * se, (py.mean(), co.mean())

@@ -64,8 +64,8 @@ def test_without_a_promise_nothing_is_checked():
 
 @pytest.mark.parametrize("promise, message", [
     ("seen_with = { near_on = { player = \"far\" } }", "by another object's state"),
-    ("seen_with = { nearon = { music = \"listening\" } }", "unknown state of object 'player' 'nearon'"),
-    ("seen_with = { near_on = { radio = \"on\" } }", "unknown object 'radio'"),
+    ("seen_with = { nearon = { music = \"listening\" } }", 'unknown state of object \'player\': "nearon"'),
+    ("seen_with = { near_on = { radio = \"on\" } }", 'unknown object: "radio"'),
 ])
 def test_a_bad_promise_is_one_line(promise, message):
     with pytest.raises(ScenarioError, match=message):

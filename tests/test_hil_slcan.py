@@ -17,8 +17,6 @@ from maggie_hw.loop.experiment import run_protocol
 from maggie_hw.runs.registry import policy_factory
 from maggie_hw.vocabulary import OUTCOMES, SUCCEEDED
 
-SCALE = 1000
-
 
 def boards(scale: float, *extra: str):
     proc = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "--slcan",
@@ -32,11 +30,6 @@ def boards(scale: float, *extra: str):
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=30)
-
-
-@pytest.fixture
-def hardware_process():
-    yield from boards(SCALE)
 
 
 FAITHFUL = 100              # maggie run checks the boards keep its pace: a scale a loaded machine keeps
@@ -54,21 +47,22 @@ def boards_of_another_world():
                                                   "lab_music_on_arrival.toml"))
 
 
-def test_learning_session_over_slcan_with_the_boards_in_another_process(lab, hardware_process):
+def test_learning_session_over_slcan_with_the_boards_in_another_process(lab, faithful_boards):
     """Outcomes only: the session runs, its skills mostly succeed, nothing is dropped, and the
-    hardware process stops cleanly when told."""
-    proc, path = hardware_process
-    clock = ScaledClock(SCALE)
+    hardware process stops cleanly when told. At a scale a loaded machine keeps (at 1000 on a
+    loaded CI machine half the skills missed their deadlines for the machine's sake)."""
+    proc, path = faithful_boards
+    clock = ScaledClock(FAITHFUL)
     steps = []
     bus = can.Bus(interface="slcan", channel=path, bitrate=1_000_000, sleep_after_open=0)
     try:
         with robot_on_bus(lab, bus, clock) as env:
-            result = run_protocol(lab, policy_factory("oql"), 0, env, hours={"explore": 1.0, "exploit": 0.0},
+            result = run_protocol(lab, policy_factory("oql"), 0, env, hours={"explore": 0.5, "exploit": 0.0},
                                   on_step=steps.append)
             drops = env.drivers.drops.snapshot()
     finally:
         bus.shutdown()
-    assert result.phases["explore"].decisions > 30
+    assert result.phases["explore"].decisions > 20
     assert all(s.status in OUTCOMES for s in steps)
     assert sum(s.status == SUCCEEDED for s in steps) > len(steps) / 2
     assert drops == {}
@@ -139,3 +133,24 @@ def test_a_world_that_does_what_the_scenario_forbids_is_said_out_loud(boards_of_
     said = [line for line in captured.err.splitlines() if "says it cannot" in line]
     assert len([x for x in said if "music not_listening -> listening during go_to_player" in x]) == 1
     assert out["results"][0]["phases"]["exploit"]["decisions"] > 0          # it went on
+
+
+def test_the_boards_in_another_process_over_python_cans_udp_multicast_bus(capsys):
+    """docs/can.md showed no way to reach the emulated boards from a second process but slcan:
+    python-can's own bus between processes (UDP multicast on the host) carries them too, and
+    ``hardware-sim`` says where they are (it said "lab boards on unknown")."""
+    from maggie_hw.cli import main
+    from maggie_hw.cli.hardware_sim import UDP_GROUP
+
+    proc = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "-i", "udp_multicast",
+                             "-c", UDP_GROUP, "--time-scale", str(FAITHFUL)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == f"udp_multicast {UDP_GROUP}", proc.stderr.read()
+        assert main(["run", "-i", "udp_multicast", "-c", UDP_GROUP, "--time-scale", str(FAITHFUL),
+                     "--hours", "0.05", "--quiet", "--json"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        assert out["results"][0]["phases"]["explore"]["decisions"] > 0 and out["dropped_frames"] == {}
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0

@@ -65,6 +65,36 @@ def test_unit_restarts_while_the_adapter_is_away_never_on_a_configuration_error(
     assert int(u["LimitNOFILE"]) >= 1024
 
 
+def test_the_doors_shares_of_the_units_descriptor_limit_leave_the_service_its_own():
+    """The unit's LimitNOFILE is the limit the doors' shares are cut from: at 4096, 1322
+    control clients and 2645 dashboard connections, 128 descriptors kept for the service's
+    own files (docs/service.md says these numbers)."""
+    from maggie_hw.service.doors import RESERVED_FDS, budget
+
+    limit = int(unit_sections(UNIT)["Service"]["LimitNOFILE"])
+    share = budget(limit)
+    assert (limit, share.control, share.dashboard) == (4096, 1322, 2645)
+    assert share.control + share.dashboard + RESERVED_FDS <= limit
+    small = budget(64)                                  # a tight limit still leaves half
+    assert small.control + small.dashboard <= 32 and small.control >= 4
+
+
+def test_refusals_are_one_line_per_kind_at_most_once_a_minute_with_the_count_since():
+    from maggie_hw.service.doors import Refusals
+
+    now, lines = [0.0], []
+    r = Refusals("dashboard", repeat_s=60.0, now=lambda: now[0], write=lines.append)
+    for _ in range(500):
+        r.refuse("a malformed request", "400, message: bad header")
+    r.refuse("a slow client")
+    now[0] = 61.0
+    r.refuse("a malformed request", "400")
+    assert lines == ["maggied: dashboard: refused a malformed request: 400, message: bad header",
+                     "maggied: dashboard: refused a slow client",
+                     "maggied: dashboard: refused a malformed request: 400 (and 499 more in the last 60 s)"]
+    assert r.counts == {"a malformed request": 501, "a slow client": 1} and r.total() == 502
+
+
 def test_unit_exposure_is_low(tmp_path):
     tool = shutil.which("systemd-analyze")
     if tool is None:

@@ -157,7 +157,7 @@ def test_the_service_keeps_its_state_within_max_mb_and_reads_back_its_own_rotate
                 break
         assert d.proc.wait(timeout=20) == 0
         assert "Traceback" not in d.proc.stderr.read()
-    assert "resumed at update 0 " not in first
+    assert "resumed at update" in first and "a new state" not in first
     assert sizes and max(sizes) <= 0.2e6, sizes
     live_header = journal_entries_with_header(state / "journal.jsonl")[0]
     assert len(rotated_logs(state)) >= 2 and live_header["segment"] >= 2
@@ -215,7 +215,7 @@ def test_fresh_sets_aside_the_segments_and_rotated_logs_too(tmp_path):
     before = sorted(p.name for p in state.iterdir() if p.name.startswith(("journal", "base-", "decisions")))
     done = run_to_end(config, "--hours", "0.1", "--fresh")
     assert done.returncode == 0, done.stderr
-    assert "resumed at update 0 " in done.stdout
+    assert "a new state" in done.stdout
     aside = {p.name.split(".old-")[0] + p.name.split(".old-")[1][15:] for p in state.iterdir()
              if ".old-" in p.name}                       # the name, less its .old-<stamp>
     assert set(before) <= aside, set(before) - aside
@@ -293,3 +293,27 @@ def test_an_archived_segment_goes_with_its_base_and_the_tables_it_loaded_only(tm
     got = [(u.end_s, sorted(p.name for p in u.paths)) for u in units(tmp_path)]
     assert got == [(100.0, ["journal-000000.jsonl", "loaded-0001.npz", "loaded-0002.npz"]),
                    (200.0, ["base-000001.npz", "journal-000001.jsonl", "loaded-0003.npz"])]
+
+
+def test_keep_days_removes_what_ended_too_long_ago_even_within_max_mb(tmp_path, capsys):
+    """``keep_days``: a rotated decision log whose last step ended more than that many
+    robot-days ago goes, though the state is far under ``max_mb``; a younger one stays, and so
+    does the live log."""
+    from maggie_hw.service.retention import Pruner, Retention
+
+    day = 86400.0
+    for name, end in (("decisions-000001.sqlite", 1 * day), ("decisions-000002.sqlite", 9 * day)):
+        log = DecisionLog(tmp_path / name, "lab", policy="oql")
+        log.db.execute("INSERT INTO steps (id, time_s, duration_s, phase, drives, drives_after, motivations, "
+                       "dominant, states, states_after, action, status, reason, reward, wellbeing, "
+                       "wellbeing_after, wb_integral, secure_s, depleted) VALUES (1, ?, 10, 'explore', '{}', "
+                       "'{}', '{}', 'none', '{}', '{}', 'remain', 'succeeded', '', 0, 20, 20, 200, 10, 0)",
+                       (end - 10,))
+        log.db.commit()
+        log.close()
+    DecisionLog(tmp_path / "decisions.sqlite", "lab", policy="oql").close()
+    removed = Pruner(tmp_path, Retention(max_mb=500, keep_days=5)).prune(now_s=10 * day)
+    assert {p.name for p in removed} - {"decisions-000001.sqlite-wal", "decisions-000001.sqlite-shm"} \
+        == {"decisions-000001.sqlite"}
+    assert (tmp_path / "decisions-000002.sqlite").exists() and (tmp_path / "decisions.sqlite").exists()
+    assert Pruner(tmp_path, Retention(max_mb=500, keep_days=0)).prune(now_s=100 * day) == []

@@ -44,8 +44,11 @@ def test_generated_families_validate_and_load_from_a_file(tmp_path, capsys):
     with pytest.raises(SystemExit) as missing:               # argparse: --count is required
         main(["scenario", "generate", "--family", "docks"])
     assert missing.value.code == 2 and "--count" in capsys.readouterr().err
-    assert main(["scenario", "generate", "--family", "docks", "--count", "-3"]) == 2
-    assert "count -3: expected a whole number" in capsys.readouterr().err
+    for count in ("-3", "0"):                                # refused on the command line
+        with pytest.raises(SystemExit) as refused:
+            main(["scenario", "generate", "--family", "docks", "--count", count])
+        assert refused.value.code == 2
+        assert f"--count: expected a whole number >= 1, got {count}" in capsys.readouterr().err
 
 
 def random_states(layout, rng):

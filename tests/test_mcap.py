@@ -12,7 +12,7 @@ import can
 import pytest
 from mcap.reader import make_reader
 
-from maggie_hw.assembly.mcap_log import CanMcapLog, frame_message
+from maggie_hw.assembly.mcap_log import CanMcapLog
 from maggie_hw.cli import main
 from maggie_hw.codec import Codec, load_database
 from maggie_hw.service.decision_log import DecisionLog
@@ -89,9 +89,13 @@ def test_plans_and_loads_come_from_the_journal_beside_the_log(run, tmp_path):
     export([log], tmp_path / "run.mcap")
     got, _, _, _ = read_mcap(tmp_path / "run.mcap")
     (t, p), = got["/maggie/plans"]
-    assert t == 1234_500_000_000 and p == {k: plan[k] for k in p} and p["estimates"] == plan["estimates"]
+    assert t == 1234_500_000_000 and p == {           # every field, as the journal line has it
+        "version": 2, "at": 3, "made_from": 17, "seconds": 0.5, "file": "plan-000002.npz",
+        "estimates": [{"key": "drives.calm.growth_per_minute", "unit": "/min", "prior": 2.0,
+                       "value": 2.01, "ci95": [1.9, 2.1], "count": 4}]}
     (t, l_), = got["/maggie/loads"]
-    assert t == 2000 * 10**9 and l_ == {k: load[k] for k in ("at", "file", "source", "sha256")}
+    assert t == 2000 * 10**9 and l_ == {"at": 5, "file": "loaded-0001.npz", "source": "/tmp/t.npz",
+                                        "sha256": "cd" * 32}
 
 
 def test_a_runs_frames_in_mcap_are_each_frame_raw_and_decoded_by_the_dbc(run):
@@ -129,7 +133,9 @@ def test_the_frame_log_keeps_what_the_dbc_does_not_know_raw_only(tmp_path):
         log.on_message_received(msg)
     log.stop()
     got, _, _, _ = read_mcap(tmp_path / "f.mcap")
-    assert [m for _, m in got["/can/frames"]] == [json.loads(json.dumps(frame_message(m))) for m in sent]
+    assert [m for _, m in got["/can/frames"]] == [               # written out by hand, not by the code
+        raw(10.0, 0x701, "00", 1), raw(10.5, 0x7AB, "0102", 2), raw(11.0, 0x701, "00" * 7, 7),
+        raw(11.5, 0, "", 0, extended=True, error=True), raw(12.0, 0x1ABCDEF0, "ff", 1, extended=True)]
     assert [t for t, _ in got["/can/frames"]] == [10 * 10**9, 10_500_000_000, 11 * 10**9, 11_500_000_000,
                                                    12 * 10**9]
     assert list(got) == ["/can/frames", "/can/PC_Heartbeat"] and len(got["/can/PC_Heartbeat"]) == 1
@@ -146,9 +152,16 @@ def test_a_python_can_frame_log_exports_frame_for_frame(tmp_path):
             logger.on_message_received(f)
     counts = export([asc], tmp_path / "frames.mcap")
     got, _, _, _ = read_mcap(tmp_path / "frames.mcap")
-    back = list(can.LogReader(str(asc)))
     assert counts == {"/can/frames": 5, "/can/BASE_Heartbeat": 5}
-    assert [m for _, m in got["/can/frames"]] == [json.loads(json.dumps(frame_message(b))) for b in back]
+    # as python-can's .asc reader gives them back: times from the file's start, channel 0
+    assert [m for _, m in got["/can/frames"]] == [raw(float(i), 0x702, "00", 1, channel=0) for i in range(5)]
+
+
+def raw(timestamp, arbitration_id, data, dlc, extended=False, error=False, channel=None, rx=True):
+    """A /can/frames message, field by field."""
+    return {"timestamp": timestamp, "arbitration_id": arbitration_id, "is_extended_id": extended,
+            "is_remote_frame": False, "is_error_frame": error, "dlc": dlc, "data": data,
+            "channel": channel, "is_rx": rx, "robot_s": None}
 
 
 def maggie(*args):
@@ -230,3 +243,33 @@ def test_a_time_scaled_runs_log_and_one_read_before_robot_time_export(tmp_path, 
 def _log(path):
     import contextlib
     return contextlib.closing(DecisionLog(path, create=False))
+
+
+def test_signals_keep_the_dbcs_value_names_and_a_depletion_is_a_boolean(run, tmp_path):
+    """The CAN signals' schemas said only ``"type": "number"`` (NavState, Location ... lost their
+    names); ``depleted`` was an integer."""
+    _, schemas, _, _ = read_mcap(run / "frames.mcap")
+    nav = schemas["/can/BASE_Status"][1]["properties"]["NavState"]
+    db = load_database()
+    choices = db.get_message_by_name("BASE_Status").get_signal_by_name("NavState").choices
+    assert nav["type"] == "integer"
+    assert {(c["const"], c["title"]) for c in nav["oneOf"]} == {(int(v), str(n)) for v, n in choices.items()}
+    assert {"const": 0, "title": str(choices[0])} in nav["oneOf"]
+    level = schemas["/can/BATTERY_Status"][1]["properties"]
+    assert all(p["type"] in ("number", "integer") for p in level.values())
+    export([run / "decisions.sqlite"], tmp_path / "steps.mcap")
+    got, schemas, _, _ = read_mcap(tmp_path / "steps.mcap")
+    assert schemas["/maggie/step"][1]["properties"]["depleted"] == {"type": "boolean"}
+    assert all(isinstance(m["depleted"], bool) for _, m in got["/maggie/step"])
+
+
+def test_export_never_replaces_a_file_without_being_told(run, tmp_path):
+    out = tmp_path / "steps.mcap"
+    assert maggie("export", str(run / "decisions.sqlite"), "-o", str(out)).returncode == 0
+    before = out.read_bytes()
+    out.write_bytes(b"someone's recording")
+    r = maggie("export", str(run / "decisions.sqlite"), "-o", str(out))
+    assert r.returncode == 2 and "exists" in r.stderr and "--force" in r.stderr
+    assert len(r.stderr.splitlines()) == 1 and out.read_bytes() == b"someone's recording"
+    assert maggie("export", str(run / "decisions.sqlite"), "-o", str(out), "--force").returncode == 0
+    assert out.read_bytes() == before

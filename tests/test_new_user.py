@@ -22,7 +22,7 @@ from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.service.config import load_config
 from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.plots import _series, drives_figure, qvalue_figure, wellbeing_figure
+from maggie_hw.service.plots import GAP_LABEL, _series, drives_figure, qvalue_figure, wellbeing_figure
 from maggie_hw.ui.progress import RunProgress
 
 from conftest import lab_text
@@ -66,6 +66,33 @@ def test_can_conf_chooses_the_bus(no_can_config, tmp_path):
 def test_without_configuration_the_virtual_lab_says_so(no_can_config, capsys):
     assert main(["run", "--hours", "0.01", "--quiet", "--json"]) == 0
     assert capsys.readouterr().err.startswith("maggie run: the emulated lab on an in-process virtual bus")
+
+
+def test_the_virtual_lab_says_what_configuration_it_leaves_unused_and_config_needs_one(no_can_config, capsys):
+    """``CAN_INTERFACE=socketcan maggie run --bus virtual`` said "no CAN interface is
+    configured"; ``--bus config`` with nothing configured said "python-can's configuration
+    (from python-can's configuration)" and pointed at a file ``maggie run`` does not read."""
+    no_can_config.setenv("CAN_INTERFACE", "socketcan")
+    assert main(["run", "--bus", "virtual", "--hours", "0.01", "--quiet", "--json"]) == 0
+    first = capsys.readouterr().err.splitlines()[0]
+    assert "--bus virtual: interface=socketcan from CAN_INTERFACE is not used" in first
+    assert "no CAN interface is configured" not in first
+    no_can_config.delenv("CAN_INTERFACE")
+    assert main(["run", "--bus", "config", "--hours", "0.01"]) == 2
+    err = capsys.readouterr().err
+    assert "names no interface" in err and "[maggied.bus]" not in err and len(err.splitlines()) == 1
+
+
+def test_a_plain_run_is_at_a_faithful_scale_and_lockstep_says_what_its_scale_does(no_can_config, capsys):
+    """Plain ``maggie run`` ran at 1000, then warned that 1000 distorts (300 or less is
+    faithful); ``--lockstep --time-scale 100`` took the scale without a word."""
+    from maggie_hw.cli.run import VIRTUAL_SCALE
+
+    assert main(["run", "--hours", "0.01", "--quiet", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["time_scale"] == VIRTUAL_SCALE <= 300
+    assert main(["run", "--lockstep", "--time-scale", "100", "--hours", "0.01", "--quiet", "--json"]) == 0
+    first = capsys.readouterr().err.splitlines()[0]
+    assert "in lockstep" in first and "--time-scale 100: the boards' bus time runs 100 times slower" in first
 
 
 @pytest.mark.parametrize("ext", ["asc", "blf", "csv", "db", "log", "trc", "txt"])
@@ -272,7 +299,8 @@ def test_plots_have_titles_labels_one_scale_and_marks(lab):
         ax = fig.axes[0]
         assert ax.get_title() and ax.get_ylabel()
         labels = ax.get_legend_handles_labels()[1]
-        assert {"no skill running (paused or e-stopped)", "e-stop", "exploit starts"} <= set(labels)
+        assert {GAP_LABEL, "e-stop", "exploit starts"} <= set(labels)
+        assert "paused or e-stopped" not in GAP_LABEL      # the log does not say which
         assert ax.get_legend().get_bbox_to_anchor().x0 > ax.get_position().x1 * fig.bbox.width - 1
     matplotlib.pyplot.close("all")
 
@@ -496,7 +524,8 @@ def test_a_learning_curve_names_its_hours_in_plain_numbers(tmp_path, monkeypatch
     monkeypatch.setattr(plt, "close", lambda fig: seen.setdefault("fig", fig))
     curves = {"scenario": "lab", "prior": "lab", "seeds": 3, "exploit_hours": 6.0, "curves": [
         {"policy": "oql", "points": [{"explore_hours": h, "secure_fraction": 0.9,
-                                      "secure_fraction_ci95": 0.2} for h in (0.25, 0.6, 1.0, 3.0)]}]}
+                                      "secure_fraction_interval": [0.7, 1.0]}
+                                     for h in (0.25, 0.6, 1.0, 3.0)]}]}
     plot_curves(curves, tmp_path / "c.png")
     ax = seen["fig"].axes[0]
     labels = [t.get_text() for t in ax.get_xticklabels()]
@@ -504,3 +533,13 @@ def test_a_learning_curve_names_its_hours_in_plain_numbers(tmp_path, monkeypatch
     assert all(not t.get_text() for t in ax.xaxis.get_minorticklabels())
     band = ax.collections[0].get_paths()[0].vertices[:, 1]
     assert band.max() <= 100.0 + 1e-9
+
+
+def test_the_simulators_tables_in_the_docs_are_what_their_commands_print_now():
+    """docs/results.md was out of date: Table 3's model-based rows printed 18.379 / 18.424
+    against 18.370 / 18.418 in the docs, a change of the estimator never re-run. The fast
+    tables are written by ``make results`` between markers, and each is, but for the wall time
+    on its title line, exactly what its command prints today."""
+    done = subprocess.run([sys.executable, str(ROOT / "bench" / "results.py"), "--check"],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]

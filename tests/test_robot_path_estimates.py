@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import json
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -33,10 +32,17 @@ def lockstep_calibration(args: tuple[int, str]) -> dict:
         assert main(["run", "--scenario", str(world), "--prior", "lab", "--policy", "random", "--lockstep",
                      "--hours", HOURS, "--seed", str(seed), "--quiet", "--json",
                      "--decision-log", str(log)]) == 0, err.getvalue()
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()) as err:
-        assert main(["calibrate", str(log), "--scenario", "lab", "--json"]) == 0, err.getvalue()
-    return json.loads(out.getvalue())
+    return calibrated(log)
+
+
+def calibrated(log: Path) -> dict:
+    """What ``maggie calibrate LOG --scenario lab --json`` says of the numbers (as its own
+    functions compute them: the changes it lists besides are not needed here)."""
+    from maggie_hw.scenario import load_scenario
+    from maggie_hw.service.calibrate import calibrate, read_log
+    lab = load_scenario("lab")
+    return {"numbers": [{"key": c.estimate.key, "measured": c.estimate.measured, "ci95": c.estimate.ci}
+                        for c in calibrate(lab, read_log(log, lab).records)]}
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +113,6 @@ def service_calibration(args: tuple[int, str]) -> dict:
     """maggied time-scaled (a faithful scale) in random world ``seed`` — the boards' world,
     the robot told the lab (``[maggied] world``: a file of the lab's structure) — and
     calibrate's JSON of its state directory."""
-    from maggie_hw.cli import main
 
     from service_helpers import run_to_end
     seed, where = args
@@ -120,10 +125,7 @@ def service_calibration(args: tuple[int, str]) -> dict:
                       f'seed = {seed}\n')
     done = run_to_end(config, "--hours", SERVICE_HOURS, timeout=1200)
     assert done.returncode == 0, done.stderr
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()) as err:
-        assert main(["calibrate", str(d / "state"), "--scenario", "lab", "--json"]) == 0, err.getvalue()
-    return json.loads(out.getvalue())
+    return calibrated(d / "state")
 
 
 @pytest.mark.slow

@@ -82,6 +82,29 @@ def test_can_stack_and_simulator_make_the_same_decisions(lab, variant, policy, s
         assert any(s.reason == "battery depleted" for s in can_steps)
 
 
+WORN_CONTACT = ("[[events]]\n# The CD ends", "[[events]]\nname = \"contact_drops\"\n"
+                "while = { dock = \"plugged\" }\nmean_s = 120\nset = { dock = \"unplugged\" }\n\n"
+                "[[events]]\n# The CD ends")
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_a_charge_whose_contact_drops_fails_at_its_deadline_in_both_worlds(seed):
+    """A worn contact that unplugs the dock while plugged: in the simulator a charge whose
+    contact dropped waited for its level for ever (every policy ~2 % secure over 6 h); the
+    robot's skill fails it at its deadline. The world ends it as the skill does, and the two
+    paths make the same decisions."""
+    scenario = lab_variant(WORN_CONTACT)
+    sim, sim_steps, _, can_steps = compare_runs(scenario, "oql", seed, {"explore": 0.5, "exploit": 0.0})
+    assert [(c.decision.action, c.status, c.reason) for c in can_steps] == \
+        [(s.decision.action, s.status, s.reason) for s in sim_steps]
+    for s, c in zip(sim_steps, can_steps):
+        assert c.after.time_s == pytest.approx(s.after.time_s, abs=1e-6)
+    gave_up = [s for s in sim_steps if s.reason == "deadline passed"]
+    assert gave_up, "a contact should have dropped during a charge"
+    assert all(scenario.actions[s.decision.action].until is not None for s in gave_up)
+    assert sum(s.status == "succeeded" for s in sim_steps) > len(sim_steps) / 2   # it lives on
+
+
 # -- the same robot in a world that is not exact ----------------------------------------------
 def real_lab_variant(*replacements):
     from importlib import resources
@@ -231,6 +254,22 @@ def test_rebooted_board_is_a_reset_not_resumed_silently(lab):
     assert info["status"] == "succeeded"
 
 
+def test_a_board_reset_during_a_skill_that_does_not_use_it_is_news_all_the_same(lab):
+    """The IR emitter restarting while the base dances failed nothing (right) and left no
+    line and no note (wrong): the changes of every board are kept for the service to say."""
+    with manual_lab(lab, seed=1) as (env, hw):
+        act(env, "go_to_player")
+        act(env, "play")
+        env.board_news.clear()                                  # the boards coming up
+        clock = env.clock
+        clock.call_at(clock.now() + 20.05, lambda: hw.reboot("IR"))
+        obs, info = act(env, "dance")
+    assert info["status"] == "succeeded"
+    news = [(n.board, n.state, n.detail) for n in env.board_news]
+    assert news[0] == ("IR", "reset", "boot-up heartbeat: the board restarted")
+    assert ("IR", "ready", "operational again after a reset") in news
+
+
 def test_unacknowledged_command_fails_after_three_periods(lab):
     with manual_lab(lab, seed=1) as (env, hw):
         act(env, "go_to_player")
@@ -290,6 +329,27 @@ def test_failed_navigation_fails_go_to_player_halfway(lab):
     assert env.machines.state_names()["player"] == "near_off" and info2["status"] == "succeeded"
 
 
+def test_a_charges_progress_is_the_batterys_way_to_full_not_its_nominal_time(lab):
+    """The charge's nominal 30 s go by while it drives: the page showed 99 % for its whole
+    charging. Its progress says where it is: on its way, then the level from where it began
+    to the target."""
+    seen = []
+    with manual_lab(lab, seed=1) as (env, hw):
+        act(env, "go_to_player")                                # 98.5 %, away from the dock
+        env.on_pump = lambda: seen.append(env.current_skill.progress(env.clock.now())
+                                          if env.current_skill is not None else None)
+        obs, info = act(env, "charge")
+    assert info["status"] == "succeeded"
+    during = [p for p in seen if p is not None]
+    notes = [note for _, note in during]
+    assert notes[0] == "on its way to the dock" and all(f is None for f, n in during if "way" in n)
+    charging = [(f, n) for f, n in during if n.startswith("battery")]
+    fractions = [f for f, _ in charging]
+    assert charging and fractions == sorted(fractions) and max(fractions) <= 0.99
+    assert fractions[0] < 0.2 and fractions[-1] > 0.8          # its way from 97 % to 100 %
+    assert charging[-1][1].endswith("of 100") and charging[0][1].startswith("battery 97.0 ")
+
+
 def test_stalled_charging_fails_charge_at_its_deadline(lab):
     with manual_lab(lab, seed=1) as (env, hw):
         act(env, "go_to_player")                                # 98.5 %
@@ -301,9 +361,10 @@ def test_stalled_charging_fails_charge_at_its_deadline(lab):
         obs, info2 = act(env, "remain")
         charging_again = env.perception.battery
         obs, info3 = act(env, "go_to_player")                   # the base takes new commands
-    # deadline: 3 x 30 s + 1.5 x the predicted (100 - 98.5) % at 2 %/min (45 s) + 60 s
+    # deadline: 3 x 30 s + 1.5 x the predicted (100 - 98) % (98.5 % in whole percent) at
+    # 2 %/min (60 s) + 60 s
     assert info["status"] == "failed" and info["reason"] == "deadline passed"
-    assert info["ended_s"] - info["started_s"] == pytest.approx(90.0 + 1.5 * 45.0 + 60.0, abs=1e-6)
+    assert info["ended_s"] - info["started_s"] == pytest.approx(90.0 + 1.5 * 60.0 + 60.0, abs=1e-6)
     assert info["effects_applied"] == 0 and plugged == "plugged"
     assert stalled_level == 97.0 and charging_again == pytest.approx(99.0, abs=0.01)
     assert info2["status"] == "succeeded" and info3["status"] == "succeeded"

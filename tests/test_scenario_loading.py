@@ -58,7 +58,7 @@ def test_unknown_state_in_a_transition():
     e = bad('to = "near_off"\ncollateral = { music = "not_listening" }',
             'to = "nearon"\ncollateral = { music = "not_listening" }')
     assert e.key == "objects.player.actions.stop.to"
-    assert "unknown state of object 'player' 'nearon'" in str(e)
+    assert 'unknown state of object \'player\': "nearon"' in str(e)
     assert "expected one of far, near_off, near_on" in str(e)
     assert str(e).startswith("lab-bad.toml:") and e.line is not None
     assert lab_text().splitlines()[e.line - 1].strip().startswith("to =")
@@ -67,7 +67,7 @@ def test_unknown_state_in_a_transition():
 def test_action_on_a_missing_object():
     e = bad('collateral = { player = "far" }', 'collateral = { jukebox = "far" }')
     assert e.key == "objects.dock.actions.charge.collateral.jukebox"
-    assert "unknown object 'jukebox'" in str(e) and "expected one of player, music, dock" in str(e)
+    assert 'unknown object: "jukebox"' in str(e) and "expected one of player, music, dock" in str(e)
 
 
 def test_negative_rate():
@@ -87,7 +87,7 @@ def test_unknown_motivation_and_drive():
     e = bad('motivation = "fun"\nweight = 0.4', 'motivation = "joy"\nweight = 0.4')
     assert "unknown motivation" in str(e) and "joy" in str(e)
     e = bad('satisfies = ["boredom"]', 'satisfies = ["hunger"]')
-    assert "unknown drive 'hunger'" in str(e)
+    assert 'unknown drive: "hunger"' in str(e)
 
 
 def test_sensed_drive_cannot_be_satisfied_directly():

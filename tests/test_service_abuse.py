@@ -60,18 +60,20 @@ def test_a_second_service_on_the_same_state_or_socket_is_refused(lab, tmp_path):
 
 
 # -- the control socket's bounds ------------------------------------------------------------
+CAP = 16
+
+
 @pytest.fixture
 def server(tmp_path, monkeypatch):
     """A control server with a handler that records what it was asked."""
     monkeypatch.setattr(control, "REQUEST_TIMEOUT_S", 0.5)
-    monkeypatch.setattr(control, "SLOT_WAIT_S", 0.2)
     asked = []
 
     def handler(req):
         asked.append(req["cmd"])
         return {"echo": req["cmd"]}
 
-    srv = ControlServer(tmp_path / "c.sock", handler)
+    srv = ControlServer(tmp_path / "c.sock", handler, max_clients=CAP)
     srv.start_serving()
     yield srv, asked
     srv.stop_serving()
@@ -90,14 +92,16 @@ def reply_of(s):
 
 
 def test_connections_beyond_the_cap_are_told_so_and_closed(server):
+    """With every slot in a request (each has sent part of one), the next connection is told
+    so and closed; a slot that frees serves the next."""
     srv, asked = server
     held = []
     try:
-        for _ in range(control.MAX_CLIENTS):
+        for _ in range(CAP):
             s = connect(srv.path)
-            s.sendall(b'{"cmd": "status"}\n')
-            assert reply_of(s)["ok"]                       # served, and its slot still held
+            s.sendall(b'{"cmd": ')                         # a request begun, not finished
             held.append(s)
+        assert wait_until(lambda: srv.clients == CAP)
         extra = connect(srv.path)
         reply = reply_of(extra)
         assert reply["ok"] is False and "too many clients" in reply["error"]
@@ -105,10 +109,64 @@ def test_connections_beyond_the_cap_are_told_so_and_closed(server):
         extra.close()
         held.pop().close()                                 # a slot frees: the next is served
         assert wait_until(lambda: request(srv.path, {"cmd": "status"}).get("ok"))
-        assert srv.rejected >= 1
+        assert srv.rejected >= 1 and asked == ["status"]
     finally:
         for s in held:
             s.close()
+
+
+def test_a_new_client_takes_the_place_of_the_one_idle_the_longest(server):
+    srv, asked = server
+    held = []
+    try:
+        for _ in range(CAP):
+            s = connect(srv.path)
+            s.sendall(b'{"cmd": "status"}\n')
+            assert reply_of(s)["ok"]                       # served, and idle since
+            held.append(s)
+        assert request(srv.path, {"cmd": "pause"}, timeout=5) == {"ok": True, "echo": "pause"}
+        assert held[0].recv(1) == b""                      # the first one made room
+        held[1].sendall(b'{"cmd": "resume"}\n')           # the others are still served
+        assert reply_of(held[1]) == {"ok": True, "echo": "resume"}
+        assert srv.rejected == 0 and srv.refusals.counts == {"an idle client": 1}
+    finally:
+        for s in held:
+            s.close()
+
+
+def test_two_hundred_idle_clients_do_not_lock_the_console_out(tmp_path):
+    """One thread per connection, 16 at most: 200 idle clients (a monitoring script that leaks
+    its connections) locked ``console status`` out for 10 s at a time. On the event loop
+    every one of them is held, and a request is answered among them."""
+    srv = ControlServer(tmp_path / "c.sock", lambda req: {"echo": req["cmd"]}, max_clients=400)
+    srv.start_serving()
+    idle = []
+    try:
+        for n in range(200):
+            idle.append(connect(srv.path))
+            if n % 100 == 99:                   # within the listen backlog: accepted as they come
+                assert wait_until(lambda: srv.clients == len(idle))
+        assert request(srv.path, {"cmd": "status"}, timeout=5) == {"ok": True, "echo": "status"}
+        assert srv.rejected == 0 and wait_until(lambda: srv.clients == 200)   # none turned away
+    finally:
+        for s in idle:
+            s.close()
+        srv.stop_serving()
+
+
+def test_a_client_that_does_not_read_its_replies_is_dropped(server, monkeypatch):
+    """Requests sent without ever reading the answers: the replies pile up in the socket until
+    it is full, then the client has REQUEST_TIMEOUT_S to read before it is dropped."""
+    srv, asked = server
+    s = connect(srv.path)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    with s:
+        assert wait_until(lambda: srv.clients == 1)
+        s.settimeout(0.2)
+        with contextlib.suppress(OSError):
+            for _ in range(100000):
+                s.sendall(b'{"cmd": "status"}\n')
+        assert wait_until(lambda: srv.clients == 0)
 
 
 def test_a_client_trickling_bytes_is_cut_off(server):
@@ -198,6 +256,45 @@ def test_a_crowd_of_connections_cannot_exhaust_the_descriptors(lab, tmp_path):
     check_replay(lab, tmp_path / "state")
 
 
+def test_half_requests_and_idle_clients_beyond_every_share_cannot_starve_the_service(lab, tmp_path):
+    """At 4,096 descriptors, 4,200 half requests on the dashboard took them all: ``console
+    status`` timed out, a snapshot failed ("Too many open files") and asyncio wrote 752,629
+    lines in 45 s. Here at 512 (every number scaled by 8): 600 half requests and 200 idle
+    control clients at once, more than each door's share (``doors.budget``): the console is
+    answered, a snapshot is written, and stderr has a line per kind of refusal."""
+    from maggie_hw.service.doors import budget
+
+    config = write_config(tmp_path, time_scale="500")
+    config.write_text(config.read_text() + '[maggied.dashboard]\naddress = "127.0.0.1:0"\n')
+    limit = 512
+    share = budget(limit)
+    d = Daemon(config, preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_NOFILE, (limit, limit)))
+    url = d.wait_for("maggied: dashboard at").split()[3]
+    host, port = url.removeprefix("http://").rstrip("/").rsplit(":", 1)
+    d.wait_for("maggied: ready")
+    held = []
+    try:
+        for _ in range(600):
+            with contextlib.suppress(OSError):
+                s = socket.create_connection((host, int(port)), timeout=30)
+                s.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n")        # and nothing more
+                held.append(s)
+        held += hold_idle_connections(tmp_path / "ctl.sock", 200)
+        assert len(held) > share.dashboard + share.control                 # beyond both shares
+        reply = request(tmp_path / "ctl.sock", {"cmd": "status"}, timeout=5)
+        assert reply["ok"] and reply["status"]["state"] == "running"
+        assert request(tmp_path / "ctl.sock", {"cmd": "save"}, timeout=30)["ok"]
+    finally:
+        for s in held:
+            s.close()
+        code = d.terminate()
+    err = d.stderr_now()
+    assert code == 0, err[-2000:]
+    assert "Too many open files" not in err and "out of system resource" not in err, err[-2000:]
+    assert "refused a connection" in err and err.count("\n") < 20, err[-2000:]
+    check_replay(lab, tmp_path / "state")
+
+
 def hold_idle_connections(path, count):
     """``count`` connections to the control socket attempted and held, sending nothing."""
     held = []
@@ -211,7 +308,7 @@ def hold_idle_connections(path, count):
     return held
 
 
-@pytest.mark.parametrize("idle", [control.MAX_CLIENTS, 1000])
+@pytest.mark.parametrize("idle", [CAP, 1000])
 def test_an_estop_gets_through_whatever_the_control_clients_do(tmp_path, capsys, idle):
     """16 idle connections took every slot of the control socket: ``console estop`` waited
     2.5 s and failed with "too many clients". The e-stop has a datagram socket of its own."""
@@ -223,7 +320,7 @@ def test_an_estop_gets_through_whatever_the_control_clients_do(tmp_path, capsys,
     try:
         d.wait_for("maggied: ready")
         held = hold_idle_connections(sock, idle)
-        assert len(held) >= control.MAX_CLIENTS
+        assert len(held) >= CAP
         try:
             request(sock, {"cmd": "status"}, timeout=0.5)
             locked_out = False
@@ -309,7 +406,7 @@ def test_an_adapter_that_is_not_there_is_worth_a_retry_a_bad_interface_is_not(tm
 
 
 @pytest.mark.parametrize("line, expected", [
-    ('bitrate = "fast"', 'maggied.bus.bitrate: expected a whole number >= 1, got \'fast\''),
+    ('bitrate = "fast"', 'maggied.bus.bitrate: expected a whole number >= 1, got "fast"'),
     ("bitrate = -500000", "maggied.bus.bitrate: expected a whole number >= 1"),
     ("bitrate = 1e6", "maggied.bus.bitrate: expected a whole number >= 1"),
     ("bitrate = true", "maggied.bus.bitrate: expected a whole number >= 1"),

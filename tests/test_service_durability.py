@@ -17,6 +17,7 @@ from service_helpers import (
     durable_indices,
     durable_updates,
     journal_entries,
+    resumed_at,
     run_to_end,
     write_config,
 )
@@ -65,7 +66,7 @@ def kill_and_restart(lab, tmp_path, kills, snapshot_kills, require_snapshot_hits
     def start():
         d = Daemon(config, "--print-updates")
         first = d.wait_for("maggied ")
-        at = int(first.split("resumed at update ")[1].split()[0])
+        at = resumed_at(first)
         # nothing that was reported durable before the kill is missing after it
         assert at >= last_durable + 1, (at, last_durable)
         if journal.exists():
@@ -188,7 +189,7 @@ def test_fresh_flag_keeps_the_old_state_aside(state):
     (d / "journal.jsonl").write_bytes(b"garbage\n")
     done = run_to_end(config, "--hours", "0.1", "--fresh")
     assert done.returncode == 0, done.stderr
-    assert "resumed at update 0" in done.stdout
+    assert "a new state" in done.stdout and "resumed at" not in done.stdout
     kept = [p for p in d.iterdir() if p.name.startswith("journal.jsonl.old-")]
     assert len(kept) == 1 and kept[0].read_bytes() == b"garbage\n"
 
@@ -210,7 +211,7 @@ def test_fresh_sets_the_old_decision_log_aside_too(state, tmp_path):
     assert done.returncode == 0, done.stderr
     aside = [p for p in d.iterdir() if p.name.startswith("decisions.sqlite.old-")
              and not p.name.endswith(("-wal", "-shm"))]
-    assert len(aside) == 1 and "decisions.sqlite.old-" in done.stderr
+    assert len(aside) == 1 and "decisions.sqlite.old-" in done.stdout
     kept = DecisionLog(aside[0], create=False)
     try:
         assert list(kept.rows()) == old_rows and kept.scenario == "lab"    # untouched: no row marked lost
@@ -383,7 +384,7 @@ def kill_and_restart_planned(tmp_path, kills, swap_kills, child_kills):
         expected_plan = plan_in_journal(journal)
         d = Daemon(config, "--print-updates")
         first = d.wait_for("maggied ")
-        at = int(first.split("resumed at update ")[1].split()[0])
+        at = resumed_at(first)
         assert at >= last_durable + 1, (at, last_durable)
         if expected_plan is not None:                       # the journal's last plan, put back
             assert f", plan {expected_plan} (swapped in" in first, (first, expected_plan)

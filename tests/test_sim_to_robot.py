@@ -68,6 +68,10 @@ def test_calibrate_prints_prior_against_measured(field_log, capsys):
     assert main(["calibrate", str(field_log), "--scenario", "lab"]) == 0
     out = capsys.readouterr().out
     assert "| objects.music.actions.dance.duration_s" in out and "-o FILE writes" in out
+    # the reasons are said once each below the table, which fits a terminal's 160 columns
+    # (each row's reason in it made it ~260)
+    table = [line for line in out.splitlines() if line.startswith("|")]
+    assert table and max(map(len, table)) <= 160 and "(1) " in out
 
 
 def test_calibrate_refuses_a_log_of_another_world_and_a_missing_one(field_log, tmp_path, capsys):

@@ -245,7 +245,11 @@ def test_the_report_summarises_each_setting_over_its_seeds(tmp_path, capsys):
     out = capsys.readouterr().out
     s = found[0]
     mean, ci = s.mean_ci
-    assert f"{100 * mean:.1f} ± {100 * ci:.1f}" in out
+    assert f"{100 * mean:.1f} ± {100 * ci:.1f}" in out and "| best per policy |" in out
+    # a figure with no better way (a phase's decisions): its highest is marked as such
+    assert main(["sweep", "report", str(table_path), "--metric", "exploit.decisions"]) == 0
+    said = capsys.readouterr().out
+    assert "| highest per policy |" in said and " best " not in said.split("\n", 1)[1]
     pngs = sorted(p.name for p in plots.iterdir())
     assert pngs == ["heatmap_personality_gamma_personality_explore_delta.png",
                     "personality_explore_delta.png", "personality_gamma.png"]
@@ -270,7 +274,7 @@ def _search(old: str, new: str) -> str:
     (_grid("gamma = [0.7, 0.9]", "gamma = []"),
      "spec.toml:8: grid.personality.gamma: expected a non-empty list"),
     (_grid('policies = ["oql", "flat"]', 'policies = ["oqll"]'),
-     "spec.toml:3: sweep.policies[0]: unknown policy 'oqll'"),
+     'spec.toml:3: sweep.policies[0]: unknown policy: "oqll"'),
     (_grid("seeds = [3, 4]", "seeds = 0"), "spec.toml:4: sweep.seeds: expected a number of seeds >= 1"),
     (_grid('scenarios = ["lab"]', 'scenarios = ["nowhere.toml"]'), "spec.toml:2: sweep.scenarios[0]:"),
     (GRID + "\n[search]\ntrials = 3\n", "expected either a [grid] table"),

@@ -98,6 +98,17 @@ def frame_message(msg: can.Message, robot_s: float | None = None) -> dict[str, A
             "channel": msg.channel, "is_rx": msg.is_rx, "robot_s": robot_s}
 
 
+def signal_schema(signal: Any) -> dict[str, Any]:
+    """A DBC signal as JSON Schema: a number with its unit, or — where the DBC names its
+    values (NavState, Location, NodeState ...) — an integer that is one of them, each
+    ``const`` titled with its name (the value stays a number, for a plot)."""
+    if not signal.choices:
+        return {"type": "number", **({"description": signal.unit} if signal.unit else {})}
+    named = sorted((int(v), str(n)) for v, n in signal.choices.items())
+    return {"type": "integer", "description": ", ".join(f"{v} {n}" for v, n in named),
+            "oneOf": [{"const": v, "title": n} for v, n in named]}
+
+
 class CanFrames:
     """Writes frames to a JsonMcap: raw on /can/frames, decoded on /can/<Message>."""
 
@@ -111,8 +122,7 @@ class CanFrames:
         if name not in self._schemas:
             m = self.db.get_message_by_name(name)
             self._schemas[name] = {"title": f"maggie_hw.can.{name}", "type": "object", "properties": {
-                s.name: {"type": "number", **({"description": s.unit} if s.unit else {})}
-                for s in m.signals}}
+                s.name: signal_schema(s) for s in m.signals}}
         return self._schemas[name]
 
     def add(self, msg: can.Message, robot_s: float | None = None) -> None:

@@ -6,7 +6,6 @@ import argparse
 from pathlib import Path
 
 from maggie_hw.cli.options import _positive_float, _positive_int, show
-from maggie_hw.errors import ConfigError
 
 
 def add_to(sub: argparse._SubParsersAction) -> None:
@@ -34,7 +33,8 @@ def add_to(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
 
-    from maggie_hw.scenario import bundled_scenarios, parse_scenario, scenario_text
+    from maggie_hw.cli.options import log_scenario_name
+    from maggie_hw.scenario import parse_scenario, scenario_text
     from maggie_hw.service import calibrate as cal
     from maggie_hw.service.log_set import LogSet
     from maggie_hw.ui.tables import print_calibration, print_changes, print_surprises
@@ -42,11 +42,7 @@ def run(args: argparse.Namespace) -> int:
     spec = args.scenario
     if spec is None:
         with LogSet(args.log, say=False) as log:
-            name, where = log.scenario, log.path
-        if name not in bundled_scenarios():
-            raise ConfigError(f"{where}: a log of scenario {name!r}, which is not bundled: give "
-                              "the scenario file the robot ran with --scenario")
-        spec = name
+            spec = log_scenario_name(None, log.scenario, str(log.path))
     text, source = scenario_text(spec)
     prior = parse_scenario(text, source=source)
     read = cal.read_log(args.log, prior)

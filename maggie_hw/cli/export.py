@@ -26,6 +26,7 @@ def add_to(sub: argparse._SubParsersAction) -> None:
                                               "python-can frame log")
     ex.add_argument("-o", "--out", help="the MCAP file (default: SOURCE with the suffix .mcap; for a "
                                         "state directory or several logs, decisions.mcap here)")
+    ex.add_argument("--force", action="store_true", help="replace the MCAP file if it exists")
     ex.add_argument("--json", action="store_true", help="print exactly one JSON object")
     ex.set_defaults(func=run)
 
@@ -41,6 +42,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"-o {out}: an MCAP file's name ends in .mcap")
     if any(out.resolve() == s.resolve() for s in sources):
         raise ConfigError(f"-o {out}: is a source itself")
+    if out.exists() and not args.force:
+        raise ConfigError(f"{out}: exists (a recording of another export?): -o another name, or "
+                          "--force to replace it")
     start = time.perf_counter()
 
     def told(n: int) -> None:

@@ -30,12 +30,26 @@ def add_to(sub: argparse._SubParsersAction) -> None:
     hw.set_defaults(func=run)
 
 
+UDP_GROUP = "239.74.163.2"      # python-can's default IPv4 group of its udp_multicast interface
+
+
+def bus_place(bus: object, interface: str | None, channel: str | None) -> str:
+    """Where the boards are, as a second process would name it (``channel_info`` is
+    "unknown" for some interfaces)."""
+    info = str(getattr(bus, "channel_info", "") or "")
+    if info and info != "unknown":
+        return info
+    named = " ".join(x for x in (interface, channel) if x)
+    return named or f"{type(bus).__name__}"
+
+
 def run(args: argparse.Namespace) -> int:
     import contextlib
     import signal
     import threading
 
     import can
+    from can.interfaces.virtual import VirtualBus
 
     from maggie_hw.assembly.buses import open_configured_bus
     from maggie_hw.assembly.virtual import lab_boards, virtual_channel
@@ -66,8 +80,13 @@ def run(args: argparse.Namespace) -> int:
             adapter.start_bridge()
         else:
             board_bus = stack.enter_context(open_configured_bus(args.interface, args.channel))
+            if isinstance(board_bus, VirtualBus):
+                raise ConfigError("hardware-sim: python-can's virtual bus lives inside one process: "
+                                  "no other process could reach these boards. For a robot in "
+                                  "another process: --slcan (a pty), or -i udp_multicast -c "
+                                  f"{UDP_GROUP} (python-can's bus between processes of one host)")
         stack.enter_context(lab_boards(board_bus, scenario, clock, args.seed))
-        where = adapter.path if adapter else f"{board_bus.channel_info}"
+        where = adapter.path if adapter else bus_place(board_bus, args.interface, args.channel)
         print(where, flush=True)
         print(f"maggie hardware-sim: lab boards on {where} (time scale {args.time_scale:g}); "
               "Ctrl-C to stop", file=sys.stderr, flush=True)

@@ -92,6 +92,21 @@ def _hours_list(text: str) -> list[float]:
 
 
 
+def log_scenario_name(given: str | None, named: str | None, where: str) -> str:
+    """The scenario a command reading a log uses: ``--scenario`` if given, else the one the
+    log names — which must then be bundled (its file is only on the robot that ran it)."""
+    from maggie_hw.errors import ConfigError
+    from maggie_hw.scenario import bundled_scenarios
+
+    if given is not None:
+        return given
+    name = named or "lab"
+    if name not in bundled_scenarios():
+        raise ConfigError(f"{where}: a log of scenario {name!r}, which is not bundled: give "
+                          "the scenario file the robot ran with --scenario")
+    return name
+
+
 def show(out: Any, as_json: bool, table: Callable[[], None]) -> int:
     """A command's result on stdout: strict JSON for another program (``--json``), or what
     ``table`` prints for a person. The command's exit status: 0."""

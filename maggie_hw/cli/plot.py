@@ -24,12 +24,13 @@ def add_to(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
 
+    from maggie_hw.cli.options import log_scenario_name
     from maggie_hw.scenario import load_scenario
     from maggie_hw.service.log_set import LogSet
     from maggie_hw.service.plots import plot_all
 
     with LogSet(args.log) as log:
-        scenario = load_scenario(args.scenario or log.scenario or "lab")
+        scenario = load_scenario(log_scenario_name(args.scenario, log.scenario, str(log.path)))
         if log.scenario and scenario.name != log.scenario:
             raise ConfigError(f"{log.path}: a log of scenario {log.scenario!r}, not of {scenario.name!r}: "
                               "leave --scenario out (or give the file of that scenario)")

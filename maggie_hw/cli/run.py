@@ -44,8 +44,9 @@ def add_to(sub: argparse._SubParsersAction) -> None:
                           "against robot time)")
     _add_phases_and_output(p)
     p.add_argument("--time-scale", type=_time_scale, default=None,
-                     help="robot seconds per wall second (default: 1000 on the virtual lab, 1 on "
-                          "a configured bus; give the same value to hardware-sim)")
+                     help=f"robot seconds per wall second (default: {VIRTUAL_SCALE:g} on the virtual "
+                          "lab, a scale a loaded machine keeps faithful; 1 on a configured bus; give "
+                          "the same value to hardware-sim)")
     p.add_argument("--seed", type=int, default=0,
                      help="seed of the agent (and of the virtual lab) (default: 0)")
     p.add_argument("--can-log", metavar="FILE",
@@ -87,13 +88,21 @@ def run(args: argparse.Namespace) -> int:
                                "bitrate": args.bitrate}.items() if v}
     if args.bus == "virtual" and named:
         raise ConfigError("--bus virtual emulates its own boards; -i/-c/-b name a configured bus")
-    found, source = ({}, "") if args.bus == "virtual" or named else python_can_configuration()
-    configured = bool(named or found or args.bus == "config")
+    found, source = ({}, "") if named else python_can_configuration()
+    if args.bus == "config" and not (named or found):
+        raise ConfigError("--bus config: python-can's configuration names no interface (no "
+                          "CAN_INTERFACE in the environment, no interface in the [default] section "
+                          "of ~/can.conf or /etc/can.conf); -i/-c name one on the command line")
+    ignored = f"; --bus virtual: {describe_bus(found)} from {source} is not used" \
+        if args.bus == "virtual" and found else ""
+    if args.bus == "virtual":
+        found, source = {}, ""
+    configured = bool(named or found)
     if configured and (prior is not None or args.lockstep):
         raise ConfigError(f"{'--prior' if prior is not None else '--lockstep'} goes with the virtual lab: "
                           "on a configured bus the world is the real one, in real time, and the robot "
                           "is told --scenario")
-    scale = args.time_scale or (1.0 if configured else 1000.0)
+    scale = args.time_scale or (1.0 if configured else VIRTUAL_SCALE)
     # the bus first, always: nobody should believe they drive the robot while in the simulator
     if configured:
         which = describe_bus({**found, **named}) or "python-can's configuration"
@@ -101,11 +110,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"maggie run: the robot's bus, {which} (from {origin}), time scale {scale:g}",
               file=sys.stderr, flush=True)
     else:
-        timing = "in lockstep (one discrete-event clock)" if args.lockstep else f"time scale {scale:g}"
+        timing = f"time scale {scale:g}"
+        if args.lockstep:
+            timing = "in lockstep (one discrete-event clock" + (
+                f"; --time-scale {scale:g}: the boards' bus time runs {scale:g} times slower than robot "
+                "time, the run's length is the CPU's)" if args.time_scale else ")")
         told_note = "" if prior is None else f", the robot told {prior.name}"
+        why = ignored or ("; no CAN interface is configured: -i/-c, CAN_INTERFACE/CAN_CHANNEL or "
+                          "can.conf name a real one")
         print(f"maggie run: the emulated lab on an in-process virtual bus ({world.name}{told_note}), "
-              f"{timing} (no CAN interface is configured; -i/-c, CAN_INTERFACE/CAN_CHANNEL or can.conf "
-              "name a real one)", file=sys.stderr, flush=True)
+              f"{timing}{why}", file=sys.stderr, flush=True)
     clock: Clock = ManualClock(scale=scale) if args.lockstep else \
         make_clock(scale) if configured else ScaledClock(scale)
     hours = _phase_hours(args)
@@ -198,6 +212,9 @@ def run(args: argparse.Namespace) -> int:
         if unexpected:
             print_surprises(unexpected, told.name)
     return show(out, args.json, table)
+
+
+VIRTUAL_SCALE = 300.0          # the virtual lab's default: skills end < 1 % late on a loaded machine
 
 
 def faithful_scale(scale: float, fraction: float) -> float:

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from maggie_hw.cli.options import _positive_int
 from maggie_hw.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -32,7 +33,7 @@ def add_to(sub: argparse._SubParsersAction) -> None:
                                       "N more docking stations that do (docks), as scenario TOML "
                                       "(stdout without -o).")
     ge.add_argument("--family", choices=("distractors", "docks"), required=True, help="what to add")
-    ge.add_argument("--count", type=int, required=True, help="how many objects to add")
+    ge.add_argument("--count", type=_positive_int, required=True, help="how many objects to add (1 or more)")
     ge.add_argument("-o", "--output", help="the file to write")
     ge.set_defaults(func=generate)
 

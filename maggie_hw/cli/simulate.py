@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
                                    args.initial_tables)
     else:
         work = sum(task_work(t) for t in all_tasks(world, policies, seeds, hours, prior))
-        with RunProgress(work, enabled=not args.quiet, label="work") as progress:
+        with RunProgress(work, enabled=not args.quiet, label="weighted robot-h") as progress:
             results = run_all(world, policies, seeds, hours=hours, prior=prior, jobs=args.jobs,
                               progress=lambda policy, seed, w: progress.advance(f"{policy} seed {seed}", w),
                               initial_tables=args.initial_tables)
@@ -125,7 +125,7 @@ def _simulate_curve(args: argparse.Namespace, world, prior, policies, seeds, hou
         raise ConfigError("--curve sets the explore hours itself (--curve-hours); give --exploit-hours only")
     exploit = (hours or {}).get("exploit")
     work = sum(task_work(t) for t in curve_tasks(world, policies, seeds, args.curve_hours, exploit, prior))
-    with RunProgress(work, enabled=not args.quiet, label="work") as progress:
+    with RunProgress(work, enabled=not args.quiet, label="weighted robot-h") as progress:
         out = learning_curve(world, policies, seeds, args.curve_hours, exploit, prior, args.jobs,
                              progress=lambda policy, seed, w: progress.advance(f"{policy} seed {seed}", w),
                              initial_tables=args.initial_tables)

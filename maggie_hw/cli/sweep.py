@@ -100,8 +100,13 @@ def run(args: argparse.Namespace) -> int:
               f"on {where}; study in {storage}, runs in {output}", file=sys.stderr)
         done = complete_trials(open_study(spec, storage))
         with RunProgress(search_runs(spec, done), enabled=not args.quiet, rate=True) as progress:
+            from maggie_hw.ui.sweep_report import metric_label, metric_scale
+            scale, label = metric_scale(spec.search.metric), metric_label(spec.search.metric)
+
             def trial_done(number: int, params: dict, value: float, best: float) -> None:
-                progress.note(f"maggie sweep: trial {number}: {value:.4f} (best so far {best:.4f})")
+                # in the summary's own units (a share in per cent, as the tables show it)
+                progress.note(f"maggie sweep: trial {number}: {label} {value * scale:.2f} "
+                              f"(best so far {best * scale:.2f})")
             result = run_search(spec, table, backend, storage,
                                 lambda t, _: progress.advance(f"{t.policy} seed {t.seed}"),
                                 trial_done)

@@ -22,7 +22,17 @@ import can
 
 from maggie_hw.clock import Clock
 from maggie_hw.codec import Codec, DropCounter, FrameRejected
-from maggie_hw.drivers.events import ABSENT, FAULT, LOST, READY, RESET, BoardHealth, BusFault, Event
+from maggie_hw.drivers.events import (
+    ABSENT,
+    FAULT,
+    LOST,
+    NOT_READY,
+    READY,
+    RESET,
+    BoardHealth,
+    BusFault,
+    Event,
+)
 
 Sink = Callable[[Event], None]
 MISSING_PERIODS = 3
@@ -87,12 +97,10 @@ class BoardDriver(can.Listener):
                     else (self.health, "")
             elif self.error_code:
                 new, detail = FAULT, f"emergency 0x{self.error_code:04X}"
-            elif state == "stopped":
-                new, detail = FAULT, "node state stopped"
             elif state == "operational":
                 new, detail = READY, ""
-            else:
-                new, detail = self.health if self.health != READY else FAULT, f"node state {state}"
+            else:                                  # stopped, pre-operational: an NMT command's
+                new, detail = NOT_READY, f"node state {state}"
             if self.health == RESET and new == READY:
                 detail = "operational again after a reset"
             self._become(new, detail, t)

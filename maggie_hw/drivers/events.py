@@ -13,7 +13,8 @@ from dataclasses import dataclass
 ABSENT = "absent"      # no heartbeat seen yet
 READY = "ready"        # operational heartbeats arriving
 LOST = "lost"          # heartbeat missing for 3 periods
-FAULT = "fault"        # heartbeat says stopped or faulty
+FAULT = "fault"        # an emergency with an error code (until one with code 0)
+NOT_READY = "not ready"  # heartbeat says stopped or pre-operational (NMT): told to, not broken
 RESET = "reset"        # a boot-up heartbeat after the board had been seen: it restarted
 
 

@@ -1,5 +1,6 @@
-"""Mean and 95 % confidence half-width over independent runs (Student's t), and the tails
-and intervals the estimator's tests need (scipy's incomplete beta function)."""
+"""Mean and 95 % confidence half-width over independent runs (Student's t), a fraction's
+interval (a bootstrap over the runs, within 0..1), and the tails and intervals the
+estimator's tests need (scipy's incomplete beta function)."""
 
 from __future__ import annotations
 
@@ -37,6 +38,25 @@ def mean_ci95(values: Sequence[float]) -> tuple[float, float]:
         return mean, math.nan
     var = sum((v - mean) ** 2 for v in values) / (n - 1)
     return mean, t975(n - 1) * math.sqrt(var / n)
+
+
+BOOTSTRAP = 4000                # resamples of a fraction's interval (from a seed of its own)
+
+
+def fraction_interval(values: Sequence[float]) -> tuple[float, float] | None:
+    """The 95 % interval of the mean of fractions over independent runs, by a percentile
+    bootstrap over them: always within what the runs showed, so within 0..1 (Student's t
+    gave 79.4 ± 47.0 % on a few runs). Reproducible (its own seed); None for fewer than two."""
+    import numpy as np
+
+    n = len(values)
+    if n < 2:
+        return None
+    x = np.asarray(values, dtype=float)
+    rng = np.random.default_rng(20261218)
+    means = x[rng.integers(0, n, size=(BOOTSTRAP, n))].mean(axis=1)
+    lo, hi = np.quantile(means, [0.025, 0.975])
+    return float(lo), float(hi)
 
 
 def t_tail(t: float, df: float) -> float:

@@ -81,6 +81,7 @@ class RobotEnv:
         self.started = False                     # robot time has begun (reset: the boards ready)
         self._t_drives = 0.0
         self._lost: set[str] = set()
+        self.board_news: deque[BoardHealth] = deque(maxlen=64)   # changes not yet told (service)
         self._depletion = scenario.levels[self.wiring.battery].depletion
         self._inactive_s = self._depletion.inactive_s if self._depletion else 0.0
         self.inactive_until = -math.inf          # robot time (of this env) before which no skill starts
@@ -349,6 +350,7 @@ class RobotEnv:
         self._advance_drives()
         if isinstance(ev, BoardHealth):
             self.health[ev.board] = ev.state
+            self.board_news.append(ev)
             if ev.state == RESET:
                 self._reset_seen.add(ev.board)       # what it was doing is gone, even once ready
             if ev.state == READY:

@@ -14,11 +14,12 @@ import math
 from maggie_hw.drivers.events import BaseStatus, Event, IrAck
 from maggie_hw.robot.board_drivers import RobotDrivers
 from maggie_hw.robot.perception import BoardPerception
-from maggie_hw.scenario.model import ActionSpec
+from maggie_hw.scenario.model import ActionSpec, until_patience_s
 from maggie_hw.vocabulary import FAILED, SUCCEEDED
 from maggie_hw.wiring import Charge, Dance, GoTo, IrCode, SkillKind, Wait
 
 ACK_TIMEOUT_PERIODS = 3           # heartbeat periods (bus time) to wait for an acknowledgement
+RUNNING_AT_MOST = 0.99            # the progress a running skill may show
 
 Outcome = tuple[str, str]
 
@@ -53,6 +54,12 @@ class Skill:
 
     def deadline(self) -> float:
         return self.started + 2.0 * self.spec.duration_s + 30.0
+
+    def progress(self, now: float) -> tuple[float | None, str]:
+        """How far it is (0..1, or None where no fraction means anything) and what it waits
+        for: by default its nominal duration gone by, never quite done while it runs."""
+        d = self.spec.duration_s
+        return (min(RUNNING_AT_MOST, (now - self.started) / d) if d > 0 else None), ""
 
     def ack_due(self) -> float:
         """Bus time by which the acknowledgement must have come (inf once it has)."""
@@ -140,6 +147,7 @@ class ChargeSkill(BaseSkill):
         super().__init__(spec, drivers, perception)
         self.kind = kind
         self.level_at_start = 0.0
+        self.level_at_plug: float | None = None      # where its progress counts from
 
     def _level(self) -> float:
         until = self.spec.until
@@ -154,6 +162,8 @@ class ChargeSkill(BaseSkill):
         if self.failure:
             return FAILED, self.failure
         reached = self.spec.until is None or self._level() >= self.spec.until.at_least
+        if self.nav == "arrived" and self.perception.plugged and self.level_at_plug is None:
+            self.level_at_plug = self._level()
         if self.nav == "arrived" and self.perception.plugged and reached:
             return SUCCEEDED, ""
         return None
@@ -161,16 +171,33 @@ class ChargeSkill(BaseSkill):
     def next_due(self) -> float:
         return math.inf
 
+    def progress(self, now: float) -> tuple[float | None, str]:
+        """On its way, then waiting for the contact, then the level's way from where it began
+        to its target (a charge's time is the battery's, not a nominal duration)."""
+        if self.nav != "arrived":
+            return None, "on its way to the dock"
+        if not self.perception.plugged:
+            return None, "at the dock, waiting for the charger's contact"
+        until = self.spec.until
+        if until is None:
+            return super().progress(now)
+        level = self._level()
+        if self.level_at_plug is None:
+            self.level_at_plug = level
+        span = until.at_least - self.level_at_plug
+        done = (level - self.level_at_plug) / span if span > 0 else 1.0
+        name = self.perception.scenario.levels[until.level].name
+        return min(RUNNING_AT_MOST, max(0.0, done)), f"{name} {level:.1f} of {until.at_least:g}"
+
     def deadline(self) -> float:
-        """The drive, then 1.5 times the charging time the scenario's charge rate predicts:
-        a charger that stalls fails the skill instead of holding the robot forever."""
+        """The drive, then 1.5 times the charging time the scenario's charge rate predicts
+        (``until_patience_s``): a charger that stalls fails the skill instead of holding the
+        robot forever."""
         until = self.spec.until
         if until is None:
             return self.started + 3.0 * self.spec.duration_s + 60.0
         level = self.perception.scenario.levels[until.level]
-        rate = max([r.rate_per_s for r in level.rates] + [level.default_rate_per_s])
-        expected = (until.at_least - self.level_at_start) / rate if rate > 0 else 0.0
-        return self.started + 3.0 * self.spec.duration_s + 1.5 * expected + 60.0
+        return self.started + until_patience_s(self.spec, level, self.level_at_start)
 
 
 class DanceSkill(BaseSkill):

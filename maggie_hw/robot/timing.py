@@ -19,7 +19,7 @@ class Lag:
 
     def add(self, late_s: float, nominal_s: float) -> None:
         self.skills += 1
-        self.late_s += late_s
+        self.late_s += max(late_s, 0.0)     # early by a rounding (the manual clock): not late
         self.nominal_s += nominal_s
 
     @property

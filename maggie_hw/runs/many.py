@@ -132,7 +132,7 @@ def learning_curve(world: Scenario, policies: Sequence[str], seeds: Sequence[int
             phases = summarise(by[(p, h)])
             exploit = phases["exploit"]
             points.append({"explore_hours": h, **{k: exploit[k] for k in (
-                "secure_fraction", "secure_fraction_ci95", "wellbeing_mean", "wellbeing_ci95",
+                "secure_fraction", "secure_fraction_interval", "wellbeing_mean", "wellbeing_ci95",
                 "depletions")}, "explore_secure_fraction": phases["explore"]["secure_fraction"]})
         curves.append({"policy": p, "points": points})
     return {"scenario": world.name, "prior": told.name, "seeds": len(seeds), "exploit_hours": xh,

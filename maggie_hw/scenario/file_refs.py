@@ -10,7 +10,7 @@ from typing import Any
 
 from maggie_hw.errors import FileError, ScenarioError
 from maggie_hw.scenario.model import Condition, Transition
-from maggie_hw.tomlfile import TomlChecker, key_parts
+from maggie_hw.tomlfile import TomlChecker, got, key_parts
 
 
 class FileRefs(TomlChecker):
@@ -48,7 +48,7 @@ class FileRefs(TomlChecker):
     def state_list(self, obj: int, value: Any, key: str) -> frozenset[int]:
         items = [value] if isinstance(value, str) else value
         if not isinstance(items, list) or not items:
-            raise self.fail(key, f"expected a state name or a non-empty list of them, got {value!r}")
+            raise self.fail(key, f"expected a state name or a non-empty list of them, {got(value)}")
         return frozenset(self.state_ref(obj, v, key) for v in items)
 
     def condition(self, value: Any, key: str) -> Condition:

@@ -35,7 +35,7 @@ from maggie_hw.scenario.model import (
 from maggie_hw.scenario.perceivable import broken_promise
 from maggie_hw.scenario.personality_section import read_personality
 from maggie_hw.scenario.structure import structure
-from maggie_hw.tomlfile import TomlChecker, parse_toml, read_toml
+from maggie_hw.tomlfile import TomlChecker, got, parse_toml, read_toml
 
 DEFAULT_SCENARIO = "lab"
 # s: faster spontaneous events are not a robot's world, and would make the simulator crawl
@@ -237,7 +237,7 @@ class _Builder(BodySections):
         if not parts or parts[0] not in DRIFT_ROOTS:
             raise self.fail(key, f"{path!r}: a drift sets numbers under {', '.join(DRIFT_ROOTS)}")
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(key, f"{path!r}: expected a number, got {value!r}")
+            raise self.fail(key, f"{path!r}: expected a number, {got(value)}")
         node: Any = tree
         for part, nxt in zip(parts[:-1], parts[1:]):
             if isinstance(part, int):

@@ -16,6 +16,7 @@ given hours (:class:`DriftSpec`). All of it is off unless the file says so.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -186,6 +187,21 @@ class LevelSpec:
     # capacity lost per cycle (each time the level is refilled to its maximum): every drain
     # (a negative rate) grows by 1 / (1 - fade_per_cycle) per cycle
     fade_per_cycle: float = 0.0
+
+
+def until_patience_s(action: ActionSpec, level: LevelSpec, level_at_start: float) -> float:
+    """How long an action with an ``until`` may run before it has failed ("deadline passed"):
+    its timed part three times over, then 1.5 times the time the level's fastest rate would
+    take from ``level_at_start`` — in whole units, so that the robot reading its battery to
+    0.01 % and the world knowing it exactly give it the same — to the target, and a minute.
+    A charger that stalls, or a contact that drops while charging, fails the action instead
+    of holding the robot for ever — on the robot (its charge skill) and in the simulated
+    world alike."""
+    assert action.until is not None
+    rate = max([r.rate_per_s for r in level.rates] + [level.default_rate_per_s])
+    start = math.floor(level_at_start)
+    expected = (action.until.at_least - start) / rate if rate > 0 else 0.0
+    return 3.0 * action.duration_s + 1.5 * expected + 60.0
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,9 @@
 
     [maggied.dashboard]               # the operator's page in a browser; off without this table
     address = "127.0.0.1:8321"        # host:port (loopback by default), or unix:PATH for a proxy
-    max_viewers = 32                  # live pages at a time
+    max_viewers = 32                  # live pages at a time (the last one an operator's)
+    hosts = ["robot.lab"]             # names it answers for besides its own host names and
+                                      # addresses (a proxy's public name); others get 421
 
     [maggied.retention]               # how much of its past the state directory keeps
     max_mb = 500                      # its files, at most (service.retention says what goes)
@@ -46,13 +48,13 @@ from maggie_hw.clock import MAX_TIME_SCALE
 from maggie_hw.decision.policies import LEARNING_POLICIES, MODEL_BASED
 from maggie_hw.errors import ConfigFileError
 from maggie_hw.service.retention import Retention
-from maggie_hw.tomlfile import TomlChecker, read_toml
+from maggie_hw.tomlfile import TomlChecker, got, read_toml
 
 HARDWARE = ("can", "sim")
 SERVICE_POLICIES = (*LEARNING_POLICIES, MODEL_BASED)
 KEYS = {"scenario", "policy", "hardware", "state_dir", "socket", "time_scale", "snapshot_every",
         "seed", "auto_exploit", "bus", "initial_tables", "world", "dashboard", "retention"}
-DASHBOARD_KEYS = {"address", "max_viewers"}
+DASHBOARD_KEYS = {"address", "max_viewers", "hosts"}
 RETENTION_KEYS = {"max_mb", "keep_days"}
 
 
@@ -76,6 +78,7 @@ class ServiceConfig:
     bus: dict[str, Any] = field(default_factory=dict)
     dashboard: Address | None = None      # where the dashboard listens; None: it is off
     max_viewers: int = 32
+    dashboard_hosts: tuple[str, ...] = ()
     retention: Retention = field(default_factory=Retention)
     personality: dict[str, Any] = field(default_factory=dict)
 
@@ -123,13 +126,13 @@ def load_config(path: str | Path | None) -> ServiceConfig:
             return default
         value = m[name]
         if not isinstance(value, str) or not value:
-            raise check.fail(f"{key}.{name}", f"expected a path, got {value!r}")
+            raise check.fail(f"{key}.{name}", f"expected a path, {got(value)}")
         return base / value
 
     scenario = check.string(m, "scenario", key, default=d.scenario)
     world = check.string(m, "world", key) if "world" in m else None
     dash = check.table(m, "dashboard", f"{key}.dashboard", required=False) if "dashboard" in m else None
-    address, viewers = None, d.max_viewers
+    address, viewers, hosts = None, d.max_viewers, d.dashboard_hosts
     if dash is not None:
         check.only(dash, f"{key}.dashboard", DASHBOARD_KEYS)
         text = check.string(dash, "address", f"{key}.dashboard", default="127.0.0.1:8321")
@@ -138,6 +141,12 @@ def load_config(path: str | Path | None) -> ServiceConfig:
         except ValueError as exc:
             raise check.fail(f"{key}.dashboard.address", str(exc)) from None
         viewers = check.integer(dash, "max_viewers", f"{key}.dashboard", d.max_viewers, minimum=1)
+        names = dash.get("hosts", [])
+        if not isinstance(names, list) or not all(isinstance(n, str) and n and ":" not in n
+                                                  and "/" not in n for n in names):
+            raise check.fail(f"{key}.dashboard.hosts", f"expected a list of host names (no port), "
+                                                       f"got {names!r}")
+        hosts = tuple(names)
     retention = d.retention
     if "retention" in m:
         rkey = f"{key}.retention"
@@ -159,7 +168,8 @@ def load_config(path: str | Path | None) -> ServiceConfig:
         auto_exploit=check.boolean(m, "auto_exploit", key, d.auto_exploit),
         initial_tables=a_path("initial_tables", Path()) if "initial_tables" in m else None,
         world=None if world is None else str(base / world) if world.endswith(".toml") else world,
-        bus=bus_table(check, m, f"{key}.bus"), dashboard=address, max_viewers=viewers, retention=retention,
+        bus=bus_table(check, m, f"{key}.bus"), dashboard=address, max_viewers=viewers,
+        dashboard_hosts=hosts, retention=retention,
         personality=check.table(raw, "personality", "personality", required=False))
 
 

@@ -6,12 +6,17 @@ line, ``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``; a malformed re
 unknown command or a client that vanishes mid-request never disturbs the service. The
 socket file is created with mode 0660 in the runtime directory.
 
-Whoever can reach the socket can only cost it bounded resources: at most ``MAX_CLIENTS``
-connections at a time (the next waits in the backlog up to ``SLOT_WAIT_S`` for one to end,
-then is told so and closed), a request line of at most
+The server is one thread on a selector (an event loop): an idle client costs a descriptor
+and a few hundred bytes, not a thread, so it holds as many clients as its share of the
+descriptor limit (``doors.budget``: 1322 at the unit's ``LimitNOFILE=4096``); the requests
+themselves are answered by a few worker threads, so a slow one (a save) never stalls the
+others' reading. Whoever can reach the socket can only cost it bounded resources: a
+connection beyond the share takes the place of the client idle the longest (or, with every
+one of them in a request, is told so and closed at once), a request line of at most
 ``MAX_REQUEST`` bytes (a longer one is rejected whole, never cut into pieces), a whole
 request within ``REQUEST_TIMEOUT_S`` of its first byte (a client trickling bytes is cut
-off), an idle connection closed after ``IDLE_TIMEOUT_S``. A socket another service still
+off), an idle connection closed after ``IDLE_TIMEOUT_S``, a reply the client does not read
+within ``REQUEST_TIMEOUT_S`` dropped with its connection. A socket another service still
 serves is never taken over.
 """
 
@@ -21,136 +26,49 @@ import contextlib
 import errno
 import json
 import os
+import queue
+import selectors
 import socket
-import socketserver
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 from maggie_hw.errors import MaggieError
+from maggie_hw.service.doors import Refusals, budget
 
 COMMANDS = ("status", "pause", "resume", "phase", "estop", "release", "qtable", "save", "load",
             "dashboard")
 MAX_REQUEST = 64 * 1024
 MAX_FDS = 2                     # descriptors read with one chunk (a request uses one at most)
-MAX_CLIENTS = 16
 REQUEST_TIMEOUT_S = 10.0
 IDLE_TIMEOUT_S = 10.0
-SLOT_WAIT_S = 2.0
 BACKLOG = 128
+WORKERS = 4                     # requests answered at once (a status takes a lock, a save writes)
+POLL_S = 0.5                    # the loop looks at its deadlines at least this often
+PAUSE_ACCEPT_S = 0.1            # out of descriptors: how long it stops accepting
 MAX_SOCKET_PATH = 107           # sun_path holds 108 bytes with the terminating NUL
 
 Handler = Callable[[dict[str, Any]], dict[str, Any]]
 
 
-class _RequestHandler(socketserver.BaseRequestHandler):
-    def handle(self) -> None:
-        server: ControlServer = self.server.control        # type: ignore[attr-defined]
-        sock: socket.socket = self.request
-        pending = b""
-        fds: list[int] = []
-        try:
-            while True:
-                try:
-                    line, pending = _read_line(sock, pending, fds)
-                except (TimeoutError, OSError):
-                    return                                  # too slow, idle, or gone
-                if line is None:
-                    return                                  # client went away
-                if line is _TOO_LONG:
-                    reply = server.too_long()
-                else:
-                    reply = server.dispatch(line, fds[:1])
-                    _close(fds)
-                try:
-                    sock.sendall((json.dumps(reply) + "\n").encode())
-                except OSError:
-                    return
-                if line is _TOO_LONG:
-                    return                                  # the rest of it is not a request
-        finally:
-            _close(fds)
-
-
-def _close(fds: list[int]) -> None:
-    """Close the descriptors a client passed (a request takes at most one; the rest are not
-    kept), and forget them."""
-    for fd in fds:
-        with contextlib.suppress(OSError):
-            os.close(fd)
-    fds.clear()
-
-
-_TOO_LONG = b"\0too long\0"
-
-
-def _read_line(sock: socket.socket, pending: bytes, fds: list[int]) -> tuple[bytes | None, bytes]:
-    """(next request line, what follows it); None when the client closed. An idle wait is
-    bounded by IDLE_TIMEOUT_S, a request once begun by REQUEST_TIMEOUT_S in all. File
-    descriptors the client passed (SCM_RIGHTS: ``load`` sends the file it opened) go to
-    ``fds``."""
-    deadline = None
-    buf = bytearray(pending)
-    while True:
-        cut = buf.find(b"\n")
-        if 0 <= cut <= MAX_REQUEST:
-            return bytes(buf[:cut]), bytes(buf[cut + 1:])
-        if len(buf) > MAX_REQUEST:
-            return _TOO_LONG, b""
-        if buf and deadline is None:
-            deadline = time.monotonic() + REQUEST_TIMEOUT_S
-        wait = IDLE_TIMEOUT_S if deadline is None else deadline - time.monotonic()
-        if wait <= 0:
-            raise TimeoutError("request not complete in time")
-        sock.settimeout(wait)
-        chunk, passed, _, _ = socket.recv_fds(sock, 65536, MAX_FDS)
-        fds.extend(passed)
-        if not chunk:
-            return None, b""
-        if not buf:
-            deadline = time.monotonic() + REQUEST_TIMEOUT_S
-        buf += chunk
-
-
-class _Server(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
-    daemon_threads = True
-    allow_reuse_address = True
-    request_queue_size = BACKLOG
-
-    def __init__(self, path: str, control: ControlServer) -> None:
-        self.control = control
-        self.slots = threading.BoundedSemaphore(MAX_CLIENTS)
-        super().__init__(path, _RequestHandler)
-
-    def process_request(self, request: Any, client_address: Any) -> None:
-        # While every slot is taken, the next connections wait in the listen backlog.
-        if not self.slots.acquire(timeout=SLOT_WAIT_S):
-            self.control.rejected += 1
-            with contextlib.suppress(OSError):
-                request.sendall((json.dumps({"ok": False, "error": f"too many clients ({MAX_CLIENTS} "
-                                             "connected): try again"}) + "\n").encode())
-            self.shutdown_request(request)
-            return
-        super().process_request(request, client_address)
-
-    def process_request_thread(self, request: Any, client_address: Any) -> None:
-        try:
-            super().process_request_thread(request, client_address)
-        finally:
-            self.slots.release()
-
-
 class ControlServer:
-    def __init__(self, path: Path, handler: Handler) -> None:
+    def __init__(self, path: Path, handler: Handler, max_clients: int | None = None,
+                 refusals: Refusals | None = None) -> None:
         self.path = Path(path)
         self.handler = handler
+        self.max_clients = budget().control if max_clients is None else max_clients
+        self.refusals = refusals or Refusals("control socket")
         self.requests = 0
         self.errors = 0
         self.rejected = 0
-        self._server: _Server | None = None
-        self._thread: threading.Thread | None = None
+        self._loop: _Loop | None = None
+
+    @property
+    def clients(self) -> int:
+        return 0 if self._loop is None else len(self._loop.clients)
 
     def start_serving(self) -> None:
         check_socket_path(self.path)
@@ -167,21 +85,25 @@ class ControlServer:
             self.path.unlink()                              # a stale socket of a previous run
         old = os.umask(0o117)
         try:
-            self._server = _Server(str(self.path), self)
+            listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            try:
+                listener.bind(str(self.path))
+                listener.listen(BACKLOG)
+            except OSError:
+                listener.close()
+                raise
         except OSError as exc:
             raise MaggieError(f"{self.path}: cannot serve the control socket here: {exc}") from None
         finally:
             os.umask(old)
         os.chmod(self.path, 0o660)
-        self._thread = threading.Thread(target=self._server.serve_forever, name="control",
-                                        kwargs={"poll_interval": 0.1}, daemon=True)
-        self._thread.start()
+        self._loop = _Loop(self, listener)
+        self._loop.start()
 
     def stop_serving(self) -> None:
-        if self._server is not None:
-            self._server.shutdown()
-            self._server.server_close()
-            self._server = None
+        if self._loop is not None:
+            self._loop.stop()
+            self._loop = None
         with contextlib.suppress(FileNotFoundError):
             self.path.unlink()
 
@@ -216,6 +138,239 @@ class ControlServer:
     def _error(self, message: str) -> dict[str, Any]:
         self.errors += 1
         return {"ok": False, "error": message}
+
+
+class _Client:
+    """One connection: what it sent that is not yet a request, the descriptors it passed,
+    the reply not yet written, and until when it may stay as it is."""
+
+    def __init__(self, sock: socket.socket, now: float) -> None:
+        self.sock = sock
+        self.pending = bytearray()
+        self.fds: list[int] = []
+        self.out = b""
+        self.busy = False                   # a request of it is being answered
+        self.last_request = False           # close once the reply is out
+        self.deadline = now + IDLE_TIMEOUT_S
+
+    def close(self) -> None:
+        _close(self.fds)
+        with contextlib.suppress(OSError):
+            self.sock.close()
+
+
+_LISTENER, _WAKE = object(), object()
+
+
+class _Loop:
+    """The control socket's event loop, on a thread of its own; answers on ``WORKERS``."""
+
+    def __init__(self, server: ControlServer, listener: socket.socket) -> None:
+        self.server, self.listener = server, listener
+        self.listener.setblocking(False)
+        self.selector = selectors.DefaultSelector()
+        self.selector.register(listener, selectors.EVENT_READ, _LISTENER)
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
+        self.selector.register(self._wake_r, selectors.EVENT_READ, _WAKE)
+        self.clients: set[_Client] = set()
+        self.answered: queue.SimpleQueue[tuple[_Client, dict[str, Any]]] = queue.SimpleQueue()
+        self.workers = ThreadPoolExecutor(WORKERS, thread_name_prefix="control-request")
+        self._accept_again_at: float | None = None
+        self._stopping = False
+        self._thread = threading.Thread(target=self._run, name="control", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stopping = True
+        self._wake()
+        self._thread.join(timeout=10)
+        self.workers.shutdown(wait=False, cancel_futures=True)
+
+    def _wake(self) -> None:
+        with contextlib.suppress(OSError):
+            self._wake_w.send(b"\0")
+
+    def _run(self) -> None:
+        try:
+            while not self._stopping:
+                now = time.monotonic()
+                deadlines = [c.deadline for c in self.clients if not c.busy]
+                if self._accept_again_at is not None:
+                    deadlines.append(self._accept_again_at)
+                wait = max(0.0, min([now + POLL_S, *deadlines]) - now)
+                for key, events in self.selector.select(wait):
+                    if key.data is _LISTENER:
+                        self._accept()
+                    elif key.data is _WAKE:
+                        with contextlib.suppress(OSError):
+                            self._wake_r.recv(4096)
+                    elif events & selectors.EVENT_WRITE:
+                        self._write(key.data)
+                    else:
+                        self._read(key.data)
+                self._deliver()
+                self._expire(time.monotonic())
+        finally:
+            for c in list(self.clients):
+                self._drop(c)
+            self.selector.close()
+            self.listener.close()
+            self._wake_r.close()
+            self._wake_w.close()
+
+    # -- connections ---------------------------------------------------------------------------
+    def _accept(self) -> None:
+        for _ in range(64):                             # a burst, then the others' turn
+            try:
+                sock, _ = self.listener.accept()
+            except BlockingIOError:
+                return
+            except OSError as exc:
+                if exc.errno in (errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM):
+                    # out of descriptors: stop listening for a moment rather than spin on it
+                    self.server.refusals.refuse("connections", f"out of descriptors ({exc.strerror})")
+                    self.selector.unregister(self.listener)
+                    self._accept_again_at = time.monotonic() + PAUSE_ACCEPT_S
+                return
+            if len(self.clients) >= self.server.max_clients and not self._make_room():
+                self.server.rejected += 1
+                self.server.refusals.refuse("a connection", f"{self.server.max_clients} clients "
+                                                            "already connected, none of them idle")
+                with contextlib.suppress(OSError):
+                    sock.setblocking(False)
+                    sock.send((json.dumps({"ok": False, "error": f"too many clients "
+                                           f"({self.server.max_clients} connected): try again"})
+                               + "\n").encode())
+                sock.close()
+                continue
+            sock.setblocking(False)
+            client = _Client(sock, time.monotonic())
+            self.clients.add(client)
+            self.selector.register(sock, selectors.EVENT_READ, client)
+
+    def _make_room(self) -> bool:
+        """Drop the client idle the longest for a new one (a script that leaks connections
+        cannot lock the console out); False when every client is in a request."""
+        idle = [c for c in self.clients if not (c.busy or c.pending or c.out)]
+        if not idle:
+            return False
+        oldest = min(idle, key=lambda c: c.deadline)
+        self.server.refusals.refuse("an idle client", "dropped for a new one: "
+                                    f"{self.server.max_clients} clients connected")
+        self._drop(oldest)
+        return True
+
+    def _drop(self, c: _Client) -> None:
+        if c in self.clients:
+            self.clients.discard(c)
+            with contextlib.suppress(KeyError, ValueError, OSError):
+                self.selector.unregister(c.sock)
+            c.close()
+
+    def _expire(self, now: float) -> None:
+        for c in [c for c in self.clients if not c.busy and c.deadline <= now]:
+            self._drop(c)                               # too slow, idle, or not reading
+        if self._accept_again_at is not None and now >= self._accept_again_at:
+            self._accept_again_at = None
+            self.selector.register(self.listener, selectors.EVENT_READ, _LISTENER)
+
+    # -- requests ------------------------------------------------------------------------------
+    def _read(self, c: _Client) -> None:
+        try:
+            chunk, passed, _, _ = socket.recv_fds(c.sock, 65536, MAX_FDS)
+        except BlockingIOError:
+            return
+        except OSError:
+            self._drop(c)
+            return
+        c.fds.extend(passed)
+        if not chunk:
+            self._drop(c)                               # the client went away
+            return
+        if not c.pending:
+            c.deadline = time.monotonic() + REQUEST_TIMEOUT_S   # a request has begun
+        c.pending += chunk
+        self._next_request(c)
+
+    def _next_request(self, c: _Client) -> None:
+        """Hand the next whole line of ``c`` to a worker, or reject an overlong one."""
+        cut = c.pending.find(b"\n")
+        if 0 <= cut <= MAX_REQUEST:
+            line = bytes(c.pending[:cut])
+            del c.pending[:cut + 1]
+            self._answer(c, line)
+        elif len(c.pending) > MAX_REQUEST:
+            c.pending.clear()
+            c.last_request = True                       # the rest of it is not a request
+            self._reply(c, self.server.too_long())
+
+    def _answer(self, c: _Client, line: bytes) -> None:
+        c.busy = True
+        self.selector.unregister(c.sock)                # not read while it is answered
+        fds, c.fds = c.fds[:1], c.fds[1:]
+        _close(c.fds)
+
+        def work() -> None:
+            try:
+                reply = self.server.dispatch(line, fds)
+            finally:
+                _close(fds)
+            self.answered.put((c, reply))
+            self._wake()
+
+        try:
+            self.workers.submit(work)
+        except RuntimeError:                            # shutting down
+            self._drop(c)
+
+    def _deliver(self) -> None:
+        while True:
+            try:
+                c, reply = self.answered.get_nowait()
+            except queue.Empty:
+                return
+            if c not in self.clients:
+                continue
+            c.busy = False
+            self.selector.register(c.sock, selectors.EVENT_READ, c)
+            self._reply(c, reply)
+
+    def _reply(self, c: _Client, reply: dict[str, Any]) -> None:
+        c.out += (json.dumps(reply) + "\n").encode()
+        c.deadline = time.monotonic() + REQUEST_TIMEOUT_S
+        self._write(c)
+
+    def _write(self, c: _Client) -> None:
+        try:
+            sent = c.sock.send(c.out)
+        except BlockingIOError:
+            sent = 0
+        except OSError:
+            self._drop(c)
+            return
+        c.out = c.out[sent:]
+        if c.out:
+            self.selector.modify(c.sock, selectors.EVENT_WRITE, c)
+            return
+        if c.last_request:
+            self._drop(c)
+            return
+        self.selector.modify(c.sock, selectors.EVENT_READ, c)
+        c.deadline = time.monotonic() + (REQUEST_TIMEOUT_S if c.pending else IDLE_TIMEOUT_S)
+        self._next_request(c)                           # a line it sent along with the last
+
+
+def _close(fds: list[int]) -> None:
+    """Close the descriptors a client passed (a request takes at most one; the rest are not
+    kept), and forget them."""
+    for fd in fds:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+    fds.clear()
 
 
 def check_socket_path(path: Path) -> None:

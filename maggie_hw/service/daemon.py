@@ -39,6 +39,7 @@ from maggie_hw.scenario import load_scenario
 from maggie_hw.service.config import ServiceConfig
 from maggie_hw.service.control import ControlServer
 from maggie_hw.service.decision_log import StepRows
+from maggie_hw.service.doors import Refusals
 from maggie_hw.service.estop import EstopServer, estop_socket_path
 from maggie_hw.service.holds import Hold, first_stop, holds
 from maggie_hw.service.journal import LearningStore
@@ -91,6 +92,8 @@ class Service:
         self._status_lock = threading.Lock()
         self._status: dict[str, Any] = {"state": "starting"}
         self._last_status = 0.0
+        self._tell_boards = False
+        self._board_lines = Refusals("board", verb="")     # one line per board and state, a minute apart
         self.env: RobotEnv | None = None
         self.link: BusLink | None = None
         self.dashboard: Dashboard | None = None
@@ -109,7 +112,8 @@ class Service:
         self.upkeep = Upkeep(self.cfg.state_dir, self.cfg.retention, store.segment)
         self.upkeep.prune(state.robot_s)
         print(f"maggied {__version__}: scenario {self.prior.name}, policy {agent.policy.name}, "
-              f"resumed at update {store.progress.updates} ({store.replayed} replayed from the journal), "
+              + (f"resumed at update {store.progress.updates} ({store.replayed} replayed from the journal), "
+                 if store.progress.updates or store.loads else "a new state, ") +
               f"phase {agent.phase}{'' if self.plans is None else self.plans.in_use(agent.policy, store)}",
               flush=True)
         control = ControlServer(self.cfg.socket, self._handle_request)
@@ -145,6 +149,8 @@ class Service:
                 self._publish(obs)
                 self.notifier.ready(systemd_line(self.status_now()))
                 print("maggied: ready", flush=True)
+                env.board_news.clear()                  # the boards coming up: said by "ready"
+                self._tell_boards = True
                 self._loop(env, agent, store, pending, obs)
                 pending.finish()
                 self.notifier.stopping()
@@ -183,7 +189,8 @@ class Service:
                  "ideal": s.wellbeing_ideal, "saturation": {d.name: d.saturation for d in s.drives}}
         try:
             dashboard = Dashboard(self.cfg.dashboard, load_or_make(self.cfg.state_dir, self.cfg.socket),
-                                  control.dispatch, about, self.cfg.max_viewers)
+                                  control.dispatch, about, self.cfg.max_viewers,
+                                  hosts=self.cfg.dashboard_hosts)
             dashboard.start_serving()
         except MaggieError as exc:
             self.dashboard_error = str(exc)
@@ -261,6 +268,10 @@ class Service:
                 print(f"maggied: the world did what the scenario says it cannot: {surprise} (at robot "
                       f"time {self.env.time_s:.0f} s; counted in the status and the decision log)",
                       file=sys.stderr, flush=True)
+            while self.env.board_news:                      # a board that changed, used or not
+                news = self.env.board_news.popleft()
+                if self._tell_boards:                       # (not the boards coming up at start)
+                    self._board_lines.refuse(f"{news.board} {news.state}", news.detail)
         if self.link is not None and (change := self.link.poll()) is not None:
             print(f"maggied: {change.message}", file=sys.stderr, flush=True)
             self._last_status = 0.0                     # the status shows it at once

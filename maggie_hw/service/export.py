@@ -42,7 +42,7 @@ NUMBER, TEXT, COUNT = {"type": "number"}, {"type": "string"}, {"type": "integer"
 STEP_FIELDS = {
     "id": COUNT, "time_s": NUMBER, "duration_s": NUMBER, "phase": TEXT, "dominant": TEXT,
     "action": TEXT, "status": TEXT, "reason": TEXT, "reward": NUMBER, "wellbeing": NUMBER,
-    "wellbeing_after": NUMBER, "wb_integral": NUMBER, "secure_s": NUMBER, "depleted": COUNT,
+    "wellbeing_after": NUMBER, "wb_integral": NUMBER, "secure_s": NUMBER, "depleted": {"type": "boolean"},
     "world": COUNT, "update_index": {"type": ["integer", "null"]},
     "unexpected": {"type": "array", "items": {"type": "array", "items": TEXT},
                    "description": "[object, from, to, during]: moves the scenario says cannot happen"},
@@ -121,7 +121,9 @@ def _steps(mcap: JsonMcap, log: LogSet, progress: ReadCount | None) -> None:
     schemas: dict[str, dict[str, Any]] = {}
     for n, row in enumerate(log.rows(), 1):
         t = at(row["time_s"])
-        mcap.write("/maggie/step", STEP, t, {k: row[k] for k in STEP_FIELDS})
+        step = {k: row[k] for k in STEP_FIELDS}
+        step["depleted"] = bool(step["depleted"])
+        mcap.write("/maggie/step", STEP, t, step)
         for col in OBJECTS:
             if col not in schemas:
                 kind = TEXT if col.startswith("states") else NUMBER

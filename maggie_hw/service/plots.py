@@ -119,6 +119,8 @@ def _save(fig: Any, path: Path) -> Path:
 GAP_S = 1.0         # robot time between two steps that may be no step: paused or e-stopped ...
 LAG_TIMES = 10.0    # ... when longer than this many times the usual gap (the stack's own lag)
 ENOUGH_GAPS = 10    # gaps needed to tell the usual one
+# what a gap may be: the log says no step, not why (a machine that fell behind is one too)
+GAP_LABEL = "no skill running (a pause, an e-stop, a hold, a restart or the machine behind)"
 
 
 def gap_threshold(rows: list[dict[str, Any]]) -> float:
@@ -160,7 +162,7 @@ def _mark_events(ax: Any, rows: list[dict[str, Any]], loads: Sequence[float] = (
     for row in rows:
         if end is not None and row["time_s"] > end + gap:
             ax.axvspan(end / 60.0, row["time_s"] / 60.0, color="gray", alpha=0.2,
-                       label=None if shaded else "no skill running (paused or e-stopped)")
+                       label=None if shaded else GAP_LABEL)
             shaded = True
         if row["status"] == "canceled" and "e-stop" in row["reason"]:
             ax.axvline((row["time_s"] + row["duration_s"]) / 60.0, color="tab:red", linewidth=0.8,

@@ -26,7 +26,7 @@ def phases_from_log(log: LogSet) -> dict[str, dict[str, Any]]:
         d = a["duration"]
         out[phase] = {"wellbeing_mean": a["wb"] / d if d else float("nan"), "wellbeing_ci95": None,
                       "secure_fraction": a["secure"] / d if d else float("nan"),
-                      "secure_fraction_ci95": None, "depletions": float(a["depletions"]),
+                      "secure_fraction_interval": None, "depletions": float(a["depletions"]),
                       "decisions": float(a["decisions"]), "hours": d / 3600.0}
     return out
 

@@ -8,7 +8,6 @@ thread waits for its reply.
 from __future__ import annotations
 
 import os
-import sys
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -80,7 +79,7 @@ def carry_out(request: LoopRequest, agent: Agent, store: LearningStore) -> None:
                     os.close(fd)
             kept = store.load(data, scratch, str(source))
             print(f"maggied: tables loaded from {source} at update {store.progress.updates} "
-                  f"(kept as {kept})", file=sys.stderr, flush=True)
+                  f"(kept as {kept})", flush=True)
             reply.update(tables_loaded(store) or {})
     except MaggieError as exc:
         reply["error"] = str(exc)
@@ -155,8 +154,12 @@ def qtable_dump(agent: Agent) -> dict[str, Any]:
     """Q-values of every feasible (inner, object state, action), by name."""
     tables = agent.policy.tables
     s = agent.scenario
+    if tables is None:
+        raise ConfigError(f"policy {agent.policy.name} plans, it learns no Q-tables: `maggie console "
+                          "status` shows its plan and the numbers it estimates")
     if not isinstance(tables, ObjectQTables):
-        return {"kind": getattr(tables, "kind", None), "note": "only object tables are dumped by name"}
+        raise ConfigError(f"policy {agent.policy.name} learns one table over whole perceived states, "
+                          "not one per object: it has no Q-values per object to show")
     out: dict[str, Any] = {}
     for oi, obj in enumerate(s.objects):
         per_inner = {}

@@ -93,7 +93,7 @@ def _open_locked(cfg: ServiceConfig, state_dir: Path, prior: Scenario, policy: s
         except OSError as exc:
             raise StateAccessError(f"{state_dir}: cannot set the old state aside: "
                                    f"{exc.strerror}") from None
-        print("maggied: --fresh: previous state kept as " + ", ".join(map(str, moved)), file=sys.stderr)
+        print("maggied: --fresh: previous state kept as " + ", ".join(map(str, moved)), flush=True)
     progress = store.open()
     if cfg.initial_tables is not None:
         if progress.updates or store.loads:
@@ -106,7 +106,7 @@ def _open_locked(cfg: ServiceConfig, state_dir: Path, prior: Scenario, policy: s
                 raise ConfigError(f"{cfg.source}: initial_tables: {exc}") from None
             name = store.load(data, scratch, str(cfg.initial_tables))
             print(f"maggied: started from {cfg.initial_tables} (kept as {state_dir / name})",
-                  file=sys.stderr)
+                  flush=True)
     # A fresh random stream per life of the service, reproducible from seed and progress.
     probe.rng = np.random.default_rng([cfg.seed, progress.updates])
     if isinstance(probe.policy, ModelBasedPolicy):

@@ -15,8 +15,6 @@ from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.observation import Observation
 from maggie_hw.robot.env import RobotEnv
 
-RUNNING_AT_MOST = 0.99        # the progress a running skill may show
-
 
 def robot_status(env: RobotEnv, agent: Agent, obs: Observation) -> dict[str, Any]:
     s = agent.scenario
@@ -24,11 +22,8 @@ def robot_status(env: RobotEnv, agent: Agent, obs: Observation) -> dict[str, Any
     run, skill = env.current, env.current_skill
     skill_info = None
     if run is not None and skill is not None:
-        d = skill.spec.duration_s
-        # a skill still running is not done, whatever its nominal length says (a charge goes
-        # on until the battery is full)
-        progress = min(RUNNING_AT_MOST, (env.clock.now() - skill.started) / d) if d > 0 else None
-        skill_info = {"action": run.action, "state": run.state, "progress": progress}
+        progress, note = skill.progress(env.clock.now())
+        skill_info = {"action": run.action, "state": run.state, "progress": progress, "note": note}
     return {
         "phase": agent.phase, "updates": agent.updates, "robot_s": obs.time_s,
         "drives": {d.name: v for d, v in zip(s.drives, obs.drives)},

@@ -63,11 +63,26 @@ def load_or_make(state_dir: Path, like: Path) -> Tokens:
                      for role, name in FILES.items()})
 
 
+def _keep_private(path: Path, mode: int) -> None:
+    """A token file readable beyond ``mode`` (set to 0644 by hand, restored from a backup)
+    is narrowed to it, with a line: anyone who could read it could command the robot."""
+    now = os.stat(path).st_mode & 0o777
+    if now & ~mode:
+        try:
+            os.chmod(path, mode)
+        except OSError as exc:
+            raise StateAccessError(f"{path}: readable by others (mode {now:04o}) and cannot be "
+                                   f"narrowed to {mode:04o}: {exc.strerror}") from None
+        print(f"maggied: {path}: was mode {now:04o}, readable beyond {mode:04o}; narrowed to it",
+              file=sys.stderr, flush=True)
+
+
 def _token(path: Path, gid: int, mode: int) -> str:
     # a FIFO or a device in its place is refused at once, not waited on
     text = read_bounded(path, 1024, "a dashboard token").decode("ascii", "replace").strip() \
         if os.path.lexists(path) else None
     if text is not None and TOKEN.fullmatch(text):
+        _keep_private(path, mode)
         return text
     if text is not None:
         print(f"maggied: {path}: not a token; a new one is made (the old address no longer works)",

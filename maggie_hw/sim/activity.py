@@ -46,6 +46,7 @@ class Activity:
     ended_s: float = INF
     fails: bool = False             # this run fails by itself at the end of its timed part
     rate_factor: float = 1.0        # this run's factor on the action's own level rates
+    deadline_s: float = INF         # an action with an until has failed by then
 
 
 @dataclass

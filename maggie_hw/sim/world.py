@@ -34,7 +34,7 @@ from maggie_hw.decision.drives import Drives
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.errors import InfeasibleActionError
-from maggie_hw.scenario.model import Scenario, Transition
+from maggie_hw.scenario.model import Scenario, Transition, until_patience_s
 from maggie_hw.sim import activity as draw
 from maggie_hw.sim.activity import FAILED_BY_ITSELF, ActionResult, Activity, Inactivity, WorldEvent
 from maggie_hw.sim.gauge import Gauge
@@ -158,6 +158,9 @@ class World:
                 timed = v.failure_s                  # how long until its failure shows
             self.activity = Activity(spec, self.t, "timed", self.t + timed, fails=fails,
                                      rate_factor=rate_factor)
+        if spec.until is not None:          # as the robot's skill gives up on it
+            self.activity.deadline_s = self.t + until_patience_s(
+                spec, self.scenario.levels[spec.until.level], self._read(spec.until.level))
         self.log = []
         self.moves = []
         self.readings.keep_from_now(self.t)
@@ -247,6 +250,8 @@ class World:
         act = self.activity
         if act is not None and act.stage in ("timed", "inactive"):
             h = min(h, act.stage_end_s - t)
+        if isinstance(act, Activity) and act.stage == "until":
+            h = min(h, act.deadline_s - t)
         for due in self.event_due:
             h = min(h, due - t)
         rates = self.level_rates()
@@ -355,6 +360,8 @@ class World:
         until = spec.until
         if act.stage == "until" and until is not None and self._read(until.level) >= until.at_least - EPS:
             self._complete(act)
+        elif act.stage == "until" and t >= act.deadline_s - EPS:
+            self._finish(act, FAILED, "deadline passed")
 
     def _retune(self, numbers: Scenario) -> None:
         """A drift: from now on the world's numbers are ``numbers``' (a running action keeps

@@ -47,8 +47,15 @@ def check_metric(metric: str) -> tuple[str, str]:
 
 
 def lower_is_better(metric: str) -> bool:
-    """Depletions are counted to be avoided; every other figure is better higher."""
+    """Depletions are counted to be avoided; every other figure is ordered highest first."""
     return metric.endswith(".depletions")
+
+
+def has_a_best(metric: str) -> bool:
+    """Whether more (or, for depletions, less) of ``metric`` is better: the secure area and
+    the mean Wb are, depletions the other way; how many decisions a phase made or how long
+    it lasted are neither — a table marks their highest, not a best."""
+    return metric.rpartition(".")[2] in ("secure_fraction", "wellbeing_mean", "depletions")
 
 
 def settings(table: Table, metric: str = DEFAULT_METRIC) -> list[Setting]:

@@ -92,7 +92,8 @@ def status_view(st: dict[str, Any]) -> Group:
         skill_row = Table.grid(padding=(0, 1))
         skill_row.add_row(Text(f"skill {skill['action']} ({skill['state']})"),
                           ProgressBar(total=1.0, completed=progress or 0.0, width=40),
-                          Text("" if progress is None else f"{100 * progress:3.0f} %"))
+                          Text(("" if progress is None else f"{100 * progress:3.0f} %")
+                               + (f"  {skill['note']}" if skill.get("note") else "")))
     else:
         skill_row = Text("skill: none")
     boards = Text("boards: " + ", ".join(f"{b} {h}" for b, h in (st.get("boards") or {}).items())
@@ -110,8 +111,13 @@ def status_view(st: dict[str, Any]) -> Group:
 def plan_said(model: dict[str, Any]) -> str:
     """When the policy last changed (model-based), and whether a plan is being made."""
     plan = model.get("plan")
-    said = "no plan yet" if not plan else (
-        f"plan {plan['version']} in use since update {plan['at']}, made from {plan['made_from']} skills")
+    if not plan:
+        said = "no plan yet"
+    elif plan.get("loaded_from"):             # a plan of `maggie console load`: no version of its own
+        said = f"plan loaded from {plan['loaded_from']} at update {plan['at']}"
+    else:
+        said = (f"plan {plan['version']} in use since update {plan['at']}, "
+                f"made from {plan['made_from']} skills")
     if model.get("planning"):
         said += "; planning"
     if model.get("problem"):
@@ -123,7 +129,10 @@ def estimates_table(estimates: list[dict[str, Any]]) -> Table:
     """The world's numbers as model-based estimates them: prior, estimate, 95 % interval, count."""
     table = Table(title="the world's numbers, as measured", box=None)
     for col in ("number", "unit", "prior", "estimate", "95 % interval", "n"):
-        table.add_column(col, justify="left" if col in ("number", "unit") else "right")
+        # a number's name folds onto a second line rather than lose its end (at 80 columns,
+        # or into a pipe, every name was cut to ``objects.player.actions…``)
+        table.add_column(col, justify="left" if col in ("number", "unit") else "right",
+                         overflow="fold" if col == "number" else "ellipsis")
     for e in estimates:
         ci = e.get("ci95")
         table.add_row(e["key"], e["unit"], _num(e.get("prior")), _num(e.get("value")),
@@ -141,7 +150,8 @@ def status_line(st: dict[str, Any]) -> str:
     skill = st.get("skill")
     doing = "no skill" if not skill else (
         f"skill {skill['action']} {skill['state']}"
-        + ("" if skill.get("progress") is None else f" {100 * skill['progress']:.0f} %"))
+        + ("" if skill.get("progress") is None else f" {100 * skill['progress']:.0f} %")
+        + (f" ({skill['note']})" if skill.get("note") else ""))
     wb, secure = st.get("wellbeing", float("nan")), st.get("secure", 0.0)
     boards = ", ".join(f"{b} {h}" for b, h in (st.get("boards") or {}).items())
     return (f"{st.get('robot_s', 0) / 3600:.3f} h {st.get('state', '?')} {st.get('phase', '?')}: "

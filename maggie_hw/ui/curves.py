@@ -9,7 +9,7 @@ from typing import Any
 from rich import box
 from rich.table import Table
 
-from maggie_hw.ui.tables import print_markdown
+from maggie_hw.ui.tables import print_markdown, within
 
 
 def curve_table(curves: dict[str, Any]) -> Table:
@@ -21,8 +21,7 @@ def curve_table(curves: dict[str, Any]) -> Table:
     for c in curves["curves"]:
         cells = []
         for p in c["points"]:
-            ci = p["secure_fraction_ci95"]
-            text = f"{100 * p['secure_fraction']:.1f}" + ("" if ci is None else f" ± {100 * ci:.1f}")
+            text = within(p["secure_fraction"], p["secure_fraction_interval"], 100.0)
             if p["depletions"]:
                 text += f" ({p['depletions']:.2f} dep.)"
             cells.append(text)
@@ -45,9 +44,10 @@ def plot_curves(curves: dict[str, Any], path: Path) -> Path:
     for c in curves["curves"]:
         xs = [p["explore_hours"] for p in c["points"]]
         ys = [100 * p["secure_fraction"] for p in c["points"]]
-        cis = [100 * (p["secure_fraction_ci95"] or 0.0) for p in c["points"]]
+        bands = [[100 * v for v in (p["secure_fraction_interval"] or [p["secure_fraction"]] * 2)]
+                 for p in c["points"]]
         line, = ax.plot(xs, ys, marker="o", label=c["policy"])
-        ax.fill_between(xs, *ci_band(ys, cis, 0.0, 100.0), color=line.get_color(), alpha=0.15)
+        ax.fill_between(xs, [b[0] for b in bands], [b[1] for b in bands], color=line.get_color(), alpha=0.15)
     ax.set_xscale("log")
     # the hours explored are the ticks, in plain numbers (a log axis otherwise labels 6×10⁻¹)
     hours = sorted({p["explore_hours"] for c in curves["curves"] for p in c["points"]})

@@ -12,7 +12,7 @@ from typing import Any
 from rich import box
 from rich.table import Table as RichTable
 
-from maggie_hw.sweep.summary import Setting, lower_is_better, marginal
+from maggie_hw.sweep.summary import Setting, has_a_best, lower_is_better, marginal
 from maggie_hw.ui.curves import ci_band
 from maggie_hw.ui.tables import plus_minus, print_markdown
 
@@ -63,13 +63,14 @@ def print_settings(all_settings: Sequence[Setting], keys: Sequence[str], metric:
         table.add_column(k, justify="right")
     table.add_column("seeds", justify="right")
     table.add_column(metric_label(metric) + ", mean ± 95 % CI", justify="right")
-    table.add_column("")
+    mark = ("best" if has_a_best(metric) else "highest")   # decisions, hours: no best of them
+    table.add_column(f"{mark} per policy")
     for s in all_settings:
         mean, ci = s.mean_ci
         told = s.scenario if not s.prior else f"{s.scenario} told {s.prior}"
         cells = ([told] if many_worlds else []) + [s.policy, *(_value(v) for v in s.values),
                                                    str(len(s.by_seed)), plus_minus(mean, ci, scale, 1)]
-        table.add_row(*cells, "best" if sign * mean == best[(s.scenario, s.prior, s.policy)] else "")
+        table.add_row(*cells, mark if sign * mean == best[(s.scenario, s.prior, s.policy)] else "")
     print_markdown(table, title, width=300)
 
 

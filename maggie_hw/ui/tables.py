@@ -20,6 +20,22 @@ def plus_minus(value: float | None, ci: float | None, scale: float = 1.0, digits
     return text if ci is None or math.isnan(ci) else f"{text} ± {ci * scale:.{digits}f}"
 
 
+def within(value: float | None, interval: Sequence[float] | None, scale: float = 1.0,
+           digits: int = 1) -> str:
+    """``value [low, high]`` (no interval: the value alone), times ``scale``; a dash for no
+    number."""
+    if value is None or not math.isfinite(value):
+        return "—"
+    text = f"{value * scale:.{digits}f}"
+    if interval is None:
+        return text
+    return f"{text} [{interval[0] * scale:.{digits}f}, {interval[1] * scale:.{digits}f}]"
+
+
+FRACTION_NOTE = ("mean Wb ± its 95 % CI over runs (Student's t); secure area: the mean and its 95 % "
+                 "interval [a bootstrap over runs, within 0..100 %]")
+
+
 def phase_table(report: dict[str, Any]) -> Table:
     table = Table(box=box.MARKDOWN)
     for col in ("policy", "phase", "mean Wb", "secure area %", "depletions / run",
@@ -28,7 +44,7 @@ def phase_table(report: dict[str, Any]) -> Table:
     for result in report["results"]:
         for phase, m in result["phases"].items():
             table.add_row(result["policy"], phase, plus_minus(m["wellbeing_mean"], m["wellbeing_ci95"]),
-                          plus_minus(m["secure_fraction"], m["secure_fraction_ci95"], 100.0, 1),
+                          within(m["secure_fraction"], m.get("secure_fraction_interval"), 100.0),
                           f"{m['depletions']:.2f}", f"{m['decisions']:.1f}", f"{m['hours']:.2f}")
     return table
 
@@ -47,6 +63,8 @@ def print_markdown(table: Table, title: str | None = None, width: int = 200) -> 
 
 def print_phase_table(report: dict[str, Any], title: str | None = None) -> None:
     print_markdown(phase_table(report), title)
+    if report.get("seeds", 1) > 1:
+        print(FRACTION_NOTE)
 
 
 def print_surprises(unexpected: Sequence[dict[str, Any]], scenario: str) -> None:
@@ -85,11 +103,15 @@ def print_calibration(results: Sequence[Any], title: str) -> None:
     table = Table(box=box.MARKDOWN)
     for name, justify in (("number", "left"), ("unit", "left"), ("prior", "right"),
                           ("measured", "right"), ("95 % interval", "right"), ("n", "right"),
-                          ("", "left")):
+                          ("used", "left"), ("why", "right")):
         table.add_column(name, justify=justify)  # type: ignore[arg-type]
+    reasons: dict[str, int] = {}                 # each reason once, below the table
     for c in results:
         e = c.estimate
         ci = f"{e.ci[0]:.4g} .. {e.ci[1]:.4g}" if e.ci else ""
+        mark = reasons.setdefault(c.why, len(reasons) + 1) if c.why else None
         table.add_row(e.key, e.unit, f"{e.prior:.4g}", "" if e.measured is None else f"{e.measured:.4g}",
-                      ci, str(e.count), ("used: " if c.used else "") + c.why)
+                      ci, str(e.count), "yes" if c.used else "no", "" if mark is None else f"({mark})")
     print_markdown(table, title, width=300)
+    for why, mark in reasons.items():
+        print(f"({mark}) {why}")

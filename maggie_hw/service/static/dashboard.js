@@ -4,6 +4,9 @@ const csrf = document.querySelector('meta[name="csrf"]').content;
 const role = document.querySelector('meta[name="role"]').content;
 const $ = (id) => document.getElementById(id);
 let about = {}, trace = [];
+const STALE_S = 6;            // the stream says something at least every 2 s while the data is true
+const COMMAND_TIMEOUT_MS = 5000;
+let lastSeen = 0, retryMs = 1000, source = null, live = false;
 
 function el(tag, text, cls) {
   const e = document.createElement(tag);
@@ -76,6 +79,7 @@ function render(st) {
   const sk = st.skill;
   $("skill").textContent = sk ? `${sk.action} — ${sk.state}` : "no skill running";
   $("skill-progress").style.width = (sk && sk.progress !== null ? 100 * sk.progress : 0) + "%";
+  $("skill-note").textContent = sk && sk.note ? sk.note : "";
   table("objects", null, Object.entries(st.states || {}));
   const surprises = st.unexpected || [];
   $("surprises-note").hidden = !surprises.length;
@@ -99,23 +103,63 @@ function render(st) {
   }
 }
 
+function alertOperator(text) {
+  $("alert-text").textContent = text;
+  $("alert").hidden = false;
+}
+
 async function command(btn) {
   const body = btn.dataset.phase ? {phase: btn.dataset.phase} : {};
-  $("said").textContent = `${btn.textContent}…`;
+  const what = btn.textContent;
+  $("said").textContent = `${what}…`;
+  const abort = new AbortController();
+  const timer = setTimeout(() => abort.abort(), COMMAND_TIMEOUT_MS);
+  let why = null;
   try {
-    const r = await fetch(`/api/${btn.dataset.cmd}`, {method: "POST", credentials: "same-origin",
+    const r = await fetch(`/api/${btn.dataset.cmd}`, {method: "POST", credentials: "same-origin", signal: abort.signal,
       headers: {"Content-Type": "application/json", "X-CSRF-Token": csrf}, body: JSON.stringify(body)});
     const reply = await r.json().catch(() => ({ok: false, error: `HTTP ${r.status}`}));
-    $("said").textContent = reply.ok ? `${btn.dataset.cmd}: done` : `${btn.dataset.cmd}: ${reply.error}`;
+    if (!reply.ok) why = reply.error || `HTTP ${r.status}`;
   } catch (e) {
-    $("said").textContent = `${btn.dataset.cmd}: ${e}`;
+    why = e.name === "AbortError" ? `no answer in ${COMMAND_TIMEOUT_MS / 1000} s` : "the robot cannot be reached";
+  } finally {
+    clearTimeout(timer);
+  }
+  if (why === null) {
+    $("said").textContent = `${btn.dataset.cmd}: done`;
+    if ($("alert").dataset.cmd === btn.dataset.cmd) $("alert").hidden = true;
+  } else {
+    $("said").textContent = "";
+    $("alert").dataset.cmd = btn.dataset.cmd;
+    alertOperator(`${what} FAILED: ${why}`);
+  }
+}
+
+function setLive(yes) {
+  live = yes;
+  if (yes) lastSeen = Date.now();
+}
+
+function showFreshness() {
+  const age = lastSeen ? Math.round((Date.now() - lastSeen) / 1000) : null;
+  const stale = !live || age === null || age > STALE_S;
+  document.body.classList.toggle("stale", stale && lastSeen > 0);
+  const c = $("connection");
+  c.hidden = !stale;
+  if (stale) {
+    c.textContent = (live ? "no news from the robot" : "connection lost, retrying") +
+      (lastSeen ? ` — what is shown is ${age} s old` : "");
+    $("state").className = "badge lost";
   }
 }
 
 function connect() {
-  const source = new EventSource("/api/stream");
+  source = new EventSource("/api/stream");
+  source.onopen = () => { retryMs = 1000; };
+  source.addEventListener("alive", () => setLive(true));
   source.onmessage = (ev) => {
     const m = JSON.parse(ev.data);
+    setLive(true);
     if (m.about) {
       about = m.about; trace = m.trace || [];
       $("title").textContent = `Maggie — ${about.scenario}, ${about.policy}`;
@@ -126,12 +170,23 @@ function connect() {
       while (trace.length && trace[0][0] < end - 3600) trace.shift();
     }
     render(m.status);
+    showFreshness();
   };
-  source.onerror = () => { $("state").textContent = "connection lost: retrying"; $("state").className = "badge estop"; };
+  source.onerror = () => {
+    live = false;
+    showFreshness();
+    if (source.readyState === EventSource.CLOSED) {   // refused (a 503): the browser gives up, the page does not
+      source.close();
+      setTimeout(connect, retryMs);
+      retryMs = Math.min(2 * retryMs, 30000);
+    }
+  };
 }
 
-document.querySelectorAll("#controls button").forEach((b) => {
+document.querySelectorAll("#controls button, #estop").forEach((b) => {
   if (role !== "operator") b.disabled = true;
   b.addEventListener("click", () => command(b));
 });
+$("alert-close").addEventListener("click", () => { $("alert").hidden = true; });
+setInterval(showFreshness, 1000);
 connect();

@@ -1,0 +1,108 @@
+"""What the service's doors — the control socket and the dashboard — may take of its file
+descriptors, and how they say what they turn away.
+
+A door that accepts whatever connects runs the service out of descriptors (4,200 half
+requests on the dashboard left ``maggied`` unable to write a snapshot), so each door holds at
+most its share of the descriptor limit (``LimitNOFILE`` in the unit), the rest kept for the
+service's own files, the bus and the planning process. A refusal is a client's doing, never
+the service's: it is said on one line per kind, at most once every ``REPEAT_S`` with the
+count since — a flood of bad requests cannot become a flood of lines (journald would drop
+the service's own).
+"""
+
+from __future__ import annotations
+
+import logging
+import resource
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+RESERVED_FDS = 128              # the service's own: journal, logs, bus, planning pipes, sockets
+CONTROL_SHARE = 3               # the control socket takes a third of what is left, the page the rest
+MIN_CLIENTS = 4
+REPEAT_S = 60.0                 # a kind of refusal is said again at most this often (wall seconds)
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Connections each door may hold at once, out of ``limit`` descriptors."""
+
+    limit: int
+    control: int
+    dashboard: int
+
+
+def descriptor_limit() -> int:
+    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
+    return 65536 if soft == resource.RLIM_INFINITY else int(soft)
+
+
+def budget(limit: int | None = None) -> Budget:
+    """The doors' shares of ``limit`` descriptors (the process's soft limit by default):
+    at 4096 (the shipped unit's), 1322 control clients and 2645 dashboard connections."""
+    limit = descriptor_limit() if limit is None else limit
+    free = limit - min(RESERVED_FDS, limit // 2)
+    control = max(MIN_CLIENTS, free // CONTROL_SHARE)
+    return Budget(limit, control, max(MIN_CLIENTS, free - control - 1))
+
+
+class Refusals:
+    """Counts what a door turned away, by kind, and says it on stderr: the first time, then
+    at most once every ``repeat_s`` with how many there were since."""
+
+    def __init__(self, door: str, repeat_s: float = REPEAT_S,
+                 now: Callable[[], float] = time.monotonic,
+                 write: Callable[[str], None] | None = None, verb: str = "refused") -> None:
+        self.door, self.repeat_s, self.now = door, repeat_s, now
+        self.verb = f"{verb} " if verb else ""
+        self.write = write or (lambda line: print(line, file=sys.stderr, flush=True))
+        self.counts: dict[str, int] = {}
+        self._said_at: dict[str, float] = {}
+        self._unsaid: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def refuse(self, kind: str, detail: str = "") -> None:
+        with self._lock:
+            self.counts[kind] = self.counts.get(kind, 0) + 1
+            t = self.now()
+            last = self._said_at.get(kind)
+            if last is not None and t - last < self.repeat_s:
+                self._unsaid[kind] = self._unsaid.get(kind, 0) + 1
+                return
+            more = self._unsaid.pop(kind, 0)
+            self._said_at[kind] = t
+        since = f" (and {more} more in the last {self.repeat_s:.0f} s)" if more else ""
+        self.write(f"maggied: {self.door}: {self.verb}{kind}{': ' + detail if detail else ''}{since}")
+
+    def total(self) -> int:
+        with self._lock:
+            return sum(self.counts.values())
+
+
+class RefusalFilter(logging.Filter):
+    """aiohttp and asyncio log a client's bad request or a vanished peer with a traceback
+    (11 lines for a malformed request, 24 for a closed event stream): each record of a
+    client's doing (``kinds``: a text in it → the kind of refusal) becomes one counted
+    refusal, and nothing else of it is written. Any other record is the service's own fault
+    and goes through whole."""
+
+    def __init__(self, refusals: Refusals, kinds: dict[str, str]) -> None:
+        super().__init__()
+        self.refusals, self.kinds = refusals, kinds
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        text = f"{record.getMessage()} {type(exc).__name__ if exc else ''} {exc or ''}"
+        for needle, kind in self.kinds.items():
+            if needle in text:
+                self.refusals.refuse(kind, _first_line(str(exc) if exc else record.getMessage()))
+                return False
+        return True                     # the service's own fault: said whole
+
+
+def _first_line(text: str, width: int = 120) -> str:
+    line = text.strip().splitlines()[0] if text.strip() else ""
+    return line if len(line) <= width else line[:width - 1] + "…"
