@@ -373,10 +373,10 @@ def test_the_console_prints_the_address_with_a_token_and_says_when_it_is_off(tmp
 @pytest.fixture
 def bounded(monkeypatch):
     """A dashboard of 8 connections at most, whose refusals are counted and their lines kept."""
-    from maggie_hw.service import dashboard as module
+    from maggie_hw.service import web_door
     from maggie_hw.service.doors import Refusals
 
-    monkeypatch.setattr(module, "HEAD_TIMEOUT_S", 0.5)
+    monkeypatch.setattr(web_door, "HEAD_TIMEOUT_S", 0.5)
     lines = []
     refusals = Refusals("dashboard", write=lines.append)
     robot = Robot()

@@ -145,8 +145,10 @@ def test_the_token_never_reaches_nginxs_log_and_behind_tls_the_cookie_is_secure(
     port, *_ = proxied
     assert get(port, f"/?token={OP}")[0] == 303
     assert get(port, "/api/status", {"Cookie": f"{COOKIE}_{port}={OP}"})[0] == 200
+    # nginx writes a request's line once it has answered it: read it when it is there
+    assert wait_until(lambda: '"GET /api/status HTTP/1.1" 200' in (tmp_path / "access.log").read_text())
     nginx_log = (tmp_path / "access.log").read_text()
-    assert '"GET / HTTP/1.1" 303' in nginx_log and '"GET /api/status HTTP/1.1" 200' in nginx_log
+    assert '"GET / HTTP/1.1" 303' in nginx_log
     assert OP not in nginx_log and "token" not in nginx_log
     default_log = tmp_path / "access-default.log"                  # the http level's, unused
     assert not default_log.exists() or OP not in default_log.read_text()

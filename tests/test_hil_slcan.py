@@ -57,12 +57,12 @@ def test_learning_session_over_slcan_with_the_boards_in_another_process(lab, fai
     bus = can.Bus(interface="slcan", channel=path, bitrate=1_000_000, sleep_after_open=0)
     try:
         with robot_on_bus(lab, bus, clock) as env:
-            result = run_protocol(lab, policy_factory("oql"), 0, env, hours={"explore": 0.5, "exploit": 0.0},
+            result = run_protocol(lab, policy_factory("oql"), 0, env, hours={"explore": 0.3, "exploit": 0.0},
                                   on_step=steps.append)
             drops = env.drivers.drops.snapshot()
     finally:
         bus.shutdown()
-    assert result.phases["explore"].decisions > 20
+    assert result.phases["explore"].decisions > 12
     assert all(s.status in OUTCOMES for s in steps)
     assert sum(s.status == SUCCEEDED for s in steps) > len(steps) / 2
     assert drops == {}

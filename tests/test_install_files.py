@@ -171,15 +171,20 @@ def test_example_configuration_loads():
 
 
 def test_the_example_dashboard_is_the_socket_the_nginx_site_fronts(tmp_path):
-    """Uncommented, the example's dashboard listens where the shipped nginx site looks."""
+    """Uncommented, the example's dashboard and metrics listen where the shipped nginx site
+    looks."""
     text = (ROOT / "systemd" / "maggied.toml").read_text()
-    on = text.replace("# [maggied.dashboard]", "[maggied.dashboard]").replace(
-        '# address = "unix:', 'address = "unix:')
+    on = text
+    for table in ("[maggied.dashboard]", "[maggied.metrics]"):
+        on = on.replace(f"# {table}", table)
+    on = on.replace('# address = "unix:', 'address = "unix:')
     assert on != text
     (tmp_path / "maggied.toml").write_text(on)
     cfg = load_config(tmp_path / "maggied.toml")
     assert cfg.dashboard is not None and cfg.dashboard.unix == Path("/run/maggie/dashboard.sock")
+    assert cfg.metrics is not None and cfg.metrics.unix == Path("/run/maggie/metrics.sock")
     site = (ROOT / "systemd" / "maggie-dashboard.nginx").read_text()
     assert "server unix:/run/maggie/dashboard.sock;" in site and "proxy_buffering off;" in site
+    assert "server unix:/run/maggie/metrics.sock;" in site and "location = /metrics" in site
     assert "proxy_set_header X-Forwarded-Proto $scheme;" in site
     assert load_config(ROOT / "systemd" / "maggied.toml").dashboard is None     # off as shipped

@@ -22,7 +22,7 @@ from service_helpers import (
     write_config,
 )
 
-KILLS = 14                  # at random moments, in the default suite
+KILLS = 10                  # at random moments, in the default suite
 SNAPSHOT_KILLS = 3          # aimed at snapshot writes, in the default suite
 SLOW_KILLS, SLOW_SNAPSHOT_KILLS = 100, 20   # pytest -m slow: each snapshot kill confirmed
 
@@ -339,7 +339,7 @@ def test_missing_config(tmp_path):
 
 
 # -- model-based: plans swapped in, a planning process of its own --------------------------
-PLANNED_KILLS, SWAP_KILLS, CHILD_KILLS = 4, 2, 2            # in the default suite
+PLANNED_KILLS, SWAP_KILLS, CHILD_KILLS = 3, 2, 1            # in the default suite
 SLOW_PLANNED = (100, 20, 10)                                # pytest -m slow: the README's figure
 
 

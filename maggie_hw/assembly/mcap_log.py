@@ -17,7 +17,7 @@ log exported afterwards is at its timestamps as the log gives them.
 from __future__ import annotations
 
 import json
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 import can
 from cantools.database import Database
@@ -109,10 +109,16 @@ def signal_schema(signal: Any) -> dict[str, Any]:
             "oneOf": [{"const": v, "title": n} for v, n in named]}
 
 
+class MessageSink(Protocol):
+    """Where typed JSON messages go: an MCAP file (``JsonMcap``) or a live view."""
+
+    def write(self, topic: str, schema: dict[str, Any], t_ns: int, message: dict[str, Any]) -> None: ...
+
+
 class CanFrames:
     """Writes frames to a JsonMcap: raw on /can/frames, decoded on /can/<Message>."""
 
-    def __init__(self, out: JsonMcap, db: Database | None = None) -> None:
+    def __init__(self, out: MessageSink, db: Database | None = None) -> None:
         self.out = out
         self.db = db or load_database()
         self._by_id = {m.frame_id: m for m in self.db.messages}

@@ -21,6 +21,13 @@
     hosts = ["robot.lab"]             # names it answers for besides its own host names and
                                       # addresses (a proxy's public name); others get 421
 
+    [maggied.metrics]                 # Prometheus' /metrics; off without this table
+    address = "127.0.0.1:9321"        # loopback by default (open to local users); elsewhere,
+                                      # or unix:PATH for a proxy, a scrape needs a dashboard token
+
+    [maggied.foxglove]                # the robot's channels live in Foxglove; off without it
+    address = "127.0.0.1:8765"        # loopback only (the protocol has no access control)
+
     [maggied.retention]               # how much of its past the state directory keeps
     max_mb = 500                      # its files, at most (service.retention says what goes)
     keep_days = 0                     # also remove what ended this many robot-days ago (0: never)
@@ -53,7 +60,9 @@ from maggie_hw.tomlfile import TomlChecker, got, read_toml
 HARDWARE = ("can", "sim")
 SERVICE_POLICIES = (*LEARNING_POLICIES, MODEL_BASED)
 KEYS = {"scenario", "policy", "hardware", "state_dir", "socket", "time_scale", "snapshot_every",
-        "seed", "auto_exploit", "bus", "initial_tables", "world", "dashboard", "retention"}
+        "seed", "auto_exploit", "bus", "initial_tables", "world", "dashboard", "retention", "metrics",
+        "foxglove"}
+METRICS_KEYS = {"address"}
 DASHBOARD_KEYS = {"address", "max_viewers", "hosts"}
 RETENTION_KEYS = {"max_mb", "keep_days"}
 
@@ -79,6 +88,8 @@ class ServiceConfig:
     dashboard: Address | None = None      # where the dashboard listens; None: it is off
     max_viewers: int = 32
     dashboard_hosts: tuple[str, ...] = ()
+    metrics: Address | None = None        # where /metrics is served; None: it is off
+    foxglove: Address | None = None       # where the Foxglove WebSocket server listens
     retention: Retention = field(default_factory=Retention)
     personality: dict[str, Any] = field(default_factory=dict)
 
@@ -147,6 +158,23 @@ def load_config(path: str | Path | None) -> ServiceConfig:
             raise check.fail(f"{key}.dashboard.hosts", f"expected a list of host names (no port), "
                                                        f"got {names!r}")
         hosts = tuple(names)
+    def door(name: str, default: str) -> Address | None:
+        """``[maggied.NAME] address = ...``, or None without the table."""
+        if name not in m:
+            return None
+        dkey = f"{key}.{name}"
+        table = check.table(m, name, dkey)
+        check.only(table, dkey, METRICS_KEYS)
+        try:
+            return parse_address(check.string(table, "address", dkey, default=default), base)
+        except ValueError as exc:
+            raise check.fail(f"{dkey}.address", str(exc)) from None
+    metrics = door("metrics", "127.0.0.1:9321")
+    foxglove = door("foxglove", "127.0.0.1:8765")
+    if foxglove is not None and (foxglove.unix is not None
+                                 or foxglove.host not in ("127.0.0.1", "::1", "localhost")):
+        raise check.fail(f"{key}.foxglove.address", f"{foxglove}: the Foxglove protocol has no access "
+                         "control: loopback only (127.0.0.1:PORT; from elsewhere, an SSH tunnel)")
     retention = d.retention
     if "retention" in m:
         rkey = f"{key}.retention"
@@ -169,7 +197,7 @@ def load_config(path: str | Path | None) -> ServiceConfig:
         initial_tables=a_path("initial_tables", Path()) if "initial_tables" in m else None,
         world=None if world is None else str(base / world) if world.endswith(".toml") else world,
         bus=bus_table(check, m, f"{key}.bus"), dashboard=address, max_viewers=viewers,
-        dashboard_hosts=hosts, retention=retention,
+        dashboard_hosts=hosts, metrics=metrics, foxglove=foxglove, retention=retention,
         personality=check.table(raw, "personality", "personality", required=False))
 
 

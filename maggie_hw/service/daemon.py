@@ -50,9 +50,12 @@ from maggie_hw.service.requests import LoopRequests, carry_out, dispatch, tables
 from maggie_hw.service.retention import Upkeep
 from maggie_hw.service.state_dir import OpenState, open_state
 from maggie_hw.service.status import robot_status, systemd_line
+from maggie_hw.service.tally import Tally
 
 if TYPE_CHECKING:
     from maggie_hw.service.dashboard import Dashboard
+    from maggie_hw.service.foxglove_live import FoxgloveLive
+    from maggie_hw.service.metrics import MetricsDoor
 
 STATUS_EVERY_S = 0.25
 HOLD_WALL_S = 0.05           # wall time of one pump while holding
@@ -93,6 +96,9 @@ class Service:
         self._status: dict[str, Any] = {"state": "starting"}
         self._last_status = 0.0
         self._tell_boards = False
+        self.tally = Tally()                            # what the metrics count this life
+        self.metrics: MetricsDoor | None = None
+        self.live: FoxgloveLive | None = None
         self._board_lines = Refusals("board", verb="")     # one line per board and state, a minute apart
         self.env: RobotEnv | None = None
         self.link: BusLink | None = None
@@ -102,6 +108,8 @@ class Service:
         self._first_plan = False        # model-based is making the first plan
         self._rows = StepRows(self.prior)
         self.plans = PlanSwaps(self.prior, cfg.seed) if cfg.policy == MODEL_BASED else None
+        if self.plans is not None:
+            self.plans.on_swap = self._plan_swapped
         self.pending: PendingWrites | None = None
 
     # -- the loop ---------------------------------------------------------------------------
@@ -131,6 +139,14 @@ class Service:
                     self.dashboard = self._serve_dashboard(control)
                     if self.dashboard is not None:
                         stack.callback(self.dashboard.stop_serving)
+                if self.cfg.metrics is not None:
+                    self.metrics = self._serve_metrics()
+                    if self.metrics is not None:
+                        stack.callback(self.metrics.stop_serving)
+                if self.cfg.foxglove is not None:
+                    self.live = self._serve_foxglove()
+                    if self.live is not None:
+                        stack.callback(self.live.stop)
                 if self.plans is not None:
                     stack.callback(self.plans.close)
                 env = self.env = self._open_robot(stack)
@@ -200,14 +216,59 @@ class Service:
               "address with the operator's token)", flush=True)
         return dashboard
 
+    def _serve_metrics(self) -> MetricsDoor | None:
+        """Prometheus' /metrics (off without ``[maggied.metrics]``); like the dashboard, a
+        warning and the robot runs on when it cannot be served."""
+        from maggie_hw.service.metrics import MetricsDoor, RobotCollector
+        from maggie_hw.service.tokens import load_or_make
+
+        assert self.cfg.metrics is not None
+        collector = RobotCollector(self.status_now, self.tally, self.cfg.state_dir,
+                                   lambda: self.store.journal_path)
+        try:
+            door = MetricsDoor(self.cfg.metrics, collector, load_or_make(self.cfg.state_dir, self.cfg.socket),
+                               hosts=self.cfg.dashboard_hosts)
+            door.start_serving()
+        except MaggieError as exc:
+            print(f"maggied: warning: {exc}; running without the metrics", file=sys.stderr, flush=True)
+            return None
+        print(f"maggied: metrics at {door.url}metrics" if not door.url.startswith("unix:")
+              else f"maggied: metrics at {door.url} (GET /metrics)", flush=True)
+        return door
+
+    def _serve_foxglove(self) -> FoxgloveLive | None:
+        """The robot's channels live in Foxglove (off without ``[maggied.foxglove]``); a
+        warning and the robot runs on when it cannot be served."""
+        from maggie_hw.service.foxglove_live import FoxgloveLive
+
+        assert self.cfg.foxglove is not None
+        s = self.prior
+        named = {"drives": {d.name: 0.0 for d in s.drives}, "motivations": dict.fromkeys(s.motivations, 0.0),
+                 "levels": {lv.name: 0.0 for lv in s.levels}, "states": {o.name: "" for o in s.objects}}
+        example = {**named, **{f"{k}_after": v for k, v in named.items() if k != "motivations"}}
+        try:
+            live = FoxgloveLive(self.cfg.foxglove, {"scenario": s.name}, example)
+            live.start()
+        except MaggieError as exc:
+            print(f"maggied: warning: {exc}; running without Foxglove", file=sys.stderr, flush=True)
+            return None
+        print(f"maggied: foxglove at {live.url} (Foxglove: open a connection, Foxglove WebSocket)",
+              flush=True)
+        return live
+
     def _open_robot(self, stack: contextlib.ExitStack) -> RobotEnv:
         """The robot on its bus — kept by a BusLink that reopens it when its reads keep
         failing, polled by ``_on_pump`` — in the world it lives in: with sim hardware the
-        emulated lab's (``world``), on the real robot the real one."""
+        emulated lab's (``world``), on the real robot the real one. Foxglove, if it is on,
+        hears every frame, both ways."""
         cfg = self.cfg
+        clock = make_clock(cfg.time_scale)
+        frames = None if self.live is None else self.live.frames(clock.now)
         robot = stack.enter_context(assemble_robot(
-            self.world, make_clock(cfg.time_scale), cfg.seed, None if cfg.hardware == "sim" else cfg.bus,
-            keep_bus=True))
+            self.world, clock, cfg.seed, None if cfg.hardware == "sim" else cfg.bus, keep_bus=True,
+            listeners=None if frames is None else [frames], sent_to=None if frames is None else frames.sent))
+        if frames is not None:
+            frames.bind(robot.env.robot_time_at)
         self.link = robot.link
         return robot.env
 
@@ -232,6 +293,7 @@ class Service:
             robot_s = env.time_s
             if self.cfg.auto_exploit and phase == "explore" and explore_s >= explore_h * 3600.0:
                 agent.set_phase("exploit")
+            self.tally.skill(self.prior.actions[step.decision.action].name, step.status)
             row = self._rows.row(step, step.start.time_s)
             if update is not None:
                 pending.add(row, (update, agent.phase, explore_s, robot_s))
@@ -243,6 +305,8 @@ class Service:
             if not pending.write():
                 self._publish(env.observation())        # the status says so at once
             else:
+                if self.live is not None:               # as the decision log has it
+                    self.live.step({**row, "id": pending.log.next_id - 1})
                 self.upkeep.after_step(pending.log, store.segment, store.progress.updates, env.time_s)
             obs = step.after
             self._publish(obs)
@@ -296,10 +360,22 @@ class Service:
             "bus": None if self.link is None else self.link.report(),
             "tables_loaded": tables_loaded(self.store),
             "model": None if self.plans is None else self.plans.status(self.store),
+            "doors": self._doors(),
         }
         with self._status_lock:
             self._status = status
         self.notifier.status(systemd_line(status))
+
+    def _doors(self) -> dict[str, str | None]:
+        """Where each door of the service is served (None: off, or it could not be)."""
+        return {"dashboard": None if self.dashboard is None else self.dashboard.url,
+                "metrics": None if self.metrics is None else self.metrics.url,
+                "foxglove": None if self.live is None else self.live.url}
+
+    def _plan_swapped(self, entry: dict[str, Any]) -> None:
+        self.tally.plan(float(entry.get("seconds") or 0.0))
+        if self.live is not None:
+            self.live.mark(entry)
 
     def _state(self, found: list[Hold] | None = None) -> str:
         """estop; making the first plan; disk full (or state not writable), bus down, waiting

@@ -24,11 +24,9 @@ Behind a reverse proxy (a Unix socket), the proxy passes the browser's Host and 
 are not bound to a port, so its name carries the port the browser reached (and the
 ``__Host-`` prefix behind TLS, which no other site on the host can set).
 
-What a connection may cost (``doors``): at most a share of the descriptor limit open at
-once, ``PER_CLIENT`` of them from one address; its request head within ``HEAD_TIMEOUT_S``
-and the whole request within ``REQUEST_TIMEOUT_S`` of connecting, one request per
-connection — an event stream, which holds one of the bounded slots, alone lives on. What it
-turns away is one line per kind, rate-limited, never a traceback.
+What a connection may cost — its share of the descriptors, its time, one request — is a
+``web_door.WebDoor``'s; an event stream, which holds one of the bounded slots, alone lives
+on. What it turns away is one line per kind, rate-limited, never a traceback.
 One sampler pushes to every stream, so a viewer costs a queue, not a status of its own.
 """
 
@@ -37,11 +35,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import html
-import ipaddress
 import json
-import logging
-import socket
-import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -50,17 +44,16 @@ from typing import Any
 
 from aiohttp import web
 
-from maggie_hw.errors import MaggieError
 from maggie_hw.jsontext import strict_dumps
 from maggie_hw.service.config import Address
-from maggie_hw.service.control import socket_is_served
-from maggie_hw.service.doors import RefusalFilter, Refusals, budget
+from maggie_hw.service.doors import Refusals, budget
 from maggie_hw.service.tokens import OPERATOR, VIEWER, Tokens
+from maggie_hw.service.web_door import HEADERS, RETRY_AFTER_S, WebDoor
+from maggie_hw.service.web_door import MAX_BODY as MAX_BODY  # the page's bodies' bound
 
 COMMANDS = ("pause", "resume", "phase", "estop", "release", "save")
 COOKIE = "maggie_dashboard"  # the cookie's name begins so; cookie_name() gives it whole
 CSRF_HEADER = "X-CSRF-Token"
-MAX_BODY = 4096
 MAX_DEPTH = 32               # a command's body nests no deeper (its objects are flat)
 MAX_VIEWERS = 32
 PUSH_EVERY_S = 0.25          # the sampler's period, wall seconds
@@ -69,23 +62,6 @@ TRACE_POINTS = 720           # at most this many points in it (one per 5 robot s
 ALIVE_S = 2.0                # an "alive" event when nothing changed for this long: the page
                              # tells data that is still true from data that is stale
 QUEUED = 8                   # messages a slow viewer may fall behind before it loses the oldest
-HEAD_TIMEOUT_S = 10.0        # a connection's request head, from its connecting
-REQUEST_TIMEOUT_S = 30.0     # its whole request (an event stream excepted)
-PER_CLIENT = 64              # connections from one address at once
-RETRY_AFTER_S = 5            # what a refused stream is told to wait
-LOGGERS = ("aiohttp.server", "aiohttp.web", "asyncio")
-CLIENT_FAULTS = {            # what aiohttp logs of a client's doing -> the kind said for it
-    "BadHttpMessage": "a malformed request", "BadStatusLine": "a malformed request",
-    "LineTooLong": "a malformed request", "InvalidURLError": "a malformed request",
-    "ConnectionResetError": "a client that went away", "ClientConnectionResetError":
-    "a client that went away", "Cannot write to closing transport": "a client that went away",
-}
-HEADERS = {
-    "Content-Security-Policy": "default-src 'self'; img-src 'self' data:; frame-ancestors 'none'; "
-                               "base-uri 'none'; form-action 'none'",
-    "X-Content-Type-Options": "nosniff", "X-Frame-Options": "DENY",
-    "Referrer-Policy": "no-referrer", "Cache-Control": "no-store",
-}
 STATIC = {"dashboard.js": "text/javascript", "dashboard.css": "text/css"}
 
 Dispatch = Callable[[bytes], dict[str, Any]]
@@ -109,135 +85,42 @@ class WellbeingTrace:
         return True
 
 
-class Dashboard:
+class Dashboard(WebDoor):
+    what = "dashboard"
+
     def __init__(self, address: Address, tokens: Tokens, dispatch: Dispatch, about: dict[str, Any],
                  max_viewers: int = MAX_VIEWERS, max_connections: int | None = None,
                  hosts: tuple[str, ...] = (), refusals: Refusals | None = None) -> None:
-        self.address, self.tokens, self.dispatch, self.about = address, tokens, dispatch, about
+        super().__init__(address, budget().dashboard if max_connections is None else max_connections,
+                         hosts, refusals)
+        self.tokens, self.dispatch, self.about = tokens, dispatch, about
         self.max_viewers = max_viewers
-        self.max_connections = budget().dashboard if max_connections is None else max_connections
-        self.hosts = {h.lower() for h in hosts}     # names besides the robot's own
-        self.refusals = refusals or Refusals("dashboard")
-        self.url = ""                       # http://host:port/ once serving (the port bound)
         self.viewers = 0                    # live streams, either role's
         self._watching = 0                  # ... of them a viewer's
-        self.refused = 0
         self.trace = WellbeingTrace()
-        self.connections: dict[asyncio.BaseTransport, _Connection] = {}
-        self._per_peer: dict[str, int] = {}
         self._queues: set[asyncio.Queue[str | None]] = set()
         self._last = ""
         self._fresh_at = 0.0                # when the sampler last had a status (monotonic)
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._runner: web.AppRunner | None = None
-        self._server: asyncio.AbstractServer | None = None
-        self._thread: threading.Thread | None = None
         self._sampler: asyncio.Task[None] | None = None
-        self._own_names = _own_names()
-        self._filter: logging.Filter | None = None
 
-    # -- serving, from the service's thread ----------------------------------------------
-    def start_serving(self) -> None:
-        started = threading.Event()
-        failure: list[BaseException] = []
-
-        def serve() -> None:
-            loop = self._loop = asyncio.new_event_loop()
-            try:
-                loop.run_until_complete(self._start())
-            except BaseException as exc:            # reported to the caller, who says why
-                failure.append(exc)
-                started.set()
-                loop.close()
-                return
-            started.set()
-            loop.run_forever()
-            loop.run_until_complete(self._stop())
-            loop.close()
-
-        self._thread = threading.Thread(target=serve, name="dashboard", daemon=True)
-        self._thread.start()
-        started.wait()
-        if failure:
-            exc = failure[0]
-            why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-            raise MaggieError(f"dashboard at {self.address}: cannot listen there: {why}") from None
-
-    def stop_serving(self) -> None:
-        if self._loop is not None and self._thread is not None and self._thread.is_alive():
-            self._loop.call_soon_threadsafe(self._loop.stop)
-            self._thread.join(timeout=10)
-
-    async def _start(self) -> None:
-        app = web.Application(client_max_size=MAX_BODY, middlewares=[self._headers])
+    def add_routes(self, app: web.Application) -> None:
         app.router.add_get("/", self._page)
         app.router.add_get("/static/{name}", self._static)
         app.router.add_get("/favicon.ico", _no_content)
         app.router.add_get("/api/stream", self._stream)
         app.router.add_get("/api/status", self._status)
         app.router.add_post("/api/{cmd}", self._command)
-        self._runner = web.AppRunner(app, access_log=None, shutdown_timeout=1.0)
-        await self._runner.setup()
-        loop = asyncio.get_running_loop()
-        if self.address.unix is not None:
-            if self.address.unix.is_socket():
-                if socket_is_served(self.address.unix):
-                    raise MaggieError("another service answers on this socket")
-                self.address.unix.unlink()          # a stale socket of a previous life
-            self._server = await loop.create_unix_server(self._protocol, str(self.address.unix))
-            self.address.unix.chmod(0o660)
-            self.url = f"unix:{self.address.unix}"
-        else:
-            self._server = await loop.create_server(self._protocol, self.address.host, self.address.port,
-                                                    reuse_address=True)
-            port = self._server.sockets[0].getsockname()[1] if self._server.sockets else self.address.port
-            host = f"[{self.address.host}]" if ":" in self.address.host else self.address.host
-            self.url = f"http://{host}:{port}/"
-        self._sampler = loop.create_task(self._sample())
-        self._filter = RefusalFilter(self.refusals, CLIENT_FAULTS)
-        for name in LOGGERS:
-            logging.getLogger(name).addFilter(self._filter)
 
-    async def _stop(self) -> None:
+    async def started(self) -> None:
+        self._sampler = asyncio.get_running_loop().create_task(self._sample())
+
+    async def stopping(self) -> None:
         if self._sampler is not None:
             self._sampler.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._sampler
         for q in list(self._queues):
             _offer(q, None)                          # each stream ends its response
-        if self._server is not None:
-            self._server.close()
-        if self._runner is not None:
-            await self._runner.cleanup()
-        if self._filter is not None:
-            for name in LOGGERS:
-                logging.getLogger(name).removeFilter(self._filter)
-
-    # -- connections: what each may cost -------------------------------------------------------
-    def _protocol(self) -> asyncio.Protocol:
-        assert self._runner is not None and self._runner.server is not None
-        return _Connection(self, self._runner.server())
-
-    def admit(self, conn: _Connection) -> str | None:
-        """None if ``conn`` may be served, else why not."""
-        if len(self.connections) >= self.max_connections:
-            return f"a connection: {self.max_connections} already open"
-        if conn.peer and self._per_peer.get(conn.peer, 0) >= PER_CLIENT:
-            return f"a connection from {conn.peer}: {PER_CLIENT} already open from there"
-        assert conn.transport is not None
-        self.connections[conn.transport] = conn
-        if conn.peer:
-            self._per_peer[conn.peer] = self._per_peer.get(conn.peer, 0) + 1
-        return None
-
-    def release(self, conn: _Connection) -> None:
-        if conn.transport is not None and self.connections.pop(conn.transport, None) is not None \
-                and conn.peer:
-            left = self._per_peer.get(conn.peer, 1) - 1
-            if left > 0:
-                self._per_peer[conn.peer] = left
-            else:
-                self._per_peer.pop(conn.peer, None)
 
     # -- the sampler: one status for every viewer ------------------------------------------
     async def _sample(self) -> None:
@@ -258,49 +141,14 @@ class Dashboard:
             await asyncio.sleep(PUSH_EVERY_S)
 
     # -- requests ----------------------------------------------------------------------------
-    @web.middleware
-    async def _headers(self, request: web.Request, handler: Any) -> web.StreamResponse:
-        try:
-            self._check_host(request)
-            response = await handler(request)
-        except web.HTTPException as exc:
-            for k, v in HEADERS.items():
-                exc.headers.setdefault(k, v)
-            exc.force_close()
-            raise
-        for k, v in HEADERS.items():
-            response.headers.setdefault(k, v)
-        response.force_close()                       # one request per connection
-        return response
-
-    def _check_host(self, request: web.Request) -> None:
-        """421 for a Host that is not a name of this robot, nor an address: a page on another
-        name that resolves here (DNS rebinding) is not let in."""
-        name = _host_name(request.host)
-        if name in self._own_names or name in self.hosts or _is_address(name):
-            return
-        if self.address.unix is None and name == self.address.host.lower():
-            return
-        self.refused += 1
-        self.refusals.refuse("a request for another host", repr(request.host)[:80])
-        raise web.HTTPMisdirectedRequest(text=f"this robot does not answer for {request.host!r} "
-                                              "(add it to [maggied.dashboard] hosts)\n")
-
     def cookie_name(self, request: web.Request) -> str:
         """``maggie_dashboard_PORT`` (the port the browser reached: cookies are the host's,
         not the port's), ``__Host-`` before it behind TLS."""
         _, _, port = request.host.rpartition(":")
-        https = self._scheme(request) == "https"
+        https = self.scheme(request) == "https"
         if not port.isdigit() or "]" in port:
             port = "443" if https else "80"
         return f"{'__Host-' if https else ''}{COOKIE}_{port}"
-
-    def _scheme(self, request: web.Request) -> str:
-        """http or https as the browser sees it: behind the proxy that fronts a Unix socket,
-        the scheme it was reached by (X-Forwarded-Proto: TLS ends at the proxy)."""
-        if self.address.unix is not None:
-            return request.headers.get("X-Forwarded-Proto", request.scheme)
-        return request.scheme
 
     def _token(self, request: web.Request) -> str | None:
         auth = request.headers.get("Authorization", "")
@@ -328,7 +176,7 @@ class Dashboard:
             # the token leaves the address bar (and the history) for a cookie scripts cannot read
             response = web.Response(status=303, headers={"Location": "/"})
             response.set_cookie(self.cookie_name(request), given, httponly=True, samesite="Strict",
-                                path="/", secure=self._scheme(request) == "https")
+                                path="/", secure=self.scheme(request) == "https")
             return response
         role, token = self._role(request)
         page = resources.files("maggie_hw.service").joinpath("static/dashboard.html").read_text()
@@ -357,9 +205,7 @@ class Dashboard:
             raise web.HTTPServiceUnavailable(
                 text=f"{self.viewers} viewers already watch: try later\n",
                 headers={"Retry-After": str(RETRY_AFTER_S)})
-        conn = self.connections.get(request.transport) if request.transport else None
-        if conn is not None:
-            conn.streaming()                             # it holds a slot: no deadline
+        self.streaming(request)                          # it holds a slot: no deadline
         q: asyncio.Queue[str | None] = asyncio.Queue(QUEUED)
         self.viewers += 1
         self._watching += role == VIEWER
@@ -398,7 +244,7 @@ class Dashboard:
         if role != OPERATOR:
             raise web.HTTPForbidden(text="a viewer's token watches; the operator's commands\n")
         origin = request.headers.get("Origin")
-        if origin is not None and origin != f"{self._scheme(request)}://{request.host}":
+        if origin is not None and origin != f"{self.scheme(request)}://{request.host}":
             raise web.HTTPForbidden(text=f"a command from another origin ({origin}) is refused\n")
         if request.headers.get("Sec-Fetch-Site", "same-origin") not in ("same-origin", "none"):
             raise web.HTTPForbidden(text="a command from another site is refused\n")
@@ -419,105 +265,6 @@ class Dashboard:
         line = json.dumps({**body, "cmd": cmd}).encode()
         reply = await asyncio.get_running_loop().run_in_executor(None, self.dispatch, line)
         return _json(reply, status=200 if reply.get("ok") else 400)
-
-
-class _Connection(asyncio.Protocol):
-    """One connection, in front of aiohttp's handler of it: admitted within the dashboard's
-    bounds or answered 503 and closed, cut off when its request is too slow to come."""
-
-    def __init__(self, dashboard: Dashboard, inner: Any) -> None:
-        self.dashboard, self.inner = dashboard, inner
-        self.transport: asyncio.Transport | None = None
-        self.peer = ""
-        self.admitted = False
-        self.head: bytes | None = b""    # the last bytes seen, until the request head is whole
-        self.began = time.monotonic()
-        self._timer: asyncio.TimerHandle | None = None
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        assert isinstance(transport, asyncio.Transport)
-        self.transport = transport
-        peer = transport.get_extra_info("peername")
-        self.peer = peer[0] if isinstance(peer, tuple) and peer else ""
-        why = self.dashboard.admit(self)
-        if why is not None:
-            self.dashboard.refusals.refuse(why.split(":")[0], why.split(": ", 1)[-1])
-            transport.write(b"HTTP/1.1 503 Service Unavailable\r\nContent-Length: 0\r\n"
-                            b"Retry-After: %d\r\nConnection: close\r\n\r\n" % RETRY_AFTER_S)
-            transport.close()
-            return
-        self.admitted = True
-        self._timer = asyncio.get_running_loop().call_later(HEAD_TIMEOUT_S, self._late, "request head",
-                                                            HEAD_TIMEOUT_S)
-        self.inner.connection_made(transport)
-
-    def data_received(self, data: bytes) -> None:
-        if not self.admitted:
-            return
-        if self.head is not None:
-            self.head = (self.head + data)[-(len(data) + 3):]
-            if b"\r\n\r\n" in self.head or b"\n\n" in self.head:
-                self.head = None
-                self._rearm(self.began + REQUEST_TIMEOUT_S - time.monotonic(), "request",
-                            REQUEST_TIMEOUT_S)
-        self.inner.data_received(data)
-
-    def streaming(self) -> None:
-        if self._timer is not None:
-            self._timer.cancel()
-            self._timer = None
-
-    def _rearm(self, delay: float, what: str, limit: float) -> None:
-        if self._timer is not None:
-            self._timer.cancel()
-        self._timer = asyncio.get_running_loop().call_later(max(delay, 0.0), self._late, what, limit)
-
-    def _late(self, what: str, limit: float) -> None:
-        self.dashboard.refusals.refuse("a slow client", f"no whole {what} in {limit:.0f} s")
-        if self.transport is not None:
-            self.transport.abort()
-
-    def eof_received(self) -> bool | None:
-        return self.inner.eof_received() if self.admitted else None
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        if self._timer is not None:
-            self._timer.cancel()
-        self.dashboard.release(self)
-        if self.admitted:
-            self.inner.connection_lost(exc)
-
-    def pause_writing(self) -> None:
-        if self.admitted:
-            self.inner.pause_writing()
-
-    def resume_writing(self) -> None:
-        if self.admitted:
-            self.inner.resume_writing()
-
-
-def _own_names() -> set[str]:
-    names = {"localhost", "localhost.localdomain", "ip6-localhost"}
-    with contextlib.suppress(OSError):
-        host = socket.gethostname().lower()
-        names |= {host, f"{host}.local", socket.getfqdn().lower()}
-    return names
-
-
-def _host_name(host: str) -> str:
-    """The name of a Host header, without its port (``[::1]:8321`` -> ``::1``)."""
-    host = host.strip().lower()
-    if host.startswith("["):
-        return host[1:].split("]", 1)[0]
-    return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
-
-
-def _is_address(name: str) -> bool:
-    try:
-        ipaddress.ip_address(name)
-        return True
-    except ValueError:
-        return False
 
 
 def _depth(text: str) -> int:

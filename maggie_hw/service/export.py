@@ -23,7 +23,7 @@ clock each channel's log time is.
 from __future__ import annotations
 
 import sqlite3
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -117,30 +117,48 @@ def export(sources: Sequence[Path], out: Path, progress: ReadCount | None = None
     return dict(mcap.counts)
 
 
+Message = tuple[str, dict[str, Any], int, dict[str, Any]]     # topic, schema, log time (ns), message
+
+
+def step_messages(row: dict[str, Any], schemas: dict[str, dict[str, Any]]) -> Iterator[Message]:
+    """One decision-log row as its /maggie/* messages, at robot time (``schemas``: each
+    object channel's, made from its first row and kept there) — for a recording and for the
+    live view alike."""
+    t = at(row["time_s"])
+    step = {k: row[k] for k in STEP_FIELDS}
+    step["depleted"] = bool(step["depleted"])
+    yield "/maggie/step", STEP, t, step
+    for col in OBJECTS:
+        if col not in schemas:
+            schemas[col] = object_schema(col, row[col])
+        yield f"/maggie/{col}", schemas[col], t, row[col]
+    for level, after_s, reading in row["readings"]:
+        when = row["time_s"] + after_s
+        yield "/maggie/readings", READING, at(when), {
+            "step": row["id"], "level": level, "time_s": when, "after_s": after_s, "reading": reading}
+
+
+def object_schema(col: str, example: dict[str, Any]) -> dict[str, Any]:
+    kind = TEXT if col.startswith("states") else NUMBER
+    return {"title": f"maggie_hw.{col}", "type": "object", "properties": {k: kind for k in example}}
+
+
+def mark_message(entry: dict[str, Any]) -> Message:
+    """A journal's plan or load line as its /maggie/plans or /maggie/loads message."""
+    if entry.get("kind") == "plan":
+        return "/maggie/plans", PLAN, at(entry["robot_s"]), {k: entry.get(k) for k in PLAN["properties"]}
+    return "/maggie/loads", LOAD, at(entry["robot_s"]), {k: entry.get(k) for k in LOAD["properties"]}
+
+
 def _steps(mcap: JsonMcap, log: LogSet, progress: ReadCount | None) -> None:
     schemas: dict[str, dict[str, Any]] = {}
     for n, row in enumerate(log.rows(), 1):
-        t = at(row["time_s"])
-        step = {k: row[k] for k in STEP_FIELDS}
-        step["depleted"] = bool(step["depleted"])
-        mcap.write("/maggie/step", STEP, t, step)
-        for col in OBJECTS:
-            if col not in schemas:
-                kind = TEXT if col.startswith("states") else NUMBER
-                schemas[col] = {"title": f"maggie_hw.{col}", "type": "object",
-                                "properties": {k: kind for k in row[col]}}
-            mcap.write(f"/maggie/{col}", schemas[col], t, row[col])
-        for level, after_s, reading in row["readings"]:
-            when = row["time_s"] + after_s
-            mcap.write("/maggie/readings", READING, at(when), {
-                "step": row["id"], "level": level, "time_s": when, "after_s": after_s, "reading": reading})
+        for message in step_messages(row, schemas):
+            mcap.write(*message)
         if progress is not None and n % 1000 == 0:
             progress(n)
     for e in log.marks():
-        if e.get("kind") == "plan":
-            mcap.write("/maggie/plans", PLAN, at(e["robot_s"]), {k: e.get(k) for k in PLAN["properties"]})
-        else:
-            mcap.write("/maggie/loads", LOAD, at(e["robot_s"]), {k: e.get(k) for k in LOAD["properties"]})
+        mcap.write(*mark_message(e))
 
 
 def _frames(mcap: JsonMcap, source: Path, progress: ReadCount | None) -> None:

@@ -46,6 +46,7 @@ class PlanSwaps:
         self.error: StateWriteError | None = None   # the plan made could not be written
         self._retry_at = 0.0
         self._said: str | None = None               # the planner's failure last told
+        self.on_swap: Callable[[dict[str, Any]], None] | None = None   # told each plan's journal line
 
     def policy(self) -> ModelBasedPolicy:
         """The policy, with no plan until the journal (or the first plan made) gives it one."""
@@ -91,6 +92,8 @@ class PlanSwaps:
         self.ready = None
         print(f"maggied: plan {entry['version']} swapped in at update {entry['at']} (made from "
               f"{ready.made_from} skills in {ready.seconds:.1f} s)", flush=True)
+        if self.on_swap is not None:
+            self.on_swap(entry)
 
     def in_use(self, policy: Policy, store: LearningStore) -> str:
         """The plan as the journal gave it back, for the start line."""

@@ -31,6 +31,7 @@ def robot_status(env: RobotEnv, agent: Agent, obs: Observation) -> dict[str, Any
         "drive_motivation": {d.name: s.motivations[d.motivation] for d in s.drives},
         "dominant": s.inner_states[agent.inner_state(obs)],
         "states": s.state_names(obs.states), "skill": skill_info,
+        "levels": {lv.name: v for lv, v in zip(s.levels, env.perception.levels())},
         "wellbeing": agent.wellbeing.value(obs.drives), "secure": s.secure,
         "estop": env.estop.is_set(), "boards": dict(env.health),
         "dropped_frames": env.drivers.drops.snapshot(),

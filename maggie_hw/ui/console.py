@@ -102,10 +102,20 @@ def status_view(st: dict[str, Any]) -> Group:
                  + _trouble(st).lstrip("; "), style="bold red")
     parts: list[Any] = [head, Text(f"dominant motivation: {st.get('dominant')}", style="bold"), needs,
              world, skill_row, wb_line, boards, flags]
+    if doors := doors_said(st):
+        parts.append(Text(doors))
     model = st.get("model")
     if model:
         parts += [Text(plan_said(model)), estimates_table(model.get("estimates") or [])]
     return Group(*parts)
+
+
+def doors_said(st: dict[str, Any]) -> str:
+    """Where the service's doors are served: the dashboard, Prometheus' metrics."""
+    doors = st.get("doors") or {}
+    said = [f"{name} {url}{'metrics' if name == 'metrics' and url.startswith('http') else ''}"
+            for name, url in doors.items() if url]
+    return "serving: " + ", ".join(said) if said else ""
 
 
 def plan_said(model: dict[str, Any]) -> str:

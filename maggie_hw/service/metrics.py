@@ -1,0 +1,152 @@
+"""The robot's metrics for Prometheus: ``GET /metrics`` in the text exposition format.
+
+A lab that runs several robots watches them as it watches any service: Prometheus scrapes
+each one, Grafana draws them, alert rules page someone (``systemd/prometheus/``). The
+figures are read from the service's own status at each scrape — the one ``maggie console
+status`` gets — and from what the loop counts this life (``Tally``); counters start at 0
+with each start of the service, which Prometheus' ``rate()`` and ``increase()`` take in
+their stride (``process_start_time_seconds`` says when it started). Exposition is
+prometheus-client's own.
+
+    maggie_updates_total                 Q-updates (or model records) since the state began
+    maggie_skills_total{action,status}   skills ended this life, by outcome
+    maggie_wellbeing, maggie_secure      Wb now; 1 while in the secure area
+    maggie_drive{drive}, maggie_level{level}
+    maggie_board_ready{board}            1 while the board's heartbeats say operational
+    maggie_hold{reason}                  1 while that keeps skills from starting
+    maggie_bus_reopens_total, maggie_dropped_frames_total{reason}
+    maggie_plan_swaps_total, maggie_planning_seconds_total
+    maggie_journal_bytes, maggie_state_bytes, maggie_robot_seconds
+
+Served by a ``WebDoor`` (bounded connections and time, Host checked). On loopback (the
+default) it is open to local users, as Prometheus endpoints and ``foxglove_bridge`` are; on
+any other address, or a Unix socket a proxy fronts, a scrape needs the dashboard's viewer
+(or operator) token as ``Authorization: Bearer`` — Prometheus' ``authorization``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import ipaddress
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from aiohttp import web
+from prometheus_client import CollectorRegistry, ProcessCollector, generate_latest
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
+from prometheus_client.exposition import CONTENT_TYPE_LATEST
+
+from maggie_hw.service.config import Address
+from maggie_hw.service.retention import state_size
+from maggie_hw.service.tally import Tally
+from maggie_hw.service.tokens import Tokens
+from maggie_hw.service.web_door import WebDoor
+
+MAX_CONNECTIONS = 64            # scrapers are few
+HOLDS = ("estop", "paused", "pausing", "making the first plan", "disk full", "state not writable",
+         "bus down", "waiting for boards")
+
+Status = Callable[[], dict[str, Any]]
+
+
+class RobotCollector:
+    """prometheus-client's custom collector: every figure from one status, at each scrape."""
+
+    def __init__(self, status: Status, tally: Tally, state_dir: Path, journal: Callable[[], Path]) -> None:
+        self.status, self.tally, self.state_dir, self.journal = status, tally, state_dir, journal
+
+    def collect(self) -> Iterator[Metric]:
+        st = self.status()
+        skills, swaps, planning_s = self.tally.snapshot()
+        yield CounterMetricFamily("maggie_updates", "Q-updates (model records) since the state began",
+                                  value=float(st.get("updates") or 0))
+        by_outcome = CounterMetricFamily("maggie_skills", "skills ended this life, by outcome",
+                                         labels=["action", "status"])
+        for (action, status), n in sorted(skills.items()):
+            by_outcome.add_metric([action, status], n)
+        yield by_outcome
+        yield GaugeMetricFamily("maggie_robot_seconds", "robot time, over the service's lives",
+                                value=float(st.get("robot_s") or 0.0))
+        wb, secure = st.get("wellbeing"), st.get("secure")
+        if wb is not None:
+            yield GaugeMetricFamily("maggie_wellbeing", "Wb now (eq 13)", value=float(wb))
+            if secure is not None:
+                yield GaugeMetricFamily("maggie_secure", "1 while Wb is in the secure area",
+                                        value=float(wb >= secure))
+        yield _labelled("maggie_drive", "each drive now", "drive", st.get("drives") or {})
+        yield _labelled("maggie_level", "each level as the robot reads it (the battery, %)", "level",
+                        st.get("levels") or {})
+        yield _labelled("maggie_board_ready", "1 while the board's heartbeats say operational", "board",
+                        {b: float(h == "ready") for b, h in (st.get("boards") or {}).items()})
+        yield _labelled("maggie_hold", "1 while this keeps skills from starting", "reason",
+                        {h: float(st.get("state") == h) for h in HOLDS})
+        bus = st.get("bus") or {}
+        yield CounterMetricFamily("maggie_bus_reopens", "times the bus was closed and opened again",
+                                  value=float(bus.get("reopens") or 0))
+        dropped = CounterMetricFamily("maggie_dropped_frames", "frames dropped, by reason", labels=["reason"])
+        for reason, n in sorted((st.get("dropped_frames") or {}).items()):
+            dropped.add_metric([reason], n)
+        yield dropped
+        yield CounterMetricFamily("maggie_plan_swaps", "plans swapped in this life (model-based)",
+                                  value=float(swaps))
+        yield CounterMetricFamily("maggie_planning_seconds", "wall time the plans swapped in took",
+                                  value=planning_s)
+        yield GaugeMetricFamily("maggie_journal_bytes", "the live journal segment's size",
+                                value=float(_size(self.journal())))
+        yield GaugeMetricFamily("maggie_state_bytes", "the state directory's files (what retention bounds)",
+                                value=float(state_size(self.state_dir)))
+
+
+def _labelled(name: str, doc: str, label: str, values: dict[str, Any]) -> GaugeMetricFamily:
+    family = GaugeMetricFamily(name, doc, labels=[label])
+    for key, value in values.items():
+        family.add_metric([str(key)], float(value))
+    return family
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
+def is_loopback(address: Address) -> bool:
+    if address.unix is not None:
+        return False
+    if address.host in ("localhost",):
+        return True
+    try:
+        return ipaddress.ip_address(address.host).is_loopback
+    except ValueError:
+        return False
+
+
+class MetricsDoor(WebDoor):
+    what = "metrics"
+
+    def __init__(self, address: Address, collector: RobotCollector, tokens: Tokens | None,
+                 hosts: tuple[str, ...] = ()) -> None:
+        super().__init__(address, MAX_CONNECTIONS, hosts)
+        self.registry = CollectorRegistry()
+        self.registry.register(collector)
+        self.registry.register(ProcessCollector(registry=None))
+        self.tokens = None if is_loopback(address) else tokens
+        self.scrapes = 0
+
+    def add_routes(self, app: web.Application) -> None:
+        app.router.add_get("/metrics", self._metrics)
+
+    async def _metrics(self, request: web.Request) -> web.StreamResponse:
+        if self.tokens is not None:
+            auth = request.headers.get("Authorization", "")
+            if self.tokens.role(auth[7:].strip() if auth.startswith("Bearer ") else None) is None:
+                self.refused += 1
+                self.refusals.refuse("a scrape without the token")
+                raise web.HTTPUnauthorized(text="off loopback, a scrape needs the dashboard's viewer "
+                                                "token: Authorization: Bearer TOKEN\n")
+        # the status's lock and the state directory's sizes: off the door's loop
+        body = await asyncio.get_running_loop().run_in_executor(None, generate_latest, self.registry)
+        self.scrapes += 1
+        return web.Response(body=body, headers={"Content-Type": CONTENT_TYPE_LATEST})

@@ -1,0 +1,172 @@
+"""Prometheus' /metrics of a running maggied: scraped twice, each time checked against the
+journal, the decision log and the status; and the door's access off loopback."""
+
+from __future__ import annotations
+
+import http.client
+import socket
+
+import pytest
+from prometheus_client.parser import text_string_to_metric_families
+
+from maggie_hw.service.config import Address
+from maggie_hw.service.control import request
+from maggie_hw.service.decision_log import DecisionLog
+from maggie_hw.service.metrics import MetricsDoor, RobotCollector, is_loopback
+from maggie_hw.service.tally import Tally
+from maggie_hw.service.tokens import Tokens
+
+from service_helpers import Daemon, durable_updates, wait_until, write_config
+
+
+def scrape(url: str, headers: dict | None = None) -> dict[tuple[str, tuple], float]:
+    """{(sample name, labels): value} of one scrape."""
+    host, port = url.removeprefix("http://").split("/")[0].rsplit(":", 1)
+    conn = http.client.HTTPConnection(host, int(port), timeout=30)
+    try:
+        conn.request("GET", "/metrics", headers=headers or {})
+        r = conn.getresponse()
+        assert r.status == 200 and r.getheader("Content-Type").startswith("text/plain")
+        text = r.read().decode()
+    finally:
+        conn.close()
+    return {(s.name, tuple(sorted(s.labels.items()))): s.value
+            for family in text_string_to_metric_families(text) for s in family.samples}
+
+
+def status(sock):
+    return request(sock, {"cmd": "status"})["status"]
+
+
+def paused_scrape(sock, url, state):
+    """Pause the robot (its running skill ends first), scrape, and read what it left on disk."""
+    assert request(sock, {"cmd": "pause"})["ok"]
+    assert wait_until(lambda: status(sock)["state"] == "paused")
+    assert wait_until(lambda: durable_updates(state / "journal.jsonl") == status(sock)["updates"])
+    got, st = scrape(url), status(sock)
+    log = DecisionLog(state / "decisions.sqlite", create=False)
+    try:
+        rows = list(log.rows())
+    finally:
+        log.close()
+    return got, {**st, "journal_updates": durable_updates(state / "journal.jsonl")}, rows
+
+
+def test_metrics_are_the_journals_the_logs_and_the_status(tmp_path):
+    config = write_config(tmp_path, time_scale="500")
+    config.write_text(config.read_text() + '[maggied.metrics]\naddress = "127.0.0.1:0"\n')
+    sock, state = tmp_path / "ctl.sock", tmp_path / "state"
+    d = Daemon(config)
+    try:
+        url = d.wait_for("maggied: metrics at").split()[3]
+        d.wait_for("maggied: ready")
+        assert status(sock)["doors"]["metrics"] == url.removesuffix("metrics")
+        assert wait_until(lambda: status(sock)["updates"] >= 5)
+        one = paused_scrape(sock, url, state)
+        assert request(sock, {"cmd": "resume"})["ok"]
+        assert wait_until(lambda: status(sock)["updates"] >= one[1]["updates"] + 5)
+        two = paused_scrape(sock, url, state)
+    finally:
+        assert d.terminate() == 0
+    for got, st, rows in (one, two):
+        assert got[("maggie_updates_total", ())] == st["updates"] == st["journal_updates"]
+        skills = {k[1]: v for k, v in got.items() if k[0] == "maggie_skills_total"}
+        assert sum(skills.values()) == len(rows)                 # a fresh state: every row this life
+        by_outcome: dict[tuple, int] = {}
+        for row in rows:
+            key = (("action", row["action"]), ("status", row["status"]))
+            by_outcome[key] = by_outcome.get(key, 0) + 1
+        assert skills == by_outcome
+        assert got[("maggie_wellbeing", ())] == pytest.approx(st["wellbeing"])
+        assert got[("maggie_secure", ())] == float(st["wellbeing"] >= st["secure"])
+        assert got[("maggie_hold", (("reason", "paused"),))] == 1.0
+        assert got[("maggie_hold", (("reason", "estop"),))] == 0.0
+        for drive, value in st["drives"].items():
+            assert got[("maggie_drive", (("drive", drive),))] == pytest.approx(value)
+        assert got[("maggie_level", (("level", "battery"),))] == pytest.approx(st["levels"]["battery"])
+        assert all(got[("maggie_board_ready", (("board", b),))] == 1.0 for b in st["boards"])
+        assert got[("maggie_state_bytes", ())] > got[("maggie_journal_bytes", ())] > 0
+        assert ("process_start_time_seconds", ()) in got
+    assert two[0][("maggie_updates_total", ())] > one[0][("maggie_updates_total", ())]
+
+
+def test_off_loopback_a_scrape_needs_a_dashboard_token(tmp_path):
+    assert is_loopback(Address("127.0.0.1", 9321)) and is_loopback(Address("::1", 9321))
+    assert not is_loopback(Address("0.0.0.0", 9321)) and not is_loopback(Address(unix=tmp_path / "m.sock"))
+    op, vw = "o" * 43, "v" * 43
+    sock = tmp_path / "metrics.sock"
+    collector = RobotCollector(lambda: {"updates": 3, "state": "running"}, Tally(), tmp_path,
+                               lambda: tmp_path / "journal.jsonl")
+    door = MetricsDoor(Address(unix=sock), collector, Tokens(op, vw), hosts=("robot.lab",))
+    door.start_serving()
+
+    def get(headers: dict) -> tuple[int, str]:
+        conn = http.client.HTTPConnection("robot.lab")
+        conn.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        conn.sock.settimeout(30)
+        conn.sock.connect(str(sock))
+        try:
+            conn.request("GET", "/metrics", headers=headers)
+            r = conn.getresponse()
+            return r.status, r.read().decode()
+        finally:
+            conn.close()
+    try:
+        assert get({})[0] == 401
+        assert get({"Authorization": "Bearer " + "x" * 43})[0] == 401
+        status_, text = get({"Authorization": f"Bearer {vw}"})
+        assert status_ == 200 and "maggie_updates_total 3.0" in text
+    finally:
+        door.stop_serving()
+
+
+def test_the_console_status_lists_the_doors():
+    from maggie_hw.ui.console import doors_said
+
+    said = doors_said({"doors": {"dashboard": "http://127.0.0.1:8321/", "metrics": "http://127.0.0.1:9321/"}})
+    assert said == "serving: dashboard http://127.0.0.1:8321/, metrics http://127.0.0.1:9321/metrics"
+    assert doors_said({"doors": {"dashboard": None, "metrics": None}}) == ""
+
+
+def test_the_shipped_prometheus_files_name_only_metrics_the_robot_exports(tmp_path):
+    """systemd/prometheus/: a scrape configuration and alert rules (out of the secure area for
+    10 min, a board not ready, a hold, the disk nearly full, restarts). Every maggie_* name an
+    expression uses is one /metrics serves; promtool checks both files where it is installed
+    (Debian's prometheus package), a YAML parse where it is not."""
+    import re
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    import yaml
+    from prometheus_client import CollectorRegistry, ProcessCollector, generate_latest
+
+    here = Path(__file__).parent.parent / "systemd" / "prometheus"
+    rules = yaml.safe_load((here / "maggie-alerts.yml").read_text())
+    scrape = yaml.safe_load((here / "maggie-scrape.yml").read_text())
+    assert scrape["scrape_configs"][0]["metrics_path"] == "/metrics"
+    assert scrape["scrape_configs"][0]["authorization"]["type"] == "Bearer"
+    alerts = {r["alert"]: r["expr"] for g in rules["groups"] for r in g["rules"]}
+    assert {"MaggieOutOfTheSecureArea", "MaggieBoardNotReady", "MaggieDiskNearlyFull"} <= set(alerts)
+    st = {"updates": 1, "wellbeing": 14.0, "secure": 12.0, "boards": {"BASE": "ready"}, "state": "running",
+          "drives": {"calm": 1.0}, "levels": {"battery": 90.0}, "dropped_frames": {"bad length": 1},
+          "bus": {"reopens": 0}}
+    registry = CollectorRegistry()
+    registry.register(RobotCollector(lambda: st, Tally(), tmp_path, lambda: tmp_path / "journal.jsonl"))
+    registry.register(ProcessCollector(registry=None))
+    served = set(re.findall(r"^(\w+)", generate_latest(registry).decode(), re.MULTILINE))
+    used = {n for expr in alerts.values() for n in re.findall(r"\b(maggie_\w+|process_\w+)", expr)}
+    assert used and used <= served, used - served
+    promtool = shutil.which("promtool")
+    if promtool is None:
+        return
+    assert subprocess.run([promtool, "check", "rules", str(here / "maggie-alerts.yml")],
+                          capture_output=True, text=True).returncode == 0
+    (tmp_path / "token").write_text("t\n")
+    config = (here / "maggie-scrape.yml").read_text().replace("/etc/prometheus/maggie-viewer.token",
+                                                                str(tmp_path / "token"))
+    (tmp_path / "maggie-scrape.yml").write_text(config)
+    shutil.copy(here / "maggie-alerts.yml", tmp_path)
+    done = subprocess.run([promtool, "check", "config", str(tmp_path / "maggie-scrape.yml")],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr
