@@ -32,8 +32,10 @@ from maggie_hw.errors import ConfigError
 
 
 class GuardedLog(can.Listener):
-    def __init__(self, logger: can.Listener, path: str, clock_now: Callable[[], float]) -> None:
+    def __init__(self, logger: can.Listener, path: str, clock_now: Callable[[], float],
+                 said_as: str = "") -> None:
         self.logger, self.path = logger, path
+        self.said_as = said_as or f"maggie run: warning: --can-log {path}"   # its warning's start
         self.frames = 0
         self.failed: Exception | None = None
         self._lock = threading.Lock()            # the notifier's thread and the robot's send
@@ -71,7 +73,7 @@ class GuardedLog(can.Listener):
                 self._write(msg, robot)
             except Exception as exc:             # any writer's error ends the log, not the robot
                 self.failed = exc
-                print(f"maggie run: warning: --can-log {self.path}: stopped after {self.frames} frames: "
+                print(f"{self.said_as}: stopped after {self.frames} frames: "
                       f"{type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
 
     def _write(self, msg: can.Message, robot_s: float | None) -> None:

@@ -91,7 +91,8 @@ class FoxgloveLive:
         """A listener for the robot's Notifier (and, as ``sent``, its own frames), at robot
         time once bound to the robot (``GuardedLog.bind``); a frame it cannot take ends the
         live frames, never the drivers."""
-        return GuardedLog(_LiveFrames(self), "foxglove", clock_now)
+        return GuardedLog(_LiveFrames(self), "foxglove", clock_now,
+                          said_as="maggied: warning: foxglove's /can channels")
 
     # -- the sink CanFrames and step_messages write to (JsonMcap's shape) ----------------------
     def write(self, topic: str, schema: dict[str, Any], t_ns: int, message: dict[str, Any]) -> None:

@@ -38,7 +38,7 @@ from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metri
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 
 from maggie_hw.service.config import Address
-from maggie_hw.service.retention import state_size
+from maggie_hw.service.retention import file_size, state_size
 from maggie_hw.service.tally import Tally
 from maggie_hw.service.tokens import Tokens
 from maggie_hw.service.web_door import WebDoor
@@ -93,7 +93,7 @@ class RobotCollector:
         yield CounterMetricFamily("maggie_planning_seconds", "wall time the plans swapped in took",
                                   value=planning_s)
         yield GaugeMetricFamily("maggie_journal_bytes", "the live journal segment's size",
-                                value=float(_size(self.journal())))
+                                value=float(file_size(self.journal())))
         yield GaugeMetricFamily("maggie_state_bytes", "the state directory's files (what retention bounds)",
                                 value=float(state_size(self.state_dir)))
 
@@ -103,13 +103,6 @@ def _labelled(name: str, doc: str, label: str, values: dict[str, Any]) -> GaugeM
     for key, value in values.items():
         family.add_metric([str(key)], float(value))
     return family
-
-
-def _size(path: Path) -> int:
-    try:
-        return path.stat().st_size
-    except OSError:
-        return 0
 
 
 def is_loopback(address: Address) -> bool:

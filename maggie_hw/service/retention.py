@@ -59,10 +59,11 @@ class Unit:
 
     @property
     def size(self) -> int:
-        return sum(_size(p) for p in self.paths)
+        return sum(file_size(p) for p in self.paths)
 
 
-def _size(path: Path) -> int:
+def file_size(path: Path) -> int:
+    """Bytes of ``path``, 0 for a file that is not there (removed meanwhile)."""
     try:
         return path.stat().st_size
     except OSError:
@@ -71,7 +72,7 @@ def _size(path: Path) -> int:
 
 def state_size(state_dir: Path) -> int:
     """Bytes of the state directory's files, but for those ``--fresh`` set aside."""
-    return sum(_size(p) for p in state_dir.iterdir() if p.is_file() and ".old-" not in p.name)
+    return sum(file_size(p) for p in state_dir.iterdir() if p.is_file() and ".old-" not in p.name)
 
 
 def rotated_logs(state_dir: Path) -> list[tuple[int, Path]]:
