@@ -397,11 +397,14 @@ def raw_connection(dash, data: bytes = b""):
     return s
 
 
-def test_connections_beyond_the_cap_are_refused_and_half_requests_cut_off(bounded):
+def test_connections_beyond_the_cap_are_refused_and_half_requests_cut_off(bounded, monkeypatch):
     """4,200 connections each sending half a request took every descriptor the unit allows:
     the service could not write its snapshot. Connections are capped (below the descriptor
     limit: ``doors.budget``) and one that does not finish its request head is cut off."""
+    from maggie_hw.service import web_door
+
     dash, refusals, lines = bounded
+    monkeypatch.setattr(web_door, "HEAD_TIMEOUT_S", 120.0)     # held, however slow the machine
     held = [raw_connection(dash, b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n") for _ in range(8)]
     try:
         assert wait_until(lambda: len(dash.connections) == 8)
@@ -409,15 +412,22 @@ def test_connections_beyond_the_cap_are_refused_and_half_requests_cut_off(bounde
         assert extra.recv(100).startswith(b"HTTP/1.1 503")         # told, and closed
         assert extra.recv(100) == b""
         extra.close()
-        for s in held:                                             # the half requests: cut off
+    finally:
+        for s in held:
+            s.close()
+    assert wait_until(lambda: not dash.connections)
+    monkeypatch.setattr(web_door, "HEAD_TIMEOUT_S", 0.5)
+    slow = [raw_connection(dash, b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n") for _ in range(3)]
+    try:
+        for s in slow:                                             # the half requests: cut off
             s.settimeout(30)
             assert s.recv(100) == b""
         assert wait_until(lambda: not dash.connections)
         assert call(dash, "GET", "/api/status", as_(dash, OP))[0] == 200   # and it serves again
     finally:
-        for s in held:
+        for s in slow:
             s.close()
-    assert refusals.counts == {"a connection": 1, "a slow client": 8}
+    assert refusals.counts == {"a connection": 1, "a slow client": 3}
     assert len(lines) == 2                                         # one line per kind
 
 

@@ -91,17 +91,18 @@ def reply_of(s):
     return json.loads(data) if data else None
 
 
-def test_connections_beyond_the_cap_are_told_so_and_closed(server):
+def test_connections_beyond_the_cap_are_told_so_and_closed(server, monkeypatch):
     """With every slot in a request (each has sent part of one), the next connection is told
     so and closed; a slot that frees serves the next."""
     srv, asked = server
+    monkeypatch.setattr(control, "REQUEST_TIMEOUT_S", 120.0)   # the half requests stay, however slow
     held = []
     try:
         for _ in range(CAP):
             s = connect(srv.path)
             s.sendall(b'{"cmd": ')                         # a request begun, not finished
             held.append(s)
-        assert wait_until(lambda: srv.clients == CAP)
+        assert wait_until(lambda: srv.in_requests == CAP)     # each one's first bytes read
         extra = connect(srv.path)
         reply = reply_of(extra)
         assert reply["ok"] is False and "too many clients" in reply["error"]
@@ -115,8 +116,9 @@ def test_connections_beyond_the_cap_are_told_so_and_closed(server):
             s.close()
 
 
-def test_a_new_client_takes_the_place_of_the_one_idle_the_longest(server):
+def test_a_new_client_takes_the_place_of_the_one_idle_the_longest(server, monkeypatch):
     srv, asked = server
+    monkeypatch.setattr(control, "IDLE_TIMEOUT_S", 120.0)     # none leaves by itself meanwhile
     held = []
     try:
         for _ in range(CAP):
@@ -134,10 +136,11 @@ def test_a_new_client_takes_the_place_of_the_one_idle_the_longest(server):
             s.close()
 
 
-def test_two_hundred_idle_clients_do_not_lock_the_console_out(tmp_path):
+def test_two_hundred_idle_clients_do_not_lock_the_console_out(tmp_path, monkeypatch):
     """One thread per connection, 16 at most: 200 idle clients (a monitoring script that leaks
     its connections) locked ``console status`` out for 10 s at a time. On the event loop
     every one of them is held, and a request is answered among them."""
+    monkeypatch.setattr(control, "IDLE_TIMEOUT_S", 120.0)     # idle for the whole test, however slow
     srv = ControlServer(tmp_path / "c.sock", lambda req: {"echo": req["cmd"]}, max_clients=400)
     srv.start_serving()
     idle = []

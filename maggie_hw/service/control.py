@@ -70,6 +70,12 @@ class ControlServer:
     def clients(self) -> int:
         return 0 if self._loop is None else len(self._loop.clients)
 
+    @property
+    def in_requests(self) -> int:
+        """Clients in the middle of a request (part of it read, or being answered)."""
+        loop = self._loop
+        return 0 if loop is None else sum(1 for c in list(loop.clients) if c.busy or c.pending or c.out)
+
     def start_serving(self) -> None:
         check_socket_path(self.path)
         try:
