@@ -12,7 +12,7 @@ from prometheus_client.parser import text_string_to_metric_families
 from maggie_hw.service.config import Address
 from maggie_hw.service.control import request
 from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.metrics import MetricsDoor, RobotCollector, is_loopback
+from maggie_hw.service.metrics import MetricsDoor, RobotCollector
 from maggie_hw.service.tally import Tally
 from maggie_hw.service.tokens import Tokens
 
@@ -91,8 +91,8 @@ def test_metrics_are_the_journals_the_logs_and_the_status(tmp_path):
 
 
 def test_off_loopback_a_scrape_needs_a_dashboard_token(tmp_path):
-    assert is_loopback(Address("127.0.0.1", 9321)) and is_loopback(Address("::1", 9321))
-    assert not is_loopback(Address("0.0.0.0", 9321)) and not is_loopback(Address(unix=tmp_path / "m.sock"))
+    assert Address("127.0.0.1", 9321).is_loopback and Address("::1", 9321).is_loopback
+    assert not Address("0.0.0.0", 9321).is_loopback and not Address(unix=tmp_path / "m.sock").is_loopback
     op, vw = "o" * 43, "v" * 43
     sock = tmp_path / "metrics.sock"
     collector = RobotCollector(lambda: {"updates": 3, "state": "running"}, Tally(), tmp_path,

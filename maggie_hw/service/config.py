@@ -46,6 +46,7 @@ Relative paths are relative to the config file. systemd's ``STATE_DIRECTORY`` an
 
 from __future__ import annotations
 
+import ipaddress
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -105,6 +106,19 @@ class Address:
         if self.unix is not None:
             return f"unix:{self.unix}"
         return f"[{self.host}]:{self.port}" if ":" in self.host else f"{self.host}:{self.port}"
+
+    @property
+    def is_loopback(self) -> bool:
+        """A TCP address on loopback (127.0.0.0/8, ::1, localhost): only this machine's users
+        reach it. A Unix socket is not: a proxy may front it."""
+        if self.unix is not None:
+            return False
+        if self.host == "localhost":
+            return True
+        try:
+            return ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            return False
 
 
 def parse_address(text: str, base: Path) -> Address:
@@ -171,8 +185,7 @@ def load_config(path: str | Path | None) -> ServiceConfig:
             raise check.fail(f"{dkey}.address", str(exc)) from None
     metrics = door("metrics", "127.0.0.1:9321")
     foxglove = door("foxglove", "127.0.0.1:8765")
-    if foxglove is not None and (foxglove.unix is not None
-                                 or foxglove.host not in ("127.0.0.1", "::1", "localhost")):
+    if foxglove is not None and not foxglove.is_loopback:
         raise check.fail(f"{key}.foxglove.address", f"{foxglove}: the Foxglove protocol has no access "
                          "control: loopback only (127.0.0.1:PORT; from elsewhere, an SSH tunnel)")
     retention = d.retention

@@ -293,8 +293,8 @@ class Service:
             robot_s = env.time_s
             if self.cfg.auto_exploit and phase == "explore" and explore_s >= explore_h * 3600.0:
                 agent.set_phase("exploit")
-            self.tally.skill(self.prior.actions[step.decision.action].name, step.status)
             row = self._rows.row(step, step.start.time_s)
+            self.tally.skill(row["action"], row["status"])
             if update is not None:
                 pending.add(row, (update, agent.phase, explore_s, robot_s))
             else:

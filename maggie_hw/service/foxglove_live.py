@@ -39,10 +39,9 @@ class FoxgloveLive:
     service's loop (``step``, ``plan``) and the bus's Notifier (``frames``)."""
 
     def __init__(self, address: Address, about: dict[str, Any], first_row: dict[str, Any]) -> None:
-        if address.unix is not None or address.host not in ("127.0.0.1", "::1", "localhost"):
+        if not address.is_loopback:               # the configuration refuses it first
             raise ConfigError(f"[maggied.foxglove] address {address}: the Foxglove protocol has no "
-                              "access control; it is served on loopback only (127.0.0.1:PORT; from "
-                              "elsewhere, an SSH tunnel)")
+                              "access control; it is served on loopback only")
         self.address, self.about = address, about
         self.url = ""
         self.published = 0

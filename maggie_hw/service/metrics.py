@@ -27,7 +27,6 @@ any other address, or a Unix socket a proxy fronts, a scrape needs the dashboard
 from __future__ import annotations
 
 import asyncio
-import ipaddress
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -105,17 +104,6 @@ def _labelled(name: str, doc: str, label: str, values: dict[str, Any]) -> GaugeM
     return family
 
 
-def is_loopback(address: Address) -> bool:
-    if address.unix is not None:
-        return False
-    if address.host in ("localhost",):
-        return True
-    try:
-        return ipaddress.ip_address(address.host).is_loopback
-    except ValueError:
-        return False
-
-
 class MetricsDoor(WebDoor):
     what = "metrics"
 
@@ -125,7 +113,7 @@ class MetricsDoor(WebDoor):
         self.registry = CollectorRegistry()
         self.registry.register(collector)
         self.registry.register(ProcessCollector(registry=None))
-        self.tokens = None if is_loopback(address) else tokens
+        self.tokens = None if address.is_loopback else tokens
         self.scrapes = 0
 
     def add_routes(self, app: web.Application) -> None:
