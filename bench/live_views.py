@@ -25,7 +25,7 @@ import threading
 import time
 from pathlib import Path
 
-from maggie_hw.service.control import request
+from maggie_hw.service.doors.control import request
 
 
 def status(sock: Path) -> dict:

@@ -60,6 +60,18 @@ class Daemon:
         raise AssertionError(f"no line starting {prefix!r}; saw {self.seen[-5:]}; "
                              f"stderr: {self.stderr_now()}")
 
+    def wait_for_each(self, *prefixes: str, timeout: float = 120.0) -> dict[str, str]:
+        """A line starting with each of ``prefixes``, in whatever order they come (the robot
+        says "ready" and the doors process where its doors listen, each on its own time)."""
+        found: dict[str, str] = {}
+        end = time.monotonic() + timeout
+        while len(found) < len(prefixes):
+            line = self.wait_for("", timeout=max(0.1, end - time.monotonic()))
+            for prefix in prefixes:
+                if prefix not in found and line.startswith(prefix):
+                    found[prefix] = line
+        return found
+
     def stderr_now(self) -> str:
         if self.proc.poll() is None:
             return "(still running)"

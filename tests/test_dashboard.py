@@ -1,5 +1,6 @@
-"""The dashboard's doors, over real HTTP against a dispatcher that records what reaches it:
-tokens and roles, the cookie, CSRF and origin, sizes, the number of viewers, the stream."""
+"""The dashboard's doors, over real HTTP against a robot that records what reaches it: tokens
+and roles, the sign-in from the address's fragment, the cookie and the page's own credential,
+CSRF and origin, sizes and charsets, the number of viewers, the stream."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 
 from maggie_hw.errors import ConfigFileError, MaggieError
 from maggie_hw.service.config import Address, load_config, parse_address
-from maggie_hw.service.dashboard import (
+from maggie_hw.service.doors.dashboard import (
     COOKIE,
     CSRF_HEADER,
     MAX_BODY,
@@ -21,7 +22,7 @@ from maggie_hw.service.dashboard import (
     Dashboard,
     WellbeingTrace,
 )
-from maggie_hw.service.tokens import FILES, OPERATOR, VIEWER, Tokens, load_or_make
+from maggie_hw.service.doors.tokens import FILES, OPERATOR, VIEWER, Tokens, load_or_make
 
 from service_helpers import http_call, wait_until
 
@@ -29,23 +30,30 @@ OP, VW = "o" * 43, "v" * 43
 
 
 class Robot:
-    """The control socket's dispatcher, as far as the dashboard can tell."""
+    """The robot as the doors process sees it (``robot_view.RobotSide``): a status, the
+    control socket's replies and the e-stop's datagram, each command recorded."""
 
     def __init__(self) -> None:
         self.lines: list[dict] = []
         self.robot_s = 100.0
         self.lock = threading.Lock()
 
-    def dispatch(self, line: bytes) -> dict:
-        req = json.loads(line)
+    def status(self) -> dict:
         with self.lock:
-            if req["cmd"] == "status":
-                return {"ok": True, "status": {"state": "running", "robot_s": self.robot_s,
-                                               "wellbeing": 15.0, "secure": 12.0, "estop": False}}
+            return {"state": "running", "robot_s": self.robot_s, "wellbeing": 15.0, "secure": 12.0,
+                    "estop": False}
+
+    def command(self, req: dict) -> dict:
+        with self.lock:
             self.lines.append(req)
         if req["cmd"] == "phase" and req.get("phase") not in ("explore", "exploit"):
             return {"ok": False, "error": f'"phase" must be "explore" or "exploit", got {req.get("phase")!r}'}
         return {"ok": True, req["cmd"]: True}
+
+    def estop(self, by: str) -> dict:
+        with self.lock:
+            self.lines.append({"cmd": "estop", "by": by})
+        return {"ok": True, "estop": True, "durable": True}
 
     def commands(self) -> list[dict]:
         with self.lock:
@@ -55,7 +63,7 @@ class Robot:
 @pytest.fixture
 def served():
     robot = Robot()
-    dash = Dashboard(Address("127.0.0.1", 0), Tokens(OP, VW), robot.dispatch,
+    dash = Dashboard(Address("127.0.0.1", 0), Tokens(OP, VW), robot,
                      {"scenario": "lab", "policy": "oql"}, max_viewers=2)
     dash.start_serving()
     try:
@@ -77,8 +85,8 @@ def as_(dash, token):
     return {"Cookie": f"{COOKIE}_{port_of(dash)}={token}"}
 
 
-def post(dash, cmd, token=OP, csrf=None, body=b"{}", **headers):
-    h = {**as_(dash, token), "Content-Type": "application/json", **headers}
+def post(dash, cmd, token=OP, csrf=None, body=b"{}", content_type="application/json", **headers):
+    h = {**as_(dash, token), "Content-Type": content_type, **headers}
     if csrf is not False:
         h[CSRF_HEADER] = Tokens.csrf(token) if csrf is None else csrf
     return call(dash, "POST", f"/api/{cmd}", h, body)
@@ -86,29 +94,51 @@ def post(dash, cmd, token=OP, csrf=None, body=b"{}", **headers):
 
 def test_without_the_token_nothing_is_served_and_nothing_commanded(served):
     dash, robot = served
-    for path in ("/", "/api/stream", "/api/status", "/static/dashboard.js", "/?token=" + "x" * 43):
+    for path in ("/api/stream", "/api/status"):
         status, _, text = call(dash, "GET", path)
         assert status == 401 and "maggie console dashboard-url" in text, (path, status)
+    status, _, page = call(dash, "GET", "/")                 # the page that signs in, with no data
+    assert status == 401 and '<meta name="credential" content="">' in page and '"running"' not in page
     assert post(dash, "estop", token="x" * 43)[0] == 401
     assert call(dash, "GET", "/", {"Authorization": "Bearer " + "x" * 43})[0] == 401
-    assert robot.commands() == [] and dash.refused == 7
+    assert call(dash, "POST", "/api/session", {"Authorization": "Bearer " + "x" * 43})[0] == 401
+    assert robot.commands() == [] and dash.refused == 6
 
 
-def test_the_token_in_the_address_becomes_a_cookie_scripts_cannot_read(served):
-    dash, _ = served
-    status, headers, _ = call(dash, "GET", f"/?token={OP}")
-    assert status == 303 and headers["Location"] == "/"
+def test_no_token_in_a_query_the_fragment_signs_in_for_a_cookie_scripts_cannot_read(served):
+    """A token in the query string is in every proxy's log (nginx's error log held it): the
+    address carries it after #, which the browser keeps; the page posts it in a header."""
+    dash, robot = served
+    status, _, text = call(dash, "GET", f"/?token={OP}")
+    assert status == 400 and "after #" in text and robot.commands() == []
+    status, headers, text = call(dash, "POST", "/api/session", {"Authorization": f"Bearer {OP}"})
+    assert status == 200 and json.loads(text) == {"ok": True, "role": OPERATOR, "csrf": Tokens.csrf(OP)}
     cookie = headers["Set-Cookie"]
     # the cookie is this dashboard's: its name carries the port (cookies are not bound to one)
     assert cookie.startswith(f"{COOKIE}_{port_of(dash)}={OP};") and "HttpOnly" in cookie
     assert "SameSite=Strict" in cookie and "Path=/" in cookie and "Secure" not in cookie
+    assert call(dash, "POST", "/api/session", {"Authorization": f"Bearer {OP}",
+                                               "Origin": "http://evil.example"})[0] == 403
     assert call(dash, "GET", "/", {"Cookie": f"{COOKIE}={OP}"})[0] == 401   # another port's name
-    status, headers, page = call(dash, "GET", "/", as_(dash, OP))
+    status, headers, page = call(dash, "GET", "/", as_(dash, OP))     # a reload: the cookie
     assert status == 200 and f'content="{Tokens.csrf(OP)}"' in page and 'content="operator"' in page
+    assert f'<meta name="credential" content="{OP}">' in page        # what its requests carry
     assert "frame-ancestors 'none'" in headers["Content-Security-Policy"]
+    assert headers["Server"] == "maggied"                              # no versions named
     status, _, page = call(dash, "GET", "/", as_(dash, VW))           # a viewer's page has no CSRF token
     assert status == 200 and '<meta name="csrf" content="">' in page and 'content="viewer"' in page
-    assert call(dash, "GET", "/static/dashboard.js", as_(dash, VW))[0] == 200
+    assert call(dash, "GET", "/static/dashboard.js")[0] == 200         # nothing secret in it
+
+
+def test_a_cookie_another_port_set_cannot_turn_the_pages_estop_off(served):
+    """A page on another loopback port can set this page's cookie (cookies are the host's):
+    the page sends its own credential in a header, which wins."""
+    dash, robot = served
+    junk = {"Cookie": f"{COOKIE}_{port_of(dash)}=junk"}
+    status, _, text = call(dash, "POST", "/api/estop", {**junk, "Authorization": f"Bearer {OP}",
+                                                        CSRF_HEADER: Tokens.csrf(OP)})
+    assert status == 200 and json.loads(text)["estop"] is True
+    assert robot.commands()[-1]["cmd"] == "estop"
     # aiohttp normalises ../ before the handler; the encoded forms reach it, and only the
     # page's own files are served (dashboard.html sits beside them, it is not one)
     for probe in ("/static/../tokens.py", "/static/..%2Ftokens.py", "/static/%2e%2e%2ftokens.py",
@@ -128,7 +158,7 @@ def test_a_command_needs_the_operator_the_csrf_token_and_this_origin(served):
     assert post(dash, "load", body=b'{"path": "/etc/shadow"}')[0] == 404   # the console's only
     assert robot.commands() == []
     status, headers, text = post(dash, "estop", Origin=dash.url.rstrip("/"))
-    assert status == 200 and json.loads(text) == {"ok": True, "estop": True}
+    assert status == 200 and json.loads(text) == {"ok": True, "estop": True, "durable": True}
     assert "Access-Control-Allow-Origin" not in headers
     # the body's own "cmd" never replaces the address's
     assert post(dash, "phase", body=b'{"phase": "exploit", "cmd": "load"}')[0] == 200
@@ -136,8 +166,22 @@ def test_a_command_needs_the_operator_the_csrf_token_and_this_origin(served):
     assert status == 400 and "explore" in json.loads(text)["error"]
     assert post(dash, "pause", body=b"[1, 2]")[0] == 400
     assert post(dash, "pause", body=b"{nope")[0] == 400
-    assert robot.commands() == [{"cmd": "estop"}, {"phase": "exploit", "cmd": "phase"},
-                                {"phase": "sideways", "cmd": "phase"}]
+    who = "the dashboard's operator at 127.0.0.1"
+    assert robot.commands() == [{"cmd": "estop", "by": who},     # by the e-stop's datagram
+                                {"phase": "exploit", "cmd": "phase", "as": "operator", "by": who},
+                                {"phase": "sideways", "cmd": "phase", "as": "operator", "by": who}]
+
+
+@pytest.mark.parametrize("body, content_type, why", [
+    (b'{"phase": "\xff\xfe"}', "application/json", "not UTF-8"),
+    (b'{"phase": "exploit"}', "application/json; charset=klingon", "expected UTF-8"),
+    (b'{"phase": "exploit"}', "application/json; charset=latin-1", "expected UTF-8")])
+def test_a_body_not_utf8_or_of_an_unknown_charset_is_400_and_one_line(served, capfd, body, content_type, why):
+    dash, robot = served
+    status, _, text = post(dash, "phase", body=body, content_type=content_type)
+    assert status == 400 and why in text and robot.commands() == []
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and err.count("\n") <= 1
 
 
 def test_a_body_over_the_limit_is_refused_unread(served):
@@ -279,11 +323,11 @@ def test_the_dashboard_is_off_unless_its_table_is_there(tmp_path):
 
 
 def test_a_dashboard_that_cannot_listen_says_where_and_why():
-    first = Dashboard(Address("127.0.0.1", 0), Tokens(OP, VW), Robot().dispatch, {})
+    first = Dashboard(Address("127.0.0.1", 0), Tokens(OP, VW), Robot(), {})
     first.start_serving()
     try:
         port = int(first.url.rstrip("/").rsplit(":", 1)[1])
-        second = Dashboard(Address("127.0.0.1", port), Tokens(OP, VW), Robot().dispatch, {})
+        second = Dashboard(Address("127.0.0.1", port), Tokens(OP, VW), Robot(), {})
         with pytest.raises(MaggieError, match=f"dashboard at 127.0.0.1:{port}: cannot listen there"):
             second.start_serving()
     finally:
@@ -297,7 +341,7 @@ def test_on_a_unix_socket_for_a_proxy_it_asks_the_same_token(tmp_path):
     path_stale = so.socket(so.AF_UNIX, so.SOCK_STREAM)
     path_stale.bind(str(path))                          # a stale socket of a previous life
     path_stale.close()
-    dash = Dashboard(Address(unix=path), Tokens(OP, VW), robot.dispatch, {}, hosts=("robot",))
+    dash = Dashboard(Address(unix=path), Tokens(OP, VW), robot, {}, hosts=("robot",))
     dash.start_serving()
     try:
         assert dash.url == f"unix:{path}" and os.stat(path).st_mode & 0o777 == 0o660
@@ -316,7 +360,7 @@ def test_on_a_unix_socket_for_a_proxy_it_asks_the_same_token(tmp_path):
         reply = get(f"Authorization: Bearer {VW}\r\n")
         assert reply.startswith(b"HTTP/1.1 200") and b'"state": "running"' in reply
         with pytest.raises(MaggieError, match="another service answers on this socket"):
-            Dashboard(Address(unix=path), Tokens(OP, VW), robot.dispatch, {}).start_serving()
+            Dashboard(Address(unix=path), Tokens(OP, VW), robot, {}).start_serving()
         assert get("").startswith(b"HTTP/1.1 401")          # the first one still serves
     finally:
         dash.stop_serving()
@@ -357,10 +401,10 @@ def test_the_console_prints_the_address_with_a_token_and_says_when_it_is_off(tmp
             operator = r.stdout.strip()
             viewer = console("dashboard-url", "viewer").stdout.strip()
             tokens = load_or_make(tmp_path / "state", tmp_path / "ctl.sock")
-            assert operator.endswith(f"?token={tokens.operator}")
-            assert viewer.endswith(f"?token={tokens.viewer}")
+            assert operator.endswith(f"/#token={tokens.operator}")      # a fragment: no server sees it
+            assert viewer.endswith(f"/#token={tokens.viewer}")
             assert console("dashboard-url", "admin").returncode == 2
-            base = operator.split("?")[0]
+            base = operator.split("#")[0]
             with urlopen(Request(base + "api/status", headers={"Authorization": f"Bearer {tokens.viewer}"}),
                          timeout=30) as reply:
                 assert json.loads(reply.read())["status"]["state"] in ("running", "waiting for boards")
@@ -373,14 +417,14 @@ def test_the_console_prints_the_address_with_a_token_and_says_when_it_is_off(tmp
 @pytest.fixture
 def bounded(monkeypatch):
     """A dashboard of 8 connections at most, whose refusals are counted and their lines kept."""
-    from maggie_hw.service import web_door
-    from maggie_hw.service.doors import Refusals
+    from maggie_hw.service.doors import web_door
+    from maggie_hw.service.doors.limits import Refusals
 
     monkeypatch.setattr(web_door, "HEAD_TIMEOUT_S", 0.5)
     lines = []
     refusals = Refusals("dashboard", write=lines.append)
     robot = Robot()
-    dash = Dashboard(Address("127.0.0.1", 0), Tokens(OP, VW), robot.dispatch, {"scenario": "lab"},
+    dash = Dashboard(Address("127.0.0.1", 0), Tokens(OP, VW), robot, {"scenario": "lab"},
                      max_connections=8, refusals=refusals)
     dash.start_serving()
     try:
@@ -401,11 +445,13 @@ def test_connections_beyond_the_cap_are_refused_and_half_requests_cut_off(bounde
     """4,200 connections each sending half a request took every descriptor the unit allows:
     the service could not write its snapshot. Connections are capped (below the descriptor
     limit: ``doors.budget``) and one that does not finish its request head is cut off."""
-    from maggie_hw.service import web_door
+    from maggie_hw.service.doors import web_door
 
     dash, refusals, lines = bounded
-    monkeypatch.setattr(web_door, "HEAD_TIMEOUT_S", 120.0)     # held, however slow the machine
-    held = [raw_connection(dash, b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n") for _ in range(8)]
+    monkeypatch.setattr(web_door, "REQUEST_TIMEOUT_S", 120.0)  # held, however slow the machine
+    # each in a request (its head whole, its body to come): none of them idle, none closed for it
+    held = [raw_connection(dash, b"POST /api/pause HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 99\r\n\r\n")
+            for _ in range(8)]
     try:
         assert wait_until(lambda: len(dash.connections) == 8)
         extra = raw_connection(dash)
@@ -460,10 +506,55 @@ def test_a_host_that_is_not_this_robots_is_refused(host, expected):
     """A page on a name that resolves to the robot (DNS rebinding) could send it the browser's
     requests; names not the robot's own are refused unless configured (``hosts``)."""
     robot = Robot()
-    dash = Dashboard(Address("127.0.0.1", 0), Tokens(OP, VW), robot.dispatch, {}, hosts=("robot.lab",))
+    dash = Dashboard(Address("127.0.0.1", 0), Tokens(OP, VW), robot, {}, hosts=("robot.lab",))
     dash.start_serving()
     try:
         status, _, _ = call(dash, "GET", "/api/status", {**as_(dash, OP), "Host": f"{host}:{port_of(dash)}"})
     finally:
         dash.stop_serving()
     assert status == expected
+
+
+@pytest.mark.parametrize("port", ["\uff18\uff13\uff12\uff11", "\u0668\u0663", "80a"])
+def test_a_host_whose_port_is_not_ascii_digits_is_400_not_a_500(served, capfd, port):
+    dash, _ = served
+    with raw_connection(dash, f"GET /api/status HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nCookie: "
+                              f"{COOKIE}_{port_of(dash)}={OP}\r\n\r\n".encode()) as s:
+        s.settimeout(30)
+        assert s.recv(100).startswith(b"HTTP/1.1 400")
+    assert "Traceback" not in capfd.readouterr().err
+
+
+def test_empty_lines_before_a_slow_head_buy_no_more_than_the_heads_deadline(bounded, monkeypatch):
+    """CRLFs before the request line ended the head by its looks, and the connection had the
+    whole request's 30 s instead of the head's deadline."""
+    from maggie_hw.service.doors import web_door
+
+    dash, refusals, _ = bounded
+    monkeypatch.setattr(web_door, "REQUEST_TIMEOUT_S", 600.0)
+    s = raw_connection(dash, b"\r\n\r\n\r\nGET / HTTP/1.1\r\n")
+    try:
+        s.settimeout(60)
+        assert s.recv(100) == b""                                  # cut off at the head's 0.5 s
+    finally:
+        s.close()
+    assert refusals.counts.get("a slow client") == 1
+
+
+def test_idle_connections_give_way_to_one_that_asks(bounded, monkeypatch):
+    """64 idle connections from one address shut Prometheus out of /metrics: a full door
+    closes the connection idle the longest for a new one."""
+    from maggie_hw.service.doors import web_door
+
+    dash, refusals, _ = bounded
+    monkeypatch.setattr(web_door, "HEAD_TIMEOUT_S", 120.0)
+    held = [raw_connection(dash) for _ in range(8)]
+    try:
+        assert wait_until(lambda: len(dash.connections) == 8)
+        assert call(dash, "GET", "/api/status", as_(dash, OP))[0] == 200   # let in, an idle one closed
+        held[0].settimeout(30)
+        assert held[0].recv(100) == b""                            # the oldest: closed for it
+        assert refusals.counts["an idle connection"] == 1
+    finally:
+        for s in held:
+            s.close()

@@ -16,8 +16,8 @@ import shutil
 
 import pytest
 
-from maggie_hw.service.control import request
-from maggie_hw.service.estop import estop_socket_path, send_estop
+from maggie_hw.service.doors.control import request
+from maggie_hw.service.doors.estop import estop_socket_path, send_estop
 
 from service_helpers import Daemon, wait_until, write_config
 
@@ -60,10 +60,10 @@ def test_the_page_shows_the_robot_and_its_e_stop_stops_it(tmp_path):
 
                 page = browser.new_page(viewport={"width": 1100, "height": 900})
                 page.set_default_timeout(60_000)
-                page.goto(f"{url}?token={dash['operator']}")
-                assert page.url == url                    # the token left the address bar
+                page.goto(f"{url}#token={dash['operator']}")
                 state = page.locator("#state")
                 playwright.expect(state).to_have_text("running")
+                assert page.url == url                    # the token left the address bar
                 drives = page.locator("#drives")
                 first = drives.inner_text()
                 page.wait_for_function("t => document.querySelector('#drives').innerText !== t", arg=first)
@@ -72,6 +72,10 @@ def test_the_page_shows_the_robot_and_its_e_stop_stops_it(tmp_path):
                 assert page.request.post(url + "api/estop", data="{}").status == 403
                 assert not robot_state(sock)["estop"]
 
+                # a page on another port of this host sets this page's cookie: its E-STOP works
+                port = url.rstrip("/").rsplit(":", 1)[1]
+                page.context.add_cookies([{"name": f"maggie_dashboard_{port}", "value": "junk",
+                                           "domain": "127.0.0.1", "path": "/"}])
                 page.click("#estop")
                 playwright.expect(state).to_have_text("estop")
                 playwright.expect(page.locator("#estop-banner")).to_be_visible()
@@ -90,13 +94,13 @@ def test_the_page_shows_the_robot_and_its_e_stop_stops_it(tmp_path):
 
                 # a viewer watches and cannot command
                 viewer = browser.new_page()
-                viewer.goto(f"{url}?token={dash['viewer']}")
+                viewer.goto(f"{url}#token={dash['viewer']}")
                 playwright.expect(viewer.locator("#footer")).to_contain_text("viewer")
                 assert viewer.locator("#estop").is_disabled()
 
                 # a phone-sized screen: everything fits its width, the e-stop is on screen
                 phone = browser.new_page(viewport={"width": 390, "height": 844})
-                phone.goto(f"{url}?token={dash['operator']}")
+                phone.goto(f"{url}#token={dash['operator']}")
                 playwright.expect(phone.locator("#state")).not_to_have_text("connecting…")
                 assert phone.evaluate("document.documentElement.scrollWidth <= window.innerWidth")
                 box = phone.locator("#estop").bounding_box()
@@ -118,28 +122,30 @@ def test_the_page_comes_back_after_a_refusal_and_fails_loudly_when_the_robot_is_
     greys what it shows with its age, and a command that fails is a banner; E-STOP stays on
     screen, large and apart from Release."""
     import http.client
-    import json
     import threading
 
     from maggie_hw.service.config import Address
-    from maggie_hw.service.dashboard import COOKIE, Dashboard
-    from maggie_hw.service.tokens import Tokens
+    from maggie_hw.service.doors.dashboard import COOKIE, Dashboard
+    from maggie_hw.service.doors.tokens import Tokens
 
     op, vw = "o" * 43, "v" * 43
     lock = threading.Lock()
     said = []
 
-    def dispatch(line: bytes) -> dict:
-        req = json.loads(line)
-        if req["cmd"] == "status":
-            return {"ok": True, "status": {"state": "running", "robot_s": 100.0, "wellbeing": 15.0,
-                                           "secure": 12.0, "estop": False, "phase": "explore",
-                                           "updates": 3, "drives": {"boredom": 1.0}}}
-        with lock:
-            said.append(req["cmd"])
-        return {"ok": True}
+    class Robot:
+        def status(self) -> dict:
+            return {"state": "running", "robot_s": 100.0, "wellbeing": 15.0, "secure": 12.0,
+                    "estop": False, "phase": "explore", "updates": 3, "drives": {"boredom": 1.0}}
 
-    dash = Dashboard(Address("127.0.0.1", 0), Tokens(op, vw), dispatch, {"scenario": "lab"}, max_viewers=1)
+        def command(self, req: dict) -> dict:
+            with lock:
+                said.append(req["cmd"])
+            return {"ok": True}
+
+        def estop(self, by: str) -> dict:
+            return self.command({"cmd": "estop"})
+
+    dash = Dashboard(Address("127.0.0.1", 0), Tokens(op, vw), Robot(), {"scenario": "lab"}, max_viewers=1)
     dash.start_serving()
     port = int(dash.url.rstrip("/").rsplit(":", 1)[1])
     held = http.client.HTTPConnection("127.0.0.1", port, timeout=30)     # the only slot, taken
@@ -151,7 +157,7 @@ def test_the_page_comes_back_after_a_refusal_and_fails_loudly_when_the_robot_is_
             browser = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
             try:
                 page = browser.new_page(viewport={"width": 390, "height": 844})
-                page.goto(f"{dash.url}?token={op}")
+                page.goto(f"{dash.url}#token={op}")
                 connection = page.locator("#connection")
                 playwright.expect(connection).to_contain_text("connection lost")
                 colour = "e => getComputedStyle(e).backgroundColor"

@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 
 from maggie_hw.service.config import Address
-from maggie_hw.service.dashboard import COOKIE, CSRF_HEADER, Dashboard
-from maggie_hw.service.tokens import Tokens
+from maggie_hw.service.doors.dashboard import COOKIE, CSRF_HEADER, Dashboard
+from maggie_hw.service.doors.tokens import Tokens
 
 from service_helpers import http_call, wait_until
 
@@ -48,16 +48,22 @@ def proxied(tmp_path):
     lock = threading.Lock()
     commands = []
 
-    def dispatch(line: bytes) -> dict:
-        req = json.loads(line)
-        with lock:
-            if req["cmd"] == "status":
-                return {"ok": True, "status": {"state": "running", "robot_s": state["robot_s"],
-                                               "wellbeing": 14.0}}
-            commands.append(req)
-        return {"ok": True, req["cmd"]: True}
+    class Robot:
+        def status(self) -> dict:
+            with lock:
+                return {"state": "running", "robot_s": state["robot_s"], "wellbeing": 14.0}
 
-    dash = Dashboard(Address(unix=sock), Tokens(OP, "w" * 43), dispatch, {"scenario": "lab"},
+        def command(self, req: dict) -> dict:
+            with lock:
+                commands.append(req["cmd"])
+            return {"ok": True, req["cmd"]: True}
+
+        def estop(self, by: str) -> dict:
+            with lock:
+                commands.append("estop")
+            return {"ok": True, "estop": True}
+
+    dash = Dashboard(Address(unix=sock), Tokens(OP, "w" * 43), Robot(), {"scenario": "lab"},
                      hosts=("robot.lab",))
     dash.start_serving()
     port = free_port()
@@ -82,7 +88,7 @@ def proxied(tmp_path):
                 assert nginx.poll() is None, nginx.stderr.read()
                 return False
         assert wait_until(up, timeout=60)
-        yield port, state, lock, commands
+        yield port, state, lock, commands, dash
     finally:
         nginx.terminate()
         nginx.wait(timeout=30)
@@ -94,9 +100,9 @@ def get(port, path, headers=None, method="GET", body=None):
 
 
 def test_the_dashboard_behind_the_shipped_nginx_site(proxied):
-    port, state, lock, commands = proxied
-    status, headers, _ = get(port, f"/?token={OP}")
-    assert status == 303 and headers["Set-Cookie"].startswith(f"{COOKIE}_{port}={OP};")
+    port, state, lock, commands, _ = proxied
+    status, headers, _ = get(port, "/api/session", {"Authorization": f"Bearer {OP}"}, "POST")
+    assert status == 200 and headers["Set-Cookie"].startswith(f"{COOKIE}_{port}={OP};")
     cookie = {"Cookie": f"{COOKIE}_{port}={OP}"}
     status, _, page = get(port, "/", cookie)
     assert status == 200 and Tokens.csrf(OP) in page
@@ -127,11 +133,11 @@ def test_the_dashboard_behind_the_shipped_nginx_site(proxied):
     assert get(port, "/api/estop", {**command, "Origin": "http://evil.example"}, "POST", "{}")[0] == 403
     assert get(port, "/api/estop", {**command, "Origin": f"https://127.0.0.1:{port}"}, "POST", "{}")[0] == 403
     status, _, text = get(port, "/api/estop", {**command, "Origin": here}, "POST", "{}")
-    assert status == 200 and json.loads(text)["ok"] and commands == [{"cmd": "estop"}]
+    assert status == 200 and json.loads(text)["ok"] and commands == ["estop"]
     # the proxy's own body limit, and the service's behind it
     status, _, text = get(port, "/api/pause", {**command, "Origin": here}, "POST", "{" + " " * 8000 + "}")
     assert status == 413 and "nginx" in text.lower()           # nginx's own limit, before the service
-    assert commands == [{"cmd": "estop"}]
+    assert commands == ["estop"]
     # and the stream unbuffered by the site itself, not only by the service's header
     stream_block = SITE.read_text().split("location = /api/stream", 1)[1].split("}", 1)[0]
     assert "proxy_buffering off;" in stream_block and "proxy_read_timeout 1h;" in stream_block
@@ -139,30 +145,36 @@ def test_the_dashboard_behind_the_shipped_nginx_site(proxied):
 
 def test_the_token_never_reaches_nginxs_log_and_behind_tls_the_cookie_is_secure(proxied, tmp_path):
     """Debian's nginx logs every request line (``access_log`` at the http level, which group
-    adm reads): the first visit's ``/?token=`` was in it. The shipped site logs the path
-    without its query. Behind TLS (the proxy says https) the cookie is Secure and
-    ``__Host-``-named, which no other site on the host can set."""
-    port, *_ = proxied
-    assert get(port, f"/?token={OP}")[0] == 303
+    adm reads), and its error log the line of a request it could not pass on (the service
+    down, or at its cap): the first visit's ``/?token=`` was in both. The token now never is
+    in an address: the page signs in with its fragment's token in a header. Behind TLS (the
+    proxy says https) the cookie is Secure and ``__Host-``-named, which no other site on the
+    host can set."""
+    port, *_, dash = proxied
+    assert get(port, "/")[0] == 401                                # the page that signs in
+    assert get(port, "/api/session", {"Authorization": f"Bearer {OP}"}, "POST")[0] == 200
     assert get(port, "/api/status", {"Cookie": f"{COOKIE}_{port}={OP}"})[0] == 200
+    assert get(port, f"/?token={OP}")[0] == 400                     # an old address: refused
     # nginx writes a request's line once it has answered it: read it when it is there
     assert wait_until(lambda: '"GET /api/status HTTP/1.1" 200' in (tmp_path / "access.log").read_text())
-    nginx_log = (tmp_path / "access.log").read_text()
-    assert '"GET / HTTP/1.1" 303' in nginx_log
-    assert OP not in nginx_log and "token" not in nginx_log
-    default_log = tmp_path / "access-default.log"                  # the http level's, unused
-    assert not default_log.exists() or OP not in default_log.read_text()
 
     conn = http.client.HTTPConnection("localhost")
     conn.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     conn.sock.settimeout(30)
     conn.sock.connect(str(tmp_path / "dashboard.sock"))
     try:
-        conn.request("GET", f"/?token={OP}", headers={"Host": "robot.lab:8443", "X-Forwarded-Proto": "https"})
+        conn.request("POST", "/api/session", headers={"Host": "robot.lab:8443", "X-Forwarded-Proto": "https",
+                                                      "Authorization": f"Bearer {OP}"})
         r = conn.getresponse()
         cookie = r.getheader("Set-Cookie")
     finally:
         conn.close()
-    assert r.status == 303
+    assert r.status == 200
     assert cookie.startswith(f"__Host-{COOKIE}_8443={OP};") and "Secure" in cookie and "Path=/" in cookie
     assert "Domain" not in cookie and "HttpOnly" in cookie
+    dash.stop_serving()                                            # the service down: nginx's error log
+    assert get(port, "/api/session", {"Authorization": f"Bearer {OP}"}, "POST")[0] == 502
+    assert wait_until(lambda: "/api/session" in (tmp_path / "error.log").read_text())
+    for log in ("access.log", "error.log", "access-default.log"):
+        text = (tmp_path / log).read_text() if (tmp_path / log).exists() else ""
+        assert OP not in text, log

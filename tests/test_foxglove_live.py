@@ -15,8 +15,8 @@ import pytest
 from maggie_hw.codec import load_database
 from maggie_hw.errors import ConfigFileError
 from maggie_hw.service.config import load_config
-from maggie_hw.service.control import request
 from maggie_hw.service.decision_log import DecisionLog
+from maggie_hw.service.doors.control import request
 
 from service_helpers import Daemon, wait_until, write_config
 
@@ -44,9 +44,8 @@ def test_a_foxglove_client_sees_the_robots_channels_live(tmp_path):
     drives, battery = [], []
     stack = contextlib.ExitStack()
     try:
-        url = d.wait_for("maggied: foxglove at").split()[3]
-        d.wait_for("maggied: ready")
-        assert request(sock, {"cmd": "status"})["status"]["doors"]["foxglove"] == url
+        url = d.wait_for_each("maggied: ready", "maggied: foxglove at")["maggied: foxglove at"].split()[3]
+        assert wait_until(lambda: request(sock, {"cmd": "status"})["status"]["doors"]["foxglove"] == url)
         with ws_client.connect(url, subprotocols=SUBPROTOCOLS, open_timeout=30) as ws:
             assert ws.subprotocol in SUBPROTOCOLS
             info = json.loads(ws.recv(timeout=30))

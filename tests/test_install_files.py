@@ -66,21 +66,23 @@ def test_unit_restarts_while_the_adapter_is_away_never_on_a_configuration_error(
 
 
 def test_the_doors_shares_of_the_units_descriptor_limit_leave_the_service_its_own():
-    """The unit's LimitNOFILE is the limit the doors' shares are cut from: at 4096, 1322
-    control clients and 2645 dashboard connections, 128 descriptors kept for the service's
-    own files (docs/service.md says these numbers)."""
-    from maggie_hw.service.doors import RESERVED_FDS, budget
+    """The unit's LimitNOFILE is the limit the doors' shares are cut from, in each process:
+    at 4096, 1984 control clients in the robot's (the rest kept for its own files); 256
+    Foxglove clients (two descriptors each), 64 scrapers and 3391 dashboard connections in
+    the doors process, 128 kept for its own (docs/service.md says these numbers)."""
+    from maggie_hw.service.doors.limits import METRICS_MAX, RESERVED_FDS, budget
 
     limit = int(unit_sections(UNIT)["Service"]["LimitNOFILE"])
     share = budget(limit)
-    assert (limit, share.control, share.dashboard) == (4096, 1322, 2645)
-    assert share.control + share.dashboard + RESERVED_FDS <= limit
+    assert (limit, share.control, share.foxglove, share.dashboard) == (4096, 1984, 256, 3391)
+    assert share.control + RESERVED_FDS <= limit // 2 + RESERVED_FDS             # the robot's own half
+    assert share.dashboard + 2 * share.foxglove + METRICS_MAX + RESERVED_FDS <= limit
     small = budget(64)                                  # a tight limit still leaves half
-    assert small.control + small.dashboard <= 32 and small.control >= 4
+    assert small.control <= 16 and small.dashboard + 2 * small.foxglove <= 32 and small.control >= 4
 
 
 def test_refusals_are_one_line_per_kind_at_most_once_a_minute_with_the_count_since():
-    from maggie_hw.service.doors import Refusals
+    from maggie_hw.service.doors.limits import Refusals
 
     now, lines = [0.0], []
     r = Refusals("dashboard", repeat_s=60.0, now=lambda: now[0], write=lines.append)
@@ -105,7 +107,11 @@ def test_unit_exposure_is_low(tmp_path):
                           text=True)
     found = re.search(r"Overall exposure level for maggied\.service: (\d+\.\d+)", done.stdout)
     assert found, done.stdout + done.stderr
-    assert float(found.group(1)) <= 1.3, done.stdout
+    # 1.3, and 0.1 more for the one system call of @resources let through on purpose:
+    # setpriority, with which the doors process lowers its own CPU weight (the robot first)
+    assert float(found.group(1)) <= 1.4, done.stdout
+    resources = [ln for ln in done.stdout.splitlines() if "SystemCallFilter=~@resources" in ln]
+    assert all("setpriority" in ln for ln in resources), resources
 
 
 def test_unit_bounds_the_memory_it_may_take():

@@ -10,11 +10,11 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from maggie_hw.service.config import Address
-from maggie_hw.service.control import request
 from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.metrics import MetricsDoor, RobotCollector
+from maggie_hw.service.doors.control import request
+from maggie_hw.service.doors.metrics import MetricsDoor, RobotCollector
+from maggie_hw.service.doors.tokens import Tokens
 from maggie_hw.service.tally import Tally
-from maggie_hw.service.tokens import Tokens
 
 from service_helpers import Daemon, durable_updates, wait_until, write_config
 
@@ -58,9 +58,8 @@ def test_metrics_are_the_journals_the_logs_and_the_status(tmp_path):
     sock, state = tmp_path / "ctl.sock", tmp_path / "state"
     d = Daemon(config)
     try:
-        url = d.wait_for("maggied: metrics at").split()[3]
-        d.wait_for("maggied: ready")
-        assert status(sock)["doors"]["metrics"] == url.removesuffix("metrics")
+        url = d.wait_for_each("maggied: ready", "maggied: metrics at")["maggied: metrics at"].split()[3]
+        assert wait_until(lambda: status(sock)["doors"]["metrics"] == url.removesuffix("metrics"))
         assert wait_until(lambda: status(sock)["updates"] >= 5)
         one = paused_scrape(sock, url, state)
         assert request(sock, {"cmd": "resume"})["ok"]
@@ -95,8 +94,8 @@ def test_off_loopback_a_scrape_needs_a_dashboard_token(tmp_path):
     assert not Address("0.0.0.0", 9321).is_loopback and not Address(unix=tmp_path / "m.sock").is_loopback
     op, vw = "o" * 43, "v" * 43
     sock = tmp_path / "metrics.sock"
-    collector = RobotCollector(lambda: {"updates": 3, "state": "running"}, Tally(), tmp_path,
-                               lambda: tmp_path / "journal.jsonl")
+    collector = RobotCollector(lambda: {"updates": 3, "state": "running"}, Tally().counters, tmp_path,
+                               tmp_path / "journal.jsonl")
     door = MetricsDoor(Address(unix=sock), collector, Tokens(op, vw), hosts=("robot.lab",))
     door.start_serving()
 
@@ -126,6 +125,8 @@ def test_the_console_status_lists_the_doors():
     said = doors_said({"doors": {"dashboard": "http://127.0.0.1:8321/", "metrics": "http://127.0.0.1:9321/"}})
     assert said == "serving: dashboard http://127.0.0.1:8321/, metrics http://127.0.0.1:9321/metrics"
     assert doors_said({"doors": {"dashboard": None, "metrics": None}}) == ""
+    said = doors_said({"doors": {"foxglove": "ws://127.0.0.1:8765", "process": {"restarts": 2}}})
+    assert said == "serving: foxglove ws://127.0.0.1:8765 (the doors process started again 2×)"
 
 
 def test_the_shipped_prometheus_files_name_only_metrics_the_robot_exports(tmp_path):
@@ -152,7 +153,7 @@ def test_the_shipped_prometheus_files_name_only_metrics_the_robot_exports(tmp_pa
           "drives": {"calm": 1.0}, "levels": {"battery": 90.0}, "dropped_frames": {"bad length": 1},
           "bus": {"reopens": 0}}
     registry = CollectorRegistry()
-    registry.register(RobotCollector(lambda: st, Tally(), tmp_path, lambda: tmp_path / "journal.jsonl"))
+    registry.register(RobotCollector(lambda: st, Tally().counters, tmp_path, tmp_path / "journal.jsonl"))
     registry.register(ProcessCollector(registry=None))
     served = set(re.findall(r"^(\w+)", generate_latest(registry).decode(), re.MULTILINE))
     used = {n for expr in alerts.values() for n in re.findall(r"\b(maggie_\w+|process_\w+)", expr)}

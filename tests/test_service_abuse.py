@@ -16,10 +16,11 @@ from pathlib import Path
 
 import pytest
 
-from maggie_hw.service import control, journal, journal_file, learned
+from maggie_hw.service import journal, journal_file, learned
 from maggie_hw.service.config import ServiceConfig
-from maggie_hw.service.control import ControlServer, read_reply, request
 from maggie_hw.service.daemon import Service
+from maggie_hw.service.doors import control
+from maggie_hw.service.doors.control import ControlServer, read_reply, request
 
 from service_helpers import Daemon, check_replay, journal_entries, run_to_end, wait_until, write_config
 
@@ -51,7 +52,7 @@ def test_a_second_service_on_the_same_state_or_socket_is_refused(lab, tmp_path):
         assert "--fresh" not in line
         # the same socket for another state directory: the live socket is left alone
         line = one_line_error(run_to_end(config, "--state-dir", str(tmp_path / "other")),
-                              str(tmp_path / "ctl.sock"), "another maggied answers")
+                              str(tmp_path / "ctl.sock"), "another service answers")
         assert status(tmp_path / "ctl.sock")["state"] == "running"
         first.wait_for("durable ")
     finally:
@@ -265,16 +266,15 @@ def test_half_requests_and_idle_clients_beyond_every_share_cannot_starve_the_ser
     lines in 45 s. Here at 512 (every number scaled by 8): 600 half requests and 200 idle
     control clients at once, more than each door's share (``doors.budget``): the console is
     answered, a snapshot is written, and stderr has a line per kind of refusal."""
-    from maggie_hw.service.doors import budget
+    from maggie_hw.service.doors.limits import budget
 
     config = write_config(tmp_path, time_scale="500")
     config.write_text(config.read_text() + '[maggied.dashboard]\naddress = "127.0.0.1:0"\n')
     limit = 512
     share = budget(limit)
     d = Daemon(config, preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_NOFILE, (limit, limit)))
-    url = d.wait_for("maggied: dashboard at").split()[3]
+    url = d.wait_for_each("maggied: ready", "maggied: dashboard at")["maggied: dashboard at"].split()[3]
     host, port = url.removeprefix("http://").rstrip("/").rsplit(":", 1)
-    d.wait_for("maggied: ready")
     held = []
     try:
         for _ in range(600):
@@ -294,7 +294,8 @@ def test_half_requests_and_idle_clients_beyond_every_share_cannot_starve_the_ser
     err = d.stderr_now()
     assert code == 0, err[-2000:]
     assert "Too many open files" not in err and "out of system resource" not in err, err[-2000:]
-    assert "refused a connection" in err and err.count("\n") < 20, err[-2000:]
+    assert ("refused a connection" in err or "refused an idle connection" in err), err[-2000:]
+    assert err.count("\n") < 20, err[-2000:]
     check_replay(lab, tmp_path / "state")
 
 
@@ -349,7 +350,7 @@ def test_an_estop_gets_through_whatever_the_control_clients_do(tmp_path, capsys,
 
 
 def test_the_estop_socket_takes_nothing_but_an_estop(tmp_path):
-    from maggie_hw.service.estop import estop_socket_path
+    from maggie_hw.service.doors.estop import estop_socket_path
     config = write_config(tmp_path, time_scale="500")
     d = Daemon(config)
     try:

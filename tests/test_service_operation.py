@@ -9,7 +9,7 @@ import stat
 import pytest
 
 from maggie_hw.cli import main
-from maggie_hw.service.control import request
+from maggie_hw.service.doors.control import request
 
 from service_helpers import Daemon, run_to_end, wait_until, write_config
 
@@ -85,16 +85,24 @@ def test_every_command_and_bad_requests(daemon):
 def test_estop_latches_until_released(daemon):
     d, sock, state = daemon
     assert wait_until(lambda: updates(sock) > 2)
-    assert ask(sock, {"cmd": "estop"}) == {"ok": True, "estop": True}
+    # answered once the latch is on disk
+    assert ask(sock, {"cmd": "estop", "by": "a test"}) == {"ok": True, "estop": True, "durable": True}
+    latch = json.loads((state / "estop.json").read_text())
+    assert latch["engaged"] and latch["by"].startswith("a test (via python")
     # the running skill is canceled (a status of between two skills is no proof of it)
     assert wait_until(lambda: status(sock)["estop"] and status(sock)["skill"] is None)
     st = status(sock)
-    assert st["estop"] and st["state"] == "estop"
+    assert st["estop"] and st["state"] == "estop" and st["estop_since"]["by"] == latch["by"]
     n = st["updates"]
     idle_for(sock, 500.0)                              # no skill may start
     st = status(sock)
     assert st["updates"] == n and st["skill"] is None
+    # a viewer (the dashboard's) watches: its release is refused by the robot itself
+    refused = ask(sock, {"cmd": "release", "as": "viewer"})
+    assert not refused["ok"] and "a viewer may watch" in refused["error"] and status(sock)["estop"]
+    assert not ask(sock, {"cmd": "dashboard", "as": "viewer"})["ok"]       # nor learn the tokens
     assert ask(sock, {"cmd": "release"}) == {"ok": True, "estop": False}
+    assert not json.loads((state / "estop.json").read_text())["engaged"]
     assert wait_until(lambda: updates(sock) > n)
 
 

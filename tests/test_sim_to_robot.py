@@ -113,7 +113,13 @@ def test_a_schema_1_log_is_read_as_it_is_and_its_old_rows_are_skipped(field_log,
     assert main(["calibrate", str(old)]) == 2
     assert "no step with level readings" in capsys.readouterr().err
     DecisionLog(old, "lab", policy="oql").close()            # the service's own: upgraded in place
-    assert sqlite3.connect(old).execute("SELECT value FROM meta WHERE key='schema'").fetchone() == ("4",)
+    db = sqlite3.connect(old)
+    assert db.execute("SELECT value FROM meta WHERE key='schema'").fetchone() == ("5",)
+    columns = {r[1] for r in db.execute("PRAGMA table_info(steps)")}
+    # every column each schema since 1 added: schema 2's levels as much as schema 4's moves
+    assert {"levels", "levels_after", "readings", "world", "unexpected", "moves"} <= columns
+    assert db.execute("SELECT COUNT(*) FROM acts").fetchone() == (0,)      # schema 5's table
+    db.close()
 
 
 def test_a_log_keeps_what_the_gauge_read_and_calibrate_reads_it_back(tmp_path):

@@ -138,13 +138,13 @@ class SentToo(can.BusABC):
         self.bus.shutdown()
 
 
-def open_frame_log(path: str, clock_now: Callable[[], float]) -> GuardedLog:
+def open_frame_log(path: str, clock_now: Callable[[], float], said_as: str = "") -> GuardedLog:
     """``can.Logger(path)`` (the format from the suffix), or MCAP for ``.mcap``, guarded, the
     frames timed by the robot's clock ``clock_now``; ConfigError if it cannot be."""
     try:
         if path.endswith(".mcap"):
             from maggie_hw.assembly.mcap_log import CanMcapLog
-            return GuardedLog(CanMcapLog(path), path, clock_now)
-        return GuardedLog(can.Logger(path), path, clock_now)
+            return GuardedLog(CanMcapLog(path), path, clock_now, said_as)
+        return GuardedLog(can.Logger(path), path, clock_now, said_as)
     except (ValueError, OSError, ImportError, NotImplementedError) as exc:
         raise ConfigError(f"--can-log {path}: {exc}") from None

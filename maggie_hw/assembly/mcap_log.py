@@ -98,6 +98,16 @@ def frame_message(msg: can.Message, robot_s: float | None = None) -> dict[str, A
             "channel": msg.channel, "is_rx": msg.is_rx, "robot_s": robot_s}
 
 
+def message_of(frame: dict[str, Any]) -> can.Message:
+    """The frame ``frame_message`` made this of (a frame handed on as JSON)."""
+    return can.Message(timestamp=float(frame["timestamp"]), arbitration_id=int(frame["arbitration_id"]),
+                       is_extended_id=bool(frame["is_extended_id"]),
+                       is_remote_frame=bool(frame["is_remote_frame"]),
+                       is_error_frame=bool(frame["is_error_frame"]), dlc=int(frame["dlc"]),
+                       data=bytes.fromhex(frame["data"]), channel=frame.get("channel"),
+                       is_rx=bool(frame["is_rx"]), check=False)
+
+
 def signal_schema(signal: Any) -> dict[str, Any]:
     """A DBC signal as JSON Schema: a number with its unit, or — where the DBC names its
     values (NavState, Location, NodeState ...) — an integer that is one of them, each

@@ -66,12 +66,12 @@ PLAN_KIND = "model-based"
 
 
 def save_plan(plan: Plan, scenario: Scenario, actions: Sequence[int], path: str | Path,
-              extra: dict[str, Any] | None = None) -> None:
+              extra: dict[str, Any] | None = None, mode: int | None = None) -> None:
     """Write ``plan`` (its columns the scenario's ``actions``) as a tables file: the keys as
     decimal text (they may exceed 64 bits), the values, and the actions by name."""
     write_tables_file(path, file_header(scenario, PLAN_KIND, {"plan_version": plan.version,
                                                              **(extra or {})}),
-                      plan_arrays(plan, scenario, actions))
+                      plan_arrays(plan, scenario, actions), mode)
 
 
 def plan_arrays(plan: Plan, scenario: Scenario, actions: Sequence[int]) -> dict[str, np.ndarray]:

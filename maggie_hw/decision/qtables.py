@@ -191,12 +191,14 @@ def file_header(scenario: Scenario, kind: str, extra: dict[str, Any] | None = No
             "structure_digest": structure_digest(scenario), **(extra or {})}
 
 
-def write_tables_file(path: str | Path, header: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
-    """Write ``arrays`` and ``header`` atomically (temp file, fsync, rename, fsync of the directory)."""
+def write_tables_file(path: str | Path, header: dict[str, Any], arrays: dict[str, np.ndarray],
+                      mode: int | None = None) -> None:
+    """Write ``arrays`` and ``header`` atomically (temp file, fsync, rename, fsync of the
+    directory), with ``mode`` (None: any new file's, 0666 less the umask)."""
     buf = io.BytesIO()
     np.savez(buf, allow_pickle=False, header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
              **arrays)
-    atomic_write_bytes(Path(path), buf.getvalue())
+    atomic_write_bytes(Path(path), buf.getvalue(), mode=mode)
 
 
 def arrays_digest(arrays: dict[str, np.ndarray], bound_to: str = "") -> str:
@@ -267,9 +269,10 @@ def _npz_arrays(path: Path, data: bytes) -> dict[str, np.ndarray]:
         raise StateFileError(f"{path}: not a readable Q-table file ({why}); expected {WHAT}") from None
 
 
-def save_tables(tables: QTables, path: str | Path, extra: dict[str, Any] | None = None) -> None:
+def save_tables(tables: QTables, path: str | Path, extra: dict[str, Any] | None = None,
+                mode: int | None = None) -> None:
     """Write ``tables`` atomically (temp file, fsync, rename, fsync of the directory)."""
-    write_tables_file(path, file_header(tables.layout.scenario, tables.kind, extra), tables.arrays())
+    write_tables_file(path, file_header(tables.layout.scenario, tables.kind, extra), tables.arrays(), mode)
 
 
 def load_tables(tables: QTables, path: str | Path, numbers_may_differ: bool = False,

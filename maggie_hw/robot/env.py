@@ -109,8 +109,15 @@ class RobotEnv:
     @property
     def time_s(self) -> float:
         """Robot time: from ``reset``'s ``start_s`` (the service's robot lives on from where
-        its last life ended), in the clock's seconds."""
-        return self._origin + self.clock.now() - self._t0
+        its last life ended), in the clock's seconds; standing still at it until the robot's
+        time begins (the boards ready)."""
+        return self._origin + (self.clock.now() - self._t0 if self.started else 0.0)
+
+    def resume_at(self, start_s: float) -> None:
+        """Where robot time stands while the robot waits for its boards (``reset`` begins it
+        there): a service's, where its last life ended."""
+        if not self.started:
+            self._origin = self._t_drives = start_s
 
     def _robot_time(self, clock_t: float) -> float:
         return self._origin + clock_t - self._t0
@@ -240,10 +247,11 @@ class RobotEnv:
         self.drivers.events.put(Wakeup(reason))          # the loop looks at once
 
     def engage_estop(self) -> None:
-        """E-stop (any thread): halt the base at once, cancel the skill, latch until released."""
+        """E-stop (any thread): halt the base at once, latch until released; the running skill
+        is canceled (``step`` sees the latch), and a wait for the boards goes on, held."""
         self.estop.set()
         self.drivers.base.halt()
-        self.request_cancel("e-stop")
+        self.drivers.events.put(Wakeup("e-stop"))         # the loop looks at once
 
     def release_estop(self) -> None:
         self.estop.clear()

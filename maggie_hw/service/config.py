@@ -8,6 +8,8 @@
     socket = "/run/maggie/control.sock"
     time_scale = 1.0                  # robot seconds per wall second (sim hardware only)
     snapshot_every = 100              # updates between snapshots
+    boards_timeout = 10.0             # seconds the boards have to answer at start (then exit
+                                      # 75: systemd starts it again, still e-stopped if it was)
     seed = 0
     auto_exploit = true               # switch to exploit after the explore hours
     initial_tables = "lab-oql.npz"    # a fresh state starts from these (maggie train); optional
@@ -61,8 +63,8 @@ from maggie_hw.tomlfile import TomlChecker, got, read_toml
 HARDWARE = ("can", "sim")
 SERVICE_POLICIES = (*LEARNING_POLICIES, MODEL_BASED)
 KEYS = {"scenario", "policy", "hardware", "state_dir", "socket", "time_scale", "snapshot_every",
-        "seed", "auto_exploit", "bus", "initial_tables", "world", "dashboard", "retention", "metrics",
-        "foxglove"}
+        "boards_timeout", "seed", "auto_exploit", "bus", "initial_tables", "world", "dashboard", "retention",
+        "metrics", "foxglove"}
 METRICS_KEYS = {"address"}
 DASHBOARD_KEYS = {"address", "max_viewers", "hosts"}
 RETENTION_KEYS = {"max_mb", "keep_days"}
@@ -81,6 +83,7 @@ class ServiceConfig:
                          / "control.sock")
     time_scale: float = 1.0
     snapshot_every: int = 100
+    boards_timeout_s: float = 10.0
     seed: int = 0
     auto_exploit: bool = True
     initial_tables: Path | None = None    # what a fresh state starts from
@@ -205,6 +208,8 @@ def load_config(path: str | Path | None) -> ServiceConfig:
         time_scale=check.number(m, "time_scale", key, default=d.time_scale, positive=True,
                                 maximum=MAX_TIME_SCALE),
         snapshot_every=check.integer(m, "snapshot_every", key, d.snapshot_every),
+        boards_timeout_s=check.number(m, "boards_timeout", key, default=d.boards_timeout_s, positive=True,
+                                      maximum=86400.0),
         seed=check.integer(m, "seed", key, d.seed),
         auto_exploit=check.boolean(m, "auto_exploit", key, d.auto_exploit),
         initial_tables=a_path("initial_tables", Path()) if "initial_tables" in m else None,

@@ -6,11 +6,19 @@ decision log; the control socket lets an operator watch and steer; systemd hears
 the boards answer, WATCHDOG from the loop itself, and STATUS with what the robot is doing.
 SIGTERM cancels the running skill, halts the base, writes a snapshot and exits 0.
 
-It holds — finishes the running skill, starts no other, keeps serving the socket and the
-watchdog — while an operator paused it or engaged the e-stop, while the state cannot be
-written (disk full: tried again every second, resumed when it can be), while its bus is
-being reopened, and while any board is not ready. One service per state directory (an
-exclusive lock), one per socket (a live socket is never taken over).
+Its first duty is the e-stop: the state directory's latch (``estop_latch``) is read before
+anything else, and the e-stop's socket and the control socket are served before the journal
+is opened and before the boards are up; a service that starts latched starts held, says so
+first, and stops the base as soon as it can reach it. It holds — finishes the running skill,
+starts no other, keeps serving the sockets and the watchdog — while an operator paused it or
+engaged the e-stop, while the state cannot be written (disk full: tried again every second,
+resumed when it can be), while its bus is being reopened, and while any board is not ready.
+One service per state directory (an exclusive lock), one per socket (a live socket is never
+taken over).
+
+The doors a crowd can reach — the dashboard, the metrics, Foxglove — run in a process of
+their own (``doors.process``), started and watched from this loop and fed one way
+(``doors.supervisor``): nothing done at them can cost the robot a board or a skill.
 
 The command (its options and exit status) is ``service.maggied``.
 """
@@ -21,9 +29,12 @@ import contextlib
 import sys
 import threading
 import time
-from typing import TYPE_CHECKING, Any
+from typing import Any
+
+import can
 
 from maggie_hw import __version__
+from maggie_hw.assembly.frame_log import GuardedLog, open_frame_log
 from maggie_hw.assembly.link import BusLink
 from maggie_hw.assembly.session import assemble_robot
 from maggie_hw.clock import make_clock
@@ -37,44 +48,49 @@ from maggie_hw.loop.step import take_step
 from maggie_hw.robot.env import ResetCancelled, RobotEnv
 from maggie_hw.scenario import load_scenario
 from maggie_hw.service.config import ServiceConfig
-from maggie_hw.service.control import ControlServer
 from maggie_hw.service.decision_log import StepRows
-from maggie_hw.service.doors import Refusals
-from maggie_hw.service.estop import EstopServer, estop_socket_path
+from maggie_hw.service.doors.control import ControlServer
+from maggie_hw.service.doors.estop import EstopServer, estop_socket_path
+from maggie_hw.service.doors.limits import Refusals
+from maggie_hw.service.doors.supervisor import DoorsProcess, FrameFeed, doors_plan
+from maggie_hw.service.doors.tokens import Tokens, load_or_make
 from maggie_hw.service.holds import Hold, first_stop, holds
 from maggie_hw.service.journal import LearningStore
 from maggie_hw.service.notify import SystemdNotifier
+from maggie_hw.service.operator import OperatorActs
 from maggie_hw.service.pending import PendingWrites
 from maggie_hw.service.plan_swaps import PlanSwaps, has_plan
 from maggie_hw.service.requests import LoopRequests, carry_out, dispatch, tables_loaded
 from maggie_hw.service.retention import Upkeep
-from maggie_hw.service.state_dir import OpenState, open_state
+from maggie_hw.service.robot_time import RobotTimeMark
+from maggie_hw.service.state_dir import OpenState, lock_state, open_state
 from maggie_hw.service.status import robot_status, systemd_line
 from maggie_hw.service.tally import Tally
 
-if TYPE_CHECKING:
-    from maggie_hw.service.dashboard import Dashboard
-    from maggie_hw.service.foxglove_live import FoxgloveLive
-    from maggie_hw.service.metrics import MetricsDoor
-
 STATUS_EVERY_S = 0.25
 HOLD_WALL_S = 0.05           # wall time of one pump while holding
-BOARDS_TIMEOUT_S = 10.0      # for the boards to answer at start
 FIRST_PLAN = "making the first plan"
+STARTING = "starting"
+
+
+def warn(line: str) -> None:
+    print(f"maggied: {line}", file=sys.stderr, flush=True)
 
 
 class Service:
     """One robot's decision service: the configuration's world and prior, its state, its robot
     on a bus, the loop, and what an operator sees of them. The jobs it hands on: opening the
     state (``state_dir``), writing it (``pending``), model-based's plans (``plan_swaps``),
-    why it holds (``holds``) and the operator's requests (``requests``)."""
+    why it holds (``holds``), the operator's requests (``requests``) and the doors process
+    (``doors.supervisor``)."""
 
     def __init__(self, cfg: ServiceConfig, fresh: bool = False, hours: float | None = None,
-                 print_updates: bool = False) -> None:
+                 print_updates: bool = False, can_log: str | None = None) -> None:
         self.cfg = cfg
         self.fresh = fresh
         self.stop_after_s = None if hours is None else hours * 3600.0
         self.print_updates = print_updates
+        self.can_log = can_log
         # what the learner is told, and the world the emulated lab is (the prior, unless named)
         self.prior = load_scenario(cfg.scenario, cfg.personality, (cfg.source, cfg.text))
         self.world = self.prior
@@ -88,22 +104,23 @@ class Service:
             except MaggieError as exc:
                 raise ConfigError(f"{cfg.source}: world {cfg.world!r}: {exc}") from None
         self.stop = threading.Event()
-        self.paused = threading.Event()
-        self._estop_early = threading.Event()       # an e-stop asked for before the robot was up
+        self.acts = OperatorActs(cfg.state_dir, warn)      # the e-stop's latch, the pause
+        self.estop, self.paused = self.acts.estop, self.acts.paused
+        self.mark = RobotTimeMark(cfg.state_dir, cfg.time_scale)
+        self.robot_s: float | None = None           # where robot time stands before the robot is up
         self.notifier = SystemdNotifier()
         self.loop_requests = LoopRequests()
         self._status_lock = threading.Lock()
-        self._status: dict[str, Any] = {"state": "starting"}
+        self._status: dict[str, Any] = {"state": STARTING}
         self._last_status = 0.0
         self._tell_boards = False
         self.tally = Tally()                            # what the metrics count this life
-        self.metrics: MetricsDoor | None = None
-        self.live: FoxgloveLive | None = None
+        self.doors: DoorsProcess | None = None
+        self.tokens: Tokens | None = None
+        self.frames: FrameFeed | None = None
         self._board_lines = Refusals("board", verb="")     # one line per board and state, a minute apart
         self.env: RobotEnv | None = None
         self.link: BusLink | None = None
-        self.dashboard: Dashboard | None = None
-        self.dashboard_error = ""       # why the dashboard configured is not served
         self._holding = False           # the loop is holding, no skill runs
         self._first_plan = False        # model-based is making the first plan
         self._rows = StepRows(self.prior)
@@ -112,72 +129,71 @@ class Service:
             self.plans.on_swap = self._plan_swapped
         self.pending: PendingWrites | None = None
 
+    @property
+    def ready(self) -> bool:
+        """The robot is up: its state open, its boards answering."""
+        return self.env is not None and self.env.started
+
     # -- the loop ---------------------------------------------------------------------------
     def run(self) -> int:
-        state = self._open_state()
-        agent, store, log = self.agent, self.store, self.log = state.agent, state.store, state.log
-        pending = self.pending = PendingWrites(store, log)
-        self.upkeep = Upkeep(self.cfg.state_dir, self.cfg.retention, store.segment)
-        self.upkeep.prune(state.robot_s)
-        print(f"maggied {__version__}: scenario {self.prior.name}, policy {agent.policy.name}, "
-              + (f"resumed at update {store.progress.updates} ({store.replayed} replayed from the journal), "
-                 if store.progress.updates or store.loads else "a new state, ") +
-              f"phase {agent.phase}{'' if self.plans is None else self.plans.in_use(agent.policy, store)}",
-              flush=True)
-        control = ControlServer(self.cfg.socket, self._handle_request)
-        estop = EstopServer(estop_socket_path(self.cfg.socket), self.engage_estop)
-        try:
-            with contextlib.ExitStack() as stack:
-                stack.callback(state.lock.release)
-                stack.callback(store.close)
-                stack.callback(log.close)
-                control.start_serving()
-                stack.callback(control.stop_serving)
-                estop.start_serving()
-                stack.callback(estop.stop_serving)
-                if self.cfg.dashboard is not None:
-                    self.dashboard = self._serve_dashboard(control)
-                    if self.dashboard is not None:
-                        stack.callback(self.dashboard.stop_serving)
-                if self.cfg.metrics is not None:
-                    self.metrics = self._serve_metrics()
-                    if self.metrics is not None:
-                        stack.callback(self.metrics.stop_serving)
-                if self.cfg.foxglove is not None:
-                    self.live = self._serve_foxglove()
-                    if self.live is not None:
-                        stack.callback(self.live.stop)
-                if self.plans is not None:
-                    stack.callback(self.plans.close)
-                env = self.env = self._open_robot(stack)
-                if self._estop_early.is_set():
-                    env.engage_estop()              # asked for before the robot was up
-                env.on_pump = self._on_pump
-                if self.stop.is_set():
-                    env.request_cancel("service stopping")
-                try:
-                    obs, _ = env.reset(timeout_s=BOARDS_TIMEOUT_S, start_s=state.robot_s)
-                except ResetCancelled:
-                    print("maggied: stopped before the boards were ready", flush=True)
-                    return 0
-                self._start_planning(env)
-                obs = env.observation()
-                self._publish(obs)
-                self.notifier.ready(systemd_line(self.status_now()))
-                print("maggied: ready", flush=True)
-                env.board_news.clear()                  # the boards coming up: said by "ready"
-                self._tell_boards = True
-                self._loop(env, agent, store, pending, obs)
-                pending.finish()
-                self.notifier.stopping()
-        finally:
-            self.notifier.close()
+        lock = lock_state(self.cfg)
+        with contextlib.ExitStack() as stack:
+            stack.callback(lock.release)
+            stack.callback(self.notifier.close)
+            stack.callback(self.mark.close)
+            self.acts.read_latch()                  # the first word: latched or not
+            self._publish_starting()
+            control = ControlServer(self.cfg.socket, self._handle_request)
+            estop = EstopServer(estop_socket_path(self.cfg.socket), self.engage_estop)
+            control.start_serving()
+            stack.callback(control.stop_serving)
+            estop.start_serving()
+            stack.callback(estop.stop_serving)
+            state = self._open_state(lock)
+            agent, store, log = self.agent, self.store, self.log = state.agent, state.store, state.log
+            stack.callback(store.close)
+            stack.callback(log.close)
+            self.robot_s = state.robot_s
+            self.acts.latch.know_robot_time(state.robot_s)
+            pending = self.pending = PendingWrites(store, log)
+            self.upkeep = Upkeep(self.cfg.state_dir, self.cfg.retention, store.segment)
+            self.upkeep.prune(state.robot_s)
+            print(f"maggied {__version__}: scenario {self.prior.name}, policy {agent.policy.name}, "
+                  + (f"resumed at update {store.progress.updates} ({store.replayed} replayed from the "
+                     "journal), " if store.progress.updates or store.loads else "a new state, ") +
+                  f"phase {agent.phase}" + ("" if self.plans is None
+                                            else self.plans.in_use(agent.policy, store)),
+                  flush=True)
+            self._start_doors(stack)
+            if self.plans is not None:
+                stack.callback(self.plans.close)
+            env = self._open_robot(stack, state.robot_s)
+            if self.stop.is_set():
+                env.request_cancel("service stopping")
+            try:
+                obs, _ = env.reset(timeout_s=self.cfg.boards_timeout_s, start_s=state.robot_s)
+            except ResetCancelled:
+                print("maggied: stopped before the boards were ready", flush=True)
+                return 0
+            if self.estop.is_set():
+                env.drivers.base.halt()              # the boards are up: the base hears it now
+            self._start_planning(env)
+            obs = env.observation()
+            self._publish(obs)
+            self.notifier.ready(systemd_line(self.status_now()))
+            print("maggied: ready", flush=True)
+            env.board_news.clear()                  # the boards coming up: said by "ready"
+            self._tell_boards = True
+            self._loop(env, agent, store, pending, obs)
+            self.mark.settle(env.time_s)            # robot time goes on from here, held or not
+            pending.finish()
+            self.notifier.stopping()
         print(f"maggied: stopped at update {store.progress.updates}", flush=True)
         return 0
 
-    def _open_state(self) -> OpenState:
+    def _open_state(self, lock: Any) -> OpenState:
         policy = self.cfg.policy if self.plans is None else self.plans.policy()
-        return open_state(self.cfg, self.prior, policy, self.fresh, self.print_updates)
+        return open_state(self.cfg, lock, self.prior, policy, self.fresh, self.print_updates)
 
     def _start_planning(self, env: RobotEnv) -> None:
         """Hand the planning process what the robot has lived through; with no plan yet (a
@@ -192,85 +208,52 @@ class Service:
         finally:
             self._first_plan = False
 
-    def _serve_dashboard(self, control: ControlServer) -> Dashboard | None:
-        """The operator's page, a second door to the control socket's dispatcher — or None,
-        with a warning, where it cannot be served: the robot does not need a browser to run
-        (and a port another program holds is no reason for systemd to give up on it)."""
-        from maggie_hw.service.dashboard import Dashboard  # aiohttp, only when it is on
-        from maggie_hw.service.tokens import load_or_make
+    def _start_doors(self, stack: contextlib.ExitStack) -> None:
+        """The doors process, for the doors the configuration opens (none: no process)."""
+        cfg = self.cfg
+        if cfg.dashboard is not None or cfg.metrics is not None:
+            self.tokens = load_or_make(cfg.state_dir, cfg.socket)
+        plan = doors_plan(cfg, self.prior, self.agent.policy.name, self.tokens)
+        if not plan.any_door:
+            return
+        self.doors = DoorsProcess(plan, warn)
+        self.doors.start()
+        stack.callback(self.doors.stop)
+        if cfg.foxglove is not None:
+            self.frames = FrameFeed()
 
-        assert self.cfg.dashboard is not None
-        s = self.prior
-        about = {"scenario": s.name, "policy": self.agent.policy.name, "secure": s.secure,
-                 "ideal": s.wellbeing_ideal, "saturation": {d.name: d.saturation for d in s.drives}}
-        try:
-            dashboard = Dashboard(self.cfg.dashboard, load_or_make(self.cfg.state_dir, self.cfg.socket),
-                                  control.dispatch, about, self.cfg.max_viewers,
-                                  hosts=self.cfg.dashboard_hosts)
-            dashboard.start_serving()
-        except MaggieError as exc:
-            self.dashboard_error = str(exc)
-            print(f"maggied: warning: {exc}; running without the dashboard", file=sys.stderr, flush=True)
-            return None
-        print(f"maggied: dashboard at {dashboard.url} (`maggie console dashboard-url` gives its "
-              "address with the operator's token)", flush=True)
-        return dashboard
-
-    def _serve_metrics(self) -> MetricsDoor | None:
-        """Prometheus' /metrics (off without ``[maggied.metrics]``); like the dashboard, a
-        warning and the robot runs on when it cannot be served."""
-        from maggie_hw.service.metrics import MetricsDoor, RobotCollector
-        from maggie_hw.service.tokens import load_or_make
-
-        assert self.cfg.metrics is not None
-        collector = RobotCollector(self.status_now, self.tally, self.cfg.state_dir,
-                                   lambda: self.store.journal_path)
-        try:
-            door = MetricsDoor(self.cfg.metrics, collector, load_or_make(self.cfg.state_dir, self.cfg.socket),
-                               hosts=self.cfg.dashboard_hosts)
-            door.start_serving()
-        except MaggieError as exc:
-            print(f"maggied: warning: {exc}; running without the metrics", file=sys.stderr, flush=True)
-            return None
-        print(f"maggied: metrics at {door.url}metrics" if not door.url.startswith("unix:")
-              else f"maggied: metrics at {door.url} (GET /metrics)", flush=True)
-        return door
-
-    def _serve_foxglove(self) -> FoxgloveLive | None:
-        """The robot's channels live in Foxglove (off without ``[maggied.foxglove]``); a
-        warning and the robot runs on when it cannot be served."""
-        from maggie_hw.service.foxglove_live import FoxgloveLive
-
-        assert self.cfg.foxglove is not None
-        s = self.prior
-        named = {"drives": {d.name: 0.0 for d in s.drives}, "motivations": dict.fromkeys(s.motivations, 0.0),
-                 "levels": {lv.name: 0.0 for lv in s.levels}, "states": {o.name: "" for o in s.objects}}
-        example = {**named, **{f"{k}_after": v for k, v in named.items() if k != "motivations"}}
-        try:
-            live = FoxgloveLive(self.cfg.foxglove, {"scenario": s.name}, example)
-            live.start()
-        except MaggieError as exc:
-            print(f"maggied: warning: {exc}; running without Foxglove", file=sys.stderr, flush=True)
-            return None
-        print(f"maggied: foxglove at {live.url} (Foxglove: open a connection, Foxglove WebSocket)",
-              flush=True)
-        return live
-
-    def _open_robot(self, stack: contextlib.ExitStack) -> RobotEnv:
+    def _open_robot(self, stack: contextlib.ExitStack, robot_s: float) -> RobotEnv:
         """The robot on its bus — kept by a BusLink that reopens it when its reads keep
         failing, polled by ``_on_pump`` — in the world it lives in: with sim hardware the
-        emulated lab's (``world``), on the real robot the real one. Foxglove, if it is on,
-        hears every frame, both ways."""
+        emulated lab's (``world``), on the real robot the real one; its e-stop the latch's.
+        Foxglove (and a frame log), if on, hear every frame, both ways."""
         cfg = self.cfg
         clock = make_clock(cfg.time_scale)
-        frames = None if self.live is None else self.live.frames(clock.now)
+        logs: list[GuardedLog] = []
+        if self.frames is not None:
+            logs.append(GuardedLog(self.frames, "foxglove", clock.now,
+                                   said_as="maggied: warning: foxglove's /can channels"))
+        if self.can_log is not None:
+            logs.append(open_frame_log(self.can_log, clock.now,
+                                       said_as=f"maggied: warning: --can-log {self.can_log}"))
+
+        def sent(msg: Any, t: float) -> None:
+            for log in logs:
+                log.sent(msg, t)
         robot = stack.enter_context(assemble_robot(
             self.world, clock, cfg.seed, None if cfg.hardware == "sim" else cfg.bus, keep_bus=True,
-            listeners=None if frames is None else [frames], sent_to=None if frames is None else frames.sent))
-        if frames is not None:
-            frames.bind(robot.env.robot_time_at)
+            listeners=list[can.Listener](logs) or None, sent_to=sent if logs else None))
+        env = robot.env
+        for log in logs:
+            log.bind(env.robot_time_at)
+        env.resume_at(robot_s)
+        env.estop = self.estop                  # one e-stop: set by a socket's thread, read by the loop
+        env.on_pump = self._on_pump
         self.link = robot.link
-        return robot.env
+        self.env = env
+        if self.estop.is_set():
+            env.engage_estop()                  # latched, or engaged before the robot was up
+        return env
 
     def _loop(self, env: RobotEnv, agent: Agent, store: LearningStore, pending: PendingWrites,
               obs: Observation) -> None:
@@ -305,8 +288,8 @@ class Service:
             if not pending.write():
                 self._publish(env.observation())        # the status says so at once
             else:
-                if self.live is not None:               # as the decision log has it
-                    self.live.step({**row, "id": pending.log.next_id - 1})
+                if self.doors is not None:              # as the decision log has it
+                    self.doors.publish("step", {**row, "id": pending.log.next_id - 1})
                 self.upkeep.after_step(pending.log, store.segment, store.progress.updates, env.time_s)
             obs = step.after
             self._publish(obs)
@@ -315,7 +298,7 @@ class Service:
         """Whether no skill may start now: the service's own holds, the operator's pause or
         e-stop."""
         pending.try_again()
-        return first_stop(self._holds_now()) is not None or self.paused.is_set() or env.estop.is_set()
+        return first_stop(self._holds_now()) is not None or self.paused.is_set() or self.estop.is_set()
 
     def _holds_now(self) -> list[Hold]:
         env, plans = self.env, self.plans
@@ -327,61 +310,95 @@ class Service:
     # -- status (loop thread) -----------------------------------------------------------------
     def _on_pump(self) -> None:
         self.notifier.watchdog()
-        if self.env is not None:
-            for surprise in self.env.surprises.take_new():
-                print(f"maggied: the world did what the scenario says it cannot: {surprise} (at robot "
-                      f"time {self.env.time_s:.0f} s; counted in the status and the decision log)",
-                      file=sys.stderr, flush=True)
-            while self.env.board_news:                      # a board that changed, used or not
-                news = self.env.board_news.popleft()
+        env = self.env
+        if env is not None:
+            for surprise in env.surprises.take_new():
+                warn(f"the world did what the scenario says it cannot: {surprise} (at robot time "
+                     f"{env.time_s:.0f} s; counted in the status and the decision log)")
+            while env.board_news:                           # a board that changed, used or not
+                news = env.board_news.popleft()
                 if self._tell_boards:                       # (not the boards coming up at start)
                     self._board_lines.refuse(f"{news.board} {news.state}", news.detail)
         if self.link is not None and (change := self.link.poll()) is not None:
-            print(f"maggied: {change.message}", file=sys.stderr, flush=True)
+            warn(change.message)
             self._last_status = 0.0                     # the status shows it at once
         requests = self.loop_requests.take()
         for request in requests:
             carry_out(request, self.agent, self.store)
-        if requests and self.env is not None:
-            self._publish(self.env.observation())   # the status shows the change at once
+        if self.pending is not None:
+            self.acts.write_to(self.pending.log, self._robot_now())
+        if requests and env is not None:
+            self._publish(env.observation())   # the status shows the change at once
         for request in requests:
             request.done.set()
-        if time.monotonic() - self._last_status >= STATUS_EVERY_S and self.env is not None:
-            self._publish(self.env.observation())
+        if self.doors is not None:
+            self.doors.poll()
+            self._hand_frames()
+        if time.monotonic() - self._last_status >= STATUS_EVERY_S and env is not None:
+            self._publish(env.observation())
+
+    def _hand_frames(self) -> None:
+        """The frames gathered for Foxglove since the last look, in batches; robot time is
+        marked as said up to the last of them first (``robot_time``)."""
+        if self.frames is None or self.doors is None:
+            return
+        for batch in self.frames.take():
+            last = max((f["robot_s"] for f in batch if f["robot_s"] is not None), default=None)
+            if last is not None:
+                self.mark.keep(last)
+            self.doors.publish("frames", batch)
 
     def _publish(self, obs: Observation) -> None:
         env = self._robot()
         self._last_status = time.monotonic()
+        self.mark.keep(obs.time_s)                      # before anything says this robot time
         found = self._holds_now()
         status = {
             "state": self._state(found), **robot_status(env, self.agent, obs),
-            "paused": self.paused.is_set(),
-            "problem": self._problem(found),
+            **self.acts.status(), "problem": self._problem(found),
             "bus": None if self.link is None else self.link.report(),
             "tables_loaded": tables_loaded(self.store),
             "model": None if self.plans is None else self.plans.status(self.store),
             "doors": self._doors(),
         }
-        with self._status_lock:
-            self._status = status
+        self._set_status(status)
         self.notifier.status(systemd_line(status))
 
-    def _doors(self) -> dict[str, str | None]:
-        """Where each door of the service is served (None: off, or it could not be)."""
-        return {"dashboard": None if self.dashboard is None else self.dashboard.url,
-                "metrics": None if self.metrics is None else self.metrics.url,
-                "foxglove": None if self.live is None else self.live.url}
+    def _publish_starting(self) -> None:
+        """What the status says before the robot is up (a socket's thread may call it)."""
+        if self.env is not None:
+            return
+        self._set_status({"state": "estop" if self.estop.is_set() else STARTING, **self.acts.status(),
+                          "robot_s": self.robot_s, "problem": "starting: the state, then the boards"})
+
+    def _set_status(self, status: dict[str, Any]) -> None:
+        with self._status_lock:
+            self._status = status
+        if self.doors is not None:
+            self.doors.publish("status", {"status": status, "counters": self.tally.counters()})
+
+    def _doors(self) -> dict[str, Any]:
+        """Where each door of the service listens now (None: off, not listening, or it could
+        not be), and the doors process's own state."""
+        said = {} if self.doors is None else self.doors.doors()
+        out: dict[str, Any] = {}
+        for name in ("dashboard", "metrics", "foxglove"):
+            door = said.get(name) or {}
+            out[name] = door.get("url") if door.get("listening") else None
+        if self.doors is not None:
+            out["process"] = self.doors.status()
+        return out
 
     def _plan_swapped(self, entry: dict[str, Any]) -> None:
         self.tally.plan(float(entry.get("seconds") or 0.0))
-        if self.live is not None:
-            self.live.mark(entry)
+        if self.doors is not None:
+            self.doors.publish("mark", entry)
 
     def _state(self, found: list[Hold] | None = None) -> str:
         """estop; making the first plan; disk full (or state not writable), bus down, waiting
         for boards — holds the service keeps by itself; pausing until the running skill has
         ended, then paused; running. Never running while a board is not ready."""
-        if self.env is not None and self.env.estop.is_set():
+        if self.estop.is_set():
             return "estop"
         if self._first_plan:
             return FIRST_PLAN
@@ -401,22 +418,52 @@ class Service:
             raise MaggieError("the robot is still starting")
         return self.env
 
+    def _robot_now(self) -> float | None:
+        """Robot time now: the robot's once it is up, where the state left it before."""
+        env = self.env
+        return env.time_s if env is not None and env.started else self.robot_s
+
     # -- what a request reaches (the sockets' threads) ---------------------------------------
     def _handle_request(self, req: dict[str, Any]) -> dict[str, Any]:
         return dispatch(self, req)
 
     def status_now(self) -> dict[str, Any]:
+        """The status the loop last published, with the e-stop and the pause as they are now
+        (an e-stop answered is in the very next status, whatever the loop is doing)."""
         with self._status_lock:
-            return dict(self._status)
+            st = dict(self._status)
+        st.update(self.acts.status())
+        if st["estop"]:
+            st["state"] = "estop"
+        return st
 
-    def engage_estop(self) -> None:
-        """The e-stop, from either socket's thread: at once on the robot, or — before the
-        robot is up — as soon as it is."""
-        self._estop_early.set()
+    def door(self, name: str) -> dict[str, Any] | None:
+        """A door of the doors process, as it last said (waiting for its first word)."""
+        return None if self.doors is None else self.doors.door(name, wait=True)
+
+    def engage_estop(self, by: str) -> dict[str, Any]:
+        """The e-stop, from any socket's thread, before or after the robot is up: the base
+        halted at once, then the latch on disk, then the answer."""
+        reply = self.acts.engage(by, self._robot_now(), self._halt)
+        self._told()
+        return reply
+
+    def _halt(self) -> None:
+        """The robot's e-stop, if the robot is there (read after the latch is set: a robot made
+        meanwhile sees the latch as it starts)."""
         env = self.env
         if env is not None:
             env.engage_estop()
 
-    def release_estop(self) -> None:
-        self._robot().release_estop()
-        self._estop_early.clear()
+    def release_estop(self, by: str) -> None:
+        self.acts.release(by, self._robot_now())
+        self._told()
+
+    def pause(self, by: str, on: bool) -> None:
+        self.acts.pause(by, on, self._robot_now())
+        self._told()
+
+    def _told(self) -> None:
+        """An operator's act: the status says it at once (the loop's next look, or now)."""
+        self._last_status = 0.0
+        self._publish_starting()

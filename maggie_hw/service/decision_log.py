@@ -15,9 +15,10 @@ calibrate`` needs; schema 3 the readings the boards reported while the step ran 
 seconds after the step began, reading) and whether it was experience of the world (not a
 failure of the robot's own boards); schema 4 the moves the world made that the scenario says
 it cannot (``robot.surprises``) and each change of an object's state seen, at its time
-(what the estimator times an event by). The service upgrades an older log of its own in place on
-opening (its old rows have no levels, ``{}``, no readings and no surprises, ``[]``); a reader
-reads it as it is, with those defaults.
+(what the estimator times an event by); schema 5 the operator's acts — each e-stop, release,
+pause and resume, at its robot time, with who asked (table ``acts``). The service upgrades an
+older log of its own in place on opening (its old rows have no levels, ``{}``, no readings
+and no surprises, ``[]``, no acts); a reader reads it as it is, with those defaults.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import contextlib
 import json
 import os
 import sqlite3
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -36,11 +38,11 @@ from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.errors import MaggieError, StateAccessError, StateFileError, StateWriteError
 from maggie_hw.loop.step import Step
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.service.state_files import SQLITE_SIDES
+from maggie_hw.service.state_files import SQLITE_SIDES, STATE_MODE
 from maggie_hw.storage import FULL, fsync_dir
 from maggie_hw.vocabulary import INFRASTRUCTURE
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 BUSY_MS = 5000                  # sqlite3's own wait for a lock (its default timeout)
 LOST_UPDATE = " [its learning update was lost in a crash: not in the journal]"
 # SQLite's codes for "the file is fine, it cannot be used here": no corruption among them
@@ -89,11 +91,19 @@ CREATE TABLE IF NOT EXISTS steps (
     moves TEXT                                -- JSON [[object, state, s after the start]]: each change
                                               -- seen since the last step (NULL: not known; schema 4)
 );
+CREATE TABLE IF NOT EXISTS acts (             -- the operator's acts (schema 5)
+    id INTEGER PRIMARY KEY,
+    time_s REAL,                              -- robot time it was taken at (NULL: not yet known)
+    utc TEXT NOT NULL,
+    act TEXT NOT NULL,                        -- estop, release, pause, resume
+    by TEXT NOT NULL                          -- who asked: the door, the program, pid and uid
+);
 """
 # the columns each schema added, to bring an older log up to date
 UPGRADES = {1: (("levels", "TEXT NOT NULL DEFAULT '{}'"), ("levels_after", "TEXT NOT NULL DEFAULT '{}'")),
             2: (("readings", "TEXT NOT NULL DEFAULT '[]'"), ("world", "INTEGER NOT NULL DEFAULT 1")),
-            3: (("unexpected", "TEXT NOT NULL DEFAULT '[]'"), ("moves", "TEXT"))}
+            3: (("unexpected", "TEXT NOT NULL DEFAULT '[]'"), ("moves", "TEXT")),
+            4: ()}                   # schema 5's table ``acts``: made by SCHEMA's script
 
 
 class StepRows:
@@ -166,6 +176,8 @@ class DecisionLog:
             raise StateFileError(f"{self.path}: no such decision log")
         try:
             if create:
+                if not self.path.exists():          # 0640, as the journal (its WAL files take its mode)
+                    os.close(os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC, STATE_MODE))
                 self.db = sqlite3.connect(self.path)
                 self.db.execute("PRAGMA journal_mode=WAL")
                 self.db.execute("PRAGMA synchronous=NORMAL")
@@ -242,6 +254,29 @@ class DecisionLog:
             raise StateWriteError(f"{self.path}: cannot write the decision log: {exc}",
                                   disk_full=_primary(exc) == "SQLITE_FULL") from None
         self.next_id += 1
+
+    def record_act(self, act: str, by: str, robot_s: float | None) -> None:
+        """One act of an operator's (an e-stop, a release, a pause), committed; StateWriteError
+        if it cannot be (tried again by the caller)."""
+        if self._closed:
+            self._reopen()
+        try:
+            self.db.execute("INSERT INTO acts (time_s, utc, act, by) VALUES (?, ?, ?, ?)",
+                            (robot_s, time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), act, by))
+            self.db.commit()
+        except sqlite3.Error as exc:
+            with contextlib.suppress(sqlite3.Error):
+                self.db.rollback()
+            raise StateWriteError(f"{self.path}: cannot write the decision log: {exc}",
+                                  disk_full=_primary(exc) == "SQLITE_FULL") from None
+
+    def acts(self) -> list[dict[str, Any]]:
+        """The operator's acts the log holds (none in a log older than schema 5)."""
+        try:
+            cur = self.db.execute("SELECT time_s, utc, act, by FROM acts ORDER BY id")
+        except sqlite3.Error:
+            return []
+        return [dict(zip(("time_s", "utc", "act", "by"), r)) for r in cur]
 
     def forget_updates_from(self, durable: int) -> int:
         """Mark the rows of updates ``durable`` and later (not in the journal); how many."""

@@ -297,7 +297,7 @@ class LearningStore:
                                   "pending; no load before it is written", disk_full=False)
         name = files.LOADED.format(self.loads + 1)
         try:
-            atomic_write_bytes(self.dir / name, data)
+            atomic_write_bytes(self.dir / name, data, mode=files.STATE_MODE)
         except OSError as exc:
             raise jf.write_failure(self.dir / name, "the loaded tables", exc) from None
         p = self.progress
@@ -324,7 +324,7 @@ class LearningStore:
         assert isinstance(kept, LearnedPlan)
         plan.version = self.plans + 1
         try:
-            save_plan(plan, kept.scenario, kept.actions, self.dir / name)
+            save_plan(plan, kept.scenario, kept.actions, self.dir / name, mode=files.STATE_MODE)
             data = (self.dir / name).read_bytes()
         except OSError as exc:
             raise jf.write_failure(self.dir / name, "the plan", exc) from None

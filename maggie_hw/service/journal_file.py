@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
+from maggie_hw.service.state_files import STATE_MODE
 from maggie_hw.storage import FULL, fsync_dir
 
 NEXT_PREFIX = ".journal.jsonl.next-"       # the temp file a rotation writes the next segment in
@@ -245,7 +246,7 @@ class JournalFile:
 
     def _open(self, path: Path, flags: int) -> int:
         try:
-            return os.open(path, flags, 0o640)
+            return os.open(path, flags, STATE_MODE)
         except OSError as exc:
             raise StateAccessError(f"{path}: cannot open the journal for writing: {exc.strerror}",
                                    disk_full=exc.errno in FULL) from None

@@ -41,6 +41,7 @@ from maggie_hw.decision.qtables import (
     write_tables_file,
 )
 from maggie_hw.errors import StateFileError
+from maggie_hw.service.state_files import STATE_MODE
 
 
 class LearnedTables:
@@ -60,7 +61,7 @@ class LearnedTables:
         return load_tables(self.tables, path)
 
     def save_snapshot(self, path: Path, extra: dict[str, Any]) -> None:
-        save_tables(self.tables, path, extra=extra)
+        save_tables(self.tables, path, extra=extra, mode=STATE_MODE)
 
     def digest(self, bound_to: str) -> str:
         """Of the tables held now, bound to a journal digest (the snapshot's binding)."""
@@ -146,7 +147,7 @@ class LearnedPlan:
 
     def save_snapshot(self, path: Path, extra: dict[str, Any]) -> None:
         header = file_header(self.scenario, PLAN_KIND, {"plan_version": self.policy.plan.version, **extra})
-        write_tables_file(path, header, self._arrays())
+        write_tables_file(path, header, self._arrays(), mode=STATE_MODE)
 
     def digest(self, bound_to: str) -> str:
         """Of the plan in use and what the policy remembers, bound to a journal digest (the

@@ -14,6 +14,7 @@ import os
 from pathlib import Path
 
 from maggie_hw.errors import StateAccessError
+from maggie_hw.service.state_files import STATE_MODE
 from maggie_hw.storage import FULL
 
 LOCK = "maggied.lock"
@@ -26,7 +27,7 @@ class StateLock:
 
     def acquire(self) -> None:
         try:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o640)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, STATE_MODE)
         except OSError as exc:
             raise StateAccessError(f"{self.path}: cannot open the state directory's lock: "
                                    f"{exc.strerror}", disk_full=exc.errno in FULL) from None

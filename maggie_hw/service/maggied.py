@@ -44,6 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hours", type=float,
                    help="stop after this many robot hours from now, on a fresh or a resumed state "
                         "(default: never)")
+    p.add_argument("--can-log", metavar="FILE",
+                   help="log every frame on the robot's bus, both ways, at robot time (python-can's "
+                        "formats by suffix, .asc .log .blf .csv, or .mcap), as `maggie run --can-log`")
     p.add_argument("--print-updates", action="store_true",
                    help="print 'durable N' on stdout once update N is on disk")
     p.add_argument("--version", action="version", version=f"maggied {__version__}")
@@ -68,7 +71,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if cfg.time_scale != 1.0 and cfg.hardware != "sim":
             raise ConfigError(f"{cfg.source}: time_scale {cfg.time_scale:g} needs the simulated "
                               "hardware; the real robot runs in real time")
-        service = Service(cfg, fresh=args.fresh, hours=args.hours, print_updates=args.print_updates)
+        service = Service(cfg, fresh=args.fresh, hours=args.hours, print_updates=args.print_updates,
+                          can_log=args.can_log)
 
         def on_term(signum, frame):
             service.stop.set()

@@ -1,8 +1,15 @@
-"""The operator's requests, from the control socket's threads (and the dashboard's, which
-sends the same lines): answered at once where a flag or a copy will do — the status, pause,
-resume, the e-stop, the Q-values — or handed to the decision loop, which alone touches the
-learning state and carries them out between two pumps (phase, save, load) while the asking
-thread waits for its reply.
+"""The operator's requests, from the control socket's threads (the console's lines, and the
+dashboard's from the doors process): answered at once where a flag or a copy will do — the
+status, pause, resume, the e-stop, the Q-values — or handed to the decision loop, which alone
+touches the learning state and carries them out between two pumps (phase, save, load) while
+the asking thread waits for its reply.
+
+Who asks is in every request: the kernel's word (``peer``: the program, pid and uid on the
+socket's other end) and the caller's (``by``, the dashboard's page and its address), which
+the e-stop's latch and the decision log's acts keep. A request ``"as": "viewer"`` (the
+dashboard's viewer) may only watch. Before the robot is up — the journal being opened, the
+boards awaited — the status, the e-stop and its release, pause and resume are answered
+(the e-stop first of all); the rest wait for it.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ from maggie_hw.errors import ConfigError, MaggieError
 from maggie_hw.service.journal import LearningStore
 
 if TYPE_CHECKING:
-    from maggie_hw.service.dashboard import Dashboard
+    from maggie_hw.service.doors.tokens import Tokens
 
 LOOP_WAIT_S = 10.0          # wall seconds a request waits for the loop to take it
 
@@ -97,41 +104,59 @@ class Operated(Protocol):
     agent: Agent
     paused: threading.Event
     loop_requests: LoopRequests
-    dashboard: Dashboard | None
-    dashboard_error: str
+    tokens: Tokens | None
 
+    @property
+    def ready(self) -> bool: ...
     def status_now(self) -> dict[str, Any]: ...
-    def engage_estop(self) -> None: ...
-    def release_estop(self) -> None: ...
+    def door(self, name: str) -> dict[str, Any] | None: ...
+    def engage_estop(self, by: str) -> dict[str, Any]: ...
+    def release_estop(self, by: str) -> None: ...
+    def pause(self, by: str, on: bool) -> None: ...
+
+
+ROLES = ("operator", "viewer")
+WATCHING = ("status", "qtable")                          # what a viewer may ask
+BEFORE_READY = ("status", "estop", "release", "pause", "resume")
+
+
+def who(req: dict[str, Any]) -> str:
+    """Who asked, in words: the caller's own (``by``) and the kernel's (``peer``)."""
+    said, peer = req.get("by"), str(req.get("peer") or "a caller")
+    return f"{said[:120]} (via {peer})" if isinstance(said, str) and said else peer
 
 
 def dispatch(service: Operated, req: dict[str, Any]) -> dict[str, Any]:
     """One request's reply (``ControlServer`` has checked it is an object with a ``cmd``);
     a ConfigError or MaggieError is the reply's error."""
-    cmd = req["cmd"]
+    cmd, role = req["cmd"], req.get("as", "operator")
+    if role not in ROLES:
+        raise ConfigError(f'"as" must be "operator" or "viewer", got {role!r}')
+    if role == "viewer" and cmd not in WATCHING:
+        raise ConfigError(f"a viewer may watch ({', '.join(WATCHING)}), not {cmd}")
+    if not service.ready and cmd not in BEFORE_READY:
+        raise MaggieError(f"the robot is still starting: {cmd} is answered once it is up "
+                          "(`maggie console status` says when)")
     if cmd == "status":
         return {"status": service.status_now()}
-    if cmd == "pause":
-        service.paused.set()
-        return {"paused": True}
-    if cmd == "resume":
-        service.paused.clear()
-        return {"paused": False}
+    if cmd in ("pause", "resume"):
+        service.pause(who(req), cmd == "pause")
+        return {"paused": cmd == "pause"}
     if cmd == "estop":
-        service.engage_estop()
-        return {"estop": True}
+        return {"estop": True, **service.engage_estop(who(req))}
     if cmd == "release":
-        service.release_estop()
+        service.release_estop(who(req))
         return {"estop": False}
     if cmd == "qtable":
         return {"qtable": qtable_dump(service.agent)}
     if cmd == "dashboard":
-        dashboard = service.dashboard
-        if dashboard is None:
-            raise ConfigError(service.dashboard_error or "the dashboard is off: a [maggied.dashboard] "
-                              "table in the configuration turns it on")
-        tokens = dashboard.tokens
-        return {"dashboard": {"url": dashboard.url, "operator": tokens.operator, "viewer": tokens.viewer}}
+        door, tokens = service.door("dashboard"), service.tokens
+        if door is None or tokens is None:
+            raise ConfigError("the dashboard is off: a [maggied.dashboard] table in the configuration "
+                              "turns it on")
+        if door.get("error") or not door.get("url"):
+            raise ConfigError(door.get("error") or "the dashboard is not listening now")
+        return {"dashboard": {"url": door["url"], "operator": tokens.operator, "viewer": tokens.viewer}}
     if cmd == "phase":
         phase = req.get("phase")
         if phase not in ("explore", "exploit"):

@@ -25,6 +25,7 @@ from maggie_hw.service.decision_log import DecisionLog
 from maggie_hw.service.journal import LearningStore
 from maggie_hw.service.lock import StateLock
 from maggie_hw.service.retention import rotated_logs
+from maggie_hw.service.robot_time import RobotTimeMark
 from maggie_hw.service.state_files import DECISION_LOG, run_files, set_aside
 from maggie_hw.storage import FULL
 
@@ -65,17 +66,27 @@ def continues(state_dir: Path) -> tuple[int, float] | None:
         last.close()
 
 
-def open_state(cfg: ServiceConfig, prior: Scenario, policy: str | Policy, fresh: bool,
-               print_updates: bool) -> OpenState:
-    """The state of ``cfg.state_dir``, locked (released again if opening it fails)."""
+def lock_state(cfg: ServiceConfig) -> StateLock:
+    """The state directory, made if missing, locked for this service alone: the first thing a
+    service does, before it reads its e-stop latch or serves a socket."""
     state_dir = Path(cfg.state_dir)
     prepare_state_dir(state_dir)
     lock = StateLock(state_dir)
     lock.acquire()
+    return lock
+
+
+def open_state(cfg: ServiceConfig, lock: StateLock, prior: Scenario, policy: str | Policy, fresh: bool,
+               print_updates: bool) -> OpenState:
+    """The state of ``cfg.state_dir``, which ``lock`` holds (released again if opening it
+    fails)."""
+    state_dir = Path(cfg.state_dir)
     try:
         agent, store, log = _open_locked(cfg, state_dir, prior, policy, fresh, print_updates)
-        # the journal's last word, or the decision log's last step where a kill came after it
-        return OpenState(lock, agent, store, log, max(store.progress.robot_s, log.end_s()))
+        # the journal's last word, the decision log's last step where a kill came after it,
+        # or how far robot time was said while the robot was held
+        robot_s = max(store.progress.robot_s, log.end_s(), RobotTimeMark(state_dir).read())
+        return OpenState(lock, agent, store, log, robot_s)
     except BaseException:
         lock.release()           # (a process ends anyway; a caller in-process not)
         raise

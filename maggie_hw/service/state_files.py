@@ -11,25 +11,29 @@ from pathlib import Path
 
 from maggie_hw.storage import fsync_dir
 
+STATE_MODE = 0o640                         # every file of the state: the service's, its group may read
 JOURNAL = "journal.jsonl"
 SNAPSHOT = "qtables.npz"
 DECISION_LOG = "decisions.sqlite"
 SQLITE_SIDES = ("-wal", "-shm")            # SQLite's files beside a database in WAL mode
 LOADED = "loaded-{:04d}.npz"
 PLANNED = "plan-{:06d}.npz"
+ROBOT_TIME = "robot_time.json"             # how far robot time has gone (service.robot_time)
+ESTOP_LATCH = "estop.json"                 # the e-stop's latch: never the run's, never set aside
 # the temp files of storage.atomic_write_bytes, and of a rotation's next segment (journal_file)
-TEMP_PREFIXES = (f".{SNAPSHOT}.", ".plan-", ".loaded-", ".base-", f".{JOURNAL}.next-")
+TEMP_PREFIXES = (f".{SNAPSHOT}.", ".plan-", ".loaded-", ".base-", f".{JOURNAL}.next-", f".{ESTOP_LATCH}.")
 
 
 def run_files(state_dir: Path) -> list[Path]:
     """Every file of the run a state directory holds: the journal (its segments and their
     bases) and its snapshot, the plans and tables it names, the decision log and its rotated
-    pieces (with SQLite's files beside them)."""
+    pieces (with SQLite's files beside them), and how far its robot time went. Not the
+    e-stop's latch: a fresh learning state is no release."""
     numbered = ("journal-[0-9]*.jsonl", "base-[0-9]*.npz", "plan-*.npz", "loaded-*.npz")
     named = sorted(p for pattern in numbered for p in state_dir.glob(pattern))
     logs = [*sorted(state_dir.glob("decisions-[0-9]*.sqlite")), state_dir / DECISION_LOG]
     logs += [log.with_name(log.name + side) for log in logs for side in SQLITE_SIDES]
-    return [p for p in (state_dir / JOURNAL, state_dir / SNAPSHOT, *named, *logs)
+    return [p for p in (state_dir / JOURNAL, state_dir / SNAPSHOT, *named, *logs, state_dir / ROBOT_TIME)
             if p.exists() and ".old-" not in p.name]
 
 

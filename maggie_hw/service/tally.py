@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import threading
+import time
 from collections import Counter
+from typing import Any
 
 
 class Tally:
@@ -15,6 +17,7 @@ class Tally:
         self.skills: Counter[tuple[str, str]] = Counter()
         self.plan_swaps = 0
         self.planning_s = 0.0
+        self.started = time.time()                  # when this life began (Unix time)
 
     def skill(self, action: str, status: str) -> None:
         with self._lock:
@@ -28,3 +31,16 @@ class Tally:
     def snapshot(self) -> tuple[dict[tuple[str, str], int], int, float]:
         with self._lock:
             return dict(self.skills), self.plan_swaps, self.planning_s
+
+    def counters(self) -> dict[str, Any]:
+        """As the robot publishes them to the doors process (JSON)."""
+        skills, swaps, planning_s = self.snapshot()
+        return {"skills": [[a, s, n] for (a, s), n in sorted(skills.items())], "plan_swaps": swaps,
+                "planning_s": planning_s, "started": self.started}
+
+    @staticmethod
+    def from_counters(c: dict[str, Any]) -> tuple[dict[tuple[str, str], int], int, float, float]:
+        """(skills, plan swaps, planning seconds, start) from ``counters``' JSON."""
+        skills = {(str(a), str(s)): int(n) for a, s, n in c.get("skills") or []}
+        return (skills, int(c.get("plan_swaps") or 0), float(c.get("planning_s") or 0.0),
+                float(c.get("started") or 0.0))

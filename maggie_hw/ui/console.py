@@ -20,8 +20,8 @@ from rich.table import Table
 from rich.text import Text
 
 from maggie_hw.errors import ConfigError, MaggieError
-from maggie_hw.service.control import request
-from maggie_hw.service.estop import estop_socket_path, send_estop
+from maggie_hw.service.doors.control import request
+from maggie_hw.service.doors.estop import estop_socket_path, send_estop
 from maggie_hw.ui.json_out import print_json
 
 
@@ -111,11 +111,14 @@ def status_view(st: dict[str, Any]) -> Group:
 
 
 def doors_said(st: dict[str, Any]) -> str:
-    """Where the service's doors are served: the dashboard, Prometheus' metrics."""
+    """Where the service's doors listen now: the dashboard, Prometheus' metrics, Foxglove (and
+    the doors process's restarts, if any)."""
     doors = st.get("doors") or {}
     said = [f"{name} {url}{'metrics' if name == 'metrics' and url.startswith('http') else ''}"
-            for name, url in doors.items() if url]
-    return "serving: " + ", ".join(said) if said else ""
+            for name, url in doors.items() if isinstance(url, str) and url]
+    restarts = (doors.get("process") or {}).get("restarts")
+    line = "serving: " + ", ".join(said) if said else ""
+    return line + (f" (the doors process started again {restarts}×)" if restarts and line else "")
 
 
 def plan_said(model: dict[str, Any]) -> str:
@@ -189,11 +192,13 @@ SAID = {"pause": lambda r: "paused: the running skill ends, no other starts unti
 
 
 def dashboard_url(dashboard: dict[str, Any], role: str) -> str:
-    """The page's address with the role's token (on a Unix socket: the path a proxy fronts)."""
+    """The page's address with the role's token after ``#`` — a fragment, which the browser
+    never sends to a server (no proxy's log can hold it); on a Unix socket, the path a proxy
+    fronts."""
     url, token = dashboard["url"], dashboard[role]
     if url.startswith("unix:"):
-        return f"{url} — through the proxy that fronts it: /?token={token}"
-    return f"{url}?token={token}"
+        return f"{url} — through the proxy that fronts it: /#token={token}"
+    return f"{url}#token={token}"
 
 
 def run_console(path: str, action: str, value: str | None, as_json: bool = False,

@@ -37,7 +37,7 @@ groups:
         annotations:
           summary: "{{ $labels.instance }}: the robot's disk is nearly full"
       - alert: MaggieRestarted
-        expr: changes(process_start_time_seconds{job="maggie"}[1h]) > 3
+        expr: changes(maggie_robot_start_time_seconds{job="maggie"}[1h]) > 3
         labels:
           severity: warning
         annotations:

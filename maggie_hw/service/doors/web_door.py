@@ -26,8 +26,8 @@ from aiohttp import web
 
 from maggie_hw.errors import MaggieError
 from maggie_hw.service.config import Address
-from maggie_hw.service.control import socket_is_served
-from maggie_hw.service.doors import RefusalFilter, Refusals
+from maggie_hw.service.doors.limits import RefusalFilter, Refusals
+from maggie_hw.service.doors.unix import bind_unix
 
 MAX_BODY = 4096
 HEAD_TIMEOUT_S = 10.0        # a connection's request head, from its connecting
@@ -39,6 +39,7 @@ HEADERS = {
                                "base-uri 'none'; form-action 'none'",
     "X-Content-Type-Options": "nosniff", "X-Frame-Options": "DENY",
     "Referrer-Policy": "no-referrer", "Cache-Control": "no-store",
+    "Server": "maggied",         # not aiohttp's, which names its version and Python's
 }
 LOGGERS = ("aiohttp.server", "aiohttp.web", "asyncio")
 CLIENT_FAULTS = {            # what aiohttp logs of a client's doing -> the kind said for it
@@ -51,9 +52,13 @@ CLIENT_FAULTS = {            # what aiohttp logs of a client's doing -> the kind
 
 class WebDoor:
     """An aiohttp application (``add_routes``) served at ``address`` — TCP, or a Unix socket
-    a proxy fronts — within ``max_connections``; ``what`` names it in its lines."""
+    a proxy fronts — within ``max_connections``; ``what`` names it in its lines. Where the
+    door is full, a new connection takes the place of the one that has waited the longest
+    without sending a whole request head (an idle one): a crowd that connects and says
+    nothing cannot keep out a client that asks at once (an operator, Prometheus)."""
 
     what = "web door"
+    head_timeout_s: float | None = None      # its own deadline for a request head (None: HEAD_TIMEOUT_S)
 
     def __init__(self, address: Address, max_connections: int, hosts: tuple[str, ...] = (),
                  refusals: Refusals | None = None) -> None:
@@ -67,7 +72,7 @@ class WebDoor:
         self._per_peer: dict[str, int] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self._runner: web.AppRunner | None = None
-        self._server: asyncio.AbstractServer | None = None
+        self._server: asyncio.Server | None = None
         self._thread: threading.Thread | None = None
         self._own_names = _own_names()
         self._filter: logging.Filter | None = None
@@ -114,6 +119,16 @@ class WebDoor:
             self._loop.call_soon_threadsafe(self._loop.stop)
             self._thread.join(timeout=10)
 
+    def listening(self) -> bool:
+        """Whether the door still takes connections (its listening socket open and listening)."""
+        server = self._server
+        if server is None or not server.is_serving():
+            return False
+        try:
+            return all(s.getsockopt(socket.SOL_SOCKET, socket.SO_ACCEPTCONN) for s in server.sockets)
+        except OSError:
+            return False
+
     def call_soon(self, callback: Any, *args: Any) -> None:
         """Run ``callback`` on the door's loop, from any thread (nothing if it is not serving)."""
         loop = self._loop
@@ -128,12 +143,8 @@ class WebDoor:
         await self._runner.setup()
         loop = asyncio.get_running_loop()
         if self.address.unix is not None:
-            if self.address.unix.is_socket():
-                if socket_is_served(self.address.unix):
-                    raise MaggieError("another service answers on this socket")
-                self.address.unix.unlink()          # a stale socket of a previous life
-            self._server = await loop.create_unix_server(self._protocol, str(self.address.unix))
-            self.address.unix.chmod(0o660)
+            sock = bind_unix(self.address.unix, socket.SOCK_STREAM, self.what)
+            self._server = await loop.create_unix_server(self._protocol, sock=sock)
             self.url = f"unix:{self.address.unix}"
         else:
             self._server = await loop.create_server(self._protocol, self.address.host, self.address.port,
@@ -162,16 +173,30 @@ class WebDoor:
         return _Connection(self, self._runner.server())
 
     def admit(self, conn: _Connection) -> str | None:
-        """None if ``conn`` may be served, else why not."""
-        if len(self.connections) >= self.max_connections:
+        """None if ``conn`` may be served (an idle one closed for it if need be), else why not."""
+        if len(self.connections) >= self.max_connections and not self._evict(None):
             return f"a connection: {self.max_connections} already open"
-        if conn.peer and self._per_peer.get(conn.peer, 0) >= PER_CLIENT:
+        if conn.peer and self._per_peer.get(conn.peer, 0) >= PER_CLIENT and not self._evict(conn.peer):
             return f"a connection from {conn.peer}: {PER_CLIENT} already open from there"
         assert conn.transport is not None
         self.connections[conn.transport] = conn
         if conn.peer:
             self._per_peer[conn.peer] = self._per_peer.get(conn.peer, 0) + 1
         return None
+
+    def _evict(self, peer: str | None) -> bool:
+        """Close the connection (of ``peer``, or any) idle the longest — no whole request head
+        yet — for a new one; False when every one is in a request."""
+        idle = [c for c in self.connections.values()
+                if c.head is not None and (peer is None or c.peer == peer)]
+        if not idle:
+            return False
+        oldest = min(idle, key=lambda c: c.began)
+        self.refusals.refuse("an idle connection", "closed for a new one: the door is full")
+        self.release(oldest)
+        if oldest.transport is not None:
+            oldest.transport.abort()
+        return True
 
     def release(self, conn: _Connection) -> None:
         if conn.transport is not None and self.connections.pop(conn.transport, None) is not None \
@@ -205,6 +230,12 @@ class WebDoor:
         return response
 
     def _check_host(self, request: web.Request) -> None:
+        _, sep, port = request.host.rpartition(":")
+        if sep and "]" not in port and not (port.isascii() and port.isdigit()):
+            self.refused += 1
+            self.refusals.refuse("a malformed request", f"a Host whose port is not a number: "
+                                 f"{request.host[:80]!r}")
+            raise web.HTTPBadRequest(text="a Host whose port is not a number\n")
         name = _host_name(request.host)
         if name in self._own_names or name in self.hosts or _is_address(name):
             return
@@ -249,15 +280,18 @@ class _Connection(asyncio.Protocol):
             transport.close()
             return
         self.admitted = True
-        self._timer = asyncio.get_running_loop().call_later(HEAD_TIMEOUT_S, self._late, "request head",
-                                                            HEAD_TIMEOUT_S)
+        limit = self.dashboard.head_timeout_s or HEAD_TIMEOUT_S
+        self._timer = asyncio.get_running_loop().call_later(limit, self._late, "request head", limit)
         self.inner.connection_made(transport)
 
     def data_received(self, data: bytes) -> None:
         if not self.admitted:
             return
         if self.head is not None:
-            self.head = (self.head + data)[-(len(data) + 3):]
+            # the head's end is an empty line after its first line: empty lines before it
+            # (allowed, and ignored) do not end it, nor buy the whole request's time
+            seen = data if self.head else data.lstrip(b"\r\n")
+            self.head = (self.head + seen)[-(len(seen) + 3):]
             if b"\r\n\r\n" in self.head or b"\n\n" in self.head:
                 self.head = None
                 self._rearm(self.began + REQUEST_TIMEOUT_S - time.monotonic(), "request",

@@ -7,8 +7,11 @@ beside the control socket (``<control socket>.estop``), of another kind: a Unix 
 socket. A datagram holds no connection, so there is no slot to take and nothing to wait for;
 one thread reads them and engages the e-stop for each ``{"cmd": "estop"}`` — idempotent, so
 a flood of them does no harm beyond engaging it — and answers the sender (the client binds an
-address the kernel picks, Linux's autobind, to hear the answer). Releasing the e-stop is not
-taken here: that is a deliberate act, on the control socket.
+address the kernel picks, Linux's autobind, to hear the answer) once the latch is on disk
+(``service.estop_latch``). Who sent it is the kernel's word (the sender's pid and uid, which
+the socket asks for with SO_PASSCRED) and the sender's own (``"by"``: the dashboard names
+the page's role and address). Releasing the e-stop is not taken here: that is a deliberate
+act, on the control socket.
 
 ``send_estop`` is the client: it sends the datagram again every ``RESEND_S`` until it hears
 the answer or ``ESTOP_TIMEOUT_S`` has passed.
@@ -18,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import socket
 import threading
 import time
@@ -27,12 +29,13 @@ from pathlib import Path
 from typing import Any
 
 from maggie_hw.errors import MaggieError
-from maggie_hw.service.control import check_socket_path
+from maggie_hw.service.doors.unix import CRED, bind_unix, sender_of
 
 ESTOP_TIMEOUT_S = 0.5           # the client's deadline for an answer
 RESEND_S = 0.1                  # a datagram lost (a queue full) is sent again after this
 MAX_DATAGRAM = 512
 SUFFIX = ".estop"
+CREDENTIALS = socket.CMSG_SPACE(CRED.size)
 
 
 def estop_socket_path(control: str | Path) -> Path:
@@ -41,10 +44,13 @@ def estop_socket_path(control: str | Path) -> Path:
     return control.with_name(control.name + SUFFIX)
 
 
+Engage = Callable[[str], dict[str, Any]]      # who asked -> what the answer adds (durable or not)
+
+
 class EstopServer:
     """Engages the e-stop (``engage``, called from its own thread) for every e-stop datagram."""
 
-    def __init__(self, path: Path, engage: Callable[[], None]) -> None:
+    def __init__(self, path: Path, engage: Engage) -> None:
         self.path = Path(path)
         self.engage = engage
         self.engaged = 0                # e-stop requests taken
@@ -56,21 +62,8 @@ class EstopServer:
     def start_serving(self) -> None:
         """Bind the socket (mode 0660, as the control socket's) and serve it. A stale socket
         file is replaced: the control socket, checked first, proves no other service runs."""
-        check_socket_path(self.path)
-        if self.path.exists() or self.path.is_symlink():
-            if not self.path.is_socket():
-                raise MaggieError(f"{self.path}: exists and is not a socket; refusing to replace it")
-            self.path.unlink()                      # a stale socket of a previous run
-        sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        old = os.umask(0o117)
-        try:
-            sock.bind(str(self.path))
-        except OSError as exc:
-            sock.close()
-            raise MaggieError(f"{self.path}: cannot serve the e-stop socket here: {exc}") from None
-        finally:
-            os.umask(old)
-        os.chmod(self.path, 0o660)
+        sock = bind_unix(self.path, socket.SOCK_DGRAM, "e-stop socket", check_served=False)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_PASSCRED, 1)     # who sent each datagram
         sock.settimeout(0.2)            # to notice a stop
         self._sock = sock
         self._thread = threading.Thread(target=self._serve, name="estop", daemon=True)
@@ -81,19 +74,19 @@ class EstopServer:
         assert sock is not None
         while not self._stop.is_set():
             try:
-                data, sender = sock.recvfrom(MAX_DATAGRAM)
+                data, ancillary, _, sender = sock.recvmsg(MAX_DATAGRAM, CREDENTIALS)
             except TimeoutError:
                 continue
             except OSError:
                 if self._stop.is_set():
                     return
                 continue
-            reply = self._answer(data)
+            reply = self._answer(data, sender_of(ancillary))
             if sender:
                 with contextlib.suppress(OSError):      # a sender gone: it will send again
                     sock.sendto(json.dumps(reply).encode(), socket.MSG_DONTWAIT, sender)
 
-    def _answer(self, data: bytes) -> dict[str, Any]:
+    def _answer(self, data: bytes, sender: str) -> dict[str, Any]:
         try:
             request = json.loads(data)
         except (ValueError, UnicodeDecodeError, RecursionError):
@@ -102,12 +95,14 @@ class EstopServer:
             self.refused += 1
             return {"ok": False, "error": 'this socket takes only {"cmd": "estop"}; every other '
                                           "command goes to the control socket"}
+        said = request.get("by")
+        by = f"{said[:120]} ({sender})" if isinstance(said, str) and said else sender
         try:
-            self.engage()
+            extra = self.engage(f"the e-stop socket: {by}")
         except Exception as exc:                        # never let a request end the thread
             return {"ok": False, "error": f"e-stop not engaged: {type(exc).__name__}: {exc}"}
         self.engaged += 1
-        return {"ok": True, "estop": True}
+        return {"ok": True, "estop": True, **extra}
 
     def stop_serving(self) -> None:
         self._stop.set()
@@ -120,10 +115,12 @@ class EstopServer:
             self.path.unlink()
 
 
-def send_estop(path: str | Path, timeout: float = ESTOP_TIMEOUT_S) -> dict[str, Any]:
-    """Engage the e-stop of the service whose e-stop socket is ``path``; its answer. Raises
-    MaggieError if it does not answer within ``timeout``."""
+def send_estop(path: str | Path, timeout: float = ESTOP_TIMEOUT_S, by: str = "") -> dict[str, Any]:
+    """Engage the e-stop of the service whose e-stop socket is ``path``; its answer. ``by``:
+    who asks, in words (the kernel adds the process). Raises MaggieError if it does not
+    answer within ``timeout``."""
     deadline = time.monotonic() + timeout
+    datagram = json.dumps({"cmd": "estop", **({"by": by} if by else {})}).encode()
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
         s.bind("")                                      # an address the kernel picks, for the answer
         last: OSError | None = None
@@ -132,7 +129,7 @@ def send_estop(path: str | Path, timeout: float = ESTOP_TIMEOUT_S) -> dict[str, 
             if left <= 0:
                 break
             try:
-                s.sendto(b'{"cmd": "estop"}', socket.MSG_DONTWAIT, str(path))
+                s.sendto(datagram, socket.MSG_DONTWAIT, str(path))
             except (BlockingIOError, ConnectionRefusedError, FileNotFoundError) as exc:
                 last = exc                              # a full queue, or not (yet) served
             except OSError as exc:

@@ -55,6 +55,11 @@ class Tokens:
         return hmac.compare_digest(given.encode(), cls.csrf(token).encode())
 
 
+def bearer(authorization: str) -> str | None:
+    """The token of an ``Authorization: Bearer T`` header (None without one)."""
+    return authorization[7:].strip() if authorization.startswith("Bearer ") else None
+
+
 def load_or_make(state_dir: Path, like: Path) -> Tokens:
     """The tokens of ``state_dir``, made with ``like``'s group and mode (the control socket's)
     where they are missing or not tokens."""

@@ -1,7 +1,9 @@
 // The operator's dashboard: renders what /api/stream pushes; commands are POSTs with the CSRF token.
+// Its credential stays in memory and goes in a header with every request (the stream too): no
+// cookie another page of this host sets can take it away; the cookie only lets a reload in.
 "use strict";
-const csrf = document.querySelector('meta[name="csrf"]').content;
-const role = document.querySelector('meta[name="role"]').content;
+const meta = (name) => document.querySelector(`meta[name="${name}"]`).content;
+let csrf = meta("csrf"), role = meta("role"), credential = meta("credential");
 const $ = (id) => document.getElementById(id);
 let about = {}, trace = [];
 const STALE_S = 6;            // the stream says something at least every 2 s while the data is true
@@ -117,7 +119,8 @@ async function command(btn) {
   let why = null;
   try {
     const r = await fetch(`/api/${btn.dataset.cmd}`, {method: "POST", credentials: "same-origin", signal: abort.signal,
-      headers: {"Content-Type": "application/json", "X-CSRF-Token": csrf}, body: JSON.stringify(body)});
+      headers: {"Content-Type": "application/json", "X-CSRF-Token": csrf, Authorization: `Bearer ${credential}`},
+      body: JSON.stringify(body)});
     const reply = await r.json().catch(() => ({ok: false, error: `HTTP ${r.status}`}));
     if (!reply.ok) why = reply.error || `HTTP ${r.status}`;
   } catch (e) {
@@ -153,40 +156,82 @@ function showFreshness() {
   }
 }
 
-function connect() {
-  source = new EventSource("/api/stream");
-  source.onopen = () => { retryMs = 1000; };
-  source.addEventListener("alive", () => setLive(true));
-  source.onmessage = (ev) => {
-    const m = JSON.parse(ev.data);
-    setLive(true);
-    if (m.about) {
-      about = m.about; trace = m.trace || [];
-      $("title").textContent = `Maggie — ${about.scenario}, ${about.policy}`;
-      $("footer").textContent = `signed in as ${m.role}` + (m.role === "viewer" ? " (watching only)" : "");
-    } else {
-      trace.push(...(m.trace || []));
-      const end = trace.length ? trace[trace.length - 1][0] : 0;
-      while (trace.length && trace[0][0] < end - 3600) trace.shift();
-    }
-    render(m.status);
-    showFreshness();
-  };
-  source.onerror = () => {
-    live = false;
-    showFreshness();
-    if (source.readyState === EventSource.CLOSED) {   // refused (a 503): the browser gives up, the page does not
-      source.close();
-      setTimeout(connect, retryMs);
-      retryMs = Math.min(2 * retryMs, 30000);
-    }
-  };
+function onMessage(m) {
+  setLive(true);
+  if (m.about) {
+    about = m.about; trace = m.trace || [];
+    $("title").textContent = `Maggie — ${about.scenario}, ${about.policy}`;
+    $("footer").textContent = `signed in as ${m.role}` + (m.role === "viewer" ? " (watching only)" : "");
+  } else {
+    trace.push(...(m.trace || []));
+    const end = trace.length ? trace[trace.length - 1][0] : 0;
+    while (trace.length && trace[0][0] < end - 3600) trace.shift();
+  }
+  render(m.status);
+  showFreshness();
 }
 
-document.querySelectorAll("#controls button, #estop").forEach((b) => {
-  if (role !== "operator") b.disabled = true;
-  b.addEventListener("click", () => command(b));
+function onBlock(block) {        // one server-sent event; a comment (":") is no news
+  let event = "message";
+  const data = [];
+  for (const line of block.split("\n")) {
+    if (line.startsWith("event:")) event = line.slice(6).trim();
+    else if (line.startsWith("data:")) data.push(line.slice(5).replace(/^ /, ""));
+  }
+  if (event === "alive") setLive(true);
+  else if (data.length) onMessage(JSON.parse(data.join("\n")));
+}
+
+async function connect() {       // the stream, read with fetch: its credential in a header
+  try {
+    const r = await fetch("/api/stream", {headers: {Authorization: `Bearer ${credential}`}, cache: "no-store"});
+    if (r.ok) {
+      retryMs = 1000;
+      const reader = r.body.getReader(), decoder = new TextDecoder();
+      let buffer = "";
+      for (;;) {
+        const {value, done} = await reader.read();
+        if (done) break;
+        buffer += decoder.decode(value, {stream: true});
+        let cut;
+        while ((cut = buffer.indexOf("\n\n")) >= 0) {
+          onBlock(buffer.slice(0, cut));
+          buffer = buffer.slice(cut + 2);
+        }
+      }
+    }
+  } catch (e) { /* the robot cannot be reached: said as "connection lost" */ }
+  live = false;
+  showFreshness();
+  setTimeout(connect, retryMs);  // refused (a 503), ended, unreachable: again, later and later
+  retryMs = Math.min(2 * retryMs, 30000);
+}
+
+async function signIn() {        // the token of the address's fragment, which no server ever sees
+  const given = /(?:^#|&)token=([A-Za-z0-9_-]+)/.exec(location.hash);
+  if (location.hash) history.replaceState(null, "", location.pathname);   // it leaves the address bar
+  if (!credential && given) {
+    const r = await fetch("/api/session", {method: "POST", credentials: "same-origin",
+                                           headers: {Authorization: `Bearer ${given[1]}`}}).catch(() => null);
+    if (r && r.ok) {
+      const session = await r.json();
+      credential = given[1]; role = session.role; csrf = session.csrf;
+    }
+  }
+  return Boolean(credential);
+}
+
+signIn().then((signedIn) => {
+  if (!signedIn) {
+    $("signin").hidden = false;
+    $("state").textContent = "not signed in";
+    return;
+  }
+  document.querySelectorAll("#controls button, #estop").forEach((b) => {
+    if (role !== "operator") b.disabled = true;
+    b.addEventListener("click", () => command(b));
+  });
+  $("alert-close").addEventListener("click", () => { $("alert").hidden = true; });
+  setInterval(showFreshness, 1000);
+  connect();
 });
-$("alert-close").addEventListener("click", () => { $("alert").hidden = true; });
-setInterval(showFreshness, 1000);
-connect();

@@ -2,11 +2,12 @@
 
 A lab that runs several robots watches them as it watches any service: Prometheus scrapes
 each one, Grafana draws them, alert rules page someone (``systemd/prometheus/``). The
-figures are read from the service's own status at each scrape — the one ``maggie console
-status`` gets — and from what the loop counts this life (``Tally``); counters start at 0
-with each start of the service, which Prometheus' ``rate()`` and ``increase()`` take in
-their stride (``process_start_time_seconds`` says when it started). Exposition is
-prometheus-client's own.
+figures are read, at each scrape, from what the robot last published to the doors process —
+its status, the one ``maggie console status`` gets, and what its loop counts this life
+(``Tally``); counters of a life start at 0, which Prometheus' ``rate()`` and ``increase()``
+take in their stride (``maggie_robot_start_time_seconds`` says when it started). Before the
+robot has published anything (it is starting) a scrape is 503, never a row of zeros.
+Exposition is prometheus-client's own.
 
     maggie_updates_total                 Q-updates (or model records) since the state began
     maggie_skills_total{action,status}   skills ended this life, by outcome
@@ -14,11 +15,13 @@ prometheus-client's own.
     maggie_drive{drive}, maggie_level{level}
     maggie_board_ready{board}            1 while the board's heartbeats say operational
     maggie_hold{reason}                  1 while that keeps skills from starting
+    maggie_estop                         1 while the e-stop is latched
     maggie_bus_reopens_total, maggie_dropped_frames_total{reason}
     maggie_plan_swaps_total, maggie_planning_seconds_total
     maggie_journal_bytes, maggie_state_bytes, maggie_robot_seconds
 
-Served by a ``WebDoor`` (bounded connections and time, Host checked). On loopback (the
+Served by a ``WebDoor`` of its own (its own 64 connections, a request head within 2 s, an
+idle connection closed for a new one: a crowd cannot keep Prometheus out). On loopback (the
 default) it is open to local users, as Prometheus endpoints and ``foxglove_bridge`` are; on
 any other address, or a Unix socket a proxy fronts, a scrape needs the dashboard's viewer
 (or operator) token as ``Authorization: Bearer`` — Prometheus' ``authorization``.
@@ -37,27 +40,30 @@ from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metri
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 
 from maggie_hw.service.config import Address
+from maggie_hw.service.doors.limits import Refusals
+from maggie_hw.service.doors.tokens import Tokens, bearer
+from maggie_hw.service.doors.web_door import RETRY_AFTER_S, WebDoor
 from maggie_hw.service.retention import file_size, state_size
 from maggie_hw.service.tally import Tally
-from maggie_hw.service.tokens import Tokens
-from maggie_hw.service.web_door import WebDoor
 
 MAX_CONNECTIONS = 64            # scrapers are few
+HEAD_TIMEOUT_S = 2.0            # a scraper asks at once
 HOLDS = ("estop", "paused", "pausing", "making the first plan", "disk full", "state not writable",
          "bus down", "waiting for boards")
 
-Status = Callable[[], dict[str, Any]]
+Status = Callable[[], "dict[str, Any] | None"]
+Counters = Callable[[], "dict[str, Any]"]
 
 
 class RobotCollector:
     """prometheus-client's custom collector: every figure from one status, at each scrape."""
 
-    def __init__(self, status: Status, tally: Tally, state_dir: Path, journal: Callable[[], Path]) -> None:
-        self.status, self.tally, self.state_dir, self.journal = status, tally, state_dir, journal
+    def __init__(self, status: Status, counters: Counters, state_dir: Path, journal: Path) -> None:
+        self.status, self.counters, self.state_dir, self.journal = status, counters, state_dir, journal
 
     def collect(self) -> Iterator[Metric]:
-        st = self.status()
-        skills, swaps, planning_s = self.tally.snapshot()
+        st = self.status() or {}
+        skills, swaps, planning_s, started = Tally.from_counters(self.counters())
         yield CounterMetricFamily("maggie_updates", "Q-updates (model records) since the state began",
                                   value=float(st.get("updates") or 0))
         by_outcome = CounterMetricFamily("maggie_skills", "skills ended this life, by outcome",
@@ -80,6 +86,11 @@ class RobotCollector:
                         {b: float(h == "ready") for b, h in (st.get("boards") or {}).items()})
         yield _labelled("maggie_hold", "1 while this keeps skills from starting", "reason",
                         {h: float(st.get("state") == h) for h in HOLDS})
+        yield GaugeMetricFamily("maggie_estop", "1 while the e-stop is latched",
+                                value=float(bool(st.get("estop"))))
+        if started:
+            yield GaugeMetricFamily("maggie_robot_start_time_seconds", "when this life of the robot's "
+                                    "service began (Unix time)", value=started)
         bus = st.get("bus") or {}
         yield CounterMetricFamily("maggie_bus_reopens", "times the bus was closed and opened again",
                                   value=float(bus.get("reopens") or 0))
@@ -92,7 +103,7 @@ class RobotCollector:
         yield CounterMetricFamily("maggie_planning_seconds", "wall time the plans swapped in took",
                                   value=planning_s)
         yield GaugeMetricFamily("maggie_journal_bytes", "the live journal segment's size",
-                                value=float(file_size(self.journal())))
+                                value=float(file_size(self.journal)))
         yield GaugeMetricFamily("maggie_state_bytes", "the state directory's files (what retention bounds)",
                                 value=float(state_size(self.state_dir)))
 
@@ -105,11 +116,15 @@ def _labelled(name: str, doc: str, label: str, values: dict[str, Any]) -> GaugeM
 
 
 class MetricsDoor(WebDoor):
+    """/metrics of one robot, on its own bounded door."""
+
     what = "metrics"
+    head_timeout_s = HEAD_TIMEOUT_S
 
     def __init__(self, address: Address, collector: RobotCollector, tokens: Tokens | None,
-                 hosts: tuple[str, ...] = ()) -> None:
-        super().__init__(address, MAX_CONNECTIONS, hosts)
+                 hosts: tuple[str, ...] = (), refusals: Refusals | None = None) -> None:
+        super().__init__(address, MAX_CONNECTIONS, hosts, refusals)
+        self.collector = collector
         self.registry = CollectorRegistry()
         self.registry.register(collector)
         self.registry.register(ProcessCollector(registry=None))
@@ -120,14 +135,16 @@ class MetricsDoor(WebDoor):
         app.router.add_get("/metrics", self._metrics)
 
     async def _metrics(self, request: web.Request) -> web.StreamResponse:
-        if self.tokens is not None:
-            auth = request.headers.get("Authorization", "")
-            if self.tokens.role(auth[7:].strip() if auth.startswith("Bearer ") else None) is None:
-                self.refused += 1
-                self.refusals.refuse("a scrape without the token")
-                raise web.HTTPUnauthorized(text="off loopback, a scrape needs the dashboard's viewer "
+        given = bearer(request.headers.get("Authorization", ""))
+        if self.tokens is not None and self.tokens.role(given) is None:
+            self.refused += 1
+            self.refusals.refuse("a scrape without the token")
+            raise web.HTTPUnauthorized(text="off loopback, a scrape needs the dashboard's viewer "
                                                 "token: Authorization: Bearer TOKEN\n")
-        # the status's lock and the state directory's sizes: off the door's loop
+        if self.collector.status() is None:
+            raise web.HTTPServiceUnavailable(text="the robot has published no status yet: it is "
+                                                  "starting\n", headers={"Retry-After": str(RETRY_AFTER_S)})
+        # the state directory's sizes: off the door's loop
         body = await asyncio.get_running_loop().run_in_executor(None, generate_latest, self.registry)
         self.scrapes += 1
         return web.Response(body=body, headers={"Content-Type": CONTENT_TYPE_LATEST})

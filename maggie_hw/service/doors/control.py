@@ -37,7 +37,8 @@ from pathlib import Path
 from typing import Any
 
 from maggie_hw.errors import MaggieError
-from maggie_hw.service.doors import Refusals, budget
+from maggie_hw.service.doors.limits import Refusals, budget
+from maggie_hw.service.doors.unix import bind_unix, peer_of
 
 COMMANDS = ("status", "pause", "resume", "phase", "estop", "release", "qtable", "save", "load",
             "dashboard")
@@ -49,7 +50,6 @@ BACKLOG = 128
 WORKERS = 4                     # requests answered at once (a status takes a lock, a save writes)
 POLL_S = 0.5                    # the loop looks at its deadlines at least this often
 PAUSE_ACCEPT_S = 0.1            # out of descriptors: how long it stops accepting
-MAX_SOCKET_PATH = 107           # sun_path holds 108 bytes with the terminating NUL
 
 Handler = Callable[[dict[str, Any]], dict[str, Any]]
 
@@ -77,32 +77,12 @@ class ControlServer:
         return 0 if loop is None else sum(1 for c in list(loop.clients) if c.busy or c.pending or c.out)
 
     def start_serving(self) -> None:
-        check_socket_path(self.path)
+        listener = bind_unix(self.path, socket.SOCK_STREAM, "control socket")
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+            listener.listen(BACKLOG)
         except OSError as exc:
-            raise MaggieError(f"{self.path.parent}: cannot make the socket's directory: {exc}") from None
-        if self.path.exists() or self.path.is_symlink():
-            if not self.path.is_socket():
-                raise MaggieError(f"{self.path}: exists and is not a socket; refusing to replace it")
-            if socket_is_served(self.path):
-                raise MaggieError(f"{self.path}: another maggied answers on this socket; "
-                                  "refusing to take it over")
-            self.path.unlink()                              # a stale socket of a previous run
-        old = os.umask(0o117)
-        try:
-            listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-            try:
-                listener.bind(str(self.path))
-                listener.listen(BACKLOG)
-            except OSError:
-                listener.close()
-                raise
-        except OSError as exc:
+            listener.close()
             raise MaggieError(f"{self.path}: cannot serve the control socket here: {exc}") from None
-        finally:
-            os.umask(old)
-        os.chmod(self.path, 0o660)
         self._loop = _Loop(self, listener)
         self._loop.start()
 
@@ -113,9 +93,10 @@ class ControlServer:
         with contextlib.suppress(FileNotFoundError):
             self.path.unlink()
 
-    def dispatch(self, line: bytes, fds: list[int] | None = None) -> dict[str, Any]:
+    def dispatch(self, line: bytes, fds: list[int] | None = None, peer: str = "") -> dict[str, Any]:
         """The reply to one request line; ``fds``: a file the client passed with it (the
-        handler reads it during the call; the descriptor is closed after)."""
+        handler reads it during the call; the descriptor is closed after); ``peer``: who the
+        kernel says the client is (its program, pid and uid), as the request's ``peer``."""
         self.requests += 1
         try:
             request = json.loads(line)
@@ -130,6 +111,7 @@ class ControlServer:
         request.pop("fd", None)         # only a descriptor passed on the socket is one
         if fds:
             request["fd"] = fds[0]
+        request["peer"] = peer          # only the kernel's word is one
         try:
             return {"ok": True, **self.handler(request)}
         except MaggieError as exc:
@@ -152,6 +134,7 @@ class _Client:
 
     def __init__(self, sock: socket.socket, now: float) -> None:
         self.sock = sock
+        self.peer = peer_of(sock)
         self.pending = bytearray()
         self.fds: list[int] = []
         self.out = b""
@@ -322,7 +305,7 @@ class _Loop:
 
         def work() -> None:
             try:
-                reply = self.server.dispatch(line, fds)
+                reply = self.server.dispatch(line, fds, c.peer)
             finally:
                 _close(fds)
             self.answered.put((c, reply))
@@ -377,24 +360,6 @@ def _close(fds: list[int]) -> None:
         with contextlib.suppress(OSError):
             os.close(fd)
     fds.clear()
-
-
-def check_socket_path(path: Path) -> None:
-    """A path a Unix socket can be bound at, or a MaggieError saying why not."""
-    if len(os.fsencode(str(path))) > MAX_SOCKET_PATH:
-        raise MaggieError(f"{path}: a Unix socket path may be at most {MAX_SOCKET_PATH} bytes "
-                          f"(this one is {len(os.fsencode(str(path)))})")
-
-
-def socket_is_served(path: Path) -> bool:
-    """Whether something accepts connections on the Unix socket at ``path``."""
-    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
-        s.settimeout(1.0)
-        try:
-            s.connect(str(path))
-            return True
-        except OSError:
-            return False
 
 
 def request(path: str | Path, payload: dict[str, Any], timeout: float = 5.0,

@@ -1,13 +1,16 @@
-"""What the service's doors — the control socket and the dashboard — may take of its file
-descriptors, and how they say what they turn away.
+"""What the service's doors may take of their process's file descriptors, and how they say
+what they turn away.
 
-A door that accepts whatever connects runs the service out of descriptors (4,200 half
+A door that accepts whatever connects runs its process out of descriptors (4,200 half
 requests on the dashboard left ``maggied`` unable to write a snapshot), so each door holds at
-most its share of the descriptor limit (``LimitNOFILE`` in the unit), the rest kept for the
-service's own files, the bus and the planning process. A refusal is a client's doing, never
-the service's: it is said on one line per kind, at most once every ``REPEAT_S`` with the
-count since — a flood of bad requests cannot become a flood of lines (journald would drop
-the service's own).
+most its share of the descriptor limit (``LimitNOFILE`` in the unit; each process has its
+own), the rest kept for the process's own files. In the robot process the one door a crowd
+reaches is the control socket: it takes half of what the robot's own files, the bus and the
+planning process leave. In the doors process, Foxglove's front takes two descriptors a
+client (the client's and the server's behind it), the metrics their own 64, the dashboard the
+rest. A refusal is a client's doing, never the service's: it is said on one line per kind,
+at most once every ``REPEAT_S`` with the count since — a flood of bad requests cannot become
+a flood of lines (journald would drop the service's own).
 """
 
 from __future__ import annotations
@@ -20,19 +23,22 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-RESERVED_FDS = 128              # the service's own: journal, logs, bus, planning pipes, sockets
-CONTROL_SHARE = 3               # the control socket takes a third of what is left, the page the rest
+RESERVED_FDS = 128              # a process's own: journal, logs, bus, planning pipes, sockets
 MIN_CLIENTS = 4
+FOXGLOVE_MAX = 256              # Foxglove clients at most (a handful is a lab's use)
+METRICS_MAX = 64                # scrapers (the metrics' own door)
 REPEAT_S = 60.0                 # a kind of refusal is said again at most this often (wall seconds)
 
 
 @dataclass(frozen=True)
 class Budget:
-    """Connections each door may hold at once, out of ``limit`` descriptors."""
+    """Connections each door may hold at once, out of ``limit`` descriptors of its process:
+    the control socket's of the robot's, the others of the doors process's."""
 
     limit: int
     control: int
     dashboard: int
+    foxglove: int
 
 
 def descriptor_limit() -> int:
@@ -41,12 +47,14 @@ def descriptor_limit() -> int:
 
 
 def budget(limit: int | None = None) -> Budget:
-    """The doors' shares of ``limit`` descriptors (the process's soft limit by default):
-    at 4096 (the shipped unit's), 1322 control clients and 2645 dashboard connections."""
+    """The doors' shares of ``limit`` descriptors (the process's soft limit by default): at
+    4096 (the shipped unit's), 1984 control clients in the robot process; 256 Foxglove clients
+    and 3391 dashboard connections in the doors process."""
     limit = descriptor_limit() if limit is None else limit
     free = limit - min(RESERVED_FDS, limit // 2)
-    control = max(MIN_CLIENTS, free // CONTROL_SHARE)
-    return Budget(limit, control, max(MIN_CLIENTS, free - control - 1))
+    foxglove = max(MIN_CLIENTS, min(FOXGLOVE_MAX, free // 8))
+    return Budget(limit, control=max(MIN_CLIENTS, free // 2), foxglove=foxglove,
+                  dashboard=max(MIN_CLIENTS, free - 2 * foxglove - min(METRICS_MAX, free // 8) - 1))
 
 
 class Refusals:
