@@ -10,11 +10,13 @@ this machine's two cores, which alone make the robot lose no board). The attacks
     dashboard-slow      1,200 connections from 30 addresses, a byte of a request head every 2 s
     dashboard-idle      2,600 connections from 60 addresses that say nothing
     dashboard-401       50 clients asking /api/status without a token, as fast as they can
+    dashboard-both      the two at once (what lost the robot its boards when the doors were its own)
     foxglove-tcp        4,300 plain TCP connections to the Foxglove port, from 300 addresses
     foxglove-subscribe  a client subscribing to 100,000 unknown channel ids, again and again
     foxglove-malformed  10 clients sending malformed messages as fast as they can
     foxglove-unread     50 clients subscribed to every channel that never read a byte
     metrics-idle        64 idle connections to /metrics from Prometheus' own address
+    control-idle        1,000 idle clients of the control socket (the robot process's own door)
 
 For each window it prints what the robot's own files and doors say: boards lost (the
 status, every 0.5 s, and stderr), the largest gap between two heartbeats of a board the
@@ -35,6 +37,8 @@ import argparse
 import contextlib
 import http.client
 import json
+import logging
+import multiprocessing
 import os
 import re
 import resource
@@ -57,6 +61,7 @@ from maggie_hw.service.doors.control import request
 from maggie_hw.service.doors.estop import estop_socket_path, send_estop
 
 HEARTBEATS = {1794: "BASE", 1795: "BATTERY", 1796: "IR"}
+OPERATOR_AT = "127.0.99.1"              # the operator's page: not one of the crowd's addresses
 DOORS = ("dashboard", "metrics", "foxglove")
 
 
@@ -134,6 +139,37 @@ def hold_tcp(crowd: Held, host: str, port: int, count: int, sources: int, first:
     crowd.run(keep)
 
 
+def hold_unix(crowd: Held, path: str, count: int) -> None:
+    """``count`` connections to a Unix socket that say nothing (reconnected when cut off)."""
+    def keep() -> None:
+        held: list[socket.socket] = []
+        while not crowd.stop.is_set():
+            alive = []
+            for s in held:
+                try:
+                    gone = s.recv(1024) == b""
+                except BlockingIOError:
+                    gone = False
+                except OSError:
+                    gone = True
+                if gone:
+                    s.close()
+                else:
+                    alive.append(s)
+            held = alive
+            for _ in range(count - len(held)):
+                s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+                s.setblocking(False)
+                if s.connect_ex(path) in (0, 115):            # connected, or in progress
+                    held.append(s)
+                else:
+                    s.close()
+            crowd.stop.wait(2.0)
+        for s in held:
+            s.close()
+    crowd.run(keep)
+
+
 def flood_http(crowd: Held, host: str, port: int, clients: int, path: str) -> None:
     def ask() -> None:
         while not crowd.stop.is_set():
@@ -149,6 +185,9 @@ def flood_http(crowd: Held, host: str, port: int, clients: int, path: str) -> No
 def foxglove_clients(crowd: Held, url: str, clients: int, act: str) -> None:
     from websockets.sync.client import connect
 
+    huge = json.dumps({"op": "subscribe", "subscriptions": [              # made once: 3 MB
+        {"id": i, "channelId": 100_000 + i} for i in range(100_000)]})
+
     def one() -> None:
         while not crowd.stop.is_set():
             try:
@@ -158,8 +197,7 @@ def foxglove_clients(crowd: Held, url: str, clients: int, act: str) -> None:
                         ws.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
                     ws.recv(timeout=10)
                     if act == "subscribe":
-                        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                            {"id": i, "channelId": 100_000 + i} for i in range(100_000)]}))
+                        ws.send(huge)
                         with contextlib.suppress(Exception):
                             while True:
                                 ws.recv(timeout=5)
@@ -176,16 +214,28 @@ def foxglove_clients(crowd: Held, url: str, clients: int, act: str) -> None:
         crowd.run(one)
 
 
-ATTACKS: dict[str, Callable[[Held, dict[str, Any]], None]] = {
+ATTACKS: dict[str, Callable[[Held, dict[str, Any]], Any]] = {
     "dashboard-slow": lambda c, d: hold_tcp(c, *d["dashboard"], 1200, 30, b"GET / HTTP/1.1\r\n", b"X"),
     "dashboard-idle": lambda c, d: hold_tcp(c, *d["dashboard"], 2600, 60),
     "dashboard-401": lambda c, d: flood_http(c, *d["dashboard"], 50, "/api/status"),
+    "dashboard-both": lambda c, d: (hold_tcp(c, *d["dashboard"], 1200, 30, b"GET / HTTP/1.1\r\n", b"X"),
+                                    flood_http(c, *d["dashboard"], 50, "/api/status")),
     "foxglove-tcp": lambda c, d: hold_tcp(c, *d["foxglove"], 4300, 300),
     "foxglove-subscribe": lambda c, d: foxglove_clients(c, d["foxglove_url"], 1, "subscribe"),
     "foxglove-malformed": lambda c, d: foxglove_clients(c, d["foxglove_url"], 10, "malformed"),
     "foxglove-unread": lambda c, d: foxglove_clients(c, d["foxglove_url"], 50, "unread"),
     "metrics-idle": lambda c, d: hold_tcp(c, *d["metrics"], 64, 1),
+    "control-idle": lambda c, d: hold_unix(c, d["control"], 1000),
 }
+
+
+def attack(name: str, doors: dict[str, Any]) -> None:
+    """In the crowd's own process: the attack, until it is terminated."""
+    resource.setrlimit(resource.RLIMIT_NOFILE, (resource.getrlimit(resource.RLIMIT_NOFILE)[1],) * 2)
+    logging.getLogger("websockets").setLevel(logging.CRITICAL)     # its own clients, cut off
+    crowd = Held()
+    ATTACKS[name](crowd, doors)
+    threading.Event().wait()
 
 
 def host_port(url: str) -> tuple[str, int]:
@@ -218,7 +268,7 @@ class Robot:
         dash = request(self.sock, {"cmd": "dashboard"})["dashboard"]
         self.doors = {"dashboard": host_port(doors["dashboard"]), "metrics": host_port(doors["metrics"]),
                       "foxglove": host_port(doors["foxglove"]), "foxglove_url": doors["foxglove"],
-                      "operator": dash["operator"]}
+                      "operator": dash["operator"], "control": str(self.sock)}
         self.err_at = 0
 
     def status(self) -> dict[str, Any]:
@@ -237,10 +287,12 @@ class Robot:
         return lines
 
     def dashboard_estop(self) -> tuple[float, bool]:
+        """The operator's page presses E-STOP — from its own device (another address than the
+        crowd's, which comes from the robot PC itself)."""
         host, port = self.doors["dashboard"]
         t = time.monotonic()
         try:
-            conn = http.client.HTTPConnection(host, port, timeout=10)
+            conn = http.client.HTTPConnection(host, port, timeout=10, source_address=(OPERATOR_AT, 0))
             conn.request("POST", "/api/estop", body=b"{}", headers={
                 "Authorization": f"Bearer {self.doors['operator']}", "Content-Type": "application/json",
                 "X-CSRF-Token": csrf(self.doors["operator"])})
@@ -345,12 +397,13 @@ def kinds(lines: list[str]) -> Counter[str]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=15.0, help="length of each window (wall s)")
-    ap.add_argument("--time-scale", type=float, default=20.0)
+    ap.add_argument("--time-scale", type=float, default=50.0)
     ap.add_argument("--hogs", type=int, default=4, help="CPU-bound processes beside the second window "
                                                         "of each kind (0: none)")
     ap.add_argument("--only", default="", help="attacks to run, by name (default: all)")
     ap.add_argument("--nofile", type=int, default=4096, help="maggied's descriptor limit (the unit's)")
     a = ap.parse_args()
+    logging.getLogger("websockets").setLevel(logging.CRITICAL)     # the crowd's own clients, cut off
     names = [n for n in (a.only.split(",") if a.only else ATTACKS) if n]
     unknown = [n for n in names if n not in ATTACKS]
     if unknown:
@@ -368,16 +421,19 @@ def main() -> int:
         try:
             for name, hogged in plan:
                 busy = hogs(hogged)
-                crowd = Held()
+                crowd = None
                 try:
-                    if name != "quiet":
-                        ATTACKS[name](crowd, robot.doors)
+                    if name != "quiet":                     # the crowd: a process of its own, as a
+                        crowd = multiprocessing.Process(target=attack, args=(name, robot.doors))
+                        crowd.start()                       # crowd on the PC is
                         time.sleep(3.0)                    # the crowd gathers
                     robot.new_stderr()
                     w = window(robot, a.seconds)
                     w["stderr"] = robot.new_stderr()
                 finally:
-                    crowd.end()
+                    if crowd is not None:
+                        crowd.terminate()
+                        crowd.join(timeout=60)
                     for p in busy:
                         p.kill()
                         p.wait()

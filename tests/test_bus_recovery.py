@@ -217,23 +217,22 @@ def test_line_noise_on_the_adapter_is_survived_by_the_service(tmp_path):
                 d.kill()
 
 
-def test_the_status_never_says_running_while_a_board_is_not_ready(tmp_path):
-    import threading
-    from types import SimpleNamespace
-
-    from maggie_hw.service.config import ServiceConfig
-    from maggie_hw.service.daemon import Service
+def test_the_status_never_says_running_while_a_board_is_not_ready():
+    from maggie_hw.service.holds import holds, service_state
     from maggie_hw.ui.console import status_line
 
-    service = Service(ServiceConfig(hardware="sim", state_dir=tmp_path, socket=tmp_path / "s"))
-    service.env = SimpleNamespace(health={"BASE": "lost", "BATTERY": "lost", "IR": "lost"},
-                                  estop=threading.Event())
-    assert service._state() == "waiting for boards"
-    assert service._problem() == "boards not ready: BASE lost, BATTERY lost, IR lost"
-    service.env.health["BASE"] = service.env.health["BATTERY"] = "ready"
-    assert service._state() == "waiting for boards"
-    service.env.health["IR"] = "ready"
-    assert service._state() == "running" and service._problem() is None
+    health = {"BASE": "lost", "BATTERY": "lost", "IR": "lost"}
+
+    def state() -> tuple[str, str | None]:
+        found = holds(None, None, True, None, health)
+        return service_state(False, False, found, False, False), found[0].problem if found else None
+    assert state() == ("waiting for boards", "boards not ready: BASE lost, BATTERY lost, IR lost")
+    health["BASE"] = health["BATTERY"] = "ready"
+    assert state()[0] == "waiting for boards"
+    health["IR"] = "ready"
+    assert state() == ("running", None)
+    found = holds(None, None, True, None, {"BASE": "lost"})
+    assert service_state(True, False, found, True, True) == "estop"          # the e-stop above all
     line = status_line({"state": "bus down", "problem": "bus down: reads failing (tries 2)",
                         "bus": {"reopens": 3}, "boards": {"BASE": "lost"}})
     assert "bus down: reads failing (tries 2)" in line and "bus reopened 3 times" in line

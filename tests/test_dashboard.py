@@ -558,3 +558,24 @@ def test_idle_connections_give_way_to_one_that_asks(bounded, monkeypatch):
     finally:
         for s in held:
             s.close()
+
+
+def test_a_flood_without_the_token_is_turned_away_unread_and_the_operator_is_served(served, monkeypatch):
+    """50 clients flooding /api/status with no token kept the door busy: past 20 refusals in
+    a second an address's connections are answered 503 unread; another address is served."""
+    import socket as so
+
+    from maggie_hw.service.doors import web_door
+
+    monkeypatch.setattr(web_door, "FLOOD_S", 600.0)            # however slow the machine
+    dash, robot = served
+    for _ in range(25):
+        call(dash, "GET", "/api/status")                       # 401 each, then unread 503s
+    with so.create_connection(("127.0.0.1", port_of(dash)), timeout=30) as s:
+        assert s.recv(100).startswith(b"HTTP/1.1 503")         # turned away at once
+    host, port = "127.0.0.1", port_of(dash)
+    conn = http.client.HTTPConnection(host, port, timeout=30, source_address=("127.0.0.2", 0))
+    conn.request("POST", "/api/estop", body=b"{}", headers={**as_(dash, OP), CSRF_HEADER: Tokens.csrf(OP)})
+    assert conn.getresponse().status == 200                      # the operator's tablet: served
+    conn.close()
+    assert dash.refusals.counts["a flood of refused requests"] >= 1

@@ -67,7 +67,7 @@ def test_the_robot_goes_on_deciding_when_the_doors_process_dies_and_its_doors_co
     finally:
         assert d.terminate() == 0
     err = d.stderr_now()
-    assert err.count("the doors process ended (exit -9); started again") == 1, err
+    assert err.count("maggied: doors process: ended: exit -9; started again") == 1, err
     assert "Traceback" not in err
     assert not running(doors["pid"]) and not running(again["process"]["pid"])     # none left behind
 
@@ -97,9 +97,9 @@ def test_a_doors_process_that_stops_reading_is_started_again_and_the_feed_never_
         clock[0] += STUCK_S + 1
         doors.poll()
         assert first.poll() is not None and doors.restarts == 1
-        assert lines[0].startswith("the doors process has not read its channel")
-        clock[0] += 10.0                                           # its pause before it is started again
-        doors.poll()
+        assert lines == ["maggied: doors process: ended: it read nothing of its channel for 15 s, and was "
+                         "killed; started again; the robot went on deciding"]
+        doors.poll()                                               # lived long: started again at once
         assert doors.proc is not None and doors.proc is not first and doors.proc.poll() is None
     finally:
         doors.stop()
@@ -261,6 +261,7 @@ def test_the_doors_process_lowers_its_cpu_weight_and_ends_with_the_robots_channe
     plan = a_plan(tmp_path, metrics="127.0.0.1:0")
     assert feed.send("plan", dataclasses.asdict(plan))
     assert wait_until(lambda: any(kind == "report" for kind, _ in feed.reports()))
-    assert os.getpriority(os.PRIO_PROCESS, proc.pid) >= os.getpriority(os.PRIO_PROCESS, 0) + 10
+    from maggie_hw.service.doors.process import NICE
+    assert os.getpriority(os.PRIO_PROCESS, proc.pid) >= os.getpriority(os.PRIO_PROCESS, 0) + NICE > 0
     feed.close()                                                   # the robot gone
     assert proc.wait(timeout=60) == 0

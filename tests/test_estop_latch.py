@@ -228,3 +228,14 @@ def test_an_estop_that_cannot_be_written_is_engaged_all_the_same_and_a_release_i
     with pytest.raises(StateWriteError, match="stays latched"):
         latch.release("the operator")
     assert latch.engaged is not None
+
+
+def test_the_console_says_since_when_and_by_whom_and_whether_a_restart_keeps_it():
+    from maggie_hw.ui.console import estop_said
+
+    assert estop_said({"estop": False}) == ""
+    said = estop_said({"estop": True, "estop_since": {"robot_s": 7200.0, "by": "the e-stop socket: maggie "
+                                                      "pid 7 uid 0", "durable": True}})
+    assert said.startswith("E-STOP ENGAGED since robot time 2.000 h by the e-stop socket: maggie pid 7")
+    assert "NOT on disk" in estop_said({"estop": True, "estop_since": {"robot_s": None, "by": "x",
+                                                                        "durable": False}})

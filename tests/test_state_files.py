@@ -273,6 +273,24 @@ def test_files_the_tools_write_have_the_mode_of_any_new_file(lab, tmp_path):
     assert (tmp_path / "t.npz").stat().st_mode & 0o777 == 0o644
 
 
+def test_the_state_files_are_0640_whatever_the_umask(tmp_path):
+    """The journal was 0640 and the decision log, its WAL and the snapshot whatever the umask
+    gave (0644 outside the unit): every file of the state is the service's, its group reads."""
+    import subprocess
+
+    from service_helpers import write_config
+    config = write_config(tmp_path, snapshot_every="3")
+    done = subprocess.run([sys.executable, "-m", "maggie_hw.service.maggied", "--config", str(config),
+                           "--hours", "0.2"], capture_output=True, text=True, timeout=300,
+                          preexec_fn=lambda: os.umask(0o022))
+    assert done.returncode == 0, done.stderr
+    state = tmp_path / "state"
+    files = [p for p in state.iterdir() if p.is_file()]
+    assert {"journal.jsonl", "decisions.sqlite", "qtables.npz", "robot_time.json"} <= {p.name for p in files}
+    modes = {p.name: p.stat().st_mode & 0o777 for p in files}
+    assert all(m == 0o640 for m in modes.values()), modes
+
+
 def test_the_plots_rebuild_the_tables_the_service_held_loads_included(lab, tmp_path, capsys):
     """``maggie plot`` rebuilt Fig 4/5 from the updates only: after a ``console load``, entries
     differed from the live tables and the load was not marked. With the journal beside the

@@ -107,6 +107,17 @@ class RobotTimed(can.Listener):
 Sent = Callable[[can.Message, float], None]       # a frame sent, and the clock's time it went
 
 
+def sent_to_all(logs: list[GuardedLog]) -> Sent | None:
+    """One ``sent_to`` telling each of ``logs`` (None for none)."""
+    if not logs:
+        return None
+
+    def sent(msg: can.Message, t: float) -> None:
+        for log in logs:
+            log.sent(msg, t)
+    return sent
+
+
 class SentToo(can.BusABC):
     """A bus whose every sent frame is also handed to ``sent`` (the frame log) with the time it
     went (``clock_now`` just before): the robot's drivers send on it as on the bus itself;

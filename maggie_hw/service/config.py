@@ -56,7 +56,10 @@ from typing import Any
 
 from maggie_hw.clock import MAX_TIME_SCALE
 from maggie_hw.decision.policies import LEARNING_POLICIES, MODEL_BASED
-from maggie_hw.errors import ConfigFileError
+from maggie_hw.errors import ConfigError, ConfigFileError, MaggieError
+from maggie_hw.loop.experiment import told_of
+from maggie_hw.scenario import load_scenario
+from maggie_hw.scenario.model import Scenario
 from maggie_hw.service.retention import Retention
 from maggie_hw.tomlfile import TomlChecker, got, read_toml
 
@@ -217,6 +220,24 @@ def load_config(path: str | Path | None) -> ServiceConfig:
         bus=bus_table(check, m, f"{key}.bus"), dashboard=address, max_viewers=viewers,
         dashboard_hosts=hosts, metrics=metrics, foxglove=foxglove, retention=retention,
         personality=check.table(raw, "personality", "personality", required=False))
+
+
+def prior_and_world(cfg: ServiceConfig) -> tuple[Scenario, Scenario]:
+    """What the learner is told (the configuration's scenario, with its personality) and the
+    world the emulated lab is (the prior, unless ``world`` names another: sim hardware only,
+    and it must have the prior's structure)."""
+    prior = load_scenario(cfg.scenario, cfg.personality, (cfg.source, cfg.text))
+    if cfg.world is None:
+        return prior, prior
+    if cfg.hardware != "sim":
+        raise ConfigError(f"{cfg.source}: world names the emulated lab's scenario: it needs "
+                          "hardware = \"sim\" (the real robot lives in the real world)")
+    world = load_scenario(cfg.world)
+    try:
+        told_of(world, prior)
+    except MaggieError as exc:
+        raise ConfigError(f"{cfg.source}: world {cfg.world!r}: {exc}") from None
+    return prior, world
 
 
 def bus_table(check: TomlChecker, m: dict[str, Any], key: str) -> dict[str, Any]:

@@ -33,8 +33,7 @@ from typing import Any
 
 import can
 
-from maggie_hw import __version__
-from maggie_hw.assembly.frame_log import GuardedLog, open_frame_log
+from maggie_hw.assembly.frame_log import GuardedLog, open_frame_log, sent_to_all
 from maggie_hw.assembly.link import BusLink
 from maggie_hw.assembly.session import assemble_robot
 from maggie_hw.clock import make_clock
@@ -42,19 +41,17 @@ from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.model_based import ModelBasedPolicy
 from maggie_hw.decision.observation import Observation
 from maggie_hw.decision.policies import MODEL_BASED
-from maggie_hw.errors import ConfigError, MaggieError
-from maggie_hw.loop.experiment import told_of
+from maggie_hw.errors import MaggieError
 from maggie_hw.loop.step import take_step
 from maggie_hw.robot.env import ResetCancelled, RobotEnv
-from maggie_hw.scenario import load_scenario
-from maggie_hw.service.config import ServiceConfig
+from maggie_hw.service.config import ServiceConfig, prior_and_world
 from maggie_hw.service.decision_log import StepRows
 from maggie_hw.service.doors.control import ControlServer
 from maggie_hw.service.doors.estop import EstopServer, estop_socket_path
 from maggie_hw.service.doors.limits import Refusals
-from maggie_hw.service.doors.supervisor import DoorsProcess, FrameFeed, doors_plan
+from maggie_hw.service.doors.supervisor import DoorsProcess, doors_plan
 from maggie_hw.service.doors.tokens import Tokens, load_or_make
-from maggie_hw.service.holds import Hold, first_stop, holds
+from maggie_hw.service.holds import Hold, first_stop, holds, service_state
 from maggie_hw.service.journal import LearningStore
 from maggie_hw.service.notify import SystemdNotifier
 from maggie_hw.service.operator import OperatorActs
@@ -64,12 +61,11 @@ from maggie_hw.service.requests import LoopRequests, carry_out, dispatch, tables
 from maggie_hw.service.retention import Upkeep
 from maggie_hw.service.robot_time import RobotTimeMark
 from maggie_hw.service.state_dir import OpenState, lock_state, open_state
-from maggie_hw.service.status import robot_status, systemd_line
+from maggie_hw.service.status import robot_status, start_line, systemd_line
 from maggie_hw.service.tally import Tally
 
 STATUS_EVERY_S = 0.25
 HOLD_WALL_S = 0.05           # wall time of one pump while holding
-FIRST_PLAN = "making the first plan"
 STARTING = "starting"
 
 
@@ -91,18 +87,7 @@ class Service:
         self.stop_after_s = None if hours is None else hours * 3600.0
         self.print_updates = print_updates
         self.can_log = can_log
-        # what the learner is told, and the world the emulated lab is (the prior, unless named)
-        self.prior = load_scenario(cfg.scenario, cfg.personality, (cfg.source, cfg.text))
-        self.world = self.prior
-        if cfg.world is not None:
-            if cfg.hardware != "sim":
-                raise ConfigError(f"{cfg.source}: world names the emulated lab's scenario: it needs "
-                                  "hardware = \"sim\" (the real robot lives in the real world)")
-            self.world = load_scenario(cfg.world)
-            try:
-                told_of(self.world, self.prior)
-            except MaggieError as exc:
-                raise ConfigError(f"{cfg.source}: world {cfg.world!r}: {exc}") from None
+        self.prior, self.world = prior_and_world(cfg)
         self.stop = threading.Event()
         self.acts = OperatorActs(cfg.state_dir, warn)      # the e-stop's latch, the pause
         self.estop, self.paused = self.acts.estop, self.acts.paused
@@ -117,7 +102,6 @@ class Service:
         self.tally = Tally()                            # what the metrics count this life
         self.doors: DoorsProcess | None = None
         self.tokens: Tokens | None = None
-        self.frames: FrameFeed | None = None
         self._board_lines = Refusals("board", verb="")     # one line per board and state, a minute apart
         self.env: RobotEnv | None = None
         self.link: BusLink | None = None
@@ -138,32 +122,25 @@ class Service:
     def run(self) -> int:
         lock = lock_state(self.cfg)
         with contextlib.ExitStack() as stack:
-            stack.callback(lock.release)
-            stack.callback(self.notifier.close)
-            stack.callback(self.mark.close)
+            for close in (lock.release, self.notifier.close, self.mark.close):
+                stack.callback(close)
             self.acts.read_latch()                  # the first word: latched or not
             self._publish_starting()
-            control = ControlServer(self.cfg.socket, self._handle_request)
-            estop = EstopServer(estop_socket_path(self.cfg.socket), self.engage_estop)
-            control.start_serving()
-            stack.callback(control.stop_serving)
-            estop.start_serving()
-            stack.callback(estop.stop_serving)
+            for server in (ControlServer(self.cfg.socket, lambda req: dispatch(self, req)),
+                           EstopServer(estop_socket_path(self.cfg.socket), self.engage_estop)):
+                server.start_serving()              # before the journal: an e-stop is taken now
+                stack.callback(server.stop_serving)
             state = self._open_state(lock)
             agent, store, log = self.agent, self.store, self.log = state.agent, state.store, state.log
-            stack.callback(store.close)
-            stack.callback(log.close)
+            for close in (store.close, log.close):
+                stack.callback(close)
             self.robot_s = state.robot_s
             self.acts.latch.know_robot_time(state.robot_s)
             pending = self.pending = PendingWrites(store, log)
             self.upkeep = Upkeep(self.cfg.state_dir, self.cfg.retention, store.segment)
             self.upkeep.prune(state.robot_s)
-            print(f"maggied {__version__}: scenario {self.prior.name}, policy {agent.policy.name}, "
-                  + (f"resumed at update {store.progress.updates} ({store.replayed} replayed from the "
-                     "journal), " if store.progress.updates or store.loads else "a new state, ") +
-                  f"phase {agent.phase}" + ("" if self.plans is None
-                                            else self.plans.in_use(agent.policy, store)),
-                  flush=True)
+            print(start_line(self.prior, agent, store, "" if self.plans is None
+                             else self.plans.in_use(agent.policy, store)), flush=True)
             self._start_doors(stack)
             if self.plans is not None:
                 stack.callback(self.plans.close)
@@ -216,11 +193,9 @@ class Service:
         plan = doors_plan(cfg, self.prior, self.agent.policy.name, self.tokens)
         if not plan.any_door:
             return
-        self.doors = DoorsProcess(plan, warn)
+        self.doors = DoorsProcess(plan)
         self.doors.start()
         stack.callback(self.doors.stop)
-        if cfg.foxglove is not None:
-            self.frames = FrameFeed()
 
     def _open_robot(self, stack: contextlib.ExitStack, robot_s: float) -> RobotEnv:
         """The robot on its bus — kept by a BusLink that reopens it when its reads keep
@@ -230,19 +205,16 @@ class Service:
         cfg = self.cfg
         clock = make_clock(cfg.time_scale)
         logs: list[GuardedLog] = []
-        if self.frames is not None:
-            logs.append(GuardedLog(self.frames, "foxglove", clock.now,
+        if self.doors is not None and self.doors.frames is not None:
+            logs.append(GuardedLog(self.doors.frames, "foxglove", clock.now,
                                    said_as="maggied: warning: foxglove's /can channels"))
         if self.can_log is not None:
             logs.append(open_frame_log(self.can_log, clock.now,
                                        said_as=f"maggied: warning: --can-log {self.can_log}"))
 
-        def sent(msg: Any, t: float) -> None:
-            for log in logs:
-                log.sent(msg, t)
         robot = stack.enter_context(assemble_robot(
             self.world, clock, cfg.seed, None if cfg.hardware == "sim" else cfg.bus, keep_bus=True,
-            listeners=list[can.Listener](logs) or None, sent_to=sent if logs else None))
+            listeners=list[can.Listener](logs) or None, sent_to=sent_to_all(logs)))
         env = robot.env
         for log in logs:
             log.bind(env.robot_time_at)
@@ -331,22 +303,11 @@ class Service:
             self._publish(env.observation())   # the status shows the change at once
         for request in requests:
             request.done.set()
-        if self.doors is not None:
+        if self.doors is not None and not self.stop.is_set():     # (not started again as it stops)
             self.doors.poll()
-            self._hand_frames()
+            self.doors.hand_frames(self.mark.keep)
         if time.monotonic() - self._last_status >= STATUS_EVERY_S and env is not None:
             self._publish(env.observation())
-
-    def _hand_frames(self) -> None:
-        """The frames gathered for Foxglove since the last look, in batches; robot time is
-        marked as said up to the last of them first (``robot_time``)."""
-        if self.frames is None or self.doors is None:
-            return
-        for batch in self.frames.take():
-            last = max((f["robot_s"] for f in batch if f["robot_s"] is not None), default=None)
-            if last is not None:
-                self.mark.keep(last)
-            self.doors.publish("frames", batch)
 
     def _publish(self, obs: Observation) -> None:
         env = self._robot()
@@ -354,12 +315,14 @@ class Service:
         self.mark.keep(obs.time_s)                      # before anything says this robot time
         found = self._holds_now()
         status = {
-            "state": self._state(found), **robot_status(env, self.agent, obs),
-            **self.acts.status(), "problem": self._problem(found),
+            "state": service_state(self.estop.is_set(), self._first_plan, found, self.paused.is_set(),
+                                   self._holding),
+            **robot_status(env, self.agent, obs), **self.acts.status(),
+            "problem": found[0].problem if found else None,
             "bus": None if self.link is None else self.link.report(),
             "tables_loaded": tables_loaded(self.store),
             "model": None if self.plans is None else self.plans.status(self.store),
-            "doors": self._doors(),
+            "doors": DoorsProcess.said(self.doors),
         }
         self._set_status(status)
         self.notifier.status(systemd_line(status))
@@ -377,41 +340,10 @@ class Service:
         if self.doors is not None:
             self.doors.publish("status", {"status": status, "counters": self.tally.counters()})
 
-    def _doors(self) -> dict[str, Any]:
-        """Where each door of the service listens now (None: off, not listening, or it could
-        not be), and the doors process's own state."""
-        said = {} if self.doors is None else self.doors.doors()
-        out: dict[str, Any] = {}
-        for name in ("dashboard", "metrics", "foxglove"):
-            door = said.get(name) or {}
-            out[name] = door.get("url") if door.get("listening") else None
-        if self.doors is not None:
-            out["process"] = self.doors.status()
-        return out
-
     def _plan_swapped(self, entry: dict[str, Any]) -> None:
         self.tally.plan(float(entry.get("seconds") or 0.0))
         if self.doors is not None:
             self.doors.publish("mark", entry)
-
-    def _state(self, found: list[Hold] | None = None) -> str:
-        """estop; making the first plan; disk full (or state not writable), bus down, waiting
-        for boards — holds the service keeps by itself; pausing until the running skill has
-        ended, then paused; running. Never running while a board is not ready."""
-        if self.estop.is_set():
-            return "estop"
-        if self._first_plan:
-            return FIRST_PLAN
-        if (hold := first_stop(self._holds_now() if found is None else found)) is not None:
-            return hold.state
-        if self.paused.is_set():
-            return "paused" if self._holding else "pausing"
-        return "running"
-
-    def _problem(self, found: list[Hold] | None = None) -> str | None:
-        """What keeps the service from running, in words (None when nothing does)."""
-        found = self._holds_now() if found is None else found
-        return found[0].problem if found else None
 
     def _robot(self) -> RobotEnv:
         if self.env is None:
@@ -423,10 +355,7 @@ class Service:
         env = self.env
         return env.time_s if env is not None and env.started else self.robot_s
 
-    # -- what a request reaches (the sockets' threads) ---------------------------------------
-    def _handle_request(self, req: dict[str, Any]) -> dict[str, Any]:
-        return dispatch(self, req)
-
+    # -- what a request reaches (the sockets' threads: ``requests.dispatch``) ------------------
     def status_now(self) -> dict[str, Any]:
         """The status the loop last published, with the e-stop and the pause as they are now
         (an e-stop answered is in the very next status, whatever the loop is doing)."""

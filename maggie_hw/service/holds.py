@@ -18,6 +18,7 @@ from maggie_hw.errors import StateWriteError
 
 DISK_FULL, NOT_WRITABLE = "disk full", "state not writable"
 BUS_DOWN, WAITING_FOR_BOARDS = "bus down", "waiting for boards"
+FIRST_PLAN = "making the first plan"
 
 
 @dataclass(frozen=True)
@@ -50,3 +51,19 @@ def holds(write_error: StateWriteError | None, plan_error: StateWriteError | Non
 def first_stop(found: list[Hold]) -> Hold | None:
     """The hold that keeps the next skill from starting, if one does."""
     return next((h for h in found if h.stops), None)
+
+
+def service_state(estop: bool, first_plan: bool, found: list[Hold], paused: bool, holding: bool) -> str:
+    """The status's ``state``: estop; making the first plan; disk full (or state not
+    writable), bus down, waiting for boards — holds the service keeps by itself; pausing until
+    the running skill has ended, then paused; running. Never running while a board is not
+    ready."""
+    if estop:
+        return "estop"
+    if first_plan:
+        return FIRST_PLAN
+    if (hold := first_stop(found)) is not None:
+        return hold.state
+    if paused:
+        return "paused" if holding else "pausing"
+    return "running"

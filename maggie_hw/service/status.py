@@ -11,9 +11,12 @@ from __future__ import annotations
 
 from typing import Any
 
+from maggie_hw import __version__
 from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.observation import Observation
 from maggie_hw.robot.env import RobotEnv
+from maggie_hw.scenario.model import Scenario
+from maggie_hw.service.journal import LearningStore
 
 
 def robot_status(env: RobotEnv, agent: Agent, obs: Observation) -> dict[str, Any]:
@@ -38,6 +41,15 @@ def robot_status(env: RobotEnv, agent: Agent, obs: Observation) -> dict[str, Any
         "unexpected": env.surprises.report(),
         "lag": env.lag.report(env.clock.scale),
     }
+
+
+def start_line(prior: Scenario, agent: Agent, store: LearningStore, plan_in_use: str) -> str:
+    """The service's first line on stdout: what it runs, and where its state stood."""
+    p = store.progress
+    where = f"resumed at update {p.updates} ({store.replayed} replayed from the journal), " \
+        if p.updates or store.loads else "a new state, "
+    return (f"maggied {__version__}: scenario {prior.name}, policy {agent.policy.name}, {where}"
+            f"phase {agent.phase}{plan_in_use}")
 
 
 def systemd_line(st: dict[str, Any]) -> str:

@@ -98,7 +98,7 @@ def status_view(st: dict[str, Any]) -> Group:
         skill_row = Text("skill: none")
     boards = Text("boards: " + ", ".join(f"{b} {h}" for b, h in (st.get("boards") or {}).items())
                   + (f"   dropped frames {st['dropped_frames']}" if st.get("dropped_frames") else ""))
-    flags = Text(("E-STOP ENGAGED  " if st.get("estop") else "") + ("PAUSED" if st.get("paused") else "")
+    flags = Text(estop_said(st) + ("PAUSED" if st.get("paused") else "")
                  + _trouble(st).lstrip("; "), style="bold red")
     parts: list[Any] = [head, Text(f"dominant motivation: {st.get('dominant')}", style="bold"), needs,
              world, skill_row, wb_line, boards, flags]
@@ -108,6 +108,16 @@ def status_view(st: dict[str, Any]) -> Group:
     if model:
         parts += [Text(plan_said(model)), estimates_table(model.get("estimates") or [])]
     return Group(*parts)
+
+
+def estop_said(st: dict[str, Any]) -> str:
+    """The e-stop, if engaged: since when and by whom (its latch's word)."""
+    if not st.get("estop"):
+        return ""
+    since = st.get("estop_since") or {}
+    at = "" if since.get("robot_s") is None else f" since robot time {since['robot_s'] / 3600:.3f} h"
+    return (f"E-STOP ENGAGED{at}" + (f" by {since['by']}" if since.get("by") else "")
+            + ("" if since.get("durable", True) else " (NOT on disk: a restart would not hold it)") + "  ")
 
 
 def doors_said(st: dict[str, Any]) -> str:

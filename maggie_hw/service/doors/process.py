@@ -23,6 +23,7 @@ import argparse
 import contextlib
 import logging
 import os
+import signal
 import socket
 import sys
 import time
@@ -38,7 +39,8 @@ from maggie_hw.service.doors.robot_view import RobotView
 from maggie_hw.service.doors.supervisor import DoorsPlan
 from maggie_hw.service.doors.tokens import Tokens
 
-NICE = 10
+NICE = 3                     # CPU weight 526 against the robot's 1024: about half (nice 10's 110
+                             # starved the dashboard's E-STOP beside four CPU-bound processes)
 REPORT_S = 1.0
 CHECK_S = 5.0
 MAX_LINE = 300
@@ -224,6 +226,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 "maggied: the dashboard, the metrics and Foxglove, apart from the robot)")
     p.add_argument("--channel", type=int, required=True, help="the robot's channel (an inherited descriptor)")
     args = p.parse_args(argv)
+    # the robot ends it by closing the channel, once its own stop is done: a SIGTERM to the
+    # whole unit (systemd's stop) or a Ctrl-C to the terminal's group is the robot's to act on
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     lower_weight()
     logging.getLogger().addHandler(OneLinePerKind())
     logging.getLogger().setLevel(logging.WARNING)

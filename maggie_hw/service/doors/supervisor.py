@@ -36,6 +36,7 @@ from maggie_hw.scenario.model import Scenario
 from maggie_hw.service.config import ServiceConfig
 from maggie_hw.service.doors.channel import Feed, channel_pair
 from maggie_hw.service.doors.estop import estop_socket_path
+from maggie_hw.service.doors.limits import Refusals
 from maggie_hw.service.doors.tokens import Tokens
 
 STUCK_S = 15.0                  # wall seconds of a full channel before the doors are started again
@@ -89,11 +90,12 @@ def doors_plan(cfg: ServiceConfig, prior: Scenario, policy: str, tokens: Tokens 
 class DoorsProcess:
     """The doors process of a robot: ``start``, then ``publish`` and ``poll`` from the loop."""
 
-    def __init__(self, plan: DoorsPlan, say: Callable[[str], None],
+    def __init__(self, plan: DoorsPlan, write: Callable[[str], None] | None = None,
                  now: Callable[[], float] = time.monotonic, command: Sequence[str] = DOORS_COMMAND) -> None:
         self.plan = plan
-        self.say = say
         self.now, self.command = now, list(command)
+        # what befalls it, a line per kind at most once a minute (a crash loop is one line)
+        self.lines = Refusals("doors process", verb="", write=write, now=now)
         self.proc: subprocess.Popen[bytes] | None = None
         self.feed: Feed | None = None
         self.report: dict[str, Any] = {}        # what the doors process last said of its doors
@@ -104,6 +106,8 @@ class DoorsProcess:
         self._pause_s = 0.0
         self._again_at: float | None = None    # when to start it again (it ended)
         self._lock = threading.Lock()
+        # the frames of the robot's bus that Foxglove shows, gathered for the loop to hand on
+        self.frames = FrameFeed() if plan.foxglove is not None else None
 
     # -- its life --------------------------------------------------------------------------------
     def start(self) -> None:
@@ -113,7 +117,7 @@ class DoorsProcess:
                                          pass_fds=(doors_end.fileno(),), stdin=subprocess.DEVNULL)
         except OSError as exc:
             robot_end.close()
-            self.say(f"cannot start the doors process: {exc}; the robot runs without its doors")
+            self.lines.refuse("cannot start", f"{exc}; the robot runs without its doors")
             self._again_at = self.now() + MAX_PAUSE_S
             return
         finally:
@@ -162,22 +166,22 @@ class DoorsProcess:
                         self.report = body
                     self.reported.set()
         code = self.proc.poll()
+        why = f"exit {code}"
         if code is None and feed is not None and feed.behind_since is not None \
                 and now - feed.behind_since > STUCK_S:
-            self.say(f"the doors process has not read its channel for {STUCK_S:.0f} s; "
-                     "it is stopped and started again")
             self.proc.kill()
             code = self.proc.wait()
+            why = f"it read nothing of its channel for {STUCK_S:.0f} s, and was killed"
         elif code is None and feed is not None and feed.closed:
             self.proc.kill()                       # its end closed, yet it lives: it is lost
             code = self.proc.wait()
+            why = "its end of the channel closed, and it was killed"
         if code is None:
             return
         young = now - self._started_at < YOUNG_S
         self._pause_s = min(MAX_PAUSE_S, max(FIRST_PAUSE_S, 2 * self._pause_s)) if young else 0.0
-        self.say(f"the doors process ended (exit {code}); started again"
-                 + (f" in {self._pause_s:.0f} s" if self._pause_s else "")
-                 + "; the robot went on deciding")
+        self.lines.refuse("ended", f"{why}; started again" + (f" in {self._pause_s:.0f} s" if self._pause_s
+                                                                else "") + "; the robot went on deciding")
         self._close_feed()
         self.proc = None
         self.restarts += 1
@@ -185,7 +189,31 @@ class DoorsProcess:
             self.report = {}
         self._again_at = now + self._pause_s
 
+    def hand_frames(self, said_up_to: Callable[[float], None]) -> None:
+        """The frames gathered since the last look, in batches; ``said_up_to`` is told the
+        robot time of the last of them before they go (``robot_time``: nothing is said past
+        the mark)."""
+        if self.frames is None:
+            return
+        for batch in self.frames.take():
+            last = max((f["robot_s"] for f in batch if f["robot_s"] is not None), default=None)
+            if last is not None:
+                said_up_to(last)
+            self.publish("frames", batch)
+
     # -- what the service asks of it ---------------------------------------------------------------
+    @staticmethod
+    def said(doors: DoorsProcess | None) -> dict[str, Any]:
+        """The status's ``doors``: where each door listens now (None: off, not listening, or
+        it could not be), and the doors process's own state."""
+        listening = {} if doors is None else doors.doors()
+        out: dict[str, Any] = {name: (listening.get(name) or {}).get("url")
+                               if (listening.get(name) or {}).get("listening") else None
+                               for name in ("dashboard", "metrics", "foxglove")}
+        if doors is not None:
+            out["process"] = doors.status()
+        return out
+
     def doors(self) -> dict[str, Any]:
         """Each door as the doors process last said (``{"url", "listening", "error"}``)."""
         with self._lock:

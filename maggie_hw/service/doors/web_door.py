@@ -1,19 +1,24 @@
 """A door of HTTP on the service: an aiohttp application served on an event loop of its own
-thread, within what a connection may cost. The dashboard and the metrics endpoint are each
-one; the decision loop never waits for either.
+thread (in the doors process), within what a connection may cost. The dashboard and the
+metrics endpoint are each one; the decision loop never waits for either.
 
-What a connection may cost (``doors``): at most a share of the descriptor limit open at
+What a connection may cost (``limits``): at most a share of the descriptor limit open at
 once, ``PER_CLIENT`` of them from one address; its request head within ``HEAD_TIMEOUT_S``
 and the whole request within ``REQUEST_TIMEOUT_S`` of connecting, one request per
 connection — a stream a handler marks as such (``streaming``), which holds a bounded slot
 of its own, alone lives on. A ``Host`` that is not a name of the robot, nor an address,
 nor one of ``hosts`` is 421 (a page on another name that resolves here — DNS rebinding — is
-not let in). What it turns away is one line per kind, rate-limited, never a traceback.
+not let in). An address whose requests are refused ``FLOOD_REFUSALS`` times within
+``FLOOD_S`` (a flood without the token) has its next connections answered 503 unread until it
+slows down: a flood costs the door an accept, not a request each, and a client of another
+address — the operator's tablet — is served meanwhile. What it turns away is one line per
+kind, rate-limited, never a traceback.
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import ipaddress
 import logging
@@ -33,6 +38,9 @@ MAX_BODY = 4096
 HEAD_TIMEOUT_S = 10.0        # a connection's request head, from its connecting
 REQUEST_TIMEOUT_S = 30.0     # its whole request (a stream excepted)
 PER_CLIENT = 64              # connections from one address at once
+FLOOD_REFUSALS = 20          # requests refused (4xx) from one address within FLOOD_S: a flood,
+FLOOD_S = 1.0                # whose next connections are closed unread until it slows down
+MAX_TRACKED = 4096           # addresses whose refusals are remembered
 RETRY_AFTER_S = 5            # what a refused connection is told to wait
 HEADERS = {
     "Content-Security-Policy": "default-src 'self'; img-src 'self' data:; frame-ancestors 'none'; "
@@ -70,6 +78,7 @@ class WebDoor:
         self.refused = 0
         self.connections: dict[asyncio.BaseTransport, _Connection] = {}
         self._per_peer: dict[str, int] = {}
+        self._refusals_by_peer: dict[str, collections.deque[float]] = {}   # when each was last refused
         self._loop: asyncio.AbstractEventLoop | None = None
         self._runner: web.AppRunner | None = None
         self._server: asyncio.Server | None = None
@@ -174,6 +183,8 @@ class WebDoor:
 
     def admit(self, conn: _Connection) -> str | None:
         """None if ``conn`` may be served (an idle one closed for it if need be), else why not."""
+        if conn.peer and self.flooding(conn.peer):
+            return f"a flood of refused requests: from {conn.peer}, {FLOOD_REFUSALS} in {FLOOD_S:g} s"
         if len(self.connections) >= self.max_connections and not self._evict(None):
             return f"a connection: {self.max_connections} already open"
         if conn.peer and self._per_peer.get(conn.peer, 0) >= PER_CLIENT and not self._evict(conn.peer):
@@ -223,11 +234,29 @@ class WebDoor:
             for k, v in HEADERS.items():
                 exc.headers.setdefault(k, v)
             exc.force_close()
+            if 400 <= exc.status < 500:
+                self._refused_from(request)
             raise
         for k, v in HEADERS.items():
             response.headers.setdefault(k, v)
         response.force_close()                       # one request per connection
         return response
+
+    def _refused_from(self, request: web.Request) -> None:
+        """A request refused (4xx): an address refused ``FLOOD_REFUSALS`` times within
+        ``FLOOD_S`` has its next connections closed unread until it stops (``admit``)."""
+        conn = self.connections.get(request.transport) if request.transport else None
+        if conn is None or not conn.peer:
+            return
+        now = time.monotonic()
+        times = self._refusals_by_peer.setdefault(conn.peer, collections.deque(maxlen=FLOOD_REFUSALS))
+        times.append(now)
+        if len(self._refusals_by_peer) > MAX_TRACKED:         # bounded, whoever comes
+            self._refusals_by_peer.pop(next(iter(self._refusals_by_peer)))
+
+    def flooding(self, peer: str) -> bool:
+        times = self._refusals_by_peer.get(peer)
+        return times is not None and len(times) == FLOOD_REFUSALS and time.monotonic() - times[0] < FLOOD_S
 
     def _check_host(self, request: web.Request) -> None:
         _, sep, port = request.host.rpartition(":")

@@ -67,6 +67,10 @@ function render(st) {
   badge.textContent = st.state + (st.paused && st.state !== "paused" ? " (pause asked)" : "");
   badge.className = "badge" + (st.estop ? " estop" : st.state === "running" ? "" : " hold");
   $("estop-banner").hidden = !st.estop;
+  const since = st.estop_since;
+  $("estop-since").textContent = st.estop && since ?
+    ` Latched since robot time ${fmt((since.robot_s || 0) / 3600, 3)} h by ${since.by}` +
+    (since.durable === false ? " — NOT on disk: a restart would not hold it." : "; a restart keeps it.") : "";
   const dominantMotivation = st.dominant;
   $("drives").replaceChildren(
     el("div", "drives", "muted"),
