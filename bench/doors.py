@@ -1,6 +1,7 @@
 """The robot beside a crowd at its doors, alone and on a busy PC: what the crowd costs the robot.
 
-    python bench/doors.py [--seconds 15] [--time-scale 20] [--hogs 4] [--only NAME,NAME] [--nofile 4096]
+    python bench/doors.py [--seconds 15] [--time-scale 50] [--hogs 4] [--only NAME,NAME] [--nofile 4096]
+                          [--unit-weight]
 
 One time-scaled ``maggied`` with the dashboard, the metrics and Foxglove on (at the unit's
 ``LimitNOFILE``), its frame log on (``--can-log``), lives a quiet window, then each attack in
@@ -62,6 +63,8 @@ from maggie_hw.service.doors.estop import estop_socket_path, send_estop
 
 HEARTBEATS = {1794: "BASE", 1795: "BATTERY", 1796: "IR"}
 OPERATOR_AT = "127.0.99.1"              # the operator's page: not one of the crowd's addresses
+UNIT_NICE = -7                          # weight 4904 against a hog's 1024: the unit's CPUWeight=500
+                                        # against the PC's other work (100), without systemd
 DOORS = ("dashboard", "metrics", "foxglove")
 
 
@@ -252,10 +255,14 @@ class Robot:
             f'[maggied]\nhardware = "sim"\ntime_scale = {a.time_scale}\nstate_dir = "state"\n'
             'socket = "ctl.sock"\n' + "".join(f'[maggied.{n}]\naddress = "127.0.0.1:0"\n' for n in DOORS))
         self.err = open(d / "stderr", "w+")  # noqa: SIM115 -- read back as the run goes
+        def limits() -> None:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (a.nofile, a.nofile))
+            if a.unit_weight:
+                os.nice(UNIT_NICE)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "maggie_hw.service.maggied", "--config", str(d / "maggied.toml"),
              "--can-log", str(d / "frames.log")], stdout=subprocess.DEVNULL, stderr=self.err,
-            preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_NOFILE, (a.nofile, a.nofile)))
+            preexec_fn=limits)
         deadline = time.monotonic() + 120
         while True:
             with contextlib.suppress(Exception):
@@ -402,7 +409,12 @@ def main() -> int:
                                                         "of each kind (0: none)")
     ap.add_argument("--only", default="", help="attacks to run, by name (default: all)")
     ap.add_argument("--nofile", type=int, default=4096, help="maggied's descriptor limit (the unit's)")
+    ap.add_argument("--unit-weight", action="store_true",
+                    help=f"run maggied at nice {UNIT_NICE} (root only), as the shipped unit's CPUWeight=500 "
+                         "weighs the service against the PC's other work; without it, the two weigh alike")
     a = ap.parse_args()
+    if a.unit_weight and os.geteuid() != 0:
+        ap.error("--unit-weight: only root may raise a process's CPU weight")
     logging.getLogger("websockets").setLevel(logging.CRITICAL)     # the crowd's own clients, cut off
     names = [n for n in (a.only.split(",") if a.only else ATTACKS) if n]
     unknown = [n for n in names if n not in ATTACKS]
@@ -416,8 +428,9 @@ def main() -> int:
     results: list[tuple[str, int, dict[str, Any]]] = []
     with tempfile.TemporaryDirectory() as tmp:
         robot = Robot(Path(tmp), a)
-        print(f"maggied at time scale {a.time_scale:g}, LimitNOFILE {a.nofile}, windows of {a.seconds:g} s; "
-              f"{len(plan)} windows", flush=True)
+        print(f"maggied at time scale {a.time_scale:g}, LimitNOFILE {a.nofile}"
+              + (f", nice {UNIT_NICE} (the unit's CPU weight)" if a.unit_weight else "")
+              + f", windows of {a.seconds:g} s; {len(plan)} windows", flush=True)
         try:
             for name, hogged in plan:
                 busy = hogs(hogged)
