@@ -105,6 +105,7 @@ class DoorsProcess:
         self._started_at = 0.0
         self._pause_s = 0.0
         self._again_at: float | None = None    # when to start it again (it ended)
+        self._closed_at: float | None = None   # when its end of the channel was found closed
         self._lock = threading.Lock()
         # the frames of the robot's bus that Foxglove shows, gathered for the loop to hand on
         self.frames = FrameFeed() if plan.foxglove is not None else None
@@ -173,9 +174,13 @@ class DoorsProcess:
             code = self.proc.wait()
             why = f"it read nothing of its channel for {STUCK_S:.0f} s, and was killed"
         elif code is None and feed is not None and feed.closed:
-            self.proc.kill()                       # its end closed, yet it lives: it is lost
-            code = self.proc.wait()
-            why = "its end of the channel closed, and it was killed"
+            # its end closed: it is ending (the next look has its exit status), or, still there
+            # STUCK_S later, lost
+            self._closed_at = now if self._closed_at is None else self._closed_at
+            if now - self._closed_at > STUCK_S:
+                self.proc.kill()
+                code = self.proc.wait()
+                why = f"its end of the channel closed {STUCK_S:.0f} s ago, and it was killed"
         if code is None:
             return
         young = now - self._started_at < YOUNG_S
@@ -184,6 +189,7 @@ class DoorsProcess:
                                                                 else "") + "; the robot went on deciding")
         self._close_feed()
         self.proc = None
+        self._closed_at = None
         self.restarts += 1
         with self._lock:
             self.report = {}
