@@ -34,20 +34,24 @@ class StateFileError(MaggieError):
 
 class StateAccessError(MaggieError):
     """The state directory cannot be used as it is: read-only, full, not a directory, or in
-    use by another service. Starting afresh would not help; the directory needs seeing to —
-    unless ``disk_full``: then it is a condition that passes once space is freed."""
+    use by another service. Starting afresh would not help. ``temporary``: a condition that
+    passes by itself — a full disk (``disk_full``) once space is freed, a filesystem mounted
+    read-only after an error once it is remounted, an I/O error, a lock a predecessor still
+    holds as it ends — which systemd should try again (exit 75); otherwise the directory
+    needs seeing to (its permissions, what it is: exit 2)."""
 
-    def __init__(self, message: str, disk_full: bool = False) -> None:
+    def __init__(self, message: str, disk_full: bool = False, temporary: bool = False) -> None:
         super().__init__(message)
         self.disk_full = disk_full
+        self.temporary = temporary or disk_full
 
 
 class StateWriteError(StateAccessError):
     """Writing the state failed (disk full, an I/O error). What was durable stays durable;
     the write that failed left nothing behind and can be tried again."""
 
-    def __init__(self, message: str, disk_full: bool) -> None:
-        super().__init__(message, disk_full)
+    def __init__(self, message: str, disk_full: bool, temporary: bool = False) -> None:
+        super().__init__(message, disk_full, temporary)
 
 
 class HardwareUnavailable(MaggieError):

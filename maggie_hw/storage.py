@@ -12,6 +12,25 @@ from pathlib import Path
 from maggie_hw.errors import StateFileError
 
 FULL = (errno.ENOSPC, errno.EDQUOT)    # the errors of a disk that is full (a quota is a disk)
+PASSING = (*FULL, errno.EROFS, errno.EIO)   # ... and of a disk that may come back by itself
+
+
+def passes(exc: OSError, path: Path | None = None) -> bool:
+    """Whether ``exc`` (on ``path``) is a condition that passes by itself: a full disk, a
+    filesystem mounted read-only (the kernel does so after an error, until it is remounted),
+    an I/O error."""
+    if exc.errno in PASSING:
+        return True
+    return path is not None and read_only_filesystem(path)
+
+
+def read_only_filesystem(path: Path) -> bool:
+    """Whether the filesystem holding ``path`` (or its nearest existing parent) is mounted
+    read-only."""
+    for p in (path, *path.parents):
+        with contextlib.suppress(OSError):
+            return bool(os.statvfs(p).f_flag & os.ST_RDONLY)
+    return False
 
 
 def fsync_dir(directory: Path) -> None:

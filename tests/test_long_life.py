@@ -25,7 +25,7 @@ from maggie_hw.service.log_set import LogSet
 from maggie_hw.service.retention import rotated_logs, state_size
 from maggie_hw.sim.env import SimEnv
 
-from service_helpers import Daemon, check_replay, journal_entries, run_to_end, write_config
+from service_helpers import Daemon, check_replay, journal_entries, run_to_end, wait_until, write_config
 
 
 def agent_for(world, policy: str, seed: int = 0) -> Agent:
@@ -146,16 +146,20 @@ def test_the_service_keeps_its_state_within_max_mb_and_reads_back_its_own_rotate
     state = tmp_path / "state"
     sizes = []
     for _ in range(2):
-        d = Daemon(config, "--hours", "3")
+        # each life until it has cut its journal twice and removed what retention removes (a
+        # number of robot-hours would depend on how many steps a loaded machine fits in them)
+        d = Daemon(config)
         first = d.wait_for("maggied ")
         d.wait_for("maggied: ready")
-        while True:
+        cuts = removals = 0
+        while cuts < 2 or removals < 1:
             line = d.wait_for("maggied: ")
+            cuts += line.startswith("maggied: the journal's segment ")
             if line.startswith("maggied: retention"):
+                removals += 1
                 sizes.append(state_size(state))
-            if line.startswith("maggied: stopped"):
-                break
-        assert d.proc.wait(timeout=20) == 0
+        assert d.terminate() == 0
+        d.drain()
         assert "Traceback" not in d.proc.stderr.read()
     assert "resumed at update" in first and "a new state" not in first
     assert sizes and max(sizes) <= 0.2e6, sizes
@@ -209,8 +213,13 @@ def test_a_decision_log_a_reader_opens_is_never_written(tmp_path):
 def test_fresh_sets_aside_the_segments_and_rotated_logs_too(tmp_path):
     config = write_config(tmp_path, time_scale="3000", snapshot_every="5")
     config.write_text(config.read_text() + "\n[maggied.retention]\nmax_mb = 0.5\n")
-    assert run_to_end(config, "--hours", "2").returncode == 0
     state = tmp_path / "state"
+    d = Daemon(config)                          # until its journal and its log were each cut
+    try:
+        assert wait_until(lambda: len(segments.journal_set(state)) >= 2 and rotated_logs(state),
+                          timeout=240)
+    finally:
+        assert d.terminate() == 0
     assert len(segments.journal_set(state)) >= 2 and rotated_logs(state)
     before = sorted(p.name for p in state.iterdir() if p.name.startswith(("journal", "base-", "decisions")))
     done = run_to_end(config, "--hours", "0.1", "--fresh")
@@ -317,3 +326,42 @@ def test_keep_days_removes_what_ended_too_long_ago_even_within_max_mb(tmp_path, 
         == {"decisions-000001.sqlite"}
     assert (tmp_path / "decisions-000002.sqlite").exists() and (tmp_path / "decisions.sqlite").exists()
     assert Pruner(tmp_path, Retention(max_mb=500, keep_days=0)).prune(now_s=100 * day) == []
+
+
+def test_a_base_a_kill_left_between_a_segment_and_its_removal_is_removed_at_the_next_start(
+        tmp_path, capsys):
+    """Retention removes an archived segment, then its base: a kill between left the base for
+    ever (290 KB through 31 later lives). A start removes it, and says so; the bases of the
+    segments kept, and the live one's, stay."""
+    for name in ("journal.jsonl", "journal-000002.jsonl", "base-000001.npz", "base-000002.npz",
+                 "base-000003.npz", "base-000004.npz"):
+        (tmp_path / name).write_bytes(name.encode())
+    segments.clean_rotation(tmp_path, 3)                  # the live segment is 3
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == ["base-000002.npz", "base-000003.npz", "journal-000002.jsonl", "journal.jsonl"]
+    err = capsys.readouterr().err
+    assert "base-000001.npz: removed, the base of a segment retention had removed" in err
+    assert "base-000004.npz: removed, a rotation of the journal a crash interrupted" in err
+
+
+def test_every_file_retention_cannot_remove_is_said_once_a_day_each(tmp_path, monkeypatch, capsys):
+    """Of two files made unremovable only the first was ever warned about."""
+    from maggie_hw.service import retention
+
+    for n in (1, 2):
+        DecisionLog(tmp_path / f"decisions-{n:06d}.sqlite", "lab", policy="oql").close()
+    stuck = {tmp_path / "decisions-000001.sqlite", tmp_path / "decisions-000002.sqlite"}
+    real = Path.unlink
+
+    def unlink(self, *args, **kwargs):
+        if self in stuck:
+            raise PermissionError(1, "Operation not permitted")
+        return real(self, *args, **kwargs)
+    monkeypatch.setattr(Path, "unlink", unlink)
+    pruner = retention.Pruner(tmp_path, retention.Retention(max_mb=1e-6))
+    pruner.prune(0.0)
+    pruner.prune(0.0)                                    # within the day: not said again
+    err = capsys.readouterr().err
+    assert sum("cannot be removed by the retention" in line for line in err.splitlines()) == 2
+    for path in stuck:
+        assert err.count(f"{path}: cannot be removed") == 1

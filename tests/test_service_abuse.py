@@ -29,9 +29,9 @@ def status(path):
     return request(path, {"cmd": "status"}, timeout=10)["status"]
 
 
-def one_line_error(done, *expected):
-    """Exit status 2, one line on stderr naming what is wrong, no traceback."""
-    assert done.returncode == 2, (done.returncode, done.stderr)
+def one_line_error(done, *expected, status=2):
+    """Exit status 2 (or ``status``), one line on stderr naming what is wrong, no traceback."""
+    assert done.returncode == status, (done.returncode, done.stderr)
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
     for text in expected:
@@ -46,9 +46,10 @@ def test_a_second_service_on_the_same_state_or_socket_is_refused(lab, tmp_path):
     first.wait_for("maggied: ready")
     first.wait_for("durable ")
     try:
-        # the same state directory through another socket
+        # the same state directory through another socket: under systemd, a predecessor
+        # still ending — worth trying again (75), never given up on (2)
         line = one_line_error(run_to_end(config, "--socket", str(tmp_path / "other.sock")),
-                              "in use by another maggied", f"pid {first.proc.pid}")
+                              "in use by another maggied", f"pid {first.proc.pid}", "exit 75", status=75)
         assert "--fresh" not in line
         # the same socket for another state directory: the live socket is left alone
         line = one_line_error(run_to_end(config, "--state-dir", str(tmp_path / "other")),
@@ -677,6 +678,55 @@ def test_a_fresh_state_on_a_full_disk_is_worth_a_retry(tmp_path, monkeypatch, ca
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "database or disk is full" in err[0] and "exit 75" in err[0]
     assert daemon.main(["--config", str(config), "--hours", "0.1"]) == 0     # space again: it runs
+
+
+class FailingOnCreate:
+    """sqlite3.connect on a failing disk: the schema's write is an I/O error (what SQLite
+    says of a full disk as often as not)."""
+
+    def __init__(self, real=sqlite3.connect) -> None:
+        self.real = real
+
+    def __call__(self, *args, **kwargs):
+        db = FullDatabase(self.real(*args, **kwargs), on_create=True)
+        exc = sqlite3.OperationalError("disk I/O error")
+        exc.sqlite_errorname = "SQLITE_IOERR_WRITE"
+
+        def fail(script):
+            raise exc
+        db.executescript = fail
+        return db
+
+
+def test_a_failing_disk_or_a_read_only_filesystem_at_start_is_worth_a_retry(tmp_path, monkeypatch, capsys):
+    """A cleanly stopped state on a full 8 MB tmpfs: "decisions.sqlite: cannot use the decision
+    log: disk I/O error", exit 2, and systemd never tried again. An I/O error, a read-only
+    filesystem (EROFS) are conditions that pass: 75; a directory one may not write is not: 2."""
+    from maggie_hw.service import maggied as daemon
+    from maggie_hw.service import state_dir
+    config = write_config(tmp_path)
+    assert daemon.main(["--config", str(config), "--hours", "0.05"]) == 0
+    capsys.readouterr()
+    with monkeypatch.context() as m:
+        m.setattr(sqlite3, "connect", FailingOnCreate())
+        assert daemon.main(["--config", str(config), "--hours", "0.05"]) == 75
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "disk I/O error" in err[0] and "exit 75" in err[0], err
+
+    def mkdir(*args, **kwargs):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+    with monkeypatch.context() as m:
+        m.setattr(state_dir.Path, "mkdir", mkdir)
+        assert daemon.main(["--config", str(config), "--hours", "0.05"]) == 75
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Read-only file system" in err[0] and "exit 75" in err[0], err
+
+    def denied(*args, **kwargs):
+        raise OSError(errno.EACCES, os.strerror(errno.EACCES))
+    with monkeypatch.context() as m:
+        m.setattr(state_dir.Path, "mkdir", denied)
+        assert daemon.main(["--config", str(config), "--hours", "0.05"]) == 2
+    assert "Permission denied" in capsys.readouterr().err
 
 
 def test_a_first_plan_that_cannot_be_written_holds_the_robot(tmp_path, monkeypatch, capsys):

@@ -184,6 +184,34 @@ def test_not_a_journal(state):
     refuse(config, d, "journal.jsonl:1", "corrupt journal line")
 
 
+@pytest.mark.parametrize("snapshot", ["missing", "corrupt"])
+def test_a_lost_live_segment_is_refused_never_started_over(state, snapshot):
+    """``rm journal.jsonl`` and a missing or corrupt snapshot on an aged state: rc 0, "a new
+    state", bases 131–134 removed as "a rotation a crash interrupted", 13,490 updates
+    forgotten. What only a journal that lived leaves — an archived segment, a base — is there:
+    refused, nothing touched."""
+    config, d = state
+    (d / "journal-000000.jsonl").write_bytes((d / "journal.jsonl").read_bytes())   # as a rotation
+    (d / "base-000001.npz").write_bytes((d / "qtables.npz").read_bytes())          # leaves them
+    (d / "journal.jsonl").unlink()
+    if snapshot == "missing":
+        (d / "qtables.npz").unlink()
+    else:
+        (d / "qtables.npz").write_bytes(b"\x00" * 64)
+    err = refuse(config, d, "journal.jsonl: missing", "1 archived segment(s) and 1 base(s)",
+                 "nothing is started over on a damaged state")
+    assert "Traceback" not in err and err.count("\n") <= 2
+
+
+def test_a_decision_log_whose_journal_was_lost_is_not_written_into(state):
+    """The journal and its snapshot gone, the decision log left: the new run wrote into the
+    old log. Refused, nothing touched."""
+    config, d = state
+    (d / "journal.jsonl").unlink()
+    (d / "qtables.npz").unlink()
+    refuse(config, d, "decisions.sqlite: the decision log of a run that lived", "no journal")
+
+
 def test_fresh_flag_keeps_the_old_state_aside(state):
     config, d = state
     (d / "journal.jsonl").write_bytes(b"garbage\n")
@@ -312,6 +340,48 @@ def test_a_step_whose_update_a_crash_kept_from_the_journal_is_marked(lab, state,
         assert sum(r["reason"].endswith(LOST_UPDATE) for r in log.rows()) == 1
     finally:
         log.close()
+
+
+def test_updates_the_journal_lost_are_said_as_lost_not_blamed_on_a_crash(state, maggied):
+    """The last 46 complete journal lines removed: "46 step(s) whose update a crash kept from
+    the journal are marked so". A crash loses one update at most; more are lost, and said so."""
+    from maggie_hw.service.decision_log import LOST_FROM_JOURNAL, DecisionLog
+    config, d = state
+    journal = d / "journal.jsonl"
+    (d / "qtables.npz").unlink()
+    lines = journal.read_bytes().split(b"\n")
+    journal.write_bytes(b"\n".join(lines[:-6]) + b"\n")      # 5 complete lines gone
+    done = maggied("--config", config, "--hours", "0.1")
+    assert done.returncode == 0, done.stderr
+    assert "5 updates the decision log holds are missing from the journal" in done.stderr
+    assert "a crash kept" not in done.stderr
+    log = DecisionLog(d / "decisions.sqlite", create=False)
+    try:
+        assert sum(r["reason"].endswith(LOST_FROM_JOURNAL) for r in log.rows()) == 5
+    finally:
+        log.close()
+
+
+def test_steps_the_decision_log_lost_are_said(state, maggied):
+    """Half of the log's write-ahead log cut: 524 rows became 489, no line; the log and its
+    WAL deleted: no line. The journal says which updates were made: a log behind it, or begun
+    anew, is said."""
+    import sqlite3
+    config, d = state
+    db = sqlite3.connect(d / "decisions.sqlite")
+    last = db.execute("SELECT MAX(update_index) FROM steps").fetchone()[0]
+    db.execute("DELETE FROM steps WHERE update_index > ?", (last - 4,))   # as a WAL cut would
+    db.commit()
+    db.close()
+    done = maggied("--config", config, "--hours", "0.05")
+    assert done.returncode == 0, done.stderr
+    assert f"its steps end at update {last - 4}, the journal's at {last}: the rows of 4 learning steps" \
+        " are lost" in done.stderr
+    for p in d.glob("decisions.sqlite*"):
+        p.unlink()
+    done = maggied("--config", config, "--hours", "0.05")
+    assert done.returncode == 0, done.stderr
+    assert "decisions.sqlite: begun anew while the journal holds" in done.stderr
 
 
 @pytest.mark.parametrize("text, message", [

@@ -268,6 +268,9 @@ def test_robot_time_goes_on_over_three_lives_in_the_status_the_log_and_the_journ
         d = Daemon(config, "--print-updates")
         d.wait_for("maggied: ready")
         n = int(d.wait_for("durable ").split()[1])
+        # the status of update n itself (the line comes before the loop publishes it: read at
+        # once, under load, the status was the step's before, 0.122 against 61.07)
+        assert wait_until(lambda: status(sock)["updates"] > n)  # noqa: B023 (waited for here)
         seen.append((n, status(sock)["robot_s"]))
         assert d.terminate() == 0
     log = DecisionLog(state / "decisions.sqlite", create=False)

@@ -39,12 +39,13 @@ from maggie_hw.errors import MaggieError, StateAccessError, StateFileError, Stat
 from maggie_hw.loop.step import Step
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.service.state_files import SQLITE_SIDES, STATE_MODE
-from maggie_hw.storage import FULL, fsync_dir
+from maggie_hw.storage import FULL, fsync_dir, read_only_filesystem
 from maggie_hw.vocabulary import INFRASTRUCTURE
 
 SCHEMA_VERSION = 5
 BUSY_MS = 5000                  # sqlite3's own wait for a lock (its default timeout)
 LOST_UPDATE = " [its learning update was lost in a crash: not in the journal]"
+LOST_FROM_JOURNAL = " [its learning update is missing from the journal: lost]"
 # SQLite's codes for "the file is fine, it cannot be used here": no corruption among them
 ACCESS_ERRORS = {"SQLITE_READONLY", "SQLITE_CANTOPEN", "SQLITE_FULL", "SQLITE_IOERR", "SQLITE_PERM",
                  "SQLITE_BUSY", "SQLITE_LOCKED", "SQLITE_AUTH"}
@@ -58,6 +59,14 @@ def _primary(exc: sqlite3.Error) -> str:
 
 def _is_access(exc: sqlite3.Error) -> bool:
     return _primary(exc) in ACCESS_ERRORS
+
+
+def _passes(exc: sqlite3.Error, path: Path) -> bool:
+    """SQLite's way of saying a condition that passes by itself: a full disk, an I/O error
+    (what a full disk is, to SQLite, as often as not), a busy lock, a filesystem mounted
+    read-only."""
+    return _primary(exc) in ("SQLITE_FULL", "SQLITE_IOERR", "SQLITE_BUSY", "SQLITE_LOCKED") or \
+        (_primary(exc) == "SQLITE_READONLY" and read_only_filesystem(path))
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS steps (
@@ -189,7 +198,8 @@ class DecisionLog:
         except sqlite3.Error as exc:
             if create and _is_access(exc):
                 raise StateAccessError(f"{self.path}: cannot use the decision log: {exc}",
-                                       disk_full=_primary(exc) == "SQLITE_FULL") from None
+                                       disk_full=_primary(exc) == "SQLITE_FULL",
+                                       temporary=_passes(exc, self.path)) from None
             what = "not a maggie-hw decision log" if "no such table" in str(exc) else "not a decision log"
             raise StateFileError(f"{self.path}: {what} ({exc})") from None
         if row is None:
@@ -279,17 +289,26 @@ class DecisionLog:
         return [dict(zip(("time_s", "utc", "act", "by"), r)) for r in cur]
 
     def forget_updates_from(self, durable: int) -> int:
-        """Mark the rows of updates ``durable`` and later (not in the journal); how many."""
+        """Mark the rows of updates ``durable`` and later (not in the journal); how many. One is
+        what a crash leaves (a row is written before its update's line); more are updates the
+        journal lost, and their rows say so."""
         try:
+            count = self.db.execute("SELECT COUNT(*) FROM steps WHERE update_index >= ?",
+                                    (durable,)).fetchone()[0]
             cur = self.db.execute(
                 "UPDATE steps SET reason = reason || ?, update_index = NULL, q_object = NULL, "
                 "q_inner = NULL, q_state = NULL, q_after = NULL WHERE update_index >= ?",
-                (LOST_UPDATE, durable))
+                (LOST_UPDATE if count <= 1 else LOST_FROM_JOURNAL, durable))
             self.db.commit()
         except sqlite3.Error as exc:
             raise StateAccessError(f"{self.path}: cannot update the decision log: {exc}",
                                    disk_full=_primary(exc) == "SQLITE_FULL") from None
         return cur.rowcount
+
+    def last_update(self) -> int | None:
+        """The last learning update a step of this log caused (None: none did)."""
+        row = self.db.execute("SELECT MAX(update_index) FROM steps").fetchone()
+        return None if row is None or row[0] is None else int(row[0])
 
     def size(self) -> int:
         """Bytes of the log as a database (its write-ahead log's pages included)."""

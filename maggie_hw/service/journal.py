@@ -76,6 +76,7 @@ class LearningStore:
         self._pending_progress: LearningProgress | None = None
         self.progress = LearningProgress()
         self.replayed = 0
+        self.began = False                      # (open) a state begun now, not one resumed
         self.loads = 0                          # tables loaded over this state's life
         self._lines = 0                         # journal lines after the header, on disk
         self.plans = 0                          # plans swapped in over this state's life
@@ -99,6 +100,9 @@ class LearningStore:
         agent = self.agent
         self.kept = learned_of(agent)
         journal = self._read_journal()
+        self.began = journal is None                # a state begun now, not one resumed
+        if journal is None:
+            self._refuse_a_lost_live_segment()
         if journal is not None and journal.header.get("segment"):
             self._begin_segment(journal.header)
         snap_lines, from_snapshot, marks = self._open_snapshot(journal)
@@ -145,6 +149,22 @@ class LearningStore:
         segments.clean_rotation(self.dir, self.segment)
         self.file.open(journal, self.header())
         return self.progress
+
+    def _refuse_a_lost_live_segment(self) -> None:
+        """No live segment, yet what only a journal that lived leaves is there — archived
+        segments, their bases: the live segment was lost (removed by hand, a restore from a
+        backup that missed it). Started over, the old run's bases were removed as "a rotation a
+        crash interrupted" and 13,490 updates forgotten; it is refused, and nothing is touched."""
+        archives = segments.numbered(self.dir, "journal")
+        bases = segments.numbered(self.dir, "base")
+        if not archives and not bases:
+            return
+        newest = max((p for _, p in archives + bases), key=lambda p: p.name)
+        raise StateFileError(
+            f"{self.journal_path}: missing, while the journal it ends has {len(archives)} archived "
+            f"segment(s) and {len(bases)} base(s) here (the newest {newest.name}): the live segment "
+            "was lost, and with it every update since its base; nothing is started over on a "
+            "damaged state")
 
     def _begin_segment(self, header: dict[str, Any]) -> None:
         """Where the live segment begins: its number, update count, progress, and the plans

@@ -25,7 +25,7 @@ from typing import Any
 
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
 from maggie_hw.service.state_files import STATE_MODE
-from maggie_hw.storage import FULL, fsync_dir
+from maggie_hw.storage import FULL, fsync_dir, passes
 
 NEXT_PREFIX = ".journal.jsonl.next-"       # the temp file a rotation writes the next segment in
 FORMAT = "maggie-hw-journal"
@@ -89,8 +89,8 @@ def append_all(fd: int, data: bytes) -> None:
 
 
 def write_failure(path: Path, what: str, exc: OSError) -> StateWriteError:
-    full = exc.errno in FULL
-    return StateWriteError(f"{path}: cannot write {what}: {exc.strerror or exc}", disk_full=full)
+    return StateWriteError(f"{path}: cannot write {what}: {exc.strerror or exc}", disk_full=exc.errno in FULL,
+                           temporary=passes(exc, path))
 
 
 def first_update(header: dict[str, Any], path: Path) -> int:
@@ -227,7 +227,7 @@ class JournalFile:
                 self.close()
                 with contextlib.suppress(OSError):
                     path.unlink()           # it holds nothing: the next start begins it again
-                raise StateAccessError(str(exc), disk_full=exc.disk_full) from None
+                raise StateAccessError(str(exc), disk_full=exc.disk_full, temporary=exc.temporary) from None
             return
         good = b"".join(journal.lines)
         if journal.repair == "cut":
@@ -242,14 +242,14 @@ class JournalFile:
             try:
                 self.write(b"\n")
             except StateWriteError as exc:
-                raise StateAccessError(str(exc), disk_full=exc.disk_full) from None
+                raise StateAccessError(str(exc), disk_full=exc.disk_full, temporary=exc.temporary) from None
 
     def _open(self, path: Path, flags: int) -> int:
         try:
             return os.open(path, flags, STATE_MODE)
         except OSError as exc:
             raise StateAccessError(f"{path}: cannot open the journal for writing: {exc.strerror}",
-                                   disk_full=exc.errno in FULL) from None
+                                   disk_full=exc.errno in FULL, temporary=passes(exc, path)) from None
 
     def write(self, data: bytes) -> None:
         """Append ``data`` and fsync; on failure cut the file back to what it was."""

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from maggie_hw.errors import StateAccessError
 from maggie_hw.service.state_files import STATE_MODE
-from maggie_hw.storage import FULL
+from maggie_hw.storage import FULL, passes
 
 LOCK = "maggied.lock"
 
@@ -30,14 +30,16 @@ class StateLock:
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT, STATE_MODE)
         except OSError as exc:
             raise StateAccessError(f"{self.path}: cannot open the state directory's lock: "
-                                   f"{exc.strerror}", disk_full=exc.errno in FULL) from None
+                                   f"{exc.strerror}", disk_full=exc.errno in FULL,
+                                   temporary=passes(exc, self.path)) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
             os.close(fd)
+            # under systemd a predecessor may still be ending: worth trying again (exit 75)
             raise StateAccessError(f"{self.path.parent}: in use by another maggied (pid {holder}); "
-                                   "one service per state directory") from None
+                                   "one service per state directory", temporary=True) from None
         self._fd = fd
         # who holds it, for the message above; on a full disk the lock holds without it
         with contextlib.suppress(OSError):

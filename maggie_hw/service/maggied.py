@@ -2,8 +2,10 @@
 clean stop, and the exit status systemd acts on.
 
 Exit status: 0 stopped when told; 2 a configuration or state problem that a restart cannot
-fix (one line on stderr says which file and what); 75 (EX_TEMPFAIL) the hardware cannot be
-reached now, or the disk is full at start — the unit restarts on that, never on 2.
+fix (one line on stderr says which file and what); 75 (EX_TEMPFAIL) a condition that passes —
+the hardware cannot be reached now, the disk holding the state is full, mounted read-only or
+failing, a predecessor still holds the state's lock as it ends — the unit restarts on that,
+never on 2.
 """
 
 from __future__ import annotations
@@ -90,11 +92,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"maggied: error: {exc} (exit {EXIT_TEMPFAIL}: worth trying again)", file=sys.stderr)
         return EXIT_TEMPFAIL
     except StateAccessError as exc:
-        if not exc.disk_full:
+        if not exc.temporary:
             print(f"maggied: error: {exc}", file=sys.stderr)
             return EXIT_USAGE
-        print(f"maggied: error: {exc} (exit {EXIT_TEMPFAIL}: the disk is full; worth trying again "
-              "once space is freed)", file=sys.stderr)
+        why = "the disk is full; worth trying again once space is freed" if exc.disk_full else \
+            ("a condition that passes (a read-only or failing disk, a predecessor still ending); "
+             "worth trying again")
+        print(f"maggied: error: {exc} (exit {EXIT_TEMPFAIL}: {why})", file=sys.stderr)
         return EXIT_TEMPFAIL
     except MaggieError as exc:
         print(f"maggied: error: {exc}", file=sys.stderr)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import sqlite3
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +32,7 @@ from maggie_hw.service.state_files import JOURNAL, LOADED, SQLITE_SIDES
 
 MB = 1_000_000
 DAY_S = 86400.0
+SAY_AGAIN_S = 86400.0                 # a file it cannot remove is said again after a (wall) day
 ROTATED_LOG = "decisions-{:06d}.sqlite"
 
 
@@ -135,7 +137,8 @@ class Pruner:
 
     def __init__(self, state_dir: Path, retention: Retention) -> None:
         self.dir, self.retention = state_dir, retention
-        self._said_over = self._said_cannot = False
+        self._said_over = False
+        self._said_cannot: dict[Path, float] = {}    # each file it cannot remove: when it was said
 
     def prune(self, now_s: float) -> list[Path]:
         """Remove, oldest first, what is past ``keep_days`` (robot time ``now_s``) or over
@@ -156,8 +159,9 @@ class Pruner:
                 except FileNotFoundError:
                     pass
                 except OSError as exc:              # not ours to remove (its mode, a read-only disk)
-                    if not self._said_cannot:
-                        self._said_cannot = True
+                    said = self._said_cannot.get(path)
+                    if said is None or time.monotonic() - said >= SAY_AGAIN_S:     # each, once a day
+                        self._said_cannot[path] = time.monotonic()
                         print(f"maggied: warning: {path}: cannot be removed by the retention: "
                               f"{exc.strerror or exc}", file=sys.stderr, flush=True)
         if total > bound and not self._said_over:

@@ -77,8 +77,10 @@ def link_archive(state_dir: Path, segment: int) -> Path:
 
 
 def clean_rotation(state_dir: Path, segment: int) -> None:
-    """What a kill during a rotation left, removed with a line: the live segment's archive
-    name (the rotation did not commit), and bases after this segment's (never named)."""
+    """What a kill during a rotation or a prune left, removed with a line: the live segment's
+    archive name (the rotation did not commit), bases after this segment's (never named), and
+    bases before it whose segment is gone (retention removed it, and was killed before its
+    base)."""
     live = state_dir / JOURNAL
     leftovers = [p for n, p in numbered(state_dir, "base") if n > segment]
     leftovers += [p for _, p in numbered(state_dir, "journal")
@@ -88,3 +90,11 @@ def clean_rotation(state_dir: Path, segment: int) -> None:
             path.unlink()
             print(f"maggied: {path}: removed, a rotation of the journal a crash interrupted",
                   file=sys.stderr)
+    # retention removes a segment, then its base: a kill between left the base for ever
+    kept = {n for n, _ in numbered(state_dir, "journal")} | {segment}
+    for n, path in numbered(state_dir, "base"):
+        if n < segment and n not in kept:
+            with contextlib.suppress(OSError):
+                path.unlink()
+                print(f"maggied: {path}: removed, the base of a segment retention had removed "
+                      "(a kill came between the two)", file=sys.stderr)

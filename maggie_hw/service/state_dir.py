@@ -20,14 +20,15 @@ from maggie_hw.decision.model_based import ModelBasedPolicy
 from maggie_hw.decision.policies import Policy
 from maggie_hw.errors import ConfigError, StateAccessError, StateFileError
 from maggie_hw.scenario.model import Scenario
+from maggie_hw.service import segments
 from maggie_hw.service.config import ServiceConfig
 from maggie_hw.service.decision_log import DecisionLog
 from maggie_hw.service.journal import LearningStore
 from maggie_hw.service.lock import StateLock
 from maggie_hw.service.retention import rotated_logs
 from maggie_hw.service.robot_time import RobotTimeMark
-from maggie_hw.service.state_files import DECISION_LOG, run_files, set_aside
-from maggie_hw.storage import FULL
+from maggie_hw.service.state_files import DECISION_LOG, JOURNAL, run_files, set_aside
+from maggie_hw.storage import FULL, passes
 
 
 @dataclass
@@ -48,9 +49,24 @@ def prepare_state_dir(state_dir: Path) -> None:
                                "directory must be one)") from None
     except OSError as exc:
         raise StateAccessError(f"{state_dir}: cannot make the state directory: {exc.strerror}",
-                               disk_full=exc.errno in FULL) from None
+                               disk_full=exc.errno in FULL, temporary=passes(exc, state_dir)) from None
     if not state_dir.is_dir():
         raise StateAccessError(f"{state_dir}: is not a directory (the state directory must be one)")
+
+
+def refuse_an_orphan_log(state_dir: Path) -> None:
+    """No journal, beside the decision log of a run that lived (a log is only ever made
+    after its journal): the journal was lost. The new run wrote into the old log; it is
+    refused, nothing touched — not even opened, which would leave SQLite's files beside it."""
+    log, rotated = state_dir / DECISION_LOG, rotated_logs(state_dir)
+    if (state_dir / JOURNAL).exists() or not (log.exists() or rotated):
+        return
+    if segments.numbered(state_dir, "journal") or segments.numbered(state_dir, "base"):
+        return                  # the journal's segments are there: the store says what is lost
+    what = f"{log}: the decision log of a run that lived" if log.exists() else \
+        f"{rotated[-1][1]}: the decision log's rotated pieces of a run that lived"
+    raise StateFileError(f"{what}, and no journal ({state_dir / JOURNAL}): the journal was lost; "
+                         "nothing is started over beside its log")
 
 
 def continues(state_dir: Path) -> tuple[int, float] | None:
@@ -105,6 +121,7 @@ def _open_locked(cfg: ServiceConfig, state_dir: Path, prior: Scenario, policy: s
             raise StateAccessError(f"{state_dir}: cannot set the old state aside: "
                                    f"{exc.strerror}") from None
         print("maggied: --fresh: previous state kept as " + ", ".join(map(str, moved)), flush=True)
+    refuse_an_orphan_log(state_dir)
     progress = store.open()
     if cfg.initial_tables is not None:
         if progress.updates or store.loads:
@@ -124,8 +141,37 @@ def _open_locked(cfg: ServiceConfig, state_dir: Path, prior: Scenario, policy: s
         probe.policy.rng = np.random.default_rng([cfg.seed, progress.updates, 1])
     log = DecisionLog(state_dir / DECISION_LOG, prior.name, policy=probe.policy.name,
                       continues=continues(state_dir))
-    lost = log.forget_updates_from(progress.updates)
-    if lost:
-        print(f"maggied: {log.path}: {lost} step(s) whose update a crash kept from the journal "
-              "are marked so", file=sys.stderr)
+    say_what_the_log_lost(state_dir, log, progress.updates, store.journal_path)
     return probe, store, log
+
+
+def say_what_the_log_lost(state_dir: Path, log: DecisionLog, updates: int, journal: Path) -> None:
+    """The decision log against the journal, said as what it is: a step whose update a crash
+    kept from the journal (one: a row is written before its update's line), updates the
+    journal lost (more than one), steps the log lost (its write-ahead log cut or deleted: the
+    journal holds updates whose rows are not there), a log begun anew (deleted, replaced)."""
+    lost = log.forget_updates_from(updates)
+    if lost == 1:
+        print(f"maggied: {log.path}: 1 step whose update a crash kept from the journal is marked so",
+              file=sys.stderr)
+    elif lost:
+        print(f"maggied: {journal}: {lost} updates the decision log holds are missing from the "
+              f"journal, which ends at update {updates}: lost (a crash loses one at most); their "
+              "steps are marked so", file=sys.stderr)
+    if not updates:
+        return
+    last = log.last_update()
+    for _, piece in reversed(rotated_logs(state_dir) if last is None else []):
+        older = DecisionLog(piece, create=False)
+        try:
+            last = older.last_update()
+        finally:
+            older.close()
+        break
+    if last is None and log.next_id == 1:
+        print(f"maggied: {log.path}: begun anew while the journal holds {updates} updates: the "
+              "decision log was deleted or replaced, the steps before are not in it", file=sys.stderr)
+    elif last is not None and last < updates - 1:
+        print(f"maggied: {log.path}: its steps end at update {last}, the journal's at {updates - 1}: "
+              f"the rows of {updates - 1 - last} learning steps are lost (its write-ahead log cut or "
+              "deleted?)", file=sys.stderr)
