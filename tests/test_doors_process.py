@@ -102,6 +102,8 @@ def test_a_doors_process_that_stops_reading_is_started_again_and_the_feed_never_
         doors.poll()                                               # lived long: started again at once
         assert doors.proc is not None and doors.proc is not first and doors.proc.poll() is None
     finally:
+        if doors.proc is not None:
+            doors.proc.kill()                                      # it would not end on its own
         doors.stop()
 
 
