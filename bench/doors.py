@@ -102,9 +102,10 @@ def source(n: int, sources: int) -> str:
     return f"127.0.{1 + k // 250}.{1 + k % 250}"
 
 
-def hold_tcp(crowd: Held, host: str, port: int, count: int, sources: int, first: bytes = b"",
-             trickle: bytes | None = None) -> None:
-    """``count`` connections, each sending ``first``, then ``trickle`` every 2 s (a slow head)."""
+def hold(crowd: Held, count: int, open_one: Callable[[int], socket.socket | None],
+         trickle: bytes | None = None) -> None:
+    """``count`` connections kept open by ``open_one(n)`` (each reopened when the robot cuts it
+    off), sending ``trickle`` every 2 s where given (a slow request head)."""
     def keep() -> None:
         held: list[socket.socket] = []
         while not crowd.stop.is_set():
@@ -129,11 +130,7 @@ def hold_tcp(crowd: Held, host: str, port: int, count: int, sources: int, first:
             for n in range(count - len(held)):
                 if crowd.stop.is_set():
                     break
-                with contextlib.suppress(OSError):
-                    s = socket.create_connection((host, port), timeout=2,
-                                                 source_address=(source(n, sources), 0))
-                    if first:
-                        s.sendall(first)
+                if (s := open_one(n)) is not None:
                     s.setblocking(False)
                     held.append(s)
             crowd.stop.wait(2.0)
@@ -142,35 +139,30 @@ def hold_tcp(crowd: Held, host: str, port: int, count: int, sources: int, first:
     crowd.run(keep)
 
 
+def hold_tcp(crowd: Held, host: str, port: int, count: int, sources: int, first: bytes = b"",
+             trickle: bytes | None = None) -> None:
+    """``count`` connections from ``sources`` addresses, each sending ``first``, then
+    ``trickle`` every 2 s."""
+    def open_one(n: int) -> socket.socket | None:
+        with contextlib.suppress(OSError):
+            s = socket.create_connection((host, port), timeout=2, source_address=(source(n, sources), 0))
+            if first:
+                s.sendall(first)
+            return s
+        return None
+    hold(crowd, count, open_one, trickle)
+
+
 def hold_unix(crowd: Held, path: str, count: int) -> None:
-    """``count`` connections to a Unix socket that say nothing (reconnected when cut off)."""
-    def keep() -> None:
-        held: list[socket.socket] = []
-        while not crowd.stop.is_set():
-            alive = []
-            for s in held:
-                try:
-                    gone = s.recv(1024) == b""
-                except BlockingIOError:
-                    gone = False
-                except OSError:
-                    gone = True
-                if gone:
-                    s.close()
-                else:
-                    alive.append(s)
-            held = alive
-            for _ in range(count - len(held)):
-                s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-                s.setblocking(False)
-                if s.connect_ex(path) in (0, 115):            # connected, or in progress
-                    held.append(s)
-                else:
-                    s.close()
-            crowd.stop.wait(2.0)
-        for s in held:
-            s.close()
-    crowd.run(keep)
+    """``count`` connections to a Unix socket that say nothing."""
+    def open_one(n: int) -> socket.socket | None:
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.setblocking(False)
+        if s.connect_ex(path) in (0, 115):            # connected, or in progress
+            return s
+        s.close()
+        return None
+    hold(crowd, count, open_one)
 
 
 def flood_http(crowd: Held, host: str, port: int, clients: int, path: str) -> None:

@@ -249,36 +249,31 @@ class DecisionLog:
 
     def record(self, row: dict[str, Any]) -> None:
         """Add one step's row, committed; StateWriteError (and no row) if it cannot be."""
-        if self._closed:
-            self._reopen()
         values = {"id": self.next_id,
                   **{k: (json.dumps(v) if isinstance(v, (dict, list)) else v) for k, v in row.items()}}
-        cols = ", ".join(values)
-        marks = ", ".join("?" for _ in values)
-        try:
-            self.db.execute(f"INSERT INTO steps ({cols}) VALUES ({marks})", tuple(values.values()))
-            self.db.commit()
-        except sqlite3.Error as exc:
-            with contextlib.suppress(sqlite3.Error):
-                self.db.rollback()
-            raise StateWriteError(f"{self.path}: cannot write the decision log: {exc}",
-                                  disk_full=_primary(exc) == "SQLITE_FULL") from None
+        self._insert("steps", values)
         self.next_id += 1
 
     def record_act(self, act: str, by: str, robot_s: float | None) -> None:
         """One act of an operator's (an e-stop, a release, a pause), committed; StateWriteError
         if it cannot be (tried again by the caller)."""
+        self._insert("acts", {"time_s": robot_s, "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                              "act": act, "by": by})
+
+    def _insert(self, table: str, values: dict[str, Any]) -> None:
+        """One row into ``table``, committed; StateWriteError (and no row) if it cannot be."""
         if self._closed:
             self._reopen()
+        cols, marks = ", ".join(values), ", ".join("?" for _ in values)
         try:
-            self.db.execute("INSERT INTO acts (time_s, utc, act, by) VALUES (?, ?, ?, ?)",
-                            (robot_s, time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), act, by))
+            self.db.execute(f"INSERT INTO {table} ({cols}) VALUES ({marks})", tuple(values.values()))
             self.db.commit()
         except sqlite3.Error as exc:
             with contextlib.suppress(sqlite3.Error):
                 self.db.rollback()
             raise StateWriteError(f"{self.path}: cannot write the decision log: {exc}",
-                                  disk_full=_primary(exc) == "SQLITE_FULL") from None
+                                  disk_full=_primary(exc) == "SQLITE_FULL",
+                                  temporary=_passes(exc, self.path)) from None
 
     def acts(self) -> list[dict[str, Any]]:
         """The operator's acts the log holds (none in a log older than schema 5)."""

@@ -26,14 +26,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import socket
-import threading
 import time
 from collections.abc import Callable, Coroutine
 from typing import Any
 
-from maggie_hw.errors import MaggieError
 from maggie_hw.service.config import Address
 from maggie_hw.service.doors.limits import Refusals, budget
+from maggie_hw.service.doors.loop_thread import LoopThread
 
 MAX_PER_PEER = 16
 HANDSHAKE_S = 5.0
@@ -68,49 +67,27 @@ class FoxgloveFront:
         self.clients = 0
         self.restarts = 0
         self._per_peer: dict[str, int] = {}
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._server: asyncio.base_events.Server | None = None
-        self._thread: threading.Thread | None = None
+        self._server: asyncio.Server | None = None
+        self._thread = LoopThread("foxglove front")
         self._restart_lock = asyncio.Lock()
 
     # -- serving --------------------------------------------------------------------------------
     def start_serving(self) -> None:
-        started = threading.Event()
-        failure: list[BaseException] = []
+        async def begin() -> None:
+            self._server = await asyncio.start_server(self._client, self.address.host, self.address.port,
+                                                      reuse_address=True, limit=CHUNK)
 
-        def serve() -> None:
-            loop = self._loop = asyncio.new_event_loop()
-            try:
-                self._server = loop.run_until_complete(asyncio.start_server(
-                    self._client, self.address.host, self.address.port, reuse_address=True,
-                    limit=CHUNK))
-            except BaseException as exc:
-                failure.append(exc)
-                started.set()
-                loop.close()
-                return
-            started.set()
-            loop.run_forever()
-            self._server.close()
-            with contextlib.suppress(Exception):
-                loop.run_until_complete(self._server.wait_closed())
-            loop.close()
-
-        self._thread = threading.Thread(target=serve, name="foxglove front", daemon=True)
-        self._thread.start()
-        started.wait()
-        if failure:
-            exc = failure[0]
-            why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-            raise MaggieError(f"foxglove at {self.address}: cannot listen there: {why}") from None
+        async def end() -> None:
+            if self._server is not None:
+                self._server.close()
+                await self._server.wait_closed()
+        self._thread.start(begin, end, f"foxglove at {self.address}")
         assert self._server is not None
         port = self._server.sockets[0].getsockname()[1]
         self.url = f"ws://{self.address.host}:{port}"
 
     def stop_serving(self) -> None:
-        if self._loop is not None and self._thread is not None and self._thread.is_alive():
-            self._loop.call_soon_threadsafe(self._loop.stop)
-            self._thread.join(timeout=10)
+        self._thread.stop()
 
     def listening(self) -> bool:
         server = self._server

@@ -23,15 +23,14 @@ import contextlib
 import ipaddress
 import logging
 import socket
-import threading
 import time
 from typing import Any
 
 from aiohttp import web
 
-from maggie_hw.errors import MaggieError
 from maggie_hw.service.config import Address
 from maggie_hw.service.doors.limits import RefusalFilter, Refusals
+from maggie_hw.service.doors.loop_thread import LoopThread
 from maggie_hw.service.doors.unix import bind_unix
 
 MAX_BODY = 4096
@@ -79,10 +78,9 @@ class WebDoor:
         self.connections: dict[asyncio.BaseTransport, _Connection] = {}
         self._per_peer: dict[str, int] = {}
         self._refusals_by_peer: dict[str, collections.deque[float]] = {}   # when each was last refused
-        self._loop: asyncio.AbstractEventLoop | None = None
         self._runner: web.AppRunner | None = None
         self._server: asyncio.Server | None = None
-        self._thread: threading.Thread | None = None
+        self._thread = LoopThread(self.what)
         self._own_names = _own_names()
         self._filter: logging.Filter | None = None
 
@@ -98,35 +96,14 @@ class WebDoor:
 
     # -- serving, from the service's thread ----------------------------------------------
     def start_serving(self) -> None:
-        started = threading.Event()
-        failure: list[BaseException] = []
-
-        def serve() -> None:
-            loop = self._loop = asyncio.new_event_loop()
-            try:
-                loop.run_until_complete(self._start())
-            except BaseException as exc:            # reported to the caller, who says why
-                failure.append(exc)
-                started.set()
-                loop.close()
-                return
-            started.set()
-            loop.run_forever()
-            loop.run_until_complete(self._stop())
-            loop.close()
-
-        self._thread = threading.Thread(target=serve, name=self.what, daemon=True)
-        self._thread.start()
-        started.wait()
-        if failure:
-            exc = failure[0]
-            why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-            raise MaggieError(f"{self.what} at {self.address}: cannot listen there: {why}") from None
+        self._thread.start(self._start, self._stop, f"{self.what} at {self.address}")
 
     def stop_serving(self) -> None:
-        if self._loop is not None and self._thread is not None and self._thread.is_alive():
-            self._loop.call_soon_threadsafe(self._loop.stop)
-            self._thread.join(timeout=10)
+        self._thread.stop()
+
+    @property
+    def _loop(self) -> asyncio.AbstractEventLoop | None:
+        return self._thread.loop
 
     def listening(self) -> bool:
         """Whether the door still takes connections (its listening socket open and listening)."""
@@ -140,10 +117,7 @@ class WebDoor:
 
     def call_soon(self, callback: Any, *args: Any) -> None:
         """Run ``callback`` on the door's loop, from any thread (nothing if it is not serving)."""
-        loop = self._loop
-        if loop is not None and loop.is_running():
-            with contextlib.suppress(RuntimeError):          # closed meanwhile
-                loop.call_soon_threadsafe(callback, *args)
+        self._thread.call_soon(callback, *args)
 
     async def _start(self) -> None:
         app = web.Application(client_max_size=MAX_BODY, middlewares=[self._headers])
