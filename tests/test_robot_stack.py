@@ -306,6 +306,19 @@ def test_a_player_that_ignores_play_fails_it_at_the_deadline(lab):
     assert env.machines.state_names()["music"] == "not_listening"
 
 
+def test_a_navigation_that_never_arrives_fails_at_the_generic_deadline(lab):
+    """The base accepts the go-to and says "moving" for ever: the skill fails at twice its
+    duration and 30 s — not at ten times that, nor never."""
+    with manual_lab(lab, seed=1) as (env, hw):
+        hw.faults.lose_next_navigation = True
+        obs, info = act(env, "go_to_player")
+        after = env.machines.state_names()["player"]
+    spec = lab.actions[lab.action_index("go_to_player")]
+    assert info["status"] == "failed" and info["reason"] == "deadline passed"
+    assert info["ended_s"] - info["started_s"] == pytest.approx(2 * spec.duration_s + 30.0, abs=LOOK + 1e-9)
+    assert after == "far"
+
+
 def test_refused_base_command_fails_the_skill_with_that_reason(lab):
     with manual_lab(lab, seed=1) as (env, hw):
         hw.faults.refuse.add("BASE")
@@ -489,3 +502,28 @@ def test_depletion_while_estopped(lab):
     assert info2["status"] == "canceled" and info2["reason"] == "e-stop engaged"
     assert info3["status"] == "succeeded"
     assert metrics.depletions == 1 and not info2["depleted"] and not info3["depleted"]
+
+
+def test_a_surprise_is_counted_each_time_and_a_late_effect_of_the_last_skill_is_none(lab):
+    """Two breaks that passed every test: a surprise counted once however often it happened,
+    and a late effect of the last skill, seen between skills, called a surprise."""
+    from maggie_hw.robot.surprises import IDLE, Surprises
+
+    music, player, dock = (lab.object_index(o) for o in ("music", "player", "dock"))
+
+    def states(music_state: str) -> tuple[int, ...]:
+        out = [0] * len(lab.objects)
+        out[player] = lab.state_index("player", "near_off")
+        out[dock] = lab.state_index("dock", "unplugged")
+        out[music] = lab.state_index("music", music_state)
+        return tuple(out)
+    quiet, playing = states("not_listening"), states("listening")
+    seen = Surprises(lab)
+    go_to, play = lab.action_index("go_to_player"), lab.action_index("play")
+    for t in (10.0, 20.0, 30.0):                   # the music starting during a go-to: 3 times
+        assert len(seen.check(quiet, playing, go_to, None, t)) == 1
+    [report] = seen.report()
+    assert (report["during"], report["count"], report["first_s"]) == ("go_to_player", 3, 10.0)
+    assert seen.check(quiet, playing, None, play, 40.0) == []          # play's own, seen late
+    [late] = seen.check(quiet, playing, None, go_to, 50.0)             # after a go-to: a surprise
+    assert late.during == IDLE

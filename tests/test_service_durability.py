@@ -517,3 +517,31 @@ def test_model_based_100_random_20_after_a_swap_10_at_the_planning_process(tmp_p
     print(f"\nmodel-based: {SLOW_PLANNED[0]} random SIGKILLs, {swaps} right after a plan swap, "
           f"{children} of the planning process; {lives} lives, {updates} updates: nothing durable "
           "lost, each restart on the journal's plan")
+
+
+def test_a_clean_stop_keeps_the_robot_time_explored(lab, state):
+    """The snapshot's explore_s written as 0 restarted exploration at every clean restart (and
+    passed every test): what the snapshot keeps is every explore step's time."""
+    import sqlite3
+
+    from maggie_hw.decision.layout import ActionLayout
+    from maggie_hw.decision.qtables import ObjectQTables, load_tables
+    config, d = state
+    header = load_tables(ObjectQTables(ActionLayout(lab), 1.0), d / "qtables.npz")
+    with sqlite3.connect(d / "decisions.sqlite") as db:
+        explored = db.execute("SELECT SUM(duration_s) FROM steps WHERE phase = 'explore'").fetchone()[0]
+    assert explored > 0 and header["explore_s"] == pytest.approx(explored, rel=1e-9)
+
+
+def test_every_journal_line_is_synced_before_it_counts(tmp_path, monkeypatch):
+    """``os.fsync`` taken out of the journal's one write passed every test."""
+    from maggie_hw.service import journal_file
+    synced = []
+    monkeypatch.setattr(journal_file.os, "fsync", lambda fd: synced.append(os.fstat(fd).st_size))
+    fd = os.open(tmp_path / "j", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o640)
+    try:
+        journal_file.append_all(fd, b"one line\n")
+        journal_file.append_all(fd, b"another\n")
+    finally:
+        os.close(fd)
+    assert synced == [9, 17]                 # each write on disk, whole, before it returns

@@ -44,6 +44,7 @@ class Faults:
     refuse: set[str] = field(default_factory=set)         # boards that refuse every command
     deaf: set[str] = field(default_factory=set)           # boards that ignore commands, still beating
     fail_next_navigation: bool = False
+    lose_next_navigation: bool = False                    # a go-to accepted, then moving for ever
     stall_charging: bool = False
     faulty: set[str] = field(default_factory=set)         # boards whose heartbeat reports a fault
 

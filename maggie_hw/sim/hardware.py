@@ -244,6 +244,10 @@ class EmulatedBoards:
                 if command == "go_to" and self.faults.fail_next_navigation and isinstance(activity, Activity):
                     self.faults.fail_next_navigation = False
                     self._navigation_fails_at = self.clock.now() + activity.action.duration_s / 2
+                elif command == "go_to" and self.faults.lose_next_navigation:
+                    self.faults.lose_next_navigation = False        # it goes nowhere, saying "moving"
+                    self.world.cancel("the base lost its way")
+                    self.world.take_finished()
         self._publish_base(force=True)
 
     def _ir_command(self, values: dict[str, Any]) -> None:
