@@ -139,6 +139,7 @@ class Pruner:
         self.dir, self.retention = state_dir, retention
         self._said_over = False
         self._said_cannot: dict[Path, float] = {}    # each file it cannot remove: when it was said
+        self.kept_bytes = 0                          # the state's size after the last prune
 
     def prune(self, now_s: float) -> list[Path]:
         """Remove, oldest first, what is past ``keep_days`` (robot time ``now_s``) or over
@@ -164,6 +165,7 @@ class Pruner:
                         self._said_cannot[path] = time.monotonic()
                         print(f"maggied: warning: {path}: cannot be removed by the retention: "
                               f"{exc.strerror or exc}", file=sys.stderr, flush=True)
+        self.kept_bytes = total                     # what the state holds now, by its own count
         if total > bound and not self._said_over:
             self._said_over = True
             print(f"maggied: warning: {self.dir} holds {total / MB:.1f} MB in files it cannot do "
@@ -216,4 +218,5 @@ class Upkeep:
         if removed:
             print(f"maggied: retention (max_mb {self.retention.max_mb:g}"
                   + (f", keep_days {self.retention.keep_days:g}" if self.retention.keep_days else "")
-                  + f"): removed {', '.join(p.name for p in removed)}", flush=True)
+                  + f"): removed {', '.join(p.name for p in removed)}; the state holds "
+                  f"{self.pruner.kept_bytes / MB:.3f} MB", flush=True)
