@@ -139,9 +139,10 @@ def test_the_service_keeps_its_state_within_max_mb_and_reads_back_its_own_rotate
     log rotated, the oldest of both removed. After each removal the state is within the bound,
     by the service's own count when it removed them (what it cannot do without is far less; a
     size read later by this test would race the service's next writes); restarted, it resumes
-    at the journal's update and numbers its steps on; report, plot, export and calibrate read the state directory — the
-    rotated logs and the live one — as one log whose steps are numbered 1, 2, 3 ... over the
-    pieces kept, and report counts exactly the rows the pieces hold."""
+    at the journal's update and numbers its steps on; report, plot, export and calibrate read
+    the state directory — the rotated logs and the live one — as one log whose steps are
+    numbered 1, 2, 3 ... over the pieces kept, and report counts exactly the rows the pieces
+    hold."""
     config = write_config(tmp_path, time_scale="3000", snapshot_every="5")
     config.write_text(config.read_text() + "\n[maggied.retention]\nmax_mb = 0.2\n")
     state = tmp_path / "state"
