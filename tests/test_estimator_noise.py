@@ -193,18 +193,28 @@ def dances(lab, rng, n, start, length, spread=0.0):
 def test_a_change_is_found_within_the_window_and_the_old_measurements_forgotten(lab):
     """Dances of 60 s for 10 h, then of 90 s (the robot was moved): an hour later only the
     new ones count — with the prior's 60 s as 0.25 of a measurement, (0.25 x 60 + 30 x 90) /
-    30.25 — and the change is on record with both estimates."""
+    30.25 — and the change is on record with both estimates. From the moment it is found,
+    what is forgotten is what came before the change (the point in the window that splits the
+    two most clearly), not before the window: only 90 s dances count."""
     rng = np.random.default_rng(0)
     old = dances(lab, rng, 300, 0.0, 60.0)
     new = dances(lab, rng, 30, 36_000.0, 90.0)
     est = Estimator(lab)
+    key = "objects.music.actions.dance.duration_s"
+    found = None
     for r in old + new:
         est.add(r)
-        if est.records % 10 == 0:
-            est.estimates()
-    dance = est.estimates().by_key()["objects.music.actions.dance.duration_s"]
+        if est.records % 10 == 0 or (r in new and found is None):
+            got = est.estimates().by_key()[key]
+            if found is None and any(c.key == key for c in est.changes):
+                found = got
+    assert found is not None and found.measured == 90.0           # no 60 s dance among them
+    assert 5 <= found.count < 30
+    first = next(c for c in est.changes if c.key == key)
+    assert first.time_s - est.window_s < 36_000.0 - 120.0 < first.since_s <= 36_000.0 + 120.0
+    dance = est.estimates().by_key()[key]
     assert dance.count == 30 and dance.value == pytest.approx((0.25 * 60 + 30 * 90) / 30.25)
-    change = next(c for c in est.changes if c.key == "objects.music.actions.dance.duration_s")
+    change = next(c for c in est.changes if c.key == key)
     assert 36_000.0 < change.time_s <= 36_000.0 + 3600.0
     assert change.recent[0] > 60.0 and change.old[0] == pytest.approx(60.0)
 

@@ -135,7 +135,7 @@ def test_a_kill_inside_a_rotation_is_found_and_cleaned_at_the_next_start(lab, tm
 
 
 def test_the_service_keeps_its_state_within_max_mb_and_reads_back_its_own_rotated_logs(lab, tmp_path, capsys):
-    """maggied time-scaled with max_mb = 0.2: its journal cut into segments and its decision
+    """maggied time-scaled with max_mb = 0.4: its journal cut into segments and its decision
     log rotated, the oldest of both removed. After each removal the state is within the bound,
     by the service's own count when it removed them (what it cannot do without is far less; a
     size read later by this test would race the service's next writes); restarted, it resumes
@@ -144,7 +144,7 @@ def test_the_service_keeps_its_state_within_max_mb_and_reads_back_its_own_rotate
     numbered 1, 2, 3 ... over the pieces kept, and report counts exactly the rows the pieces
     hold."""
     config = write_config(tmp_path, time_scale="3000", snapshot_every="5")
-    config.write_text(config.read_text() + "\n[maggied.retention]\nmax_mb = 0.2\n")
+    config.write_text(config.read_text() + "\n[maggied.retention]\nmax_mb = 0.4\n")
     state = tmp_path / "state"
     sizes = []
     for _ in range(2):
@@ -164,7 +164,7 @@ def test_the_service_keeps_its_state_within_max_mb_and_reads_back_its_own_rotate
         d.drain()
         assert "Traceback" not in d.proc.stderr.read()
     assert "resumed at update" in first and "a new state" not in first
-    assert sizes and max(sizes) <= 0.2e6, sizes
+    assert sizes and max(sizes) <= 0.4e6, sizes
     live_header = journal_entries_with_header(state / "journal.jsonl")[0]
     assert len(rotated_logs(state)) >= 2 and live_header["segment"] >= 2
     assert any(line.startswith("maggied: decisions.sqlite rotated to decisions-") for line in d.seen)
@@ -367,3 +367,52 @@ def test_every_file_retention_cannot_remove_is_said_once_a_day_each(tmp_path, mo
     assert sum("cannot be removed by the retention" in line for line in err.splitlines()) == 2
     for path in stuck:
         assert err.count(f"{path}: cannot be removed") == 1
+
+
+@pytest.mark.parametrize("policy", ["oql", "model-based"])
+def test_max_mb_holds_at_every_instant_temp_files_included(tmp_path, monkeypatch, policy):
+    """At max_mb = 5 a 40 robot-hour run peaked at 7.14 MB: a snapshot's temp file, the
+    snapshot and three bases, the prune coming only after the cut. The service, in-process,
+    with the state directory's size taken just before every file of it is renamed into place
+    (the instant a temp file and the file it replaces are both there) and after every step:
+    never over max_mb, through journal cuts, log rotations and removals."""
+    import os
+    import threading
+
+    from test_service_abuse import InProcessService
+
+    from maggie_hw.service import retention
+    from maggie_hw.service.retention import MB, Retention, state_size
+
+    bound = 0.3 if policy == "oql" else 1.0        # what a model-based state cannot do without is more
+    state = tmp_path / "state"
+    peaks: list[int] = []
+    commits = {"journal": 0, "log": 0, "removed": 0}
+    lock = threading.Lock()
+    real_replace, real_after = os.replace, retention.Upkeep.after_step
+
+    def replace(src, dst, *args, **kwargs):
+        if Path(dst).parent == state:
+            with lock:
+                peaks.append(state_size(state))
+                commits["journal"] += Path(dst).name == "journal.jsonl"
+                commits["log"] += Path(dst).name.startswith("decisions-")
+        return real_replace(src, dst, *args, **kwargs)
+
+    def after_step(self, *args, **kwargs):
+        before = len(list(state.iterdir()))
+        real_after(self, *args, **kwargs)
+        with lock:
+            peaks.append(state_size(state))
+            commits["removed"] += len(list(state.iterdir())) < before
+
+    monkeypatch.setattr(os, "replace", replace)
+    monkeypatch.setattr(retention.Upkeep, "after_step", after_step)
+    svc = InProcessService(tmp_path, policy=policy, retention=Retention(max_mb=bound))
+    try:
+        assert wait_until(lambda: commits["journal"] >= 3 and commits["log"] >= 2 and
+                          commits["removed"] >= 2, timeout=240), commits
+    finally:
+        assert svc.stop() == 0
+    assert len(peaks) > 20
+    assert max(peaks) <= bound * MB, (max(peaks), commits)

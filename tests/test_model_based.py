@@ -271,3 +271,22 @@ def test_cli_model_based_json_prior_and_curve(capsys, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["simulate", "--prior", str(GLASS), "--quiet"]) == 2
     assert "does not have the structure" in capsys.readouterr().err
+
+
+def test_the_plan_in_use_competes_with_a_new_one_and_is_kept_when_nothing_beats_it(lab):
+    """A new plan replaces the one in use only if it holds more secure time when both are
+    tried on the same checks: a search too short to find as good a plan (one round of 50
+    skills: 0.72 of the time secure, against the plan in use's 0.9996) keeps the plan in use,
+    itself, with its own secure fraction."""
+    from dataclasses import replace
+
+    planner = SimPlanner(lab, np.random.SeedSequence(3))
+    world = planner.planning_world(lab)
+    in_use, held = planner.values_for(world)
+    planner.settings = replace(planner.settings, plan_rounds=1, plan_decisions=50,
+                               plan_decisions_per_action=5)
+    planner.plans = 1
+    _, weak = planner.values_for(world)
+    assert weak < held                                   # alone, the short search does worse
+    kept, secure = planner.values_for(world, previous=in_use)
+    assert kept is in_use and secure == held

@@ -124,7 +124,8 @@ def test_a_plan_swapped_into_the_running_service_survives_a_sigkill(tmp_path, ca
     assert np.array_equal(policy.plan.q, plan.q) and policy.plan.index == plan.index
     updates = [e for e in lines if e.get("kind") not in ("plan", "load")]
     assert policy.records == progress.updates == len(updates)
-    assert experience_entry(policy.last) == updates[-1]["experience"]
+    if store.replayed:           # (a kill right after a snapshot leaves no line to replay)
+        assert experience_entry(policy.last) == updates[-1]["experience"]
     assert samples_of(planner.state()) == samples_of(replayed(lab, updates))
     assert store.last_plan == last
     # the restart resumes there, says so, and plans on from every skill lived
@@ -222,16 +223,22 @@ def test_prior_and_lockstep_go_with_the_virtual_lab(capsys):
 
 
 def test_the_planning_process_ends_with_the_robots(tmp_path):
-    """A service killed outright leaves no planning process behind."""
+    """A service killed outright leaves no planning process behind, and nothing for
+    multiprocessing's resource tracker to report: "There appear to be 5 leaked semaphore
+    objects" came after 31 of 47 SIGKILLs (the planning pool's queues). Its stderr is read to
+    its end: until every process that holds it — the tracker too — has ended."""
     config = write_config(tmp_path, policy='"model-based"', time_scale="1000")
     d = Daemon(config)
     try:
         d.wait_for("maggied: ready")
+        d.wait_for("maggied: plan ")                        # the planning process has worked
         children = children_of(d.proc.pid)
-        assert children                                     # the planning process (and spawn's tracker)
+        assert planning_processes(d.proc.pid)
     finally:
         d.kill()
     assert wait_until(lambda: not any(running(c) for c in children), timeout=30.0)
+    err = d.proc.stderr.read()
+    assert "leaked" not in err and "resource_tracker" not in err, err
 
 
 def planning_processes(pid: int) -> list[int]:

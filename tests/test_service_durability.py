@@ -1,6 +1,7 @@
 """Durable learning: SIGKILL at random moments loses no completed update, and restarts resume
 exactly; bad state files are clear errors that overwrite nothing."""
 
+import contextlib
 import json
 import os
 import random
@@ -287,8 +288,10 @@ def test_a_torn_tail_is_cut_only_after_the_whole_journal_is_checked(state, maggi
 
 
 def test_a_snapshot_of_another_run_is_refused(state, tmp_path, maggied):
-    """Another run's tables, their update count set to this run's: the journal digest they
-    carry is not this journal's."""
+    """Another run's tables, their update and line counts set to this run's: the journal
+    digest they carry is not this journal's. (With the other run's line count, its length
+    decided which check refused them: how many skills a time-scaled run fits in its robot
+    time is the machine's.)"""
     config, d = state
     other_dir = tmp_path / "other"
     other_dir.mkdir()
@@ -298,7 +301,7 @@ def test_a_snapshot_of_another_run_is_refused(state, tmp_path, maggied):
     with np.load(other_dir / "state" / "qtables.npz") as npz:
         arrays = {k: npz[k] for k in npz.files}
     theirs = json.loads(arrays["header"].tobytes())
-    theirs["updates"] = mine["updates"]
+    theirs["updates"], theirs["journal_lines"] = mine["updates"], mine["journal_lines"]
     arrays["header"] = np.frombuffer(json.dumps(theirs).encode(), dtype=np.uint8)
     with open(d / "qtables.npz", "wb") as f:
         np.savez(f, **arrays)
@@ -365,23 +368,34 @@ def test_updates_the_journal_lost_are_said_as_lost_not_blamed_on_a_crash(state, 
 def test_steps_the_decision_log_lost_are_said(state, maggied):
     """Half of the log's write-ahead log cut: 524 rows became 489, no line; the log and its
     WAL deleted: no line. The journal says which updates were made: a log behind it, or begun
-    anew, is said."""
+    anew, is said. Either way its row ids go on from past the last row the journal says was
+    written (they started again at 1 in the same log)."""
     import sqlite3
     config, d = state
     db = sqlite3.connect(d / "decisions.sqlite")
     last = db.execute("SELECT MAX(update_index) FROM steps").fetchone()[0]
-    db.execute("DELETE FROM steps WHERE update_index > ?", (last - 4,))   # as a WAL cut would
+    top = db.execute("SELECT id FROM steps WHERE update_index = ?", (last,)).fetchone()[0]
+    cut = db.execute("SELECT id FROM steps WHERE update_index = ?", (last - 4,)).fetchone()[0]
+    db.execute("DELETE FROM steps WHERE id > ?", (cut,))          # the tail, as a WAL cut would
     db.commit()
     db.close()
     done = maggied("--config", config, "--hours", "0.05")
     assert done.returncode == 0, done.stderr
     assert f"its steps end at update {last - 4}, the journal's at {last}: the rows of 4 learning steps" \
-        " are lost" in done.stderr
+        f" are lost (its write-ahead log cut or deleted?); its rows go on from {top + 1}" in done.stderr
+    with contextlib.closing(sqlite3.connect(d / "decisions.sqlite")) as db:
+        # no id of a lost row stands for a new step
+        assert db.execute("SELECT MIN(id) FROM steps WHERE id > ?", (cut,)).fetchone()[0] == top + 1
+        last = db.execute("SELECT MAX(update_index) FROM steps").fetchone()[0]
+        top = db.execute("SELECT id FROM steps WHERE update_index = ?", (last,)).fetchone()[0]
     for p in d.glob("decisions.sqlite*"):
         p.unlink()
     done = maggied("--config", config, "--hours", "0.05")
     assert done.returncode == 0, done.stderr
     assert "decisions.sqlite: begun anew while the journal holds" in done.stderr
+    assert f"its rows go on from {top + 1}" in done.stderr
+    with contextlib.closing(sqlite3.connect(d / "decisions.sqlite")) as db:
+        assert db.execute("SELECT MIN(id) FROM steps").fetchone()[0] == top + 1
 
 
 @pytest.mark.parametrize("text, message", [

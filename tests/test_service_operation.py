@@ -278,6 +278,7 @@ def test_robot_time_goes_on_over_three_lives_in_the_status_the_log_and_the_journ
         rows = {r["update_index"]: r for r in log.rows() if r["update_index"] is not None}
         ends = [r["time_s"] + r["duration_s"] for r in log.rows()]
         starts = [r["time_s"] for r in log.rows()]
+        ids = [r["id"] for r in log.rows()]
     finally:
         log.close()
     assert all(b >= a - 1e-6 for a, b in zip(ends, starts[1:])), "a step starts before the last ended"
@@ -285,8 +286,16 @@ def test_robot_time_goes_on_over_three_lives_in_the_status_the_log_and_the_journ
         end = rows[n]["time_s"] + rows[n]["duration_s"]
         assert robot_s >= end - 1e-6, (n, robot_s, end)
     assert seen[2][1] > seen[1][1] > seen[0][1]
-    journal = [e["robot_s"] for e in journal_entries(state / "journal.jsonl")]
-    assert journal == sorted(journal) and journal[-1] <= ends[-1] + 1e-6
+    # each update's line: at or after its step's end (the clock read once the step ended) and
+    # at or before the next step's start (under load, a read far after the end: the last
+    # line was 0.84 robot-s past its step's end, and past the log's last row)
+    journal = journal_entries(state / "journal.jsonl")
+    assert [e["robot_s"] for e in journal] == sorted(e["robot_s"] for e in journal)
+    for e in journal:
+        row = rows[e["index"]]
+        assert e["robot_s"] >= row["time_s"] + row["duration_s"] - 1e-6, e["index"]
+        after = [t for i, t in zip(ids, starts) if i > row["id"]]
+        assert not after or e["robot_s"] <= after[0] + 1e-6, e["index"]
 
 
 def test_the_service_says_out_loud_what_the_world_did_that_its_scenario_forbids(tmp_path, capsys,

@@ -182,7 +182,8 @@ def test_a_fading_battery_drains_faster_after_each_cycle():
 def test_a_drift_changes_the_worlds_numbers_at_its_hour():
     text = lab_with(NO_CD_END).replace("[personality]", '''[[drift]]
 at_hours = 0.25
-set = { "drives.boredom.growth_per_minute" = 8.0, "objects.player.actions.idle.duration_s" = 20 }
+set = { "drives.boredom.growth_per_minute" = 8.0, "objects.player.actions.idle.duration_s" = 20, \
+"levels.battery.rate_per_minute" = -3.0 }
 
 [personality]''', 1)
     w = world(text)
@@ -191,8 +192,10 @@ set = { "drives.boredom.growth_per_minute" = 8.0, "objects.player.actions.idle.d
     for _ in range(87):                                       # idle 10 s until 900 s
         w.run(s.action_index("idle"))
     assert w.t == pytest.approx(900.0)
+    before = w.levels[0]
     r = w.run(s.action_index("idle"))
     assert r.ended_s - r.started_s == 20.0                    # the new number
+    assert before - w.levels[0] == pytest.approx(3.0 * 20 / 60)     # the new drain, not 1.5 / min
     assert w.drives.grown[0] == pytest.approx(min(4.0 * 15, 30.0))    # saturated anyway
     assert len(s.drift) == 1 and s.drift[0].at_s == 900.0
 

@@ -27,13 +27,10 @@ only those records, never the robot's whole life again.
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
 import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,6 +43,7 @@ from maggie_hw.errors import MaggieError
 from maggie_hw.planning.estimate import Estimator
 from maggie_hw.planning.estimates import Estimates
 from maggie_hw.planning.planner import SimPlanner, planned_over
+from maggie_hw.planning.worker import Job, Worker, WorkerDied
 from maggie_hw.scenario.model import Scenario
 
 
@@ -134,8 +132,8 @@ class BackgroundPlanner:
         self._known = Estimator(prior).state()  # the planning process's estimator, last heard of
         self._after: list[Experience] = []      # the records observed since then
         self._outbox: list[Experience] = []     # ... and of those, the ones not yet sent
-        self._pool: ProcessPoolExecutor | None = None
-        self._job: Future[Made] | None = None
+        self._pool: Worker | None = None
+        self._job: Job | None = None
         self._current: Plan | None = None
         self._waiting = False                   # a plan was asked for while one was being made
         self.estimates: list[dict[str, Any]] = []
@@ -183,7 +181,7 @@ class BackgroundPlanner:
             self.failure, self.deaths = None, 0
             del self._after[:made_from - self._known["records"]]     # the estimator has them now
             self._known = known
-        except BrokenProcessPool as exc:
+        except WorkerDied as exc:
             self.failure = f"the planning process died ({exc}); a new one is started"
             self.deaths += 1
             self._restart()
@@ -225,15 +223,12 @@ class BackgroundPlanner:
         for _ in range(2):
             known = None
             if self._pool is None:
-                # spawn: a fresh interpreter, never a fork of a process with threads running
-                self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                                                 initializer=_start,
-                                                 initargs=(self.prior, self.seed, os.getpid()))
+                self._pool = Worker(_start, (self.prior, self.seed, os.getpid()))
                 self._outbox, known = list(self._after), self._known
             records, self._outbox = self._outbox, []
             try:
                 self._job = self._pool.submit(_plan, records, self._current, known)
-            except BrokenProcessPool as exc:
+            except WorkerDied as exc:
                 self.failure = f"the planning process died while idle ({exc}); a new one is started"
                 self.deaths += 1
                 self._restart()
@@ -247,14 +242,8 @@ class BackgroundPlanner:
     def close(self) -> None:
         """Stop planning now: a plan being made is dropped (the process is ended, not waited for)."""
         pool, self._pool, self._job = self._pool, None, None
-        if pool is None:
-            return
-        processes = list(getattr(pool, "_processes", {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for p in processes:
-            p.terminate()
-        for p in processes:
-            p.join(timeout=5)
+        if pool is not None:
+            pool.close()
 
 
 class OnlinePlanning:

@@ -173,11 +173,15 @@ class DecisionLog:
     writes the robot's log, not even to upgrade it, and reads it while the service writes it).
 
     Steps are numbered over a rotated set: a log that continues another (``continues``: the
-    rotated log's last id and where its last step ended) numbers its first step after it."""
+    rotated log's last id and where its last step ended) numbers its first step after it.
+    ``wal_bytes``: the write-ahead log is put into the log and cut back once it is this long
+    (0: SQLite's own, 1000 pages), so that it fits in the state's retention."""
 
     def __init__(self, path: str | Path, scenario_name: str = "", create: bool = True,
-                 policy: str = "", continues: tuple[int, float] | None = None) -> None:
+                 policy: str = "", continues: tuple[int, float] | None = None,
+                 wal_bytes: int = 0) -> None:
         self.path = Path(path)
+        self.wal_bytes = wal_bytes
         self.readonly = not create
         self._closed = False                    # a rotation could not begin it again yet
         self._again: tuple[str, str, tuple[int, float] | None] = ("", "", None)
@@ -190,6 +194,10 @@ class DecisionLog:
                 self.db = sqlite3.connect(self.path)
                 self.db.execute("PRAGMA journal_mode=WAL")
                 self.db.execute("PRAGMA synchronous=NORMAL")
+                if wal_bytes:
+                    page = int(self.db.execute("PRAGMA page_size").fetchone()[0])
+                    self.db.execute(f"PRAGMA wal_autocheckpoint = {max(wal_bytes // page, 1)}")
+                    self.db.execute(f"PRAGMA journal_size_limit = {int(wal_bytes)}")
                 self.db.executescript(SCHEMA)
             else:
                 self.db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
@@ -300,6 +308,14 @@ class DecisionLog:
                                    disk_full=_primary(exc) == "SQLITE_FULL") from None
         return cur.rowcount
 
+    def number_on_from(self, last_id: int) -> bool:
+        """Rows from here are numbered after ``last_id`` (a row the journal says was written),
+        where this log's own rows end before it: its ids never start again. True if they did."""
+        if self.next_id > last_id:
+            return False
+        self.next_id = last_id + 1
+        return True
+
     def last_update(self) -> int | None:
         """The last learning update a step of this log caused (None: none did)."""
         row = self.db.execute("SELECT MAX(update_index) FROM steps").fetchone()
@@ -384,7 +400,8 @@ class DecisionLog:
         the next write, which fails meanwhile (the service holds)."""
         scenario, policy, continues = self._again
         try:
-            again = DecisionLog(self.path, scenario, policy=policy, continues=continues)
+            again = DecisionLog(self.path, scenario, policy=policy, continues=continues,
+                                wal_bytes=self.wal_bytes)
         except MaggieError as exc:
             self._closed = True
             raise StateWriteError(f"{self.path}: cannot begin the decision log again: {exc}",

@@ -57,6 +57,8 @@ class LearningProgress:
     phase: str = "explore"
     explore_s: float = 0.0        # robot time spent exploring so far (the phase schedule)
     robot_s: float = 0.0          # robot time the service has run, over all its lives
+    steps: int = 0                # the decision log's last row when the last update was made
+                                  # durable: a log that lost rows numbers on from past it
 
 
 class LearningStore:
@@ -105,6 +107,7 @@ class LearningStore:
             self._refuse_a_lost_live_segment()
         if journal is not None and journal.header.get("segment"):
             self._begin_segment(journal.header)
+            segments.check_link(self.dir, journal.header)
         snap_lines, from_snapshot, marks = self._open_snapshot(journal)
         planned = self.kept.kind == "plan"
         covered: list[dict[str, Any]] = []         # the lines the snapshot covers, where parsed
@@ -139,7 +142,8 @@ class LearningStore:
             last = (covered + entries)[-1]
             first = self.progress.updates if from_snapshot else self._first + jf.updates_in(covered)
             self.progress = LearningProgress(first + jf.updates_in(entries), last["phase_after"],
-                                             last["explore_s"], last["robot_s"])
+                                             last["explore_s"], last["robot_s"],
+                                             max([self.progress.steps, *jf.steps_in(entries)]))
         self.loads += sum(1 for e in entries if e.get("kind") == "load")
         self.plans += sum(1 for e in entries if e.get("kind") == "plan")
         self._lines = 0 if journal is None else journal.count
@@ -246,7 +250,8 @@ class LearningStore:
                                  f"with (their digest differs from the one bound to the journal "
                                  f"{self.journal_path}): another run's tables under this run's header")
         self.progress = LearningProgress(snap_updates, head.get("phase", "explore"),
-                                 float(head.get("explore_s", 0.0)), float(head.get("robot_s", 0.0)))
+                                         float(head.get("explore_s", 0.0)), float(head.get("robot_s", 0.0)),
+                                         int(head.get("steps", self.progress.steps)))
         return snap_lines, True, head.get("marks")
 
     def _from_base(self) -> tuple[int, bool, None]:
@@ -361,17 +366,20 @@ class LearningStore:
         return entry
 
     # -- writing ------------------------------------------------------------------------
-    def append(self, update: LearningUpdate, phase_after: str, explore_s: float, robot_s: float) -> None:
-        """Make ``update`` durable; returns once it is on disk. On a failed write the update
-        is pending (see ``retry``) and StateWriteError is raised."""
+    def append(self, update: LearningUpdate, phase_after: str, explore_s: float, robot_s: float,
+               step: int = 0) -> None:
+        """Make ``update`` durable (``step``: the decision log's row of the step that made it);
+        returns once it is on disk. On a failed write the update is pending (see ``retry``) and
+        StateWriteError is raised."""
         if self.pending is not None:
             raise StateWriteError(f"{self.journal_path}: update {self.progress.updates} is still "
                                   "pending", disk_full=False)
         entry = asdict(update)
         entry.update(phase_after=phase_after, explore_s=explore_s, robot_s=robot_s,
-                     **self.kept.step_extra(update.index))
+                     **({"step": step} if step else {}), **self.kept.step_extra(update.index))
         self.pending = jf.journal_line(entry)
-        self._pending_progress = LearningProgress(update.index + 1, phase_after, explore_s, robot_s)
+        self._pending_progress = LearningProgress(update.index + 1, phase_after, explore_s, robot_s,
+                                                  max(step, self.progress.steps))
         self.retry()
 
     def retry(self) -> None:
@@ -417,7 +425,7 @@ class LearningStore:
     def _progress_head(self) -> dict[str, Any]:
         p = self.progress
         return {"policy": self.agent.policy.name, "updates": p.updates, "phase": p.phase,
-                "explore_s": p.explore_s, "robot_s": p.robot_s}
+                "explore_s": p.explore_s, "robot_s": p.robot_s, "steps": p.steps}
 
     def _rotate(self) -> None:
         """Close the live segment and begin the next (``segments``: its base, the archive name,

@@ -79,6 +79,12 @@ def updates_in(entries: list[dict[str, Any]]) -> int:
     return sum(1 for e in entries if e.get("kind") not in MARKS)
 
 
+def steps_in(entries: list[dict[str, Any]]) -> list[int]:
+    """The decision-log rows the updates among ``entries`` name (lines written before they
+    named one name none)."""
+    return [int(e["step"]) for e in entries if isinstance(e.get("step"), int)]
+
+
 def append_all(fd: int, data: bytes) -> None:
     """Write all of ``data`` to ``fd`` (opened to append) and fsync it: the one place the
     journal reaches the disk."""

@@ -10,6 +10,11 @@ given logs and state directories:
 - any other file is that log alone (``decisions-000003.sqlite``, ``maggie run --decision-log``'s);
 - several of these are read in the robot-time order of their first steps.
 
+A rotated piece of a state directory that does not read is skipped, and said: the rest are
+read (the service sets such a piece aside at its next upkeep). The journal's plan and load
+lines are read from every segment kept, the chain between them checked (``segments.walk``):
+a segment missing, changed or with a line that does not read is said, never passed over.
+
 The logs must be one robot's: the same scenario and policy. Each is opened read-only, so a
 reader never writes the robot's log and may read it while the service writes it. Steps are
 numbered over the set (a rotated log's successor numbers on from its last step).
@@ -22,16 +27,16 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from maggie_hw.errors import ConfigError
+from maggie_hw.errors import ConfigError, StateFileError
 from maggie_hw.service import segments
 from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.journal_file import marks_in
 from maggie_hw.service.retention import rotated_logs
 from maggie_hw.service.state_files import DECISION_LOG
 
 
 def _pieces(given: Path) -> tuple[list[Path], Path | None]:
-    """The logs ``given`` stands for, and the state directory they are the set of (or None)."""
+    """The logs ``given`` stands for, and the state directory they are the set of (or None):
+    a state directory's rotated pieces, then its live log."""
     if given.is_dir():
         live = given / DECISION_LOG
         found = [p for _, p in rotated_logs(given)] + ([live] if live.is_file() else [])
@@ -47,18 +52,35 @@ def _pieces(given: Path) -> tuple[list[Path], Path | None]:
     return [given], None
 
 
+def skipped(why: str) -> None:
+    print(f"maggie: skipped: {why}", file=sys.stderr)
+
+
 class LogSet:
     """Logs of one robot, read in order as one log."""
 
     def __init__(self, given: Sequence[str | Path], say: bool = True) -> None:
         paths: list[Path] = []
         dirs: list[Path] = []
+        pieces: set[Path] = set()                # rotated pieces a state directory stands for
         for g in given:
             found, state_dir = _pieces(Path(g))
             paths += [p for p in found if p not in paths]
             if state_dir is not None:
                 dirs.append(state_dir)
-        self.logs = [DecisionLog(p, create=False) for p in paths]
+                pieces |= {p for p in found if p.name != DECISION_LOG}
+        self._pieces = pieces
+        self.logs = []
+        for p in paths:
+            try:
+                self.logs.append(DecisionLog(p, create=False))
+            except StateFileError as exc:
+                if p not in pieces:
+                    self.close()
+                    raise
+                skipped(f"{exc}")
+        if not self.logs:
+            raise StateFileError(f"{paths[-1]}: no decision log here reads")
         try:
             self._check_one_robot()
         except BaseException:
@@ -94,20 +116,23 @@ class LogSet:
 
     def rows(self) -> Iterator[dict[str, Any]]:
         for log in self.logs:
-            yield from log.rows()
+            if log.path not in self._pieces:
+                yield from log.rows()
+                continue
+            try:
+                yield from log.rows()
+            except StateFileError as exc:       # a piece damaged past its first page
+                skipped(f"{exc}; the rest of it")
 
     def marks(self) -> list[dict[str, Any]]:
         """The plan and load lines of the journal beside the logs (every segment still kept),
         in order; none where the logs are not a state directory's."""
         if self.state_dir is None:
             return []
-        out: list[dict[str, Any]] = []
-        for path in segments.journal_set(self.state_dir):
-            try:
-                out += marks_in(path)
-            except OSError:
-                continue                        # a segment removed meanwhile
-        return out
+        marks, breaks = segments.walk(self.state_dir)
+        for line in breaks:
+            print(f"maggie: {line}", file=sys.stderr)
+        return marks
 
     def close(self) -> None:
         for log in self.logs:

@@ -48,7 +48,8 @@ class PendingWrites:
                 self.rows.pop(0)
             update, self.update = self.update, None
             if update is not None:
-                self.store.append(*update)          # if this fails, the store keeps it pending
+                # if this fails, the store keeps it pending
+                self.store.append(*update, step=self.log.next_id - 1)
             else:
                 self.store.retry()
         except StateWriteError as exc:

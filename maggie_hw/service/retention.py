@@ -9,16 +9,27 @@
 
 The journal is cut into segments of ``max_mb`` / 50 and the decision log rotated at
 ``max_mb`` / 25 (``decisions.sqlite`` → ``decisions-NNNNNN.sqlite``), so that what is never
-removed stays a small part of the bound. What is removed, oldest first: an archived segment
-of the journal with its base and the tables it loaded, a rotated decision log — what
-learning needs is in the live segment's base and the snapshot, never in what is removed.
-Files ``--fresh`` set aside (``*.old-*``) are the operator's: neither counted nor removed.
+removed stays a small part of the bound.
+
+The bound holds at every instant, temp files included: after each step the state keeps room
+for the most it can write before the next one's upkeep (``room``) — a snapshot's temp
+file and a rotation's new base (each the snapshot's size), a plan file, the decision log's
+write-ahead log put into it at a rotation, and the step's own lines and row — and what it
+holds beyond ``max_mb`` less that room is removed then, not after the next cut.
+
+What is removed, oldest first: an archived segment of the journal with its base and the
+tables it loaded, a rotated decision log — what learning needs is in the live segment's
+base and the snapshot, never in what is removed. Files ``--fresh`` set aside (``*.old-*``)
+are the operator's: neither counted nor removed; so is a rotated log that does not read, set
+aside as ``decisions-NNNNNN.sqlite.old-unreadable`` with a line when retention finds it.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import sqlite3
+import stat
 import sys
 import time
 from dataclasses import dataclass
@@ -28,9 +39,10 @@ from maggie_hw.errors import StateWriteError
 from maggie_hw.service import segments
 from maggie_hw.service.decision_log import DecisionLog
 from maggie_hw.service.journal_file import try_parse
-from maggie_hw.service.state_files import JOURNAL, LOADED, SQLITE_SIDES
+from maggie_hw.service.state_files import JOURNAL, LOADED, SNAPSHOT, SQLITE_SIDES
 
 MB = 1_000_000
+STEP_BYTES = 32_768                   # a step's journal lines, decision-log row and pages, at most
 DAY_S = 86400.0
 SAY_AGAIN_S = 86400.0                 # a file it cannot remove is said again after a (wall) day
 ROTATED_LOG = "decisions-{:06d}.sqlite"
@@ -50,6 +62,21 @@ class Retention:
     def log_bytes(self) -> int:
         """The live decision log is rotated between two steps once it is this long."""
         return max(int(self.max_mb * MB / 25), 8192)
+
+    @property
+    def wal_bytes(self) -> int:
+        """The decision log's write-ahead log is put into it (checkpointed) and cut back once
+        it is this long (SQLite's own 4 MB at most; a reader in the middle of a read delays it)."""
+        return min(max(self.log_bytes // 4, 32_768), 4_096_000)
+
+
+def room(state_dir: Path, retention: Retention) -> int:
+    """Bytes the state may write before the next step's upkeep: the snapshot's temp file and a
+    rotation's new base (each as large as the snapshot), a plan file as large as the newest,
+    the write-ahead log put into the decision log at a rotation, and one step's lines and row."""
+    snapshot = file_size(state_dir / SNAPSHOT)
+    plans = sorted(state_dir.glob("plan-*.npz"))
+    return 2 * snapshot + (file_size(plans[-1]) if plans else 0) + retention.wal_bytes + STEP_BYTES
 
 
 @dataclass
@@ -73,8 +100,20 @@ def file_size(path: Path) -> int:
 
 
 def state_size(state_dir: Path) -> int:
-    """Bytes of the state directory's files, but for those ``--fresh`` set aside."""
-    return sum(file_size(p) for p in state_dir.iterdir() if p.is_file() and ".old-" not in p.name)
+    """Bytes of the state directory's files (temp files too), but for those ``--fresh`` set
+    aside; a file under two names (a rotation's archive, while it is the live segment) once."""
+    seen: dict[tuple[int, int], int] = {}
+    with contextlib.suppress(FileNotFoundError):
+        for entry in os.scandir(state_dir):
+            if ".old-" in entry.name:
+                continue
+            try:
+                st = entry.stat(follow_symlinks=False)
+            except FileNotFoundError:
+                continue                        # removed meanwhile
+            if stat.S_ISREG(st.st_mode):
+                seen[(st.st_dev, st.st_ino)] = st.st_size
+    return sum(seen.values())
 
 
 def rotated_logs(state_dir: Path) -> list[tuple[int, Path]]:
@@ -87,13 +126,35 @@ def rotated_logs(state_dir: Path) -> list[tuple[int, Path]]:
 
 
 def log_end_s(path: Path) -> float:
-    """Robot time at the end of a decision log's last step (-inf where it cannot be read)."""
-    try:
-        with contextlib.closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True)) as db:
-            row = db.execute("SELECT time_s + duration_s FROM steps ORDER BY id DESC LIMIT 1").fetchone()
-    except sqlite3.Error:
-        return -float("inf")
+    """Robot time at the end of a decision log's last step (-inf for one with none);
+    sqlite3.Error where it cannot be read."""
+    with contextlib.closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True)) as db:
+        row = db.execute("SELECT time_s + duration_s FROM steps ORDER BY id DESC LIMIT 1").fetchone()
     return -float("inf") if row is None or row[0] is None else float(row[0])
+
+
+UNREADABLE = ".old-unreadable"        # a rotated log set aside: the operator's, as --fresh's are
+
+
+def set_aside_unreadable(path: Path, why: str) -> None:
+    """A rotated decision log that does not read, renamed out of the set (never removed, never
+    counted: a ``.old-`` file is the operator's), with one line."""
+    to = path.with_name(path.name + UNREADABLE)
+    n = 1
+    while to.exists():
+        n += 1
+        to = path.with_name(f"{path.name}{UNREADABLE}-{n}")
+    try:
+        os.rename(path, to)
+    except OSError as exc:
+        print(f"maggied: warning: {path}: a rotated decision log that does not read ({why}); "
+              f"cannot set it aside: {exc.strerror or exc}", file=sys.stderr, flush=True)
+        return
+    for side in SQLITE_SIDES:
+        with contextlib.suppress(OSError):
+            path.with_name(path.name + side).unlink()
+    print(f"maggied: {path}: a rotated decision log that does not read ({why}): set aside as "
+          f"{to.name}, which retention never removes; readers skip it", file=sys.stderr, flush=True)
 
 
 def _carried(path: Path) -> tuple[float, int] | None:
@@ -118,16 +179,27 @@ def units(state_dir: Path) -> list[Unit]:
     out = []
     archives = segments.numbered(state_dir, "journal")
     following = [p for _, p in archives[1:]] + [state_dir / JOURNAL]
+    end = -float("inf")
     for (n, path), after in zip(archives, following):
         begins, ends = _carried(path), _carried(after)
         paths = [path, state_dir / segments.BASE.format(n)]
         if ends is not None:
             paths += [state_dir / LOADED.format(k) for k in range(1 + (begins[1] if begins else 0),
                                                                      1 + ends[1])]
-        out.append(Unit(-float("inf") if ends is None else ends[0], [p for p in paths if p.exists()]))
+            end = max(end, ends[0])     # a header that does not read: no later than the one after
+        out.append(Unit(end, [p for p in paths if p.exists()]))
     for _, path in rotated_logs(state_dir):
+        try:
+            ended = log_end_s(path)
+        except sqlite3.OperationalError as exc:
+            if "no such table" in str(exc):     # a database, not a decision log
+                set_aside_unreadable(path, str(exc))
+            continue                            # busy, or cannot be opened now: not removed
+        except sqlite3.Error as exc:            # not a database, or a corrupt one
+            set_aside_unreadable(path, str(exc))
+            continue
         sides = [path.with_name(path.name + side) for side in SQLITE_SIDES]
-        out.append(Unit(log_end_s(path), [path, *[p for p in sides if p.exists()]]))
+        out.append(Unit(ended, [path, *[p for p in sides if p.exists()]]))
     return sorted(out, key=lambda u: u.end_s)
 
 
@@ -141,14 +213,16 @@ class Pruner:
         self._said_cannot: dict[Path, float] = {}    # each file it cannot remove: when it was said
         self.kept_bytes = 0                          # the state's size after the last prune
 
-    def prune(self, now_s: float) -> list[Path]:
+    def prune(self, now_s: float, keep_room: int = 0) -> list[Path]:
         """Remove, oldest first, what is past ``keep_days`` (robot time ``now_s``) or over
-        ``max_mb``; the files removed."""
+        ``max_mb`` less ``keep_room`` (what may be written before the next prune); the files
+        removed."""
         r = self.retention
-        bound = r.max_mb * MB
+        bound = r.max_mb * MB - keep_room
+        found = units(self.dir)                     # (a piece that does not read is set aside)
         total = state_size(self.dir)
         removed: list[Path] = []
-        for unit in units(self.dir):
+        for unit in found:
             old = r.keep_days > 0 and unit.end_s < now_s - r.keep_days * DAY_S
             if not old and total <= bound:
                 break
@@ -168,9 +242,10 @@ class Pruner:
         self.kept_bytes = total                     # what the state holds now, by its own count
         if total > bound and not self._said_over:
             self._said_over = True
-            print(f"maggied: warning: {self.dir} holds {total / MB:.1f} MB in files it cannot do "
+            print(f"maggied: warning: {self.dir} holds {total / MB:.3f} MB in files it cannot do "
                   f"without (the journal's live segment, its base and snapshot, the live decision "
-                  f"log, the plan in use): more than max_mb = {r.max_mb:g}; raise it",
+                  f"log, the plan in use) and keeps room for {keep_room / MB:.3f} MB its next "
+                  f"writes need: more than max_mb = {r.max_mb:g}; raise it",
                   file=sys.stderr, flush=True)
         return removed
 
@@ -194,6 +269,8 @@ class Upkeep:
         self._failed = ""
 
     def after_step(self, log: DecisionLog, segment: int, updates: int, now_s: float) -> None:
+        """The log rotated if it is long enough; the state pruned after a cut, or whenever
+        it holds more than ``max_mb`` less the room its next writes need."""
         cut = segment != self._segment
         if cut:
             print(f"maggied: the journal's segment {segment} begins at update {updates}", flush=True)
@@ -210,13 +287,15 @@ class Upkeep:
                     print(f"maggied: warning: {exc}; tried again after the next step", file=sys.stderr,
                           flush=True)
                 self._failed = str(exc)
-        if cut:
+        if cut or state_size(self.dir) + room(self.dir, self.retention) > self.retention.max_mb * MB:
             self.prune(now_s)
 
     def prune(self, now_s: float) -> None:
-        removed = self.pruner.prune(now_s)
+        keep = room(self.dir, self.retention)
+        removed = self.pruner.prune(now_s, keep)
         if removed:
             print(f"maggied: retention (max_mb {self.retention.max_mb:g}"
                   + (f", keep_days {self.retention.keep_days:g}" if self.retention.keep_days else "")
                   + f"): removed {', '.join(p.name for p in removed)}; the state holds "
-                  f"{self.pruner.kept_bytes / MB:.3f} MB", flush=True)
+                  f"{self.pruner.kept_bytes / MB:.3f} MB and keeps room for {keep / MB:.3f} MB",
+                  flush=True)

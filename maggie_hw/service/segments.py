@@ -27,12 +27,14 @@ update is in the live segment, or in an archived one and in the base after it.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import re
 import sys
 from pathlib import Path
 from typing import Any
 
+from maggie_hw.service.journal_file import MARKS, try_parse
 from maggie_hw.service.state_files import JOURNAL
 
 SEGMENT = "journal-{:06d}.jsonl"
@@ -54,6 +56,65 @@ def journal_set(state_dir: Path) -> list[Path]:
     """Every segment of the journal still there, oldest first (the live one last)."""
     live = state_dir / JOURNAL
     return [p for _, p in numbered(state_dir, "journal")] + ([live] if live.exists() else [])
+
+
+def walk(state_dir: Path) -> tuple[list[dict[str, Any]], list[str]]:
+    """The plan and load lines of every segment kept, oldest first, and what breaks the chain,
+    one line each: a segment missing between two kept, one whose bytes are not those the next
+    one's header names (changed or replaced), a line that does not read (in an archived
+    segment, which a rotation closed whole, or before the live segment's torn tail) — the
+    marks after it in that segment skipped. What retention removed before the first kept is
+    no break."""
+    marks: list[dict[str, Any]] = []
+    breaks: list[str] = []
+    before: tuple[int, str, Path] | None = None      # the last segment read: number, SHA-256, path
+    for path in journal_set(state_dir):
+        try:
+            data = path.read_bytes()
+        except OSError:
+            continue                                  # removed meanwhile (retention)
+        lines = data.split(b"\n")
+        head = try_parse(lines[0])
+        if isinstance(head, str) or not isinstance(head.get("segment", 0), int):
+            breaks.append(f"{path}:1: a segment's header that does not read ({head}): skipped")
+            before = None
+            continue
+        n = int(head.get("segment", 0))
+        if before is not None and n != before[0] + 1:
+            breaks.append(f"{path}: segment {n} follows segment {before[0]} ({before[2].name}): "
+                          f"{n - before[0] - 1} segment(s) between them missing")
+        elif before is not None and head.get("follows_sha256") != before[1]:
+            breaks.append(f"{before[2]}: not the segment {path.name} follows (its SHA-256 is not "
+                          "the one that header names): changed or replaced since it was closed")
+        for number, raw in enumerate(lines[1:], start=2):
+            entry = try_parse(raw) if raw else {}
+            if isinstance(entry, str):
+                if path.name != JOURNAL or number <= len(lines) - 1:     # not the live tail
+                    breaks.append(f"{path}:{number}: a line that does not read ({entry}): its plan "
+                                  "and load lines after it skipped")
+                break
+            if entry.get("kind") in MARKS:
+                marks.append(entry)
+        before = (n, hashlib.sha256(data).hexdigest(), path)
+    return marks, breaks
+
+
+def check_link(state_dir: Path, header: dict[str, Any]) -> None:
+    """At the start: the archived segment the live one follows (if retention kept it) is the
+    one its header names; a break is said (readers will read it as it is)."""
+    segment = int(header.get("segment", 0))
+    archive = state_dir / SEGMENT.format(segment - 1)
+    if not segment or not archive.exists():
+        return
+    try:
+        with open(archive, "rb") as f:
+            digest = hashlib.file_digest(f, "sha256").hexdigest()
+    except OSError:
+        return
+    if digest != header.get("follows_sha256"):
+        print(f"maggied: {archive}: not the segment the live one follows (its SHA-256 is not the "
+              "one the live segment's header names): changed or replaced since it was closed; "
+              "readers of the journal read it as it is", file=sys.stderr)
 
 
 def segment_header(header: dict[str, Any], segment: int, follows_sha256: str, base_sha256: str,

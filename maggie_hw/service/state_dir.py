@@ -140,16 +140,22 @@ def _open_locked(cfg: ServiceConfig, state_dir: Path, prior: Scenario, policy: s
     if isinstance(probe.policy, ModelBasedPolicy):
         probe.policy.rng = np.random.default_rng([cfg.seed, progress.updates, 1])
     log = DecisionLog(state_dir / DECISION_LOG, prior.name, policy=probe.policy.name,
-                      continues=continues(state_dir))
-    say_what_the_log_lost(state_dir, log, progress.updates, store.journal_path)
+                      continues=continues(state_dir), wal_bytes=cfg.retention.wal_bytes)
+    say_what_the_log_lost(state_dir, log, progress.updates, store.journal_path, progress.steps)
     return probe, store, log
 
 
-def say_what_the_log_lost(state_dir: Path, log: DecisionLog, updates: int, journal: Path) -> None:
+def say_what_the_log_lost(state_dir: Path, log: DecisionLog, updates: int, journal: Path,
+                          steps: int = 0) -> None:
     """The decision log against the journal, said as what it is: a step whose update a crash
     kept from the journal (one: a row is written before its update's line), updates the
     journal lost (more than one), steps the log lost (its write-ahead log cut or deleted: the
-    journal holds updates whose rows are not there), a log begun anew (deleted, replaced)."""
+    journal holds updates whose rows are not there), a log begun anew (deleted, replaced).
+    Where the log's rows end before row ``steps``, which the journal says was written, its
+    rows are numbered on from there: a row id never stands for two steps."""
+    own = log.next_id - 1
+    renumbered = log.number_on_from(steps)
+    on = f"; its rows go on from {log.next_id}" if renumbered else ""
     lost = log.forget_updates_from(updates)
     if lost == 1:
         print(f"maggied: {log.path}: 1 step whose update a crash kept from the journal is marked so",
@@ -168,10 +174,14 @@ def say_what_the_log_lost(state_dir: Path, log: DecisionLog, updates: int, journ
         finally:
             older.close()
         break
-    if last is None and log.next_id == 1:
+    if last is None and own == 0:
         print(f"maggied: {log.path}: begun anew while the journal holds {updates} updates: the "
-              "decision log was deleted or replaced, the steps before are not in it", file=sys.stderr)
+              f"decision log was deleted or replaced, the steps before are not in it{on}",
+              file=sys.stderr)
     elif last is not None and last < updates - 1:
         print(f"maggied: {log.path}: its steps end at update {last}, the journal's at {updates - 1}: "
               f"the rows of {updates - 1 - last} learning steps are lost (its write-ahead log cut or "
-              "deleted?)", file=sys.stderr)
+              f"deleted?){on}", file=sys.stderr)
+    elif renumbered:
+        print(f"maggied: {log.path}: its rows end at {own}, the journal says row {steps} was "
+              f"written: {steps - own} rows are lost{on}", file=sys.stderr)
