@@ -171,3 +171,81 @@ def test_the_shipped_prometheus_files_name_only_metrics_the_robot_exports(tmp_pa
     done = subprocess.run([promtool, "check", "config", str(tmp_path / "maggie-scrape.yml")],
                           capture_output=True, text=True)
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+def raw_scrape(url: str) -> tuple[int, str]:
+    host, port = url.removeprefix("http://").split("/")[0].rsplit(":", 1)
+    conn = http.client.HTTPConnection(host, int(port), timeout=30)
+    try:
+        conn.request("GET", "/metrics")
+        r = conn.getresponse()
+        return r.status, r.read().decode()
+    finally:
+        conn.close()
+
+
+def test_a_restart_is_no_reset_the_metrics_go_on_from_the_journal_while_the_boards_are_awaited(tmp_path):
+    """The first scrape after a restart of a state at update 1,701 served
+    ``maggie_updates_total 0.0`` and ``maggie_robot_seconds 0.0``: Prometheus recorded 369 → 0
+    → 385 and ``increase()`` counted the restart as updates. Restarted on a bus where no board
+    answers (it waits for them), the metrics are the journal's count and the robot time the
+    state left off at — or 503 — never zeros; and no level nor Wb before a board has spoken
+    (they were the scenario's initial 100 % and 20)."""
+    from service_helpers import run_to_end
+    config = write_config(tmp_path, time_scale="500")
+    assert run_to_end(config, "--hours", "0.2").returncode == 0
+    state = tmp_path / "state"
+    updates = durable_updates(state / "journal.jsonl")
+    assert updates > 0
+    text = config.read_text().replace('hardware = "sim"', 'hardware = "can"').replace(
+        "time_scale = 500", "time_scale = 1")
+    config.write_text(text + '[maggied.metrics]\naddress = "127.0.0.1:0"\n'
+                             '[maggied.bus]\ninterface = "virtual"\nchannel = "no-boards-here"\n')
+    d = Daemon(config)
+    try:
+        url = d.wait_for("maggied: metrics at").split()[3]
+        sock = tmp_path / "ctl.sock"
+        assert wait_until(lambda: status(sock)["state"] in ("starting", "waiting for boards"))
+        assert status(sock)["updates"] == updates
+        code, body = raw_scrape(url)
+        assert code in (200, 503), code
+        if code == 200:
+            got = {(s.name, tuple(sorted(s.labels.items()))): s.value
+                   for family in text_string_to_metric_families(body) for s in family.samples}
+            assert got[("maggie_updates_total", ())] == updates
+            assert got[("maggie_robot_seconds", ())] == pytest.approx(status(sock)["robot_s"])
+            assert got[("maggie_robot_seconds", ())] > 0
+            # no board has spoken: the battery's 100 % and Wb would be the scenario's, not read
+            assert not any(name in ("maggie_level", "maggie_wellbeing", "maggie_secure")
+                           for name, _ in got), sorted(got)
+            assert got[("maggie_hold", (("reason", "waiting for boards"),))] == 1.0
+    finally:
+        d.terminate()
+
+
+def test_every_alert_rule_fires_when_it_should_and_not_when_it_should_not():
+    """The shipped rules misfired: the disk alert at 475 MB, where retention is designed to
+    hold a robot's state for ever; out of the secure area on a target's first sample (no
+    ``for``) and during a deliberate e-stop; 4 starts in an hour not counted as more than 3;
+    nothing when maggied is down. ``promtool test rules`` on systemd/prometheus/'s tests —
+    each rule among them, each firing at least once and held back at least once."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    import yaml
+
+    here = Path(__file__).parent.parent / "systemd" / "prometheus"
+    rules = {r["alert"] for g in yaml.safe_load((here / "maggie-alerts.yml").read_text())["groups"]
+             for r in g["rules"]}
+    cases = [c for t in yaml.safe_load((here / "maggie-alerts.test.yml").read_text())["tests"]
+             for c in t["alert_rule_test"]]
+    fired = {c["alertname"] for c in cases if c["exp_alerts"]}
+    held = {c["alertname"] for c in cases if not c["exp_alerts"]}
+    assert fired == held == rules, (rules - fired, rules - held)
+    promtool = shutil.which("promtool")
+    if promtool is None:
+        pytest.skip("promtool is not installed (Debian's prometheus package)")
+    done = subprocess.run([promtool, "test", "rules", "maggie-alerts.test.yml"], cwd=here,
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr

@@ -112,6 +112,7 @@ class Service:
         if self.plans is not None:
             self.plans.on_swap = self._plan_swapped
         self.pending: PendingWrites | None = None
+        self.resumed_at: int | None = None              # the journal's update count, once it is read
 
     @property
     def ready(self) -> bool:
@@ -134,7 +135,7 @@ class Service:
             agent, store, log = self.agent, self.store, self.log = state.agent, state.store, state.log
             for close in (store.close, log.close):
                 stack.callback(close)
-            self.robot_s = state.robot_s
+            self.robot_s, self.resumed_at = state.robot_s, store.progress.updates
             self.acts.latch.know_robot_time(state.robot_s)
             pending = self.pending = PendingWrites(store, log)
             self.upkeep = Upkeep(self.cfg.state_dir, self.cfg.retention, store.segment)
@@ -142,6 +143,7 @@ class Service:
             print(start_line(self.prior, agent, store, "" if self.plans is None
                              else self.plans.in_use(agent.policy, store)), flush=True)
             self._start_doors(stack)
+            self._publish_starting()                # the state's counts, before the boards
             if self.plans is not None:
                 stack.callback(self.plans.close)
             env = self._open_robot(stack, state.robot_s)
@@ -332,7 +334,8 @@ class Service:
         if self.env is not None:
             return
         self._set_status({"state": "estop" if self.estop.is_set() else STARTING, **self.acts.status(),
-                          "robot_s": self.robot_s, "problem": "starting: the state, then the boards"})
+                          "robot_s": self.robot_s, "problem": "starting: the state, then the boards",
+                          "updates": self.resumed_at})
 
     def _set_status(self, status: dict[str, Any]) -> None:
         with self._status_lock:

@@ -6,7 +6,10 @@ figures are read, at each scrape, from what the robot last published to the door
 its status, the one ``maggie console status`` gets, and what its loop counts this life
 (``Tally``); counters of a life start at 0, which Prometheus' ``rate()`` and ``increase()``
 take in their stride (``maggie_robot_start_time_seconds`` says when it started). Before the
-robot has published anything (it is starting) a scrape is 503, never a row of zeros.
+robot has published a status that holds its state (it is starting) a scrape is 503, never
+a row of zeros; until every board has spoken this life, no level and no Wb (what the
+status holds then is the scenario's initial numbers, not readings). A restart is no reset
+of what the journal counts: ``maggie_updates_total`` and ``maggie_robot_seconds`` go on.
 Exposition is prometheus-client's own.
 
     maggie_updates_total                 Q-updates (or model records) since the state began
@@ -18,7 +21,8 @@ Exposition is prometheus-client's own.
     maggie_estop                         1 while the e-stop is latched
     maggie_bus_reopens_total, maggie_dropped_frames_total{reason}
     maggie_plan_swaps_total, maggie_planning_seconds_total
-    maggie_journal_bytes, maggie_state_bytes, maggie_robot_seconds
+    maggie_journal_bytes, maggie_state_bytes, maggie_state_max_bytes, maggie_robot_seconds
+    maggie_state_fs_avail_bytes, maggie_state_fs_size_bytes   the state's filesystem (statvfs)
 
 Served by a ``WebDoor`` of its own (its own 64 connections, a request head within 2 s, an
 idle connection closed for a new one: a crowd cannot keep Prometheus out). On loopback (the
@@ -30,6 +34,7 @@ any other address, or a Unix socket a proxy fronts, a scrape needs the dashboard
 from __future__ import annotations
 
 import asyncio
+import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -58,8 +63,10 @@ Counters = Callable[[], "dict[str, Any]"]
 class RobotCollector:
     """prometheus-client's custom collector: every figure from one status, at each scrape."""
 
-    def __init__(self, status: Status, counters: Counters, state_dir: Path, journal: Path) -> None:
+    def __init__(self, status: Status, counters: Counters, state_dir: Path, journal: Path,
+                 max_bytes: float = 500e6) -> None:
         self.status, self.counters, self.state_dir, self.journal = status, counters, state_dir, journal
+        self.max_bytes = max_bytes
 
     def collect(self) -> Iterator[Metric]:
         st = self.status() or {}
@@ -74,14 +81,17 @@ class RobotCollector:
         yield GaugeMetricFamily("maggie_robot_seconds", "robot time, over the service's lives",
                                 value=float(st.get("robot_s") or 0.0))
         wb, secure = st.get("wellbeing"), st.get("secure")
-        if wb is not None:
+        # before every board has spoken this life, a level (and Wb, which it enters) is the
+        # scenario's initial number, not a reading: no sample rather than one made up
+        heard = bool(st.get("boards")) and "absent" not in st["boards"].values()
+        if wb is not None and heard:
             yield GaugeMetricFamily("maggie_wellbeing", "Wb now (eq 13)", value=float(wb))
             if secure is not None:
                 yield GaugeMetricFamily("maggie_secure", "1 while Wb is in the secure area",
                                         value=float(wb >= secure))
         yield _labelled("maggie_drive", "each drive now", "drive", st.get("drives") or {})
         yield _labelled("maggie_level", "each level as the robot reads it (the battery, %)", "level",
-                        st.get("levels") or {})
+                        (st.get("levels") or {}) if heard else {})
         yield _labelled("maggie_board_ready", "1 while the board's heartbeats say operational", "board",
                         {b: float(h == "ready") for b, h in (st.get("boards") or {}).items()})
         yield _labelled("maggie_hold", "1 while this keeps skills from starting", "reason",
@@ -106,6 +116,17 @@ class RobotCollector:
                                 value=float(file_size(self.journal)))
         yield GaugeMetricFamily("maggie_state_bytes", "the state directory's files (what retention bounds)",
                                 value=float(state_size(self.state_dir)))
+        yield GaugeMetricFamily("maggie_state_max_bytes", "the retention's bound on them (max_mb)",
+                                value=float(self.max_bytes))
+        try:
+            fs = os.statvfs(self.state_dir)
+        except OSError:
+            return
+        yield GaugeMetricFamily("maggie_state_fs_avail_bytes", "free space (for the service's user) "
+                                "of the filesystem the state directory is on",
+                                value=float(fs.f_bavail * fs.f_frsize))
+        yield GaugeMetricFamily("maggie_state_fs_size_bytes", "size of the filesystem the state "
+                                "directory is on", value=float(fs.f_blocks * fs.f_frsize))
 
 
 def _labelled(name: str, doc: str, label: str, values: dict[str, Any]) -> GaugeMetricFamily:
@@ -141,7 +162,8 @@ class MetricsDoor(WebDoor):
             self.refusals.refuse("a scrape without the token")
             raise web.HTTPUnauthorized(text="off loopback, a scrape needs the dashboard's viewer "
                                                 "token: Authorization: Bearer TOKEN\n")
-        if self.collector.status() is None:
+        status = self.collector.status()
+        if status is None or status.get("updates") is None:     # starting: its state not read yet
             raise web.HTTPServiceUnavailable(text="the robot has published no status yet: it is "
                                                   "starting\n", headers={"Retry-After": str(RETRY_AFTER_S)})
         # the state directory's sizes: off the door's loop

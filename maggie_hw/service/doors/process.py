@@ -139,7 +139,8 @@ class Doors:
         from maggie_hw.service.doors.metrics import MetricsDoor, RobotCollector
         from maggie_hw.service.state_files import JOURNAL
         assert self.plan.metrics is not None
-        collector = RobotCollector(self.robot.status, self.robot.counters, self.base, self.base / JOURNAL)
+        collector = RobotCollector(self.robot.status, self.robot.counters, self.base, self.base / JOURNAL,
+                                   self.plan.state_max_bytes)
         tokens = None if self.plan.tokens is None else Tokens(**self.plan.tokens)
         door = MetricsDoor(self._address(self.plan.metrics), collector, tokens, hosts=tuple(self.plan.hosts))
         door.start_serving()

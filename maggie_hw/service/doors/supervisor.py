@@ -58,6 +58,7 @@ class DoorsPlan:
     estop: str
     state_dir: str
     about: dict[str, Any]
+    state_max_bytes: float = 500e6          # the retention's bound (max_mb)
     dashboard: str | None = None
     max_viewers: int = 32
     hosts: list[str] = field(default_factory=list)
@@ -78,6 +79,7 @@ def doors_plan(cfg: ServiceConfig, prior: Scenario, policy: str, tokens: Tokens 
              "levels": {lv.name: 0.0 for lv in s.levels}, "states": {o.name: "" for o in s.objects}}
     return DoorsPlan(
         control=str(cfg.socket), estop=str(estop_socket_path(cfg.socket)), state_dir=str(cfg.state_dir),
+        state_max_bytes=cfg.retention.max_mb * 1e6,
         about={"scenario": s.name, "policy": policy, "secure": s.secure, "ideal": s.wellbeing_ideal,
                "saturation": {d.name: d.saturation for d in s.drives}},
         dashboard=None if cfg.dashboard is None else str(cfg.dashboard), max_viewers=cfg.max_viewers,
