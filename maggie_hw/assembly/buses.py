@@ -71,6 +71,11 @@ def describe_bus(config: dict[str, Any]) -> str:
     return " ".join(f"{k}={config[k]}" for k in ("interface", "channel", "bitrate") if config.get(k))
 
 
+def bus_named(options: dict[str, Any]) -> bool:
+    """A bus is named: by these options (its interface), or by python-can's own configuration."""
+    return bool(options.get("interface") or options.get("bustype") or python_can_configuration()[0])
+
+
 def open_configured_bus(interface: str | None = None, channel: str | None = None,
                         bitrate: int | None = None, **options: Any) -> can.BusABC:
     if bitrate is not None and (isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0):
@@ -83,11 +88,10 @@ def open_configured_bus(interface: str | None = None, channel: str | None = None
     if bitrate:
         kwargs["bitrate"] = bitrate
     where = ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "python-can's configuration"
-    if "interface" not in kwargs and "bustype" not in kwargs and not python_can_configuration()[0]:
-        raise ConfigError("no CAN bus is configured: name one — [maggied.bus] interface and channel "
-                          "in maggied's configuration, -i/-c on the command line, or python-can's own "
-                          "configuration (CAN_INTERFACE and CAN_CHANNEL, or the [maggie] section of "
-                          "can.conf)")
+    if not bus_named(kwargs):
+        raise ConfigError("no CAN bus is configured: name one — -i/-c on the command line, or "
+                          "python-can's own configuration (CAN_INTERFACE and CAN_CHANNEL, or the "
+                          "[maggie] section of can.conf)")
     try:
         return can.Bus(config_context=CONTEXT, **kwargs)
     except (can.CanInterfaceNotImplementedError, ValueError, TypeError, ImportError) as exc:

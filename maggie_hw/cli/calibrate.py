@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from maggie_hw.cli.options import _positive_float, _positive_int, show
+from maggie_hw.cli.options import _positive_float, _positive_int, add_force, refuse_to_overwrite, show
 
 
 def add_to(sub: argparse._SubParsersAction) -> None:
@@ -22,6 +22,7 @@ def add_to(sub: argparse._SubParsersAction) -> None:
     cal.add_argument("--scenario", metavar="NAME|FILE", default=None,
                      help="the prior: the scenario the robot ran (default: the log's, if bundled)")
     cal.add_argument("-o", "--output", metavar="FILE.toml", help="write the calibrated scenario here")
+    add_force(cal, "the calibrated scenario's file")
     cal.add_argument("--name", help="the calibrated scenario's name (default: PRIOR_calibrated)")
     cal.add_argument("--min-count", type=_positive_int, default=5,
                      help="measurements a number needs to replace the prior's (default: 5)")
@@ -39,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
     from maggie_hw.service.log_set import LogSet
     from maggie_hw.ui.tables import print_calibration, print_changes, print_surprises
 
+    refuse_to_overwrite(args.output, args.force, "the calibrated scenario")
     spec = args.scenario
     if spec is None:
         with LogSet(args.log, say=False) as log:

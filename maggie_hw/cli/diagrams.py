@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from maggie_hw.cli.options import _add_scenario
+from maggie_hw.cli.options import _add_scenario, add_force, refuse_to_overwrite
 
 
 def add_to(sub: argparse._SubParsersAction) -> None:
@@ -15,6 +15,7 @@ def add_to(sub: argparse._SubParsersAction) -> None:
                                     "from the machines the robot runs, as a Markdown page.")
     _add_scenario(dg)
     dg.add_argument("-o", "--output", help="file to write (default: stdout)")
+    add_force(dg, "the file")
     dg.set_defaults(func=run)
 
 
@@ -23,6 +24,7 @@ def run(args: argparse.Namespace) -> int:
     from maggie_hw.fsm.diagrams import machines_page
     from maggie_hw.scenario import load_scenario
 
+    refuse_to_overwrite(args.output, args.force, "the diagrams page")
     page = machines_page(load_scenario(args.scenario))
     if args.output:
         Path(args.output).write_text(page, encoding="utf-8")

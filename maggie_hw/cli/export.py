@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from maggie_hw.cli.options import show
+from maggie_hw.cli.options import add_force, refuse_to_overwrite, show
 from maggie_hw.errors import ConfigError
 
 
@@ -26,7 +26,7 @@ def add_to(sub: argparse._SubParsersAction) -> None:
                                               "python-can frame log")
     ex.add_argument("-o", "--out", help="the MCAP file (default: SOURCE with the suffix .mcap; for a "
                                         "state directory or several logs, decisions.mcap here)")
-    ex.add_argument("--force", action="store_true", help="replace the MCAP file if it exists")
+    add_force(ex, "the MCAP file")
     ex.add_argument("--json", action="store_true", help="print exactly one JSON object")
     ex.set_defaults(func=run)
 
@@ -42,9 +42,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"-o {out}: an MCAP file's name ends in .mcap")
     if any(out.resolve() == s.resolve() for s in sources):
         raise ConfigError(f"-o {out}: is a source itself")
-    if out.exists() and not args.force:
-        raise ConfigError(f"{out}: exists (a recording of another export?): -o another name, or "
-                          "--force to replace it")
+    refuse_to_overwrite(out, args.force, "the recording")
     start = time.perf_counter()
 
     def told(n: int) -> None:

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from maggie_hw.decision.policies import ALL_POLICIES
+from maggie_hw.errors import ConfigError
 from maggie_hw.ui.json_out import print_json
 
 
@@ -25,6 +27,18 @@ def _add_phases_and_output(p: argparse.ArgumentParser) -> None:
                    help="robot hours of the exploit phase (default: the scenario's personality)")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def add_force(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--force", action="store_true", help=f"replace {what} if it exists")
+
+
+def refuse_to_overwrite(path: str | Path | None, force: bool, what: str, flag: str = "-o") -> None:
+    """A file the command would write exists (a user's scenario under a tables file's name):
+    refused before any work, unless ``--force``."""
+    if path is not None and not force and Path(path).exists():
+        raise ConfigError(f"{flag} {path}: exists ({what} would replace it): {flag} another name, "
+                          "or --force to replace it")
 
 
 def _positive_int(text: str) -> int:

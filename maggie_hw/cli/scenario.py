@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from maggie_hw.cli.options import _positive_int
+from maggie_hw.cli.options import _positive_int, add_force, refuse_to_overwrite
 from maggie_hw.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -35,6 +35,7 @@ def add_to(sub: argparse._SubParsersAction) -> None:
     ge.add_argument("--family", choices=("distractors", "docks"), required=True, help="what to add")
     ge.add_argument("--count", type=_positive_int, required=True, help="how many objects to add (1 or more)")
     ge.add_argument("-o", "--output", help="the file to write")
+    add_force(ge, "the file")
     ge.set_defaults(func=generate)
 
 
@@ -79,6 +80,7 @@ def generate(args: argparse.Namespace) -> int:
     from maggie_hw.scenario.families import generate
     from maggie_hw.storage import atomic_write_bytes
 
+    refuse_to_overwrite(args.output, args.force, "the generated scenario")
     text = generate(args.family, args.count)
     if args.output:
         try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from maggie_hw.cli.options import _add_scenario, _non_negative
+from maggie_hw.cli.options import _add_scenario, _non_negative, add_force, refuse_to_overwrite
 from maggie_hw.cli.worlds import _advance_in_robot_time, world_and_prior
 
 
@@ -28,6 +28,7 @@ def add_to(sub: argparse._SubParsersAction) -> None:
                     help="robot hours of exploring (default: the personality's explore hours)")
     tr.add_argument("--seed", type=int, default=0, help="seed of the run (default: 0)")
     tr.add_argument("-o", "--output", required=True, metavar="FILE.npz", help="the tables file to write")
+    add_force(tr, "the tables file")
     tr.add_argument("--quiet", action="store_true", help="no progress on stderr")
     tr.set_defaults(func=run)
 
@@ -38,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from maggie_hw.sim.env import SimEnv
     from maggie_hw.ui.progress import RunProgress
 
+    refuse_to_overwrite(args.output, args.force, "a tables file")
     world, prior = world_and_prior(args)
     told = prior or world               # checked against the world by the protocol
     hours = told.personality.explore.hours if args.hours is None else args.hours

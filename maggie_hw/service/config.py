@@ -61,7 +61,8 @@ from maggie_hw.loop.experiment import told_of
 from maggie_hw.scenario import load_scenario
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.service.retention import Retention
-from maggie_hw.tomlfile import TomlChecker, got, read_toml
+from maggie_hw.tomlfile import TomlChecker, got, line_of, read_toml
+from maggie_hw.wiring import LAB_WIRING
 
 HARDWARE = ("can", "sim")
 SERVICE_POLICIES = (*LEARNING_POLICIES, MODEL_BASED)
@@ -226,18 +227,43 @@ def prior_and_world(cfg: ServiceConfig) -> tuple[Scenario, Scenario]:
     """What the learner is told (the configuration's scenario, with its personality) and the
     world the emulated lab is (the prior, unless ``world`` names another: sim hardware only,
     and it must have the prior's structure)."""
-    prior = load_scenario(cfg.scenario, cfg.personality, (cfg.source, cfg.text))
+    try:
+        prior = load_scenario(cfg.scenario, cfg.personality, (cfg.source, cfg.text))
+    except MaggieError as exc:
+        if str(exc).startswith(cfg.source):
+            raise
+        raise ConfigError(f"{where(cfg, 'maggied.scenario')}: scenario: {exc}") from None
+    on_the_boards(cfg, prior, "scenario")
     if cfg.world is None:
         return prior, prior
     if cfg.hardware != "sim":
         raise ConfigError(f"{cfg.source}: world names the emulated lab's scenario: it needs "
                           "hardware = \"sim\" (the real robot lives in the real world)")
-    world = load_scenario(cfg.world)
     try:
+        world = load_scenario(cfg.world)
         told_of(world, prior)
     except MaggieError as exc:
-        raise ConfigError(f"{cfg.source}: world {cfg.world!r}: {exc}") from None
+        raise ConfigError(f"{where(cfg, 'maggied.world')}: world {cfg.world!r}: {exc}") from None
+    on_the_boards(cfg, world, "world")
     return prior, world
+
+
+def where(cfg: ServiceConfig, key: str) -> str:
+    """The configuration's file, and the line of ``key`` in it where it can be found."""
+    line = line_of(cfg.text.splitlines(), key) if cfg.text else None
+    return f"{cfg.source}:{line}" if line else cfg.source
+
+
+def on_the_boards(cfg: ServiceConfig, scenario: Scenario, key: str) -> None:
+    """The robot's boards can carry ``scenario`` (its objects, states, levels and actions are
+    those the wiring ties to them), checked before anything is written: a world that cannot
+    run here is one line naming the configuration's line, not a state begun and then left."""
+    try:
+        LAB_WIRING.bind(scenario)
+    except ConfigError as exc:
+        raise ConfigError(f"{where(cfg, 'maggied.' + key)}: {key} {scenario.name!r} cannot run on the "
+                          f"robot's boards: {exc}; a scenario of your own runs in `maggie simulate`, "
+                          "not on the boards (docs/scenarios.md)") from None
 
 
 def bus_table(check: TomlChecker, m: dict[str, Any], key: str) -> dict[str, Any]:

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from maggie_hw import __version__
+from maggie_hw.assembly.buses import bus_named
 from maggie_hw.clock import time_scale_problem
 from maggie_hw.errors import ConfigError, HardwareUnavailable, MaggieError, StateAccessError, StateFileError
 from maggie_hw.service.config import load_config
@@ -32,15 +33,30 @@ def build_parser() -> argparse.ArgumentParser:
         prog="maggied",
         description="Maggie's decision service: runs perceive -> select -> skill -> learn forever, "
                     "keeping every completed learning update on disk. Under systemd it notifies "
-                    "READY, WATCHDOG and STATUS. SIGTERM stops it cleanly.")
-    p.add_argument("--config", help="TOML configuration (see maggie_hw/service/config.py; "
-                                    "default /etc/maggie/maggied.toml if it exists)")
+                    "READY, WATCHDOG and STATUS. SIGTERM stops it cleanly. Exit status: 0 stopped "
+                    "when told, 2 a configuration or state problem (one line says which), 75 a "
+                    "condition that passes (the unit restarts on it).",
+        epilog="The configuration's keys, with their defaults: docs/service.md. An option given "
+               "here overrides the configuration's key. Without --config and without "
+               "/etc/maggie/maggied.toml, every key has its default: the real robot's CAN "
+               "hardware (name the bus in [maggied.bus]), the state in $STATE_DIRECTORY or "
+               "/var/lib/maggie. To try it here: maggied --hardware sim --time-scale 100 "
+               "--state-dir ./state --socket ./maggied.sock")
+    p.add_argument("--config", metavar="FILE",
+                   help="TOML configuration (default: /etc/maggie/maggied.toml if it exists, else "
+                        "none: every key its default)")
     p.add_argument("--hardware", choices=("can", "sim"),
-                   help="sim: emulated boards in this process; can: the configured bus")
-    p.add_argument("--state-dir", help="journal, snapshot and decision log directory")
-    p.add_argument("--socket", help="control socket path")
-    p.add_argument("--time-scale", type=float,
-                   help="robot seconds per wall second (sim only; > 0, at most 100000)")
+                   help="sim: emulated boards in this process; can: the bus [maggied.bus] names "
+                        "(default: the configuration's hardware, else can)")
+    p.add_argument("--state-dir", metavar="DIR",
+                   help="journal, snapshot and decision log directory (default: the configuration's "
+                        "state_dir, else $STATE_DIRECTORY, else /var/lib/maggie)")
+    p.add_argument("--socket", metavar="PATH",
+                   help="control socket path (default: the configuration's socket, else "
+                        "$RUNTIME_DIRECTORY/control.sock, else /run/maggie/control.sock)")
+    p.add_argument("--time-scale", type=float, metavar="X",
+                   help="robot seconds per wall second (sim only; > 0, at most 100000; default: "
+                        "the configuration's time_scale, else 1)")
     p.add_argument("--fresh", action="store_true",
                    help="start learning from scratch: the existing state files are renamed aside")
     p.add_argument("--hours", type=float,
@@ -53,6 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print 'durable N' on stdout once update N is on disk")
     p.add_argument("--version", action="version", version=f"maggied {__version__}")
     return p
+
+
+def configured_by(source: str) -> str:
+    return "no configuration file (--config FILE)" if source == "<defaults>" else source
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -73,6 +93,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if cfg.time_scale != 1.0 and cfg.hardware != "sim":
             raise ConfigError(f"{cfg.source}: time_scale {cfg.time_scale:g} needs the simulated "
                               "hardware; the real robot runs in real time")
+        if cfg.hardware == "can" and not bus_named(cfg.bus):     # before anything is written
+            raise ConfigError(f"{configured_by(cfg.source)}: no CAN bus is configured: name one "
+                              "in [maggied.bus] (interface and channel, e.g. interface = "
+                              "\"socketcan\", channel = \"can0\"), or in python-can's own "
+                              "configuration (CAN_INTERFACE and CAN_CHANNEL, can.conf's [maggie]); "
+                              "--hardware sim runs the emulated lab")
         service = Service(cfg, fresh=args.fresh, hours=args.hours, print_updates=args.print_updates,
                           can_log=args.can_log)
 

@@ -1,0 +1,108 @@
+"""What a new user and an operations team hit, fourth round: each test is one thing that went
+wrong, tried as they tried it — the command line, the files it writes, the lines it says."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from maggie_hw.cli import main
+
+from service_helpers import run_to_end, write_config
+
+GLASS = Path(__file__).parent / "scenarios" / "glass.toml"
+
+
+def maggied(*args: str, cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "maggie_hw.service.maggied", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=120, env=env)
+
+
+def test_a_world_the_boards_cannot_carry_is_refused_before_anything_is_written(tmp_path):
+    """maggied printed "a new state" and wrote journal.jsonl and decisions.sqlite before it
+    found that the robot's wiring needs a player; switched back to the lab, it then refused
+    "journal of scenario 'pet' ... run with --fresh". The world is checked first: one line,
+    naming the configuration's line, and no state directory at all; the lab then starts."""
+    config = write_config(tmp_path)
+    lab = config.read_text()
+    config.write_text(lab.replace("[maggied]\n", f'[maggied]\nscenario = "{GLASS}"\n', 1))
+    done = run_to_end(config)
+    assert done.returncode == 2
+    line = next(n for n, text in enumerate(config.read_text().splitlines(), 1) if text.startswith("scenario"))
+    assert f"{config}:{line}: scenario 'glass' cannot run on the robot's boards" in done.stderr
+    assert "has no object 'player'" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "state").exists() and "a new state" not in done.stdout
+    config.write_text(lab)
+    done = run_to_end(config, "--hours", "0.05")
+    assert done.returncode == 0 and "a new state" in done.stdout, done.stderr
+
+
+def test_an_unknown_scenario_names_the_configuration_and_its_line(tmp_path):
+    config = write_config(tmp_path)
+    config.write_text(config.read_text().replace("[maggied]\n", '[maggied]\n\nscenario = "lab_nope"\n', 1))
+    done = run_to_end(config)
+    assert done.returncode == 2
+    assert done.stderr.startswith(f"maggied: error: {config}:3: scenario: lab_nope: no such scenario")
+    assert not (tmp_path / "state").exists()
+
+
+def test_bare_maggied_writes_nothing_and_names_only_what_it_takes(tmp_path):
+    """Bare ``maggied`` made /var/lib/maggie/{journal.jsonl,decisions.sqlite,maggied.lock} and
+    /run/maggie, then said ``-i/-c on the command line``, which it rejects. Its defaults (here
+    systemd's directories, pointed into the test's) stay untouched; the line names what it
+    takes; ``--help`` says every default and points to the docs, not to a source file."""
+    env = {**os.environ, "STATE_DIRECTORY": str(tmp_path / "state"),
+           "RUNTIME_DIRECTORY": str(tmp_path / "run"), "CAN_INTERFACE": "", "CAN_CHANNEL": ""}
+    env.pop("CAN_INTERFACE")
+    env.pop("CAN_CHANNEL")
+    if Path("/etc/maggie/maggied.toml").exists():
+        pytest.skip("this machine has a maggied configuration of its own")
+    done = maggied(cwd=tmp_path, env={**env, "HOME": str(tmp_path)})
+    assert done.returncode == 2
+    assert "no CAN bus is configured" in done.stderr and "[maggied.bus]" in done.stderr
+    assert "-i/-c" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "state").exists() and not (tmp_path / "run").exists()
+    assert maggied("-i", "slcan", cwd=tmp_path).returncode == 2        # (its options are its own)
+    shown = maggied("--help", cwd=tmp_path).stdout
+    assert "config.py" not in shown and "docs/service.md" in shown
+    for default in ("/etc/maggie/maggied.toml", "/var/lib/maggie", "/run/maggie/control.sock", "else 1"):
+        assert default in " ".join(shown.split()), default
+
+
+def test_the_lockstep_run_of_a_world_the_boards_cannot_carry_writes_no_log(tmp_path, capsys):
+    log = tmp_path / "decisions.sqlite"
+    assert main(["run", "--scenario", str(GLASS), "--lockstep", "--hours", "0.1",
+                 "--decision-log", str(log)]) == 2
+    err = capsys.readouterr().err
+    assert "has no object 'player'" in err and len(err.strip().splitlines()) == 1
+    assert not log.exists()
+
+
+@pytest.mark.parametrize("command", [
+    ["train", "--hours", "0.1", "--quiet", "-o"],
+    ["scenario", "generate", "--family", "distractors", "--count", "1", "-o"],
+    ["diagrams", "-o"],
+    ["calibrate", "LOG", "-o"],
+])
+def test_o_refuses_a_file_that_exists_without_force(tmp_path, capsys, command):
+    """``maggie train -o pet.toml`` replaced the user's scenario with an .npz and exited 0;
+    ``scenario generate -o`` and ``calibrate -o`` too. Refused before any work, as export
+    refuses; with --force, replaced."""
+    from maggie_hw.service.decision_log import DecisionLog
+
+    log = tmp_path / "decisions.sqlite"
+    DecisionLog(log, "lab", policy="oql").close()
+    mine = tmp_path / "pet.toml"
+    mine.write_text("# the user's own world\n")
+    argv = [str(log) if a == "LOG" else a for a in command] + [str(mine)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"-o {mine}: exists" in err and "--force" in err and len(err.strip().splitlines()) == 1
+    assert mine.read_text() == "# the user's own world\n"
+    if command[0] != "calibrate":                  # (an empty log calibrates nothing)
+        assert main(argv + ["--force"]) == 0
+        assert mine.read_bytes() != b"# the user's own world\n"
