@@ -289,11 +289,13 @@ def test_a_skill_the_robots_own_failure_ended_is_not_learned_from(lab):
         assert len(failed) >= 10
 
 
-@pytest.mark.parametrize("boards, robot, said", [("1", "1000", "runs slower than the robot's"),
-                                                 ("5000", "50", "runs faster than the robot's")])
-def test_boards_and_robot_on_different_time_scales_are_refused(boards, robot, said):
+@pytest.mark.parametrize("boards, robot", [("1", "1000"), ("5000", "50"), ("100", "50")])
+def test_boards_and_robot_on_different_time_scales_are_refused(boards, robot):
     """The boards at 1 and the robot at 1000 gave 25.4 % / 0.0 % secure, 7 decisions, exit 0
-    and no warning. The skills' own lengths tell: the run stops, in one line, exit 2."""
+    and no warning; at 100 under 50 every go-to took 15.3 robot-s instead of 30 ("skills end
+    0.02 robot-s late", exit 0): too close to its length for the skills to tell. The emulated
+    boards say their time scale (SIM_Clock): the run stops at its first step, one line, exit 2."""
+    said = f"the emulated boards run at time scale {boards}, the robot at {robot}"
     with hardware_sim(boards) as (_, path):
         done = subprocess.run([sys.executable, "-m", "maggie_hw.cli", "run", "-i", "slcan", "-c", path,
                                "--time-scale", robot, "--bus-option", "sleep_after_open=0",
@@ -301,3 +303,24 @@ def test_boards_and_robot_on_different_time_scales_are_refused(boards, robot, sa
     assert done.returncode == 2, done.stderr
     err = [line for line in done.stderr.splitlines() if line.startswith("maggie: error")]
     assert len(err) == 1 and said in err[0] and "the same --time-scale" in err[0], done.stderr
+
+
+def test_real_boards_say_no_time_scale_and_their_skills_lengths_tell_instead():
+    """Real boards never send SIM_Clock: three fixed-length skills in a row that end in less
+    than half their length (or three past their deadline, on a scaled robot) are the sign."""
+    from maggie_hw.robot.timing import Pace
+
+    pace = Pace()
+    for _ in range(2):
+        pace.add(60.0, 20.0, succeeded=True, deadline=False)
+    assert pace.problem(1.0) is None                       # two are bad luck
+    pace.add(60.0, 20.0, succeeded=True, deadline=False)
+    assert "3 skills in a row ended early (the last, of 60 s, in 20 robot-s)" in pace.problem(1.0)
+    late = Pace()
+    for _ in range(3):
+        late.add(30.0, 95.0, succeeded=False, deadline=True)
+    assert late.problem(1.0) is None                       # real time: a deadline is the world's
+    assert "runs slower than the robot's" in late.problem(50.0)
+    assert Pace().problem(50.0, boards_scale=50.0) is None
+    assert "time scale 100, the robot at 50: every skill would last 0.5 times" in \
+        Pace().problem(50.0, boards_scale=100.0)

@@ -12,11 +12,12 @@ from maggie_hw.codec import OUT_OF_RANGE, UNKNOWN_ID, WRONG_LENGTH, Codec, Frame
 
 def test_dbc_has_every_node_and_message():
     db = load_database()
-    assert sorted(n.name for n in db.nodes) == ["BASE", "BATTERY", "IR", "PC"]
+    assert sorted(n.name for n in db.nodes) == ["BASE", "BATTERY", "IR", "PC", "SIM"]
     names = {m.name for m in db.messages}
     assert names == {"NMT_Command", "PC_Heartbeat", "BASE_Heartbeat", "BATTERY_Heartbeat", "IR_Heartbeat",
                      "BASE_Emergency", "BATTERY_Emergency", "IR_Emergency",
-                     "BASE_Command", "BASE_Status", "BATTERY_Status", "IR_Send", "IR_Ack", "IR_Sound"}
+                     "BASE_Command", "BASE_Status", "BATTERY_Status", "IR_Send", "IR_Ack", "IR_Sound",
+                     "SIM_Clock"}
     for m in db.messages:
         assert m.comment, f"{m.name} has no comment"
         assert m.senders, f"{m.name} has no sender"

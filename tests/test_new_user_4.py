@@ -106,3 +106,33 @@ def test_o_refuses_a_file_that_exists_without_force(tmp_path, capsys, command):
     if command[0] != "calibrate":                  # (an empty log calibrates nothing)
         assert main(argv + ["--force"]) == 0
         assert mine.read_bytes() != b"# the user's own world\n"
+
+
+def test_maggied_says_when_the_emulated_boards_keep_another_time(tmp_path):
+    """maggied on the CAN bus (real time) with ``hardware-sim --time-scale 100`` at the other
+    end learned a world running a hundred times too fast, and said nothing. The boards say
+    their time scale: the status shows it and stderr says what is wrong."""
+    from maggie_hw.cli.hardware_sim import UDP_GROUP
+    from maggie_hw.service.doors.control import request
+
+    from service_helpers import Daemon, wait_until
+
+    group = UDP_GROUP.rsplit(".", 1)[0] + ".79"               # apart from the other tests' boards
+    config = write_config(tmp_path, hardware='"can"', time_scale="1")
+    config.write_text(config.read_text() + f'[maggied.bus]\ninterface = "udp_multicast"\n'
+                                           f'channel = "{group}"\n')
+    boards = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "-i", "udp_multicast",
+                               "-c", group, "--time-scale", "100"], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    d = Daemon(config)
+    sock = tmp_path / "ctl.sock"
+    try:
+        d.wait_for("maggied ")
+        assert wait_until(lambda: request(sock, {"cmd": "status"})["status"]["boards_time_scale"] == 100.0)
+    finally:
+        assert d.terminate() == 0
+        boards.terminate()
+        boards.wait(timeout=30)
+    err = d.proc.stderr.read()
+    assert "the emulated boards run at time scale 100, the robot at 1: every skill would last 0.01 times" \
+        in err, err

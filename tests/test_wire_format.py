@@ -59,12 +59,17 @@ FRAMES = [
     ("IR_Ack", 0x184, "IR", "1401", {"Seq": 0x14, "Result": "error"}),
     # 70.0 dB in half decibels: 140 = 0x8C
     ("IR_Sound", 0x284, "IR", "8C", {"Level": 70.0}),
+    # the emulated boards at time scale 100, in thousandths: 100000 = 0x000186A0 (A0 86 01 00)
+    ("SIM_Clock", 0x780, "SIM", "A0860100", {"TimeScale": 100.0}),
+    ("SIM_Clock", 0x780, "SIM", "F4010000", {"TimeScale": 0.5}),
 ]
 
 # The DBC's protocol version (its VERSION line) and the digest of what it defines at that
 # version: a change to any id, length, signal, scale, range, value name or period must come
 # with a new version — a firmware author reads the version, not the file.
-PROTOCOL = {"maggie-hw 1": "dc396dbe4ddf9412ba37466a83548a529f4a1095a6d7d4827f4f24cb02b5955e"}
+PROTOCOL = {"maggie-hw 1": "dc396dbe4ddf9412ba37466a83548a529f4a1095a6d7d4827f4f24cb02b5955e",
+            # 2: SIM_Clock, the emulated boards' time scale (a real board never sends it)
+            "maggie-hw 2": "9a2970839973a0e3e49515e770e9dc83fc2c87efd764836e321c035e7f00719e"}
 
 
 @pytest.mark.parametrize("name, frame_id, sender, data, values", FRAMES,
@@ -90,7 +95,8 @@ def test_every_message_of_the_protocol_has_its_literal_frames_and_its_period():
     assert {m.name for m in db.messages} == {f[0] for f in FRAMES}
     periods = {m.name: m.cycle_time for m in db.messages if m.cycle_time}
     assert periods == {"PC_Heartbeat": 100, "BASE_Heartbeat": 100, "BATTERY_Heartbeat": 100,
-                       "IR_Heartbeat": 100, "BASE_Status": 100, "BATTERY_Status": 100, "IR_Sound": 100}
+                       "IR_Heartbeat": 100, "BASE_Status": 100, "BATTERY_Status": 100, "IR_Sound": 100,
+                       "SIM_Clock": 1000}
 
 
 def definitions_digest() -> tuple[str, str]:

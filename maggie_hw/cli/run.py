@@ -170,7 +170,8 @@ def run(args: argparse.Namespace) -> int:
         def on_step_logged(step):
             # boards of their own (another process, the robot) may keep another time; the
             # virtual lab shares the robot's clock, where lateness is lag, warned about below
-            if configured and (problem := env.pace.problem(scale)) is not None:
+            problem = env.pace.problem(scale, env.drivers.monitor.boards_scale) if configured else None
+            if problem is not None:
                 raise ConfigError(f"{problem}: give hardware-sim and maggie run the same --time-scale")
             on_step(step)
             for surprise in env.surprises.take_new():

@@ -2,7 +2,8 @@
 
 The board drivers ignore frames that are not theirs; this one listener sees every frame
 once and counts those whose identifier is not in the DBC at all, and reports error
-frames as events. It is also the one listener that hears the Notifier's read errors: a
+frames as events. It keeps what emulated boards say of their clock (``SIM_Clock``: their
+time scale; real boards never send it). It is also the one listener that hears the Notifier's read errors: a
 bus whose reads fail ``FAILING_READS`` times in a row with no frame between is *failing*
 (one event says so) — whoever opened the bus decides to reopen it.
 """
@@ -12,7 +13,7 @@ from __future__ import annotations
 import can
 
 from maggie_hw.clock import Clock
-from maggie_hw.codec import BAD_FRAME, UNKNOWN_ID, Codec, DropCounter
+from maggie_hw.codec import BAD_FRAME, UNKNOWN_ID, Codec, DropCounter, FrameRejected
 from maggie_hw.drivers.board import Sink
 from maggie_hw.drivers.events import BusFault
 
@@ -22,6 +23,9 @@ FAILING_READS = 5
 class BusMonitor(can.Listener):
     def __init__(self, codec: Codec, clock: Clock, sink: Sink, drops: DropCounter) -> None:
         self.known = {m.frame_id for m in codec.db.messages}
+        self.codec = codec
+        self._sim_clock = codec.frame_id("SIM_Clock")
+        self.boards_scale: float | None = None     # what emulated boards say their time scale is
         self.clock = clock
         self.sink = sink
         self.drops = drops
@@ -46,6 +50,11 @@ class BusMonitor(can.Listener):
             self.sink(BusFault("error_frame", f"0x{msg.arbitration_id:X}", self.clock.bus_now()))
         elif msg.is_extended_id or msg.arbitration_id not in self.known:
             self.drops.add(UNKNOWN_ID)
+        elif msg.arbitration_id == self._sim_clock:
+            try:
+                self.boards_scale = float(self.codec.decode(msg)[1]["TimeScale"])
+            except FrameRejected as exc:
+                self.drops.add(exc.reason)
 
     def on_error(self, exc: Exception) -> None:
         self.read_errors += 1

@@ -63,8 +63,12 @@ class Pace:
         self.overdue = self.overdue + 1 if deadline else 0
         self.last = (nominal_s, took_s)
 
-    def problem(self, scale: float) -> str | None:
-        """Why the boards' clock and the robot's disagree, or None."""
+    def problem(self, scale: float, boards_scale: float | None = None) -> str | None:
+        """Why the boards' clock and the robot's disagree, or None. ``boards_scale``: the time
+        scale emulated boards say they run at (None: real boards, which say nothing)."""
+        if boards_scale is not None and abs(boards_scale / scale - 1.0) > 0.01:
+            return (f"the emulated boards run at time scale {boards_scale:g}, the robot at {scale:g}: "
+                    f"every skill would last {scale / boards_scale:.3g} times its length")
         nominal, took = self.last
         if self.early >= self.IN_A_ROW:
             return (f"{self.early} skills in a row ended early (the last, of {nominal:g} s, in "

@@ -99,6 +99,7 @@ class Service:
         self._status: dict[str, Any] = {"state": STARTING}
         self._last_status = 0.0
         self._tell_boards = False
+        self._boards_scale_said: float | None = None    # what the emulated boards' clock was said to be
         self.tally = Tally()                            # what the metrics count this life
         self.doors: DoorsProcess | None = None
         self.tokens: Tokens | None = None
@@ -289,6 +290,12 @@ class Service:
             for surprise in env.surprises.take_new():
                 warn(f"the world did what the scenario says it cannot: {surprise} (at robot time "
                      f"{env.time_s:.0f} s; counted in the status and the decision log)")
+            boards_scale = env.drivers.monitor.boards_scale
+            if boards_scale is not None and boards_scale != self._boards_scale_said:
+                self._boards_scale_said = boards_scale
+                if (problem := env.pace.problem(env.clock.scale, boards_scale)) is not None:
+                    warn(f"{problem}: what it learns is of a world at the wrong speed; give the "
+                         "emulated boards maggied's time scale")
             while env.board_news:                           # a board that changed, used or not
                 news = env.board_news.popleft()
                 if self._tell_boards:                       # (not the boards coming up at start)
@@ -322,6 +329,7 @@ class Service:
             **robot_status(env, self.agent, obs), **self.acts.status(),
             "problem": found[0].problem if found else None,
             "bus": None if self.link is None else self.link.report(),
+            "boards_time_scale": self._boards_scale_said,     # (once judged, and said if wrong)
             "tables_loaded": tables_loaded(self.store),
             "model": None if self.plans is None else self.plans.status(self.store),
             "doors": DoorsProcess.said(self.doors),

@@ -83,6 +83,7 @@ class EmulatedBoards:
         self.watchdog_trips = 0
         self._sent: dict[str, tuple[Any, float]] = {}
         self._heartbeats: dict[str, PeriodicTask] = {}
+        self._sim_clock: PeriodicTask | None = None
         self._ticker: Ticker | None = None
         self._navigation_fails_at: float | None = None
         self._gauged = self._battery in world.gauges
@@ -101,12 +102,19 @@ class EmulatedBoards:
     def start_hardware(self) -> None:
         for board in BOARDS:
             self._start_heartbeat(board, boot=True)
+        # the emulated boards' own frame: their time scale, for a robot to compare with its own
+        scale = min(max(self.clock.scale, 0.001), 100_000.0)
+        self._sim_clock = self.clock.send_periodic(self.bus, self.codec.encode("SIM_Clock", TimeScale=scale),
+                                                   self.codec.cycle_s("SIM_Clock"))
         self._ticker = self.clock.start_ticker("lab-hardware", self._tick, TICK_S)
 
     def stop_hardware(self) -> None:
         if self._ticker is not None:
             self._ticker.stop()
             self._ticker = None
+        if self._sim_clock is not None:
+            self._sim_clock.stop()
+            self._sim_clock = None
         for board in list(self._heartbeats):
             self._stop_heartbeat(board)
 
