@@ -136,3 +136,34 @@ def test_maggied_says_when_the_emulated_boards_keep_another_time(tmp_path):
     err = d.proc.stderr.read()
     assert "the emulated boards run at time scale 100, the robot at 1: every skill would last 0.01 times" \
         in err, err
+
+
+@pytest.mark.parametrize("table, said", [
+    ("[grid.drives.thrist]\nweight = [0.3, 0.4]\n", "grid.drives.thrist.weight: scenario 'lab' has no "
+                                                    "drives.thrist (its drives: boredom, calm, energy)"),
+    ("[grid.objects.player.actions.dnace]\nduration_s = [20, 30]\n",
+     "grid.objects.player.actions.dnace.duration_s: scenario 'lab' has no objects.player.actions.dnace"),
+])
+def test_a_sweep_key_naming_what_the_scenario_has_not_is_said_at_its_line(tmp_path, capsys, table, said):
+    """``[grid.drives.thrist]`` on line 10 was reported at line 9, under grid.personality.gamma,
+    as "unknown motivation ...: None"."""
+    spec = tmp_path / "typo.toml"
+    spec.write_text('[sweep]\nscenarios = ["lab"]\npolicies = ["oql"]\nseeds = 2\n\n'
+                    '[grid.personality]\ngamma = [0.6, 0.7]\n\n' + table)
+    assert main(["sweep", str(spec)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"maggie: error: {spec}:10: {said}") and len(err.splitlines()) == 1, err
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".log", ".mcap"])
+def test_a_frame_log_run_ends_without_a_stray_line(tmp_path, suffix):
+    """``maggie run --can-log`` ended with ``SentToo was not properly shut down`` (the bus that
+    logs what the robot sends was never shut)."""
+    log = tmp_path / f"frames{suffix}"
+    done = subprocess.run([sys.executable, "-m", "maggie_hw.cli", "run", "--hours", "0.05", "--quiet",
+                           "--can-log", str(log)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert log.stat().st_size > 0
+    assert "not properly shut down" not in done.stderr, done.stderr
+    assert [line for line in done.stderr.splitlines() if line.strip()] == \
+        [line for line in done.stderr.splitlines() if line.startswith("maggie run: ")], done.stderr

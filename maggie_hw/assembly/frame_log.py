@@ -122,10 +122,13 @@ class SentToo(can.BusABC):
     """A bus whose every sent frame is also handed to ``sent`` (the frame log) with the time it
     went (``clock_now`` just before): the robot's drivers send on it as on the bus itself;
     receiving, shutting down and the rest are the bus's. Periodic sends (the PC's heartbeat)
-    go through ``send`` too (python-can's thread-based cyclic task)."""
+    go through ``send`` too (python-can's thread-based cyclic task). ``owns``: its shutdown
+    shuts the bus too (one the robot reopened); else whoever opened the bus shuts it."""
 
-    def __init__(self, bus: can.BusABC, sent: Sent, clock_now: Callable[[], float]) -> None:
+    def __init__(self, bus: can.BusABC, sent: Sent, clock_now: Callable[[], float],
+                 owns: bool = True) -> None:
         self.bus = bus
+        self.owns = owns
         self._sent, self._now = sent, clock_now
         self.channel_info = f"{bus.channel_info} (its sent frames logged)"
         super().__init__(channel=self.channel_info)
@@ -146,7 +149,8 @@ class SentToo(can.BusABC):
 
     def shutdown(self) -> None:
         super().shutdown()
-        self.bus.shutdown()
+        if self.owns:
+            self.bus.shutdown()
 
 
 def open_frame_log(path: str, clock_now: Callable[[], float], said_as: str = "") -> GuardedLog:

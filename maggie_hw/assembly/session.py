@@ -64,12 +64,15 @@ def assemble_robot(world: Scenario, clock: Clock, seed: int, bus: dict[str, Any]
             def open_again() -> can.BusABC:
                 return open_configured_bus(**options)
 
-        def telling(b: can.BusABC) -> can.BusABC:
-            return b if sent_to is None else SentToo(b, sent_to, clock.now)
+        def telling(b: can.BusABC, owns: bool = True) -> can.BusABC:
+            return b if sent_to is None else SentToo(b, sent_to, clock.now, owns)
 
         def reopen() -> can.BusABC:
             return telling(open_again())
-        yield stack.enter_context(_robot(world, telling(opened), clock, wiring, listeners,
+        first = telling(opened, owns=False)         # ``opened`` is shut by whoever opened it
+        if first is not opened:
+            stack.callback(first.shutdown)          # after the robot (entered below) has stopped
+        yield stack.enter_context(_robot(world, first, clock, wiring, listeners,
                                          reopen if keep_bus else None, on_change))
 
 

@@ -38,6 +38,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,7 +49,7 @@ from maggie_hw.decision.schedule import PHASES
 from maggie_hw.errors import ConfigFileError, ScenarioError
 from maggie_hw.scenario.loader import OverrideSource, parse_scenario, scenario_text
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.tomlfile import TomlChecker, read_toml
+from maggie_hw.tomlfile import TomlChecker, key_parts, read_toml
 
 METRICS = ("secure_fraction", "wellbeing_mean", "depletions", "decisions")
 DEFAULT_METRIC = "exploit.secure_fraction"
@@ -325,7 +326,15 @@ class _Reader(TomlChecker):
 
     def check_values(self, spec: SweepSpec) -> None:
         """Every value the sweep can give each key, on every scenario, before any run: a mistake
-        is reported at its line of the spec, not in a worker an hour in."""
+        is reported at its line of the spec, not in a worker an hour in. First each key's path
+        alone: a drive, object, level or action it names that the scenario has not (a typo,
+        ``grid.drives.thrist``) is said at that key, not as a combination the scenario refuses."""
+        prefix = spec.override_source().prefix
+        for world in spec.worlds:
+            data = tomllib.loads(world.text)
+            for key in spec.keys:
+                if (problem := missing_entry(data, key)) is not None:
+                    raise self.fail(prefix + key, f"scenario {world.name!r} {problem}")
         if spec.search is None:
             spec.tasks(seeds=spec.seeds[:1])           # every combination, validated
             return
@@ -334,6 +343,36 @@ class _Reader(TomlChecker):
                 others = {k: _sample(o) for k, o in spec.search.ranges.items() if k != key}
                 values = tuple(value if k == key else others[k] for k in spec.keys)
                 spec.tasks(values, seeds=spec.seeds[:1])
+
+
+NAMED = ("drives", "objects", "levels", "actions")     # tables whose keys are the scenario's names
+
+
+def missing_entry(data: dict[str, Any], key: str) -> str | None:
+    """What of the scenario ``key``'s path names that is not there: a named entry (a drive, an
+    object, a level, an action) or an element past the end of a list; None where the path
+    leads into the scenario's entries (its last part, or an optional table, is the scenario
+    loader's to check)."""
+    node: Any = data
+    path: list[str] = []
+    for part in key_parts(key)[:-1]:
+        if isinstance(part, int):
+            if not isinstance(node, list) or part >= len(node):
+                size = len(node) if isinstance(node, list) else 0
+                return f"has {size} {'.'.join(path)} entries: no {'.'.join(path)}[{part}]"
+            node = node[part]
+            path[-1] = f"{path[-1]}[{part}]"
+            continue
+        if not isinstance(node, dict):
+            return None
+        if part not in node:
+            if path and path[-1] in NAMED:
+                return (f"has no {'.'.join([*path, part])} (its {path[-1]}: "
+                        f"{', '.join(sorted(node)) or 'none'})")
+            return None
+        node = node[part]
+        path.append(part)
+    return None
 
 
 def _sample(r: Range) -> Any:
