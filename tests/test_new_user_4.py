@@ -167,3 +167,26 @@ def test_a_frame_log_run_ends_without_a_stray_line(tmp_path, suffix):
     assert "not properly shut down" not in done.stderr, done.stderr
     assert [line for line in done.stderr.splitlines() if line.strip()] == \
         [line for line in done.stderr.splitlines() if line.startswith("maggie run: ")], done.stderr
+
+
+def test_plot_marks_every_switch_of_phase_either_way(lab):
+    """``maggie plot`` marked only the first switch to exploit: not an operator's switch back to
+    explore, nor the exploit the service switched to by itself after that."""
+    import matplotlib
+
+    from maggie_hw.service.plots import drives_figure, wellbeing_figure
+
+    def row(t, phase):
+        return {"time_s": t, "duration_s": 60.0, "wellbeing": 15.0, "wellbeing_after": 14.0, "phase": phase,
+                "status": "succeeded", "reason": "", "drives": {"boredom": 1.0, "calm": 2.0, "energy": 0.0},
+                "drives_after": {"boredom": 2.0, "calm": 3.0, "energy": 0.0}}
+    phases = ["explore", "explore", "exploit", "exploit", "explore", "exploit", "exploit"]
+    rows = [row(60.0 * k, p) for k, p in enumerate(phases)]
+    for fig in (wellbeing_figure(rows, lab, "oql"), drives_figure(rows, lab)):
+        ax = fig.axes[0]
+        marks = [(line.get_gid(), line.get_xdata()[0]) for line in ax.get_lines()
+                 if (line.get_gid() or "").startswith("phase:")]
+        assert marks == [("phase:exploit", 2.0), ("phase:explore", 4.0), ("phase:exploit", 5.0)]
+        labels = ax.get_legend_handles_labels()[1]
+        assert labels.count("exploit starts") == 1 and labels.count("explore again") == 1
+    matplotlib.pyplot.close("all")

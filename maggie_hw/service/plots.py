@@ -150,11 +150,17 @@ def _series(rows: list[dict[str, Any]], before: Callable[[dict[str, Any]], float
     return np.array(t) / 60.0, np.array(v, dtype=float)
 
 
+PHASE_LABELS = {"exploit": "exploit starts", "explore": "explore again"}
+
+
 def _mark_events(ax: Any, rows: list[dict[str, Any]], loads: Sequence[float] = ()) -> None:
     """Shade the time no skill ran (paused, e-stopped), mark e-stops, tables loaded (at the
-    robot times ``loads``) and the switch to exploit."""
+    robot times ``loads``) and every switch of phase: to exploit (an operator's, or the
+    service's own at the end of the explore hours) and back to explore."""
     end = None
-    shaded = estopped = switched = False
+    shaded = estopped = False
+    switched: set[str] = set()                  # the phases switched to so far (one legend each)
+    phase = None
     gap = gap_threshold(rows)
     for k, t in enumerate(loads):
         ax.axvline(t / 60.0, color="tab:purple", linestyle="-.", linewidth=0.9,
@@ -168,9 +174,12 @@ def _mark_events(ax: Any, rows: list[dict[str, Any]], loads: Sequence[float] = (
             ax.axvline((row["time_s"] + row["duration_s"]) / 60.0, color="tab:red", linewidth=0.8,
                        label=None if estopped else "e-stop")
             estopped = True
-        if row["phase"] == "exploit" and not switched:
-            ax.axvline(row["time_s"] / 60.0, color="black", linestyle="--", label="exploit starts")
-            switched = True
+        if phase is not None and row["phase"] != phase:      # every switch, either way, by
+            to = row["phase"]                                 # the operator or by itself
+            ax.axvline(row["time_s"] / 60.0, color="black", linestyle="--" if to == "exploit" else ":",
+                       gid=f"phase:{to}", label=None if to in switched else PHASE_LABELS.get(to, to))
+            switched.add(to)
+        phase = row["phase"]
         end = row["time_s"] + row["duration_s"]
 
 
