@@ -128,7 +128,9 @@ def test_maggied_says_when_the_emulated_boards_keep_another_time(tmp_path):
     sock = tmp_path / "ctl.sock"
     try:
         d.wait_for("maggied ")
-        assert wait_until(lambda: request(sock, {"cmd": "status"})["status"]["boards_time_scale"] == 100.0)
+        def boards_scale():
+            return request(sock, {"cmd": "status"})["status"].get("boards_time_scale")
+        assert wait_until(lambda: boards_scale() == 100.0)
     finally:
         assert d.terminate() == 0
         boards.terminate()
@@ -190,3 +192,39 @@ def test_plot_marks_every_switch_of_phase_either_way(lab):
         labels = ax.get_legend_handles_labels()[1]
         assert labels.count("exploit starts") == 1 and labels.count("explore again") == 1
     matplotlib.pyplot.close("all")
+
+
+def test_report_on_a_log_with_no_step_says_so(tmp_path, capsys):
+    """``maggie report`` on an empty log printed an empty table and exited 0."""
+    from maggie_hw.service.decision_log import DecisionLog
+
+    log = tmp_path / "decisions.sqlite"
+    DecisionLog(log, "lab", policy="oql").close()
+    assert main(["report", str(log)]) == 2
+    err = capsys.readouterr()
+    assert err.out == "" and err.err.strip() == f"maggie: error: {log}: no step in it yet (a robot " \
+        "that has not finished a skill): nothing to report"
+
+
+def test_console_status_into_a_pipe_never_folds_a_name():
+    """``maggie console status`` in a pipe wrapped the estimates' names mid-word (80 columns)."""
+    import io
+
+    from maggie_hw.ui.console import console_for, estimates_table
+
+    key = "objects.player.actions.go_to_player.variation.failure_probability"
+    piped = io.StringIO()
+    console_for(piped).print(estimates_table([{"key": key, "unit": "", "prior": 0.0, "value": 0.031,
+                                               "count": 100, "ci95": [0.01, 0.07]}]))
+    assert any(key in line for line in piped.getvalue().splitlines()), piped.getvalue()
+
+
+def test_scenario_describes_its_events_stimuli_and_targets(capsys):
+    """``maggie scenario FILE`` showed no events, stimuli or level targets."""
+    assert main(["scenario", "lab"]) == 0
+    out = capsys.readouterr().out
+    assert "action charge: from unplugged, 30 s, until battery >= 100" in out
+    assert "stimulus: fun + 2 while music = listening" in out
+    assert "stimulus: survival + 2 while dock = plugged" in out
+    assert "event cd_ends: every 1200 s on average while music = listening: music -> not_listening, " \
+        "player -> near_off" in out

@@ -36,7 +36,7 @@ def test_other_scenario_is_refused(lab, glass, tmp_path):
 
 def test_other_kind_is_refused(lab, tmp_path):
     save_tables(filled(lab), tmp_path / "q.npz")
-    with pytest.raises(StateFileError, match="expected 'flat'"):
+    with pytest.raises(StateFileError, match="this needs a flat Q-table of policy flat"):
         load_tables(FlatQTable(ActionLayout(lab), 1.0), tmp_path / "q.npz")
 
 

@@ -199,9 +199,12 @@ def test_a_trained_plan_starts_model_based_without_planning(trained):
 def test_tables_that_cannot_start_the_run_are_one_line(trained, tmp_path, capsys):
     cases = [
         (["--scenario", "tests/scenarios/glass.toml"], "are not those of 'glass'"),
-        (["--policy", "flat"], "holds 'object' tables, expected 'flat'"),
+        # (it said "holds 'object' tables, expected 'flat'": the file format's words)
+        (["--policy", "flat"], "holds Q-tables of oql or no-collateral (one table per object); this "
+                               "needs a flat Q-table of policy flat"),
         (["--policy", "random"], "'random' has no tables to start from"),
-        (["--policy", "model-based"], "holds 'object' tables, expected 'model-based'"),
+        (["--policy", "model-based"], "this needs a plan of model-based (no Q-tables): train (maggie "
+                                      "train --policy) the policy that runs here"),
     ]
     for extra, message in cases:
         capsys.readouterr()
@@ -265,7 +268,8 @@ def test_maggied_starts_from_initial_tables_and_a_load_survives_a_sigkill(traine
 
 
 def test_initial_tables_that_cannot_start_the_service_are_a_configuration_error(trained, tmp_path):
-    for name, expected in (("none.npz", "no such file"), ("mb.npz", "expected 'object'")):
+    for name, expected in (("none.npz", "no such file"),
+                           ("mb.npz", "this needs Q-tables of oql or no-collateral")):
         path = trained / name if name == "mb.npz" else tmp_path / name
         config = write_config(tmp_path, initial_tables=f'"{path}"')
         done = run_to_end(config, "--hours", "0.1")
@@ -282,7 +286,7 @@ def test_maggie_run_starts_from_trained_tables_over_can(trained, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["results"][0]["phases"]["explore"]["decisions"] > 0
     assert main(["run", "--initial-tables", str(trained / "mb.npz"), "--hours", "0.05", "--quiet"]) == 2
-    assert "expected 'object'" in capsys.readouterr().err
+    assert "this needs Q-tables of oql or no-collateral" in capsys.readouterr().err
 
 
 def test_calibrate_lists_the_changes_the_robots_estimator_finds(tmp_path, capsys):

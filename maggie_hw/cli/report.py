@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from maggie_hw.cli.options import show
+from maggie_hw.errors import ConfigError
 
 
 def add_to(sub: argparse._SubParsersAction) -> None:
@@ -25,6 +26,9 @@ def run(args: argparse.Namespace) -> int:
 
     with LogSet(args.log) as log:
         out = report_from_log(log)
+    if not out["results"][0]["phases"]:
+        raise ConfigError(f"{' '.join(args.log)}: no step in it yet (a robot that has not finished "
+                          "a skill): nothing to report")
     title = f"{' '.join(args.log)}: scenario {out['scenario']}"
     return show(out, args.json, lambda: print_phase_table(out, title=title))
 

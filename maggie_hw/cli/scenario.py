@@ -13,6 +13,7 @@ from maggie_hw.errors import ConfigError
 if TYPE_CHECKING:
     from maggie_hw.planning.estimates import Estimate
     from maggie_hw.scenario import Scenario
+    from maggie_hw.scenario.model import Condition
 
 
 def add_to(sub: argparse._SubParsersAction) -> None:
@@ -53,9 +54,16 @@ def run(args: argparse.Namespace) -> int:
                 (f", fails by itself {v.failure_probability:.1%}" if v.failure_probability else "") + \
                 (f" (shown after {v.failure_s:g} s)" if v.failure_probability and v.failure_s is not None
                  else "") + (f", its drain ±{v.rate_spread:.0%} from run to run" if v.rate_spread else "")
+            target = "" if a.until is None else \
+                f", until {s.levels[a.until.level].name} >= {a.until.at_least:g}"
             print(f"    action {a.name}: from {', '.join(o.states[x] for x in sorted(a.from_states))}, "
-                  f"{a.duration_s:g} s{varies}")
+                  f"{a.duration_s:g} s{varies}{target}")
     print("  drives: " + ", ".join(f"{d.name} -> {s.motivations[d.motivation]}" for d in s.drives))
+    for st in s.stimuli:
+        print(f"  stimulus: {s.motivations[st.motivation]} + {st.value:g} while {_when(s, st.when)}")
+    for e in s.events:
+        to = ", ".join(f"{s.objects[t.obj].name} -> {s.objects[t.obj].states[t.to]}" for t in e.transitions)
+        print(f"  event {e.name}: every {e.mean_s:g} s on average while {_when(s, e.while_)}: {to}")
     for lv in s.levels:
         r = lv.reading
         if r is not None:
@@ -68,6 +76,13 @@ def run(args: argparse.Namespace) -> int:
         changed = [k for k, v in ((e.key, e.prior) for e in _numbers(d.numbers)) if base.get(k) != v]
         print(f"  from hour {d.at_s / 3600:g}: {len(changed)} numbers change ({', '.join(changed)})")
     return 0
+
+
+def _when(s: Scenario, cond: Condition) -> str:
+    """A condition in the scenario's words: ``music = listening``, ``dock = plugged or ...``."""
+    terms = [f"{s.objects[o].name} = {' or '.join(s.objects[o].states[x] for x in sorted(allowed))}"
+             for o, allowed in cond.terms]
+    return " and ".join(terms) or "always"
 
 
 def _numbers(s: Scenario) -> list[Estimate]:

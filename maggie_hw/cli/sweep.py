@@ -22,7 +22,7 @@ def add_to(sub: argparse._SubParsersAction) -> None:
                     "run's rows written as it finishes: a sweep stopped at any moment resumes without "
                     "redoing a finished run. 'maggie sweep report RESULTS.csv' summarises a table "
                     "(mean ± 95 % CI over seeds per setting) and, with --plots, draws the metric over "
-                    "each key and a heatmap over two. See the README for the spec's format.")
+                    "each key and a heatmap over two. The spec's format: docs/sweeps.md.")
     steps = sw.add_subparsers(dest="sweep_command", required=True, metavar="run|report")
     ru = steps.add_parser("run", help="run or resume a sweep spec (the default: maggie sweep SPEC.toml)",
                           description="Run, or resume, every run of a sweep spec.")

@@ -214,7 +214,11 @@ def arrays_digest(arrays: dict[str, np.ndarray], bound_to: str = "") -> str:
 
 
 MAX_TABLES_BYTES = 128 * 2**20      # a tables or plan file, on disk and unpacked
-WHAT = "a maggie-hw tables file (an .npz written by maggie train, maggie calibrate or maggied)"
+WHAT = "a maggie-hw tables file (an .npz written by maggie train or maggied)"
+# what each kind of tables file holds, and which policies learn it, in a user's words
+KIND_WORDS = {"object": "Q-tables of oql or no-collateral (one table per object)",
+              "flat": "a flat Q-table of policy flat (one table over every state of the world)",
+              "model-based": "a plan of model-based (no Q-tables)"}
 
 
 def read_tables_file(path: str | Path, kind: str, scenario: Scenario, numbers_may_differ: bool = False,
@@ -238,7 +242,9 @@ def read_tables_file(path: str | Path, kind: str, scenario: Scenario, numbers_ma
         raise StateFileError(f"{path}: format version {header.get('version')!r}, "
                              f"this software reads version {FORMAT_VERSION}")
     if header.get("kind") != kind:
-        raise StateFileError(f"{path}: holds {header.get('kind')!r} tables, expected {kind!r}")
+        have = KIND_WORDS.get(str(header.get("kind")), f"tables of kind {header.get('kind')!r}")
+        raise StateFileError(f"{path}: holds {have}; this needs {KIND_WORDS.get(kind, kind)}: "
+                             "train (maggie train --policy) the policy that runs here")
     if header.get("scenario_digest") != scenario.digest:
         if not numbers_may_differ:
             raise StateFileError(f"{path}: written for scenario {header.get('scenario')!r} "

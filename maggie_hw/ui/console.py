@@ -9,6 +9,7 @@ the service (disk full, bus down, boards not ready) with the count of bus reopen
 from __future__ import annotations
 
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -211,9 +212,21 @@ def dashboard_url(dashboard: dict[str, Any], role: str) -> str:
     return f"{url}#token={token}"
 
 
+PIPE_WIDTH = 1000               # into a pipe or a file: lines as long as they are, never folded
+
+
+def console_for(stream: Any = None) -> Console:
+    """The console's output: a terminal's width on a terminal; into a pipe or a file, no width
+    at all to fold a name into (``objects.player.actions.go_to_player.duratio`` / ``n_s``
+    came out of ``console status | grep``)."""
+    stream = sys.stdout if stream is None else stream
+    tty = hasattr(stream, "isatty") and stream.isatty()
+    return Console(file=stream) if tty else Console(file=stream, width=PIPE_WIDTH)
+
+
 def run_console(path: str, action: str, value: str | None, as_json: bool = False,
                 count: int = 0, interval: float = 0.5) -> int:
-    out = Console()
+    out = console_for()
     if action == "watch":
         return _watch(path, out, as_json, count, interval)
     payload: dict[str, Any] = {"cmd": action}
