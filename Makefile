@@ -5,16 +5,24 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+TESTED := $(VENV)/.installed-test
 
 .PHONY: run test bench results results-all bytecode clean
 
+# What running needs (the package and its own dependencies), and the planner's world compiled.
 $(STAMP): pyproject.toml
-	@echo "maggie-hw: installing into $(VENV) (once; about a minute)..."
+	@echo "maggie-hw: installing into $(VENV) (once; about 2 minutes, then 30 s compiling)..."
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e .
 	@$(BIN)/python -c "from maggie_hw.planning.fast_world import compile_now; \
 		print(f'maggie-hw: the planner compiled its world ({compile_now():.0f} s, once)')"
 	@touch $(STAMP)
+
+# ... and what testing needs besides (pytest, the linters, Ray and Optuna, Playwright, canopen).
+$(TESTED): pyproject.toml $(STAMP)
+	@echo "maggie-hw: installing the test tools into $(VENV) (once)..."
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	@touch $(TESTED)
 
 # The package's bytecode, written once: an editable install is not compiled by pip, and where
 # PYTHONDONTWRITEBYTECODE is set every process (each maggied, each maggie command) would
@@ -27,7 +35,7 @@ run: bytecode
 	$(BIN)/maggie run --hours 1 --lockstep
 
 # The layering contract, lint and types first (seconds), then the suite.
-test: bytecode
+test: $(TESTED) bytecode
 	$(BIN)/lint-imports --no-cache
 	$(BIN)/ruff check .
 	$(BIN)/mypy

@@ -30,8 +30,9 @@ ROOT = Path(__file__).resolve().parent.parent
 class Block:
     name: str
     doc: str                    # relative to the repository
-    command: str                # a maggie command line, as a user types it
+    command: str                # maggie command lines, as a user types them, one per line
     fast: bool = True
+    scratch: bool = False       # run in an empty directory of its own (files they write and read)
 
 
 BLOCKS = (
@@ -45,6 +46,22 @@ BLOCKS = (
     Block("lab_real_96h", "docs/results.md",
           "maggie simulate --scenario lab_real --prior lab --policy model-based --explore-hours 96 "
           "--seeds 20 --jobs 2", fast=False),
+    Block("many_objects", "docs/results.md",
+          "maggie scenario generate --family distractors --count 10 -o lab_distractors_10.toml\n"
+          "maggie scenario generate --family distractors --count 100 -o lab_distractors_100.toml\n"
+          "maggie scenario generate --family docks --count 10 -o lab_docks_10.toml\n"
+          "maggie simulate --scenario lab_distractors_10.toml --policy oql,flat,model-based --seeds 10 "
+          "--jobs 2\n"
+          "maggie simulate --scenario lab_distractors_100.toml --policy oql,flat,model-based --seeds 10 "
+          "--jobs 2\n"
+          "maggie simulate --scenario lab_docks_10.toml --policy oql,flat,model-based --seeds 10 --jobs 2",
+          fast=False, scratch=True),
+    Block("lockstep_field", "docs/results.md",
+          "maggie run --scenario lab_field --prior lab --policy model-based --lockstep --hours 1"),
+    Block("calibrate_field", "docs/results.md",
+          "maggie simulate --scenario lab_field --policy oql --seeds 1 --explore-hours 6 --exploit-hours 0 "
+          "--decision-log field.sqlite --quiet\n"
+          "maggie calibrate field.sqlite --scenario lab -o calibrated.toml", scratch=True),
 )
 @dataclass(frozen=True)
 class Row:
@@ -114,9 +131,22 @@ def printed(command: str) -> str:
 
 
 def block_text(block: Block | Table) -> str:
+    """The block's commands, each followed by what it prints (in a directory of its own where
+    the commands write and read files)."""
     if isinstance(block, Table):
         return table_text(block)
-    return f"```\n$ {block.command}\n{printed(block.command).rstrip()}\n```"
+    with contextlib.ExitStack() as stack:
+        if block.scratch:
+            import os
+            import tempfile
+            here = os.getcwd()
+            os.chdir(stack.enter_context(tempfile.TemporaryDirectory()))
+            stack.callback(os.chdir, here)
+        shown = []
+        for command in block.command.splitlines():
+            out = printed(command).rstrip()
+            shown.append(f"$ {command}" + (f"\n{out}" if out else ""))
+    return "```\n" + "\n".join(shown) + "\n```"
 
 
 def markers(name: str) -> tuple[str, str]:
