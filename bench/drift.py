@@ -14,6 +14,7 @@ numbers were found to have changed, and when the first was.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 
@@ -73,8 +74,9 @@ def main() -> None:
             fresh = list(pool.map(hourly, [("lab_field", policy, s, 1.0, AFTER - 1.0)
                                            for s in range(a.seeds)]))
             rows[f"{policy}, fresh in lab_field"] = [r for r, _ in fresh]
-            print(f"  {policy}: done ({time.perf_counter() - start:.0f} s)", flush=True)
-    print(f"\ndrift: lab_drift's numbers change at hour {at}; secure area % per robot-hour after it, "
+            print(f"  {policy}: done ({time.perf_counter() - start:.0f} s)", file=sys.stderr,
+                  flush=True)
+    print(f"drift: lab_drift's numbers change at hour {at}; secure area % per robot-hour after it, "
           f"beside a robot fresh in the new numbers; learners told the lab, {a.seeds} seeds "
           f"({time.perf_counter() - start:.0f} s)")
     print("| robot | " + " | ".join(f"h{h + 1}" for h in range(AFTER)) + f" | h3-{AFTER} |")

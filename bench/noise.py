@@ -20,6 +20,7 @@ is the exploit phase's time in the secure area (Table 3's, 6 h after 6 h of expl
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from typing import Any
 
@@ -61,8 +62,8 @@ def main() -> None:
             runs = run_all(noisy_lab(sigma, spread), policies, range(a.seeds), prior=lab, jobs=a.jobs)
             cells[(sigma, spread)] = {pol: summarise(r)["exploit"] for pol, r in runs.items()}
             print(f"  sigma {sigma:g}, spread {spread:g}: done ({time.perf_counter() - start:.0f} s)",
-                  flush=True)
-    print(f"\nnoise: the lab with a noisy battery reading and skills that vary, learners told the lab; "
+                  file=sys.stderr, flush=True)
+    print(f"noise: the lab with a noisy battery reading and skills that vary, learners told the lab; "
           f"exploit secure area %, {a.seeds} seeds ({time.perf_counter() - start:.0f} s)")
     print("| spread | policy | " + " | ".join(f"sigma {s:g}" for s in sigmas) + " |")
     print("|---|---|" + "---:|" * len(sigmas))

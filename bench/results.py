@@ -58,6 +58,9 @@ BLOCKS = (
           fast=False, scratch=True),
     Block("lockstep_field", "docs/results.md",
           "maggie run --scenario lab_field --prior lab --policy model-based --lockstep --hours 1"),
+    Block("best_fixed", "docs/results.md", "python bench/best_fixed.py", fast=False),
+    Block("noise", "docs/results.md", "python bench/noise.py --seeds 10 --jobs 2", fast=False),
+    Block("drift", "docs/results.md", "python bench/drift.py --seeds 20 --jobs 2", fast=False),
     Block("calibrate_field", "docs/results.md",
           "maggie simulate --scenario lab_field --policy oql --seeds 1 --explore-hours 6 --exploit-hours 0 "
           "--decision-log field.sqlite --quiet\n"
@@ -93,7 +96,8 @@ MODEL_BASED = Table("model_based", "docs/results.md", (
     Row("`lab_real`", "lab", "96 h", f"{SIM} --scenario lab_real --prior lab --explore-hours 96"),
     Row("`glass` (tests/scenarios)", "glass", "2 h", f"{SIM} --scenario tests/scenarios/glass.toml"),
 ))
-WALL = re.compile(r"( robot-hours in )[0-9.,]+( s)")
+# this machine's wall time on a title line: "... robot-hours in 6.4 s", a bench's "(241 s)"
+WALL = re.compile(r"( robot-hours in |\()[0-9.,]+( s\)?)")
 
 
 def table_text(table: Table) -> str:
@@ -118,10 +122,17 @@ def table_text(table: Table) -> str:
 
 
 def printed(command: str) -> str:
-    """What ``command`` prints on stdout, run in this process."""
+    """What ``command`` prints on stdout: a maggie command run in this process, a bench script
+    (``python bench/NAME.py ...``) in one of its own."""
     from maggie_hw.cli import main
 
     argv = shlex.split(command)
+    if argv[0] == "python":
+        import subprocess
+        done = subprocess.run([sys.executable, *argv[1:]], cwd=ROOT, capture_output=True, text=True)
+        if done.returncode != 0:
+            raise SystemExit(f"{command}: exit status {done.returncode}: {done.stderr.strip()[-500:]}")
+        return done.stdout
     out = io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
         code = main(argv[1:])

@@ -36,6 +36,7 @@ import argparse
 import contextlib
 import importlib.util
 import multiprocessing
+import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -199,8 +200,9 @@ def main() -> None:
         with ProcessPoolExecutor(a.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
             for name, runs in jobs.items():
                 rows[name] = list(pool.map(per_hour, runs))
-                print(f"  {name}: done ({time.perf_counter() - start:.0f} s)", flush=True)
-    print(f"\nsim_to_robot: world {world.name}, learners told {prior.name}, {a.seeds} seeds; "
+                print(f"  {name}: done ({time.perf_counter() - start:.0f} s)", file=sys.stderr,
+                  flush=True)
+    print(f"sim_to_robot: world {world.name}, learners told {prior.name}, {a.seeds} seeds; "
           "secure area % per robot-hour (hours 1-6 explore, 7-12 exploit)")
     print("| learner | " + " | ".join(f"h{h + 1}" for h in range(HOURS)) + f" | h2-{HOURS} |")
     print("|---|" + "---:|" * (HOURS + 1))
