@@ -191,7 +191,34 @@ def test_plot_marks_every_switch_of_phase_either_way(lab):
         assert marks == [("phase:exploit", 2.0), ("phase:explore", 4.0), ("phase:exploit", 5.0)]
         labels = ax.get_legend_handles_labels()[1]
         assert labels.count("exploit starts") == 1 and labels.count("explore again") == 1
+    # the operator switched back to explore (between the steps at 3 and 4 min), the service
+    # switched to exploit by itself: the legend says whose each switch was
+    fig = wellbeing_figure(rows, lab, "oql", switches=[(230.0, "explore")])
+    labels = fig.axes[0].get_legend_handles_labels()[1]
+    assert "explore again (the operator's)" in labels and "exploit starts" in labels
+    assert "explore again" not in labels
     matplotlib.pyplot.close("all")
+
+
+def test_an_operators_switch_of_phase_is_an_act_of_the_decision_log(tmp_path):
+    """Who switched the phase was nowhere: the plot could not tell the operator's switch from
+    the service's own. It is an act of the log now, with who asked and when."""
+    from test_service_abuse import InProcessService
+
+    from maggie_hw.service.doors.control import request
+    from maggie_hw.service.log_set import LogSet
+    from maggie_hw.service.plots import operator_switches
+
+    svc = InProcessService(tmp_path)
+    try:
+        assert request(svc.socket, {"cmd": "phase", "phase": "exploit", "by": "the test"})["phase"] == "exploit"
+    finally:
+        assert svc.stop() == 0
+    with LogSet([tmp_path / "state"]) as log:
+        acts = log.acts()
+    phase = [a for a in acts if a["act"].startswith("phase ")]
+    assert len(phase) == 1 and phase[0]["act"] == "phase exploit" and "the test" in phase[0]["by"]
+    assert phase[0]["time_s"] is not None and operator_switches(acts) == [(phase[0]["time_s"], "exploit")]
 
 
 def test_report_on_a_log_with_no_step_says_so(tmp_path, capsys):

@@ -306,6 +306,8 @@ class Service:
         requests = self.loop_requests.take()
         for request in requests:
             carry_out(request, self.agent, self.store)
+            if request.name == "phase" and "error" not in request.reply:
+                self.acts.switched(request.arg, request.by, self._robot_now())
         if self.pending is not None:
             self.acts.write_to(self.pending.log, self._robot_now())
         if requests and env is not None:

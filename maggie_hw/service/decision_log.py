@@ -104,7 +104,7 @@ CREATE TABLE IF NOT EXISTS acts (             -- the operator's acts (schema 5)
     id INTEGER PRIMARY KEY,
     time_s REAL,                              -- robot time it was taken at (NULL: not yet known)
     utc TEXT NOT NULL,
-    act TEXT NOT NULL,                        -- estop, release, pause, resume
+    act TEXT NOT NULL,                        -- estop, release, pause, resume, phase NAME
     by TEXT NOT NULL                          -- who asked: the door, the program, pid and uid
 );
 """

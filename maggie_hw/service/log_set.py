@@ -124,6 +124,11 @@ class LogSet:
             except StateFileError as exc:       # a piece damaged past its first page
                 skipped(f"{exc}; the rest of it")
 
+    def acts(self) -> list[dict[str, Any]]:
+        """The operator's acts the logs hold (e-stops, releases, pauses, switches of phase), in
+        the order of the logs."""
+        return [act for log in self.logs for act in log.acts()]
+
     def marks(self) -> list[dict[str, Any]]:
         """The plan and load lines of the journal beside the logs (every segment still kept),
         in order; none where the logs are not a state directory's."""

@@ -1,4 +1,5 @@
-"""The operator's acts on the robot: the e-stop and its release, pause and resume.
+"""The operator's acts on the robot: the e-stop and its release, pause and resume, a switch of
+phase.
 
 They come from any socket's thread — the e-stop's datagram, the control socket, the dashboard
 by either — before the robot is up as after. The e-stop halts the base at once (where the
@@ -70,6 +71,10 @@ class OperatorActs:
     def pause(self, by: str, on: bool, robot_s: float | None) -> None:
         (self.paused.set if on else self.paused.clear)()
         self.pending.append(("pause" if on else "resume", by, robot_s))
+
+    def switched(self, phase: str, by: str, robot_s: float | None) -> None:
+        """An operator's switch of phase (the loop has made it): for the log, as ``phase NAME``."""
+        self.pending.append((f"phase {phase}", by, robot_s))
 
     def status(self) -> dict[str, Any]:
         engaged = self.latch.engaged

@@ -151,16 +151,26 @@ def _series(rows: list[dict[str, Any]], before: Callable[[dict[str, Any]], float
 
 
 PHASE_LABELS = {"exploit": "exploit starts", "explore": "explore again"}
+BY_OPERATOR = " (the operator's)"
 
 
-def _mark_events(ax: Any, rows: list[dict[str, Any]], loads: Sequence[float] = ()) -> None:
+def operator_switches(acts: Sequence[dict[str, Any]]) -> list[tuple[float, str]]:
+    """(robot time, phase) of each switch of phase an operator made (the log's acts)."""
+    return [(float(a["time_s"]), a["act"].split(" ", 1)[1]) for a in acts
+            if str(a.get("act", "")).startswith("phase ") and a.get("time_s") is not None]
+
+
+def _mark_events(ax: Any, rows: list[dict[str, Any]], loads: Sequence[float] = (),
+                 switches: Sequence[tuple[float, str]] = ()) -> None:
     """Shade the time no skill ran (paused, e-stopped), mark e-stops, tables loaded (at the
-    robot times ``loads``) and every switch of phase: to exploit (an operator's, or the
-    service's own at the end of the explore hours) and back to explore."""
+    robot times ``loads``) and every switch of phase, either way: an operator's (``switches``,
+    the log's acts: made between the step before and the step it shows in) or the service's
+    own (exploit once the explore hours are done)."""
     end = None
     shaded = estopped = False
-    switched: set[str] = set()                  # the phases switched to so far (one legend each)
+    switched: set[str] = set()                  # the kinds of switch marked so far (one legend each)
     phase = None
+    start = -float("inf")                       # the previous row's start
     gap = gap_threshold(rows)
     for k, t in enumerate(loads):
         ax.axvline(t / 60.0, color="tab:purple", linestyle="-.", linewidth=0.9,
@@ -174,12 +184,15 @@ def _mark_events(ax: Any, rows: list[dict[str, Any]], loads: Sequence[float] = (
             ax.axvline((row["time_s"] + row["duration_s"]) / 60.0, color="tab:red", linewidth=0.8,
                        label=None if estopped else "e-stop")
             estopped = True
-        if phase is not None and row["phase"] != phase:      # every switch, either way, by
-            to = row["phase"]                                 # the operator or by itself
-            ax.axvline(row["time_s"] / 60.0, color="black", linestyle="--" if to == "exploit" else ":",
-                       gid=f"phase:{to}", label=None if to in switched else PHASE_LABELS.get(to, to))
-            switched.add(to)
-        phase = row["phase"]
+        if phase is not None and row["phase"] != phase:      # every switch, either way
+            to = row["phase"]
+            mine = any(p == to and start <= t <= row["time_s"] for t, p in switches)
+            label = PHASE_LABELS.get(to, to) + (BY_OPERATOR if mine else "")
+            ax.axvline(row["time_s"] / 60.0, color="black" if mine else "dimgray",
+                       linestyle="--" if to == "exploit" else ":", gid=f"phase:{to}",
+                       label=None if label in switched else label)
+            switched.add(label)
+        phase, start = row["phase"], row["time_s"]
         end = row["time_s"] + row["duration_s"]
 
 
@@ -194,26 +207,27 @@ def _timeline(fig: Any, ax: Any, ylabel: str, title: str) -> Any:
 
 
 def wellbeing_figure(rows: list[dict[str, Any]], scenario: Scenario, policy: str,
-                     loads: Sequence[float] = ()) -> Any:
+                     loads: Sequence[float] = (), switches: Sequence[tuple[float, str]] = ()) -> Any:
     t, wb = _series(rows, lambda r: r["wellbeing"], lambda r: r["wellbeing_after"])
     fig, ax = plt.subplots(figsize=(11, 3.5))
     ax.axhspan(scenario.secure, scenario.wellbeing_ideal, color="tab:green", alpha=0.15,
                label=f"secure area (Wb ≥ {scenario.secure:g})")
     ax.plot(t, wb, color="tab:blue", linewidth=0.9, label="wellbeing")
-    _mark_events(ax, rows, loads)
+    _mark_events(ax, rows, loads, switches)
     return _timeline(fig, ax, "Wb", f"Wellbeing over robot time ({scenario.name}, "
                                     f"{policy or 'policy unrecorded'})")
 
 
 
 
-def drives_figure(rows: list[dict[str, Any]], scenario: Scenario, loads: Sequence[float] = ()) -> Any:
+def drives_figure(rows: list[dict[str, Any]], scenario: Scenario, loads: Sequence[float] = (),
+                  switches: Sequence[tuple[float, str]] = ()) -> Any:
     fig, ax = plt.subplots(figsize=(11, 3.5))
     for d in scenario.drives:
         t, v = _series(rows, partial(_drive, "drives", d.name), partial(_drive, "drives_after", d.name))
         ax.plot(t, v, linewidth=0.9, label=d.name)
     ax.axhline(scenario.activation, color="gray", linestyle=":", label="activation level")
-    _mark_events(ax, rows, loads)
+    _mark_events(ax, rows, loads, switches)
     return _timeline(fig, ax, "drive", f"Drives over robot time ({scenario.name})")
 
 
@@ -237,6 +251,7 @@ def plot_all(log: LogSet, scenario: Scenario, out_dir: Path) -> list[Path]:
     paths = [plot_qvalues(tables, scenario, inner, out_dir / f"qvalues_{inner}.png")
              for inner in scenario.motivations]
     at = [float(e.get("robot_s", 0.0)) for e in loads]
-    paths.append(_save(wellbeing_figure(rows, scenario, log.policy, at), out_dir / "wellbeing.png"))
-    paths.append(_save(drives_figure(rows, scenario, at), out_dir / "drives.png"))
+    switches = operator_switches(log.acts())
+    paths.append(_save(wellbeing_figure(rows, scenario, log.policy, at, switches), out_dir / "wellbeing.png"))
+    paths.append(_save(drives_figure(rows, scenario, at, switches), out_dir / "drives.png"))
     return paths

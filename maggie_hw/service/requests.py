@@ -35,6 +35,7 @@ LOOP_WAIT_S = 10.0          # wall seconds a request waits for the loop to take 
 class LoopRequest:
     name: str
     arg: Any
+    by: str = ""                        # who asked (``who``), for the acts the log keeps
     done: threading.Event = field(default_factory=threading.Event)
     reply: dict[str, Any] = field(default_factory=dict)
 
@@ -46,9 +47,9 @@ class LoopRequests:
         self._lock = threading.Lock()
         self._waiting: list[LoopRequest] = []
 
-    def ask(self, name: str, arg: Any) -> dict[str, Any]:
+    def ask(self, name: str, arg: Any, by: str = "") -> dict[str, Any]:
         """From a socket's thread: the loop's reply, or a MaggieError (its error, or none in time)."""
-        request = LoopRequest(name, arg)
+        request = LoopRequest(name, arg, by)
         with self._lock:
             self._waiting.append(request)
         if not request.done.wait(LOOP_WAIT_S):
@@ -161,7 +162,7 @@ def dispatch(service: Operated, req: dict[str, Any]) -> dict[str, Any]:
         phase = req.get("phase")
         if phase not in ("explore", "exploit"):
             raise ConfigError(f'"phase" must be "explore" or "exploit", got {phase!r}')
-        return service.loop_requests.ask("phase", phase)
+        return service.loop_requests.ask("phase", phase, who(req))
     if cmd == "save":
         return service.loop_requests.ask("save", None)
     if cmd == "load":
