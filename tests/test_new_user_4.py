@@ -211,7 +211,8 @@ def test_an_operators_switch_of_phase_is_an_act_of_the_decision_log(tmp_path):
 
     svc = InProcessService(tmp_path)
     try:
-        assert request(svc.socket, {"cmd": "phase", "phase": "exploit", "by": "the test"})["phase"] == "exploit"
+        reply = request(svc.socket, {"cmd": "phase", "phase": "exploit", "by": "the test"})
+        assert reply["phase"] == "exploit"
     finally:
         assert svc.stop() == 0
     with LogSet([tmp_path / "state"]) as log:
