@@ -11,7 +11,7 @@ TESTED := $(VENV)/.installed-test
 
 # What running needs (the package and its own dependencies), and the planner's world compiled.
 $(STAMP): pyproject.toml
-	@echo "maggie-hw: installing into $(VENV) (once; about 2 minutes, then 30 s compiling)..."
+	@echo "maggie-hw: installing into $(VENV) (once; about 90 s, then 25 s compiling)..."
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e .
 	@$(BIN)/python -c "from maggie_hw.planning.fast_world import compile_now; \
