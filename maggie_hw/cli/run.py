@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     from maggie_hw.assembly.link import UP, LinkChange
     from maggie_hw.assembly.session import assemble_robot
     from maggie_hw.clock import Clock, ManualClock, ScaledClock, make_clock
-    from maggie_hw.loop.experiment import run_protocol
+    from maggie_hw.loop.experiment import run_protocol, told_of
     from maggie_hw.loop.summary import report
     from maggie_hw.planning.background import OnlinePlanning
     from maggie_hw.runs.registry import policy_factory
@@ -82,8 +82,8 @@ def run(args: argparse.Namespace) -> int:
     from maggie_hw.ui.tables import print_phase_table, print_surprises
 
     world, prior = world_and_prior(args)
-    told = prior or world               # checked against the world by the protocol
-    for scenario in (world, told):      # before a line says it runs, or a file is written
+    told = told_of(world, prior)        # the prior has the world's structure, then the boards
+    for scenario in (world, told):      # carry both: before a line says it runs, or a file is written
         try:
             LAB_WIRING.bind(scenario)
         except ConfigError as exc:
