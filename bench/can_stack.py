@@ -26,7 +26,6 @@ from maggie_hw.decision.agent import Agent
 from maggie_hw.robot.board_drivers import RobotDrivers
 from maggie_hw.robot.env import RobotEnv
 from maggie_hw.scenario import load_scenario
-from maggie_hw.wiring import LAB_WIRING
 
 codec = Codec()
 
@@ -34,7 +33,7 @@ codec = Codec()
 def traffic(n: int, with_base_status: bool = True) -> list[can.Message]:
     """A realistic mix: statuses, sound, heartbeats (the latency probe's own base status
     is left out of the load so that the load cannot answer for it)."""
-    base = (codec.encode("BASE_Status", NavState="moving", Location="elsewhere", Seq=1, Ack="accepted")
+    base = (codec.encode("BASE_Status", NavState="moving", Location=0, Seq=1, Ack="accepted")
             if with_base_status else codec.encode("IR_Heartbeat", NodeState="operational"))
     kinds = [codec.encode("BATTERY_Status", Level=80.0, Voltage=26.0, Current=-1.5, Charger="unplugged",
                           Cutoff="off", Counter=1),
@@ -121,7 +120,7 @@ def latency(samples: int, load_rate: float | None) -> list[float]:
     rx = can.Bus(interface="virtual", channel="bench-lat")
     drivers = RobotDrivers(rx, clock, codec)
     notifier = can.Notifier(rx, drivers.listeners)
-    env = RobotEnv(scenario, drivers, clock, LAB_WIRING)
+    env = RobotEnv(scenario, drivers, clock)
     agent = Agent(scenario, "oql", np.random.default_rng(0))
     stop = threading.Event()
     loader = None
@@ -131,7 +130,7 @@ def latency(samples: int, load_rate: float | None) -> list[float]:
                                   daemon=True)
         loader.start()
     out = []
-    locations = ["near_player", "elsewhere"]
+    locations = [1, 0]                  # the place numbered 1, then elsewhere
     for i in range(samples):
         loc = locations[i % 2]
         msg = codec.encode("BASE_Status", NavState="arrived", Location=loc, Seq=i % 256, Ack="accepted")

@@ -1,181 +1,131 @@
-"""The lab's wiring: how the robot's boards meet the scenario's objects, states and actions.
+"""The robot's wiring: a scenario's ``[wiring]`` read both ways the boards need it.
 
-The scenario says *what* the world is (a player that is far or near, music, a dock, a
-battery level); the boards say what they sense and do (a base that goes to a target and
-reports where it is, a battery board, an IR board that hears the room). This module is the
-one place that ties the two together for Maggie's lab: which reading means which state,
-and which skill — which board command — each action is. The robot's perception and skills
-and the emulated boards are all handed the same :class:`Wiring`, bound to a scenario;
-nothing else in the package names the lab's objects.
-
-A scenario whose objects are not these (the glass world, say) runs in the fast simulator;
-on the robot it needs a wiring of its own, and binding says what is missing.
+The scenario says *what* the world is; its ``[wiring]`` section says how the robot's boards
+carry it (``scenario.wiring_model``): numbered places the base goes to and reports, IR codes,
+the skill of each action, the readings that show each state. This module binds that to one
+scenario for the two sides of the bus — the robot's perception reads the boards' reports as
+object states (:meth:`Wiring.seen`), the emulated boards render a world's states as the
+reports a real room would give (:meth:`Wiring.readings`) — and refuses, before anything
+runs, a world that has no wiring, naming what it lacks. Nothing here names any world's
+objects: a scenario brings its own.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
-from typing import Any
+from collections.abc import Callable, Sequence
 
 from maggie_hw.errors import ConfigError
 from maggie_hw.scenario.model import Scenario
+from maggie_hw.scenario.wiring_model import (
+    ELSEWHERE,
+    Charge,
+    Dance,
+    GoTo,
+    IrCode,
+    Readings,
+    Seen,
+    SkillKind,
+    Wait,
+    WiringSpec,
+)
+
+__all__ = ["ELSEWHERE", "Charge", "Dance", "GoTo", "IrCode", "Readings", "SkillKind", "Wait", "Wiring",
+           "check_boards", "wiring_of"]
 
 
-# -- the kinds of skill the boards can carry out -------------------------------------------
-@dataclass(frozen=True)
-class GoTo:
-    """Base ``go_to(target)`` until it reports ``arrived`` and ``location``."""
-
-    target: str                   # BASE_Command.Target
-    location: str                 # BASE_Status.Location once there
-
-
-@dataclass(frozen=True)
-class Charge:
-    """Base ``go_to(target)``, charger contact, then stay until the action's level target."""
-
-    target: str
-
-
-@dataclass(frozen=True)
-class Dance:
-    """Base ``dance(duration)``; succeeds only if the music still plays at its end."""
+def wiring_of(scenario: Scenario) -> WiringSpec:
+    """``scenario``'s wiring, or a ConfigError saying which keys the robot needs."""
+    if scenario.wiring is None:
+        raise ConfigError(
+            f"scenario {scenario.name!r} ({scenario.source}) has no [wiring] section, which the robot "
+            "needs to run it on its boards: wiring.places, wiring.actions (a skill for "
+            + ", ".join(a.name for a in scenario.actions) + "), wiring.objects (the readings that "
+            "show each state of " + ", ".join(o.name for o in scenario.objects)
+            + "); docs/scenarios.md shows one. It still simulates (maggie simulate)")
+    gaps = scenario.wiring.gaps
+    if gaps:
+        more = f" (and {len(gaps) - 1} more)" if len(gaps) > 1 else ""
+        raise ConfigError(f"{gaps[0]}{more}: the robot cannot run scenario {scenario.name!r} on its "
+                          "boards until its [wiring] says it (it still simulates)")
+    return scenario.wiring
 
 
-@dataclass(frozen=True)
-class IrCode:
-    """IR ``send(code)``, acknowledged, then the music heard to be ``music_after`` by the end
-    of the action's duration; a code the player missed shows ``patience_s`` after that."""
-
-    code: str
-    music_after: bool
-    patience_s: float = 10.0
-
-
-@dataclass(frozen=True)
-class Wait:
-    """No board: last the action's duration, then succeed (idle, remain)."""
+def check_boards(world: Scenario, told: Scenario) -> None:
+    """The boards of ``world`` carry what the robot, told ``told``, asks of them: both wired,
+    and alike (a place or a code numbered otherwise would be another skill on the boards)."""
+    ours, theirs = wiring_of(told), wiring_of(world)
+    if ours != theirs:
+        differ = [k for k in ("places", "codes", "skills", "seen", "battery", "sound_threshold_db")
+                  if getattr(ours, k) != getattr(theirs, k)]
+        raise ConfigError(f"scenario {world.name!r}'s boards are wired otherwise than the robot's "
+                          f"{told.name!r} (their [wiring] differs in {', '.join(differ)}): the robot "
+                          "would send its commands to other places and codes")
 
 
-SkillKind = GoTo | Charge | Dance | IrCode | Wait
-
-
-@dataclass(frozen=True)
 class Wiring:
-    """Names on both sides; :meth:`bind` resolves them against a scenario."""
+    """One scenario's wiring, bound: skills by action index, and the readings each way."""
 
-    player: str                   # the object the base goes to
-    player_far: str
-    player_near_quiet: str        # near it, no music heard
-    player_near_playing: str      # near it, music heard
-    near_player: str              # BASE_Status.Location that means near the player
-    music: str
-    music_on: str
-    music_off: str
-    dock: str
-    plugged: str                  # charger contact
-    unplugged: str
-    battery: str                  # the level the battery board reports
-    sound_threshold_db: float     # music is heard above this level
-    skills: Mapping[str, SkillKind] = field(default_factory=dict)
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.spec = spec = wiring_of(scenario)
+        self.skills: dict[int, SkillKind] = dict(enumerate(spec.skills))
+        self.sound_threshold_db = spec.sound_threshold_db
+        self.battery = spec.battery
+        # the first charge's place: where a charger contact the robot starts on is
+        self._charge_places = [k.place for k in spec.skills if isinstance(k, Charge)]
+        # The objects whose every state says the sound (the music) or the contact (the dock)
+        # make that reading: in the middle of an action the world's objects may disagree for
+        # a while (the music stopped, the player not yet off), the boards hear the source.
+        self._sound_from = self._sources(lambda v: v.sound)
+        self._contact_from = self._sources(lambda v: v.contact)
 
-    def bind(self, scenario: Scenario) -> BoundWiring:
-        """Indices into ``scenario``; a ConfigError naming what the scenario lacks."""
-        def obj(name: str) -> int:
-            try:
-                return scenario.object_index(name)
-            except KeyError:
-                raise ConfigError(f"scenario {scenario.name!r} has no object {name!r}, which the "
-                                  "robot's wiring needs") from None
+    def _sources(self, reading: Callable[[Seen], bool | None]) -> list[int]:
+        every = [o for o, states in enumerate(self.spec.seen) if all(reading(v) is not None for v in states)]
+        return every or [o for o, states in enumerate(self.spec.seen) if any(reading(v) for v in states)]
 
-        def state(o: int, name: str) -> int:
-            states = scenario.objects[o].states
-            if name not in states:
-                raise ConfigError(f"scenario {scenario.name!r}: object {scenario.objects[o].name!r} "
-                                  f"has no state {name!r}, which the robot's wiring needs")
-            return states.index(name)
+    # -- the robot's side: reports -> states ----------------------------------------------
+    def seen(self, r: Readings) -> list[tuple[int, int]]:
+        """(object, state) for every object one of whose states ``r`` shows (none shows an
+        object's state in readings its wiring leaves out: it stays where it was seen)."""
+        out = []
+        for obj, states in enumerate(self.spec.seen):
+            state = next((s for s, seen in enumerate(states) if seen.holds(r)), None)
+            if state is not None:
+                out.append((obj, state))
+        return out
 
-        player, music, dock = obj(self.player), obj(self.music), obj(self.dock)
-        self._check_promised(scenario, player, music, state)
-        levels = [lv.name for lv in scenario.levels]
-        if self.battery not in levels:
-            raise ConfigError(f"scenario {scenario.name!r} has no level {self.battery!r}, which the "
-                              "robot's wiring needs")
-        missing = [a.name for a in scenario.actions if a.name not in self.skills]
-        if missing:
-            raise ConfigError("the robot has no skill for action(s) " + ", ".join(missing)
-                              + " (skills: " + ", ".join(sorted(self.skills)) + ")")
-        return BoundWiring(
-            scenario=scenario, wiring=self,
-            player=player, player_far=state(player, self.player_far),
-            player_near_quiet=state(player, self.player_near_quiet),
-            player_near_playing=state(player, self.player_near_playing),
-            music=music, music_on=state(music, self.music_on), music_off=state(music, self.music_off),
-            dock=dock, plugged=state(dock, self.plugged), unplugged=state(dock, self.unplugged),
-            battery=levels.index(self.battery),
-            skills={a.index: self.skills[a.name] for a in scenario.actions})
+    def contact_in(self, states: Sequence[int]) -> bool:
+        """Whether the charger's contact is made in the world ``states``."""
+        return any(self.spec.seen[o][states[o]].contact is True for o in self._contact_from)
 
+    # -- the boards' side: states -> reports ----------------------------------------------
+    def readings(self, states: Sequence[int], charged_at: int | None = None) -> Readings:
+        """What the boards report of a world in ``states``: the place a state is seen at, else
+        the charger's place when its contact is made (``charged_at``: the last charge's
+        place), else elsewhere; the sound and the contact as their sources' states say."""
+        seen = self.spec.seen
+        contact = self.contact_in(states)
+        location = next((v.at for v in (seen[o][s] for o, s in enumerate(states)) if v.at is not None),
+                        None)
+        if location is None:
+            charger = charged_at if charged_at is not None else next(iter(self._charge_places), None)
+            location = charger if contact and charger is not None else ELSEWHERE
+        heard = any(seen[o][states[o]].sound is True for o in self._sound_from)
+        return Readings(location=location, heard=heard, contact=contact)
 
-    def _check_promised(self, scenario: Scenario, player: int, music: int, state: Any) -> None:
-        """The robot tells the player on from off near it by the music it hears: the
-        scenario must promise that (``seen_with``), so that its loader checks the world never
-        reaches a state the robot would take for the other."""
-        quiet, playing = state(player, self.player_near_quiet), state(player, self.player_near_playing)
-        off, on = state(music, self.music_off), state(music, self.music_on)
-        promised = {st: c.terms for st, c in scenario.objects[player].seen_with}
-        if promised.get(quiet) != ((music, frozenset({off})),) or \
-                promised.get(playing) != ((music, frozenset({on})),):
-            wanted = (f'{self.player_near_quiet} = {{ {self.music} = "{self.music_off}" }}, '
-                      f'{self.player_near_playing} = {{ {self.music} = "{self.music_on}" }}')
-            raise ConfigError(
-                f"scenario {scenario.name!r}: the robot tells {self.player} {self.player_near_playing!r} "
-                f"from {self.player_near_quiet!r} by the music it hears, and the scenario must say "
-                f"so: [objects.{self.player}] seen_with = {{ {wanted} }}")
+    def base_targets(self) -> dict[int, int]:
+        """The base's go-to places (numbers) and the action each one carries out."""
+        return {k.place: a for a, k in self.skills.items() if isinstance(k, GoTo | Charge)}
 
-
-@dataclass(frozen=True)
-class BoundWiring:
-    """A wiring resolved against one scenario: object, state, level and action indices."""
-
-    scenario: Scenario
-    wiring: Wiring
-    player: int
-    player_far: int
-    player_near_quiet: int
-    player_near_playing: int
-    music: int
-    music_on: int
-    music_off: int
-    dock: int
-    plugged: int
-    unplugged: int
-    battery: int
-    skills: Mapping[int, SkillKind]
-
-    def base_targets(self) -> dict[str, int]:
-        """The base's go-to targets and the action each one carries out."""
-        return {k.target: a for a, k in self.skills.items() if isinstance(k, (GoTo, Charge))}
+    def charges(self) -> set[int]:
+        return {a for a, k in self.skills.items() if isinstance(k, Charge)}
 
     def dance_action(self) -> int | None:
         return next((a for a, k in self.skills.items() if isinstance(k, Dance)), None)
 
-    def ir_codes(self) -> dict[str, int]:
-        """The IR codes and the action each one starts."""
+    def ir_codes(self) -> dict[int, int]:
+        """The IR codes (numbers) and the action each one starts."""
         return {k.code: a for a, k in self.skills.items() if isinstance(k, IrCode)}
 
-
-LAB_WIRING = Wiring(
-    player="player", player_far="far", player_near_quiet="near_off", player_near_playing="near_on",
-    near_player="near_player", music="music", music_on="listening", music_off="not_listening",
-    dock="dock", plugged="plugged", unplugged="unplugged",
-    battery="battery", sound_threshold_db=50.0,
-    skills={
-        "go_to_player": GoTo("player", location="near_player"),
-        "play": IrCode("play", music_after=True),
-        "stop": IrCode("stop", music_after=False),
-        "idle": Wait(),
-        "dance": Dance(),
-        "charge": Charge("dock"),
-        "remain": Wait(),
-    })
+    def place_name(self, number: int) -> str:
+        return self.spec.place_name(number)

@@ -20,7 +20,6 @@ from maggie_hw.robot.board_drivers import RobotDrivers
 from maggie_hw.robot.env import RobotEnv
 from maggie_hw.service.doors.control import request
 from maggie_hw.sim.slcan_pty import MAX_LINE, SlcanPtyAdapter
-from maggie_hw.wiring import LAB_WIRING
 
 from service_helpers import Daemon, wait_until, write_config
 
@@ -68,7 +67,7 @@ def test_a_wedged_bus_is_reopened_with_backoff_and_the_boards_come_back(lab):
 
         drivers = RobotDrivers(bus, clock)
         link = BusLink(drivers, clock, reopen, owns_bus=False)
-        env = RobotEnv(lab, drivers, clock, LAB_WIRING)
+        env = RobotEnv(lab, drivers, clock)
         try:
             env.reset()
             bus.wedged = True
@@ -117,7 +116,7 @@ def test_the_pc_heartbeat_stops_before_its_bus_is_shut(lab):
 
         drivers = RobotDrivers(bus, clock)
         link = BusLink(drivers, clock, reopen, owns_bus=True)
-        env = RobotEnv(lab, drivers, clock, LAB_WIRING)
+        env = RobotEnv(lab, drivers, clock)
         watcher = can.Bus(interface="virtual", channel=virtual.channel)
         try:
             env.reset()

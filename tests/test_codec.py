@@ -45,11 +45,11 @@ def test_round_trip_every_message():
     samples = {
         "PC_Heartbeat": dict(NodeState="operational"),
         "BASE_Emergency": dict(ErrorCode=0x1000, ErrorRegister=1, Manufacturer=0),
-        "BASE_Command": dict(Command="dance", Target="none", Duration=60.0, Seq=7),
-        "BASE_Status": dict(NavState="arrived", Location="near_player", Seq=7, Ack="accepted"),
+        "BASE_Command": dict(Command="dance", Target=0, Duration=60.0, Seq=7),
+        "BASE_Status": dict(NavState="arrived", Location=1, Seq=7, Ack="accepted"),
         "BATTERY_Status": dict(Level=87.25, Voltage=26.3, Current=-1.5, Charger="unplugged",
                                Cutoff="off", Counter=255),
-        "IR_Send": dict(Code="play", Seq=3),
+        "IR_Send": dict(Code=1, Seq=3),
         "IR_Ack": dict(Seq=3, Result="error"),
         "IR_Sound": dict(Level=68.0),
     }

@@ -72,8 +72,8 @@ def emcy(drivers, board, code, register=0):
 
 def test_status_frames_become_events_only_on_change(rig):
     clock, bus, d = rig
-    feed(d, "BASE_Status", NavState="moving", Location="elsewhere", Seq=1, Ack="accepted")
-    feed(d, "BASE_Status", NavState="moving", Location="elsewhere", Seq=1, Ack="accepted")
+    feed(d, "BASE_Status", NavState="moving", Location=0, Seq=1, Ack="accepted")
+    feed(d, "BASE_Status", NavState="moving", Location=0, Seq=1, Ack="accepted")
     feed(d, "BATTERY_Status", Level=80.0, Voltage=26.0, Current=-1.5, Charger="unplugged",
          Cutoff="off", Counter=1)
     feed(d, "IR_Sound", Level=68.0)
@@ -87,12 +87,12 @@ def test_status_frames_become_events_only_on_change(rig):
 
 def test_commands_are_encoded_with_the_dbc(rig):
     clock, bus, d = rig
-    seq = d.base.go_to("player")
-    seq2 = d.ir.send_code("stop")
+    seq = d.base.go_to(1)
+    seq2 = d.ir.send_code(2)
     name, values = codec.decode(bus.sent[0])
-    assert name == "BASE_Command" and values["Command"] == "go_to" and values["Target"] == "player"
+    assert name == "BASE_Command" and values["Command"] == "go_to" and values["Target"] == 1
     assert values["Seq"] == seq
-    assert codec.decode(bus.sent[1]) == ("IR_Send", {"Code": "stop", "Seq": seq2})
+    assert codec.decode(bus.sent[1]) == ("IR_Send", {"Code": 2, "Seq": seq2})
 
 
 def test_bad_frames_are_counted_and_dropped(rig):

@@ -8,7 +8,6 @@ from maggie_hw.assembly.virtual import open_virtual_lab
 from maggie_hw.clock import ManualClock
 from maggie_hw.errors import ConfigError, ScenarioError
 from maggie_hw.scenario import parse_scenario
-from maggie_hw.wiring import LAB_WIRING
 
 from conftest import lab_text
 
@@ -52,14 +51,26 @@ def test_a_failure_by_itself_changes_nothing_and_hides_nothing():
     assert lab.actions[lab.action_index("play")].variation.failure_probability == 0.5
 
 
+def without_wiring(text: str) -> str:
+    """``text`` with its [wiring] section cut out (it runs to the [personality] table)."""
+    start, end = text.index("[wiring]\n"), text.index("[personality]\n")
+    return text[:start] + text[end:]
+
+
 def test_without_a_promise_nothing_is_checked():
     """A world that says nothing of how its states are told apart is not checked (the glass
-    world, say), and the robot's wiring, which needs the promise, refuses it."""
+    world, say), unless its wiring tells two objects' states by one reading: then it must
+    promise them apart (near the player, the music heard or not)."""
     promise = 'seen_with = { near_off = { music = "not_listening" }, near_on = { music = "listening" } }\n'
-    lab = variant((promise, ""), (PLAY_FIXED, PLAY_UNFIXED))
-    assert lab.objects[0].seen_with == ()
-    with pytest.raises(ConfigError, match="the robot tells player 'near_on' from 'near_off' by the music"):
-        LAB_WIRING.bind(lab)
+    text = lab_text().replace(promise, "").replace(PLAY_FIXED, PLAY_UNFIXED)
+    lab = parse_scenario(without_wiring(text), "lab-variant.toml")
+    assert lab.objects[0].seen_with == () and lab.wiring is None
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(text, "lab-variant.toml")
+    assert err.value.key == "wiring.objects.player.near_off" and err.value.line is not None
+    assert ("no readings show player 'near_off' { at = \"player\", sound = \"quiet\" } with music "
+            "'listening' { sound = \"heard\" } (the sound): the scenario must promise they never meet, "
+            "[objects.player] seen_with = { near_off = { music = \"not_listening\" } }") in str(err.value)
 
 
 @pytest.mark.parametrize("promise, message", [
@@ -102,5 +113,5 @@ def test_bad_imperfections_are_one_line(key, value, message):
 ])
 def test_the_boards_refuse_what_they_cannot_render(replacement, message):
     world = variant(replacement)
-    with pytest.raises(ConfigError, match=message), open_virtual_lab(world, ManualClock(), 0, LAB_WIRING):
+    with pytest.raises(ConfigError, match=message), open_virtual_lab(world, ManualClock(), 0):
         pass

@@ -33,8 +33,9 @@ def test_a_world_the_boards_cannot_carry_is_refused_before_anything_is_written(t
     done = run_to_end(config)
     assert done.returncode == 2
     line = next(n for n, text in enumerate(config.read_text().splitlines(), 1) if text.startswith("scenario"))
-    assert f"{config}:{line}: scenario 'glass' cannot run on the robot's boards" in done.stderr
-    assert "has no object 'player'" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert f"{config}:{line}: scenario 'glass' ({GLASS}) has no [wiring] section" in done.stderr
+    assert "wiring.places, wiring.actions (a skill for grasp" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "state").exists() and "a new state" not in done.stdout
     config.write_text(lab)
     done = run_to_end(config, "--hours", "0.05")
@@ -78,7 +79,7 @@ def test_the_lockstep_run_of_a_world_the_boards_cannot_carry_writes_no_log(tmp_p
     assert main(["run", "--scenario", str(GLASS), "--lockstep", "--hours", "0.1",
                  "--decision-log", str(log)]) == 2
     err = capsys.readouterr().err
-    assert "has no object 'player'" in err and len(err.strip().splitlines()) == 1
+    assert "has no [wiring] section" in err and len(err.strip().splitlines()) == 1
     assert not log.exists()
 
 

@@ -355,7 +355,7 @@ def test_a_charges_progress_is_the_batterys_way_to_full_not_its_nominal_time(lab
     assert info["status"] == "succeeded"
     during = [p for p in seen if p is not None]
     notes = [note for _, note in during]
-    assert notes[0] == "on its way to the dock" and all(f is None for f, n in during if "way" in n)
+    assert notes[0] == "on its way to dock" and all(f is None for f, n in during if "way" in n)
     charging = [(f, n) for f, n in during if n.startswith("battery")]
     fractions = [f for f, _ in charging]
     assert charging and fractions == sorted(fractions) and max(fractions) <= 0.99
@@ -398,7 +398,7 @@ def test_garbage_frames_are_counted_never_raised(lab):
 def test_base_watchdog_stops_the_base_half_a_second_after_the_pc_heartbeat(lab):
     with manual_lab(lab, seed=1) as (env, hw):
         clock, base = env.clock, env.drivers.base
-        base.go_to("player")
+        base.go_to(1)                                           # the player's place (lab.toml)
         clock.advance(0.0)                                      # the command crosses the bus
         assert hw.nav == "moving"
         env.drivers.pc.stop_beating()
@@ -407,7 +407,7 @@ def test_base_watchdog_stops_the_base_half_a_second_after_the_pc_heartbeat(lab):
         assert hw.nav == "moving" and hw.watchdog_trips == 0
         clock.advance(2e-6)
         assert hw.nav == "halted" and hw.watchdog_trips == 1 and hw.world.activity is None
-        base.go_to("player")                                    # no heartbeat: it will not move
+        base.go_to(1)                                           # no heartbeat: it will not move
         clock.advance(0.0)
         assert hw.base_ack == "refused"
 

@@ -316,7 +316,7 @@ def test_the_service_says_out_loud_what_the_world_did_that_its_scenario_forbids(
     other = load_scenario(str(Path(__file__).parent / "scenarios" / "lab_music_on_arrival.toml"))
     real = session.open_virtual_lab
     monkeypatch.setattr(session, "open_virtual_lab",
-                        lambda world, clock, seed, wiring: real(other, clock, seed, wiring))
+                        lambda world, clock, seed: real(other, clock, seed))
     svc = InProcessService(tmp_path)
     key = ("music", "not_listening", "listening", "go_to_player")
     try:

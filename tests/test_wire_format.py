@@ -32,18 +32,25 @@ FRAMES = [
      {"ErrorCode": 0, "ErrorRegister": 0, "Manufacturer": 0}),
     ("IR_Emergency", 0x084, "IR", "0031810000000000", {"ErrorCode": 0x3100, "ErrorRegister": 0x81,
                                                        "Manufacturer": 0}),
-    # go_to (1) player (1), no duration, seq 7
-    ("BASE_Command", 0x202, "PC", "0101000007", {"Command": "go_to", "Target": "player", "Duration": 0.0,
+    # go_to (1) place 1 (the lab's player), no duration, seq 7
+    ("BASE_Command", 0x202, "PC", "0101000007", {"Command": "go_to", "Target": 1, "Duration": 0.0,
                                                  "Seq": 7}),
+    # go_to place 200 = 0xC8 (a world's own places: numbers up to 255), seq 3
+    ("BASE_Command", 0x202, "PC", "01C8000003", {"Command": "go_to", "Target": 200, "Duration": 0.0,
+                                                 "Seq": 3}),
     # dance (2) for 60.0 s: 600 tenths = 0x0258 (LE: 58 02), seq 255
-    ("BASE_Command", 0x202, "PC", "02005802FF", {"Command": "dance", "Target": "none", "Duration": 60.0,
+    ("BASE_Command", 0x202, "PC", "02005802FF", {"Command": "dance", "Target": 0, "Duration": 60.0,
                                                  "Seq": 255}),
-    ("BASE_Command", 0x202, "PC", "0002000010", {"Command": "halt", "Target": "dock", "Duration": 0.0,
+    ("BASE_Command", 0x202, "PC", "0002000010", {"Command": "halt", "Target": 2, "Duration": 0.0,
                                                  "Seq": 16}),
-    ("BASE_Status", 0x182, "BASE", "02010701", {"NavState": "arrived", "Location": "near_player", "Seq": 7,
+    ("BASE_Status", 0x182, "BASE", "02010701", {"NavState": "arrived", "Location": 1, "Seq": 7,
                                                 "Ack": "accepted"}),
-    ("BASE_Status", 0x182, "BASE", "05020902", {"NavState": "halted", "Location": "at_dock", "Seq": 9,
+    ("BASE_Status", 0x182, "BASE", "05020902", {"NavState": "halted", "Location": 2, "Seq": 9,
                                                 "Ack": "refused"}),
+    ("BASE_Status", 0x182, "BASE", "01000A01", {"NavState": "moving", "Location": 0, "Seq": 10,
+                                                "Ack": "accepted"}),
+    ("BASE_Status", 0x182, "BASE", "02FF0B01", {"NavState": "arrived", "Location": 255, "Seq": 11,
+                                                "Ack": "accepted"}),
     # level 87.65 % = 8765 hundredths = 0x223D (LE: 3D 22); 12.345 V = 0x3039 (39 30); -1.5 A =
     # -1500 mA, two's complement 0xFA24 (24 FA); byte 6 bit 0 the charger (plugged), bit 1 the
     # cut-off (off); byte 7 the counter, 200 = 0xC8
@@ -53,8 +60,9 @@ FRAMES = [
     # flat: level 0, 10.5 V = 0x2904 (04 29), no current, unplugged, cut off (bit 1: 0x02), counter 0
     ("BATTERY_Status", 0x183, "BATTERY", "0000042900000200",
      {"Level": 0.0, "Voltage": 10.5, "Current": 0.0, "Charger": "unplugged", "Cutoff": "on", "Counter": 0}),
-    ("IR_Send", 0x204, "PC", "0113", {"Code": "play", "Seq": 0x13}),
-    ("IR_Send", 0x204, "PC", "0214", {"Code": "stop", "Seq": 0x14}),
+    ("IR_Send", 0x204, "PC", "0113", {"Code": 1, "Seq": 0x13}),
+    ("IR_Send", 0x204, "PC", "0214", {"Code": 2, "Seq": 0x14}),
+    ("IR_Send", 0x204, "PC", "FF15", {"Code": 255, "Seq": 0x15}),
     ("IR_Ack", 0x184, "IR", "1300", {"Seq": 0x13, "Result": "ok"}),
     ("IR_Ack", 0x184, "IR", "1401", {"Seq": 0x14, "Result": "error"}),
     # 70.0 dB in half decibels: 140 = 0x8C
@@ -69,7 +77,9 @@ FRAMES = [
 # with a new version — a firmware author reads the version, not the file.
 PROTOCOL = {"maggie-hw 1": "dc396dbe4ddf9412ba37466a83548a529f4a1095a6d7d4827f4f24cb02b5955e",
             # 2: SIM_Clock, the emulated boards' time scale (a real board never sends it)
-            "maggie-hw 2": "9a2970839973a0e3e49515e770e9dc83fc2c87efd764836e321c035e7f00719e"}
+            "maggie-hw 2": "9a2970839973a0e3e49515e770e9dc83fc2c87efd764836e321c035e7f00719e",
+            # 3: places and codes as numbers (1-255), named by each scenario's [wiring]
+            "maggie-hw 3": "b19b5febf8afab2de3fcdaf2ba5dd24491e9de2d2416641da5db5a18f62a46c4"}
 
 
 @pytest.mark.parametrize("name, frame_id, sender, data, values", FRAMES,

@@ -27,7 +27,6 @@ from maggie_hw.robot.board_drivers import RobotDrivers
 from maggie_hw.robot.env import RobotEnv
 from maggie_hw.runs.registry import policy_factory
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.wiring import LAB_WIRING, Wiring
 
 
 @dataclass
@@ -40,7 +39,7 @@ class Robot:
 
 @contextlib.contextmanager
 def assemble_robot(world: Scenario, clock: Clock, seed: int, bus: dict[str, Any] | None, *,
-                   keep_bus: bool, wiring: Wiring = LAB_WIRING,
+                   keep_bus: bool,
                    listeners: list[can.Listener] | None = None,
                    on_change: Callable[[LinkChange], None] | None = None,
                    sent_to: Sent | None = None) -> Iterator[Robot]:
@@ -51,7 +50,7 @@ def assemble_robot(world: Scenario, clock: Clock, seed: int, bus: dict[str, Any]
     ``sent_to``: told every frame the robot sends (a frame log), on any interface."""
     with contextlib.ExitStack() as stack:
         if bus is None:
-            lab = stack.enter_context(open_virtual_lab(world, clock, seed, wiring))
+            lab = stack.enter_context(open_virtual_lab(world, clock, seed))
             opened = lab.robot_bus
 
             def open_again() -> can.BusABC:
@@ -72,20 +71,20 @@ def assemble_robot(world: Scenario, clock: Clock, seed: int, bus: dict[str, Any]
         first = telling(opened, owns=False)         # ``opened`` is shut by whoever opened it
         if first is not opened:
             stack.callback(first.shutdown)          # after the robot (entered below) has stopped
-        yield stack.enter_context(_robot(world, first, clock, wiring, listeners,
+        yield stack.enter_context(_robot(world, first, clock, listeners,
                                          reopen if keep_bus else None, on_change))
 
 
 @contextlib.contextmanager
-def robot_on_bus(scenario: Scenario, bus: can.BusABC, clock: Clock, wiring: Wiring = LAB_WIRING,
+def robot_on_bus(scenario: Scenario, bus: can.BusABC, clock: Clock,
                  extra_listeners: list[can.Listener] | None = None) -> Iterator[RobotEnv]:
     """The robot's drivers and adapter on ``bus``, which the caller opened and will shut."""
-    with _robot(scenario, bus, clock, wiring, extra_listeners, None, None) as robot:
+    with _robot(scenario, bus, clock, extra_listeners, None, None) as robot:
         yield robot.env
 
 
 @contextlib.contextmanager
-def _robot(scenario: Scenario, bus: can.BusABC, clock: Clock, wiring: Wiring,
+def _robot(scenario: Scenario, bus: can.BusABC, clock: Clock,
            extra_listeners: list[can.Listener] | None, reopen: BusOpener | None,
            on_change: Callable[[LinkChange], None] | None) -> Iterator[Robot]:
     """With ``reopen`` the bus is kept by a :class:`~maggie_hw.assembly.link.BusLink`: when its
@@ -94,7 +93,7 @@ def _robot(scenario: Scenario, bus: can.BusABC, clock: Clock, wiring: Wiring,
     bus it takes down, and the last one (python-can's shutdown is idempotent: the caller's
     shutdown of ``bus`` does no harm)."""
     drivers = RobotDrivers(bus, clock)
-    env = RobotEnv(scenario, drivers, clock, wiring)
+    env = RobotEnv(scenario, drivers, clock)
     listeners = list(extra_listeners or [])
     link = None
     notifier = None

@@ -21,7 +21,6 @@ from maggie_hw.scenario.model import Scenario
 from maggie_hw.sim.hardware import EmulatedBoards
 from maggie_hw.sim.world import World
 from maggie_hw.vocabulary import seeds_for
-from maggie_hw.wiring import LAB_WIRING, Wiring
 
 
 @dataclass
@@ -40,14 +39,13 @@ def virtual_channel() -> str:
 
 
 @contextlib.contextmanager
-def lab_boards(bus: can.BusABC, scenario: Scenario, clock: Clock, seed: int,
-               wiring: Wiring = LAB_WIRING) -> Iterator[EmulatedBoards]:
+def lab_boards(bus: can.BusABC, scenario: Scenario, clock: Clock, seed: int) -> Iterator[EmulatedBoards]:
     """The lab's emulated boards on ``bus`` (any bus: a virtual channel's end, the CAN side of
     an emulated slcan adapter, a configured one), around a world seeded as ``maggie
     simulate`` seeds it; started, then stopped on the way out. The bus stays the caller's."""
     world_seed, _ = seeds_for(seed)
     world = World(scenario, np.random.default_rng(world_seed))
-    hardware = EmulatedBoards(bus, Codec(), clock, world, wiring)   # a world the boards cannot render raises
+    hardware = EmulatedBoards(bus, Codec(), clock, world)   # a world the boards cannot render raises
     notifier = clock.notifier(bus, [hardware.listener])
     hardware.start_hardware()
     try:
@@ -58,15 +56,14 @@ def lab_boards(bus: can.BusABC, scenario: Scenario, clock: Clock, seed: int,
 
 
 @contextlib.contextmanager
-def open_virtual_lab(scenario: Scenario, clock: Clock, seed: int,
-                     wiring: Wiring = LAB_WIRING) -> Iterator[VirtualLab]:
+def open_virtual_lab(scenario: Scenario, clock: Clock, seed: int) -> Iterator[VirtualLab]:
     """Open both ends of a fresh channel, then start the boards (so the robot's end hears
     their boot-up); on the way out stop them and shut both ends."""
     channel = virtual_channel()
     bus = can.Bus(interface="virtual", channel=channel)
     robot_bus = can.Bus(interface="virtual", channel=channel)
     try:
-        with lab_boards(bus, scenario, clock, seed, wiring) as hardware:
+        with lab_boards(bus, scenario, clock, seed) as hardware:
             yield VirtualLab(channel, bus, robot_bus, hardware)
     finally:
         robot_bus.shutdown()

@@ -11,7 +11,7 @@ from maggie_hw.cli.options import _add_phases_and_output, _add_scenario, _phase_
 from maggie_hw.cli.worlds import _advance_in_robot_time, _check_initial_tables, _StepRecorder, world_and_prior
 from maggie_hw.decision.policies import ALL_POLICIES, MODEL_BASED
 from maggie_hw.errors import ConfigError
-from maggie_hw.wiring import LAB_WIRING
+from maggie_hw.wiring import check_boards
 
 
 def add_to(sub: argparse._SubParsersAction) -> None:
@@ -83,13 +83,7 @@ def run(args: argparse.Namespace) -> int:
 
     world, prior = world_and_prior(args)
     told = told_of(world, prior)        # the prior has the world's structure, then the boards
-    for scenario in (world, told):      # carry both: before a line says it runs, or a file is written
-        try:
-            LAB_WIRING.bind(scenario)
-        except ConfigError as exc:
-            raise ConfigError(f"{exc}: `maggie run` drives the robot's boards (emulated or real), "
-                              "which carry the lab's world; a scenario of your own runs in "
-                              "`maggie simulate` (docs/scenarios.md)") from None
+    check_boards(world, told)           # carry both: before a line says it runs, or a file is written
     if args.initial_tables:
         _check_initial_tables(args.initial_tables, told, [args.policy])
     named = {k: v for k, v in {"interface": args.interface, "channel": args.channel,

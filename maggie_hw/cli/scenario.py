@@ -75,7 +75,34 @@ def run(args: argparse.Namespace) -> int:
     for d in s.drift:
         changed = [k for k, v in ((e.key, e.prior) for e in _numbers(d.numbers)) if base.get(k) != v]
         print(f"  from hour {d.at_s / 3600:g}: {len(changed)} numbers change ({', '.join(changed)})")
+    _print_wiring(s)
     return 0
+
+
+def _print_wiring(s: Scenario) -> None:
+    """How the boards carry it, or that they do not (it simulates only)."""
+    from maggie_hw.wiring import Charge, Dance, GoTo, IrCode
+
+    w = s.wiring
+    if w is None:
+        print("  wiring: none (it simulates; maggie run and maggied need a [wiring] section)")
+        return
+    print("  wiring: places " + (", ".join(f"{n} {k}" for n, k in w.places) or "none")
+          + "; IR codes " + (", ".join(f"{n} {k}" for n, k in w.codes) or "none")
+          + f"; music heard above {w.sound_threshold_db:g} dB"
+          + (f"; the battery board reports {s.levels[w.battery].name}" if w.battery is not None else ""))
+    skills = []
+    for a, k in zip(s.actions, w.skills):
+        if isinstance(k, GoTo | Charge):
+            verb = "go to" if isinstance(k, GoTo) else "charge at"
+            skills.append(f"{a.name} {verb} {w.place_name(k.place)}")
+        elif isinstance(k, IrCode):
+            skills.append(f"{a.name} IR {w.code_name(k.code)} (then {'heard' if k.heard_after else 'quiet'})")
+        else:
+            skills.append(f"{a.name} {'dance' if isinstance(k, Dance) else 'wait'}")
+    print("  skills: " + ", ".join(skills))
+    if w.gaps:
+        print(f"  wiring incomplete ({len(w.gaps)} gaps: it simulates, the robot refuses it): {w.gaps[0]}")
 
 
 def _when(s: Scenario, cond: Condition) -> str:

@@ -29,7 +29,7 @@ class BoardHealth:
 @dataclass(frozen=True)
 class BaseStatus:
     nav: str               # idle, moving, arrived, failed, dancing, halted
-    location: str          # elsewhere, near_player, at_dock
+    location: int          # the place the base is at, by its number (0: elsewhere)
     seq: int
     ack: str               # none, accepted, refused
     t: float

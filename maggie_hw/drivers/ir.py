@@ -1,4 +1,5 @@
-"""Driver of the IR emitter board: send play/stop to the cd player; the room's sound level."""
+"""Driver of the IR emitter board: send a code (a number: which is which is the scenario's
+wiring); the room's sound level."""
 
 from __future__ import annotations
 
@@ -18,8 +19,8 @@ class IrDriver(BoardDriver):
         super().__init__(*args, **kwargs)
         self.sound_db: float | None = None
 
-    def send_code(self, code: str) -> int | None:
-        """Ask the emitter to send ``play`` or ``stop``; the sequence number of the ack."""
+    def send_code(self, code: int) -> int | None:
+        """Ask the emitter to send code number ``code``; the sequence number of the ack."""
         seq = self.next_seq()
         return seq if self.send("IR_Send", Code=code, Seq=seq) else None
 

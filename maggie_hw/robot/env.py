@@ -64,11 +64,11 @@ class ResetCancelled(MaggieError):
 
 
 class RobotEnv:
-    def __init__(self, scenario: Scenario, drivers: RobotDrivers, clock: Clock, wiring: Wiring) -> None:
+    def __init__(self, scenario: Scenario, drivers: RobotDrivers, clock: Clock) -> None:
         self.scenario = scenario
         self.drivers = drivers
         self.clock = clock
-        self.wiring = wiring.bind(scenario)
+        self.wiring = Wiring(scenario)             # a world without [wiring] is refused here
         self.machines = ObjectMachines(scenario)
         self.perception = BoardPerception(self.wiring, self.machines)
         self.drives = Drives(scenario)
@@ -82,7 +82,8 @@ class RobotEnv:
         self._t_drives = 0.0
         self._lost: set[str] = set()
         self.board_news: deque[BoardHealth] = deque(maxlen=64)   # changes not yet told (service)
-        self._depletion = scenario.levels[self.wiring.battery].depletion
+        battery = self.wiring.battery
+        self._depletion = None if battery is None else scenario.levels[battery].depletion
         self._inactive_s = self._depletion.inactive_s if self._depletion else 0.0
         self.inactive_until = -math.inf          # robot time (of this env) before which no skill starts
         self._rescue_pending = False
@@ -177,7 +178,7 @@ class RobotEnv:
         before = self.observation()
         started, mark = before.time_s, self.metrics.mark()
         battery = self.wiring.battery
-        self._readings = [] if self._sample is None else \
+        self._readings = [] if self._sample is None or battery is None else \
             [(battery, self._robot_time(self._sample[1]), self._sample[2])]
         run = SkillRun(spec.name, on_success=lambda: self._satisfy_at_end(spec.satisfies))
         self.current = run
@@ -384,7 +385,7 @@ class RobotEnv:
             # a new sample of the gauge, at the (clock's) robot time it was received
             when = self.clock.now() - max(self.clock.bus_now() - ev.t, 0.0) * self.clock.scale
             self._sample = (ev.counter, when, ev.level)
-            if self._readings is not None:
+            if self._readings is not None and self.wiring.battery is not None:
                 self._readings.append((self.wiring.battery, self._robot_time(when), ev.level))
         if self._rescue_pending and self._rescued():
             self._rescue_pending = False

@@ -1,11 +1,11 @@
 """Perception: driver events -> object states, through the wiring (moving the object machines).
 
-The player object is near (playing or quiet, by the music heard) when the base reports the
-location near the player, else far; the music object is on when the sound level is above
-the wiring's threshold; the dock object is plugged on charger contact. A depletion is seen
-when the battery board's cut-off comes on — not from the level, which a gauge reads with
-noise (a reading of 0.0 % may be an empty battery or a noisy one).
-Everything here is observed on the bus; nothing is assumed from the action run.
+The boards report three readings — the place the base is at, the room's sound (heard above
+the wiring's threshold), the charger's contact — and the scenario's ``[wiring]`` says which
+readings show each state of each object (``Wiring.seen``). The battery board's level is the
+wiring's battery level. A depletion is seen when the battery board's cut-off comes on — not
+from the level, which a gauge reads with noise (a reading of 0.0 % may be an empty battery
+or a noisy one). Everything here is observed on the bus; nothing is assumed from the action run.
 """
 
 from __future__ import annotations
@@ -13,28 +13,28 @@ from __future__ import annotations
 from maggie_hw.drivers.events import BaseStatus, BatteryStatus, Event, SoundLevel
 from maggie_hw.errors import ImpossibleTransition
 from maggie_hw.fsm.objects import ObjectMachines
-from maggie_hw.wiring import BoundWiring
+from maggie_hw.wiring import ELSEWHERE, Readings, Wiring
 
 
 class BoardPerception:
-    def __init__(self, wiring: BoundWiring, machines: ObjectMachines) -> None:
+    def __init__(self, wiring: Wiring, machines: ObjectMachines) -> None:
         self.wiring = wiring
         self.scenario = wiring.scenario
         self.machines = machines
-        self.threshold = wiring.wiring.sound_threshold_db
-        self.location = "elsewhere"
-        self.playing = False
+        self.threshold = wiring.sound_threshold_db
+        self.location = ELSEWHERE             # the place the base reports, by its number
+        self.playing = False                  # the room's sound heard
         self._levels = [lv.initial for lv in self.scenario.levels]
         self._battery = wiring.battery
-        level = self.scenario.levels[wiring.battery]
-        self._minimum = level.minimum
-        self._depletion = level.depletion
-        self.plugged = machines.state_vector()[wiring.dock] == wiring.plugged
+        level = None if wiring.battery is None else self.scenario.levels[wiring.battery]
+        self._depletion = None if level is None else level.depletion
+        self.plugged = wiring.contact_in(machines.state_vector())
         self.cutoff = False
 
     @property
     def battery(self) -> float:
-        return self._levels[self._battery]
+        """The level the battery board reports (100 where the world has none wired)."""
+        return 100.0 if self._battery is None else self._levels[self._battery]
 
     def levels(self) -> list[float]:
         """Every level of the scenario in its order: the battery as last reported, any other
@@ -49,7 +49,8 @@ class BoardPerception:
         elif isinstance(ev, SoundLevel):
             self.playing = ev.db > self.threshold
         elif isinstance(ev, BatteryStatus):
-            self._levels[self._battery] = ev.level
+            if self._battery is not None:
+                self._levels[self._battery] = ev.level
             depleted = self._depletion is not None and ev.cutoff and not self.cutoff
             self.cutoff = ev.cutoff
             self.plugged = ev.plugged
@@ -59,13 +60,8 @@ class BoardPerception:
         return depleted
 
     def _update(self) -> None:
-        w = self.wiring
-        if self.location == w.wiring.near_player:
-            self._perceive(w.player, w.player_near_playing if self.playing else w.player_near_quiet)
-        else:
-            self._perceive(w.player, w.player_far)
-        self._perceive(w.music, w.music_on if self.playing else w.music_off)
-        self._perceive(w.dock, w.plugged if self.plugged else w.unplugged)
+        for obj, state in self.wiring.seen(Readings(self.location, self.playing, self.plugged)):
+            self._perceive(obj, state)
 
     def _perceive(self, obj: int, state: int) -> None:
         """The machine where the boards say: by its transition, or — a move no change of the

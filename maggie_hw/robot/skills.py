@@ -114,7 +114,7 @@ class BaseSkill(Skill):
 
 
 class GoToSkill(BaseSkill):
-    """Go to a target until the base has arrived at the target's location."""
+    """Go to a place until the base has arrived and reports it is there."""
 
     def __init__(self, spec: ActionSpec, drivers: RobotDrivers, perception: BoardPerception,
                  kind: GoTo) -> None:
@@ -123,12 +123,12 @@ class GoToSkill(BaseSkill):
 
     def begin(self, now: float) -> str | None:
         super().begin(now)
-        return self._expect_ack(self.drivers.base.go_to(self.kind.target))
+        return self._expect_ack(self.drivers.base.go_to(self.kind.place))
 
     def outcome(self, now: float) -> Outcome | None:
         if self.failure:
             return FAILED, self.failure
-        if self.nav == "arrived" and self.perception.location == self.kind.location:
+        if self.nav == "arrived" and self.perception.location == self.kind.place:
             return SUCCEEDED, ""
         return None
 
@@ -137,8 +137,8 @@ class GoToSkill(BaseSkill):
 
 
 class ChargeSkill(BaseSkill):
-    """Drive to the dock, wait for the charger contact, stay until the action's level target
-    (the battery full) is reached."""
+    """Drive to the charger's place, wait for its contact, stay until the action's level
+    target (the battery full) is reached."""
 
     boards = ("BASE", "BATTERY")
 
@@ -156,7 +156,7 @@ class ChargeSkill(BaseSkill):
     def begin(self, now: float) -> str | None:
         super().begin(now)
         self.level_at_start = self._level()
-        return self._expect_ack(self.drivers.base.go_to(self.kind.target))
+        return self._expect_ack(self.drivers.base.go_to(self.kind.place))
 
     def outcome(self, now: float) -> Outcome | None:
         if self.failure:
@@ -174,10 +174,11 @@ class ChargeSkill(BaseSkill):
     def progress(self, now: float) -> tuple[float | None, str]:
         """On its way, then waiting for the contact, then the level's way from where it began
         to its target (a charge's time is the battery's, not a nominal duration)."""
+        place = self.perception.wiring.place_name(self.kind.place)
         if self.nav != "arrived":
-            return None, "on its way to the dock"
+            return None, f"on its way to {place}"
         if not self.perception.plugged:
-            return None, "at the dock, waiting for the charger's contact"
+            return None, f"at {place}, waiting for the charger's contact"
         until = self.spec.until
         if until is None:
             return super().progress(now)
@@ -221,10 +222,11 @@ class DanceSkill(BaseSkill):
 
 
 class IrSkill(Skill):
-    """play / stop: send the IR code, then the music must be heard to have changed by the end
-    of its duration. Heard to change and then back (a CD that ended meanwhile), it fails
-    then; never heard to change (a code the player missed), it fails ``patience_s`` later,
-    its deadline: the frames may be late, but not that late."""
+    """Send the IR code, then the sound must be heard to have changed by the end of its
+    duration (the music on after a play, off after a stop). Heard to change and then back
+    (a CD that ended meanwhile), it fails then; never heard to change (a code the player
+    missed), it fails ``patience_s`` later, its deadline: the frames may be late, but not
+    that late."""
 
     boards = ("IR",)
 
@@ -232,7 +234,7 @@ class IrSkill(Skill):
                  kind: IrCode) -> None:
         super().__init__(spec, drivers, perception)
         self.code = kind.code
-        self.playing_after = kind.music_after
+        self.playing_after = kind.heard_after
         self.patience_s = kind.patience_s
         self.changed = False                # the music was heard as the code asks, at some point
         self.failure: str | None = None

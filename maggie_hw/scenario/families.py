@@ -8,7 +8,8 @@
                   to charge is part of the robot's choice
 
 Both start from the bundled lab and come out as scenario TOML, which the loader validates
-like any other file (``maggie scenario generate`` writes it).
+like any other file (``maggie scenario generate`` writes it). They are worlds to simulate:
+the lab's boards sense no lamp, and tell no dock from another, so they carry no ``[wiring]``.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ def generate(family: str, count: int) -> str:
     base = tomllib.loads((resources.files("maggie_hw") / "scenarios" / "lab.toml").read_text())
     raw = copy.deepcopy(base)
     raw["scenario"]["name"] = f"lab_{family}_{count}"
+    raw.pop("wiring", None)
     (_add_distractors if family == "distractors" else _add_docks)(raw, count)
     text = (f"# The bundled lab with {count} {family}: maggie scenario generate --family {family} "
             f"--count {count}\n\n" + tomli_w.dumps(raw))

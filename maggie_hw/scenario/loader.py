@@ -35,6 +35,7 @@ from maggie_hw.scenario.model import (
 from maggie_hw.scenario.perceivable import broken_promise
 from maggie_hw.scenario.personality_section import read_personality
 from maggie_hw.scenario.structure import structure
+from maggie_hw.scenario.wiring_section import WiringSection
 from maggie_hw.tomlfile import TomlChecker, got, parse_toml, read_toml
 
 DEFAULT_SCENARIO = "lab"
@@ -113,7 +114,7 @@ def parse_scenario(text: str, source: str = "<string>", personality: dict[str, A
     return _Builder(raw, text, source, over).build()
 
 
-class _Builder(BodySections):
+class _Builder(BodySections, WiringSection):
     """Walks the raw TOML tree once, checking each key as it is read."""
 
 
@@ -127,7 +128,7 @@ class _Builder(BodySections):
     def build(self) -> Scenario:
         raw = self.raw
         self.only(raw, "", {"scenario", "wellbeing", "motivations", "drives", "stimuli",
-                            "levels", "events", "objects", "personality", "drift"})
+                            "levels", "events", "objects", "personality", "drift", "wiring"})
         head = self.table(raw, "scenario", "scenario")
         self.only(head, "scenario", {"name", "description"})
         name = self.ident(head.get("name"), "scenario.name")
@@ -186,12 +187,18 @@ class _Builder(BodySections):
             if linked.count(i) != 1:
                 raise self.fail("motivations.order", f"motivation {m!r} must be linked to exactly one "
                                 f"drive (eq 12), found {linked.count(i)}")
-        digest = hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()
+        # the world and the robot's mind, not how its boards carry them: a saved table or a
+        # state stays the world's whatever its wiring
+        world = {k: v for k, v in raw.items() if k != "wiring"}
+        digest = hashlib.sha256(json.dumps(world, sort_keys=True, default=str).encode()).hexdigest()
+        wiring = (self.wiring(self.table(raw, "wiring", "wiring"), actions, objects)
+                  if "wiring" in raw else None)
         scenario = Scenario(name=name, description=description, source=self.source, digest=digest,
                             objects=tuple(objects), actions=tuple(actions), drives=tuple(drives),
                             motivations=tuple(motivations), activation=activation,
                             stimuli=tuple(stimuli), levels=tuple(levels), events=tuple(events),
-                            wellbeing_ideal=ideal, secure=secure, personality=personality)
+                            wellbeing_ideal=ideal, secure=secure, personality=personality,
+                            wiring=wiring)
         drift = self.drift(raw.get("drift", []), scenario)
         failing = {a.index for d in drift for a in d.numbers.actions if a.variation.failure_probability > 0}
         broken = broken_promise(scenario, failing)
@@ -206,7 +213,7 @@ class _Builder(BodySections):
         if not isinstance(items, list):
             raise self.fail("drift", "expected an array of [[drift]] tables")
         out: list[DriftSpec] = []
-        numbers = {k: v for k, v in self.raw.items() if k != "drift"}
+        numbers = {k: v for k, v in self.raw.items() if k not in ("drift", "wiring")}
         last = -math.inf
         for i, d in enumerate(items):
             key = f"drift[{i}]"

@@ -20,6 +20,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from maggie_hw.scenario.wiring_model import WiringSpec
+
 StateVector = tuple[int, ...]
 
 
@@ -300,6 +302,7 @@ class Scenario:
     secure: float
     personality: Personality
     drift: tuple[DriftSpec, ...] = ()
+    wiring: WiringSpec | None = None        # how the robot's boards carry it (None: simulated only)
 
     @property
     def imperfect(self) -> bool:

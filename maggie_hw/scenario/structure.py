@@ -143,6 +143,7 @@ def restrict(s: Scenario, keep: tuple[int, ...]) -> Scenario:
                    for ev in s.events if any(t.obj in new for t in ev.transitions))
     digest = hashlib.sha256(f"{s.digest} restricted to {keep}".encode()).hexdigest()
     return replace(s, name=f"{s.name} (relevant objects)", digest=digest, objects=tuple(objects),
+                   wiring=None,                 # a planning view, never on the boards
                    actions=tuple(actions),
                    stimuli=tuple(replace(st, when=cond(st.when)) for st in s.stimuli),
                    levels=levels, events=events)

@@ -62,7 +62,7 @@ from maggie_hw.scenario import load_scenario
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.service.retention import Retention
 from maggie_hw.tomlfile import TomlChecker, got, line_of, read_toml
-from maggie_hw.wiring import LAB_WIRING
+from maggie_hw.wiring import check_boards
 
 HARDWARE = ("can", "sim")
 SERVICE_POLICIES = (*LEARNING_POLICIES, MODEL_BASED)
@@ -233,7 +233,7 @@ def prior_and_world(cfg: ServiceConfig) -> tuple[Scenario, Scenario]:
         if str(exc).startswith(cfg.source):
             raise
         raise ConfigError(f"{where(cfg, 'maggied.scenario')}: scenario: {exc}") from None
-    on_the_boards(cfg, prior, "scenario")
+    on_the_boards(cfg, prior, prior, "scenario")
     if cfg.world is None:
         return prior, prior
     if cfg.hardware != "sim":
@@ -244,7 +244,7 @@ def prior_and_world(cfg: ServiceConfig) -> tuple[Scenario, Scenario]:
         told_of(world, prior)
     except MaggieError as exc:
         raise ConfigError(f"{where(cfg, 'maggied.world')}: world {cfg.world!r}: {exc}") from None
-    on_the_boards(cfg, world, "world")
+    on_the_boards(cfg, world, prior, "world")
     return prior, world
 
 
@@ -254,16 +254,14 @@ def where(cfg: ServiceConfig, key: str) -> str:
     return f"{cfg.source}:{line}" if line else cfg.source
 
 
-def on_the_boards(cfg: ServiceConfig, scenario: Scenario, key: str) -> None:
-    """The robot's boards can carry ``scenario`` (its objects, states, levels and actions are
-    those the wiring ties to them), checked before anything is written: a world that cannot
-    run here is one line naming the configuration's line, not a state begun and then left."""
+def on_the_boards(cfg: ServiceConfig, world: Scenario, told: Scenario, key: str) -> None:
+    """The robot's boards can carry ``world`` for a robot told ``told`` (both wired, alike),
+    checked before anything is written: a world that cannot run here is one line naming the
+    configuration's line, not a state begun and then left."""
     try:
-        LAB_WIRING.bind(scenario)
+        check_boards(world, told)
     except ConfigError as exc:
-        raise ConfigError(f"{where(cfg, 'maggied.' + key)}: {key} {scenario.name!r} cannot run on the "
-                          f"robot's boards: {exc}; a scenario of your own runs in `maggie simulate`, "
-                          "not on the boards (docs/scenarios.md)") from None
+        raise ConfigError(f"{where(cfg, 'maggied.' + key)}: {exc}") from None
 
 
 def bus_table(check: TomlChecker, m: dict[str, Any], key: str) -> dict[str, Any]:

@@ -24,7 +24,7 @@ import numpy as np
 from maggie_hw.codec import Codec, FrameRejected
 from maggie_hw.errors import ConfigError
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.wiring import BoundWiring, IrCode, Wait
+from maggie_hw.wiring import IrCode, Wait, Wiring
 
 COMMANDS = ("PC_Heartbeat", "NMT_Command", "BASE_Command", "IR_Send")
 READING = 0.01                    # resolution of BATTERY_Status.Level, %
@@ -92,7 +92,7 @@ def garbage_frames(codec: Codec, rng: np.random.Generator, n: int) -> list[can.M
     return out
 
 
-def check_renderable(wiring: BoundWiring, scenario: Scenario) -> None:
+def check_renderable(wiring: Wiring, scenario: Scenario) -> None:
     """Refuse what the boards cannot render: a wait varying (it is the robot's own timer), a
     play or a stop whose length varies or drifts (its length is the robot's time for hearing
     the music change); a code the player misses is fine."""

@@ -1,10 +1,12 @@
-"""The lab's boards, emulated on a CAN bus around the very same ``World`` as the fast simulator.
+"""The robot's boards, emulated on a CAN bus around the very same ``World`` as the fast simulator.
 
 ``EmulatedBoards`` plays the base, the battery acquisition board and the IR board: it answers
-the robot PC's commands by starting the world's actions (which action a go-to target, the
-dance or an IR code starts comes from the wiring, the same record the robot's skills are
-built from), advances the world with the clock, and reports what the world is in as status
-frames, exactly as the real boards would. Same bytes as the robot, same DBC.
+the robot PC's commands by starting the world's actions (which action a go-to place, the
+dance or an IR code starts comes from the scenario's wiring, the same record the robot's
+skills are built from), advances the world with the clock, and reports what the world is in
+as status frames — the place, the sound, the charger's contact its states show
+(``Wiring.readings``) — exactly as real boards in such a room would. Same bytes as the robot,
+same DBC.
 
 Status frames go out every 100 ms of bus time and at once on a change (the battery's on
 every change of its 0.01 % reading, or, where the world gives the battery a gauge, on every
@@ -45,33 +47,36 @@ WATCHDOG_S = 0.5
 STATUS_PERIOD_S = 0.1
 TICK_S = 0.001                    # longest wall time between physics steps (real, scaled clocks)
 MIN_TICK_S = 1e-9                 # robot time: the shortest step to a next change
-MUSIC_DB, QUIET_DB = 68.0, 38.0
+HEARD_OVER_DB, QUIET_UNDER_DB = 18.0, 12.0     # the room's sound around the wiring's threshold
 BOARDS = ("BASE", "BATTERY", "IR")
 OPERATIONAL = "operational"
 # an NMT command -> the state it puts a board in
 NMT_STATES = {"start": OPERATIONAL, "stop": "stopped", "pre_operational": "pre_operational"}
 GENERIC_ERROR = 0x1000            # CiA 301 emergency error code
-AT_DOCK, ELSEWHERE = "at_dock", "elsewhere"     # BASE_Status.Location besides the player's
 
 
 class EmulatedBoards:
-    """The three boards of the lab on ``bus``, around ``world``. Attach ``listener`` to the
-    bus's notifier, then ``start_hardware()``; ``stop_hardware()`` ends the physics ticker
-    and the heartbeats."""
+    """The three boards on ``bus``, around ``world`` (wired by its scenario's ``[wiring]``).
+    Attach ``listener`` to the bus's notifier, then ``start_hardware()``; ``stop_hardware()``
+    ends the physics ticker and the heartbeats."""
 
-    def __init__(self, bus: can.BusABC, codec: Codec, clock: Clock, world: World, wiring: Wiring,
+    def __init__(self, bus: can.BusABC, codec: Codec, clock: Clock, world: World,
                  rng: np.random.Generator | None = None) -> None:
         self.bus = bus
         self.codec = codec
         self.clock = clock
         self.world = world
         self.scenario: Scenario = world.scenario
-        self.wiring = w = wiring.bind(world.scenario)
+        self.wiring = w = Wiring(world.scenario)
         board_io.check_renderable(w, world.scenario)
         self.faults = board_io.Faults()
         self.rng = rng or np.random.default_rng()
-        self._near = {w.player_near_quiet, w.player_near_playing}
         self._battery = w.battery
+        self._charges = w.charges()
+        self._charged_at: int | None = None        # the place of the last charge it was sent to
+        threshold = w.sound_threshold_db
+        self._heard_db = min(threshold + HEARD_OVER_DB, 120.0)
+        self._quiet_db = max(threshold - QUIET_UNDER_DB, 0.0)
         self._go_to = w.base_targets()
         self._dance = w.dance_action()
         self._ir = w.ir_codes()
@@ -86,7 +91,7 @@ class EmulatedBoards:
         self._sim_clock: PeriodicTask | None = None
         self._ticker: Ticker | None = None
         self._navigation_fails_at: float | None = None
-        self._gauged = self._battery in world.gauges
+        self._gauged = self._battery is not None and self._battery in world.gauges
         self._read_level: float | None = None       # the last floored reading (no gauge)
         self._samples = 0                            # ... and how many it has changed
         self._listener = board_io.CommandListener(self.codec, self.on_command)
@@ -165,7 +170,9 @@ class EmulatedBoards:
     def stall_charging(self, stalled: bool = True) -> None:
         with self.lock:
             self.faults.stall_charging = stalled
-            if stalled:
+            if self._battery is None:
+                pass                                  # no level to stall
+            elif stalled:
                 self.world.level_rate_fault[self._battery] = 0.0
             else:
                 self.world.level_rate_fault.pop(self._battery, None)
@@ -242,11 +249,13 @@ class EmulatedBoards:
         elif "BASE" in self.faults.refuse or not self._pc_alive():
             self.base_ack = "refused"
         else:
-            action = self._go_to.get(values["Target"]) if command == "go_to" else self._dance
+            action = self._go_to.get(int(values["Target"])) if command == "go_to" else self._dance
             if action is None or not self._begin(action):
                 self.base_ack = "refused"
             else:
                 self.base_ack = "accepted"
+                if action in self._charges:
+                    self._charged_at = int(values["Target"])
                 self.nav = "dancing" if command == "dance" else "moving"
                 activity = self.world.activity
                 if command == "go_to" and self.faults.fail_next_navigation and isinstance(activity, Activity):
@@ -261,7 +270,7 @@ class EmulatedBoards:
     def _ir_command(self, values: dict[str, Any]) -> None:
         ok = "IR" not in self.faults.refuse
         self._send(self.codec.encode("IR_Ack", Seq=values["Seq"], Result="ok" if ok else "error"))
-        action = self._ir.get(values["Code"])
+        action = self._ir.get(int(values["Code"]))
         if ok and action is not None:
             # The code is emitted; whether the player reacts is the world's business.
             self._begin(action)
@@ -318,7 +327,9 @@ class EmulatedBoards:
         world, clock = self.world, self.clock
         now, bus_now, scale = clock.now(), clock.bus_now(), clock.scale
         due = world.horizon()
-        if self._gauged:               # the gauge's next sample
+        if self._battery is None:
+            pass                       # no level the battery board reports
+        elif self._gauged:             # the gauge's next sample
             gauge = world.gauges[self._battery]
             due = min(due, gauge.time(gauge.latest(world.t) + 1) - world.t)
         else:
@@ -365,11 +376,9 @@ class EmulatedBoards:
                     self.nav = "arrived" if self.nav == "moving" else "idle"
             self.world.take_finished()
 
-    def location(self) -> str:
-        s, w = self.world.states, self.wiring
-        if s[w.player] in self._near:
-            return w.wiring.near_player
-        return AT_DOCK if s[w.dock] == w.plugged else ELSEWHERE
+    def location(self) -> int:
+        """The place the base reports, by its number."""
+        return self.wiring.readings(self.world.states, self._charged_at).location
 
     def _publish(self, board: str, name: str, content: Any, force: bool, **signals: Any) -> None:
         if board in self.faults.silent or self.nmt[board] != OPERATIONAL:
@@ -387,16 +396,18 @@ class EmulatedBoards:
 
     def _publish_battery(self) -> None:
         world = self.world
-        if self._gauged:
+        if self._battery is None:                    # no level wired: a full battery, always
+            sample, level = 0, 100.0
+        elif self._gauged:
             sample, level = world.latest_reading(self._battery)
         else:
             level = board_io.battery_reading(world.levels[self._battery])
             if level != self._read_level:
                 self._read_level, self._samples = level, self._samples + 1
             sample = self._samples
-        plugged = world.states[self.wiring.dock] == self.wiring.plugged
+        plugged = self.wiring.contact_in(world.states)
         cutoff = world.inactive
-        rate = world.level_rates()[self._battery] * 60.0          # %/min
+        rate = 0.0 if self._battery is None else world.level_rates()[self._battery] * 60.0   # %/min
         current = max(min(rate, 30.0), -30.0)
         self._publish("BATTERY", "BATTERY_Status", (sample, level, plugged, cutoff), False,
                       Level=level, Voltage=22.0 + 0.05 * level, Current=current,
@@ -404,7 +415,8 @@ class EmulatedBoards:
                       Counter=sample % 256)
 
     def _publish_sound(self) -> None:
-        db = MUSIC_DB if self.world.states[self.wiring.music] == self.wiring.music_on else QUIET_DB
+        heard = self.wiring.readings(self.world.states, self._charged_at).heard
+        db = self._heard_db if heard else self._quiet_db
         self._publish("IR", "IR_Sound", db, False, Level=db)
 
     def _send(self, msg: can.Message) -> None:
