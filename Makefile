@@ -34,12 +34,14 @@ run: bytecode
 	$(BIN)/maggie simulate --compare
 	$(BIN)/maggie run --hours 1 --lockstep
 
-# The layering contract, lint and types first (seconds), then the suite.
+# The layering contract, lint and types first (seconds), then the suite, a test file to a
+# worker, two at a time (most tests wait on processes: 1.5 times faster on 2 cores).
+WORKERS ?= 2
 test: $(TESTED) bytecode
 	$(BIN)/lint-imports --no-cache
 	$(BIN)/ruff check .
 	$(BIN)/mypy
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(WORKERS) --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/python bench/sim_speed.py

@@ -58,7 +58,7 @@ BLOCKS = (
           fast=False, scratch=True),
     Block("living_room", "docs/scenarios.md",
           "maggie scenario docs/examples/living_room.toml\n"
-          "maggie run --scenario docs/examples/living_room.toml --lockstep --hours 0.5"),
+          "maggie run --scenario docs/examples/living_room.toml --lockstep --hours 0.25"),
     Block("lockstep_field", "docs/results.md",
           "maggie run --scenario lab_field --prior lab --policy model-based --lockstep --hours 1"),
     Block("best_fixed", "docs/results.md", "python bench/best_fixed.py", fast=False),

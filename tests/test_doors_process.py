@@ -174,9 +174,10 @@ def test_a_client_message_over_the_bound_closes_it_and_the_librarys_log_is_a_lin
             assert wait_until(lambda: handler.refusals.total() >= 1500)
         with ws_client.connect(server.url, subprotocols=SUBPROTOCOLS, open_timeout=30) as ws:
             ws.recv(timeout=30)
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": i, "channelId": i} for i in range(100_000)]}))   # 3 MB: over the bound
-            with pytest.raises(Exception):                         # noqa: B017 (closed, however it says so)
+            # closed, however it says so: while the 3 MB still go out (a broken pipe), or after
+            with pytest.raises(Exception):                         # noqa: B017
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                    {"id": i, "channelId": i} for i in range(100_000)]}))   # 3 MB: over the bound
                 while True:
                     ws.recv(timeout=30)
     finally:

@@ -1,4 +1,4 @@
-"""``maggie hardware-sim``: the lab's emulated boards, as a process of their own."""
+"""``maggie hardware-sim``: the emulated boards of a wired world, as a process of their own."""
 
 from __future__ import annotations
 
@@ -11,11 +11,13 @@ from maggie_hw.errors import ConfigError
 
 def add_to(sub: argparse._SubParsersAction) -> None:
     hw = sub.add_parser(
-        "hardware-sim", help="serve the lab's emulated boards (slcan on a pty, or any bus)",
+        "hardware-sim", help="serve a world's emulated boards (slcan on a pty, or any bus)",
         description="Play the robot's hardware — base, battery board, IR board around the simulated "
-                    "lab — until stopped (Ctrl-C or SIGTERM). With --slcan an slcan USB-CAN adapter "
-                    "is emulated on a pseudo-terminal whose path is printed on stdout; the robot "
-                    "opens it with python-can's slcan interface; SIGUSR1 makes that adapter send "
+                    "world (the lab, or any scenario with a [wiring]: its places, codes and readings "
+                    "are the boards') — until stopped (Ctrl-C or SIGTERM). With --slcan an slcan "
+                    "USB-CAN adapter is emulated on a pseudo-terminal whose path is printed on "
+                    "stdout; the robot opens it with python-can's slcan interface; SIGUSR1 makes "
+                    "that adapter send "
                     "one byte of line noise (0xFF), to try the robot's bus recovery (held until "
                     "the robot has opened the channel, if it has not yet). Otherwise "
                     "the boards sit on the configured python-can bus.")
@@ -26,7 +28,7 @@ def add_to(sub: argparse._SubParsersAction) -> None:
     hw.add_argument("--time-scale", type=_time_scale, default=1.0,
                     help="robot seconds per wall second, the same as the robot's (default: 1)")
     hw.add_argument("--seed", type=int, default=0,
-                    help="seed of the lab, for the CD's random ends (default: 0)")
+                    help="seed of the world, for its random events (default: 0)")
     hw.set_defaults(func=run)
 
 
@@ -88,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         stack.enter_context(lab_boards(board_bus, scenario, clock, args.seed))
         where = adapter.path if adapter else bus_place(board_bus, args.interface, args.channel)
         print(where, flush=True)
-        print(f"maggie hardware-sim: lab boards on {where} (time scale {args.time_scale:g}); "
+        print(f"maggie hardware-sim: {scenario.name}'s boards on {where} (time scale {args.time_scale:g}); "
               "Ctrl-C to stop", file=sys.stderr, flush=True)
         while not stop.wait(0.05):
             if noise.is_set() and adapter is not None:
