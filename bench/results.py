@@ -32,7 +32,8 @@ class Block:
     doc: str                    # relative to the repository
     command: str                # maggie command lines, as a user types them, one per line
     fast: bool = True
-    scratch: bool = False       # run in an empty directory of its own (files they write and read)
+    scratch: bool = False       # run in a directory of its own (files they write and read; the
+                                # repository's docs/, sweeps/ and tests/ seen there as from its root)
 
 
 BLOCKS = (
@@ -62,6 +63,12 @@ BLOCKS = (
     Block("lockstep_field", "docs/results.md",
           "maggie run --scenario lab_field --prior lab --policy model-based --lockstep --hours 1"),
     Block("best_fixed", "docs/results.md", "python bench/best_fixed.py", fast=False),
+    Block("learning_curves", "docs/results.md",
+          "maggie simulate --curve --policy oql,flat,model-based --seeds 20 --jobs 2 "
+          "--plot docs/learning_curves.png", fast=False),
+    Block("lab_grid", "docs/sweeps.md",
+          "maggie sweep sweeps/lab_grid.toml -o lab_grid.csv --quiet\n"
+          "maggie sweep report lab_grid.csv --plots docs/sweep", fast=False, scratch=True),
     Block("noise", "docs/results.md", "python bench/noise.py --seeds 10 --jobs 2", fast=False),
     Block("drift", "docs/results.md", "python bench/drift.py --seeds 20 --jobs 2", fast=False),
     Block("calibrate_field", "docs/results.md",
@@ -154,7 +161,10 @@ def block_text(block: Block | Table) -> str:
             import os
             import tempfile
             here = os.getcwd()
-            os.chdir(stack.enter_context(tempfile.TemporaryDirectory()))
+            scratch = Path(stack.enter_context(tempfile.TemporaryDirectory()))
+            for name in ("docs", "sweeps", "tests"):        # what its commands name, as from the root
+                (scratch / name).symlink_to(ROOT / name)
+            os.chdir(scratch)
             stack.callback(os.chdir, here)
         shown = []
         for command in block.command.splitlines():

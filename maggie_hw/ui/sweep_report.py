@@ -71,7 +71,7 @@ def print_settings(all_settings: Sequence[Setting], keys: Sequence[str], metric:
         cells = ([told] if many_worlds else []) + [s.policy, *(_value(v) for v in s.values),
                                                    str(len(s.by_seed)), plus_minus(mean, ci, scale, 1)]
         table.add_row(*cells, mark if sign * mean == best[(s.scenario, s.prior, s.policy)] else "")
-    print_markdown(table, title, width=300)
+    print_markdown(table, title)
 
 
 def _lines(all_settings: Sequence[Setting]) -> dict[tuple[Any, ...], list[Setting]]:

@@ -49,8 +49,9 @@ def phase_table(report: dict[str, Any]) -> Table:
     return table
 
 
-def print_markdown(table: Table, title: str | None = None, width: int = 200) -> None:
-    """Print ``table`` as plain Markdown lines (rich pads a Markdown box with blank lines)."""
+def print_markdown(table: Table, title: str | None = None, width: int = 1000) -> None:
+    """Print ``table`` as plain Markdown lines (rich pads a Markdown box with blank lines),
+    each as long as it is: a cell folded onto a second line ("(0.05" / "dep.)") is no table."""
     console = Console(width=width, highlight=False)
     with console.capture() as captured:
         console.print(table)
@@ -77,7 +78,7 @@ def print_surprises(unexpected: Sequence[dict[str, Any]], scenario: str) -> None
         table.add_column(name)
     for u in unexpected:
         table.add_row(u["object"], u["from"], u["to"], u["during"], str(u["count"]), f"{u['first_s']:.0f}")
-    print_markdown(table, f"the world did what scenario {scenario} says it cannot", width=120)
+    print_markdown(table, f"the world did what scenario {scenario} says it cannot")
 
 
 def print_changes(changes: Sequence[dict[str, Any]]) -> None:
@@ -95,7 +96,7 @@ def print_changes(changes: Sequence[dict[str, Any]]) -> None:
         table.add_row(c["key"], f"{c['found_s']:.0f}", since, "" if world else f"{c['before']:.4g}",
                       "" if world else f"{c['after']:.4g}")
     print_markdown(table, "changes of the world's numbers found, as the robot's estimator tests them "
-                          "(rates per second; 'world': several at once, the robot was moved)", width=160)
+                          "(rates per second; 'world': several at once, the robot was moved)")
 
 
 def print_calibration(results: Sequence[Any], title: str) -> None:
@@ -112,6 +113,6 @@ def print_calibration(results: Sequence[Any], title: str) -> None:
         mark = reasons.setdefault(c.why, len(reasons) + 1) if c.why else None
         table.add_row(e.key, e.unit, f"{e.prior:.4g}", "" if e.measured is None else f"{e.measured:.4g}",
                       ci, str(e.count), "yes" if c.used else "no", "" if mark is None else f"({mark})")
-    print_markdown(table, title, width=300)
+    print_markdown(table, title)
     for why, mark in reasons.items():
         print(f"({mark}) {why}")
