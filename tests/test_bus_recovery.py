@@ -1,7 +1,6 @@
 """The robot survives its bus: reads that keep failing close the bus and open it again, with
 backoff, and the boards come back; the emulated slcan adapter holds bounded input."""
 
-import contextlib
 import os
 import select
 import signal
@@ -21,6 +20,7 @@ from maggie_hw.robot.env import RobotEnv
 from maggie_hw.service.doors.control import request
 from maggie_hw.sim.slcan_pty import MAX_LINE, SlcanPtyAdapter
 
+from board_process import slcan_boards
 from service_helpers import Daemon, wait_until, write_config
 
 
@@ -167,27 +167,12 @@ def test_an_slcan_adapter_drops_a_line_without_cr_and_resynchronises():
     assert len("T1FFFFFFF8" + "00" * 8) <= MAX_LINE
 
 
-@contextlib.contextmanager
-def hardware_sim(scale):
-    """``maggie hardware-sim --slcan`` in a process of its own: (the process, its pty's path)."""
-    hw = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "--slcan",
-                           "--time-scale", str(scale), "--seed", "0"],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        path = hw.stdout.readline().strip()
-        assert path.startswith("/dev/"), hw.stderr.read()
-        yield hw, path
-    finally:
-        hw.send_signal(signal.SIGTERM)
-        hw.wait(timeout=30)
-
-
 def test_line_noise_on_the_adapter_is_survived_by_the_service(tmp_path):
     """One 0xFF from the adapter wedges python-can's slcan reader: the service reopens the
     bus, says so on stderr and on the socket, is never "running" while every board is lost,
     and runs again with the reopen counted."""
     d = None
-    with hardware_sim(1) as (hw, path):
+    with slcan_boards(1) as (hw, path):
         try:
             config = write_config(tmp_path, hardware='"can"', time_scale="1")
             config.write_text(config.read_text() + f'[maggied.bus]\ninterface = "slcan"\n'
@@ -241,7 +226,7 @@ def test_line_noise_on_the_adapter_is_survived_by_maggie_run():
     """``maggie run`` over slcan died on one byte of line noise and reported success: exit 0,
     0.0 % secure, every step after it 'board BASE lost'. It keeps its bus as maggied does."""
     import json
-    with hardware_sim(200) as (hw, path):
+    with slcan_boards(200) as (hw, path):
         run = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "run", "-i", "slcan", "-c", path,
                                 "--time-scale", "200", "--bus-option", "sleep_after_open=0",
                                 "--explore-hours", "0.2", "--exploit-hours", "0.2", "--quiet", "--json"],
@@ -295,7 +280,7 @@ def test_boards_and_robot_on_different_time_scales_are_refused(boards, robot):
     0.02 robot-s late", exit 0): too close to its length for the skills to tell. The emulated
     boards say their time scale (SIM_Clock): the run stops at its first step, one line, exit 2."""
     said = f"the emulated boards run at time scale {boards}, the robot at {robot}"
-    with hardware_sim(boards) as (_, path):
+    with slcan_boards(boards) as (_, path):
         done = subprocess.run([sys.executable, "-m", "maggie_hw.cli", "run", "-i", "slcan", "-c", path,
                                "--time-scale", robot, "--bus-option", "sleep_after_open=0",
                                "--hours", "2", "--quiet"], capture_output=True, text=True, timeout=280)

@@ -17,19 +17,12 @@ from maggie_hw.loop.experiment import run_protocol
 from maggie_hw.runs.registry import policy_factory
 from maggie_hw.vocabulary import OUTCOMES, SUCCEEDED
 
+from board_process import slcan_boards
+
 
 def boards(scale: float, *extra: str):
-    proc = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "--slcan",
-                             "--time-scale", str(scale), "--seed", "0", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        path = proc.stdout.readline().strip()
-        assert path.startswith("/dev/"), proc.stderr.read()
+    with slcan_boards(scale, *extra) as (proc, path):
         yield proc, path
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=30)
 
 
 FAITHFUL = 100              # maggie run checks the boards keep its pace: a scale a loaded machine keeps

@@ -6,8 +6,6 @@ ones in lockstep, a time-scaled ``maggied``, and boards in another process over 
 import json
 import signal
 import sqlite3
-import subprocess
-import sys
 from pathlib import Path
 
 import can
@@ -25,6 +23,7 @@ from maggie_hw.scenario.wiring_model import CODE_NUMBERS, PLACE_NUMBERS
 from maggie_hw.vocabulary import SUCCEEDED
 from maggie_hw.wiring import Readings, Wiring, check_boards
 
+from board_process import slcan_boards
 from conftest import lab_text, manual_lab
 from service_helpers import run_to_end, write_config
 
@@ -233,12 +232,7 @@ def test_a_fresh_world_of_six_places_runs_over_slcan(tmp_path):
     path = six_places(tmp_path)
     world = load_scenario(path)
     assert len(world.wiring.places) == 6
-    proc = subprocess.Popen([sys.executable, "-m", "maggie_hw.cli", "hardware-sim", "--slcan", "--time-scale",
-                             "100", "--seed", "0", "--scenario", str(path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        channel = proc.stdout.readline().strip()
-        assert channel.startswith("/dev/"), proc.stderr.read()
+    with slcan_boards(100, "--scenario", str(path)) as (proc, channel):
         bus = can.Bus(interface="slcan", channel=channel, bitrate=1_000_000, sleep_after_open=0)
         try:
             with robot_on_bus(world, bus, ScaledClock(100)) as env:
@@ -255,6 +249,5 @@ def test_a_fresh_world_of_six_places_runs_over_slcan(tmp_path):
                 assert env.perception.location == 250 and env.perception.plugged
         finally:
             bus.shutdown()
-    finally:
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=30) == 0
+        assert proc.wait(timeout=30) == 0                  # it stops cleanly when told
