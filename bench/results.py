@@ -69,6 +69,9 @@ BLOCKS = (
     Block("lab_grid", "docs/sweeps.md",
           "maggie sweep sweeps/lab_grid.toml -o lab_grid.csv --quiet\n"
           "maggie sweep report lab_grid.csv --plots docs/sweep", fast=False, scratch=True),
+    Block("lab_search", "docs/sweeps.md",
+          "maggie sweep sweeps/lab_search.toml -o lab_search.csv --storage lab_search.optuna.db --quiet",
+          fast=False, scratch=True),
     Block("noise", "docs/results.md", "python bench/noise.py --seeds 10 --jobs 2", fast=False),
     Block("drift", "docs/results.md", "python bench/drift.py --seeds 20 --jobs 2", fast=False),
     Block("calibrate_field", "docs/results.md",
