@@ -201,7 +201,7 @@ def main() -> None:
             for name, runs in jobs.items():
                 rows[name] = list(pool.map(per_hour, runs))
                 print(f"  {name}: done ({time.perf_counter() - start:.0f} s)", file=sys.stderr,
-                  flush=True)
+                      flush=True)
     print(f"sim_to_robot: world {world.name}, learners told {prior.name}, {a.seeds} seeds; "
           "secure area % per robot-hour (hours 1-6 explore, 7-12 exploit)")
     print("| learner | " + " | ".join(f"h{h + 1}" for h in range(HOURS)) + f" | h2-{HOURS} |")

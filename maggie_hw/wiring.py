@@ -13,6 +13,7 @@ objects: a scenario brings its own.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import fields
 
 from maggie_hw.errors import ConfigError
 from maggie_hw.scenario.model import Scenario
@@ -55,8 +56,7 @@ def check_boards(world: Scenario, told: Scenario) -> None:
     and alike (a place or a code numbered otherwise would be another skill on the boards)."""
     ours, theirs = wiring_of(told), wiring_of(world)
     if ours != theirs:
-        differ = [k for k in ("places", "codes", "skills", "seen", "battery", "sound_threshold_db")
-                  if getattr(ours, k) != getattr(theirs, k)]
+        differ = [f.name for f in fields(ours) if getattr(ours, f.name) != getattr(theirs, f.name)]
         raise ConfigError(f"scenario {world.name!r}'s boards are wired otherwise than the robot's "
                           f"{told.name!r} (their [wiring] differs in {', '.join(differ)}): the robot "
                           "would send its commands to other places and codes")

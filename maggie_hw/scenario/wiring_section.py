@@ -63,12 +63,13 @@ class WiringSection(FileRefs):
         threshold = self.number(table, "sound_threshold_db", "wiring", default=DEFAULT_THRESHOLD_DB,
                                 minimum=0.0, maximum=120.0)
         battery = (self.level_ref(table["battery"], "wiring.battery") if "battery" in table else None)
+        self._names = {k: n for n, k in places.items()}  # a place's number -> its name, for errors
         self._gaps: list[str] = []                     # what it does not say yet, each one line
         self._unsaid: set[tuple[int, int]] = set()     # (object, state) it gives no readings for
         seen = self._objects(self.table(table, "objects", "wiring.objects"), objects, places)
         skills = self._actions(self.table(table, "actions", "wiring.actions"), actions, places, codes)
-        self._promised(objects, seen, places)
-        self._results(actions, objects, skills, seen, places)
+        self._promised(objects, seen)
+        self._results(actions, objects, skills, seen)
         return WiringSpec(places=tuple(places.items()), codes=tuple(codes.items()),
                           sound_threshold_db=threshold, battery=battery, skills=tuple(skills),
                           seen=seen, gaps=tuple(self._gaps))
@@ -98,7 +99,7 @@ class WiringSection(FileRefs):
 
     def _objects(self, table: dict[str, Any], objects: list[ObjectSpec],
                  places: dict[str, int]) -> tuple[tuple[Seen, ...], ...]:
-        names = {n: k for k, n in places.items()}
+        names = self._names
         for oname in table:
             self.object_ref(oname, f"wiring.objects.{oname}")
         out = []
@@ -208,12 +209,11 @@ class WiringSection(FileRefs):
             raise self.fail(f"{key}.{kind}", f"expected true, {got(value[kind])}")
         return Dance() if kind == "dance" else Wait()
 
-    def _promised(self, objects: list[ObjectSpec], seen: tuple[tuple[Seen, ...], ...],
-                  places: dict[str, int]) -> None:
+    def _promised(self, objects: list[ObjectSpec], seen: tuple[tuple[Seen, ...], ...]) -> None:
         """Two objects' states that no readings show together (the player near and quiet, the
         music heard) must be promised apart: the robot would otherwise see the world in a
         state it is not. The scenario's own check then follows the world keeps the promise."""
-        names = {n: k for k, n in places.items()}
+        names = self._names
 
         def excluded(a: int, s: int, b: int, t: int) -> bool:
             return any(obj == b and t not in allowed for st, c in objects[a].seen_with if st == s
@@ -238,11 +238,11 @@ class WiringSection(FileRefs):
                             + (f", [objects.{oa.name}] seen_with = {wanted}" if wanted else "")))
 
     def _results(self, actions: list[ActionSpec], objects: list[ObjectSpec], skills: list[SkillKind],
-                 seen: tuple[tuple[Seen, ...], ...], places: dict[str, int]) -> None:
+                 seen: tuple[tuple[Seen, ...], ...]) -> None:
         """A go-to succeeds when the base is at its place, a charge on the contact: the states
         the action leaves its object in must show that, or the robot would fail what the
         world did."""
-        names = {n: k for k, n in places.items()}
+        names = self._names
         for a, kind in zip(actions, skills):
             if not isinstance(kind, GoTo | Charge):
                 continue

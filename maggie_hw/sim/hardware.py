@@ -41,7 +41,7 @@ from maggie_hw.sim import board_io
 from maggie_hw.sim.activity import FAILED_BY_ITSELF, Activity
 from maggie_hw.sim.world import World
 from maggie_hw.vocabulary import FAILED, PhaseMetrics
-from maggie_hw.wiring import Wiring
+from maggie_hw.wiring import Readings, Wiring
 
 WATCHDOG_S = 0.5
 STATUS_PERIOD_S = 0.1
@@ -265,7 +265,7 @@ class EmulatedBoards:
                     self.faults.lose_next_navigation = False        # it goes nowhere, saying "moving"
                     self.world.cancel("the base lost its way")
                     self.world.take_finished()
-        self._publish_base(force=True)
+        self._publish_base(self.readings(), force=True)
 
     def _ir_command(self, values: dict[str, Any]) -> None:
         ok = "IR" not in self.faults.refuse
@@ -316,9 +316,10 @@ class EmulatedBoards:
         if self.nav in ("moving", "dancing") and not self._pc_alive():
             self.watchdog_trips += 1
             self._halt("PC heartbeat missing")
-        self._publish_base()
-        self._publish_battery()
-        self._publish_sound()
+        shown = self.readings()                # one reading of the world for all three boards
+        self._publish_base(shown)
+        self._publish_battery(shown.contact)
+        self._publish_sound(shown.heard)
 
     def next_change(self) -> float:
         """Robot seconds until something the boards report may change: the world's next
@@ -376,9 +377,9 @@ class EmulatedBoards:
                     self.nav = "arrived" if self.nav == "moving" else "idle"
             self.world.take_finished()
 
-    def location(self) -> int:
-        """The place the base reports, by its number."""
-        return self.wiring.readings(self.world.states, self._charged_at).location
+    def readings(self) -> Readings:
+        """What the boards report of the world as it is now: the place, the sound, the contact."""
+        return self.wiring.readings(self.world.states, self._charged_at)
 
     def _publish(self, board: str, name: str, content: Any, force: bool, **signals: Any) -> None:
         if board in self.faults.silent or self.nmt[board] != OPERATIONAL:
@@ -389,12 +390,12 @@ class EmulatedBoards:
             self._sent[name] = (content, now)
             self._send(self.codec.encode(name, **signals))
 
-    def _publish_base(self, force: bool = False) -> None:
-        loc = self.location()
+    def _publish_base(self, shown: Readings, force: bool = False) -> None:
+        loc = shown.location
         self._publish("BASE", "BASE_Status", (self.nav, loc, self.base_seq, self.base_ack), force,
                       NavState=self.nav, Location=loc, Seq=self.base_seq, Ack=self.base_ack)
 
-    def _publish_battery(self) -> None:
+    def _publish_battery(self, plugged: bool) -> None:
         world = self.world
         if self._battery is None:                    # no level wired: a full battery, always
             sample, level = 0, 100.0
@@ -405,7 +406,6 @@ class EmulatedBoards:
             if level != self._read_level:
                 self._read_level, self._samples = level, self._samples + 1
             sample = self._samples
-        plugged = self.wiring.contact_in(world.states)
         cutoff = world.inactive
         rate = 0.0 if self._battery is None else world.level_rates()[self._battery] * 60.0   # %/min
         current = max(min(rate, 30.0), -30.0)
@@ -414,8 +414,7 @@ class EmulatedBoards:
                       Charger="plugged" if plugged else "unplugged", Cutoff="on" if cutoff else "off",
                       Counter=sample % 256)
 
-    def _publish_sound(self) -> None:
-        heard = self.wiring.readings(self.world.states, self._charged_at).heard
+    def _publish_sound(self, heard: bool) -> None:
         db = self._heard_db if heard else self._quiet_db
         self._publish("IR", "IR_Sound", db, False, Level=db)
 

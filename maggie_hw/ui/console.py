@@ -24,6 +24,7 @@ from maggie_hw.errors import ConfigError, MaggieError
 from maggie_hw.service.doors.control import request
 from maggie_hw.service.doors.estop import estop_socket_path, send_estop
 from maggie_hw.ui.json_out import print_json
+from maggie_hw.ui.tables import PIPE_WIDTH
 
 
 def _ask(path: str, payload: dict[str, Any]) -> dict[str, Any]:
@@ -210,9 +211,6 @@ def dashboard_url(dashboard: dict[str, Any], role: str) -> str:
     if url.startswith("unix:"):
         return f"{url} — through the proxy that fronts it: /#token={token}"
     return f"{url}#token={token}"
-
-
-PIPE_WIDTH = 1000               # into a pipe or a file: lines as long as they are, never folded
 
 
 def console_for(stream: Any = None) -> Console:

@@ -32,6 +32,7 @@ def within(value: float | None, interval: Sequence[float] | None, scale: float =
     return f"{text} [{interval[0] * scale:.{digits}f}, {interval[1] * scale:.{digits}f}]"
 
 
+PIPE_WIDTH = 1000               # into a pipe or a file: lines as long as they are, never folded
 FRACTION_NOTE = ("mean Wb ± its 95 % CI over runs (Student's t); secure area: the mean and its 95 % "
                  "interval [a bootstrap over runs, within 0..100 %]")
 
@@ -49,10 +50,10 @@ def phase_table(report: dict[str, Any]) -> Table:
     return table
 
 
-def print_markdown(table: Table, title: str | None = None, width: int = 1000) -> None:
+def print_markdown(table: Table, title: str | None = None) -> None:
     """Print ``table`` as plain Markdown lines (rich pads a Markdown box with blank lines),
     each as long as it is: a cell folded onto a second line ("(0.05" / "dep.)") is no table."""
-    console = Console(width=width, highlight=False)
+    console = Console(width=PIPE_WIDTH, highlight=False)
     with console.capture() as captured:
         console.print(table)
     if title:
