@@ -78,7 +78,7 @@ def window(sock: Path, seconds: float) -> tuple[float, int, int]:
 
 def lateness(state: Path, actions: set[str]) -> list[float]:
     from maggie_hw.scenario import load_scenario
-    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.service.state.decision_log import DecisionLog
     lab = load_scenario("lab")
     nominal = {a.name: a.duration_s for a in lab.actions if a.until is None}
     log = DecisionLog(state / "decisions.sqlite", create=False)

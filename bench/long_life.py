@@ -27,9 +27,9 @@ import time
 from pathlib import Path
 
 from maggie_hw.loop.stats import t975
-from maggie_hw.service.log_set import LogSet
-from maggie_hw.service.retention import rotated_logs, state_size
-from maggie_hw.service.segments import journal_set
+from maggie_hw.service.readers.log_set import LogSet
+from maggie_hw.service.state.retention import rotated_logs, state_size
+from maggie_hw.service.state.segments import journal_set
 
 YEAR_H = 8766.0
 

@@ -164,8 +164,8 @@ def check_replay(scenario, state_dir: Path) -> list[dict]:
     from maggie_hw.decision.layout import ActionLayout
     from maggie_hw.decision.learning import oql_update
     from maggie_hw.decision.qtables import ObjectQTables, load_tables
-    from maggie_hw.service.log_set import LogSet
-    from maggie_hw.service.segments import journal_set
+    from maggie_hw.service.readers.log_set import LogSet
+    from maggie_hw.service.state.segments import journal_set
 
     kept = journal_set(state_dir)
     replay = ObjectQTables(ActionLayout(scenario), scenario.personality.initial_q)

@@ -202,7 +202,7 @@ def test_line_noise_on_the_adapter_is_survived_by_the_service(tmp_path):
 
 
 def test_the_status_never_says_running_while_a_board_is_not_ready():
-    from maggie_hw.service.holds import holds, service_state
+    from maggie_hw.service.core.holds import holds, service_state
     from maggie_hw.ui.console import status_line
 
     health = {"BASE": "lost", "BATTERY": "lost", "IR": "lost"}

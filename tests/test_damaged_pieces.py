@@ -12,9 +12,10 @@ from pathlib import Path
 import pytest
 
 from maggie_hw.cli import main
-from maggie_hw.service import segments
-from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.retention import UNREADABLE, Pruner, Retention, rotated_logs, state_size, units
+from maggie_hw.service.config import Retention
+from maggie_hw.service.state import segments
+from maggie_hw.service.state.decision_log import DecisionLog
+from maggie_hw.service.state.retention import UNREADABLE, Pruner, rotated_logs, state_size, units
 
 from service_helpers import wait_until
 

@@ -17,7 +17,7 @@ from maggie_hw.planning.estimates import differs
 from maggie_hw.planning.planner import SimPlanner
 from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario
-from maggie_hw.service.calibrate import calibrate
+from maggie_hw.service.readers.calibrate import calibrate
 
 FAR_OFF_PLUGGED = (0, 1, 1)
 NEAR_OFF_UNPLUGGED = (1, 1, 0)

@@ -26,7 +26,7 @@ from maggie_hw.codec import load_database
 from maggie_hw.errors import StateWriteError
 from maggie_hw.service.doors.control import request
 from maggie_hw.service.doors.estop import estop_socket_path, send_estop
-from maggie_hw.service.estop_latch import FORMAT, EstopLatch
+from maggie_hw.service.state.estop_latch import FORMAT, EstopLatch
 
 from service_helpers import Daemon, wait_until, write_config
 
@@ -214,7 +214,7 @@ def test_the_latch_is_fail_safe_a_file_it_cannot_read_is_latched(tmp_path):
 
 def test_an_estop_that_cannot_be_written_is_engaged_all_the_same_and_a_release_is_refused(
         tmp_path, monkeypatch):
-    from maggie_hw.service import estop_latch
+    from maggie_hw.service.state import estop_latch
 
     latch = EstopLatch(tmp_path)
     latch.load()

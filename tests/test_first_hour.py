@@ -10,7 +10,7 @@ import pytest
 from maggie_hw.decision.agent import Agent
 from maggie_hw.errors import ConfigError
 from maggie_hw.runs.registry import policy_factory
-from maggie_hw.service.requests import qtable_dump
+from maggie_hw.service.core.commands import qtable_dump
 from maggie_hw.ui.console import plan_said
 
 

@@ -15,8 +15,8 @@ import pytest
 from maggie_hw.codec import load_database
 from maggie_hw.errors import ConfigFileError
 from maggie_hw.service.config import load_config
-from maggie_hw.service.decision_log import DecisionLog
 from maggie_hw.service.doors.control import request
+from maggie_hw.service.state.decision_log import DecisionLog
 
 from service_helpers import Daemon, wait_until, write_config
 
@@ -108,7 +108,7 @@ def test_the_shipped_layout_names_channels_and_fields_the_robot_serves(lab):
     CAN channels): every topic and field a panel reads is one the robot serves."""
     from pathlib import Path
 
-    from maggie_hw.service.export import STEP_FIELDS
+    from maggie_hw.service.readers.export import STEP_FIELDS
 
     shipped = Path(__file__).parent.parent / "systemd" / "foxglove" / "maggie-layout.json"
     layout = json.loads(shipped.read_text())

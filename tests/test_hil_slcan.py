@@ -72,7 +72,7 @@ def test_a_frame_log_over_slcan_holds_both_directions_at_robot_time(faithful_boa
     every IR_Ack comes after an IR_Send."""
     from maggie_hw.cli import main
     from maggie_hw.codec import load_database
-    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.service.state.decision_log import DecisionLog
 
     proc, path = faithful_boards
     frames, steps = tmp_path / "frames.log", tmp_path / "steps.sqlite"

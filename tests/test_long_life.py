@@ -18,11 +18,11 @@ from maggie_hw.decision.qtables import read_tables_file
 from maggie_hw.loop.step import take_step
 from maggie_hw.planning.planner import SimPlanner
 from maggie_hw.scenario import load_scenario
-from maggie_hw.service import segments
-from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.journal import LearningStore
-from maggie_hw.service.log_set import LogSet
-from maggie_hw.service.retention import rotated_logs
+from maggie_hw.service.readers.log_set import LogSet
+from maggie_hw.service.state import segments
+from maggie_hw.service.state.decision_log import DecisionLog
+from maggie_hw.service.state.learning_store import LearningStore
+from maggie_hw.service.state.retention import rotated_logs
 from maggie_hw.sim.env import SimEnv
 
 from service_helpers import Daemon, check_replay, journal_entries, run_to_end, wait_until, write_config
@@ -266,7 +266,7 @@ def test_a_start_parses_only_the_lines_after_the_snapshot(policy, tmp_path, monk
     experience records, on a loaded machine) although the snapshot already held what they
     taught. It checks every line's checksum and parses only the header and the lines after
     the snapshot — here, after a few more updates than the last snapshot covers."""
-    from maggie_hw.service import journal_file
+    from maggie_hw.service.state import journal as journal_file
     world = load_scenario("lab_real" if policy == "model-based" else "lab")
     state = tmp_path / "state"
     lived = live(world, policy, state, 60, 0, snapshot_every=25, stop_snapshot=False)
@@ -286,8 +286,8 @@ def test_an_archived_segment_goes_with_its_base_and_the_tables_it_loaded_only(tm
     """What retention removes together, read from the segments' headers alone (no segment is
     parsed whole: that was most of a restart at 500 h): an archive, its base, and the tables
     loaded while it was live — never those the live segment loaded."""
-    from maggie_hw.service.journal_file import journal_line
-    from maggie_hw.service.retention import units
+    from maggie_hw.service.state.journal import journal_line
+    from maggie_hw.service.state.retention import units
 
     def segment(name, number, loads, robot_s):
         head = {"kind": "header"} if number == 0 else {
@@ -310,7 +310,8 @@ def test_keep_days_removes_what_ended_too_long_ago_even_within_max_mb(tmp_path, 
     """``keep_days``: a rotated decision log whose last step ended more than that many
     robot-days ago goes, though the state is far under ``max_mb``; a younger one stays, and so
     does the live log."""
-    from maggie_hw.service.retention import Pruner, Retention
+    from maggie_hw.service.config import Retention
+    from maggie_hw.service.state.retention import Pruner
 
     day = 86400.0
     for name, end in (("decisions-000001.sqlite", 1 * day), ("decisions-000002.sqlite", 9 * day)):
@@ -348,7 +349,7 @@ def test_a_base_a_kill_left_between_a_segment_and_its_removal_is_removed_at_the_
 
 def test_every_file_retention_cannot_remove_is_said_once_a_day_each(tmp_path, monkeypatch, capsys):
     """Of two files made unremovable only the first was ever warned about."""
-    from maggie_hw.service import retention
+    from maggie_hw.service.state import retention
 
     for n in (1, 2):
         DecisionLog(tmp_path / f"decisions-{n:06d}.sqlite", "lab", policy="oql").close()
@@ -381,8 +382,9 @@ def test_max_mb_holds_at_every_instant_temp_files_included(tmp_path, monkeypatch
 
     from test_service_abuse import InProcessService
 
-    from maggie_hw.service import retention
-    from maggie_hw.service.retention import MB, Retention, state_size
+    from maggie_hw.service.config import MB, Retention
+    from maggie_hw.service.state import retention
+    from maggie_hw.service.state.retention import state_size
 
     bound = 0.3 if policy == "oql" else 1.0        # what a model-based state cannot do without is more
     state = tmp_path / "state"

@@ -15,9 +15,9 @@ from mcap.reader import make_reader
 from maggie_hw.assembly.mcap_log import CanMcapLog
 from maggie_hw.cli import main
 from maggie_hw.codec import Codec, load_database
-from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.export import OBJECTS, STEP_FIELDS, export
-from maggie_hw.service.journal_file import journal_line
+from maggie_hw.service.readers.export import OBJECTS, STEP_FIELDS, export
+from maggie_hw.service.state.decision_log import DecisionLog
+from maggie_hw.service.state.journal import journal_line
 
 
 def read_mcap(path):

@@ -10,11 +10,11 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from maggie_hw.service.config import Address
-from maggie_hw.service.decision_log import DecisionLog
+from maggie_hw.service.core.counters import Tally
 from maggie_hw.service.doors.control import request
 from maggie_hw.service.doors.metrics import MetricsDoor, RobotCollector
 from maggie_hw.service.doors.tokens import Tokens
-from maggie_hw.service.tally import Tally
+from maggie_hw.service.state.decision_log import DecisionLog
 
 from service_helpers import Daemon, durable_updates, wait_until, write_config
 

@@ -21,8 +21,8 @@ from maggie_hw.errors import ConfigError, ScenarioError
 from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario, parse_scenario
 from maggie_hw.service.config import load_config
-from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.plots import GAP_LABEL, _series, drives_figure, qvalue_figure, wellbeing_figure
+from maggie_hw.service.readers.plots import GAP_LABEL, _series, drives_figure, qvalue_figure, wellbeing_figure
+from maggie_hw.service.state.decision_log import DecisionLog
 from maggie_hw.ui.progress import RunProgress
 
 from conftest import lab_text
@@ -498,7 +498,7 @@ def test_the_readme_lists_every_option_of_every_command(monkeypatch):
 def test_the_plots_shade_holds_not_lag_and_no_interval_past_what_a_figure_can_be():
     """"paused or e-stopped" bands marked the 1.1–1.6 s gaps of a time-scaled stack's lag; the
     CI shading of the learning curves and sweep plots went past 100 %."""
-    from maggie_hw.service.plots import gap_threshold
+    from maggie_hw.service.readers.plots import gap_threshold
     from maggie_hw.ui.curves import ci_band
     from maggie_hw.ui.sweep_report import metric_bounds
     rows, t = [], 0.0

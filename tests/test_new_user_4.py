@@ -93,7 +93,7 @@ def test_o_refuses_a_file_that_exists_without_force(tmp_path, capsys, command):
     """``maggie train -o pet.toml`` replaced the user's scenario with an .npz and exited 0;
     ``scenario generate -o`` and ``calibrate -o`` too. Refused before any work, as export
     refuses; with --force, replaced."""
-    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.service.state.decision_log import DecisionLog
 
     log = tmp_path / "decisions.sqlite"
     DecisionLog(log, "lab", policy="oql").close()
@@ -177,7 +177,7 @@ def test_plot_marks_every_switch_of_phase_either_way(lab):
     explore, nor the exploit the service switched to by itself after that."""
     import matplotlib
 
-    from maggie_hw.service.plots import drives_figure, wellbeing_figure
+    from maggie_hw.service.readers.plots import drives_figure, wellbeing_figure
 
     def row(t, phase):
         return {"time_s": t, "duration_s": 60.0, "wellbeing": 15.0, "wellbeing_after": 14.0, "phase": phase,
@@ -207,8 +207,8 @@ def test_an_operators_switch_of_phase_is_an_act_of_the_decision_log(tmp_path):
     from test_service_abuse import InProcessService
 
     from maggie_hw.service.doors.control import request
-    from maggie_hw.service.log_set import LogSet
-    from maggie_hw.service.plots import operator_switches
+    from maggie_hw.service.readers.log_set import LogSet
+    from maggie_hw.service.readers.plots import operator_switches
 
     svc = InProcessService(tmp_path)
     try:
@@ -225,7 +225,7 @@ def test_an_operators_switch_of_phase_is_an_act_of_the_decision_log(tmp_path):
 
 def test_report_on_a_log_with_no_step_says_so(tmp_path, capsys):
     """``maggie report`` on an empty log printed an empty table and exited 0."""
-    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.service.state.decision_log import DecisionLog
 
     log = tmp_path / "decisions.sqlite"
     DecisionLog(log, "lab", policy="oql").close()

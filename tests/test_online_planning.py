@@ -20,8 +20,8 @@ from maggie_hw.planning.background import BackgroundPlanner, OnlinePlanning
 from maggie_hw.planning.estimate import Estimator
 from maggie_hw.planning.planner import SimPlanner
 from maggie_hw.scenario import load_scenario
-from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.journal import LearningStore
+from maggie_hw.service.state.decision_log import DecisionLog
+from maggie_hw.service.state.learning_store import LearningStore
 
 from service_helpers import Daemon, children_of, journal_entries, running, wait_until, write_config
 

@@ -39,7 +39,7 @@ def calibrated(log: Path) -> dict:
     """What ``maggie calibrate LOG --scenario lab --json`` says of the numbers (as its own
     functions compute them: the changes it lists besides are not needed here)."""
     from maggie_hw.scenario import load_scenario
-    from maggie_hw.service.calibrate import calibrate, read_log
+    from maggie_hw.service.readers.calibrate import calibrate, read_log
     lab = load_scenario("lab")
     return {"numbers": [{"key": c.estimate.key, "measured": c.estimate.measured, "ci95": c.estimate.ci}
                         for c in calibrate(lab, read_log(log, lab).records)]}

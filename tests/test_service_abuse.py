@@ -16,11 +16,13 @@ from pathlib import Path
 
 import pytest
 
-from maggie_hw.service import journal, journal_file, learned
 from maggie_hw.service.config import ServiceConfig
 from maggie_hw.service.daemon import Service
 from maggie_hw.service.doors import control
 from maggie_hw.service.doors.control import ControlServer, read_reply, request
+from maggie_hw.service.state import journal as journal_file
+from maggie_hw.service.state import learned
+from maggie_hw.service.state import learning_store as journal
 
 from service_helpers import Daemon, check_replay, journal_entries, run_to_end, wait_until, write_config
 
@@ -703,7 +705,7 @@ def test_a_failing_disk_or_a_read_only_filesystem_at_start_is_worth_a_retry(tmp_
     log: disk I/O error", exit 2, and systemd never tried again. An I/O error, a read-only
     filesystem (EROFS) are conditions that pass: 75; a directory one may not write is not: 2."""
     from maggie_hw.service import maggied as daemon
-    from maggie_hw.service import state_dir
+    from maggie_hw.service.state import opening as state_dir
     config = write_config(tmp_path)
     assert daemon.main(["--config", str(config), "--hours", "0.05"]) == 0
     capsys.readouterr()

@@ -228,7 +228,7 @@ def test_fresh_sets_the_old_decision_log_aside_too(state, tmp_path):
     time from 0 again, its metadata still named the old scenario, the old rows were marked
     lost in a crash there never was, and report mixed the two runs. Now the old log is set
     aside whole (its WAL files with it, still openable) and the new one holds the new run."""
-    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.service.state.decision_log import DecisionLog
     config, d = state
     before = DecisionLog(d / "decisions.sqlite", create=False)
     try:
@@ -337,7 +337,7 @@ def test_a_step_whose_update_a_crash_kept_from_the_journal_is_marked(lab, state,
     assert done.returncode == 0, done.stderr
     assert f"resumed at update {kept} " in done.stdout and "marked so" in done.stderr
     check_replay(lab, d)                          # one row per update, none left over
-    from maggie_hw.service.decision_log import LOST_UPDATE, DecisionLog
+    from maggie_hw.service.state.decision_log import LOST_UPDATE, DecisionLog
     log = DecisionLog(d / "decisions.sqlite", create=False)
     try:
         assert sum(r["reason"].endswith(LOST_UPDATE) for r in log.rows()) == 1
@@ -348,7 +348,7 @@ def test_a_step_whose_update_a_crash_kept_from_the_journal_is_marked(lab, state,
 def test_updates_the_journal_lost_are_said_as_lost_not_blamed_on_a_crash(state, maggied):
     """The last 46 complete journal lines removed: "46 step(s) whose update a crash kept from
     the journal are marked so". A crash loses one update at most; more are lost, and said so."""
-    from maggie_hw.service.decision_log import LOST_FROM_JOURNAL, DecisionLog
+    from maggie_hw.service.state.decision_log import LOST_FROM_JOURNAL, DecisionLog
     config, d = state
     journal = d / "journal.jsonl"
     (d / "qtables.npz").unlink()
@@ -549,7 +549,7 @@ def test_a_clean_stop_keeps_the_robot_time_explored(lab, state):
 
 def test_every_journal_line_is_synced_before_it_counts(tmp_path, monkeypatch):
     """``os.fsync`` taken out of the journal's one write passed every test."""
-    from maggie_hw.service import journal_file
+    from maggie_hw.service.state import journal as journal_file
     synced = []
     monkeypatch.setattr(journal_file.os, "fsync", lambda fd: synced.append(os.fstat(fd).st_size))
     fd = os.open(tmp_path / "j", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o640)

@@ -215,7 +215,7 @@ def test_hours_count_from_the_start_of_this_run_not_of_the_state(tmp_path):
     own reasons, which nothing learns from). The bound is half the run, not all of it: the
     wall time before the first decision and after the last, times the time scale, is robot
     time no skill ran in; with the defect the second run decided nothing."""
-    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.service.state.decision_log import DecisionLog
     config = write_config(tmp_path, time_scale="500")
     spans, seen = [], 0
     for _ in range(2):
@@ -258,7 +258,7 @@ def test_robot_time_goes_on_over_three_lives_in_the_status_the_log_and_the_journ
     once update N is durable is at or after the end of update N's step (and the next life's
     first step starts at or after the last one's end), and each life starts where the last
     one ended."""
-    from maggie_hw.service.decision_log import DecisionLog
+    from maggie_hw.service.state.decision_log import DecisionLog
 
     from service_helpers import journal_entries
     config = write_config(tmp_path, time_scale="500")
@@ -311,7 +311,7 @@ def test_the_service_says_out_loud_what_the_world_did_that_its_scenario_forbids(
 
     from maggie_hw.assembly import session
     from maggie_hw.scenario import load_scenario
-    from maggie_hw.service.log_set import LogSet
+    from maggie_hw.service.readers.log_set import LogSet
 
     other = load_scenario(str(Path(__file__).parent / "scenarios" / "lab_music_on_arrival.toml"))
     real = session.open_virtual_lab

@@ -10,7 +10,7 @@ from maggie_hw.cli import main
 from maggie_hw.runs.many import simulate
 from maggie_hw.runs.registry import policy_factory
 from maggie_hw.scenario import load_scenario
-from maggie_hw.service.decision_log import DecisionLog
+from maggie_hw.service.state.decision_log import DecisionLog
 from maggie_hw.vocabulary import policy_seed
 
 from service_helpers import Daemon, check_replay, journal_entries, run_to_end, write_config
@@ -126,7 +126,7 @@ def test_a_log_keeps_what_the_gauge_read_and_calibrate_reads_it_back(tmp_path):
     """Schema 3: each step's readings (as offsets from its start) and whether it was
     experience of the world; the records calibrate rebuilds are the ones the learner had."""
     from maggie_hw.decision.observation import experience_entry, experience_from, kept_readings
-    from maggie_hw.service.calibrate import read_log
+    from maggie_hw.service.readers.calibrate import read_log
     from maggie_hw.vocabulary import learned_from
 
     log = tmp_path / "real.sqlite"

@@ -16,7 +16,7 @@ from maggie_hw.decision.model_based import ModelBasedPolicy, empty_plan
 from maggie_hw.decision.qtables import MAX_TABLES_BYTES, save_tables
 from maggie_hw.errors import StateFileError
 from maggie_hw.planning.background import BackgroundPlanner
-from maggie_hw.service.journal import LearningStore
+from maggie_hw.service.state.learning_store import LearningStore
 
 from service_helpers import journal_entries, write_config
 
@@ -301,8 +301,8 @@ def test_the_plots_rebuild_the_tables_the_service_held_loads_included(lab, tmp_p
     from maggie_hw.decision.layout import ActionLayout
     from maggie_hw.decision.qtables import ObjectQTables, load_tables
     from maggie_hw.service.doors.control import request
-    from maggie_hw.service.log_set import LogSet
-    from maggie_hw.service.plots import tables_from_log
+    from maggie_hw.service.readers.log_set import LogSet
+    from maggie_hw.service.readers.plots import tables_from_log
 
     from service_helpers import wait_until
     source = tables_file(lab, tmp_path / "mine.npz", 4.0)

@@ -36,8 +36,8 @@ def run(args: argparse.Namespace) -> int:
 
     from maggie_hw.cli.options import log_scenario_name
     from maggie_hw.scenario import parse_scenario, scenario_text
-    from maggie_hw.service import calibrate as cal
-    from maggie_hw.service.log_set import LogSet
+    from maggie_hw.service.readers import calibrate as cal
+    from maggie_hw.service.readers.log_set import LogSet
     from maggie_hw.ui.tables import print_calibration, print_changes, print_surprises
 
     refuse_to_overwrite(args.output, args.force, "the calibrated scenario")

@@ -32,7 +32,7 @@ def add_to(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from maggie_hw.service.export import export
+    from maggie_hw.service.readers.export import export
 
     sources = [Path(s) for s in args.source]
     one = sources[0]

@@ -26,8 +26,8 @@ def run(args: argparse.Namespace) -> int:
 
     from maggie_hw.cli.options import log_scenario_name
     from maggie_hw.scenario import load_scenario
-    from maggie_hw.service.log_set import LogSet
-    from maggie_hw.service.plots import plot_all
+    from maggie_hw.service.readers.log_set import LogSet
+    from maggie_hw.service.readers.plots import plot_all
 
     with LogSet(args.log) as log:
         scenario = load_scenario(log_scenario_name(args.scenario, log.scenario, str(log.path)))

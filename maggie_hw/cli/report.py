@@ -20,8 +20,8 @@ def add_to(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from maggie_hw.service.log_set import LogSet
-    from maggie_hw.service.report import report_from_log
+    from maggie_hw.service.readers.log_set import LogSet
+    from maggie_hw.service.readers.report import report_from_log
     from maggie_hw.ui.tables import print_phase_table
 
     with LogSet(args.log) as log:

@@ -60,7 +60,6 @@ from maggie_hw.errors import ConfigError, ConfigFileError, MaggieError
 from maggie_hw.loop.experiment import told_of
 from maggie_hw.scenario import load_scenario
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.service.retention import Retention
 from maggie_hw.tomlfile import TomlChecker, got, line_of, read_toml
 from maggie_hw.wiring import check_boards
 
@@ -72,6 +71,34 @@ KEYS = {"scenario", "policy", "hardware", "state_dir", "socket", "time_scale", "
 METRICS_KEYS = {"address"}
 DASHBOARD_KEYS = {"address", "max_viewers", "hosts"}
 RETENTION_KEYS = {"max_mb", "keep_days"}
+
+
+MB = 1_000_000
+
+
+@dataclass(frozen=True)
+class Retention:
+    """``[maggied.retention]``: how much of its past the state directory keeps (see
+    :mod:`maggie_hw.service.state.retention`, which keeps it)."""
+
+    max_mb: float = 500.0
+    keep_days: float = 0.0
+
+    @property
+    def segment_bytes(self) -> int:
+        """The journal's live segment is closed at a snapshot once it is this long."""
+        return max(int(self.max_mb * MB / 50), 4096)
+
+    @property
+    def log_bytes(self) -> int:
+        """The live decision log is rotated between two steps once it is this long."""
+        return max(int(self.max_mb * MB / 25), 8192)
+
+    @property
+    def wal_bytes(self) -> int:
+        """The decision log's write-ahead log is put into it (checkpointed) and cut back once
+        it is this long (SQLite's own 4 MB at most; a reader in the middle of a read delays it)."""
+        return min(max(self.log_bytes // 4, 32_768), 4_096_000)
 
 
 @dataclass

@@ -45,24 +45,24 @@ from maggie_hw.errors import MaggieError
 from maggie_hw.loop.step import take_step
 from maggie_hw.robot.env import ResetCancelled, RobotEnv
 from maggie_hw.service.config import ServiceConfig, prior_and_world
-from maggie_hw.service.decision_log import StepRows
+from maggie_hw.service.core.commands import LoopRequests, carry_out, dispatch, tables_loaded
+from maggie_hw.service.core.counters import Tally
+from maggie_hw.service.core.holds import Hold, first_stop, holds, service_state
+from maggie_hw.service.core.operator import OperatorActs
+from maggie_hw.service.core.pending import PendingWrites
+from maggie_hw.service.core.plan_swaps import PlanSwaps, has_plan
+from maggie_hw.service.core.status import robot_status, start_line, systemd_line
 from maggie_hw.service.doors.control import ControlServer
 from maggie_hw.service.doors.estop import EstopServer, estop_socket_path
 from maggie_hw.service.doors.limits import Refusals
 from maggie_hw.service.doors.supervisor import DoorsProcess, doors_plan
 from maggie_hw.service.doors.tokens import Tokens, load_or_make
-from maggie_hw.service.holds import Hold, first_stop, holds, service_state
-from maggie_hw.service.journal import LearningStore
 from maggie_hw.service.notify import SystemdNotifier
-from maggie_hw.service.operator import OperatorActs
-from maggie_hw.service.pending import PendingWrites
-from maggie_hw.service.plan_swaps import PlanSwaps, has_plan
-from maggie_hw.service.requests import LoopRequests, carry_out, dispatch, tables_loaded
-from maggie_hw.service.retention import Upkeep
-from maggie_hw.service.robot_time import RobotTimeMark
-from maggie_hw.service.state_dir import OpenState, lock_state, open_state
-from maggie_hw.service.status import robot_status, start_line, systemd_line
-from maggie_hw.service.tally import Tally
+from maggie_hw.service.state.decision_log import StepRows
+from maggie_hw.service.state.learning_store import LearningStore
+from maggie_hw.service.state.opening import OpenState, lock_state, open_state
+from maggie_hw.service.state.retention import Upkeep
+from maggie_hw.service.state.robot_time import RobotTimeMark
 
 STATUS_EVERY_S = 0.25
 HOLD_WALL_S = 0.05           # wall time of one pump while holding

@@ -45,11 +45,11 @@ from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metri
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 
 from maggie_hw.service.config import Address
+from maggie_hw.service.core.counters import Tally
 from maggie_hw.service.doors.limits import Refusals
 from maggie_hw.service.doors.tokens import Tokens, bearer
 from maggie_hw.service.doors.web_door import RETRY_AFTER_S, WebDoor
-from maggie_hw.service.retention import file_size, state_size
-from maggie_hw.service.tally import Tally
+from maggie_hw.service.state.retention import file_size, state_size
 
 MAX_CONNECTIONS = 64            # scrapers are few
 HEAD_TIMEOUT_S = 2.0            # a scraper asks at once

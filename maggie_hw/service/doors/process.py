@@ -137,7 +137,7 @@ class Doors:
 
     def _metrics(self) -> Any:
         from maggie_hw.service.doors.metrics import MetricsDoor, RobotCollector
-        from maggie_hw.service.state_files import JOURNAL
+        from maggie_hw.service.state.layout import JOURNAL
         assert self.plan.metrics is not None
         collector = RobotCollector(self.robot.status, self.robot.counters, self.base, self.base / JOURNAL,
                                    self.plan.state_max_bytes)

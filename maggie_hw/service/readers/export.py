@@ -31,7 +31,7 @@ import can
 
 from maggie_hw.assembly.mcap_log import CAN_CLOCK, CanFrames, JsonMcap, at
 from maggie_hw.errors import ConfigError, MaggieError
-from maggie_hw.service.log_set import LogSet
+from maggie_hw.service.readers.log_set import LogSet
 
 ROBOT_CLOCK = ("log_time of /maggie/* is robot time: seconds since the robot's first start, over "
                "all the service's lives (the decision log's time_s), in ns; what came before robot "

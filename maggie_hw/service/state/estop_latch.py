@@ -26,8 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from maggie_hw.errors import StateWriteError
-from maggie_hw.service.state_files import ESTOP_LATCH as LATCH
-from maggie_hw.service.state_files import STATE_MODE
+from maggie_hw.service.state.layout import ESTOP_LATCH as LATCH
+from maggie_hw.service.state.layout import STATE_MODE
 from maggie_hw.storage import FULL, atomic_write_bytes, read_bounded
 
 FORMAT = "maggie-hw e-stop latch 1"

@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 
 from maggie_hw.errors import StateAccessError
-from maggie_hw.service.state_files import STATE_MODE
+from maggie_hw.service.state.layout import STATE_MODE
 from maggie_hw.storage import FULL, passes
 
 LOCK = "maggied.lock"

@@ -20,14 +20,14 @@ from maggie_hw.decision.model_based import ModelBasedPolicy
 from maggie_hw.decision.policies import Policy
 from maggie_hw.errors import ConfigError, StateAccessError, StateFileError
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.service import segments
 from maggie_hw.service.config import ServiceConfig
-from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.journal import LearningStore
-from maggie_hw.service.lock import StateLock
-from maggie_hw.service.retention import rotated_logs
-from maggie_hw.service.robot_time import RobotTimeMark
-from maggie_hw.service.state_files import DECISION_LOG, JOURNAL, run_files, set_aside
+from maggie_hw.service.state import segments
+from maggie_hw.service.state.decision_log import DecisionLog
+from maggie_hw.service.state.layout import DECISION_LOG, JOURNAL, run_files, set_aside
+from maggie_hw.service.state.learning_store import LearningStore
+from maggie_hw.service.state.lock import StateLock
+from maggie_hw.service.state.retention import rotated_logs
+from maggie_hw.service.state.robot_time import RobotTimeMark
 from maggie_hw.storage import FULL, passes
 
 

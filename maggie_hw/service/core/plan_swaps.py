@@ -20,8 +20,8 @@ from maggie_hw.decision.model_based import ModelBasedPolicy, empty_plan
 from maggie_hw.decision.policies import Policy
 from maggie_hw.errors import StateWriteError
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.service.journal import LearningStore
-from maggie_hw.service.pending import RETRY_WALL_S  # a plan is a state write too
+from maggie_hw.service.core.pending import RETRY_WALL_S  # a plan is a state write too
+from maggie_hw.service.state.learning_store import LearningStore
 
 if TYPE_CHECKING:
     from maggie_hw.planning.background import BackgroundPlanner, PlanReady

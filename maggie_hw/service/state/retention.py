@@ -36,38 +36,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from maggie_hw.errors import StateWriteError
-from maggie_hw.service import segments
-from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.journal_file import try_parse
-from maggie_hw.service.state_files import JOURNAL, LOADED, SNAPSHOT, SQLITE_SIDES
+from maggie_hw.service.config import MB, Retention
+from maggie_hw.service.state import segments
+from maggie_hw.service.state.decision_log import DecisionLog
+from maggie_hw.service.state.journal import try_parse
+from maggie_hw.service.state.layout import JOURNAL, LOADED, SNAPSHOT, SQLITE_SIDES
 
-MB = 1_000_000
 STEP_BYTES = 32_768                   # a step's journal lines, decision-log row and pages, at most
 DAY_S = 86400.0
 SAY_AGAIN_S = 86400.0                 # a file it cannot remove is said again after a (wall) day
 ROTATED_LOG = "decisions-{:06d}.sqlite"
-
-
-@dataclass(frozen=True)
-class Retention:
-    max_mb: float = 500.0
-    keep_days: float = 0.0
-
-    @property
-    def segment_bytes(self) -> int:
-        """The journal's live segment is closed at a snapshot once it is this long."""
-        return max(int(self.max_mb * MB / 50), 4096)
-
-    @property
-    def log_bytes(self) -> int:
-        """The live decision log is rotated between two steps once it is this long."""
-        return max(int(self.max_mb * MB / 25), 8192)
-
-    @property
-    def wal_bytes(self) -> int:
-        """The decision log's write-ahead log is put into it (checkpointed) and cut back once
-        it is this long (SQLite's own 4 MB at most; a reader in the middle of a read delays it)."""
-        return min(max(self.log_bytes // 4, 32_768), 4_096_000)
 
 
 def room(state_dir: Path, retention: Retention) -> int:

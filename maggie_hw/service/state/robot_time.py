@@ -23,8 +23,8 @@ import math
 import os
 from pathlib import Path
 
-from maggie_hw.service.state_files import ROBOT_TIME as MARK
-from maggie_hw.service.state_files import STATE_MODE
+from maggie_hw.service.state.layout import ROBOT_TIME as MARK
+from maggie_hw.service.state.layout import STATE_MODE
 
 AHEAD_WALL_S = 0.5           # how far ahead of what is said the mark is moved (wall seconds)
 RECORD = 64                  # bytes: one record, padded, written in place

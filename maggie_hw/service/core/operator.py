@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from maggie_hw.errors import MaggieError
-from maggie_hw.service.estop_latch import EstopLatch
+from maggie_hw.service.state.estop_latch import EstopLatch
 
 Act = tuple[str, str, "float | None"]          # (act, who asked, robot time — None: not yet known)
 

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
-from maggie_hw.service.state_files import STATE_MODE
+from maggie_hw.service.state.layout import STATE_MODE
 from maggie_hw.storage import FULL, fsync_dir, passes
 
 NEXT_PREFIX = ".journal.jsonl.next-"       # the temp file a rotation writes the next segment in

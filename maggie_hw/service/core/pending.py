@@ -13,8 +13,8 @@ from typing import Any
 
 from maggie_hw.decision.agent import LearningUpdate
 from maggie_hw.errors import StateWriteError
-from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.journal import LearningStore
+from maggie_hw.service.state.decision_log import DecisionLog
+from maggie_hw.service.state.learning_store import LearningStore
 
 RETRY_WALL_S = 1.0           # between tries of a state write that failed
 

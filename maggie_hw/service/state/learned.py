@@ -1,6 +1,6 @@
 """What a service's policy has learned, as the journal keeps it: Q-tables, or a plan and experience.
 
-The journal (:mod:`maggie_hw.service.journal`) is the same for every policy — a header, one
+The journal (:mod:`maggie_hw.service.state.learning_store`) is the same for every policy — a header, one
 line per learning step, loads, snapshots covering a prefix — and it asks one of these how to
 save, check, replay and replace what the policy holds:
 
@@ -41,7 +41,7 @@ from maggie_hw.decision.qtables import (
     write_tables_file,
 )
 from maggie_hw.errors import StateFileError
-from maggie_hw.service.state_files import STATE_MODE
+from maggie_hw.service.state.layout import STATE_MODE
 
 
 class LearnedTables:

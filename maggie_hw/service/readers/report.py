@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from maggie_hw.decision.schedule import PHASES
-from maggie_hw.service.log_set import LogSet
+from maggie_hw.service.readers.log_set import LogSet
 
 
 def phases_from_log(log: LogSet) -> dict[str, dict[str, Any]]:

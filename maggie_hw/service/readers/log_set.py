@@ -28,10 +28,10 @@ from pathlib import Path
 from typing import Any
 
 from maggie_hw.errors import ConfigError, StateFileError
-from maggie_hw.service import segments
-from maggie_hw.service.decision_log import DecisionLog
-from maggie_hw.service.retention import rotated_logs
-from maggie_hw.service.state_files import DECISION_LOG
+from maggie_hw.service.state import segments
+from maggie_hw.service.state.decision_log import DecisionLog
+from maggie_hw.service.state.layout import DECISION_LOG
+from maggie_hw.service.state.retention import rotated_logs
 
 
 def _pieces(given: Path) -> tuple[list[Path], Path | None]:

@@ -16,7 +16,7 @@ from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.observation import Observation
 from maggie_hw.robot.env import RobotEnv
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.service.journal import LearningStore
+from maggie_hw.service.state.learning_store import LearningStore
 
 
 def robot_status(env: RobotEnv, agent: Agent, obs: Observation) -> dict[str, Any]:

@@ -20,7 +20,7 @@ load exactly where it happened; a crash before its line leaves the tables as the
 holds the plan in use, and a plan the planning process made is a line of its own
 (``{"kind": "plan", ...}``) naming its file ``plan-NNNNNN.npz`` in the state directory —
 written before the line, the line before the plan is used — so a restart remembers every
-skill and puts the same plan in at the same step (:mod:`maggie_hw.service.learned`).
+skill and puts the same plan in at the same step (:mod:`maggie_hw.service.state.learned`).
 
 A write that fails (disk full, I/O error) leaves the journal as it was before it — the
 partial line is cut back — and raises :class:`StateWriteError`; the update stays pending
@@ -40,12 +40,12 @@ from maggie_hw.decision.agent import Agent, LearningUpdate
 from maggie_hw.decision.model_based import Plan, save_plan
 from maggie_hw.decision.qtables import MAX_TABLES_BYTES
 from maggie_hw.errors import StateFileError, StateWriteError
-from maggie_hw.service import journal_file as jf
-from maggie_hw.service import segments
-from maggie_hw.service import state_files as files
-from maggie_hw.service.journal_file import Journal
-from maggie_hw.service.learned import LearnedPlan, learned_of
-from maggie_hw.service.state_files import JOURNAL, SNAPSHOT
+from maggie_hw.service.state import journal as jf
+from maggie_hw.service.state import layout as files
+from maggie_hw.service.state import segments
+from maggie_hw.service.state.journal import Journal
+from maggie_hw.service.state.layout import JOURNAL, SNAPSHOT
+from maggie_hw.service.state.learned import LearnedPlan, learned_of
 from maggie_hw.storage import atomic_write_bytes, read_bounded, read_bounded_fd
 
 

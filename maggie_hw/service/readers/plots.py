@@ -26,8 +26,8 @@ from maggie_hw.decision.layout import ActionLayout  # noqa: E402
 from maggie_hw.decision.qtables import ObjectQTables, load_tables  # noqa: E402
 from maggie_hw.errors import StateFileError  # noqa: E402
 from maggie_hw.scenario.model import Scenario  # noqa: E402
-from maggie_hw.service.log_set import LogSet  # noqa: E402
-from maggie_hw.service.state_files import SNAPSHOT  # noqa: E402
+from maggie_hw.service.readers.log_set import LogSet  # noqa: E402
+from maggie_hw.service.state.layout import SNAPSHOT  # noqa: E402
 
 
 def tables_from_log(rows: Iterable[dict[str, Any]], scenario: Scenario,

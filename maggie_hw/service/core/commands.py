@@ -18,15 +18,12 @@ import os
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.qtables import ObjectQTables
 from maggie_hw.errors import ConfigError, MaggieError
-from maggie_hw.service.journal import LearningStore
-
-if TYPE_CHECKING:
-    from maggie_hw.service.doors.tokens import Tokens
+from maggie_hw.service.state.learning_store import LearningStore
 
 LOOP_WAIT_S = 10.0          # wall seconds a request waits for the loop to take it
 
@@ -99,16 +96,26 @@ def tables_loaded(store: LearningStore) -> dict[str, Any] | None:
     return None if last is None else {"file": last["source"], "kept_as": last["file"], "at": last["at"]}
 
 
+class DashboardTokens(Protocol):
+    """The dashboard's two tokens, as the dashboard-url request hands them out."""
+
+    @property
+    def operator(self) -> str: ...
+    @property
+    def viewer(self) -> str: ...
+
+
 class Operated(Protocol):
     """What of the service a request reaches."""
 
     agent: Agent
     paused: threading.Event
     loop_requests: LoopRequests
-    tokens: Tokens | None
 
     @property
     def ready(self) -> bool: ...
+    @property
+    def tokens(self) -> DashboardTokens | None: ...
     def status_now(self) -> dict[str, Any]: ...
     def door(self, name: str) -> dict[str, Any] | None: ...
     def engage_estop(self, by: str) -> dict[str, Any]: ...

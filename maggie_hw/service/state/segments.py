@@ -34,8 +34,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from maggie_hw.service.journal_file import MARKS, try_parse
-from maggie_hw.service.state_files import JOURNAL
+from maggie_hw.service.state.journal import MARKS, try_parse
+from maggie_hw.service.state.layout import JOURNAL
 
 SEGMENT = "journal-{:06d}.jsonl"
 BASE = "base-{:06d}.npz"

@@ -38,7 +38,7 @@ from maggie_hw.decision.wellbeing import Wellbeing
 from maggie_hw.errors import MaggieError, StateAccessError, StateFileError, StateWriteError
 from maggie_hw.loop.step import Step
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.service.state_files import SQLITE_SIDES, STATE_MODE
+from maggie_hw.service.state.layout import SQLITE_SIDES, STATE_MODE
 from maggie_hw.storage import FULL, fsync_dir, read_only_filesystem
 from maggie_hw.vocabulary import INFRASTRUCTURE
 

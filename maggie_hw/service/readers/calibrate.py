@@ -30,7 +30,7 @@ from maggie_hw.planning.estimate import Estimator
 from maggie_hw.planning.estimates import Estimate
 from maggie_hw.scenario import parse_scenario
 from maggie_hw.scenario.model import Scenario
-from maggie_hw.service.log_set import LogSet
+from maggie_hw.service.readers.log_set import LogSet
 from maggie_hw.storage import atomic_write_bytes
 from maggie_hw.vocabulary import LEARNED_FROM
 
