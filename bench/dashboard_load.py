@@ -27,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))
 
-from maggie_hw.service.doors.control import request  # noqa: E402
+from maggie_hw.service.doors.control_client import request  # noqa: E402
 
 from service_helpers import Daemon, write_config  # noqa: E402
 

@@ -57,9 +57,13 @@ from typing import Any
 
 import can
 
-from maggie_hw.scenario import load_scenario
-from maggie_hw.service.doors.control import request
-from maggie_hw.service.doors.estop import estop_socket_path, send_estop
+sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))
+
+from maggie_hw.scenario import load_scenario  # noqa: E402
+from maggie_hw.service.doors.control_client import request  # noqa: E402
+from maggie_hw.service.doors.estop import estop_socket_path, send_estop  # noqa: E402
+
+from service_helpers import Daemon  # noqa: E402
 
 HEARTBEATS = {1794: "BASE", 1795: "BATTERY", 1796: "IR"}
 OPERATOR_AT = "127.0.99.1"              # the operator's page: not one of the crowd's addresses
@@ -251,18 +255,11 @@ class Robot:
             resource.setrlimit(resource.RLIMIT_NOFILE, (a.nofile, a.nofile))
             if a.unit_weight:
                 os.nice(UNIT_NICE)
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "maggie_hw.service.maggied", "--config", str(d / "maggied.toml"),
-             "--can-log", str(d / "frames.log")], stdout=subprocess.DEVNULL, stderr=self.err,
-            preexec_fn=limits)
-        deadline = time.monotonic() + 120
-        while True:
-            with contextlib.suppress(Exception):
-                st = self.status()
-                if st["state"] == "running" and all(st["doors"].get(n) for n in DOORS):
-                    break
-            assert time.monotonic() < deadline and self.proc.poll() is None, "maggied did not start"
-            time.sleep(0.2)
+        self.daemon = Daemon(d / "maggied.toml", "--can-log", str(d / "frames.log"), stderr=self.err,
+                             preexec_fn=limits)
+        self.proc = self.daemon.proc
+        self.daemon.wait_ready(*DOORS)
+        st = self.status()
         doors = st["doors"]
         dash = request(self.sock, {"cmd": "dashboard"})["dashboard"]
         self.doors = {"dashboard": host_port(doors["dashboard"]), "metrics": host_port(doors["metrics"]),

@@ -25,7 +25,11 @@ import threading
 import time
 from pathlib import Path
 
-from maggie_hw.service.doors.control import request
+sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))
+
+from maggie_hw.service.doors.control_client import request  # noqa: E402
+
+from service_helpers import Daemon  # noqa: E402
 
 
 def status(sock: Path) -> dict:
@@ -101,19 +105,10 @@ def main() -> int:
             f'[maggied]\nhardware = "sim"\ntime_scale = {a.time_scale}\nstate_dir = "state"\n'
             'socket = "ctl.sock"\n[maggied.foxglove]\naddress = "127.0.0.1:0"\n'
             '[maggied.metrics]\naddress = "127.0.0.1:0"\n')
-        proc = subprocess.Popen([sys.executable, "-m", "maggie_hw.service.maggied", "--config",
-                                 str(d / "maggied.toml")], stdout=subprocess.PIPE,
-                                stderr=subprocess.DEVNULL, text=True)
-        assert proc.stdout is not None
-        fox = metrics = ""
-        for line in proc.stdout:
-            if line.startswith("maggied: foxglove at"):
-                fox = line.split()[3]
-            if line.startswith("maggied: metrics at"):
-                metrics = line.split()[3]
-            if line.startswith("maggied: ready"):
-                break
-        threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()  # type: ignore[union-attr]
+        daemon = Daemon(d / "maggied.toml", stderr=subprocess.DEVNULL)
+        proc = daemon.proc
+        where = daemon.wait_ready("foxglove", "metrics")
+        fox, metrics = where["foxglove"], where["metrics"]
         sock = d / "ctl.sock"
         try:
             print(f"maggied at time scale {a.time_scale:g}: {a.seconds:g} s watched by nobody, then "

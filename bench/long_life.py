@@ -19,17 +19,20 @@ from __future__ import annotations
 
 import argparse
 import math
-import subprocess
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
-from maggie_hw.loop.stats import t975
-from maggie_hw.service.readers.log_set import LogSet
-from maggie_hw.service.state.retention import rotated_logs, state_size
-from maggie_hw.service.state.segments import journal_set
+sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))
+
+from maggie_hw.loop.stats import t975  # noqa: E402
+from maggie_hw.service.readers.log_set import LogSet  # noqa: E402
+from maggie_hw.service.state.retention import rotated_logs, state_size  # noqa: E402
+from maggie_hw.service.state.segments import journal_set  # noqa: E402
+
+from service_helpers import Daemon  # noqa: E402
 
 YEAR_H = 8766.0
 
@@ -52,17 +55,15 @@ class Robot:
     def live(self, hours: float) -> None:
         """One life of ``hours`` robot-hours; its time to READY kept."""
         start = time.perf_counter()
-        proc = subprocess.Popen([sys.executable, "-m", "maggie_hw.service.maggied", "--config",
-                                 str(self.config), "--hours", str(hours)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        ready = None
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            if ready is None and line.startswith("maggied: ready"):
-                ready = time.perf_counter() - start
-        err = proc.stderr.read() if proc.stderr else ""
-        if proc.wait() != 0 or ready is None:
-            raise SystemExit(f"{self.name}: maggied failed: {err[-2000:]}")
+        daemon = Daemon(self.config, "--hours", str(hours))
+        try:
+            daemon.wait_ready()
+        except AssertionError as exc:
+            raise SystemExit(f"{self.name}: maggied failed: {str(exc)[-2000:]}") from None
+        ready = time.perf_counter() - start
+        daemon.drain()
+        if daemon.proc.returncode != 0:
+            raise SystemExit(f"{self.name}: maggied failed: {daemon.stderr_now()[-2000:]}")
         self.restarts.append(ready)
 
     def state(self) -> str:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from maggie_hw import logs
 from maggie_hw.scenario import Scenario, load_scenario, parse_scenario
 
 HERE = Path(__file__).parent
@@ -25,6 +26,13 @@ def lab_variant(*replacements: tuple[str, str]) -> Scenario:
         assert old in text, old
         text = text.replace(old, new)
     return parse_scenario(text, source="<lab variant>")
+
+
+@pytest.fixture(autouse=True)
+def service_logs() -> None:
+    """The package's log lines as ``maggied`` writes them (the ``maggie`` command's own tests
+    set up "maggie", as its main does), on whatever stdout and stderr the test captures."""
+    logs.setup("maggied")
 
 
 @pytest.fixture(scope="session")

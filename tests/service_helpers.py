@@ -32,10 +32,15 @@ def write_config(directory: Path, **overrides) -> Path:
 
 
 class Daemon:
-    def __init__(self, config: Path, *extra: str, env: dict | None = None, preexec_fn=None) -> None:
+    """A ``maggied`` of ``config`` as a process of its own, its stdout read line by line: the
+    one way the tests and the benches start one and wait for it (``wait_ready``). ``stderr``:
+    a file for a long run (a pipe nobody reads would fill and stop the service)."""
+
+    def __init__(self, config: Path, *extra: str, env: dict | None = None, preexec_fn=None,
+                 stderr=subprocess.PIPE) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "maggie_hw.service.maggied", "--config", str(config), *extra],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            stdout=subprocess.PIPE, stderr=stderr, text=True,
             env={**os.environ, **(env or {})}, preexec_fn=preexec_fn)
         self.lines: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.seen: list[str] = []
@@ -72,10 +77,17 @@ class Daemon:
                     found[prefix] = line
         return found
 
+    def wait_ready(self, *doors: str, timeout: float = 120.0) -> dict[str, str]:
+        """Once the robot says it is ready and each of ``doors`` ("dashboard", "metrics",
+        "foxglove") where it listens: each door's address."""
+        found = self.wait_for_each("maggied: ready", *(f"maggied: {door} at" for door in doors),
+                                   timeout=timeout)
+        return {door: found[f"maggied: {door} at"].split()[3] for door in doors}
+
     def stderr_now(self) -> str:
         if self.proc.poll() is None:
             return "(still running)"
-        return self.proc.stderr.read()
+        return self.proc.stderr.read() if self.proc.stderr is not None else "(to a file)"
 
     def drain(self) -> list[str]:
         while True:

@@ -17,7 +17,7 @@ from maggie_hw.drivers.monitor import FAILING_READS
 from maggie_hw.errors import HardwareUnavailable
 from maggie_hw.robot.board_drivers import RobotDrivers
 from maggie_hw.robot.env import RobotEnv
-from maggie_hw.service.doors.control import request
+from maggie_hw.service.doors.control_client import request
 from maggie_hw.sim.slcan_pty import MAX_LINE, SlcanPtyAdapter
 
 from board_process import slcan_boards

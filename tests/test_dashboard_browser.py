@@ -16,7 +16,7 @@ import shutil
 
 import pytest
 
-from maggie_hw.service.doors.control import request
+from maggie_hw.service.doors.control_client import request
 from maggie_hw.service.doors.estop import estop_socket_path, send_estop
 
 from service_helpers import Daemon, wait_until, write_config

@@ -21,7 +21,7 @@ import pytest
 
 from maggie_hw.service.config import Address
 from maggie_hw.service.doors import channel, foxglove_front
-from maggie_hw.service.doors.control import request
+from maggie_hw.service.doors.control_client import request
 from maggie_hw.service.doors.limits import Refusals
 from maggie_hw.service.doors.supervisor import STUCK_S, DoorsPlan, DoorsProcess
 
@@ -67,7 +67,7 @@ def test_the_robot_goes_on_deciding_when_the_doors_process_dies_and_its_doors_co
     finally:
         assert d.terminate() == 0
     err = d.stderr_now()
-    assert err.count("maggied: doors process: ended: exit -9; started again") == 1, err
+    assert err.count("doors process: ended: exit -9; started again") == 1, err
     assert "Traceback" not in err
     assert not running(doors["pid"]) and not running(again["process"]["pid"])     # none left behind
 
@@ -97,7 +97,7 @@ def test_a_doors_process_that_stops_reading_is_started_again_and_the_feed_never_
         clock[0] += STUCK_S + 1
         doors.poll()
         assert first.poll() is not None and doors.restarts == 1
-        assert lines == ["maggied: doors process: ended: it read nothing of its channel for 15 s, and was "
+        assert lines == ["doors process: ended: it read nothing of its channel for 15 s, and was "
                          "killed; started again; the robot went on deciding"]
         doors.poll()                                               # lived long: started again at once
         assert doors.proc is not None and doors.proc is not first and doors.proc.poll() is None

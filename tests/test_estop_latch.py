@@ -24,7 +24,7 @@ import pytest
 
 from maggie_hw.codec import load_database
 from maggie_hw.errors import StateWriteError
-from maggie_hw.service.doors.control import request
+from maggie_hw.service.doors.control_client import request
 from maggie_hw.service.doors.estop import estop_socket_path, send_estop
 from maggie_hw.service.state.estop_latch import FORMAT, EstopLatch
 

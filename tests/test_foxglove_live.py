@@ -15,7 +15,7 @@ import pytest
 from maggie_hw.codec import load_database
 from maggie_hw.errors import ConfigFileError
 from maggie_hw.service.config import load_config
-from maggie_hw.service.doors.control import request
+from maggie_hw.service.doors.control_client import request
 from maggie_hw.service.state.decision_log import DecisionLog
 
 from service_helpers import Daemon, wait_until, write_config

@@ -91,9 +91,9 @@ def test_refusals_are_one_line_per_kind_at_most_once_a_minute_with_the_count_sin
     r.refuse("a slow client")
     now[0] = 61.0
     r.refuse("a malformed request", "400")
-    assert lines == ["maggied: dashboard: refused a malformed request: 400, message: bad header",
-                     "maggied: dashboard: refused a slow client",
-                     "maggied: dashboard: refused a malformed request: 400 (and 499 more in the last 60 s)"]
+    assert lines == ["dashboard: refused a malformed request: 400, message: bad header",
+                     "dashboard: refused a slow client",
+                     "dashboard: refused a malformed request: 400 (and 499 more in the last 60 s)"]
     assert r.counts == {"a malformed request": 501, "a slow client": 1} and r.total() == 502
 
 

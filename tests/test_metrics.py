@@ -11,7 +11,7 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from maggie_hw.service.config import Address
 from maggie_hw.service.core.counters import Tally
-from maggie_hw.service.doors.control import request
+from maggie_hw.service.doors.control_client import request
 from maggie_hw.service.doors.metrics import MetricsDoor, RobotCollector
 from maggie_hw.service.doors.tokens import Tokens
 from maggie_hw.service.state.decision_log import DecisionLog

@@ -471,6 +471,15 @@ def test_the_commands_with_steps_have_real_subcommands_and_a_default_step(capsys
     assert refused.value.code == 2 and "unrecognized arguments: --jobs 2" in capsys.readouterr().err
 
 
+def test_no_module_is_over_400_lines():
+    """A module a newcomer can read through: none of the package's over 400 lines, but the
+    compiled planning world's (``planning/fast_world.py``: one numba kernel, kept whole)."""
+    package = ROOT / "maggie_hw"
+    long = {str(m.relative_to(package)): n for m in package.rglob("*.py")
+            if (n := len(m.read_text().splitlines())) > 400}
+    assert set(long) == {"planning/fast_world.py"}, long
+
+
 def test_every_module_names_its_tests():
     """A unit test is found from its module: docs/testing.md lists every module of the
     package with the test files that hold it, and every file it names is there."""

@@ -114,7 +114,7 @@ def test_maggied_says_when_the_emulated_boards_keep_another_time(tmp_path):
     end learned a world running a hundred times too fast, and said nothing. The boards say
     their time scale: the status shows it and stderr says what is wrong."""
     from maggie_hw.cli.hardware_sim import UDP_GROUP
-    from maggie_hw.service.doors.control import request
+    from maggie_hw.service.doors.control_client import request
 
     from service_helpers import Daemon, wait_until
 
@@ -206,7 +206,7 @@ def test_an_operators_switch_of_phase_is_an_act_of_the_decision_log(tmp_path):
     the service's own. It is an act of the log now, with who asked and when."""
     from test_service_abuse import InProcessService
 
-    from maggie_hw.service.doors.control import request
+    from maggie_hw.service.doors.control_client import request
     from maggie_hw.service.readers.log_set import LogSet
     from maggie_hw.service.readers.plots import operator_switches
 

@@ -178,7 +178,7 @@ def test_a_step_begins_where_its_skill_began_not_where_it_was_decided(lab):
     clock) is no part of the skill: its experience and its log row begin at the skill's start,
     so the drives' growth over it is the growth per robot-second."""
     from maggie_hw.decision.agent import Agent
-    from maggie_hw.service.state.decision_log import StepRows
+    from maggie_hw.service.state.step_rows import StepRows
     from maggie_hw.vocabulary import seeds_for
 
     with manual_lab(lab, seed=2) as (env, hw):

@@ -19,7 +19,8 @@ import pytest
 from maggie_hw.service.config import ServiceConfig
 from maggie_hw.service.daemon import Service
 from maggie_hw.service.doors import control
-from maggie_hw.service.doors.control import ControlServer, read_reply, request
+from maggie_hw.service.doors.control import ControlServer
+from maggie_hw.service.doors.control_client import read_reply, request
 from maggie_hw.service.state import journal as journal_file
 from maggie_hw.service.state import learned
 from maggie_hw.service.state import learning_store as journal

@@ -9,7 +9,7 @@ import stat
 import pytest
 
 from maggie_hw.cli import main
-from maggie_hw.service.doors.control import request
+from maggie_hw.service.doors.control_client import request
 
 from service_helpers import Daemon, run_to_end, wait_until, write_config
 

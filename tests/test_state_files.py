@@ -244,7 +244,7 @@ def test_console_load_passes_the_file_it_opened(lab, tmp_path):
     the socket; the service reads that. A descriptor named in the JSON is no descriptor."""
     from test_service_abuse import InProcessService
 
-    from maggie_hw.service.doors.control import request
+    from maggie_hw.service.doors.control_client import request
     source = tables_file(lab, tmp_path / "mine.npz", 4.0)
     svc = InProcessService(tmp_path)
     try:
@@ -300,7 +300,7 @@ def test_the_plots_rebuild_the_tables_the_service_held_loads_included(lab, tmp_p
     from maggie_hw.cli import main
     from maggie_hw.decision.layout import ActionLayout
     from maggie_hw.decision.qtables import ObjectQTables, load_tables
-    from maggie_hw.service.doors.control import request
+    from maggie_hw.service.doors.control_client import request
     from maggie_hw.service.readers.log_set import LogSet
     from maggie_hw.service.readers.plots import tables_from_log
 

@@ -22,20 +22,23 @@ The guard ends the log with one warning instead, and the drivers go on.
 from __future__ import annotations
 
 import copy
-import sys
+import logging
 import threading
 from collections.abc import Callable
 
 import can
 
+from maggie_hw.assembly.robot_timed import RobotTimed
 from maggie_hw.errors import ConfigError
+
+logger = logging.getLogger(__name__)
 
 
 class GuardedLog(can.Listener):
     def __init__(self, logger: can.Listener, path: str, clock_now: Callable[[], float],
                  said_as: str = "") -> None:
         self.logger, self.path = logger, path
-        self.said_as = said_as or f"maggie run: warning: --can-log {path}"   # its warning's start
+        self.said_as = said_as or f"warning: --can-log {path}"   # its warning's start
         self.frames = 0
         self.failed: Exception | None = None
         self._lock = threading.Lock()            # the notifier's thread and the robot's send
@@ -73,8 +76,8 @@ class GuardedLog(can.Listener):
                 self._write(msg, robot)
             except Exception as exc:             # any writer's error ends the log, not the robot
                 self.failed = exc
-                print(f"{self.said_as}: stopped after {self.frames} frames: "
-                      f"{type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+                logger.warning(f"{self.said_as}: stopped after {self.frames} frames: "
+                               f"{type(exc).__name__}: {exc}")
 
     def _write(self, msg: can.Message, robot_s: float | None) -> None:
         if isinstance(self.logger, RobotTimed):
@@ -92,16 +95,6 @@ class GuardedLog(can.Listener):
     def stop(self) -> None:
         with self._lock:
             self.logger.stop()
-
-
-class RobotTimed(can.Listener):
-    """A log that keeps both clocks: ``log(frame, robot_s)``."""
-
-    def log(self, msg: can.Message, robot_s: float | None) -> None:
-        raise NotImplementedError
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self.log(msg, None)
 
 
 Sent = Callable[[can.Message, float], None]       # a frame sent, and the clock's time it went

@@ -24,7 +24,7 @@ from cantools.database import Database
 from mcap.writer import Writer
 
 from maggie_hw import __version__
-from maggie_hw.assembly.frame_log import RobotTimed
+from maggie_hw.assembly.robot_timed import RobotTimed
 from maggie_hw.codec import load_database
 from maggie_hw.jsontext import strict_dumps
 

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 import shtab
 
-from maggie_hw import __version__
+from maggie_hw import __version__, logs
 from maggie_hw.cli import (
     calibrate,
     console,
@@ -64,6 +64,7 @@ EXIT_PIPE = 141                 # 128 + SIGPIPE: what a shell reports for coreut
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``maggie`` command. Output into a pipe whose reader is gone (``| head``) ends it
     quietly, as coreutils end, never with a traceback."""
+    logs.setup("maggie")
     try:
         return _run(argv)
     except BrokenPipeError:

@@ -43,7 +43,8 @@ class _StepRecorder:
 
     def __init__(self, path: str, scenario, policy: str) -> None:
 
-        from maggie_hw.service.state.decision_log import DecisionLog, StepRows
+        from maggie_hw.service.state.decision_log import DecisionLog
+        from maggie_hw.service.state.step_rows import StepRows
 
         if Path(path).exists():
             raise ConfigError(f"{path}: exists; a decision log is written afresh (remove it first)")

@@ -10,14 +10,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
 from maggie_hw.loop.stats import t975
-
-if TYPE_CHECKING:
-    from maggie_hw.planning.level_fit import LevelTrack
 
 EXACT = 1e-7                    # a reading noise below this (x the level's span): an exact world
 MIN_CLUSTERS = 5                # segments a regime needs before its interval is clustered
@@ -125,7 +122,18 @@ OUTLIER = 5.0           # ... and those this many off the course
 ROUNDS = 8
 
 
-def fit_rates(stacked: tuple[Rows, np.ndarray] | None, track: LevelTrack, strength: float) -> Solved | None:
+class LevelBounds(Protocol):
+    """What a fit needs of a level's track (``level_fit.LevelTrack``): its range, its
+    reading's resolution and noise, and its rates as the scenario says them."""
+
+    lo: float
+    hi: float
+    resolution: float
+    prior_noise: float
+    prior_rate: list[float]
+
+
+def fit_rates(stacked: tuple[Rows, np.ndarray] | None, track: LevelBounds, strength: float) -> Solved | None:
     """The rates, by the level's clipped course: in each segment the level starts at its own
     c and moves by the regimes' rates, but it cannot pass the top — a rising regime holds it
     there, and it leaves the top exactly where a falling one begins (from then on its course

@@ -12,11 +12,7 @@ metrics are integrated along the way.
 A battery depletion is handled whenever it is seen — during a skill (the skill fails),
 between skills, while paused or e-stopped: it is counted at once, reported by the next
 step's ``info["depleted"]``, and no skill starts until the scenario's inactive time has
-passed (a step asked for earlier waits it out and is rejected). The inactive time runs
-from the rescue — the moment the robot perceives the depletion's ``set`` transitions, in
-the lab being carried to the dock — or, if no rescue is seen, from the depletion itself.
-The depletion is seen by the battery board's cut-off, not by the level: a gauge's reading
-of its minimum may be noise.
+passed (a step asked for earlier waits it out and is rejected; ``robot.depletion``).
 
 Each step's ``info`` carries what the experience of it needs: ``start``, the observation
 when the skill began (on a time-scaled clock the robot's own decision and writes take robot
@@ -42,12 +38,13 @@ from maggie_hw.errors import HardwareUnavailable, MaggieError
 from maggie_hw.fsm.objects import ObjectMachines
 from maggie_hw.fsm.skill import SkillRun
 from maggie_hw.robot.board_drivers import RobotDrivers
+from maggie_hw.robot.depletion import DepletionWatch
 from maggie_hw.robot.perception import BoardPerception
 from maggie_hw.robot.skills import Skill, make_skill
 from maggie_hw.robot.surprises import Surprise, Surprises
 from maggie_hw.robot.timing import Lag, Pace
 from maggie_hw.scenario.model import ActionSpec, Scenario
-from maggie_hw.vocabulary import FAILED, INFRASTRUCTURE, REJECTED, SUCCEEDED, PhaseMetrics
+from maggie_hw.vocabulary import CANCELED, FAILED, INFRASTRUCTURE, REJECTED, SUCCEEDED, PhaseMetrics
 from maggie_hw.wiring import Wiring
 
 POLL_WALL_S = 0.02           # longest wall time between two looks at the queue
@@ -64,6 +61,12 @@ class ResetCancelled(MaggieError):
 
 
 class RobotEnv:
+    """The robot as the decision loop's environment: ``reset`` waits for its boards, ``step``
+    runs one skill on them and says what came of it, in robot time. A newcomer looks first at
+    ``machines`` (the object states as perceived), ``drives`` and ``metrics`` (grown with its
+    clock), ``health`` (each board's), ``estop`` (the latch every door sets), ``surprises``
+    (moves the scenario says cannot happen) and ``lag``/``pace`` (skills' time against its)."""
+
     def __init__(self, scenario: Scenario, drivers: RobotDrivers, clock: Clock) -> None:
         self.scenario = scenario
         self.drivers = drivers
@@ -83,12 +86,7 @@ class RobotEnv:
         self._lost: set[str] = set()
         self.board_news: deque[BoardHealth] = deque(maxlen=64)   # changes not yet told (service)
         battery = self.wiring.battery
-        self._depletion = None if battery is None else scenario.levels[battery].depletion
-        self._inactive_s = self._depletion.inactive_s if self._depletion else 0.0
-        self.inactive_until = -math.inf          # robot time (of this env) before which no skill starts
-        self._rescue_pending = False
-        self._depleted_unreported = False        # seen since the last step's info said so
-        self._depleted_in_skill = False
+        self.depletion = DepletionWatch(None if battery is None else scenario.levels[battery].depletion)
         self.current: SkillRun | None = None
         self.current_skill: Skill | None = None
         self.estop = threading.Event()          # latched until released
@@ -152,8 +150,7 @@ class RobotEnv:
         self.started = True
         self.drives.reset()
         self.metrics = PhaseMetrics()
-        self.inactive_until = -math.inf
-        self._depleted_unreported = self._rescue_pending = False
+        self.depletion.reset()
         return self.observation(), {}
 
     def observation(self) -> Observation:
@@ -182,7 +179,7 @@ class RobotEnv:
             [(battery, self._robot_time(self._sample[1]), self._sample[2])]
         run = SkillRun(spec.name, on_success=lambda: self._satisfy_at_end(spec.satisfies))
         self.current = run
-        if self.time_s < self.inactive_until:
+        if self.time_s < self.depletion.until:
             self._sit_out()                             # carried to the dock: inactive
             run.refuse(reason=INACTIVE)
             return self._end(run, spec, before, started, mark)
@@ -195,7 +192,7 @@ class RobotEnv:
             return self._end(run, spec, before, started, mark)
         skill = make_skill(self.wiring.skills[action], spec, self.drivers, self.perception)
         self.current_skill = skill
-        self._depleted_in_skill = False
+        self.depletion.in_skill = False
         self._reset_seen.clear()
         run.launch()
         failure = skill.begin(self.clock.now())
@@ -205,42 +202,51 @@ class RobotEnv:
             infrastructure = True
         while not run.done:
             now = self.clock.now()
-            if self._cancel_reason is not None or self.estop.is_set():
-                run.cancel(reason=self._cancel_reason or "e-stop")
+            verdict = self._verdict(skill, now)
+            if verdict is None:
+                self.pump(min(self._next_look(skill, now) - now, self._longest), skill)
+                continue
+            how, reason, infrastructure = verdict
+            if how == CANCELED:
+                run.cancel(reason=reason)
                 self.drivers.base.halt()
-            elif self._depleted_in_skill:
-                run.fail(reason="battery depleted")
-            elif lost := self._lost.intersection(skill.boards):
-                run.fail(reason="board " + ", ".join(f"{b} {self.health[b]}" for b in sorted(lost)))
-                infrastructure = True
-            elif reset := self._reset_seen.intersection(skill.boards):
-                run.fail(reason="board " + ", ".join(f"{b} {RESET}" for b in sorted(reset)))
-                infrastructure = True
-            elif skill.ack_overdue():
-                run.fail(reason="no acknowledgement")
-                infrastructure = True
-            elif (out := skill.outcome(now)) is not None:
-                status, reason = out
-                if status == SUCCEEDED:
-                    run.reach_goal()
-                else:
-                    run.fail(reason=reason)
-                    infrastructure = skill.infrastructure
-            elif now > skill.deadline():
-                run.fail(reason="deadline passed")
+            elif how == SUCCEEDED:
+                run.reach_goal()
             else:
-                # the next moment the outcome can change without an event; a due time already
-                # past (a skill whose time is up but whose effect is not yet seen) waits for
-                # an event or the deadline instead: on a manual clock it would never move
-                wake = min(t for t in (skill.next_due(), skill.deadline() + 1e-9,
-                                       self._robot_at(skill.ack_due()),
-                                       self._robot_at(self._supervision_due())) if t > now)
-                self.pump(min(wake - now, self._longest), skill)
+                run.fail(reason=reason)
         self.current_skill = None
         if run.state == FAILED and "BASE" in skill.boards:
             self.drivers.base.halt()                    # a failed skill leaves the base still
         self._sit_out()                                 # depleted during the skill: inactive
         return self._end(run, spec, before, started, mark, infrastructure, bool(skill.boards))
+
+    def _verdict(self, skill: Skill, now: float) -> tuple[str, str, bool] | None:
+        """What ends the running skill now, most pressing first, if anything does: (how —
+        CANCELED, FAILED or SUCCEEDED —, why, whether it is the robot's own failure rather
+        than the world's)."""
+        if self._cancel_reason is not None or self.estop.is_set():
+            return CANCELED, self._cancel_reason or "e-stop", False
+        if self.depletion.in_skill:
+            return FAILED, "battery depleted", False
+        if lost := self._lost.intersection(skill.boards):
+            return FAILED, "board " + ", ".join(f"{b} {self.health[b]}" for b in sorted(lost)), True
+        if reset := self._reset_seen.intersection(skill.boards):
+            return FAILED, "board " + ", ".join(f"{b} {RESET}" for b in sorted(reset)), True
+        if skill.ack_overdue():
+            return FAILED, "no acknowledgement", True
+        if (out := skill.outcome(now)) is not None:
+            status, reason = out
+            return status, reason, status != SUCCEEDED and skill.infrastructure
+        if now > skill.deadline():
+            return FAILED, "deadline passed", False
+        return None
+
+    def _next_look(self, skill: Skill, now: float) -> float:
+        """The next moment the running skill's outcome can change without an event. A due
+        time already past (a skill whose time is up but whose effect is not yet seen) waits
+        for an event or the deadline instead: on a manual clock it would never move."""
+        return min(t for t in (skill.next_due(), skill.deadline() + 1e-9, self._robot_at(skill.ack_due()),
+                               self._robot_at(self._supervision_due())) if t > now)
 
     def request_cancel(self, reason: str) -> None:
         """Ask the running skill to cancel (any thread): no effects, the base halted."""
@@ -280,30 +286,25 @@ class RobotEnv:
         # a rejected skill did nothing: no reward, as in the simulator
         reward = 0.0 if run.state == REJECTED else self.wellbeing.reward(before.drives, after.drives)
         self.current = None
+        surprised, moves = self._take_seen()
         info = {"status": run.state, "reason": run.reason, "started_s": started,
                 "ended_s": after.time_s, "effects_applied": run.effects_applied,
                 "readings": tuple(self._readings or ()), INFRASTRUCTURE: infrastructure, "start": before,
-                "unexpected": self._take_surprised(), "moves": self._take_moves(),
+                "unexpected": surprised, "moves": moves,
                 **self.metrics.since(mark)}
         self._readings = None
         self._last_action = spec.index
-        if self._depleted_unreported:
+        if self.depletion.take_unreported():
             info["depleted"] = True
-            self._depleted_unreported = False
         return after, reward, False, False, info
 
-    def _take_moves(self) -> tuple[tuple[int, int, float], ...]:
-        """The changes of the object states seen since the last step ended, at the robot time
-        each was seen: (object, state, time)."""
-        moves, self._moves = tuple(self._moves), []
-        return moves
-
-    def _take_surprised(self) -> list[list[str]]:
-        """The surprises since the last step ended (the step's own, and any between the two),
-        as the decision log keeps them: [object, from, to, during]."""
-        out = [[s.object, s.from_state, s.to_state, s.during] for s in self._surprised]
-        self._surprised = []
-        return out
+    def _take_seen(self) -> tuple[list[list[str]], tuple[tuple[int, int, float], ...]]:
+        """What was seen since the last step ended (the step's own, and any between the two):
+        the surprises as the decision log keeps them, [object, from, to, during], and each
+        change of the object states at the robot time it was seen, (object, state, time)."""
+        surprised = [[s.object, s.from_state, s.to_state, s.during] for s in self._surprised]
+        moves, self._surprised, self._moves = tuple(self._moves), [], []
+        return surprised, moves
 
     def wait(self, robot_s: float) -> None:
         """Let ``robot_s`` of robot time pass, handling every event on the way (no skill)."""
@@ -314,8 +315,8 @@ class RobotEnv:
     def _sit_out(self) -> None:
         """Wait until the inactive time after a depletion has passed (a rescue seen while
         waiting moves its end)."""
-        while self.time_s < self.inactive_until:
-            self.pump(min(self.inactive_until - self.time_s, self._longest))
+        while self.time_s < self.depletion.until:
+            self.pump(min(self.depletion.until - self.time_s, self._longest))
 
     def _robot_at(self, bus_t: float) -> float:
         """The robot time at which bus time reaches ``bus_t`` (inf for inf)."""
@@ -387,22 +388,11 @@ class RobotEnv:
             self._sample = (ev.counter, when, ev.level)
             if self._readings is not None and self.wiring.battery is not None:
                 self._readings.append((self.wiring.battery, self._robot_time(when), ev.level))
-        if self._rescue_pending and self._rescued():
-            self._rescue_pending = False
-            self.inactive_until = self.time_s + self._inactive_s
+        self.depletion.after_event(self.machines.state_vector(), self.time_s)
         if skill is not None:
             skill.on_event(ev)
 
     def _on_depletion(self) -> None:
         """Seen once, counted once; the robot is carried to the dock and sits out its time."""
         self.metrics.depletions += 1
-        self._depleted_unreported = True
-        self.inactive_until = self.time_s + self._inactive_s      # unless a rescue is seen later
-        self._rescue_pending = self._depletion is not None and bool(self._depletion.transitions)
-        if self.current_skill is not None:
-            self._depleted_in_skill = True
-
-    def _rescued(self) -> bool:
-        states = self.machines.state_vector()
-        return self._depletion is not None and all(
-            states[t.obj] == t.to for t in self._depletion.transitions)
+        self.depletion.seen(self.time_s, in_skill=self.current_skill is not None)

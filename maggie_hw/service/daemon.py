@@ -26,9 +26,10 @@ The command (its options and exit status) is ``service.maggied``.
 from __future__ import annotations
 
 import contextlib
-import sys
+import logging
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import can
@@ -47,30 +48,26 @@ from maggie_hw.robot.env import ResetCancelled, RobotEnv
 from maggie_hw.service.config import ServiceConfig, prior_and_world
 from maggie_hw.service.core.commands import LoopRequests, carry_out, dispatch, tables_loaded
 from maggie_hw.service.core.counters import Tally
-from maggie_hw.service.core.holds import Hold, first_stop, holds, service_state
+from maggie_hw.service.core.holds import Hold, ServiceState, first_stop, holds, service_state
 from maggie_hw.service.core.operator import OperatorActs
 from maggie_hw.service.core.pending import PendingWrites
 from maggie_hw.service.core.plan_swaps import PlanSwaps, has_plan
-from maggie_hw.service.core.status import robot_status, start_line, systemd_line
+from maggie_hw.service.core.robot_news import RobotNews
+from maggie_hw.service.core.status import VERSIONED, robot_status, start_line, systemd_line
 from maggie_hw.service.doors.control import ControlServer
 from maggie_hw.service.doors.estop import EstopServer, estop_socket_path
-from maggie_hw.service.doors.limits import Refusals
 from maggie_hw.service.doors.supervisor import DoorsProcess, doors_plan
 from maggie_hw.service.doors.tokens import Tokens, load_or_make
 from maggie_hw.service.notify import SystemdNotifier
-from maggie_hw.service.state.decision_log import StepRows
 from maggie_hw.service.state.learning_store import LearningStore
 from maggie_hw.service.state.opening import OpenState, lock_state, open_state
 from maggie_hw.service.state.retention import Upkeep
 from maggie_hw.service.state.robot_time import RobotTimeMark
+from maggie_hw.service.state.step_rows import StepRows
 
+logger = logging.getLogger(__name__)
 STATUS_EVERY_S = 0.25
 HOLD_WALL_S = 0.05           # wall time of one pump while holding
-STARTING = "starting"
-
-
-def warn(line: str) -> None:
-    print(f"maggied: {line}", file=sys.stderr, flush=True)
 
 
 class Service:
@@ -81,29 +78,27 @@ class Service:
     (``doors.supervisor``)."""
 
     def __init__(self, cfg: ServiceConfig, fresh: bool = False, hours: float | None = None,
-                 print_updates: bool = False, can_log: str | None = None) -> None:
+                 on_durable: Callable[[int], None] | None = None, can_log: str | None = None) -> None:
         self.cfg = cfg
         self.fresh = fresh
         self.stop_after_s = None if hours is None else hours * 3600.0
-        self.print_updates = print_updates
+        self.on_durable = on_durable             # told of each update once it is on disk
         self.can_log = can_log
         self.prior, self.world = prior_and_world(cfg)
         self.stop = threading.Event()
-        self.acts = OperatorActs(cfg.state_dir, warn)      # the e-stop's latch, the pause
+        self.acts = OperatorActs(cfg.state_dir, logger.warning)      # the e-stop's latch, the pause
         self.estop, self.paused = self.acts.estop, self.acts.paused
         self.mark = RobotTimeMark(cfg.state_dir, cfg.time_scale)
         self.robot_s: float | None = None           # where robot time stands before the robot is up
         self.notifier = SystemdNotifier()
         self.loop_requests = LoopRequests()
         self._status_lock = threading.Lock()
-        self._status: dict[str, Any] = {"state": STARTING}
+        self._status: dict[str, Any] = {"state": ServiceState.STARTING}
         self._last_status = 0.0
-        self._tell_boards = False
-        self._boards_scale_said: float | None = None    # what the emulated boards' clock was said to be
         self.tally = Tally()                            # what the metrics count this life
         self.doors: DoorsProcess | None = None
         self.tokens: Tokens | None = None
-        self._board_lines = Refusals("board", verb="")     # one line per board and state, a minute apart
+        self.news = RobotNews()                             # surprises, the boards' clock and states
         self.env: RobotEnv | None = None
         self.link: BusLink | None = None
         self._holding = False           # the loop is holding, no skill runs
@@ -141,8 +136,8 @@ class Service:
             pending = self.pending = PendingWrites(store, log)
             self.upkeep = Upkeep(self.cfg.state_dir, self.cfg.retention, store.segment)
             self.upkeep.prune(state.robot_s)
-            print(start_line(self.prior, agent, store, "" if self.plans is None
-                             else self.plans.in_use(agent.policy, store)), flush=True)
+            logger.info(start_line(self.prior, agent, store, "" if self.plans is None
+                                   else self.plans.in_use(agent.policy, store)), extra=VERSIONED)
             self._start_doors(stack)
             self._publish_starting()                # the state's counts, before the boards
             if self.plans is not None:
@@ -153,7 +148,7 @@ class Service:
             try:
                 obs, _ = env.reset(timeout_s=self.cfg.boards_timeout_s, start_s=state.robot_s)
             except ResetCancelled:
-                print("maggied: stopped before the boards were ready", flush=True)
+                logger.info("stopped before the boards were ready")
                 return 0
             if self.estop.is_set():
                 env.drivers.base.halt()              # the boards are up: the base hears it now
@@ -161,19 +156,19 @@ class Service:
             obs = env.observation()
             self._publish(obs)
             self.notifier.ready(systemd_line(self.status_now()))
-            print("maggied: ready", flush=True)
+            logger.info("ready")
             env.board_news.clear()                  # the boards coming up: said by "ready"
-            self._tell_boards = True
+            self.news.tell_boards = True
             self._loop(env, agent, store, pending, obs)
             self.mark.settle(env.time_s)            # robot time goes on from here, held or not
             pending.finish()
             self.notifier.stopping()
-        print(f"maggied: stopped at update {store.progress.updates}", flush=True)
+        logger.info(f"stopped at update {store.progress.updates}")
         return 0
 
     def _open_state(self, lock: Any) -> OpenState:
         policy = self.cfg.policy if self.plans is None else self.plans.policy()
-        return open_state(self.cfg, lock, self.prior, policy, self.fresh, self.print_updates)
+        return open_state(self.cfg, lock, self.prior, policy, self.fresh, self.on_durable)
 
     def _start_planning(self, env: RobotEnv) -> None:
         """Hand the planning process what the robot has lived through; with no plan yet (a
@@ -210,10 +205,10 @@ class Service:
         logs: list[GuardedLog] = []
         if self.doors is not None and self.doors.frames is not None:
             logs.append(GuardedLog(self.doors.frames, "foxglove", clock.now,
-                                   said_as="maggied: warning: foxglove's /can channels"))
+                                   said_as="warning: foxglove's /can channels"))
         if self.can_log is not None:
             logs.append(open_frame_log(self.can_log, clock.now,
-                                       said_as=f"maggied: warning: --can-log {self.can_log}"))
+                                       said_as=f"warning: --can-log {self.can_log}"))
 
         robot = stack.enter_context(assemble_robot(
             self.world, clock, cfg.seed, None if cfg.hardware == "sim" else cfg.bus, keep_bus=True,
@@ -287,21 +282,9 @@ class Service:
         self.notifier.watchdog()
         env = self.env
         if env is not None:
-            for surprise in env.surprises.take_new():
-                warn(f"the world did what the scenario says it cannot: {surprise} (at robot time "
-                     f"{env.time_s:.0f} s; counted in the status and the decision log)")
-            boards_scale = env.drivers.monitor.boards_scale
-            if boards_scale is not None and boards_scale != self._boards_scale_said:
-                self._boards_scale_said = boards_scale
-                if (problem := env.pace.problem(env.clock.scale, boards_scale)) is not None:
-                    warn(f"{problem}: what it learns is of a world at the wrong speed; give the "
-                         "emulated boards maggied's time scale")
-            while env.board_news:                           # a board that changed, used or not
-                news = env.board_news.popleft()
-                if self._tell_boards:                       # (not the boards coming up at start)
-                    self._board_lines.refuse(f"{news.board} {news.state}", news.detail)
+            self.news.say(env)
         if self.link is not None and (change := self.link.poll()) is not None:
-            warn(change.message)
+            logger.warning(change.message)
             self._last_status = 0.0                     # the status shows it at once
         requests = self.loop_requests.take()
         for request in requests:
@@ -331,7 +314,7 @@ class Service:
             **robot_status(env, self.agent, obs), **self.acts.status(),
             "problem": found[0].problem if found else None,
             "bus": None if self.link is None else self.link.report(),
-            "boards_time_scale": self._boards_scale_said,     # (once judged, and said if wrong)
+            "boards_time_scale": self.news.boards_scale,     # (once judged, and said if wrong)
             "tables_loaded": tables_loaded(self.store),
             "model": None if self.plans is None else self.plans.status(self.store),
             "doors": DoorsProcess.said(self.doors),
@@ -343,7 +326,8 @@ class Service:
         """What the status says before the robot is up (a socket's thread may call it)."""
         if self.env is not None:
             return
-        self._set_status({"state": "estop" if self.estop.is_set() else STARTING, **self.acts.status(),
+        state = ServiceState.ESTOP if self.estop.is_set() else ServiceState.STARTING
+        self._set_status({"state": state, **self.acts.status(),
                           "robot_s": self.robot_s, "problem": "starting: the state, then the boards",
                           "updates": self.resumed_at})
 
@@ -376,7 +360,7 @@ class Service:
             st = dict(self._status)
         st.update(self.acts.status())
         if st["estop"]:
-            st["state"] = "estop"
+            st["state"] = ServiceState.ESTOP
         return st
 
     def door(self, name: str) -> dict[str, Any] | None:

@@ -11,13 +11,15 @@ never on 2.
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from types import FrameType
 
-from maggie_hw import __version__
+from maggie_hw import __version__, logs
 from maggie_hw.assembly.buses import bus_named
 from maggie_hw.clock import time_scale_problem
 from maggie_hw.errors import ConfigError, HardwareUnavailable, MaggieError, StateAccessError, StateFileError
@@ -26,6 +28,7 @@ from maggie_hw.service.daemon import Service
 
 EXIT_USAGE = 2
 EXIT_TEMPFAIL = 75           # sysexits.h EX_TEMPFAIL: try again later
+logger = logging.getLogger("maggie_hw.service.maggied")     # __main__ when run with -m
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -75,8 +78,14 @@ def configured_by(source: str) -> str:
     return "no configuration file (--config FILE)" if source == "<defaults>" else source
 
 
+def say_durable(update: int) -> None:
+    """``--print-updates``: the command's own line on stdout, for a harness that kills it."""
+    print(f"durable {update}", flush=True)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    logs.setup("maggied")
     try:
         path = args.config
         if path is None and Path("/etc/maggie/maggied.toml").exists():
@@ -99,10 +108,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                               "\"socketcan\", channel = \"can0\"), or in python-can's own "
                               "configuration (CAN_INTERFACE and CAN_CHANNEL, can.conf's [maggie]); "
                               "--hardware sim runs the emulated lab")
-        service = Service(cfg, fresh=args.fresh, hours=args.hours, print_updates=args.print_updates,
-                          can_log=args.can_log)
+        service = Service(cfg, fresh=args.fresh, hours=args.hours,
+                          on_durable=say_durable if args.print_updates else None, can_log=args.can_log)
 
-        def on_term(signum, frame):
+        def on_term(signum: int, frame: FrameType | None) -> None:
             service.stop.set()
             if service.env is not None:
                 service.env.request_cancel("service stopping")
@@ -111,23 +120,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         signal.signal(signal.SIGINT, on_term)
         return service.run()
     except StateFileError as exc:
-        print(f"maggied: error: {exc}\nmaggied: nothing was overwritten; to start learning from "
-              "scratch run with --fresh (the old files are kept aside)", file=sys.stderr)
+        logger.error(f"error: {exc}\nnothing was overwritten; to start learning from "
+                     "scratch run with --fresh (the old files are kept aside)")
         return EXIT_USAGE
     except HardwareUnavailable as exc:
-        print(f"maggied: error: {exc} (exit {EXIT_TEMPFAIL}: worth trying again)", file=sys.stderr)
+        logger.error(f"error: {exc} (exit {EXIT_TEMPFAIL}: worth trying again)")
         return EXIT_TEMPFAIL
     except StateAccessError as exc:
         if not exc.temporary:
-            print(f"maggied: error: {exc}", file=sys.stderr)
+            logger.error(f"error: {exc}")
             return EXIT_USAGE
         why = "the disk is full; worth trying again once space is freed" if exc.disk_full else \
             ("a condition that passes (a read-only or failing disk, a predecessor still ending); "
              "worth trying again")
-        print(f"maggied: error: {exc} (exit {EXIT_TEMPFAIL}: {why})", file=sys.stderr)
+        logger.error(f"error: {exc} (exit {EXIT_TEMPFAIL}: {why})")
         return EXIT_TEMPFAIL
     except MaggieError as exc:
-        print(f"maggied: error: {exc}", file=sys.stderr)
+        logger.error(f"error: {exc}")
         return EXIT_USAGE
 
 

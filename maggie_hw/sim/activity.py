@@ -78,3 +78,17 @@ class ActionResult:
     ended_s: float
     events: list[WorldEvent] = field(default_factory=list)
     moves: list[tuple[int, int, float]] = field(default_factory=list)   # (object, to, time)
+
+
+def begun(spec: ActionSpec, t: float, rng: np.random.Generator | None) -> Activity:
+    """``spec`` begun at ``t``: its timed part as the scenario says, or, for an action that
+    varies, this run's own, drawn from ``rng`` (the action's stream) in the same order every
+    run — whether it fails by itself, its duration and its rates' factor."""
+    v = spec.variation
+    if rng is None:
+        return Activity(spec, t, "timed", t + spec.duration_s)
+    fails = v.failure_probability > 0 and float(rng.random()) < v.failure_probability
+    factor = duration_factor(rng, v) if v.spread > 0 else 1.0
+    rate_factor = spread_factor(rng, v.rate_spread) if v.rate_spread > 0 else 1.0
+    timed = v.failure_s if fails and v.failure_s is not None else spec.duration_s * factor
+    return Activity(spec, t, "timed", t + timed, fails=fails, rate_factor=rate_factor)

@@ -39,6 +39,7 @@ from maggie_hw.errors import InfeasibleActionError
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.sim import board_io
 from maggie_hw.sim.activity import FAILED_BY_ITSELF, Activity
+from maggie_hw.sim.board_nodes import BOARDS, OPERATIONAL, RESET, BoardNodes
 from maggie_hw.sim.world import World
 from maggie_hw.vocabulary import FAILED, PhaseMetrics
 from maggie_hw.wiring import Readings, Wiring
@@ -48,10 +49,6 @@ STATUS_PERIOD_S = 0.1
 TICK_S = 0.001                    # longest wall time between physics steps (real, scaled clocks)
 MIN_TICK_S = 1e-9                 # robot time: the shortest step to a next change
 HEARD_OVER_DB, QUIET_UNDER_DB = 18.0, 12.0     # the room's sound around the wiring's threshold
-BOARDS = ("BASE", "BATTERY", "IR")
-OPERATIONAL = "operational"
-# an NMT command -> the state it puts a board in
-NMT_STATES = {"start": OPERATIONAL, "stop": "stopped", "pre_operational": "pre_operational"}
 GENERIC_ERROR = 0x1000            # CiA 301 emergency error code
 
 
@@ -87,7 +84,6 @@ class EmulatedBoards:
         self.last_pc_heartbeat: float | None = None
         self.watchdog_trips = 0
         self._sent: dict[str, tuple[Any, float]] = {}
-        self._heartbeats: dict[str, PeriodicTask] = {}
         self._sim_clock: PeriodicTask | None = None
         self._ticker: Ticker | None = None
         self._navigation_fails_at: float | None = None
@@ -95,9 +91,7 @@ class EmulatedBoards:
         self._read_level: float | None = None       # the last floored reading (no gauge)
         self._samples = 0                            # ... and how many it has changed
         self._listener = board_io.CommandListener(self.codec, self.on_command)
-        # CiA 301: node id = heartbeat id - 0x700; the NMT state each board is in
-        self.node_ids = {b: self.codec.frame_id(f"{b}_Heartbeat") - 0x700 for b in BOARDS}
-        self.nmt = dict.fromkeys(BOARDS, OPERATIONAL)
+        self.nodes = BoardNodes(bus, codec, clock, self._send)     # heartbeats, NMT states
 
     # -- lifecycle ----------------------------------------------------------------------
     @property
@@ -106,7 +100,7 @@ class EmulatedBoards:
 
     def start_hardware(self) -> None:
         for board in BOARDS:
-            self._start_heartbeat(board, boot=True)
+            self.nodes.start(board, boot=True)
         # the emulated boards' own frame: their time scale, for a robot to compare with its own
         scale = min(max(self.clock.scale, 0.001), 100_000.0)
         self._sim_clock = self.clock.send_periodic(self.bus, self.codec.encode("SIM_Clock", TimeScale=scale),
@@ -120,21 +114,7 @@ class EmulatedBoards:
         if self._sim_clock is not None:
             self._sim_clock.stop()
             self._sim_clock = None
-        for board in list(self._heartbeats):
-            self._stop_heartbeat(board)
-
-    def _start_heartbeat(self, board: str, boot: bool = False) -> None:
-        name = f"{board}_Heartbeat"
-        if boot:
-            self._send(self.codec.encode(name, NodeState="boot_up"))
-            self.nmt[board] = OPERATIONAL           # it starts itself (CiA 301's auto-start)
-        msg = self.codec.encode(name, NodeState=self.nmt[board])
-        self._heartbeats[board] = self.clock.send_periodic(self.bus, msg, self.codec.cycle_s(name))
-
-    def _stop_heartbeat(self, board: str) -> None:
-        task = self._heartbeats.pop(board, None)
-        if task is not None:
-            task.stop()
+        self.nodes.stop_all()
 
     # -- fault injection ----------------------------------------------------------------
     def silence(self, board: str, silent: bool = True) -> None:
@@ -142,11 +122,11 @@ class EmulatedBoards:
         with self.lock:
             if silent:
                 self.faults.silent.add(board)
-                self._stop_heartbeat(board)
+                self.nodes.stop(board)
             else:
                 self.faults.silent.discard(board)
-                if board not in self._heartbeats:
-                    self._start_heartbeat(board)
+                if not self.nodes.beating(board):
+                    self.nodes.start(board)
 
     def reboot(self, board: str) -> None:
         """The board restarts: what it was doing stops (the base's motors), a boot-up
@@ -155,8 +135,8 @@ class EmulatedBoards:
             if board == "BASE":
                 self._halt("the base restarted")
                 self.nav = "idle"
-            self._stop_heartbeat(board)
-            self._start_heartbeat(board, boot=True)
+            self.nodes.stop(board)
+            self.nodes.start(board, boot=True)
         self.wake()
 
     def set_faulty(self, board: str, faulty: bool = True) -> None:
@@ -201,26 +181,18 @@ class EmulatedBoards:
     def _listening(self, board: str) -> bool:
         """Whether ``board`` takes commands: operational (CiA 301: no PDOs otherwise), not
         silenced or deaf by a fault."""
-        return self.nmt[board] == OPERATIONAL and board not in self.faults.silent | self.faults.deaf
+        return self.nodes.operational(board) and board not in self.faults.silent | self.faults.deaf
 
     def _nmt(self, command: str, node: int) -> None:
-        """A CiA 301 NMT command for ``node`` (0: all): start, stop, pre-operational, or a reset
-        (a boot-up heartbeat, then operational by itself). A board not operational sends no
-        status frames and takes no commands; the base halts on leaving operational."""
-        for board in BOARDS:
-            if node not in (0, self.node_ids[board]) or board in self.faults.silent:
-                continue
-            if command in ("reset_node", "reset_communication"):
+        """A CiA 301 NMT command (``board_nodes``): a reset reboots the board; the base halts
+        on leaving operational."""
+        for board, state in list(self.nodes.commanded(command, node, self.faults.silent)):
+            if state == RESET:
                 self.reboot(board)
-                continue
-            state = NMT_STATES.get(command)
-            if state is None or state == self.nmt[board]:
                 continue
             if board == "BASE" and state != OPERATIONAL:
                 self._halt(f"NMT {command}")
-            self.nmt[board] = state
-            self._stop_heartbeat(board)
-            self._start_heartbeat(board)
+            self.nodes.enter(board, state)
         self.wake()
 
     def truth(self) -> PhaseMetrics:
@@ -382,7 +354,7 @@ class EmulatedBoards:
         return self.wiring.readings(self.world.states, self._charged_at)
 
     def _publish(self, board: str, name: str, content: Any, force: bool, **signals: Any) -> None:
-        if board in self.faults.silent or self.nmt[board] != OPERATIONAL:
+        if board in self.faults.silent or not self.nodes.operational(board):
             return
         now = self.clock.bus_now()
         last = self._sent.get(name)

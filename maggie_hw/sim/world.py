@@ -47,12 +47,12 @@ MAX_PIECES = 1_000_000         # breakpoints in one advance before the world giv
 
 
 class World:
+    """One seeded run of ``scenario`` in continuous time: ``begin`` an action, ``advance`` or ``run`` it."""
+
     def __init__(self, scenario: Scenario, rng: np.random.Generator | None = None) -> None:
         self.scenario = scenario
         self.wellbeing = Wellbeing.of(scenario)
         self.drives = Drives(scenario)
-        self._levels = scenario.levels
-        self._events = scenario.events
         self.reset(rng or np.random.default_rng())
 
     # -- state ---------------------------------------------------------------------------
@@ -145,19 +145,7 @@ class World:
             obj = self.scenario.objects[spec.obj]
             raise InfeasibleActionError(
                 f"action {spec.name!r} is not feasible with {obj.name} {obj.states[self.states[spec.obj]]!r}")
-        v = spec.variation
-        if not v.any:
-            self.activity = Activity(spec, self.t, "timed", self.t + spec.duration_s)
-        else:                                # this run's own: drawn in the same order every run
-            rng = self._action_rngs[action]
-            fails = v.failure_probability > 0 and float(rng.random()) < v.failure_probability
-            factor = draw.duration_factor(rng, v) if v.spread > 0 else 1.0
-            rate_factor = draw.spread_factor(rng, v.rate_spread) if v.rate_spread > 0 else 1.0
-            timed = spec.duration_s * factor
-            if fails and v.failure_s is not None:
-                timed = v.failure_s                  # how long until its failure shows
-            self.activity = Activity(spec, self.t, "timed", self.t + timed, fails=fails,
-                                     rate_factor=rate_factor)
+        self.activity = draw.begun(spec, self.t, self._action_rngs[action] if spec.variation.any else None)
         if spec.until is not None:          # as the robot's skill gives up on it
             self.activity.deadline_s = self.t + until_patience_s(
                 spec, self.scenario.levels[spec.until.level], self._read(spec.until.level))

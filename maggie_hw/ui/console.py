@@ -21,7 +21,7 @@ from rich.table import Table
 from rich.text import Text
 
 from maggie_hw.errors import ConfigError, MaggieError
-from maggie_hw.service.doors.control import request
+from maggie_hw.service.doors.control_client import request
 from maggie_hw.service.doors.estop import estop_socket_path, send_estop
 from maggie_hw.ui.json_out import print_json
 from maggie_hw.ui.tables import PIPE_WIDTH

@@ -14,6 +14,7 @@ boards awaited — the status, the e-stop and its release, pause and resume are 
 
 from __future__ import annotations
 
+import logging
 import os
 import threading
 from dataclasses import dataclass, field
@@ -24,6 +25,8 @@ from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.qtables import ObjectQTables
 from maggie_hw.errors import ConfigError, MaggieError
 from maggie_hw.service.state.learning_store import LearningStore
+
+logger = logging.getLogger(__name__)
 
 LOOP_WAIT_S = 10.0          # wall seconds a request waits for the loop to take it
 
@@ -83,8 +86,8 @@ def carry_out(request: LoopRequest, agent: Agent, store: LearningStore) -> None:
                 if fd is not None:
                     os.close(fd)
             kept = store.load(data, scratch, str(source))
-            print(f"maggied: tables loaded from {source} at update {store.progress.updates} "
-                  f"(kept as {kept})", flush=True)
+            logger.info(f"tables loaded from {source} at update {store.progress.updates} "
+                        f"(kept as {kept})")
             reply.update(tables_loaded(store) or {})
     except MaggieError as exc:
         reply["error"] = str(exc)
@@ -124,8 +127,34 @@ class Operated(Protocol):
 
 
 ROLES = ("operator", "viewer")
-WATCHING = ("status", "qtable")                          # what a viewer may ask
-BEFORE_READY = ("status", "estop", "release", "pause", "resume")
+
+
+@dataclass(frozen=True)
+class Command:
+    """One of the operator's commands, and who may give it when: the one table the control
+    socket, the dashboard and the console all take their command set from."""
+
+    name: str
+    watching: bool = False          # a viewer may ask it (it changes nothing)
+    before_ready: bool = False      # answered while the robot is still starting
+    on_dashboard: bool = False      # a button of the dashboard (POST /api/<name>)
+
+
+COMMANDS: dict[str, Command] = {c.name: c for c in (
+    Command("status", watching=True, before_ready=True),
+    Command("pause", before_ready=True, on_dashboard=True),
+    Command("resume", before_ready=True, on_dashboard=True),
+    Command("phase", on_dashboard=True),
+    Command("estop", before_ready=True, on_dashboard=True),
+    Command("release", before_ready=True, on_dashboard=True),
+    Command("qtable", watching=True),
+    Command("save", on_dashboard=True),
+    Command("load"),
+    Command("dashboard"),
+)}
+WATCHING = tuple(c.name for c in COMMANDS.values() if c.watching)            # what a viewer may ask
+BEFORE_READY = tuple(c.name for c in COMMANDS.values() if c.before_ready)
+DASHBOARD_COMMANDS = tuple(c.name for c in COMMANDS.values() if c.on_dashboard)
 
 
 def who(req: dict[str, Any]) -> str:

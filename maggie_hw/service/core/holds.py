@@ -11,24 +11,43 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from enum import StrEnum
 
 from maggie_hw.assembly.link import UP, BusLink
 from maggie_hw.drivers.events import READY
 from maggie_hw.errors import StateWriteError
 
-DISK_FULL, NOT_WRITABLE = "disk full", "state not writable"
-BUS_DOWN, WAITING_FOR_BOARDS = "bus down", "waiting for boards"
-FIRST_PLAN = "making the first plan"
+
+class ServiceState(StrEnum):
+    """The status's ``state``, one name for every door, the console and the metrics: what the
+    robot does now, or what keeps it from starting a skill (most pressing first)."""
+
+    STARTING = "starting"
+    ESTOP = "estop"
+    FIRST_PLAN = "making the first plan"
+    DISK_FULL = "disk full"
+    NOT_WRITABLE = "state not writable"
+    BUS_DOWN = "bus down"
+    WAITING_FOR_BOARDS = "waiting for boards"
+    PAUSING = "pausing"
+    PAUSED = "paused"
+    RUNNING = "running"
+
+
+HELD = tuple(s for s in ServiceState if s not in (ServiceState.STARTING, ServiceState.RUNNING))
+DISK_FULL, NOT_WRITABLE = ServiceState.DISK_FULL, ServiceState.NOT_WRITABLE
+BUS_DOWN, WAITING_FOR_BOARDS = ServiceState.BUS_DOWN, ServiceState.WAITING_FOR_BOARDS
+FIRST_PLAN = ServiceState.FIRST_PLAN
 
 
 @dataclass(frozen=True)
 class Hold:
-    state: str              # what the status says (``state``)
+    state: ServiceState     # what the status says (``state``)
     problem: str            # in words (``problem``)
     stops: bool = True      # whether it keeps the next skill from starting
 
 
-def write_state(error: StateWriteError) -> str:
+def write_state(error: StateWriteError) -> ServiceState:
     return DISK_FULL if error.disk_full else NOT_WRITABLE
 
 
@@ -53,17 +72,18 @@ def first_stop(found: list[Hold]) -> Hold | None:
     return next((h for h in found if h.stops), None)
 
 
-def service_state(estop: bool, first_plan: bool, found: list[Hold], paused: bool, holding: bool) -> str:
+def service_state(estop: bool, first_plan: bool, found: list[Hold], paused: bool,
+                  holding: bool) -> ServiceState:
     """The status's ``state``: estop; making the first plan; disk full (or state not
     writable), bus down, waiting for boards — holds the service keeps by itself; pausing until
     the running skill has ended, then paused; running. Never running while a board is not
     ready."""
     if estop:
-        return "estop"
+        return ServiceState.ESTOP
     if first_plan:
         return FIRST_PLAN
     if (hold := first_stop(found)) is not None:
         return hold.state
     if paused:
-        return "paused" if holding else "pausing"
-    return "running"
+        return ServiceState.PAUSED if holding else ServiceState.PAUSING
+    return ServiceState.RUNNING

@@ -7,7 +7,7 @@ both and holds the service — no skill starts — until a try every ``RETRY_WAL
 
 from __future__ import annotations
 
-import sys
+import logging
 import time
 from typing import Any
 
@@ -16,11 +16,9 @@ from maggie_hw.errors import StateWriteError
 from maggie_hw.service.state.decision_log import DecisionLog
 from maggie_hw.service.state.learning_store import LearningStore
 
+logger = logging.getLogger(__name__)
+
 RETRY_WALL_S = 1.0           # between tries of a state write that failed
-
-
-def say(message: str) -> None:
-    print(f"maggied: {message}", file=sys.stderr, flush=True)
 
 
 class PendingWrites:
@@ -55,12 +53,13 @@ class PendingWrites:
         except StateWriteError as exc:
             if self.error is None:
                 self._failed_at = time.monotonic()
-                say(f"{'disk full' if exc.disk_full else 'cannot write'}: {exc}; holding: no "
-                    f"skill starts until it is written (tried every {RETRY_WALL_S:g} s)")
+                logger.warning(f"{'disk full' if exc.disk_full else 'cannot write'}: {exc}; holding: no "
+                               f"skill starts until it is written (tried every {RETRY_WALL_S:g} s)")
             self.error = exc
             return False
         if self.error is not None:
-            say(f"the state is written again after {time.monotonic() - self._failed_at:.0f} s; resuming")
+            logger.warning(f"the state is written again after {time.monotonic() - self._failed_at:.0f} s; "
+                           "resuming")
             self.error = None
         return True
 
@@ -76,7 +75,7 @@ class PendingWrites:
         """At the stop: the last snapshot, unless an update could not be written."""
         store = self.store
         if store.pending is not None:
-            print(f"maggied: update {store.progress.updates} could not be written ({self.error}); "
-                  f"a restart resumes with the {store.progress.updates} updates on disk", file=sys.stderr)
+            logger.warning(f"update {store.progress.updates} could not be written ({self.error}); "
+                           f"a restart resumes with the {store.progress.updates} updates on disk")
             return
         store.try_snapshot()

@@ -9,7 +9,7 @@ numerics are half a second of every start.
 
 from __future__ import annotations
 
-import sys
+import logging
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
@@ -26,13 +26,11 @@ from maggie_hw.service.state.learning_store import LearningStore
 if TYPE_CHECKING:
     from maggie_hw.planning.background import BackgroundPlanner, PlanReady
 
+logger = logging.getLogger(__name__)
+
 def has_plan(policy: Policy) -> bool:
     """Not model-based, or model-based with a plan in use (not the empty one of a start)."""
     return not isinstance(policy, ModelBasedPolicy) or bool(policy.plan.index)
-
-
-def say(message: str) -> None:
-    print(f"maggied: model-based: {message}", file=sys.stderr, flush=True)
 
 
 class PlanSwaps:
@@ -60,8 +58,8 @@ class PlanSwaps:
         if policy.plan.index:
             self.planner.plan(policy.plan)
             return
-        print("maggied: model-based: making the first plan, from the scenario's numbers"
-              + (f" and {policy.records} skills lived" if policy.records else ""), flush=True)
+        logger.info("model-based: making the first plan, from the scenario's numbers"
+              + (f" and {policy.records} skills lived" if policy.records else ""))
         self.ready = self.planner.first_plan(wait, stop)
         self.swap(policy, store)
 
@@ -71,7 +69,7 @@ class PlanSwaps:
         if self.ready is None:
             self.ready = planner.poll()
         if planner.failure and planner.failure != self._said:
-            say(f"{planner.failure}; the robot goes on with its plan")
+            logger.warning(f"model-based: {planner.failure}; the robot goes on with its plan")
         self._said = planner.failure
         ready = self.ready
         if ready is None or time.monotonic() < self._retry_at:
@@ -81,17 +79,17 @@ class PlanSwaps:
         except StateWriteError as exc:
             # tried again between two skills; with no plan at all yet, no skill starts meanwhile
             if self.error is None:
-                say(f"plan not written: {exc}; "
+                logger.warning(f"model-based: plan not written: {exc}; "
                     + ("holding: no skill starts until it is" if not has_plan(policy)
                        else "the robot goes on with its plan") + f" (tried every {RETRY_WALL_S:g} s)")
             self.error, self._retry_at = exc, time.monotonic() + RETRY_WALL_S
             return
         if self.error is not None:
-            say("the plan is written again; resuming")
+            logger.warning("model-based: the plan is written again; resuming")
         self.error = None
         self.ready = None
-        print(f"maggied: plan {entry['version']} swapped in at update {entry['at']} (made from "
-              f"{ready.made_from} skills in {ready.seconds:.1f} s)", flush=True)
+        logger.info(f"plan {entry['version']} swapped in at update {entry['at']} (made from "
+                    f"{ready.made_from} skills in {ready.seconds:.1f} s)")
         if self.on_swap is not None:
             self.on_swap(entry)
 

@@ -43,12 +43,16 @@ def robot_status(env: RobotEnv, agent: Agent, obs: Observation) -> dict[str, Any
     }
 
 
+VERSIONED = {"program": f"maggied {__version__}"}       # the start line's name for the program
+
+
 def start_line(prior: Scenario, agent: Agent, store: LearningStore, plan_in_use: str) -> str:
-    """The service's first line on stdout: what it runs, and where its state stood."""
+    """The service's first line on stdout, said as ``maggied VERSION: ...`` (:data:`VERSIONED`):
+    what it runs, and where its state stood."""
     p = store.progress
     where = f"resumed at update {p.updates} ({store.replayed} replayed from the journal), " \
         if p.updates or store.loads else "a new state, "
-    return (f"maggied {__version__}: scenario {prior.name}, policy {agent.policy.name}, {where}"
+    return (f"scenario {prior.name}, policy {agent.policy.name}, {where}"
             f"phase {agent.phase}{plan_in_use}")
 
 

@@ -55,13 +55,13 @@ from aiohttp import web
 
 from maggie_hw.jsontext import strict_dumps
 from maggie_hw.service.config import Address
+from maggie_hw.service.core.commands import DASHBOARD_COMMANDS
 from maggie_hw.service.doors.limits import Refusals, budget
 from maggie_hw.service.doors.robot_view import RobotSide
 from maggie_hw.service.doors.tokens import OPERATOR, VIEWER, Tokens, bearer
 from maggie_hw.service.doors.web_door import HEADERS, RETRY_AFTER_S, WebDoor
 from maggie_hw.service.doors.web_door import MAX_BODY as MAX_BODY  # the page's bodies' bound
 
-COMMANDS = ("pause", "resume", "phase", "estop", "release", "save")
 COOKIE = "maggie_dashboard"  # the cookie's name begins so; cookie_name() gives it whole
 CSRF_HEADER = "X-CSRF-Token"
 MAX_DEPTH = 32               # a command's body nests no deeper (its objects are flat)
@@ -270,8 +270,9 @@ class Dashboard(WebDoor):
     async def _command(self, request: web.Request) -> web.StreamResponse:
         role, token = self._role(request)
         cmd = request.match_info["cmd"]
-        if cmd not in COMMANDS:
-            raise web.HTTPNotFound(text=f"no command {cmd!r} here (commands: {', '.join(COMMANDS)})\n")
+        if cmd not in DASHBOARD_COMMANDS:
+            raise web.HTTPNotFound(
+                text=f"no command {cmd!r} here (commands: {', '.join(DASHBOARD_COMMANDS)})\n")
         if role != OPERATOR:
             raise web.HTTPForbidden(text="a viewer's token watches; the operator's commands\n")
         self._same_origin(request)

@@ -17,17 +17,18 @@ from __future__ import annotations
 
 import logging
 import resource
-import sys
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from maggie_hw.logs import REPEAT_S, RateLimit
+
 RESERVED_FDS = 128              # a process's own: journal, logs, bus, planning pipes, sockets
 MIN_CLIENTS = 4
 FOXGLOVE_MAX = 256              # Foxglove clients at most (a handful is a lab's use)
 METRICS_MAX = 64                # scrapers (the metrics' own door)
-REPEAT_S = 60.0                 # a kind of refusal is said again at most this often (wall seconds)
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -58,32 +59,27 @@ def budget(limit: int | None = None) -> Budget:
 
 
 class Refusals:
-    """Counts what a door turned away, by kind, and says it on stderr: the first time, then
-    at most once every ``repeat_s`` with how many there were since."""
+    """Counts what a door turned away, by kind, and says it (its door's logger, a warning):
+    the first time, then at most once every ``repeat_s`` with how many there were since
+    (:class:`maggie_hw.logs.RateLimit`)."""
 
     def __init__(self, door: str, repeat_s: float = REPEAT_S,
                  now: Callable[[], float] = time.monotonic,
                  write: Callable[[str], None] | None = None, verb: str = "refused") -> None:
-        self.door, self.repeat_s, self.now = door, repeat_s, now
+        self.door = door
         self.verb = f"{verb} " if verb else ""
-        self.write = write or (lambda line: print(line, file=sys.stderr, flush=True))
+        self.limit = RateLimit(repeat_s, now)
+        self.write = write or logger.warning
         self.counts: dict[str, int] = {}
-        self._said_at: dict[str, float] = {}
-        self._unsaid: dict[str, int] = {}
         self._lock = threading.Lock()
 
     def refuse(self, kind: str, detail: str = "") -> None:
         with self._lock:
             self.counts[kind] = self.counts.get(kind, 0) + 1
-            t = self.now()
-            last = self._said_at.get(kind)
-            if last is not None and t - last < self.repeat_s:
-                self._unsaid[kind] = self._unsaid.get(kind, 0) + 1
-                return
-            more = self._unsaid.pop(kind, 0)
-            self._said_at[kind] = t
-        since = f" (and {more} more in the last {self.repeat_s:.0f} s)" if more else ""
-        self.write(f"maggied: {self.door}: {self.verb}{kind}{': ' + detail if detail else ''}{since}")
+        more = self.limit.admit(kind)
+        if more is not None:
+            self.write(f"{self.door}: {self.verb}{kind}{': ' + detail if detail else ''}"
+                       f"{self.limit.since(more)}")
 
     def total(self) -> int:
         with self._lock:

@@ -46,6 +46,7 @@ from prometheus_client.exposition import CONTENT_TYPE_LATEST
 
 from maggie_hw.service.config import Address
 from maggie_hw.service.core.counters import Tally
+from maggie_hw.service.core.holds import HELD
 from maggie_hw.service.doors.limits import Refusals
 from maggie_hw.service.doors.tokens import Tokens, bearer
 from maggie_hw.service.doors.web_door import RETRY_AFTER_S, WebDoor
@@ -53,8 +54,7 @@ from maggie_hw.service.state.retention import file_size, state_size
 
 MAX_CONNECTIONS = 64            # scrapers are few
 HEAD_TIMEOUT_S = 2.0            # a scraper asks at once
-HOLDS = ("estop", "paused", "pausing", "making the first plan", "disk full", "state not writable",
-         "bus down", "waiting for boards")
+HOLDS = tuple(str(state) for state in HELD)
 
 Status = Callable[[], "dict[str, Any] | None"]
 Counters = Callable[[], "dict[str, Any]"]

@@ -31,6 +31,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from maggie_hw import logs
 from maggie_hw.errors import MaggieError
 from maggie_hw.service.config import Address, parse_address
 from maggie_hw.service.doors.channel import Inbox
@@ -44,24 +45,18 @@ NICE = 3                     # CPU weight 526 against the robot's 1024: about ha
 REPORT_S = 1.0
 CHECK_S = 5.0
 MAX_LINE = 300
-
-
-def say(line: str) -> None:
-    print(line, flush=True)
-
-
-def warn(line: str) -> None:
-    print(line, file=sys.stderr, flush=True)
+logger = logging.getLogger("maggie_hw.service.doors.process")     # __main__ when run with -m
 
 
 class OneLinePerKind(logging.Handler):
-    """stderr for the libraries' logs: one line per logger and level, at most once every
+    """The libraries' logs (aiohttp's, asyncio's, foxglove-sdk's), routed through the doors'
+    one rate limit (:class:`Refusals`): one line per logger and level, at most once every
     ``REPEAT_S`` with the count since, cut to ``MAX_LINE`` (a client's bytes echoed in a log
     message are the client's, not a reason to flood the journal)."""
 
     def __init__(self) -> None:
         super().__init__(logging.WARNING)
-        self.refusals = Refusals("doors", repeat_s=REPEAT_S, write=warn, verb="")
+        self.refusals = Refusals("doors", repeat_s=REPEAT_S, verb="")
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
@@ -106,23 +101,23 @@ class Doors:
             door = make()
         except MaggieError as exc:
             self.errors[name] = str(exc)
-            warn(f"maggied: warning: {exc}; running without the {name}")
+            logger.warning(f"warning: {exc}; running without the {name}")
             return
         self.errors.pop(name, None)
         self.opened[name] = door
         if name == "foxglove":
             self.live = door
-        say(self._served_line(name, door.url))
+        logger.info(self._served_line(name, door.url))
 
     @staticmethod
     def _served_line(name: str, url: str) -> str:
         if name == "dashboard":
-            return (f"maggied: dashboard at {url} (`maggie console dashboard-url` gives its address "
+            return (f"dashboard at {url} (`maggie console dashboard-url` gives its address "
                     "with the operator's token)")
         if name == "metrics":
-            return f"maggied: metrics at {url}metrics" if not url.startswith("unix:") \
-                else f"maggied: metrics at {url} (GET /metrics)"
-        return f"maggied: foxglove at {url} (Foxglove: open a connection, Foxglove WebSocket)"
+            return f"metrics at {url}metrics" if not url.startswith("unix:") \
+                else f"metrics at {url} (GET /metrics)"
+        return f"foxglove at {url} (Foxglove: open a connection, Foxglove WebSocket)"
 
     def _address(self, text: str) -> Address:
         return parse_address(text, self.base)
@@ -202,7 +197,7 @@ class Doors:
         for name, door in list(self.opened.items()):
             if door.listening():
                 continue
-            warn(f"maggied: {name} at {door.url} stopped listening; opened again")
+            logger.warning(f"{name} at {door.url} stopped listening; opened again")
             with contextlib.suppress(Exception):
                 door.stop_serving() if hasattr(door, "stop_serving") else door.stop()
             del self.opened[name]
@@ -219,7 +214,18 @@ def lower_weight() -> None:
     try:
         os.nice(NICE)
     except OSError as exc:
-        warn(f"maggied: the doors process runs at the robot's own CPU weight: nice refused ({exc.strerror})")
+        logger.warning(f"the doors process runs at the robot's own CPU weight: nice refused ({exc.strerror})")
+
+
+def foxglove_logs() -> None:
+    """foxglove-sdk's own log (its server, in Rust) into Python's, and so through the rate
+    limit, at warnings and above; set before its server starts, else it would set up a
+    handler of its own."""
+    try:
+        import foxglove
+    except ImportError:                     # Foxglove is an extra: without it, no such door
+        return
+    foxglove.set_log_level(logging.WARNING)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -232,15 +238,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     lower_weight()
+    logs.setup("maggied")
     logging.getLogger().addHandler(OneLinePerKind())
     logging.getLogger().setLevel(logging.WARNING)
+    foxglove_logs()
     inbox = Inbox(socket.socket(fileno=args.channel))
     try:
         first = inbox.get(60.0)
     except EOFError:
         return 0
     if first is None or first[0] != "plan" or not isinstance(first[1], dict):
-        warn("maggied: the doors process got no plan from the robot; it ends")
+        logger.warning("the doors process got no plan from the robot; it ends")
         return 2
     doors = Doors(DoorsPlan(**first[1]), inbox)
     try:

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from maggie_hw.errors import MaggieError
-from maggie_hw.service.doors.control import request
+from maggie_hw.service.doors.control_client import request
 from maggie_hw.service.doors.estop import send_estop
 
 COMMAND_TIMEOUT_S = 5.0

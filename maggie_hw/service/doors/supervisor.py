@@ -30,8 +30,8 @@ from typing import Any
 
 import can
 
-from maggie_hw.assembly.frame_log import RobotTimed
 from maggie_hw.assembly.mcap_log import frame_message
+from maggie_hw.assembly.robot_timed import RobotTimed
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.service.config import ServiceConfig
 from maggie_hw.service.doors.channel import Feed, channel_pair

@@ -16,15 +16,17 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import logging
 import os
 import re
 import secrets
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 from maggie_hw.errors import StateAccessError
 from maggie_hw.storage import FULL, atomic_write_bytes, read_bounded
+
+logger = logging.getLogger(__name__)
 
 OPERATOR, VIEWER = "operator", "viewer"
 FILES = {OPERATOR: "dashboard.token", VIEWER: "dashboard-viewer.token"}
@@ -78,8 +80,7 @@ def _keep_private(path: Path, mode: int) -> None:
         except OSError as exc:
             raise StateAccessError(f"{path}: readable by others (mode {now:04o}) and cannot be "
                                    f"narrowed to {mode:04o}: {exc.strerror}") from None
-        print(f"maggied: {path}: was mode {now:04o}, readable beyond {mode:04o}; narrowed to it",
-              file=sys.stderr, flush=True)
+        logger.warning(f"{path}: was mode {now:04o}, readable beyond {mode:04o}; narrowed to it")
 
 
 def _token(path: Path, gid: int, mode: int) -> str:
@@ -90,8 +91,7 @@ def _token(path: Path, gid: int, mode: int) -> str:
         _keep_private(path, mode)
         return text
     if text is not None:
-        print(f"maggied: {path}: not a token; a new one is made (the old address no longer works)",
-              file=sys.stderr, flush=True)
+        logger.warning(f"{path}: not a token; a new one is made (the old address no longer works)")
     token = secrets.token_urlsafe(32)
     try:
         atomic_write_bytes(path, (token + "\n").encode(), mode=mode, gid=gid)

@@ -22,7 +22,7 @@ numbered over the set (a rotated log's successor numbers on from its last step).
 
 from __future__ import annotations
 
-import sys
+import logging
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -32,6 +32,8 @@ from maggie_hw.service.state import segments
 from maggie_hw.service.state.decision_log import DecisionLog
 from maggie_hw.service.state.layout import DECISION_LOG
 from maggie_hw.service.state.retention import rotated_logs
+
+logger = logging.getLogger(__name__)
 
 
 def _pieces(given: Path) -> tuple[list[Path], Path | None]:
@@ -53,7 +55,7 @@ def _pieces(given: Path) -> tuple[list[Path], Path | None]:
 
 
 def skipped(why: str) -> None:
-    print(f"maggie: skipped: {why}", file=sys.stderr)
+    logger.warning(f"skipped: {why}")
 
 
 class LogSet:
@@ -90,8 +92,8 @@ class LogSet:
         self.paths = [log.path for log in self.logs]
         self.state_dir = dirs[0] if len({d.resolve() for d in dirs}) == 1 else None
         if say and len(self.logs) > 1:
-            print(f"maggie: reading {len(self.logs)} decision logs, {self.paths[0].name} to "
-                  f"{self.paths[-1].name}", file=sys.stderr)
+            logger.warning(f"reading {len(self.logs)} decision logs, {self.paths[0].name} to "
+                           f"{self.paths[-1].name}")
 
     def _check_one_robot(self) -> None:
         first = self.logs[0]
@@ -136,7 +138,7 @@ class LogSet:
             return []
         marks, breaks = segments.walk(self.state_dir)
         for line in breaks:
-            print(f"maggie: {line}", file=sys.stderr)
+            logger.warning(f"{line}")
         return marks
 
     def close(self) -> None:

@@ -10,7 +10,7 @@ were rotated away, from the snapshot on.
 from __future__ import annotations
 
 import contextlib
-import sys
+import logging
 from collections.abc import Callable, Iterable, Sequence
 from functools import partial
 from pathlib import Path
@@ -28,6 +28,8 @@ from maggie_hw.errors import StateFileError  # noqa: E402
 from maggie_hw.scenario.model import Scenario  # noqa: E402
 from maggie_hw.service.readers.log_set import LogSet  # noqa: E402
 from maggie_hw.service.state.layout import SNAPSHOT  # noqa: E402
+
+logger = logging.getLogger(__name__)
 
 
 def tables_from_log(rows: Iterable[dict[str, Any]], scenario: Scenario,
@@ -245,8 +247,8 @@ def plot_all(log: LogSet, scenario: Scenario, out_dir: Path) -> list[Path]:
     first = next((r["update_index"] for r in rows if r["update_index"] is not None), 0)
     since = snapshot_tables(log.state_dir, scenario) if first else None
     if first and since is None:
-        print(f"maggie plot: the log's first update is {first} (the earlier ones are not in it): "
-              "the Q-values are those its own updates show", file=sys.stderr)
+        logger.warning(f"the log's first update is {first} (the earlier ones are not in it): "
+                       "the Q-values are those its own updates show")
     tables = tables_from_log(rows, scenario, loads, log.state_dir, since)
     paths = [plot_qvalues(tables, scenario, inner, out_dir / f"qvalues_{inner}.png")
              for inner in scenario.motivations]

@@ -16,8 +16,8 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import logging
 import os
-import sys
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +26,8 @@ from typing import Any
 from maggie_hw.errors import StateAccessError, StateFileError, StateWriteError
 from maggie_hw.service.state.layout import STATE_MODE
 from maggie_hw.storage import FULL, fsync_dir, passes
+
+logger = logging.getLogger(__name__)
 
 NEXT_PREFIX = ".journal.jsonl.next-"       # the temp file a rotation writes the next segment in
 FORMAT = "maggie-hw-journal"
@@ -173,8 +175,7 @@ def read_journal(path: Path, expected: dict[str, Any], snapshot_exists: bool) ->
     if not data and not snapshot_exists:
         # created, and the header never written (a crash, a full disk): nothing was ever
         # recorded in it
-        print(f"maggied: {path}: empty (its header was never written); starting it afresh",
-              file=sys.stderr)
+        logger.warning(f"{path}: empty (its header was never written); starting it afresh")
         return None
     lines = data.split(b"\n")
     tail = lines.pop()                       # b"" when the file ends with its newline
@@ -237,14 +238,14 @@ class JournalFile:
             return
         good = b"".join(journal.lines)
         if journal.repair == "cut":
-            print(f"maggied: {path}: the last line was cut short by a crash; that update never "
-                  f"completed and is dropped ({journal.torn} bytes)", file=sys.stderr)
+            logger.warning(f"{path}: the last line was cut short by a crash; that update never "
+                           f"completed and is dropped ({journal.torn} bytes)")
             self._truncate(len(good))
         self.size = len(good) - (1 if journal.repair == "newline" else 0)
         self.sha = hashlib.sha256(good[:self.size])
         if journal.repair == "newline":
-            print(f"maggied: {path}: the last line lacked its newline (its checksum holds: the "
-                  "update is kept)", file=sys.stderr)
+            logger.warning(f"{path}: the last line lacked its newline (its checksum holds: the "
+                           "update is kept)")
             try:
                 self.write(b"\n")
             except StateWriteError as exc:

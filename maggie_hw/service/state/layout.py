@@ -6,10 +6,13 @@ service holds the directory's lock whenever these run.
 from __future__ import annotations
 
 import contextlib
-import sys
+import logging
+import re
 from pathlib import Path
 
 from maggie_hw.storage import fsync_dir
+
+logger = logging.getLogger(__name__)
 
 STATE_MODE = 0o640                         # every file of the state: the service's, its group may read
 JOURNAL = "journal.jsonl"
@@ -18,6 +21,14 @@ DECISION_LOG = "decisions.sqlite"
 SQLITE_SIDES = ("-wal", "-shm")            # SQLite's files beside a database in WAL mode
 LOADED = "loaded-{:04d}.npz"
 PLANNED = "plan-{:06d}.npz"
+SEGMENT = "journal-{:06d}.jsonl"           # an archived segment of the journal (service.state.segments)
+BASE = "base-{:06d}.npz"                   # the learned state a segment starts from
+ROTATED_LOG = "decisions-{:06d}.sqlite"    # a rotated decision log (service.state.retention)
+SET_ASIDE = ".old-"                        # in the name of a file --fresh or retention set aside
+# every numbered file, its kind and its number (as many digits as its pattern above writes)
+_NUMBERED = re.compile(r"^(journal|base|decisions|plan|loaded)-(\d{4,6})\.(jsonl|npz|sqlite)$")
+_DIGITS = {"journal": 6, "base": 6, "decisions": 6, "plan": 6, "loaded": 4}
+_SUFFIX = {"journal": ".jsonl", "decisions": ".sqlite"}
 ROBOT_TIME = "robot_time.json"             # how far robot time has gone (service.robot_time)
 ESTOP_LATCH = "estop.json"                 # the e-stop's latch: never the run's, never set aside
 # the temp files of storage.atomic_write_bytes, and of a rotation's next segment (journal_file)
@@ -29,12 +40,29 @@ def run_files(state_dir: Path) -> list[Path]:
     bases) and its snapshot, the plans and tables it names, the decision log and its rotated
     pieces (with SQLite's files beside them), and how far its robot time went. Not the
     e-stop's latch: a fresh learning state is no release."""
-    numbered = ("journal-[0-9]*.jsonl", "base-[0-9]*.npz", "plan-*.npz", "loaded-*.npz")
-    named = sorted(p for pattern in numbered for p in state_dir.glob(pattern))
-    logs = [*sorted(state_dir.glob("decisions-[0-9]*.sqlite")), state_dir / DECISION_LOG]
+    named = sorted(p for kind in ("journal", "base", "plan", "loaded") for _, p in numbered(state_dir, kind))
+    logs = [*(p for _, p in numbered(state_dir, "decisions")), state_dir / DECISION_LOG]
     logs += [log.with_name(log.name + side) for log in logs for side in SQLITE_SIDES]
     return [p for p in (state_dir / JOURNAL, state_dir / SNAPSHOT, *named, *logs, state_dir / ROBOT_TIME)
-            if p.exists() and ".old-" not in p.name]
+            if p.exists() and not set_aside_name(p.name)]
+
+
+def numbered(state_dir: Path, kind: str) -> list[tuple[int, Path]]:
+    """A state directory's numbered files of one kind, by number: "journal" (archived
+    segments), "base", "decisions" (rotated logs), "plan" or "loaded". A name that only looks
+    like one (another count of digits, a suffix after it) is none of them."""
+    out = []
+    for p in state_dir.glob(f"{kind}-*"):
+        m = _NUMBERED.match(p.name)
+        if m and m.group(1) == kind and len(m.group(2)) == _DIGITS[kind] \
+                and m.group(3) == _SUFFIX.get(kind, ".npz")[1:]:
+            out.append((int(m.group(2)), p))
+    return sorted(out)
+
+
+def set_aside_name(name: str) -> bool:
+    """Whether a file's name says it was set aside (the operator's: never counted, removed or read)."""
+    return SET_ASIDE in name
 
 
 def set_aside(state_dir: Path, stamp: str) -> list[Path]:
@@ -45,7 +73,7 @@ def set_aside(state_dir: Path, stamp: str) -> list[Path]:
     for p in run_files(state_dir):
         base, side = next(((p.name[:-len(s)], s) for s in SQLITE_SIDES if p.name.endswith(s)),
                           (p.name, ""))
-        target = p.with_name(f"{base}.old-{stamp}{side}")
+        target = p.with_name(f"{base}{SET_ASIDE}{stamp}{side}")
         p.rename(target)
         moved.append(target)
     if moved:
@@ -65,7 +93,7 @@ def clean_orphans(state_dir: Path, plans: int, loads: int) -> None:
             continue
         with contextlib.suppress(OSError):
             path.unlink()
-            print(f"maggied: {path}: removed, a write a crash interrupted", file=sys.stderr)
+            logger.warning(f"{path}: removed, a write a crash interrupted")
 
 
 def prune_plans(state_dir: Path, oldest: int, newest: int) -> int:

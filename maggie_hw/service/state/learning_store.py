@@ -3,62 +3,52 @@
 Each completed update is one journal line, written and fsynced before the next skill
 starts; a snapshot (the Q-tables as ``.npz``, written atomically: temp file, fsync, rename,
 fsync of the directory) lets a restart skip replaying the whole history. On start the
-snapshot is loaded and every later journal entry is replayed through the policy's own
-update — each replayed value must equal the one logged, so the tables after a restart are
-exactly those of replaying every completed update. (The lines' format is ``journal_file``'s,
-the state directory's other files ``state_files``'.) A snapshot records the SHA-256 of the
-journal prefix it covers (header and its updates), so tables of another run under this
-run's header are refused, not silently resumed.
+snapshot is loaded (once :mod:`~maggie_hw.service.state.snapshot` has shown it is this run's)
+and every later journal entry is replayed through the policy's own update — each replayed
+value must equal the one logged, so the tables after a restart are exactly those of
+replaying every completed update. The lines' format is ``journal``'s; what a policy keeps,
+tables or a plan and its experience, ``learned``'s; the other files ``layout``'s.
 
 Tables loaded into the service (``initial_tables``, ``maggie console load``) are a journal
 line too: the file is first copied into the state directory (``loaded-NNNN.npz``, checked,
 written atomically), then its line — name, SHA-256, the update count it replaces the tables
 at — is made durable, and only then are the live tables replaced. A restart replays the
 load exactly where it happened; a crash before its line leaves the tables as they were.
-
-``model-based`` keeps no tables: each update's line carries its experience record, a snapshot
-holds the plan in use, and a plan the planning process made is a line of its own
-(``{"kind": "plan", ...}``) naming its file ``plan-NNNNNN.npz`` in the state directory —
-written before the line, the line before the plan is used — so a restart remembers every
-skill and puts the same plan in at the same step (:mod:`maggie_hw.service.state.learned`).
+A plan the planning process made is put in the same way (``plan-NNNNNN.npz``, then its line).
 
 A write that fails (disk full, I/O error) leaves the journal as it was before it — the
 partial line is cut back — and raises :class:`StateWriteError`; the update stays pending
 until :meth:`LearningStore.retry` writes it. No pickle anywhere.
 """
-
 from __future__ import annotations
 
 import hashlib
-import sys
+import logging
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 from maggie_hw.decision.agent import Agent, LearningUpdate
 from maggie_hw.decision.model_based import Plan, save_plan
-from maggie_hw.decision.qtables import MAX_TABLES_BYTES
 from maggie_hw.errors import StateFileError, StateWriteError
 from maggie_hw.service.state import journal as jf
 from maggie_hw.service.state import layout as files
 from maggie_hw.service.state import segments
 from maggie_hw.service.state.journal import Journal
-from maggie_hw.service.state.layout import JOURNAL, SNAPSHOT
+from maggie_hw.service.state.layout import BASE, JOURNAL, SNAPSHOT
 from maggie_hw.service.state.learned import LearnedPlan, learned_of
-from maggie_hw.storage import atomic_write_bytes, read_bounded, read_bounded_fd
+from maggie_hw.service.state.snapshot import (
+    LearningProgress,
+    SnapshotPlace,
+    check_base,
+    check_snapshot,
+    kept_file,
+    read_tables,
+)
+from maggie_hw.storage import atomic_write_bytes
 
-
-@dataclass
-class LearningProgress:
-    """What a restart resumes besides the tables."""
-
-    updates: int = 0
-    phase: str = "explore"
-    explore_s: float = 0.0        # robot time spent exploring so far (the phase schedule)
-    robot_s: float = 0.0          # robot time the service has run, over all its lives
-    steps: int = 0                # the decision log's last row when the last update was made
-                                  # durable: a log that lost rows numbers on from past it
+logger = logging.getLogger(__name__)
 
 
 class LearningStore:
@@ -104,7 +94,7 @@ class LearningStore:
         journal = self._read_journal()
         self.began = journal is None                # a state begun now, not one resumed
         if journal is None:
-            self._refuse_a_lost_live_segment()
+            segments.refuse_a_lost_live_segment(self.dir, self.journal_path)
         if journal is not None and journal.header.get("segment"):
             self._begin_segment(journal.header)
             segments.check_link(self.dir, journal.header)
@@ -154,22 +144,6 @@ class LearningStore:
         self.file.open(journal, self.header())
         return self.progress
 
-    def _refuse_a_lost_live_segment(self) -> None:
-        """No live segment, yet what only a journal that lived leaves is there — archived
-        segments, their bases: the live segment was lost (removed by hand, a restore from a
-        backup that missed it). Started over, the old run's bases were removed as "a rotation a
-        crash interrupted" and 13,490 updates forgotten; it is refused, and nothing is touched."""
-        archives = segments.numbered(self.dir, "journal")
-        bases = segments.numbered(self.dir, "base")
-        if not archives and not bases:
-            return
-        newest = max((p for _, p in archives + bases), key=lambda p: p.name)
-        raise StateFileError(
-            f"{self.journal_path}: missing, while the journal it ends has {len(archives)} archived "
-            f"segment(s) and {len(bases)} base(s) here (the newest {newest.name}): the live segment "
-            "was lost, and with it every update since its base; nothing is started over on a "
-            "damaged state")
-
     def _begin_segment(self, header: dict[str, Any]) -> None:
         """Where the live segment begins: its number, update count, progress, and the plans
         and loads before it (what its header carries)."""
@@ -183,20 +157,15 @@ class LearningStore:
         except (KeyError, TypeError, ValueError) as exc:
             raise StateFileError(f"{self.journal_path}:1: a segment's header that does not read "
                                  f"({type(exc).__name__}: {exc})") from None
-        if self._base[0] != segments.BASE.format(self.segment):
+        if self._base[0] != BASE.format(self.segment):
             raise StateFileError(f"{self.journal_path}:1: segment {self.segment} begins from "
-                                 f"{self._base[0]!r}, expected {segments.BASE.format(self.segment)!r}")
+                                 f"{self._base[0]!r}, expected {BASE.format(self.segment)!r}")
 
     def _load_base(self) -> None:
         """What had been learned when the live segment began, from its base (its SHA-256 as
         the header says)."""
         assert self._base is not None
-        name, sha = self._base
-        path = self.dir / name
-        data = read_bounded(path, MAX_TABLES_BYTES, "the base of the journal's live segment")
-        if hashlib.sha256(data).hexdigest() != sha:
-            raise StateFileError(f"{path}: not the base the journal's live segment {self.journal_path} "
-                                 "begins from (its SHA-256 differs)")
+        path = check_base(self.dir, *self._base, self.journal_path)
         self.kept.load_snapshot(path)
 
     def _open_snapshot(self, journal: Journal | None) -> tuple[int, bool, dict[str, Any] | None]:
@@ -219,36 +188,13 @@ class LearningStore:
         if head.get("policy") != agent.policy.name:
             raise StateFileError(f"{self.snapshot_path}: tables of policy {head.get('policy')!r}, "
                                  f"the service runs {agent.policy.name!r}")
-        segment = int(head.get("segment", 0))
-        if segment < self.segment:              # a kill came between a rotation and its snapshot
+        covered = check_snapshot(head, SnapshotPlace(self.snapshot_path, self.journal_path, self.segment,
+                                                     self._first), journal, self.kept.digest)
+        if covered is None:
+            if head.get("journal_sha256") is None or head.get("tables_sha256") is None:
+                self.kept.reset()           # an older snapshot: the journal alone is trusted
             return self._from_base()
-        if segment > self.segment:
-            raise StateFileError(f"{self.snapshot_path}: of segment {segment} of a journal whose live "
-                                 f"segment {self.journal_path} is {self.segment}: another run's snapshot")
-        snap_updates = int(head.get("updates", 0))
-        snap_lines = int(head.get("journal_lines", snap_updates))       # entries it covers
-        lines = journal.count if journal else 0
-        if snap_updates < self._first or snap_lines > lines:
-            raise StateFileError(f"{self.snapshot_path}: holds {snap_updates} updates in "
-                                 f"{snap_lines} lines but the journal {self.journal_path} has "
-                                 f"only {lines} lines")
-        covered = b"".join(journal.lines[:1 + snap_lines]) if journal else b""
-        digest, binding = head.get("journal_sha256"), head.get("tables_sha256")
-        if digest is None or binding is None:
-            # written before snapshots named their journal and their tables: the journal alone
-            # is trusted
-            print(f"maggied: {self.snapshot_path}: no journal or tables digest (an older snapshot); "
-                  "what it holds is rebuilt from the journal", file=sys.stderr)
-            self.kept.reset()
-            return self._from_base()
-        if digest != hashlib.sha256(covered).hexdigest():
-            raise StateFileError(f"{self.snapshot_path}: its tables are not those of the journal "
-                                 f"{self.journal_path} (the digest of its first {snap_updates} "
-                                 "updates differs): another run's snapshot")
-        if binding != self.kept.digest(digest):
-            raise StateFileError(f"{self.snapshot_path}: its tables are not those it was written "
-                                 f"with (their digest differs from the one bound to the journal "
-                                 f"{self.journal_path}): another run's tables under this run's header")
+        snap_updates, snap_lines = covered
         self.progress = LearningProgress(snap_updates, head.get("phase", "explore"),
                                          float(head.get("explore_s", 0.0)), float(head.get("robot_s", 0.0)),
                                          int(head.get("steps", self.progress.steps)))
@@ -265,8 +211,7 @@ class LearningStore:
         """model-based: the plan in use cannot be read back (``plan_only``: its file; else the
         snapshot); the service makes one again from what the experience records the journal
         holds showed (nothing lived is lost)."""
-        print(f"maggied: {why}; the plan is rebuilt from the journal's experience records",
-              file=sys.stderr, flush=True)
+        logger.warning(f"{why}; the plan is rebuilt from the journal's experience records")
         self.kept.reset(plan_only)
 
     def _note_mark(self, entry: dict[str, Any]) -> None:
@@ -280,25 +225,16 @@ class LearningStore:
     def _read_journal(self) -> Journal | None:
         return jf.read_journal(self.journal_path, self.header(), self.snapshot_path.exists())
 
-    def _kept_file(self, e: dict[str, Any], what: str) -> tuple[Path, bytes]:
-        """The file a load or a plan line names and its bytes, checked against its SHA-256."""
-        path = self.dir / e["file"]
-        data = read_bounded(path, MAX_TABLES_BYTES, f"the {what} at update {e['at']}")
-        if hashlib.sha256(data).hexdigest() != e.get("sha256"):
-            raise StateFileError(f"{path}: not the {what} the journal says was put in at update "
-                                 f"{e['at']} (its SHA-256 differs)")
-        return path, data
-
     def _replay_load(self, e: dict[str, Any]) -> None:
         """The tables a load replaced the live ones with, from its copy in the state directory."""
-        self.kept.apply(self.kept.check(*self._kept_file(e, "tables loaded")))
+        self.kept.apply(self.kept.check(*kept_file(self.dir, e, "tables loaded")))
 
     def _replay_plan(self, e: dict[str, Any]) -> None:
         """The plan in use from the last plan or load line: its file in the state directory;
         one that cannot be read (or is not the journaled one) is made again."""
         what = "tables loaded" if e.get("kind") == "load" else "plan swapped in"
         try:
-            self.kept.apply(self.kept.check(*self._kept_file(e, what)))
+            self.kept.apply(self.kept.check(*kept_file(self.dir, e, what)))
         except StateFileError as exc:
             self._rebuild(str(exc), plan_only=True)
 
@@ -308,10 +244,7 @@ class LearningStore:
         (its scenario, or one of the same structure; its kind); returns the bytes read and
         the tables they hold, applying nothing: the bytes kept are the bytes applied. ``fd``:
         the file already open (the operator's console opened it), ``source`` its name."""
-        what = "a tables file of this robot's " + ("plan (maggie train --policy model-based)"
-                                                   if self.kept.kind == "plan" else "Q-tables (maggie train)")
-        data = read_bounded(source, MAX_TABLES_BYTES, what) if fd is None else \
-            read_bounded_fd(fd, source, MAX_TABLES_BYTES, what)
+        data = read_tables(source, fd, self.kept.kind == "plan")
         return data, self.kept.check(source, data)
 
     def load(self, data: bytes, scratch: Any, source: str) -> str:
@@ -432,22 +365,21 @@ class LearningStore:
         the new header over the live name — the commit), then its snapshot. One that cannot be
         done is a warning: the live segment goes on, and the next snapshot tries again."""
         k = self.segment + 1
-        base = self.dir / segments.BASE.format(k)
+        base = self.dir / BASE.format(k)
         try:
             self.kept.save_snapshot(base, {**self._progress_head(), "segment": k})
             base_sha = hashlib.sha256(base.read_bytes()).hexdigest()
             segments.link_archive(self.dir, self.segment)
         except OSError as exc:
-            print(f"maggied: the journal's segment {self.segment} is not closed: cannot write "
-                  f"{base}: {exc.strerror or exc}; it goes on", file=sys.stderr, flush=True)
+            logger.warning(f"the journal's segment {self.segment} is not closed: cannot write "
+                           f"{base}: {exc.strerror or exc}; it goes on")
             return
         try:
             self.file.replace(jf.journal_line(segments.segment_header(
                 self.header(), k, self.file.sha.hexdigest(), base_sha,
                 {"progress": asdict(self.progress), **self._marks()})))
         except StateWriteError as exc:
-            print(f"maggied: the journal's segment {self.segment} is not closed: {exc}; it goes on",
-                  file=sys.stderr, flush=True)
+            logger.warning(f"the journal's segment {self.segment} is not closed: {exc}; it goes on")
             return
         self.segment, self._first, self._lines = k, self.progress.updates, 0
         self.snapshot()
@@ -459,8 +391,7 @@ class LearningStore:
             self.snapshot(**changes)
             return True
         except StateWriteError as exc:
-            print(f"maggied: snapshot not written: {exc}; the journal holds every update",
-                  file=sys.stderr, flush=True)
+            logger.warning(f"snapshot not written: {exc}; the journal holds every update")
             return False
 
     def close(self) -> None:

@@ -8,8 +8,9 @@ update a crash kept from the journal is marked so, never dropped.
 
 from __future__ import annotations
 
-import sys
+import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,14 +22,15 @@ from maggie_hw.decision.policies import Policy
 from maggie_hw.errors import ConfigError, StateAccessError, StateFileError
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.service.config import ServiceConfig
-from maggie_hw.service.state import segments
 from maggie_hw.service.state.decision_log import DecisionLog
-from maggie_hw.service.state.layout import DECISION_LOG, JOURNAL, run_files, set_aside
+from maggie_hw.service.state.layout import DECISION_LOG, JOURNAL, numbered, run_files, set_aside
 from maggie_hw.service.state.learning_store import LearningStore
 from maggie_hw.service.state.lock import StateLock
 from maggie_hw.service.state.retention import rotated_logs
 from maggie_hw.service.state.robot_time import RobotTimeMark
 from maggie_hw.storage import FULL, passes
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -61,7 +63,7 @@ def refuse_an_orphan_log(state_dir: Path) -> None:
     log, rotated = state_dir / DECISION_LOG, rotated_logs(state_dir)
     if (state_dir / JOURNAL).exists() or not (log.exists() or rotated):
         return
-    if segments.numbered(state_dir, "journal") or segments.numbered(state_dir, "base"):
+    if numbered(state_dir, "journal") or numbered(state_dir, "base"):
         return                  # the journal's segments are there: the store says what is lost
     what = f"{log}: the decision log of a run that lived" if log.exists() else \
         f"{rotated[-1][1]}: the decision log's rotated pieces of a run that lived"
@@ -93,12 +95,12 @@ def lock_state(cfg: ServiceConfig) -> StateLock:
 
 
 def open_state(cfg: ServiceConfig, lock: StateLock, prior: Scenario, policy: str | Policy, fresh: bool,
-               print_updates: bool) -> OpenState:
+               on_durable: Callable[[int], None] | None = None) -> OpenState:
     """The state of ``cfg.state_dir``, which ``lock`` holds (released again if opening it
     fails)."""
     state_dir = Path(cfg.state_dir)
     try:
-        agent, store, log = _open_locked(cfg, state_dir, prior, policy, fresh, print_updates)
+        agent, store, log = _open_locked(cfg, state_dir, prior, policy, fresh, on_durable)
         # the journal's last word, the decision log's last step where a kill came after it,
         # or how far robot time was said while the robot was held
         robot_s = max(store.progress.robot_s, log.end_s(), RobotTimeMark(state_dir).read())
@@ -109,32 +111,32 @@ def open_state(cfg: ServiceConfig, lock: StateLock, prior: Scenario, policy: str
 
 
 def _open_locked(cfg: ServiceConfig, state_dir: Path, prior: Scenario, policy: str | Policy,
-                 fresh: bool, print_updates: bool) -> tuple[Agent, LearningStore, DecisionLog]:
+                 fresh: bool, on_durable: Callable[[int], None] | None
+                 ) -> tuple[Agent, LearningStore, DecisionLog]:
     probe = Agent(prior, policy, np.random.default_rng(0))
     store = LearningStore(state_dir, probe, cfg.snapshot_every, cfg.retention.segment_bytes)
-    if print_updates:
-        store.on_durable = lambda index: print(f"durable {index}", flush=True)
+    if on_durable is not None:
+        store.on_durable = on_durable
     if fresh and run_files(state_dir):
         try:
             moved = set_aside(state_dir, time.strftime("%Y%m%dT%H%M%S"))
         except OSError as exc:
             raise StateAccessError(f"{state_dir}: cannot set the old state aside: "
                                    f"{exc.strerror}") from None
-        print("maggied: --fresh: previous state kept as " + ", ".join(map(str, moved)), flush=True)
+        logger.info("--fresh: previous state kept as " + ", ".join(map(str, moved)))
     refuse_an_orphan_log(state_dir)
     progress = store.open()
     if cfg.initial_tables is not None:
         if progress.updates or store.loads:
-            print(f"maggied: resuming at update {progress.updates}; initial_tables "
-                  f"({cfg.initial_tables}) starts a fresh state only", file=sys.stderr)
+            logger.warning(f"resuming at update {progress.updates}; initial_tables "
+                           f"({cfg.initial_tables}) starts a fresh state only")
         else:
             try:
                 data, scratch = store.check_load(cfg.initial_tables)
             except StateFileError as exc:        # the configuration names a file that cannot be
                 raise ConfigError(f"{cfg.source}: initial_tables: {exc}") from None
             name = store.load(data, scratch, str(cfg.initial_tables))
-            print(f"maggied: started from {cfg.initial_tables} (kept as {state_dir / name})",
-                  flush=True)
+            logger.info(f"started from {cfg.initial_tables} (kept as {state_dir / name})")
     # A fresh random stream per life of the service, reproducible from seed and progress.
     probe.rng = np.random.default_rng([cfg.seed, progress.updates])
     if isinstance(probe.policy, ModelBasedPolicy):
@@ -158,12 +160,11 @@ def say_what_the_log_lost(state_dir: Path, log: DecisionLog, updates: int, journ
     on = f"; its rows go on from {log.next_id}" if renumbered else ""
     lost = log.forget_updates_from(updates)
     if lost == 1:
-        print(f"maggied: {log.path}: 1 step whose update a crash kept from the journal is marked so",
-              file=sys.stderr)
+        logger.warning(f"{log.path}: 1 step whose update a crash kept from the journal is marked so")
     elif lost:
-        print(f"maggied: {journal}: {lost} updates the decision log holds are missing from the "
-              f"journal, which ends at update {updates}: lost (a crash loses one at most); their "
-              "steps are marked so", file=sys.stderr)
+        logger.warning(f"{journal}: {lost} updates the decision log holds are missing from the "
+                       f"journal, which ends at update {updates}: lost (a crash loses one at most); their "
+                       "steps are marked so")
     if not updates:
         return
     last = log.last_update()
@@ -175,13 +176,12 @@ def say_what_the_log_lost(state_dir: Path, log: DecisionLog, updates: int, journ
             older.close()
         break
     if last is None and own == 0:
-        print(f"maggied: {log.path}: begun anew while the journal holds {updates} updates: the "
-              f"decision log was deleted or replaced, the steps before are not in it{on}",
-              file=sys.stderr)
+        logger.warning(f"{log.path}: begun anew while the journal holds {updates} updates: the "
+                       f"decision log was deleted or replaced, the steps before are not in it{on}")
     elif last is not None and last < updates - 1:
-        print(f"maggied: {log.path}: its steps end at update {last}, the journal's at {updates - 1}: "
-              f"the rows of {updates - 1 - last} learning steps are lost (its write-ahead log cut or "
-              f"deleted?){on}", file=sys.stderr)
+        logger.warning(f"{log.path}: its steps end at update {last}, the journal's at {updates - 1}: "
+                       f"the rows of {updates - 1 - last} learning steps are lost (its write-ahead log "
+                       f"cut or deleted?){on}")
     elif renumbered:
-        print(f"maggied: {log.path}: its rows end at {own}, the journal says row {steps} was "
-              f"written: {steps - own} rows are lost{on}", file=sys.stderr)
+        logger.warning(f"{log.path}: its rows end at {own}, the journal says row {steps} was "
+                       f"written: {steps - own} rows are lost{on}")

@@ -27,25 +27,35 @@ aside as ``decisions-NNNNNN.sqlite.old-unreadable`` with a line when retention f
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import sqlite3
 import stat
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from maggie_hw.errors import StateWriteError
 from maggie_hw.service.config import MB, Retention
-from maggie_hw.service.state import segments
 from maggie_hw.service.state.decision_log import DecisionLog
 from maggie_hw.service.state.journal import try_parse
-from maggie_hw.service.state.layout import JOURNAL, LOADED, SNAPSHOT, SQLITE_SIDES
+from maggie_hw.service.state.layout import (
+    BASE,
+    JOURNAL,
+    LOADED,
+    ROTATED_LOG,
+    SET_ASIDE,
+    SNAPSHOT,
+    SQLITE_SIDES,
+    numbered,
+    set_aside_name,
+)
+
+logger = logging.getLogger(__name__)
 
 STEP_BYTES = 32_768                   # a step's journal lines, decision-log row and pages, at most
 DAY_S = 86400.0
 SAY_AGAIN_S = 86400.0                 # a file it cannot remove is said again after a (wall) day
-ROTATED_LOG = "decisions-{:06d}.sqlite"
 
 
 def room(state_dir: Path, retention: Retention) -> int:
@@ -53,8 +63,8 @@ def room(state_dir: Path, retention: Retention) -> int:
     rotation's new base (each as large as the snapshot), a plan file as large as the newest,
     the write-ahead log put into the decision log at a rotation, and one step's lines and row."""
     snapshot = file_size(state_dir / SNAPSHOT)
-    plans = sorted(state_dir.glob("plan-*.npz"))
-    return 2 * snapshot + (file_size(plans[-1]) if plans else 0) + retention.wal_bytes + STEP_BYTES
+    plans = numbered(state_dir, "plan")
+    return 2 * snapshot + (file_size(plans[-1][1]) if plans else 0) + retention.wal_bytes + STEP_BYTES
 
 
 @dataclass
@@ -83,7 +93,7 @@ def state_size(state_dir: Path) -> int:
     seen: dict[tuple[int, int], int] = {}
     with contextlib.suppress(FileNotFoundError):
         for entry in os.scandir(state_dir):
-            if ".old-" in entry.name:
+            if set_aside_name(entry.name):
                 continue
             try:
                 st = entry.stat(follow_symlinks=False)
@@ -95,12 +105,8 @@ def state_size(state_dir: Path) -> int:
 
 
 def rotated_logs(state_dir: Path) -> list[tuple[int, Path]]:
-    out = []
-    for p in state_dir.glob("decisions-*.sqlite"):
-        stem = p.name[len("decisions-"):-len(".sqlite")]
-        if stem.isdigit() and len(stem) == 6:
-            out.append((int(stem), p))
-    return sorted(out)
+    """The rotated decision logs, by number (the live one is not among them)."""
+    return numbered(state_dir, "decisions")
 
 
 def log_end_s(path: Path) -> float:
@@ -111,7 +117,7 @@ def log_end_s(path: Path) -> float:
     return -float("inf") if row is None or row[0] is None else float(row[0])
 
 
-UNREADABLE = ".old-unreadable"        # a rotated log set aside: the operator's, as --fresh's are
+UNREADABLE = f"{SET_ASIDE}unreadable"        # a rotated log set aside: the operator's, as --fresh's are
 
 
 def set_aside_unreadable(path: Path, why: str) -> None:
@@ -125,14 +131,14 @@ def set_aside_unreadable(path: Path, why: str) -> None:
     try:
         os.rename(path, to)
     except OSError as exc:
-        print(f"maggied: warning: {path}: a rotated decision log that does not read ({why}); "
-              f"cannot set it aside: {exc.strerror or exc}", file=sys.stderr, flush=True)
+        logger.warning(f"warning: {path}: a rotated decision log that does not read ({why}); "
+                       f"cannot set it aside: {exc.strerror or exc}")
         return
     for side in SQLITE_SIDES:
         with contextlib.suppress(OSError):
             path.with_name(path.name + side).unlink()
-    print(f"maggied: {path}: a rotated decision log that does not read ({why}): set aside as "
-          f"{to.name}, which retention never removes; readers skip it", file=sys.stderr, flush=True)
+    logger.warning(f"{path}: a rotated decision log that does not read ({why}): set aside as "
+                   f"{to.name}, which retention never removes; readers skip it")
 
 
 def _carried(path: Path) -> tuple[float, int] | None:
@@ -155,12 +161,12 @@ def units(state_dir: Path) -> list[Unit]:
     its loads kept: those numbered between the loads before it and before the next, as their
     headers say — no segment is read whole), each rotated decision log."""
     out = []
-    archives = segments.numbered(state_dir, "journal")
+    archives = numbered(state_dir, "journal")
     following = [p for _, p in archives[1:]] + [state_dir / JOURNAL]
     end = -float("inf")
     for (n, path), after in zip(archives, following):
         begins, ends = _carried(path), _carried(after)
-        paths = [path, state_dir / segments.BASE.format(n)]
+        paths = [path, state_dir / BASE.format(n)]
         if ends is not None:
             paths += [state_dir / LOADED.format(k) for k in range(1 + (begins[1] if begins else 0),
                                                                      1 + ends[1])]
@@ -215,16 +221,15 @@ class Pruner:
                     said = self._said_cannot.get(path)
                     if said is None or time.monotonic() - said >= SAY_AGAIN_S:     # each, once a day
                         self._said_cannot[path] = time.monotonic()
-                        print(f"maggied: warning: {path}: cannot be removed by the retention: "
-                              f"{exc.strerror or exc}", file=sys.stderr, flush=True)
+                        logger.warning(f"warning: {path}: cannot be removed by the retention: "
+                                       f"{exc.strerror or exc}")
         self.kept_bytes = total                     # what the state holds now, by its own count
         if total > bound and not self._said_over:
             self._said_over = True
-            print(f"maggied: warning: {self.dir} holds {total / MB:.3f} MB in files it cannot do "
-                  f"without (the journal's live segment, its base and snapshot, the live decision "
-                  f"log, the plan in use) and keeps room for {keep_room / MB:.3f} MB its next "
-                  f"writes need: more than max_mb = {r.max_mb:g}; raise it",
-                  file=sys.stderr, flush=True)
+            logger.warning(f"warning: {self.dir} holds {total / MB:.3f} MB in files it cannot do "
+                           f"without (the journal's live segment, its base and snapshot, the live decision "
+                           f"log, the plan in use) and keeps room for {keep_room / MB:.3f} MB its next "
+                           f"writes need: more than max_mb = {r.max_mb:g}; raise it")
         return removed
 
 
@@ -251,7 +256,7 @@ class Upkeep:
         it holds more than ``max_mb`` less the room its next writes need."""
         cut = segment != self._segment
         if cut:
-            print(f"maggied: the journal's segment {segment} begins at update {updates}", flush=True)
+            logger.info(f"the journal's segment {segment} begins at update {updates}")
         self._segment = segment
         if log.size() >= self.retention.log_bytes:
             to = rotated_name(self.dir)
@@ -259,11 +264,10 @@ class Upkeep:
                 if log.rotate(to):
                     cut = True
                     self._failed = ""
-                    print(f"maggied: {log.path.name} rotated to {to.name}", flush=True)
+                    logger.info(f"{log.path.name} rotated to {to.name}")
             except StateWriteError as exc:
                 if str(exc) != self._failed:
-                    print(f"maggied: warning: {exc}; tried again after the next step", file=sys.stderr,
-                          flush=True)
+                    logger.warning(f"warning: {exc}; tried again after the next step")
                 self._failed = str(exc)
         if cut or state_size(self.dir) + room(self.dir, self.retention) > self.retention.max_mb * MB:
             self.prune(now_s)
@@ -272,8 +276,7 @@ class Upkeep:
         keep = room(self.dir, self.retention)
         removed = self.pruner.prune(now_s, keep)
         if removed:
-            print(f"maggied: retention (max_mb {self.retention.max_mb:g}"
+            logger.info(f"retention (max_mb {self.retention.max_mb:g}"
                   + (f", keep_days {self.retention.keep_days:g}" if self.retention.keep_days else "")
                   + f"): removed {', '.join(p.name for p in removed)}; the state holds "
-                  f"{self.pruner.kept_bytes / MB:.3f} MB and keeps room for {keep / MB:.3f} MB",
-                  flush=True)
+                        f"{self.pruner.kept_bytes / MB:.3f} MB and keeps room for {keep / MB:.3f} MB")

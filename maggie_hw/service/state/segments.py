@@ -28,28 +28,16 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import logging
 import os
-import re
-import sys
 from pathlib import Path
 from typing import Any
 
+from maggie_hw.errors import StateFileError
 from maggie_hw.service.state.journal import MARKS, try_parse
-from maggie_hw.service.state.layout import JOURNAL
+from maggie_hw.service.state.layout import BASE, JOURNAL, SEGMENT, numbered
 
-SEGMENT = "journal-{:06d}.jsonl"
-BASE = "base-{:06d}.npz"
-_NUMBERED = re.compile(r"^(journal|base)-(\d{6})\.(jsonl|npz)$")
-
-
-def numbered(state_dir: Path, kind: str) -> list[tuple[int, Path]]:
-    """The archived segments (``kind`` "journal") or bases ("base") of a state directory, by number."""
-    out = []
-    for p in state_dir.glob(f"{kind}-*"):
-        m = _NUMBERED.match(p.name)
-        if m and m.group(1) == kind:
-            out.append((int(m.group(2)), p))
-    return sorted(out)
+logger = logging.getLogger(__name__)
 
 
 def journal_set(state_dir: Path) -> list[Path]:
@@ -112,9 +100,9 @@ def check_link(state_dir: Path, header: dict[str, Any]) -> None:
     except OSError:
         return
     if digest != header.get("follows_sha256"):
-        print(f"maggied: {archive}: not the segment the live one follows (its SHA-256 is not the "
-              "one the live segment's header names): changed or replaced since it was closed; "
-              "readers of the journal read it as it is", file=sys.stderr)
+        logger.warning(f"{archive}: not the segment the live one follows (its SHA-256 is not the "
+                       "one the live segment's header names): changed or replaced since it was closed; "
+                       "readers of the journal read it as it is")
 
 
 def segment_header(header: dict[str, Any], segment: int, follows_sha256: str, base_sha256: str,
@@ -149,13 +137,29 @@ def clean_rotation(state_dir: Path, segment: int) -> None:
     for path in leftovers:
         with contextlib.suppress(OSError):
             path.unlink()
-            print(f"maggied: {path}: removed, a rotation of the journal a crash interrupted",
-                  file=sys.stderr)
+            logger.warning(f"{path}: removed, a rotation of the journal a crash interrupted")
     # retention removes a segment, then its base: a kill between left the base for ever
     kept = {n for n, _ in numbered(state_dir, "journal")} | {segment}
     for n, path in numbered(state_dir, "base"):
         if n < segment and n not in kept:
             with contextlib.suppress(OSError):
                 path.unlink()
-                print(f"maggied: {path}: removed, the base of a segment retention had removed "
-                      "(a kill came between the two)", file=sys.stderr)
+                logger.warning(f"{path}: removed, the base of a segment retention had removed "
+                               "(a kill came between the two)")
+
+
+def refuse_a_lost_live_segment(state_dir: Path, live: Path) -> None:
+    """No live segment, yet what only a journal that lived leaves is there — archived
+    segments, their bases: the live segment was lost (removed by hand, a restore from a
+    backup that missed it). Started over, the old run's bases were removed as "a rotation a
+    crash interrupted" and 13,490 updates forgotten; it is refused, and nothing is touched."""
+    archives = numbered(state_dir, "journal")
+    bases = numbered(state_dir, "base")
+    if not archives and not bases:
+        return
+    newest = max((p for _, p in archives + bases), key=lambda p: p.name)
+    raise StateFileError(
+        f"{live}: missing, while the journal it ends has {len(archives)} archived "
+        f"segment(s) and {len(bases)} base(s) here (the newest {newest.name}): the live segment "
+        "was lost, and with it every update since its base; nothing is started over on a "
+        "damaged state")
