@@ -10,7 +10,7 @@ import pytest
 from record_helpers import lived
 
 from maggie_hw.decision.observation import Experience, Observation
-from maggie_hw.planning.estimate import Estimator
+from maggie_hw.planning.estimator import Estimator
 from maggie_hw.scenario import load_scenario
 
 

@@ -17,7 +17,7 @@ from maggie_hw.decision.agent import Agent
 from maggie_hw.decision.model_based import ModelBasedPolicy, empty_plan, load_plan
 from maggie_hw.decision.observation import experience_entry, experience_from
 from maggie_hw.planning.background import BackgroundPlanner, OnlinePlanning
-from maggie_hw.planning.estimate import Estimator
+from maggie_hw.planning.estimator import Estimator
 from maggie_hw.planning.planner import SimPlanner
 from maggie_hw.scenario import load_scenario
 from maggie_hw.service.state.decision_log import DecisionLog

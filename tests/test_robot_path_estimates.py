@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from random_worlds import random_lab
 
-from maggie_hw.planning.estimate import Estimator
+from maggie_hw.planning.estimator import Estimator
 from maggie_hw.scenario import parse_scenario
 
 LOGS = 20

@@ -114,7 +114,7 @@ def _when(s: Scenario, cond: Condition) -> str:
 
 def _numbers(s: Scenario) -> list[Estimate]:
     """Every number of ``s`` the estimator knows, as its prior."""
-    from maggie_hw.planning.estimate import Estimator
+    from maggie_hw.planning.estimator import Estimator
     return Estimator(s, 0.0).fit([]).items
 
 

@@ -40,8 +40,8 @@ import numpy as np
 from maggie_hw.decision.model_based import ModelBasedPolicy, Plan, empty_plan, load_plan
 from maggie_hw.decision.observation import Experience, experience_entry, experience_from
 from maggie_hw.errors import MaggieError
-from maggie_hw.planning.estimate import Estimator
 from maggie_hw.planning.estimates import Estimates
+from maggie_hw.planning.estimator import Estimator
 from maggie_hw.planning.planner import SimPlanner, planned_over
 from maggie_hw.planning.worker import Job, Worker, WorkerDied
 from maggie_hw.scenario.model import Scenario

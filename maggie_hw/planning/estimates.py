@@ -21,14 +21,22 @@ Summary = Callable[[float, float], "tuple[float, float, int] | None"]
 
 @dataclass(frozen=True)
 class Estimate:
+    """One number of the scenario as estimated: the prior's, the measurements' alone, the two
+    combined (``value``) with its 95 % interval, and how many measurements there were."""
+
     key: str                         # the scenario file's key, e.g. drives.boredom.growth_per_minute
     unit: str
     prior: float
     value: float                     # the prior and the measurements combined
-    measured: float | None           # from the measurements alone
-    count: int
-    ci: tuple[float, float] | None   # 95 % interval of ``value``
+    measured: float | None = None    # from the measurements alone
+    count: int = 0
+    ci: tuple[float, float] | None = None   # 95 % interval of ``value``
     note: str = ""
+
+    @classmethod
+    def kept(cls, key: str, unit: str, prior: float, count: int = 0, note: str = "") -> Estimate:
+        """The prior's number kept as it is: nothing measured (or nothing that tells it)."""
+        return cls(key, unit, prior, prior, count=count, note=note)
 
 
 @dataclass(frozen=True)
@@ -46,6 +54,8 @@ class Change:
 
 @dataclass
 class Estimates:
+    """Every estimate of one fit, and the prior with them put in (or drawn from them)."""
+
     items: list[Estimate]
     scenario: Scenario               # the prior with every estimated number put in
     draw: Callable[[np.random.Generator], Scenario] | None = None   # ... or drawn from its interval

@@ -7,7 +7,7 @@ of Wb; rewards are discounted per robot-second, by half-lives of minutes — a d
 an hour away still weighs on a decision now, where the paper's discount per decision sees
 about five decisions ahead.
 
-    1. estimate the numbers (planning.estimate) and build the estimated scenario
+    1. estimate the numbers (planning.estimator) and build the estimated scenario
     2. up to ``plan_rounds`` rounds of: sample ``plan_decisions`` skills (or
        ``plan_decisions_per_action`` per action planned over, if more) in a world of it — at
        random in the first round, then following the round before's plan (random with
@@ -53,8 +53,8 @@ from maggie_hw.decision.model_based import Plan
 from maggie_hw.decision.observation import Experience, Observation, experience_from
 from maggie_hw.errors import ConfigError
 from maggie_hw.planning import fast_world
-from maggie_hw.planning.estimate import Estimator
 from maggie_hw.planning.estimates import Estimates
+from maggie_hw.planning.estimator import Estimator
 from maggie_hw.planning.semi_markov import (
     DENSE_STATES,
     MAX_REACHED_STATES,

@@ -2,7 +2,7 @@
 it comes (once: the cost of an estimate does not grow with a long life): each action's
 lengths and runs that failed by themselves, the drives' growth, plateaus and satisfaction
 episodes, the events' exposures, each level's readings (``level_fit.LevelTrack``).
-``estimate.Estimator`` combines them with the prior.
+``estimator.Estimator`` combines them with the prior.
 
 What is kept is bounded in time, so that neither a robot's memory nor its state grows with its
 age: measurements older than ``memory_h`` are forgotten, a level's readings older than its

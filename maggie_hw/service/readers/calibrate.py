@@ -2,7 +2,7 @@
 
 The scenario file is the designer's model of the world; the decision log is what the robot
 lived (every step's object states, drives, levels and times, before and after). The
-estimator of ``model-based`` (``planning.estimate``) measures from the log every number the
+estimator of ``model-based`` (``planning.estimator``) measures from the log every number the
 decision points can show, each with its count and a 95 % interval. A number measured well
 enough — at least ``min_count`` measurements, and an interval either no wider than
 ``max_spread`` of its value on either side or excluding the prior's value — replaces the
@@ -26,7 +26,7 @@ import tomli_w
 
 from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.errors import ConfigError
-from maggie_hw.planning.estimate import Estimator
+from maggie_hw.planning.estimator import Estimator
 from maggie_hw.planning.estimates import Estimate
 from maggie_hw.scenario import parse_scenario
 from maggie_hw.scenario.model import Scenario

@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -56,8 +56,9 @@ from maggie_hw.decision.observation import Experience
 from maggie_hw.loop.stats import beta_interval, t975
 from maggie_hw.planning.estimates import Estimate, Estimates, Summary, mean_se
 from maggie_hw.planning.level_fit import LevelFit, Regime
-from maggie_hw.planning.number_estimates import NumberEstimates
-from maggie_hw.planning.samples import EPS
+from maggie_hw.planning.number_fits import NumberFits
+from maggie_hw.planning.numbers import Numbers
+from maggie_hw.planning.samples import Samples
 from maggie_hw.scenario.model import ActionSpec, Reading, Scenario, Variation
 
 NOTICEABLE_NOISE = 1e-6         # x the level's span: a reading noise that is there at all
@@ -65,11 +66,16 @@ NOTICEABLE_SPREAD = 0.01        # a coefficient of variation worth planning with
 EXACT_SPREAD = 1e-9             # ... and one that is only the rounding of equal lengths
 
 
-class Estimator(NumberEstimates):
+class Estimator(Samples):
     """Fits ``prior``'s numbers to experience. ``add`` sorts each record into the samples of
-    the numbers it shows (``samples.Samples``: once, so the cost of an estimate does not grow
-    with a long life); ``estimates`` combines them with the prior, each number as
-    ``number_estimates`` estimates one. ``fit`` does both for a whole history."""
+    the numbers it shows (``samples.Samples``, which this is: once, so the cost of an estimate
+    does not grow with a long life); ``estimates`` combines them with the prior, each number
+    as ``number_fits`` estimates one. ``fit`` does both for a whole history."""
+
+    def __init__(self, prior: Scenario, strength: float | None = None,
+                 horizon_h: float | None = None, memory_h: float | None = None) -> None:
+        super().__init__(prior, strength, horizon_h, memory_h)
+        self.fits = NumberFits(self)
 
     def fit(self, experience: Sequence[Experience]) -> Estimates:
         fresh = Estimator(self.prior, self.n0, self.horizon_s / 3600.0, self.memory_s / 3600.0)
@@ -80,111 +86,101 @@ class Estimator(NumberEstimates):
     # -- combining them ---------------------------------------------------------------------
     def estimates(self) -> Estimates:
         got = self._estimates()
-        return self._estimates() if self._world_changed() else got
+        return self._estimates() if self.fits.world_changed() else got
 
     def _estimates(self) -> Estimates:
-        s = self.prior
-        items: list[Estimate] = []
-        durations: dict[int, float] = {}
-        variation: dict[int, Variation] = {}
-        action_rates: dict[tuple[int, int], float] = {}
-        level_default: dict[int, float] = {}
-        level_rules: dict[tuple[int, int], float] = {}
-        readings: dict[int, Reading | None] = {}
-        growth: dict[int, float] = {}
-        saturation: dict[int, float] = {}
-        satisfaction: dict[int, float] = {}
-        event_means: dict[int, float] = {}
+        """Every number, in the order the scenario file has them: the levels' (their fits
+        serve the actions' rates after them), the actions', the drives', the events'."""
+        found = Found()
+        fits = self._levels_into(found)
+        self._action_rates_into(found, fits)
+        self._actions_into(found, fits)
+        self._drives_into(found)
+        self._events_into(found)
+        prior = self.prior
+        return Estimates(found.items, found.numbers.scenario(prior),
+                         lambda rng: found.drawn(rng).scenario(prior))
+
+    def _levels_into(self, found: Found) -> dict[int, LevelFit]:
+        """Each level's rates (its default and each rule's) and reading noise; its fit, by level."""
         fits: dict[int, LevelFit] = {}
-        placed: list[tuple[Estimate, dict[Any, Any], Any, float]] = []    # each number, where it goes
-        for li, lv in enumerate(s.levels):
+        for li, lv in enumerate(self.prior.levels):
             fits[li] = fit = self._level(li)
             base = f"levels.{lv.name}"
             est = self._rate(f"{base}.rate_per_minute", lv.default_rate_per_s, fit, ("default",))
-            items.append(est)
-            level_default[li] = est.value / 60.0
-            placed.append((est, level_default, li, 1 / 60.0))
+            found.put(est, "level_default", li, per=60.0)
             for ri, rule in enumerate(lv.rates):
                 key = f"{base}.rates[{ri}].rate_per_minute"
                 if ("rule", ri) not in fit.rates and self._slopes(li, ri):
                     est = self._from_slope(key, rule.rate_per_s, self._slopes(li, ri))
                 else:
                     est = self._rate(key, rule.rate_per_s, fit, ("rule", ri))
-                items.append(est)
-                level_rules[(li, ri)] = est.value / 60.0
-                placed.append((est, level_rules, (li, ri), 1 / 60.0))
-            items.append(self._noise(li, fit))
-            readings[li] = self._reading(li, items[-1])
+                found.put(est, "level_rules", (li, ri), per=60.0)
+            noise = self._noise(li, fit)
+            found.items.append(noise)
+            found.numbers.readings[li] = self._reading(li, noise)
+        return fits
+
+    def _action_rates_into(self, found: Found, fits: dict[int, LevelFit]) -> None:
+        """Each action's own rates of the levels (a charge's kept: not seen apart)."""
+        s = self.prior
         for a in s.actions:
             akey = f"objects.{s.objects[a.obj].name}.actions.{a.name}"
             for li, r in a.level_rates:
+                key = f"{akey}.level_rates.{s.levels[li].name}"
                 if a.until is not None:
-                    items.append(Estimate(f"{akey}.level_rates.{s.levels[li].name}", "%/min", r * 60,
-                                          r * 60, None, 0, None,
-                                          "kept: its part of a charge is not seen apart at decision points"))
+                    found.items.append(Estimate.kept(
+                        key, "%/min", r * 60, note="kept: its part of a charge is not seen apart at "
+                                                   "decision points"))
                     continue
-                est = self._rate(f"{akey}.level_rates.{s.levels[li].name}", r, fits[li], ("action", a.index))
-                items.append(est)
-                action_rates[(a.index, li)] = est.value / 60.0
-                placed.append((est, action_rates, (a.index, li), 1 / 60.0))
+                est = self._rate(key, r, fits[li], ("action", a.index))
+                found.put(est, "action_rates", (a.index, li), per=60.0)
+
+    def _actions_into(self, found: Found, fits: dict[int, LevelFit]) -> None:
+        """Each action's duration (a charge's timed part) and how its runs vary."""
+        s, numbers = self.prior, found.numbers
         for a in s.actions:
             akey = f"objects.{s.objects[a.obj].name}.actions.{a.name}"
             if a.until is None:
-                est = self._mean(f"{akey}.duration_s", "s", a.duration_s, self._durations.get(a.index, []),
-                                 "as the robot lived them, its own lag included")
+                est = self.fits.mean(f"{akey}.duration_s", "s", a.duration_s,
+                                     self._durations.get(a.index, []),
+                                     "as the robot lived them, its own lag included")
             else:
-                parts = self._timed_parts(a, self._until.get(a.index, []), level_rules, level_default)
-                est = self._mean(f"{akey}.duration_s", "s", a.duration_s, parts,
-                                 "the timed part: total length less the rest at the level's rate")
+                parts = self._timed_parts(a, self._until.get(a.index, []), numbers.level_rules,
+                                          numbers.level_default)
+                est = self.fits.mean(f"{akey}.duration_s", "s", a.duration_s, parts,
+                                     "the timed part: total length less the rest at the level's rate")
                 # its own drain is the prior's (not seen apart): the estimate may be off by what
                 # that is off by, which no interval of these lengths can tell
                 est = replace(est, ci=None)
-            items.append(est)
-            durations[a.index] = est.value
-            placed.append((est, durations, a.index, 1.0))
-            variation[a.index] = self._variation(a, akey, items, fits)
+            found.put(est, "durations", a.index)
+            numbers.variation[a.index] = self._variation(a, akey, found.items, fits)
+
+    def _drives_into(self, found: Found) -> None:
+        """Each drive's saturation, growth and satisfaction time (a sensed drive's are its level's)."""
+        s, numbers = self.prior, found.numbers
         for di, d in enumerate(s.drives):
             if d.sensed is not None:
                 continue
             dkey = f"drives.{d.name}"
-            sat = self._mean(f"{dkey}.saturation", "", d.saturation, self._plateau.get(di, []))
-            items.append(sat)
-            saturation[di] = sat.value
-            placed.append((sat, saturation, di, 1.0))
+            sat = self.fits.mean(f"{dkey}.saturation", "", d.saturation, self._plateau.get(di, []))
+            found.put(sat, "saturation", di)
             grow = [(t, dx, dt) for t, dx, dt, d1 in self._growth.get(di, []) if d1 < sat.value - 1e-6]
-            est = self._growth_rate(f"{dkey}.growth_per_minute", d.growth_per_s, grow)
-            items.append(est)
-            growth[di] = est.value / 60.0
-            placed.append((est, growth, di, 1 / 60.0))
+            est = self.fits.growth_rate(f"{dkey}.growth_per_minute", d.growth_per_s, grow)
+            found.put(est, "growth", di, per=60.0)
             if d.satisfaction_s > 0 or any(di in a.satisfies for a in s.actions):
-                g = growth[di]
+                g = numbers.growth[di]
                 samples = [(t, elapsed - v / g) for t, elapsed, v in self._episodes.get(di, [])
                            if g > 0 and v / g < elapsed and v < sat.value - 1e-6]
-                est = self._mean(f"{dkey}.satisfaction_s", "s", d.satisfaction_s, samples)
-                items.append(est)
-                satisfaction[di] = est.value
-                placed.append((est, satisfaction, di, 1.0))
-        for ei, ev in enumerate(s.events):
-            est = self._event(f"events[{ei}].mean_s", ev.mean_s, self._hits.get(ei, []),
-                              self._exact.get(ei, []), self._misses.get(ei, []))
-            items.append(est)
-            event_means[ei] = est.value
-            placed.append((est, event_means, ei, 1.0))
-        tables = (durations, variation, action_rates, level_default, level_rules, readings, growth,
-                  saturation, satisfaction, event_means)
+                est = self.fits.mean(f"{dkey}.satisfaction_s", "s", d.satisfaction_s, samples)
+                found.put(est, "satisfaction", di)
 
-        def draw(rng: np.random.Generator) -> Scenario:
-            """A world whose numbers are drawn from their intervals (normal, sd a quarter of
-            the interval's width, of the same sign), the variation as estimated."""
-            copies: dict[int, dict[Any, Any]] = {id(d): dict(d) for d in tables}
-            for est, table, key, scale in placed:
-                if est.ci is None:
-                    continue
-                sd = (est.ci[1] - est.ci[0]) / (2 * 1.96)
-                x = float(rng.normal(est.value, sd)) if sd > 0 else est.value
-                copies[id(table)][key] = (x if x * est.value > 0 else est.value * 1e-3) * scale
-            return self._scenario(*(copies[id(d)] for d in tables))
-        return Estimates(items, self._scenario(*tables), draw)
+    def _events_into(self, found: Found) -> None:
+        """Each event's mean time, from its exposures."""
+        for ei, ev in enumerate(self.prior.events):
+            est = self.fits.event(f"events[{ei}].mean_s", ev.mean_s, self._hits.get(ei, []),
+                                  self._exact.get(ei, []), self._misses.get(ei, []))
+            found.put(est, "event_means", ei)
 
     # -- levels -----------------------------------------------------------------------------
     def _level(self, li: int) -> LevelFit:
@@ -194,7 +190,7 @@ class Estimator(NumberEstimates):
         key = f"levels.{self.prior.levels[li].name}"
         track = self._tracks[li]
         fit = track.fit(self.n0, self._fit_from(key))
-        if self.change_z <= 0 or self.now - self.window_s <= self._window(key):
+        if self.change_z <= 0 or self.now - self.window_s <= self.fits.window(key):
             return fit
         exact = not fit.noise
         windows: dict[tuple[float, float], LevelFit] = {}      # one fit of a window serves every regime
@@ -213,35 +209,34 @@ class Estimator(NumberEstimates):
                 return None if got is None or got.measured is None else (got.measured, 0.0, got.count)
             return f
         for regime in list(track.columns):
-            before = self._window(key)
-            self._check_change(key, summary(regime))
-            if self._window(key) != before:
+            before = self.fits.window(key)
+            self.fits.check_change(key, summary(regime))
+            if self.fits.window(key) != before:
                 return track.fit(self.n0, self._fit_from(key))
         return fit
 
     def _fit_from(self, key: str) -> float:
         """Where a level's fit begins: its last change, or ``readings_horizon_h`` ago."""
-        since = self._window(key)
+        since = self.fits.window(key)
         return max(since, self.now - self.horizon_s) if self.horizon_s > 0 else since
 
     def _rate(self, key: str, prior_per_s: float, fit: LevelFit, regime: Regime) -> Estimate:
         f = fit.rates.get(regime)
         if f is None:
-            return Estimate(key, "%/min", prior_per_s * 60, prior_per_s * 60, None, 0, None)
+            return Estimate.kept(key, "%/min", prior_per_s * 60)
         ci = None if f.ci is None else (f.ci[0] * 60, f.ci[1] * 60)
         return Estimate(key, "%/min", prior_per_s * 60, f.value * 60,
-                        None if f.measured is None else f.measured * 60, f.count, ci,
-                        f"from {fit.readings} readings")
+                        measured=None if f.measured is None else f.measured * 60, count=f.count, ci=ci,
+                        note=f"from {fit.readings} readings")
 
     def _noise(self, li: int, fit: LevelFit) -> Estimate:
         lv = self.prior.levels[li]
         prior = lv.reading.noise if lv.reading is not None else 0.0
         key = f"levels.{lv.name}.reading.noise"
         if fit.noise is None:
-            return Estimate(key, "", prior, prior, None, 0, None)
-        ci = fit.noise_ci
-        return Estimate(key, "", prior, fit.noise, fit.noise, fit.readings, ci,
-                        "the readings' error about the fitted course")
+            return Estimate.kept(key, "", prior)
+        return Estimate(key, "", prior, fit.noise, measured=fit.noise, count=fit.readings, ci=fit.noise_ci,
+                        note="the readings' error about the fitted course")
 
     def _reading(self, li: int, noise: Estimate) -> Reading | None:
         """How the world reads level ``li``, as measured: the prior's gauge with the noise
@@ -274,16 +269,16 @@ class Estimator(NumberEstimates):
         spread = v.spread
         if a.until is None:
             xs = [x for t, x in self._durations.get(a.index, [])
-                  if t >= self._window(f"{akey}.duration_s")]
+                  if t >= self.fits.window(f"{akey}.duration_s")]
             if len(xs) >= 3:
                 m, se, n = mean_se(xs)
                 cv = se * math.sqrt(n) / m if m > 0 else 0.0
                 cv = cv if cv > EXACT_SPREAD else 0.0       # lengths equal but for their rounding
                 k = 1.96 / math.sqrt(2 * (n - 1))
                 spread = cv
-                items.append(Estimate(f"{key}.spread", "", v.spread, cv, cv, n,
-                                      (cv * math.exp(-k), cv * math.exp(k)),
-                                      "the runs' coefficient of variation"))
+                items.append(Estimate(f"{key}.spread", "", v.spread, cv, measured=cv, count=n,
+                                      ci=(cv * math.exp(-k), cv * math.exp(k)),
+                                      note="the runs' coefficient of variation"))
         runs = self._runs.get(a.index, [])
         n = len(runs)
         fails = sum(1 for _, f in runs if f)
@@ -293,15 +288,16 @@ class Estimator(NumberEstimates):
         if n:
             # none seen: from 0 to where seeing none had a 2.5 % chance
             lo, hi = beta_interval(alpha, beta) if alpha > 0 else (0.0, 1.0 - 0.025 ** (1 / max(beta, 1e-9)))
-            items.append(Estimate(f"{key}.failure_probability", "", p0, p, fails / n, n,
-                                  (min(lo, p), max(hi, p)), f"{fails} of {n} runs failed by themselves"))
+            items.append(Estimate(f"{key}.failure_probability", "", p0, p, measured=fails / n, count=n,
+                                  ci=(min(lo, p), max(hi, p)),
+                                  note=f"{fails} of {n} runs failed by themselves"))
         rate_spread = v.rate_spread
         for li, _ in a.level_rates:
             between = fits[li].spreads.get(("action", a.index)) if li in fits else None
             if between is not None and a.until is None:
                 rate_spread = between
-                items.append(Estimate(f"{key}.rate_spread", "", v.rate_spread, between, between, 0, None,
-                                      "between runs, less what the readings' noise explains"))
+                items.append(Estimate(f"{key}.rate_spread", "", v.rate_spread, between, measured=between,
+                                      note="between runs, less what the readings' noise explains"))
         failing = [x for _, x in self._failing.get(a.index, [])]
         failure_s = sum(failing) / len(failing) if failing else v.failure_s
         return Variation(spread=spread if spread > NOTICEABLE_SPREAD else 0.0, law=v.law,
@@ -314,12 +310,11 @@ class Estimator(NumberEstimates):
         x = np.array([g for g, _ in runs])
         y = np.array([t for _, t in runs])
         if len(runs) < 3 or np.ptp(x) < 1e-3 * max(abs(x).max(), 1.0):
-            return Estimate(key, "%/min", prior * 60, prior * 60, None, 0, None,
-                            "not yet: needs charges from several levels")
+            return Estimate.kept(key, "%/min", prior * 60, note="not yet: needs charges from several levels")
         slope, intercept = (float(v) for v in np.polyfit(x, y, 1))
         if slope <= 0:
-            return Estimate(key, "%/min", prior * 60, prior * 60, None, len(runs), None,
-                            "kept: the charges' lengths do not grow with what they charge")
+            return Estimate.kept(key, "%/min", prior * 60, count=len(runs),
+                                 note="kept: the charges' lengths do not grow with what they charge")
         measured = 1.0 / slope
         n = len(runs)
         value = (self.n0 * prior + n * measured) / (self.n0 + n)
@@ -331,8 +326,8 @@ class Estimator(NumberEstimates):
         if ci is not None:
             shift = value * 60 - measured * 60
             ci = (ci[0] + shift, ci[1] + shift)
-        return Estimate(key, "%/min", prior * 60, value * 60, measured * 60, n, ci,
-                        "from how long charges take against what they charge")
+        return Estimate(key, "%/min", prior * 60, value * 60, measured=measured * 60, count=n, ci=ci,
+                        note="from how long charges take against what they charge")
 
     @staticmethod
     def _timed_parts(a: ActionSpec, runs: Sequence[tuple[float, int, float, float]],
@@ -350,28 +345,32 @@ class Estimator(NumberEstimates):
                 out.append((t, (total - gain / r_rest) / (1 - r_a / r_rest)))
         return out
 
-    # -- the estimated scenario ---------------------------------------------------------------
-    def _scenario(self, durations, variation, action_rates, level_default, level_rules, readings,
-                  growth, saturation, satisfaction, event_means) -> Scenario:
-        s = self.prior
-        actions = []
-        for a in s.actions:
-            d = max(durations.get(a.index, a.duration_s), 0.0)
-            v = variation.get(a.index, a.variation)
-            if a.level_rates or d != a.duration_s or v != a.variation:
-                rates = tuple((li, action_rates.get((a.index, li), r)) for li, r in a.level_rates)
-                a = replace(a, duration_s=d, variation=v, level_rates=rates)
-            actions.append(a)             # nothing estimated differs: the prior's own
-        drives = tuple(replace(d, growth_per_s=max(growth.get(i, d.growth_per_s), 0.0),
-                               saturation=max(saturation.get(i, d.saturation), EPS),
-                               satisfaction_s=max(satisfaction.get(i, d.satisfaction_s), 0.0))
-                       for i, d in enumerate(s.drives))
-        levels = tuple(replace(lv, default_rate_per_s=level_default.get(li, lv.default_rate_per_s),
-                               rates=tuple(replace(r, rate_per_s=level_rules.get((li, ri), r.rate_per_s))
-                                           for ri, r in enumerate(lv.rates)),
-                               reading=readings.get(li, lv.reading))
-                       for li, lv in enumerate(s.levels))
-        events = tuple(replace(ev, mean_s=event_means.get(i, ev.mean_s)) for i, ev in enumerate(s.events))
-        return replace(s, actions=tuple(actions), drives=drives, levels=levels, events=events, drift=())
 
 
+@dataclass
+class Found:
+    """The estimates of one fit as they are made: each in ``items``, its value put where it
+    goes in ``numbers`` (scaled to the scenario's unit), and remembered there for ``drawn``."""
+
+    items: list[Estimate] = field(default_factory=list)
+    numbers: Numbers = field(default_factory=Numbers)
+    placed: list[tuple[Estimate, str, Any, float]] = field(default_factory=list)
+
+    def put(self, est: Estimate, table: str, key: Any, per: float = 1.0) -> None:
+        """``est`` found: its value goes to ``numbers``' ``table`` at ``key``, ``per`` of its
+        unit to the scenario's (60: a rate per minute, per second in the scenario)."""
+        self.items.append(est)
+        getattr(self.numbers, table)[key] = est.value / per if per != 1.0 else est.value
+        self.placed.append((est, table, key, 1 / per))
+
+    def drawn(self, rng: np.random.Generator) -> Numbers:
+        """The numbers drawn from their intervals (normal, sd a quarter of the interval's
+        width, of the same sign); those without one, and the variation, as estimated."""
+        copy = self.numbers.copy()
+        for est, table, key, scale in self.placed:
+            if est.ci is None:
+                continue
+            sd = (est.ci[1] - est.ci[0]) / (2 * 1.96)
+            x = float(rng.normal(est.value, sd)) if sd > 0 else est.value
+            getattr(copy, table)[key] = (x if x * est.value > 0 else est.value * 1e-3) * scale
+        return copy

@@ -1,8 +1,9 @@
 """The estimate of one number from its samples, combined with the prior's, and whether it
 changed: a mean, a time-weighted rate, an event's rate from interval-censored exposures;
 each first measured on its last window alone against what came before (a part that wore),
-and all of them together (the robot was moved). ``estimate.Estimator`` asks for every
-number of the scenario.
+and all of them together (the robot was moved). ``estimator.Estimator`` asks for every
+number of the scenario; what it keeps of the changes found (where each number forgets from)
+is the samples' own (``samples.Samples``), kept and restored with them.
 """
 
 from __future__ import annotations
@@ -27,57 +28,66 @@ from maggie_hw.planning.samples import Samples
 CHANGE_POINTS = 12              # where in its window a change is looked for
 
 
-class NumberEstimates(Samples):
-    """``Samples`` and how one number is estimated from them."""
+class NumberFits:
+    """How one number is estimated from its samples, and how a change of it is found: over
+    ``samples``' settings (the prior's strength, the window, the test's z) and its record of
+    the changes found."""
 
-    def _window(self, key: str) -> float:
-        return max(self.since.get(key, -math.inf), self.world_since)
+    def __init__(self, samples: Samples) -> None:
+        self.samples = samples
 
-    def _check_change(self, key: str, summarise: Summary) -> None:
+    def window(self, key: str) -> float:
+        """Where the number ``key`` forgets from: its last change, or the world's."""
+        s = self.samples
+        return max(s.since.get(key, -math.inf), s.world_since)
+
+    def check_change(self, key: str, summarise: Summary) -> None:
         """Compare the last window with what came before it (since the last change); on a
         change, forget from the point in the window that splits the two most clearly."""
-        if self.change_z <= 0:
+        s = self.samples
+        if s.change_z <= 0:
             return
-        cut = self.now - self.window_s
-        since = self._window(key)
+        cut = s.now - s.window_s
+        since = self.window(key)
         if cut <= since:
             return
         recent, old = summarise(cut, math.inf), summarise(since, cut)
-        if recent is None or old is None or not differs(recent, old, self.change_z):
+        if recent is None or old is None or not differs(recent, old, s.change_z):
             return
         best, best_gap = cut, separation(recent, old)
         for k in range(1, CHANGE_POINTS):                   # where in the window did it change?
-            at = cut + self.window_s * k / CHANGE_POINTS
+            at = cut + s.window_s * k / CHANGE_POINTS
             after, before = summarise(at, math.inf), summarise(since, at)
             if after is not None and before is not None and after[2] >= 2:
                 gap = separation(after, before)
                 if gap > best_gap:
                     best, best_gap, recent, old = at, gap, after, before
-        self.since[key] = best
-        self.changes.append(Change(self.now, key, recent, old, best))
+        s.since[key] = best
+        s.changes.append(Change(s.now, key, recent, old, best))
 
-    def _world_changed(self) -> bool:
+    def world_changed(self) -> bool:
         """Several numbers changed within one window (the robot was moved, not a part that
         wore): from the earliest of them on, every number forgets what came before — also the
         slow ones, a CD's mean seen to end a few times an hour, that no test could find soon."""
-        if self.together <= 0:
+        s = self.samples
+        if s.together <= 0:
             return False
-        recent = [c for c in self.changes if c.key != "world" and c.time_s >= self.now - self.window_s
-                  and c.since_s > self.world_since]
-        if len({c.key for c in recent}) < self.together:
+        recent = [c for c in s.changes if c.key != "world" and c.time_s >= s.now - s.window_s
+                  and c.since_s > s.world_since]
+        if len({c.key for c in recent}) < s.together:
             return False
-        self.world_since = min(c.since_s for c in recent)
-        self.changes.append(Change(self.now, "world", (0.0, 0.0, 0), (0.0, 0.0, 0), self.world_since))
+        s.world_since = min(c.since_s for c in recent)
+        s.changes.append(Change(s.now, "world", (0.0, 0.0, 0), (0.0, 0.0, 0), s.world_since))
         return True
 
-    def _mean(self, key: str, unit: str, prior: float, samples: Sequence[tuple[float, float]],
+    def mean(self, key: str, unit: str, prior: float, samples: Sequence[tuple[float, float]],
               note: str = "", change: bool = True) -> Estimate:
         if change:
-            self._check_change(key, lambda a, b: self._summary([x for t, x in samples if a <= t < b]))
-        xs = [x for t, x in samples if t >= self._window(key)]
-        n, n0 = len(xs), self.n0
+            self.check_change(key, lambda a, b: _summary([x for t, x in samples if a <= t < b]))
+        xs = [x for t, x in samples if t >= self.window(key)]
+        n, n0 = len(xs), self.samples.n0
         if not n:
-            return Estimate(key, unit, prior, prior, None, 0, None, note)
+            return Estimate.kept(key, unit, prior, note=note)
         m = sum(xs) / n
         value = (n0 * prior + m * n) / (n0 + n)
         ci = None
@@ -85,33 +95,29 @@ class NumberEstimates(Samples):
             sd = math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1))
             h = t975(n - 1) * sd / math.sqrt(n0 + n)
             ci = (value - h, value + h)
-        return Estimate(key, unit, prior, value, m, n, ci, note)
+        return Estimate(key, unit, prior, value, measured=m, count=n, ci=ci, note=note)
 
-    @staticmethod
-    def _summary(xs: Sequence[float]) -> tuple[float, float, int] | None:
-        return mean_se(xs) if xs else None
-
-    def _growth_rate(self, key: str, prior_per_s: float,
+    def growth_rate(self, key: str, prior_per_s: float,
                      pieces: Sequence[tuple[float, float, float]]) -> Estimate:
         """A rate from (time, change, duration) pieces, time-weighted; reported per minute.
         Its interval is the weighted mean's (each piece's rate weighted by its duration)."""
         def summary(a: float, b: float) -> tuple[float, float, int] | None:
             chosen = [(dx, dt) for t, dx, dt in pieces if a <= t < b]
             return ratio(chosen)[:3] if chosen else None
-        self._check_change(key, summary)
-        chosen = [(dx, dt) for t, dx, dt in pieces if t >= self._window(key)]
+        self.check_change(key, summary)
+        chosen = [(dx, dt) for t, dx, dt in pieces if t >= self.window(key)]
         if not chosen:
-            return Estimate(key, "/min", prior_per_s * 60, prior_per_s * 60, None, 0, None)
+            return Estimate.kept(key, "/min", prior_per_s * 60)
         measured, se, n, total = ratio(chosen)
-        pseudo = self.n0 * total / n
+        pseudo = self.samples.n0 * total / n
         value = (pseudo * prior_per_s + measured * total) / (pseudo + total)
         ci = None
         if n >= 2:
             h = t975(n - 1) * se * total / (pseudo + total)
             ci = (60 * (value - h), 60 * (value + h))
-        return Estimate(key, "/min", prior_per_s * 60, value * 60, measured * 60, n, ci)
+        return Estimate(key, "/min", prior_per_s * 60, value * 60, measured=measured * 60, count=n, ci=ci)
 
-    def _event(self, key: str, prior_mean: float, hit: list[tuple[float, float]],
+    def event(self, key: str, prior_mean: float, hit: list[tuple[float, float]],
                exact: list[tuple[float, float]], miss: list[tuple[float, float]]) -> Estimate:
         """MAP of the rate of a memoryless event from its exposures: ended by it when it was
         seen (``exact``), ended by it somewhere between two decisions (``hit``,
@@ -122,12 +128,12 @@ class NumberEstimates(Samples):
             if exposure <= 0:
                 return None
             return h / exposure, math.sqrt(max(h, 1)) / exposure, h
-        self._check_change(key, summary)
-        since = self._window(key)
+        self.check_change(key, summary)
+        since = self.window(key)
         hits = [x for t, x in hit if t >= since]
         exacts = [x for t, x in exact if t >= since]
         misses = [x for t, x in miss if t >= since]
-        n0 = self.n0
+        n0 = self.samples.n0
         # Gamma(n0 + 1, n0 x prior mean): its mode is the prior's rate, as if n0 events had
         # been seen in n0 prior means of exposure
         shape, rate = n0 + 1.0, n0 * prior_mean
@@ -143,5 +149,10 @@ class NumberEstimates(Samples):
                 ci = (value * math.exp(-1.96 * se), value * math.exp(1.96 * se))
         exposure = sum(hits) + sum(exacts) + sum(misses)
         timed = f", {len(exacts)} of them when they were seen" if exacts else ""
-        return Estimate(key, "s", prior_mean, value, measured, len(hits) + len(exacts) + len(misses), ci,
-                        f"{seen} seen in {exposure:.0f} s of exposure{timed}")
+        return Estimate(key, "s", prior_mean, value, measured=measured,
+                        count=len(hits) + len(exacts) + len(misses), ci=ci,
+                        note=f"{seen} seen in {exposure:.0f} s of exposure{timed}")
+
+
+def _summary(xs: Sequence[float]) -> tuple[float, float, int] | None:
+    return mean_se(xs) if xs else None
