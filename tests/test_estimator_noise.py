@@ -12,8 +12,8 @@ from record_helpers import lived_run
 
 from maggie_hw.decision.observation import Experience, Observation, kept_readings
 from maggie_hw.loop.stats import beta_interval, normal_tail, t_tail
-from maggie_hw.planning.estimator import Estimator
 from maggie_hw.planning.estimates import differs
+from maggie_hw.planning.estimator import Estimator
 from maggie_hw.planning.planner import SimPlanner
 from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario

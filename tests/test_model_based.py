@@ -11,8 +11,8 @@ from maggie_hw.cli import main
 from maggie_hw.decision.abstraction import StateAbstraction
 from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.errors import ConfigError, ScenarioError
-from maggie_hw.planning.estimator import Estimator
 from maggie_hw.planning.estimates import map_rate
+from maggie_hw.planning.estimator import Estimator
 from maggie_hw.planning.planner import SimPlanner, moved, try_plan
 from maggie_hw.runs.many import simulate
 from maggie_hw.scenario import load_scenario, parse_scenario

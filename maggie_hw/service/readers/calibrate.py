@@ -26,8 +26,8 @@ import tomli_w
 
 from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.errors import ConfigError
-from maggie_hw.planning.estimator import Estimator
 from maggie_hw.planning.estimates import Estimate
+from maggie_hw.planning.estimator import Estimator
 from maggie_hw.scenario import parse_scenario
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.service.readers.log_set import LogSet
