@@ -147,3 +147,32 @@ def test_the_reference_planner_and_the_shipped_one_both_plan_the_lab_well():
         planner = SimPlanner(prior, np.random.SeedSequence([2]), reference=reference)
         _, secure = planner.values_for(planner.world_scenario)
         assert secure > 0.97, (reference, secure)
+
+
+def test_a_charge_that_stalls_fails_at_its_deadline_in_both_worlds():
+    """The dock gives no charge: the Python world and the robot fail the charge at its
+    deadline (``until_patience_s``), and so does the compiled world a plan is made in — a plan
+    for such a world expects the charge to take its patience and fail, not to end at once."""
+    from maggie_hw.scenario.model import until_patience_s
+
+    from conftest import lab_variant
+
+    stalled = lab_variant(('rates = [{ when = { dock = "plugged" }, rate_per_minute = 2.0 }]',
+                           'rates = [{ when = { dock = "plugged" }, rate_per_minute = 0.0 }]'))
+    planner = SimPlanner(stalled, np.random.SeedSequence([1]))
+    scenario = replace(planner.planning_world(stalled), events=())
+    layout = ActionLayout(scenario)
+    names = [a.name for a in scenario.actions]
+    go, charge = names.index("go_to_player"), names.index("charge")
+    world = World(scenario, np.random.default_rng(0))
+    assert go in layout.feasible(world.observation().states)
+    world.run(go)                                           # off the dock: a charge can begin
+    begun, level = world.t, world.levels[0]
+    result = world.run(charge)
+    patience = until_patience_s(scenario.actions[charge], scenario.levels[0], level)
+    assert result.status == FAILED and result.reason == "deadline passed"
+    assert result.ended_s - begun == pytest.approx(patience)      # 3 x 30 s + 60 s, no rate to full
+    assert patience == pytest.approx(150.0)
+    _, got_out, got_status = fast_world.FastWorld(scenario, planner.abstraction).replay(0, [go, charge])
+    assert got_status.tolist() == [0, 1]                    # the go-to succeeded, the charge failed
+    np.testing.assert_allclose(got_out[-1, 0], world.t, rtol=0, atol=1e-6)   # at the same robot time

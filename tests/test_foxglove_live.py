@@ -108,7 +108,7 @@ def test_the_shipped_layout_names_channels_and_fields_the_robot_serves(lab):
     CAN channels): every topic and field a panel reads is one the robot serves."""
     from pathlib import Path
 
-    from maggie_hw.service.readers.export import STEP_FIELDS
+    from maggie_hw.service.readers.channels import STEP_FIELDS
 
     shipped = Path(__file__).parent.parent / "systemd" / "foxglove" / "maggie-layout.json"
     layout = json.loads(shipped.read_text())

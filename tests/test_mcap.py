@@ -15,7 +15,8 @@ from mcap.reader import make_reader
 from maggie_hw.assembly.mcap_log import CanMcapLog
 from maggie_hw.cli import main
 from maggie_hw.codec import Codec, load_database
-from maggie_hw.service.readers.export import OBJECTS, STEP_FIELDS, export
+from maggie_hw.service.readers.channels import OBJECTS, STEP_FIELDS
+from maggie_hw.service.readers.export import export
 from maggie_hw.service.state.decision_log import DecisionLog
 from maggie_hw.service.state.journal import journal_line
 

@@ -12,7 +12,8 @@ arrays are all a compiled function is handed, so a call costs next to nothing (a
 sixty arrays is counted in and out at every call), and the whole compiles in seconds.
 
 The model is the Python world's, piece for piece: collateral transitions when an action
-starts, its own rates during its timed part, its own result at the end, then its ``until``;
+starts, its own rates during its timed part, its own result at the end, then its ``until``
+(failed at its deadline, ``scenario.model.until_patience_s``, as the robot's skill gives up);
 levels clipped at their bounds, a depletion failing the action and holding the robot
 inactive; memoryless events; drives that grow, saturate, are satisfied and frozen, or are
 read off a level; the variation of a run drawn when it begins (its length, whether it fails
@@ -62,8 +63,8 @@ INT_SECTIONS = 36
 (A_DURATION, A_RATES, A_UNTIL_TARGET, A_SPREAD, A_FAIL, A_RATE_SPREAD, A_FAILURE_S, D_WEIGHT,
  D_SATURATION, D_GROWTH, D_SATISFACTION, D_GAIN, D_REFERENCE, D_INITIAL, CONSTANTS, L_INITIAL,
  L_MIN, L_MAX, L_DEFAULT, RULE_RATE, L_DEP_INACTIVE, L_FADE, L_NOISE, L_RESOLUTION, L_PERIOD,
- E_MEAN, K_DRIVE_EDGES, K_LEVEL_EDGES) = range(INT_SECTIONS, INT_SECTIONS + 28)
-FLOAT_SECTIONS = 28
+ E_MEAN, K_DRIVE_EDGES, K_LEVEL_EDGES, A_UNTIL_FASTEST) = range(INT_SECTIONS, INT_SECTIONS + 29)
+FLOAT_SECTIONS = 29
 # ... sections of the running world's float array X
 (X_LEVELS, X_GROWN, X_FROZEN, X_DUE, X_CAPACITY, X_RATES, X_GROWTH, X_DRIVES,
  X_READ) = range(INT_SECTIONS + FLOAT_SECTIONS, INT_SECTIONS + FLOAT_SECTIONS + 9)
@@ -73,7 +74,7 @@ N_OBJ, N_ACT, N_LEV, N_DRV, N_EVT, N_KOBJ, N_KDRV, N_KLEV, WIDTH = range(9)
 IDEAL, SECURE = 0, 1              # in CONSTANTS
 # the running world: scalars first in Z (integers) and X (floats)
 ACT, STAGE, FAILS, PENDING, STATUS, Z_STATES = range(6)         # Z_STATES: the object states
-T, END, FACTOR, SECURE_S, WB, DURATION, NEXT_READ, X_SCALARS = range(8)
+T, END, FACTOR, SECURE_S, WB, DURATION, NEXT_READ, DEADLINE, X_SCALARS = range(9)
 # activity stages and outcomes
 NONE, TIMED, UNTIL, INACTIVE, DONE = range(5)
 SUCCEEDED, FAILED = 0, 1
@@ -186,6 +187,10 @@ def build(s: Scenario, abstraction: StateAbstraction) -> Model:
         f[A_DURATION].append(a.duration_s)
         f[A_RATES].extend(rates.get(li, 0.0) for li in range(nl))
         f[A_UNTIL_TARGET].append(0.0 if a.until is None else a.until.at_least)
+        # the until level's fastest rate: its deadline's measure (until_patience_s)
+        waited = None if a.until is None else s.levels[a.until.level]
+        f[A_UNTIL_FASTEST].append(0.0 if waited is None else max(
+            [r.rate_per_s for r in waited.rates] + [waited.default_rate_per_s]))
         v = a.variation
         f[A_SPREAD].append(v.spread)
         f[A_FAIL].append(v.failure_probability)
@@ -379,6 +384,13 @@ def _begin(M, P, Z, X, a):
     X[END] = X[T] + timed
     X[FACTOR] = rate_factor
     X[NEXT_READ] = X[T]
+    X[DEADLINE] = INF
+    li = M[M[A_UNTIL_LEVEL] + a]
+    if li >= 0:                         # scenario.model.until_patience_s, of the level now
+        fastest = P[M[A_UNTIL_FASTEST] + a]
+        gap = P[M[A_UNTIL_TARGET] + a] - math.floor(X[M[X_LEVELS] + li])
+        expected = gap / fastest if fastest > 0 else 0.0
+        X[DEADLINE] = X[T] + 3.0 * P[M[A_DURATION] + a] + 1.5 * expected + 60.0
     if fails:                           # nothing of it happens: only its time and its rates
         _schedule_events(M, P, Z, X)
     else:
@@ -427,12 +439,11 @@ def _horizon(M, P, Z, X):
     if stage == UNTIL:
         li = M[M[A_UNTIL_LEVEL] + act]
         r = X[xr + li]
+        h = min(h, max(X[DEADLINE] - t, 0.0))  # it has failed by then, whatever the level does
         if P[M[L_NOISE] + li] > 0:          # the gauge is looked at once a period
             h = min(h, max(X[NEXT_READ] - t, 0.0))
         elif r > 0:
             h = min(h, (P[M[A_UNTIL_TARGET] + act] - X[xl + li]) / r)
-        elif h == INF:
-            return -1.0
     for d in range(nd):                     # a sensed drive's clipping starts or ends
         lv = M[M[D_SENSED] + d]
         if lv >= 0:
@@ -535,6 +546,10 @@ def _breakpoint(M, P, Z, X):
                     return True
         elif X[M[X_LEVELS] + li] >= target:
             _complete(M, P, Z, X)
+            return True
+        if t >= X[DEADLINE] - EPS:          # "deadline passed": failed, its drives not satisfied
+            Z[STATUS] = FAILED
+            Z[STAGE] = DONE
             return True
     return False
 

@@ -31,7 +31,7 @@
     address = "127.0.0.1:8765"        # loopback only (the protocol has no access control)
 
     [maggied.retention]               # how much of its past the state directory keeps
-    max_mb = 500                      # its files, at most (service.retention says what goes)
+    max_mb = 500                      # its files, at most (service.state.retention says what goes)
     keep_days = 0                     # also remove what ended this many robot-days ago (0: never)
 
     [maggied.bus]                     # keyword arguments of can.Bus(config_context="maggie")

@@ -6,7 +6,7 @@ decision log; the control socket lets an operator watch and steer; systemd hears
 the boards answer, WATCHDOG from the loop itself, and STATUS with what the robot is doing.
 SIGTERM cancels the running skill, halts the base, writes a snapshot and exits 0.
 
-Its first duty is the e-stop: the state directory's latch (``estop_latch``) is read before
+Its first duty is the e-stop: the state directory's latch (``state.estop_latch``) is read before
 anything else, and the e-stop's socket and the control socket are served before the journal
 is opened and before the boards are up; a service that starts latched starts held, says so
 first, and stops the base as soon as it can reach it. It holds — finishes the running skill,
@@ -73,9 +73,9 @@ HOLD_WALL_S = 0.05           # wall time of one pump while holding
 class Service:
     """One robot's decision service: the configuration's world and prior, its state, its robot
     on a bus, the loop, and what an operator sees of them. The jobs it hands on: opening the
-    state (``state_dir``), writing it (``pending``), model-based's plans (``plan_swaps``),
-    why it holds (``holds``), the operator's requests (``requests``) and the doors process
-    (``doors.supervisor``)."""
+    state (``state.opening``), writing it (``core.pending``), model-based's plans
+    (``core.plan_swaps``), why it holds (``core.holds``), the operator's commands
+    (``core.commands``) and the doors process (``doors.supervisor``)."""
 
     def __init__(self, cfg: ServiceConfig, fresh: bool = False, hours: float | None = None,
                  on_durable: Callable[[int], None] | None = None, can_log: str | None = None) -> None:

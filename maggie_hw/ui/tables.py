@@ -101,7 +101,7 @@ def print_changes(changes: Sequence[dict[str, Any]]) -> None:
 
 
 def print_calibration(results: Sequence[Any], title: str) -> None:
-    """Prior against measured, one row per number (``service.calibrate.Calibrated``)."""
+    """Prior against measured, one row per number (``service.readers.calibrate.Calibrated``)."""
     table = Table(box=box.MARKDOWN)
     for name, justify in (("number", "left"), ("unit", "left"), ("prior", "right"),
                           ("measured", "right"), ("95 % interval", "right"), ("n", "right"),

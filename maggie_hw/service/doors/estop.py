@@ -8,7 +8,7 @@ socket. A datagram holds no connection, so there is no slot to take and nothing 
 one thread reads them and engages the e-stop for each ``{"cmd": "estop"}`` — idempotent, so
 a flood of them does no harm beyond engaging it — and answers the sender (the client binds an
 address the kernel picks, Linux's autobind, to hear the answer) once the latch is on disk
-(``service.estop_latch``). Who sent it is the kernel's word (the sender's pid and uid, which
+(``service.state.estop_latch``). Who sent it is the kernel's word (the sender's pid and uid, which
 the socket asks for with SO_PASSCRED) and the sender's own (``"by"``: the dashboard names
 the page's role and address). Releasing the e-stop is not taken here: that is a deliberate
 act, on the control socket.

@@ -32,7 +32,7 @@ from maggie_hw.errors import ConfigError, MaggieError
 from maggie_hw.service.config import Address
 from maggie_hw.service.doors.foxglove_front import FoxgloveFront
 from maggie_hw.service.doors.limits import Refusals
-from maggie_hw.service.readers.export import (
+from maggie_hw.service.readers.channels import (
     LOAD,
     OBJECTS,
     PLAN,

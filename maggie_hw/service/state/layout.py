@@ -29,9 +29,9 @@ SET_ASIDE = ".old-"                        # in the name of a file --fresh or re
 _NUMBERED = re.compile(r"^(journal|base|decisions|plan|loaded)-(\d{4,6})\.(jsonl|npz|sqlite)$")
 _DIGITS = {"journal": 6, "base": 6, "decisions": 6, "plan": 6, "loaded": 4}
 _SUFFIX = {"journal": ".jsonl", "decisions": ".sqlite"}
-ROBOT_TIME = "robot_time.json"             # how far robot time has gone (service.robot_time)
+ROBOT_TIME = "robot_time.json"             # how far robot time has gone (service.state.robot_time)
 ESTOP_LATCH = "estop.json"                 # the e-stop's latch: never the run's, never set aside
-# the temp files of storage.atomic_write_bytes, and of a rotation's next segment (journal_file)
+# the temp files of storage.atomic_write_bytes, and of a rotation's next segment (state.journal)
 TEMP_PREFIXES = (f".{SNAPSHOT}.", ".plan-", ".loaded-", ".base-", f".{JOURNAL}.next-", f".{ESTOP_LATCH}.")
 
 
