@@ -74,6 +74,8 @@ BLOCKS = (
           fast=False, scratch=True),
     Block("noise", "docs/results.md", "python bench/noise.py --seeds 10 --jobs 2", fast=False),
     Block("drift", "docs/results.md", "python bench/drift.py --seeds 20 --jobs 2", fast=False),
+    Block("false_alarms", "docs/results.md", "python bench/false_alarms.py --seeds 10 --hours 50 --jobs 2",
+          fast=False),
     Block("calibrate_field", "docs/results.md",
           "maggie simulate --scenario lab_field --policy oql --seeds 1 --explore-hours 6 --exploit-hours 0 "
           "--decision-log field.sqlite --quiet\n"

@@ -184,9 +184,9 @@ class Estimator(Samples):
 
     # -- levels -----------------------------------------------------------------------------
     def _level(self, li: int) -> LevelFit:
-        """The level's fit since its last change (testing for a new one first: in a noisy
-        world by the runs' own rates, independent from run to run; in an exact one by the
-        fit, whose rates are then exact)."""
+        """The level's fit since its last change (testing for a new one first: by the runs' own
+        rates, independent from run to run, where there are two; in an exact world without
+        them by the fit, whose rates are then exact)."""
         key = f"levels.{self.prior.levels[li].name}"
         track = self._tracks[li]
         fit = track.fit(self.n0, self._fit_from(key))
@@ -202,8 +202,10 @@ class Estimator(Samples):
 
         def summary(regime: Regime) -> Summary:
             def f(a: float, b: float) -> tuple[float, float, int] | None:
-                if not exact:
-                    slopes = track.run_slopes(regime, a, b, track.band(fit.noise))
+                slopes = track.run_slopes(regime, a, b, track.band(fit.noise))
+                if not exact or len(slopes) >= 2:
+                    # the runs' own rates, their spread the error: a robot's exact readings of
+                    # runs whose timing jitters are no exact rate, and jitter is no change
                     return mean_se(slopes) if slopes else None
                 got = windowed(a, b).rates.get(regime)
                 return None if got is None or got.measured is None else (got.measured, 0.0, got.count)

@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
+
 from maggie_hw.loop.stats import t975
 from maggie_hw.planning.estimates import (
     Change,
@@ -41,9 +43,10 @@ class NumberFits:
         s = self.samples
         return max(s.since.get(key, -math.inf), s.world_since)
 
-    def check_change(self, key: str, summarise: Summary) -> None:
-        """Compare the last window with what came before it (since the last change); on a
-        change, forget from the point in the window that splits the two most clearly."""
+    def check_change(self, key: str, summarise: Summary, tested: Summary | None = None) -> None:
+        """Compare the last window with what came before it (since the last change), as
+        ``tested`` summarises them (``summarise`` by default); on a change, forget from the
+        point in the window that ``summarise`` splits the two most clearly at."""
         s = self.samples
         if s.change_z <= 0:
             return
@@ -51,8 +54,12 @@ class NumberFits:
         since = self.window(key)
         if cut <= since:
             return
+        test = tested or summarise
+        recent, old = test(cut, math.inf), test(since, cut)
+        if recent is None or old is None or not self.worth_reporting(recent, old):
+            return
         recent, old = summarise(cut, math.inf), summarise(since, cut)
-        if recent is None or old is None or not differs(recent, old, s.change_z):
+        if recent is None or old is None:
             return
         best, best_gap = cut, separation(recent, old)
         for k in range(1, CHANGE_POINTS):                   # where in the window did it change?
@@ -64,6 +71,20 @@ class NumberFits:
                     best, best_gap, recent, old = at, gap, after, before
         s.since[key] = best
         s.changes.append(Change(s.now, key, recent, old, best))
+
+    def worth_reporting(self, recent: tuple[float, float, int], old: tuple[float, float, int]) -> bool:
+        """Whether two estimates of a number (value, standard error, count) differ both
+        solidly — as rarely as a normal deviate beyond ``change_z`` would, under the
+        measurements' own noise — and by enough to matter: at least ``change_min`` of the
+        larger of the two (a robot whose timing jitters measures an exact rate 1 % apart)."""
+        s = self.samples
+        big = abs(recent[0] - old[0]) >= s.change_min * max(abs(recent[0]), abs(old[0]))
+        (value, se, n), (_, old_se, old_n) = recent, old
+        if 0 < n < old_n and math.isfinite(old_se):
+            # a short window's own spread is a poor measure of the noise (three lengths that
+            # happen to agree): held to the spread the longer past showed, at its own count
+            se = max(se, old_se * math.sqrt(old_n / n))
+        return big and differs((value, se, n), old, s.change_z)
 
     def world_changed(self) -> bool:
         """Several numbers changed within one window (the robot was moved, not a part that
@@ -83,7 +104,10 @@ class NumberFits:
     def mean(self, key: str, unit: str, prior: float, samples: Sequence[tuple[float, float]],
               note: str = "", change: bool = True) -> Estimate:
         if change:
-            self.check_change(key, lambda a, b: _summary([x for t, x in samples if a <= t < b]))
+            def within(a: float, b: float) -> list[float]:
+                return [x for t, x in samples if a <= t < b]
+            self.check_change(key, lambda a, b: _summary(within(a, b)),
+                              lambda a, b: _robust(within(a, b)))
         xs = [x for t, x in samples if t >= self.window(key)]
         n, n0 = len(xs), self.samples.n0
         if not n:
@@ -156,3 +180,19 @@ class NumberFits:
 
 def _summary(xs: Sequence[float]) -> tuple[float, float, int] | None:
     return mean_se(xs) if xs else None
+
+
+def _robust(xs: Sequence[float]) -> tuple[float, float, int] | None:
+    """A window's measurements as a change test compares them: their median and its standard
+    error (1.2533 x 1.4826 x the median absolute deviation / sqrt n: the normal's, from a
+    spread that a few long outliers do not make). A robot's skills last their time plus its
+    own lag, now and then seconds more: the mean of a window with two such outliers is not
+    the world changing."""
+    if not xs:
+        return None
+    n = len(xs)
+    median = float(np.median(xs))
+    if n < 2:
+        return median, math.inf, n
+    mad = float(np.median(np.abs(np.asarray(xs) - median)))
+    return median, 1.2533 * 1.4826 * mad / math.sqrt(n), n

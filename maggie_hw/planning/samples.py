@@ -62,6 +62,7 @@ class Samples:
         # a robot that lives for weeks must not plan slower every day (0: all, as calibrate)
         self.horizon_s = (settings.readings_horizon_h if horizon_h is None else horizon_h) * 3600.0
         self.change_z = settings.change_z
+        self.change_min = settings.change_min
         self.window_s = settings.change_window_h * 3600.0
         self.together = settings.change_together
         # measurements kept (0: all); a level's readings kept for its fits and tests of change

@@ -287,6 +287,8 @@ class RobotEnv:
         reward = 0.0 if run.state == REJECTED else self.wellbeing.reward(before.drives, after.drives)
         self.current = None
         surprised, moves = self._take_seen()
+        self.surprises.lived(before.states, None if run.state == REJECTED else spec.index, started,
+                             after.time_s, moves, after.states)
         info = {"status": run.state, "reason": run.reason, "started_s": started,
                 "ended_s": after.time_s, "effects_applied": run.effects_applied,
                 "readings": tuple(self._readings or ()), INFRASTRUCTURE: infrastructure, "start": before,

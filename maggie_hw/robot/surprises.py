@@ -9,6 +9,9 @@ object, from, to and during what (an action's name, or ``idle``), the first robo
 kind was seen kept, and each new kind handed once to whoever says it (the service, on
 stderr). The robot acts on what it perceives all the same: perception puts the machine where
 the boards say.
+
+A move the scenario does explain, by an event, may still be one: an event seen under one skill
+far more often than its law allows there (``robot.event_excess``) is listed beside them.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from maggie_hw.fsm.objects import moves_during
+from maggie_hw.robot.event_excess import EventExcess, Move, said
 from maggie_hw.scenario.model import Scenario, StateVector
 
 IDLE = "idle"
@@ -34,13 +38,28 @@ class Surprise:
             "with no skill running" if self.during == IDLE else f"during {self.during}")
 
 
+@dataclass(frozen=True)
+class Excess:
+    """An event seen under one skill far more often than its law allows, as it is said."""
+
+    said: dict[str, Any]
+
+    def __str__(self) -> str:
+        return said(self.said)
+
+
 class Surprises:
+    """The moves the scenario says cannot happen, counted by kind, and the events seen far
+    more often than their law allows (``excess``); each new one handed once to ``take_new``."""
+
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
         self.allowed = moves_during(scenario)
         self.counts: dict[Surprise, int] = {}
         self.first_s: dict[Surprise, float] = {}
-        self.new: list[Surprise] = []           # kinds seen but not yet said
+        self.new: list[Surprise | Excess] = []  # kinds seen but not yet said
+        self.excess = EventExcess(scenario)
+        self._excess_said: set[tuple[str, str, str, str]] = set()
 
     def check(self, before: StateVector, after: StateVector, action: int | None,
               last_action: int | None, robot_s: float) -> list[Surprise]:
@@ -64,11 +83,23 @@ class Surprises:
             out.append(s)
         return out
 
-    def take_new(self) -> list[Surprise]:
+    def lived(self, start_states: StateVector, action: int | None, start_s: float, end_s: float,
+              moves: list[Move] | tuple[Move, ...], end_states: StateVector) -> None:
+        """A step's stretch of robot time, for the events' statistics (``EventExcess.lived``)."""
+        self.excess.lived(start_states, action, start_s, end_s, moves, end_states)
+        for u in self.excess.unexpected():
+            kind = (u["object"], u["from"], u["to"], u["during"])
+            if kind not in self._excess_said:
+                self._excess_said.add(kind)
+                self.new.append(Excess(u))
+
+    def take_new(self) -> list[Surprise | Excess]:
         new, self.new = self.new, []
         return new
 
     def report(self) -> list[dict[str, Any]]:
-        """Every kind seen, with its count and when it was first seen (JSON-ready)."""
+        """Every kind seen, with its count and when it was first seen, then the events seen
+        far more often than their law allows (JSON-ready)."""
         return [{"object": s.object, "from": s.from_state, "to": s.to_state, "during": s.during,
-                 "count": n, "first_s": self.first_s[s]} for s, n in self.counts.items()]
+                 "count": n, "first_s": self.first_s[s]} for s, n in self.counts.items()] \
+            + self.excess.unexpected()

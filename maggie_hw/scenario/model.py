@@ -263,6 +263,8 @@ class ModelBasedPersonality:
     change_z: float = 4.0               # a number whose last change_window_h of measurements
     change_window_h: float = 1.0        # ... disagree with the older ones by more than this many
                                         # standard errors forgets the older ones (0: never)
+    change_min: float = 0.1             # ... and by at least this part of the larger of the two:
+                                        # a change too small to act on is no change
     change_together: int = 2            # this many numbers changing within a window: the world
                                         # changed (the robot was moved): every number forgets (0: never)
     plan_worlds: int = 1                # 1: plan in the world as estimated; more: each round in

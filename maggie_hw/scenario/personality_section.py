@@ -81,6 +81,8 @@ def read_personality(check: TomlChecker, p: dict[str, Any]) -> Personality:
             change_z=check.number(t, "change_z", key, default=d.change_z, minimum=0.0),
             change_window_h=check.number(t, "change_window_h", key, default=d.change_window_h,
                                         positive=True),
+            change_min=check.number(t, "change_min", key, default=d.change_min, minimum=0.0,
+                                    maximum=1.0),
             change_together=check.integer(t, "change_together", key, d.change_together),
             plan_worlds=check.integer(t, "plan_worlds", key, d.plan_worlds, minimum=1),
             readings_horizon_h=check.number(t, "readings_horizon_h", key, default=d.readings_horizon_h,

@@ -14,6 +14,7 @@ states, actions, wiring) and is validated before it is written.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import tomllib
@@ -28,11 +29,12 @@ from maggie_hw.decision.observation import Experience, Observation
 from maggie_hw.errors import ConfigError
 from maggie_hw.planning.estimates import Estimate
 from maggie_hw.planning.estimator import Estimator
+from maggie_hw.robot.event_excess import EventExcess
 from maggie_hw.scenario import parse_scenario
 from maggie_hw.scenario.model import Scenario
 from maggie_hw.service.readers.log_set import LogSet
 from maggie_hw.storage import atomic_write_bytes
-from maggie_hw.vocabulary import LEARNED_FROM
+from maggie_hw.vocabulary import LEARNED_FROM, REJECTED
 
 MIN_COUNT = 5           # measurements a number needs before it replaces the prior's
 MAX_SPREAD = 0.5        # ... and its 95 % interval within this fraction of its value
@@ -102,12 +104,15 @@ def read_log(paths: str | Path | Sequence[str | Path], scenario: Scenario) -> Lo
     and their surprises."""
     given = [paths] if isinstance(paths, (str, Path)) else list(paths)
     seen: dict[tuple[str, ...], list[Any]] = {}
+    excess = EventExcess(scenario)
 
     def counted(rows: Iterable[dict[str, Any]]) -> Iterator[dict[str, Any]]:
         for row in rows:
             for move in row.get("unexpected", []):
                 kind = seen.setdefault(tuple(move), [0, row["time_s"]])
                 kind[0] += 1
+            with contextlib.suppress(KeyError, ValueError, TypeError):   # experience_of says which row
+                lived(excess, scenario, row)
             yield row
     with LogSet(given) as log:     # any scenario of the same structure may be the prior: rows must fit it
         records = experience_of(counted(log.rows()), scenario, str(log.path))
@@ -115,7 +120,20 @@ def read_log(paths: str | Path | Sequence[str | Path], scenario: Scenario) -> Lo
         raise ConfigError(f"{' '.join(map(str, given))}: no step with level readings to calibrate "
                           "from (a log written before schema 2 has none)")
     return LogRead(records, [{"object": o, "from": a, "to": b, "during": d, "count": n, "first_s": t}
-                             for (o, a, b, d), (n, t) in seen.items()])
+                             for (o, a, b, d), (n, t) in seen.items()] + excess.unexpected())
+
+
+def lived(excess: EventExcess, scenario: Scenario, row: dict[str, Any]) -> None:
+    """A decision-log row's stretch of robot time, for the events' statistics, as the robot
+    fed its own (a log of a schema before 4 keeps no moves: nothing to count)."""
+    if row.get("moves") is None:
+        return
+    start = float(row["time_s"])
+    moves = [(scenario.object_index(o), scenario.state_index(o, st), start + float(dt))
+             for o, st, dt in row["moves"]]
+    action = None if row["status"] == REJECTED else scenario.action_index(row["action"])
+    excess.lived(_states(scenario, row["states"]), action, start, start + float(row["duration_s"]),
+                 moves, _states(scenario, row["states_after"]))
 
 
 def judge(est: Estimate, min_count: int = MIN_COUNT, max_spread: float = MAX_SPREAD) -> Calibrated:
