@@ -6,6 +6,8 @@ import argparse
 import math
 import sys
 import time
+from dataclasses import dataclass
+from typing import Any
 
 from maggie_hw.cli.options import _add_phases_and_output, _add_scenario, _phase_hours, _time_scale, show
 from maggie_hw.cli.worlds import _advance_in_robot_time, _check_initial_tables, _StepRecorder, world_and_prior
@@ -60,32 +62,26 @@ def add_to(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    import contextlib
+@dataclass(frozen=True)
+class BusChoice:
+    """Which bus ``maggie run`` drives: a configured one (the command line's, or python-can's
+    configuration) or the emulated lab's virtual bus; where it was named."""
 
-    import can
+    configured: bool
+    named: dict[str, Any]          # -i/-c/-b as given
+    found: dict[str, Any]          # python-can's configuration, where it names a bus
+    source: str                    # ... which file or variable
+    ignored: str                   # a note: a configured bus --bus virtual leaves unused
 
-    from maggie_hw.assembly.buses import (
-        describe_bus,
-        parse_bus_options,
-        python_can_configuration,
-    )
-    from maggie_hw.assembly.frame_log import open_frame_log
-    from maggie_hw.assembly.link import UP, LinkChange
-    from maggie_hw.assembly.session import assemble_robot
-    from maggie_hw.clock import Clock, ManualClock, ScaledClock, make_clock
-    from maggie_hw.loop.experiment import run_protocol, told_of
-    from maggie_hw.loop.summary import report
-    from maggie_hw.planning.background import OnlinePlanning
-    from maggie_hw.runs.registry import policy_factory
-    from maggie_hw.ui.progress import RunProgress
-    from maggie_hw.ui.tables import print_phase_table, print_surprises
+    def described(self) -> str:
+        from maggie_hw.assembly.buses import describe_bus
+        return describe_bus({**self.found, **self.named})
 
-    world, prior = world_and_prior(args)
-    told = told_of(world, prior)        # the prior has the world's structure, then the boards
-    check_boards(world, told)           # carry both: before a line says it runs, or a file is written
-    if args.initial_tables:
-        _check_initial_tables(args.initial_tables, told, [args.policy])
+
+def choose_bus(args: argparse.Namespace, prior: Any) -> BusChoice:
+    """The bus the options and python-can's configuration name; ConfigError for a choice
+    that does not hold together (a configured bus with --prior or --lockstep, say)."""
+    from maggie_hw.assembly.buses import describe_bus, python_can_configuration
     named = {k: v for k, v in {"interface": args.interface, "channel": args.channel,
                                "bitrate": args.bitrate}.items() if v}
     if args.bus == "virtual" and named:
@@ -104,34 +100,85 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"{'--prior' if prior is not None else '--lockstep'} goes with the virtual lab: "
                           "on a configured bus the world is the real one, in real time, and the robot "
                           "is told --scenario")
-    scale = args.time_scale or (1.0 if configured else VIRTUAL_SCALE)
-    # the bus first, always: nobody should believe they drive the robot while in the simulator
-    if configured:
-        which = describe_bus({**found, **named}) or "python-can's configuration"
-        origin = "the command line" if named else (source or "python-can's configuration")
+    return BusChoice(configured, named, found, source, ignored)
+
+
+def say_where(args: argparse.Namespace, bus: BusChoice, world: Any, prior: Any, scale: float) -> None:
+    """The run's first line, on stderr: the bus first, always — nobody should believe they
+    drive the robot while in the simulator."""
+    if bus.configured:
+        which = bus.described() or "python-can's configuration"
+        origin = "the command line" if bus.named else (bus.source or "python-can's configuration")
         print(f"maggie run: the robot's bus, {which} (from {origin}), time scale {scale:g}",
               file=sys.stderr, flush=True)
-    else:
-        timing = f"time scale {scale:g}"
-        if args.lockstep:
-            timing = "in lockstep (one discrete-event clock" + (
-                f"; --time-scale {scale:g}: the boards' bus time runs {scale:g} times slower than robot "
-                "time, the run's length is the CPU's)" if args.time_scale else ")")
-        told_note = "" if prior is None else f", the robot told {prior.name}"
-        why = ignored or ("; no CAN interface is configured: -i/-c, CAN_INTERFACE/CAN_CHANNEL or "
+        return
+    timing = f"time scale {scale:g}"
+    if args.lockstep:
+        timing = "in lockstep (one discrete-event clock" + (
+            f"; --time-scale {scale:g}: the boards' bus time runs {scale:g} times slower than robot "
+            "time, the run's length is the CPU's)" if args.time_scale else ")")
+    told_note = "" if prior is None else f", the robot told {prior.name}"
+    why = bus.ignored or ("; no CAN interface is configured: -i/-c, CAN_INTERFACE/CAN_CHANNEL or "
                           "can.conf name a real one")
-        print(f"maggie run: the emulated lab on an in-process virtual bus ({world.name}{told_note}), "
-              f"{timing}{why}", file=sys.stderr, flush=True)
+    print(f"maggie run: the emulated lab on an in-process virtual bus ({world.name}{told_note}), "
+          f"{timing}{why}", file=sys.stderr, flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    from maggie_hw.clock import Clock, ManualClock, ScaledClock, make_clock
+    from maggie_hw.loop.experiment import told_of
+
+    world, prior = world_and_prior(args)
+    told = told_of(world, prior)        # the prior has the world's structure, then the boards
+    check_boards(world, told)           # carry both: before a line says it runs, or a file is written
+    if args.initial_tables:
+        _check_initial_tables(args.initial_tables, told, [args.policy])
+    bus = choose_bus(args, prior)
+    scale = args.time_scale or (1.0 if bus.configured else VIRTUAL_SCALE)
+    say_where(args, bus, world, prior, scale)
     clock: Clock = ManualClock(scale=scale) if args.lockstep else \
-        make_clock(scale) if configured else ScaledClock(scale)
+        make_clock(scale) if bus.configured else ScaledClock(scale)
+    start = time.perf_counter()
+    lived = live(args, bus, world, prior, told, clock, scale)
+    return account(args, bus, world, prior, told, scale, lived, time.perf_counter() - start)
+
+
+@dataclass
+class Lived:
+    """What a run on the bus gave: the protocol's result and what the robot saw on the way."""
+
+    result: Any
+    drops: dict[str, int]
+    lag: dict[str, Any]
+    unexpected: list[dict[str, Any]]
+    reopens: int
+    swaps: int | None              # model-based's plans swapped in (None: no planning process)
+
+
+def live(args: argparse.Namespace, bus: BusChoice, world: Any, prior: Any, told: Any, clock: Any,
+         scale: float) -> Lived:
+    """The protocol on the robot: the bus opened (kept and reopened if configured), a frame
+    log, progress, the decision log and model-based's planning process around it."""
+    import contextlib
+
+    import can
+
+    from maggie_hw.assembly.buses import parse_bus_options
+    from maggie_hw.assembly.frame_log import open_frame_log
+    from maggie_hw.assembly.link import UP, LinkChange
+    from maggie_hw.assembly.session import assemble_robot
+    from maggie_hw.loop.experiment import run_protocol
+    from maggie_hw.planning.background import OnlinePlanning
+    from maggie_hw.runs.registry import policy_factory
+    from maggie_hw.ui.progress import RunProgress
+
     hours = _phase_hours(args)
     total_s = 3600.0 * sum((hours or {}).get(p, getattr(told.personality, p).hours)
                            for p in ("explore", "exploit"))
     options = parse_bus_options(args.bus_option)
-    start = time.perf_counter()
     with contextlib.ExitStack() as stack:
         named = {"interface": args.interface, "channel": args.channel, "bitrate": args.bitrate}
-        bus_options = {**options, **named} if configured else None
+        bus_options = {**options, **named} if bus.configured else None
         listeners: list[can.Listener] = []
         frame_log = None
         if args.can_log:
@@ -147,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
 
         # a configured bus is kept: reopened when its reads keep failing, as maggied does
         env = stack.enter_context(assemble_robot(
-            world, clock, args.seed, bus_options, keep_bus=configured, listeners=listeners,
+            world, clock, args.seed, bus_options, keep_bus=bus.configured, listeners=listeners,
             on_change=bus_changed, sent_to=None if frame_log is None else frame_log.sent)).env
         if frame_log is not None:
             frame_log.bind(env.robot_time_at)
@@ -161,10 +208,10 @@ def run(args: argparse.Namespace) -> int:
             online = OnlinePlanning(args.initial_tables)
             stack.callback(online.close)
 
-        def on_step_logged(step):
+        def on_step_logged(step: Any) -> None:
             # boards of their own (another process, the robot) may keep another time; the
             # virtual lab shares the robot's clock, where lateness is lag, warned about below
-            problem = env.pace.problem(scale, env.drivers.monitor.boards_scale) if configured else None
+            problem = env.pace.problem(scale, env.drivers.monitor.boards_scale) if bus.configured else None
             if problem is not None:
                 raise ConfigError(f"{problem}: give hardware-sim and maggie run the same --time-scale")
             on_step(step)
@@ -179,18 +226,26 @@ def run(args: argparse.Namespace) -> int:
         policy = online.factory if online is not None else policy_factory(args.policy, args.initial_tables)
         result = run_protocol(world, policy, args.seed, env, hours=hours, on_step=on_step_logged,
                               prior=prior)
-        drops = env.drivers.drops.snapshot()
-        lag = env.lag.report(scale)
-        unexpected = env.surprises.report()
-    wall = time.perf_counter() - start
-    out = report(world, {args.policy: [result]})
-    out["bus"] = "virtual" if not configured else describe_bus({**found, **named}) or "configured"
+        return Lived(result, env.drivers.drops.snapshot(), env.lag.report(scale), env.surprises.report(),
+                     reopens, None if online is None else online.swaps)
+
+
+def account(args: argparse.Namespace, bus: BusChoice, world: Any, prior: Any, told: Any, scale: float,
+            lived: Lived, wall: float) -> int:
+    """The run's account: the phases' table (or its JSON) with the bus, the lag, the frames
+    dropped and the surprises; a warning when the lag distorts the results."""
+    from maggie_hw.loop.summary import report
+    from maggie_hw.ui.tables import print_phase_table, print_surprises
+
+    out = report(world, {args.policy: [lived.result]})
+    out["bus"] = "virtual" if not bus.configured else bus.described() or "configured"
     out["time_scale"] = scale
     out["lockstep"] = args.lockstep
     if prior is not None:
         out["prior"] = prior.name
-    if online is not None:
-        out["plans_swapped_in"] = online.swaps
+    if lived.swaps is not None:
+        out["plans_swapped_in"] = lived.swaps
+    drops, lag, unexpected, reopens = lived.drops, lived.lag, lived.unexpected, lived.reopens
     out["dropped_frames"] = drops
     out["unexpected"] = unexpected
     out["bus_reopens"] = reopens
