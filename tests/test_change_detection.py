@@ -43,6 +43,16 @@ def test_a_change_is_reported_only_if_solid_and_large_enough(lab):
     assert not fits.worth_reporting((1.3, 0.5, 10), (1.0, 0.5, 10))
 
 
+def test_a_windows_lengths_are_compared_by_their_median():
+    """Lengths 5, 6, 7 s and one of 30 s (the robot's lag): median 6.5 s, deviations from it
+    0.5, 0.5, 1.5, 23.5, their median 1.0, so a standard error of 1.2533 x 1.4826 x 1.0 / 2
+    = 0.92907 s — where the mean would be 12 s, its error 6 s."""
+    from maggie_hw.planning.number_fits import _robust
+    median, se, n = _robust([5.0, 30.0, 6.0, 7.0])
+    assert (median, n) == (6.5, 4) and se == pytest.approx(0.92907, rel=1e-4)
+    assert _robust([4.0]) == (4.0, float("inf"), 1) and _robust([]) is None
+
+
 def test_fifty_robot_hours_of_the_unchanging_lab_report_no_change(lab):
     r = simulate(lab, "model-based", 11, hours={"explore": 1.0, "exploit": 49.0})
     assert r.agent is not None

@@ -11,8 +11,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-import numpy as np
-
 from maggie_hw.loop.stats import t975
 from maggie_hw.planning.estimates import (
     Change,
@@ -191,8 +189,14 @@ def _robust(xs: Sequence[float]) -> tuple[float, float, int] | None:
     if not xs:
         return None
     n = len(xs)
-    median = float(np.median(xs))
+    median = _median(sorted(xs))
     if n < 2:
         return median, math.inf, n
-    mad = float(np.median(np.abs(np.asarray(xs) - median)))
+    mad = _median(sorted(abs(x - median) for x in xs))
     return median, 1.2533 * 1.4826 * mad / math.sqrt(n), n
+
+
+def _median(ordered: Sequence[float]) -> float:
+    """The median of values in order (a window holds tens: no array is worth making)."""
+    n = len(ordered)
+    return float(ordered[n // 2]) if n % 2 else 0.5 * (ordered[n // 2 - 1] + ordered[n // 2])
