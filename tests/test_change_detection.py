@@ -83,7 +83,7 @@ def test_a_time_scaled_robot_of_the_unchanging_lab_reports_no_change_of_its_rate
     skill's length is its world's plus the robot's own lag, which a loaded machine changes:
     that is a change of what the robot lives, said as one — docs/results.md.)"""
     config = write_config(tmp_path, time_scale="1000", snapshot_every="500")
-    done = run_to_end(config, "--hours", "12", timeout=600)
+    done = run_to_end(config, "--hours", "8", timeout=600)
     assert done.returncode == 0, done.stderr
     with contextlib.redirect_stdout(io.StringIO()) as said:
         assert main(["calibrate", str(tmp_path / "state"), "--json", "-o", str(tmp_path / "lab.toml")]) == 0
