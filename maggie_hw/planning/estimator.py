@@ -36,8 +36,9 @@ Numbers the decision points cannot show (the level's rate during a charge's driv
 dock) keep the prior's value and say so.
 
 **Change.** Every number is also measured on its last ``change_window_h`` alone; when that
-disagrees with the older measurements as rarely as a normal deviate beyond ``change_z``
-would (Welch's t), the older ones are forgotten — from the point in the window that splits
+disagrees with the older measurements both as rarely as a normal deviate beyond ``change_z``
+would (Welch's t; ``number_fits.NumberFits.worth_reporting``) and by at least ``change_min``
+of the larger of the two, the older ones are forgotten — from the point in the window that splits
 the two most clearly (a part wore). When ``change_together`` numbers change within one
 window, the world changed (the robot was moved): every number forgets what came before the
 earliest of them. The planner replans as soon as an estimate leaves its interval.
@@ -362,7 +363,7 @@ class Found:
         """``est`` found: its value goes to ``numbers``' ``table`` at ``key``, ``per`` of its
         unit to the scenario's (60: a rate per minute, per second in the scenario)."""
         self.items.append(est)
-        getattr(self.numbers, table)[key] = est.value / per if per != 1.0 else est.value
+        getattr(self.numbers, table)[key] = est.value / per
         self.placed.append((est, table, key, 1 / per))
 
     def drawn(self, rng: np.random.Generator) -> Numbers:

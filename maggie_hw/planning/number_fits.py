@@ -56,9 +56,10 @@ class NumberFits:
         recent, old = test(cut, math.inf), test(since, cut)
         if recent is None or old is None or not self.worth_reporting(recent, old):
             return
-        recent, old = summarise(cut, math.inf), summarise(since, cut)
-        if recent is None or old is None:
-            return
+        if tested is not None:              # what it says of the change: the summary's own
+            recent, old = summarise(cut, math.inf), summarise(since, cut)
+            if recent is None or old is None:
+                return
         best, best_gap = cut, separation(recent, old)
         for k in range(1, CHANGE_POINTS):                   # where in the window did it change?
             at = cut + s.window_s * k / CHANGE_POINTS

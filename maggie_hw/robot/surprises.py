@@ -20,10 +20,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from maggie_hw.fsm.objects import moves_during
-from maggie_hw.robot.event_excess import EventExcess, Move, said
+from maggie_hw.robot.event_excess import IDLE, EventExcess, Move, said
 from maggie_hw.scenario.model import Scenario, StateVector
-
-IDLE = "idle"
 
 
 @dataclass(frozen=True)

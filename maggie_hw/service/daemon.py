@@ -56,6 +56,7 @@ from maggie_hw.service.core.robot_news import RobotNews
 from maggie_hw.service.core.status import VERSIONED, robot_status, start_line, systemd_line
 from maggie_hw.service.doors.control import ControlServer
 from maggie_hw.service.doors.estop import EstopServer, estop_socket_path
+from maggie_hw.service.doors.limits import Refusals
 from maggie_hw.service.doors.supervisor import DoorsProcess, doors_plan
 from maggie_hw.service.doors.tokens import Tokens, load_or_make
 from maggie_hw.service.notify import SystemdNotifier
@@ -98,7 +99,8 @@ class Service:
         self.tally = Tally()                            # what the metrics count this life
         self.doors: DoorsProcess | None = None
         self.tokens: Tokens | None = None
-        self.news = RobotNews()                             # surprises, the boards' clock and states
+        # surprises, the boards' clock and states: one line per board and state, a minute apart
+        self.news = RobotNews(Refusals("board", verb="").refuse)
         self.env: RobotEnv | None = None
         self.link: BusLink | None = None
         self._holding = False           # the loop is holding, no skill runs

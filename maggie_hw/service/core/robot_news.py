@@ -1,17 +1,16 @@
 """What the robot's loop hears between two pumps and says as a warning: a move the scenario
 says cannot happen, boards on a clock other than the robot's, a board that changed state.
 
-A board that flaps is said once a minute per board and state, with the count since
-(:class:`maggie_hw.logs.RateLimit`); the boards coming up at the start are not news.
+A board that flaps is said through ``tell`` (the daemon's ``Refusals`` for the boards: once a
+minute per board and state, with the count since); the boards coming up at the start are not
+news.
 """
 
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Callable
 
-from maggie_hw.logs import REPEAT_S, RateLimit
 from maggie_hw.robot.env import RobotEnv
 
 logger = logging.getLogger(__name__)
@@ -20,10 +19,10 @@ logger = logging.getLogger(__name__)
 class RobotNews:
     """The robot's news, said once each: call :meth:`say` at every pump."""
 
-    def __init__(self, now: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, tell: Callable[[str, str], None]) -> None:
+        self.tell = tell                            # a board's (kind, detail), rate-limited there
         self.tell_boards = False                    # set once the boards are up
         self.boards_scale: float | None = None      # the emulated boards' clock, once judged
-        self._boards = RateLimit(REPEAT_S, now)
 
     def say(self, env: RobotEnv) -> None:
         for surprise in env.surprises.take_new():
@@ -37,7 +36,5 @@ class RobotNews:
                                "emulated boards maggied's time scale")
         while env.board_news:                           # a board that changed, used or not
             news = env.board_news.popleft()
-            kind = f"{news.board} {news.state}"
-            if self.tell_boards and (more := self._boards.admit(kind)) is not None:
-                logger.warning(f"board: {kind}{': ' + news.detail if news.detail else ''}"
-                               f"{self._boards.since(more)}")
+            if self.tell_boards:
+                self.tell(f"{news.board} {news.state}", news.detail)

@@ -25,10 +25,17 @@ SEGMENT = "journal-{:06d}.jsonl"           # an archived segment of the journal 
 BASE = "base-{:06d}.npz"                   # the learned state a segment starts from
 ROTATED_LOG = "decisions-{:06d}.sqlite"    # a rotated decision log (service.state.retention)
 SET_ASIDE = ".old-"                        # in the name of a file --fresh or retention set aside
-# every numbered file, its kind and its number (as many digits as its pattern above writes)
-_NUMBERED = re.compile(r"^(journal|base|decisions|plan|loaded)-(\d{4,6})\.(jsonl|npz|sqlite)$")
-_DIGITS = {"journal": 6, "base": 6, "decisions": 6, "plan": 6, "loaded": 4}
-_SUFFIX = {"journal": ".jsonl", "decisions": ".sqlite"}
+NUMBERED = {"journal": SEGMENT, "base": BASE, "decisions": ROTATED_LOG, "plan": PLANNED, "loaded": LOADED}
+
+
+def _pattern(name: str) -> re.Pattern[str]:
+    """A numbered file's name as its format above writes it, the number its one group."""
+    head, rest = name.split("{:0", 1)
+    digits, tail = rest.split("d}", 1)
+    return re.compile(re.escape(head) + rf"(\d{{{int(digits)}}})" + re.escape(tail))
+
+
+_PATTERNS = {kind: _pattern(name) for kind, name in NUMBERED.items()}
 ROBOT_TIME = "robot_time.json"             # how far robot time has gone (service.state.robot_time)
 ESTOP_LATCH = "estop.json"                 # the e-stop's latch: never the run's, never set aside
 # the temp files of storage.atomic_write_bytes, and of a rotation's next segment (state.journal)
@@ -51,13 +58,9 @@ def numbered(state_dir: Path, kind: str) -> list[tuple[int, Path]]:
     """A state directory's numbered files of one kind, by number: "journal" (archived
     segments), "base", "decisions" (rotated logs), "plan" or "loaded". A name that only looks
     like one (another count of digits, a suffix after it) is none of them."""
-    out = []
-    for p in state_dir.glob(f"{kind}-*"):
-        m = _NUMBERED.match(p.name)
-        if m and m.group(1) == kind and len(m.group(2)) == _DIGITS[kind] \
-                and m.group(3) == _SUFFIX.get(kind, ".npz")[1:]:
-            out.append((int(m.group(2)), p))
-    return sorted(out)
+    pattern = _PATTERNS[kind]
+    return sorted((int(m.group(1)), p) for p in state_dir.glob(f"{kind}-*")
+                  if (m := pattern.fullmatch(p.name)))
 
 
 def set_aside_name(name: str) -> bool:
