@@ -259,7 +259,10 @@ class Robot:
                              preexec_fn=limits)
         self.proc = self.daemon.proc
         self.daemon.wait_ready(*DOORS)
-        st = self.status()
+        deadline = time.monotonic() + 60                   # ... and the robot has heard them say so
+        while not all((st := self.status())["doors"].get(n) for n in DOORS):
+            assert time.monotonic() < deadline and self.proc.poll() is None, "the doors were not reported"
+            time.sleep(0.2)
         doors = st["doors"]
         dash = request(self.sock, {"cmd": "dashboard"})["dashboard"]
         self.doors = {"dashboard": host_port(doors["dashboard"]), "metrics": host_port(doors["metrics"]),
